@@ -1,0 +1,296 @@
+"""The one typed configuration model of gdm_ros.
+
+A YAML file (or a dict) is turned into a frozen :class:`GdmConfig` once, at the edge (a CLI, the node, a test),
+and the sections are passed down as plain arguments. Nothing below the edge reads a dict. Unknown keys, wrong
+types and out-of-range values raise :class:`~gdm_ros.errors.ConfigError` naming the dotted key.
+
+Each field may carry ``metadata`` with ``range=(lo, hi)`` (inclusive, either end may be None) and/or
+``choices=(...)``; :func:`validate` enforces them, so adding a field with its bounds is a one-line change.
+"""
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from gdm_ros.errors import ConfigError
+
+
+def _f(default: Any, *, lo: float | None = None, hi: float | None = None,
+       choices: tuple | None = None, doc: str = '') -> Any:
+    """A dataclass field with validation metadata."""
+    meta: dict[str, Any] = {'doc': doc}
+    if lo is not None or hi is not None:
+        meta['range'] = (lo, hi)
+    if choices is not None:
+        meta['choices'] = choices
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda: type(default)(default), metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+@dataclass(frozen=True)
+class CorridorConfig:
+    """Stage 1: where the group centroids go (paper Sec. III-C)."""
+
+    mode: int = _f(1, choices=(1, 2, 3), doc='1: fixed width, 2: random width, 3: width from sparse returns')
+    width: float = _f(20.0, lo=1.0, hi=100.0, doc='Mode 1 half-width [m]; also the Mode 3 fallback')
+    width_range: tuple[float, float] = _f((15.0, 35.0), doc='Mode 2 half-width interval [m]')
+    width_correlation: float = _f(40.0, lo=1.0, hi=1000.0, doc='Mode 2 length scale of width changes [m]')
+    width_min: float = _f(3.0, lo=0.0, hi=100.0, doc='Mode 3 lower clamp [m]')
+    width_max: float = _f(40.0, lo=1.0, hi=200.0, doc='Mode 3 upper clamp [m]')
+    sparse_window: float = _f(15.0, lo=0.0, hi=500.0, doc='Mode 3 search window along the path [m]')
+    width_smoothing: float = _f(10.0, lo=0.0, hi=500.0, doc='Mode 3 smoothing length along the path [m]')
+    spacing: float = _f(1.0, lo=0.1, hi=10.0, doc='centroid spacing along and across the path [m]')
+    ground_offset: float = _f(1.73, lo=-10.0, hi=10.0, doc='height of the path frame above the road [m]')
+
+
+@dataclass(frozen=True)
+class DiffusionConfig:
+    """Noise schedule and sampler (paper Sec. III-A/B)."""
+
+    num_train_timesteps: int = _f(1000, lo=2, hi=100000)
+    beta_start: float = _f(1e-4, lo=1e-8, hi=0.5)
+    beta_end: float = _f(0.02, lo=1e-8, hi=0.999)
+    beta_schedule: str = _f('linear', choices=('linear', 'scaled_linear', 'cosine'))
+    sampler: str = _f('ddim', choices=('ddpm', 'ddim', 'dpmsolver'))
+    steps: int = _f(10, lo=1, hi=100000, doc='denoising steps of the fast samplers (ddpm always uses all)')
+    eta: float = _f(0.0, lo=0.0, hi=1.0, doc='DDIM stochasticity')
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The denoiser eps_theta(P_t, C, t)."""
+
+    hidden: int = _f(64, lo=4, hi=4096)
+    grid_channels: int = _f(32, lo=1, hi=4096)
+    grid_layers: int = _f(4, lo=0, hi=64)
+    time_embed: int = _f(32, lo=2, hi=4096)
+    device: str = _f('cpu', doc="torch device, e.g. 'cpu' or 'cuda:0'")
+    num_threads: int = _f(0, lo=0, hi=1024, doc='torch intra-op threads; 0 keeps torch default')
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training of the denoiser."""
+
+    iterations: int = _f(3000, lo=1, hi=10_000_000)
+    batch_blocks: int = _f(1, lo=1, hi=1024)
+    learning_rate: float = _f(1e-3, lo=1e-8, hi=10.0)
+    reg_weight: float = _f(5.0, lo=0.0, hi=1000.0, doc='r of the paper: weight of the mean/std regulariser')
+    seed: int = _f(0, lo=0)
+    log_every: int = _f(50, lo=1)
+    checkpoint_every: int = _f(500, lo=1)
+
+
+@dataclass(frozen=True)
+class ImagineConfig:
+    """The generation pipeline (stage 1 + stage 2) as ``imagine`` runs it."""
+
+    points_per_meter: float = _f(333.3, lo=1.0, hi=100000.0, doc='output density (paper: 50,000 per 150 m)')
+    tile_length: float = _f(150.0, lo=5.0, hi=100000.0, doc='path length generated per tile [m]')
+    tile_margin: float = _f(20.0, lo=0.0, hi=1000.0, doc='context generated past each tile end [m]')
+    seed: int = _f(0, lo=0)
+    sparse_constraint: bool = _f(True, doc='Mode 3: keep groups that hold a sparse return through it')
+
+
+@dataclass(frozen=True)
+class BlocksConfig:
+    """Ground-truth block maps (paper Sec. IV)."""
+
+    block_length: float = _f(150.0, lo=1.0, hi=10000.0)
+    num_points: int = _f(50000, lo=1, hi=10_000_000)
+    radius: float = _f(40.0, lo=1.0, hi=1000.0, doc='horizontal distance from the block path kept [m]')
+    min_range: float = _f(3.0, lo=0.0, hi=1000.0)
+    max_range: float = _f(80.0, lo=0.1, hi=1000.0)
+    voxel: float = _f(0.1, lo=0.0, hi=10.0, doc='voxel pre-filter size before FPS [m]')
+
+
+@dataclass(frozen=True)
+class NodeConfig:
+    """imagine_node: topics, frames, tiling and outputs (see README, ROS interface)."""
+
+    path_source: str = _f('path', choices=('path', 'odom'))
+    map_frame: str = _f('map')
+    base_frame: str = _f('base_link')
+    tile_length: float = _f(30.0, lo=1.0, hi=10000.0)
+    lookahead: float = _f(10.0, lo=0.0, hi=1000.0)
+    max_jump: float = _f(20.0, lo=0.01, hi=100000.0, doc='largest accepted step between poses [m]')
+    max_map_points: int = _f(2_000_000, lo=1000)
+    publish_voxel: float = _f(0.5, lo=0.01, hi=100.0)
+    output_dir: str = _f('.')
+    save_on_shutdown: bool = _f(False)
+    checkpoint: str = _f('', doc='empty: the shipped checkpoint')
+
+
+@dataclass(frozen=True)
+class GdmConfig:
+    """Root of the configuration: one section per component."""
+
+    corridor: CorridorConfig = field(default_factory=CorridorConfig)
+    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    imagine: ImagineConfig = field(default_factory=ImagineConfig)
+    blocks: BlocksConfig = field(default_factory=BlocksConfig)
+    node: NodeConfig = field(default_factory=NodeConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict (tuples as lists), the inverse of :func:`config_from_dict`."""
+        return _to_plain(dataclasses.asdict(self))
+
+    def replace(self, **sections: Any) -> 'GdmConfig':
+        """A copy with whole sections replaced, e.g. ``cfg.replace(corridor=new_corridor)``."""
+        return dataclasses.replace(self, **sections)
+
+
+def _to_plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _to_plain(v) for k, v in value.items()}
+    if isinstance(value, (tuple, list)):
+        return [_to_plain(v) for v in value]
+    return value
+
+
+def _coerce(key: str, annotation: Any, value: Any) -> Any:
+    """Check ``value`` against a field annotation; ints are accepted where floats are expected."""
+    origin = typing.get_origin(annotation)
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(key, f'expected true or false, got {value!r}')
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(key, f'expected an integer, got {value!r}')
+        return value
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(key, f'expected a number, got {value!r}')
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise ConfigError(key, f'expected a string, got {value!r}')
+        return value
+    if origin is tuple:
+        args = typing.get_args(annotation)
+        if not isinstance(value, (list, tuple)) or len(value) != len(args):
+            raise ConfigError(key, f'expected a list of {len(args)} values, got {value!r}')
+        return tuple(_coerce(f'{key}[{i}]', a, v) for i, (a, v) in enumerate(zip(args, value)))
+    if origin in (typing.Union, types.UnionType):
+        errors = []
+        for arg in typing.get_args(annotation):
+            if arg is type(None):
+                if value is None:
+                    return None
+                continue
+            try:
+                return _coerce(key, arg, value)
+            except ConfigError as exc:
+                errors.append(exc.reason)
+        raise ConfigError(key, '; '.join(errors) or f'unexpected value {value!r}')
+    raise ConfigError(key, f'unsupported field type {annotation!r}')  # pragma: no cover - programming error
+
+
+def _build(cls: type, data: Any, prefix: str) -> Any:
+    if data is None:
+        data = {}
+    if not isinstance(data, dict):
+        raise ConfigError(prefix or '<root>', f'expected a mapping, got {type(data).__name__}')
+    hints = typing.get_type_hints(cls)
+    known = {f.name: f for f in dataclasses.fields(cls)}
+    for key in data:
+        if key not in known:
+            where = f'{prefix}.{key}' if prefix else str(key)
+            raise ConfigError(where, f'unknown key (known: {", ".join(sorted(known))})')
+    kwargs = {}
+    for name, value in data.items():
+        key = f'{prefix}.{name}' if prefix else name
+        annotation = hints[name]
+        if dataclasses.is_dataclass(annotation):
+            kwargs[name] = _build(annotation, value, key)
+        else:
+            kwargs[name] = _coerce(key, annotation, value)
+    return validate(cls(**kwargs), prefix)
+
+
+def validate(section: Any, prefix: str = '') -> Any:
+    """Check every field of a config dataclass against its ``range``/``choices`` metadata.
+
+    Returns:
+        The same object, for chaining.
+
+    Raises:
+        ConfigError: naming the first offending dotted key.
+    """
+    for f in dataclasses.fields(section):
+        value = getattr(section, f.name)
+        key = f'{prefix}.{f.name}' if prefix else f.name
+        if dataclasses.is_dataclass(value):
+            validate(value, key)
+            continue
+        choices = f.metadata.get('choices')
+        if choices is not None and value not in choices:
+            raise ConfigError(key, f'{value!r} is not one of {list(choices)}')
+        bounds = f.metadata.get('range')
+        if bounds is not None:
+            lo, hi = bounds
+            if (lo is not None and value < lo) or (hi is not None and value > hi):
+                raise ConfigError(key, f'{value!r} is outside [{lo}, {hi}]')
+    _check_cross_field(section, prefix)
+    return section
+
+
+def _check_cross_field(section: Any, prefix: str) -> None:
+    """Constraints between fields of one section."""
+    def key(name: str) -> str:
+        return f'{prefix}.{name}' if prefix else name
+
+    if isinstance(section, CorridorConfig):
+        lo, hi = section.width_range
+        if not 0.0 < lo <= hi:
+            raise ConfigError(key('width_range'), f'need 0 < low <= high, got {list(section.width_range)}')
+        if section.width_min > section.width_max:
+            raise ConfigError(key('width_min'), 'must not exceed width_max')
+    if isinstance(section, DiffusionConfig) and section.beta_start >= section.beta_end:
+        raise ConfigError(key('beta_start'), 'must be smaller than beta_end')
+    if isinstance(section, BlocksConfig) and section.min_range >= section.max_range:
+        raise ConfigError(key('min_range'), 'must be smaller than max_range')
+
+
+def config_from_dict(data: dict[str, Any] | None) -> GdmConfig:
+    """Build and validate a :class:`GdmConfig` from a nested dict; missing keys take defaults.
+
+    Raises:
+        ConfigError: unknown key, wrong type or out-of-range value.
+    """
+    return _build(GdmConfig, data, '')
+
+
+def load_config(path: str | Path | None = None) -> GdmConfig:
+    """Load a YAML configuration file (``None``: the defaults).
+
+    Raises:
+        ConfigError: the file is missing, is not YAML, or holds an invalid value.
+    """
+    if path is None:
+        return GdmConfig()
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ConfigError(str(path), f'cannot read config file: {exc.strerror}') from exc
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ConfigError(str(path), f'not valid YAML: {exc}') from exc
+    return config_from_dict(data)
+
+
+def section_from_dict(cls: type, data: dict[str, Any], prefix: str = '') -> Any:
+    """Build one section (e.g. :class:`NodeConfig` from ROS parameters) with the same checks."""
+    return _build(cls, data, prefix)

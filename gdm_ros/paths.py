@@ -1,0 +1,110 @@
+"""Paths as the rest of gdm_ros sees them: positions resampled every ``spacing`` metres of arc length.
+
+Real paths are not clean: a car that stops leaves many poses at one place, GPS/odometry jitter makes tiny zig-zags,
+and turns can be sharp. Resampling by arc length removes stops; tangents are estimated over a window of a few
+metres so that jitter does not swing the normals.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from gdm_ros.errors import PathError
+
+
+@dataclass(frozen=True)
+class ResampledPath:
+    """A path resampled at constant arc-length spacing.
+
+    Attributes:
+        points: (M, 3) float64 world positions.
+        s: (M,) float64 arc length of each point from the first input pose [m].
+        tangents: (M, 3) float64 horizontal unit tangents (z = 0).
+        normals: (M, 3) float64 horizontal unit normals pointing left of the direction of travel.
+    """
+
+    points: np.ndarray
+    s: np.ndarray
+    tangents: np.ndarray
+    normals: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    @property
+    def length(self) -> float:
+        """Arc length covered by the samples [m]."""
+        return float(self.s[-1] - self.s[0]) if len(self.s) else 0.0
+
+
+def arc_length(positions: np.ndarray) -> np.ndarray:
+    """Cumulative 3D arc length of a polyline, starting at 0."""
+    steps = np.linalg.norm(np.diff(positions, axis=0), axis=1)
+    return np.concatenate([[0.0], np.cumsum(steps)])
+
+
+def check_positions(positions: np.ndarray, min_points: int = 2) -> np.ndarray:
+    """Validate an (N, 3) array of positions and return it as float64.
+
+    Raises:
+        PathError: wrong shape, fewer than ``min_points`` poses, or non-finite values.
+    """
+    positions = np.asarray(positions, dtype=np.float64)
+    if positions.ndim != 2 or positions.shape[1] != 3:
+        raise PathError(f'a path must be an (N, 3) array of positions, got shape {positions.shape}')
+    if len(positions) < min_points:
+        raise PathError(f'a path needs at least {min_points} poses, got {len(positions)}')
+    if not np.isfinite(positions).all():
+        bad = int(np.flatnonzero(~np.isfinite(positions).all(axis=1))[0])
+        raise PathError(f'pose {bad} of the path is not finite: {positions[bad].tolist()}')
+    return positions
+
+
+def resample_path(positions: np.ndarray, spacing: float = 1.0, tangent_window: float = 3.0,
+                  s_offset: float = 0.0) -> ResampledPath:
+    """Resample a path every ``spacing`` metres of arc length and estimate horizontal tangents and normals.
+
+    Args:
+        positions: (N, 3) world positions in driving order.
+        spacing: arc-length step of the output [m].
+        tangent_window: tangents are the horizontal direction between the samples ``tangent_window`` metres
+            before and after each point, which smooths jitter without cutting corners much.
+        s_offset: arc length assigned to the first input pose, so that a path piece keeps global stations.
+
+    Returns:
+        The resampled path; samples lie at ``s_offset + k * spacing`` (k = 0, 1, ...).
+
+    Raises:
+        PathError: the path is malformed or covers less than one ``spacing``.
+    """
+    positions = check_positions(positions)
+    s_in = arc_length(positions)
+    keep = np.concatenate([[True], np.diff(s_in) > 1e-9])  # stops: many poses at one place
+    positions, s_in = positions[keep], s_in[keep]
+    if s_in[-1] < spacing:
+        raise PathError(f'the path covers {s_in[-1]:.2f} m, less than one spacing of {spacing} m')
+    first = np.ceil(s_offset / spacing - 1e-9) * spacing - s_offset
+    s_out = np.arange(first, s_in[-1] + 1e-9, spacing)
+    points = np.stack([np.interp(s_out, s_in, positions[:, k]) for k in range(3)], axis=1)
+    tangents = _horizontal_tangents(points, max(1, int(round(tangent_window / spacing))))
+    normals = np.stack([-tangents[:, 1], tangents[:, 0], np.zeros(len(tangents))], axis=1)
+    return ResampledPath(points=points, s=s_out + s_offset, tangents=tangents, normals=normals)
+
+
+def _horizontal_tangents(points: np.ndarray, half: int) -> np.ndarray:
+    n = len(points)
+    idx = np.arange(n)
+    ahead = points[np.minimum(idx + half, n - 1), :2]
+    behind = points[np.maximum(idx - half, 0), :2]
+    d = ahead - behind
+    norm = np.linalg.norm(d, axis=1)
+    # A purely vertical or degenerate stretch has no horizontal direction: borrow the nearest valid one.
+    valid = norm > 1e-9
+    if not valid.any():
+        raise PathError('the path has no horizontal extent: tangents are undefined')
+    if not valid.all():
+        nearest = np.interp(idx, idx[valid], idx[valid]).round().astype(int)
+        d, norm = d[nearest], norm[nearest]
+    t = d / norm[:, None]
+    return np.concatenate([t, np.zeros((n, 1))], axis=1)

@@ -1,0 +1,83 @@
+"""Shared test scaffolding.
+
+ROS isolation (see ROS_NOTES): every pytest process gets its own ROS_DOMAIN_ID and localhost-only discovery, set
+before anything imports rclpy, and every ROS test gets a private ``rclpy.Context``. rclpy is imported lazily inside
+the fixtures so that unit tests of the core never load it.
+"""
+from __future__ import annotations
+
+import os
+import threading
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 200))
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.pop('RMW_IMPLEMENTATION', None)
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED_REAL = REPO.parent / 'shared' / 'data' / 'real'
+
+
+@pytest.fixture
+def real_data() -> Path:
+    """The real trajectories in ../shared/data/real (skips the test when absent)."""
+    if not SHARED_REAL.is_dir():
+        pytest.skip('../shared/data/real is absent')
+    return SHARED_REAL
+
+
+@pytest.fixture
+def ros_context():
+    """A private, initialised rclpy Context, shut down after the test."""
+    import rclpy
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        yield context
+    finally:
+        if context.ok():
+            rclpy.shutdown(context=context)
+
+
+@pytest.fixture
+def ros_executor(ros_context):
+    """A MultiThreadedExecutor on the private context, spun in a background thread.
+
+    Yields the executor; add nodes with ``executor.add_node``. Spinning stops and the executor shuts down at
+    the end of the test (bounded wait).
+    """
+    from rclpy.executors import MultiThreadedExecutor
+
+    executor = MultiThreadedExecutor(num_threads=4, context=ros_context)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set() and ros_context.ok():
+            executor.spin_once(timeout_sec=0.05)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        yield executor
+    finally:
+        stop.set()
+        thread.join(timeout=5.0)
+        for node in list(executor.get_nodes()):
+            executor.remove_node(node)
+            node.destroy_node()
+        executor.shutdown(timeout_sec=2.0)
+
+
+def wait_for(predicate, timeout: float = 10.0, interval: float = 0.02) -> bool:
+    """Poll ``predicate`` until it is true or ``timeout`` seconds pass; returns its last value."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return bool(predicate())
