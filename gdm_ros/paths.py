@@ -37,6 +37,12 @@ class ResampledPath:
         """Arc length covered by the samples [m]."""
         return float(self.s[-1] - self.s[0]) if len(self.s) else 0.0
 
+    def slice(self, start: int, stop: int) -> 'ResampledPath':
+        """Samples ``start:stop`` as a path of their own (stations keep their global arc length ``s``)."""
+        sl = slice(start, stop)
+        return ResampledPath(points=self.points[sl], s=self.s[sl], tangents=self.tangents[sl],
+                             normals=self.normals[sl])
+
 
 def arc_length(positions: np.ndarray) -> np.ndarray:
     """Cumulative 3D arc length of a polyline, starting at 0."""
@@ -62,7 +68,7 @@ def check_positions(positions: np.ndarray, min_points: int = 2) -> np.ndarray:
 
 
 def resample_path(positions: np.ndarray, spacing: float = 1.0, tangent_window: float = 3.0,
-                  s_offset: float = 0.0) -> ResampledPath:
+                  s_offset: float = 0.0, min_step: float = 0.05) -> ResampledPath:
     """Resample a path every ``spacing`` metres of arc length and estimate horizontal tangents and normals.
 
     Args:
@@ -71,6 +77,9 @@ def resample_path(positions: np.ndarray, spacing: float = 1.0, tangent_window: f
         tangent_window: tangents are the horizontal direction between the samples ``tangent_window`` metres
             before and after each point, which smooths jitter without cutting corners much.
         s_offset: arc length assigned to the first input pose, so that a path piece keeps global stations.
+        min_step: a pose closer than this to the last kept pose is dropped before measuring arc length, so
+            that a stopped vehicle whose odometry jitters by centimetres does not add metres of zig-zag (and
+            random tangents) at the stop. 0 keeps every distinct pose.
 
     Returns:
         The resampled path; samples lie at ``s_offset + k * spacing`` (k = 0, 1, ...).
@@ -79,9 +88,8 @@ def resample_path(positions: np.ndarray, spacing: float = 1.0, tangent_window: f
         PathError: the path is malformed or covers less than one ``spacing``.
     """
     positions = check_positions(positions)
+    positions = _drop_small_steps(positions, max(min_step, 1e-9))  # stops: many poses at one place
     s_in = arc_length(positions)
-    keep = np.concatenate([[True], np.diff(s_in) > 1e-9])  # stops: many poses at one place
-    positions, s_in = positions[keep], s_in[keep]
     if s_in[-1] < spacing:
         raise PathError(f'the path covers {s_in[-1]:.2f} m, less than one spacing of {spacing} m')
     first = np.ceil(s_offset / spacing - 1e-9) * spacing - s_offset
@@ -90,6 +98,29 @@ def resample_path(positions: np.ndarray, spacing: float = 1.0, tangent_window: f
     tangents = _horizontal_tangents(points, max(1, int(round(tangent_window / spacing))))
     normals = np.stack([-tangents[:, 1], tangents[:, 0], np.zeros(len(tangents))], axis=1)
     return ResampledPath(points=points, s=s_out + s_offset, tangents=tangents, normals=normals)
+
+
+def _drop_small_steps(positions: np.ndarray, min_step: float) -> np.ndarray:
+    """Keep a pose only once it is ``min_step`` away from the last kept one (the last pose is always kept)."""
+    step = np.linalg.norm(np.diff(positions, axis=0), axis=1)
+    if (step >= min_step).all():
+        return positions  # the common case (a moving vehicle): no Python loop
+    keep = [0]
+    lx, ly, lz = positions[0].tolist()
+    limit = min_step * min_step
+    # Sequential by nature (each decision depends on the last kept pose); plain floats keep it ~1 us a pose.
+    for k, (x, y, z) in enumerate(positions.tolist()):
+        if (x - lx) ** 2 + (y - ly) ** 2 + (z - lz) ** 2 >= limit:
+            keep.append(k)
+            lx, ly, lz = x, y, z
+    last = len(positions) - 1
+    if keep[-1] != last and np.linalg.norm(positions[last] - positions[keep[-1]]) > 1e-9:
+        # End exactly at the last pose, replacing a kept pose less than min_step before it.
+        if len(keep) > 1:
+            keep[-1] = last
+        else:
+            keep.append(last)
+    return positions[np.asarray(keep)]
 
 
 def _horizontal_tangents(points: np.ndarray, half: int) -> np.ndarray:

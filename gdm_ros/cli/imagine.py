@@ -1,0 +1,281 @@
+"""``gdm_imagine``: imagine the map around a path offline (no ROS needed); writes a PLY and a PNG top view.
+
+Examples::
+
+    gdm_imagine poses.txt -o map.ply                       # KITTI-360 poses.txt, Mode 1, shipped model
+    gdm_imagine 00.txt --mode 2 --seed 3 -o map.ply        # KITTI odometry ground truth, random widths
+    gdm_imagine path.npy --sparse returns.pcd --mode 3 --ground-offset 0 -o map.ply
+    gdm_imagine path.csv --stage1-only -o centroids.ply    # the stage-1 centroids alone (no model)
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from gdm_ros.config import GdmConfig, load_config, validate
+from gdm_ros.errors import CheckpointError, DataFormatError, GdmError, PathError, PointCloudError
+
+FORMATS = ('auto', 'kitti360-poses', 'cam0-to-world', 'kitti-odometry', 'xyz')
+_COLUMNS = {12: 'kitti-odometry', 13: 'kitti360-poses', 17: 'cam0-to-world', 3: 'xyz'}
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog='gdm_imagine', description=__doc__.split('\n')[0],
+        epilog='Pose files: KITTI-360 poses.txt (frame + 12 numbers, T_world_imu, z up), KITTI-360 '
+               'cam0_to_world.txt (frame + 16), KITTI odometry poses (12 numbers, camera frame; converted to z '
+               'up), or N x 3 positions (.npy, .csv, .txt; z up). --ground-offset is the height of that pose frame '
+               'above the road (KITTI: cam0 about 1.65 m, Velodyne 1.73 m; a base_link on the ground: 0).',
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument('path', type=Path, help='pose or position file of the driven path')
+    p.add_argument('-o', '--output', type=Path, default=Path('imagined_map.ply'),
+                   help='PLY to write (x y z confidence, float32)')
+    p.add_argument('--png', type=Path, default=None, help='top-view PNG (default: the PLY name with .png)')
+    p.add_argument('--no-png', action='store_true', help='do not write the PNG')
+    p.add_argument('--format', choices=FORMATS, default='auto', help='pose file format (auto: by columns)')
+    p.add_argument('--sparse', type=Path, default=None,
+                   help='sparse returns in the world frame (.npy N x 3, .ply, .pcd, .csv) for Mode 3')
+    p.add_argument('--config', type=Path, default=None, help='YAML config (sections corridor, imagine, diffusion)')
+    p.add_argument('--mode', type=int, choices=(1, 2, 3), default=None, help='stage-1 mode (default: config)')
+    p.add_argument('--width', type=float, default=None, help='Mode 1 half-width / Mode 3 fallback [m]')
+    p.add_argument('--ground-offset', type=float, default=None, help='pose frame height above the road [m]')
+    p.add_argument('--points-per-meter', type=float, default=None, help='output density (default: config)')
+    p.add_argument('--seed', type=int, default=None, help='random seed (default: config)')
+    p.add_argument('--sampler', choices=('ddpm', 'ddim', 'dpmsolver'), default=None, help='default: config')
+    p.add_argument('--steps', type=int, default=None, help='sampler steps (default: config)')
+    p.add_argument('--checkpoint', type=Path, default=None, help='model checkpoint (default: the shipped one)')
+    p.add_argument('--stage1-only', action='store_true', help='no model: write the stage-1 centroids')
+    p.add_argument('--device', default=None, help="torch device, e.g. 'cpu' or 'cuda:0' (default: config)")
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
+    return p
+
+
+def _numbers(path: Path, text: str, columns: int | None = None, sep: str | None = None) -> np.ndarray:
+    """Rows of numbers of a text file (blank and '#' lines skipped, one non-numeric header line allowed)."""
+    rows = []
+    for no, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith('#'):
+            continue
+        tokens = [t for t in (line.split(sep) if sep else line.split()) if t.strip()]
+        try:
+            values = [float(t) for t in tokens]
+        except ValueError:
+            if not rows and no <= 2:
+                continue  # a header line such as "x,y,z"
+            raise DataFormatError(path, f'not a number in {line[:60]!r}', line=no) from None
+        if columns is not None and len(values) != columns:
+            raise DataFormatError(path, f'expected {columns} numbers, got {len(values)}', line=no)
+        rows.append(values)
+    if not rows:
+        raise DataFormatError(path, 'no numbers in file')
+    return np.array(rows, dtype=np.float64)
+
+
+def detect_format(path: Path) -> str:
+    """Pose file format of ``path`` from its suffix and the number of columns of its first data line.
+
+    Raises:
+        DataFormatError: unreadable file or an unknown column count.
+    """
+    if path.suffix.lower() in ('.npy', '.csv'):
+        return 'xyz'
+    try:
+        with open(path, encoding='utf-8', errors='replace') as fh:
+            for line in fh:
+                if line.strip() and not line.lstrip().startswith('#'):
+                    n = len(line.split())
+                    if n in _COLUMNS:
+                        return _COLUMNS[n]
+                    raise DataFormatError(path, f'cannot tell the format from {n} columns (12: KITTI odometry, '
+                                                f'13: KITTI-360 poses.txt, 17: cam0_to_world.txt, 3: x y z); '
+                                                f'use --format')
+    except OSError as exc:
+        raise DataFormatError(path, f'cannot read: {exc.strerror}') from exc
+    raise DataFormatError(path, 'file is empty')
+
+
+def load_positions(path: Path, fmt: str = 'auto') -> np.ndarray:
+    """(N, 3) float64 z-up world positions of the path frame from a pose or position file.
+
+    Raises:
+        DataFormatError: naming the file: unreadable, malformed, or not a usable path.
+    """
+    if not path.is_file():
+        raise DataFormatError(path, 'no such file')
+    fmt = detect_format(path) if fmt == 'auto' else fmt
+    if fmt == 'kitti360-poses':
+        from gdm_ros.datasets.kitti360 import read_poses_txt
+        positions = read_poses_txt(path).positions
+    elif fmt == 'cam0-to-world':
+        from gdm_ros.datasets.kitti360 import read_cam0_to_world
+        positions = read_cam0_to_world(path).positions
+    elif fmt == 'kitti-odometry':
+        from gdm_ros.datasets.kitti_odometry import kitti_odometry_to_z_up, read_kitti_odometry
+        positions = kitti_odometry_to_z_up(read_kitti_odometry(path)).positions
+    else:
+        positions = _load_xyz(path)
+    from gdm_ros.paths import check_positions
+    try:
+        return check_positions(positions)
+    except PathError as exc:
+        raise DataFormatError(path, str(exc)) from exc
+
+
+def _load_xyz(path: Path) -> np.ndarray:
+    if path.suffix.lower() == '.npy':
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError) as exc:
+            raise DataFormatError(path, f'not a readable .npy array ({exc})') from exc
+        if arr.ndim != 2 or arr.shape[1] != 3 or not np.issubdtype(arr.dtype, np.number):
+            raise DataFormatError(path, f'expected an N x 3 numeric array, got shape {arr.shape} {arr.dtype}')
+        return arr.astype(np.float64)
+    try:
+        text = path.read_text(encoding='utf-8', errors='replace')
+    except OSError as exc:
+        raise DataFormatError(path, f'cannot read: {exc.strerror}') from exc
+    sep = ',' if path.suffix.lower() == '.csv' or ',' in text.split('\n', 2)[-1][:200] else None
+    return _numbers(path, text, columns=3, sep=sep)
+
+
+def load_sparse(path: Path) -> np.ndarray:
+    """(K, 3) float64 world sparse returns from .npy, .ply, .pcd, .csv or .txt.
+
+    Raises:
+        DataFormatError: naming the file.
+    """
+    if not path.is_file():
+        raise DataFormatError(path, 'no such file')
+    suffix = path.suffix.lower()
+    if suffix == '.ply':
+        from gdm_ros.plyio import read_ply
+        points, _ = read_ply(path)
+    elif suffix == '.pcd':
+        from gdm_ros.pcdio import read_pcd
+        points, _ = read_pcd(path)
+    elif suffix in ('.npy', '.csv', '.txt', '.xyz'):
+        points = _load_xyz(path)
+    else:
+        raise DataFormatError(path, f'unknown sparse-return format {suffix!r} (.npy, .ply, .pcd, .csv, .txt)')
+    finite = np.isfinite(points).all(axis=1)
+    return points[finite]
+
+
+def build_config(args: argparse.Namespace) -> GdmConfig:
+    """The config file with the command-line overrides applied (validated).
+
+    Raises:
+        ConfigError: an override is out of range.
+    """
+    cfg = load_config(args.config)
+    corridor = {k: v for k, v in (('mode', args.mode), ('width', args.width),
+                                  ('ground_offset', args.ground_offset)) if v is not None}
+    diffusion = {k: v for k, v in (('sampler', args.sampler), ('steps', args.steps)) if v is not None}
+    imagine = {k: v for k, v in (('seed', args.seed), ('points_per_meter', args.points_per_meter))
+               if v is not None}
+    model = {'device': args.device} if args.device else {}
+    cfg = cfg.replace(corridor=validate(dataclasses.replace(cfg.corridor, **corridor), 'corridor'),
+                      diffusion=validate(dataclasses.replace(cfg.diffusion, **diffusion), 'diffusion'),
+                      imagine=validate(dataclasses.replace(cfg.imagine, **imagine), 'imagine'),
+                      model=validate(dataclasses.replace(cfg.model, **model), 'model'))
+    return cfg
+
+
+def write_top_view(path: Path, points: np.ndarray, road_path: np.ndarray, title: str,
+                   max_points: int = 400_000) -> None:
+    """A PNG top view of ``points`` coloured by height, with the path drawn over it.
+
+    Raises:
+        DataFormatError: the PNG cannot be written.
+    """
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    if len(points) > max_points:  # plotting cost, not map content: a regular subsample looks the same
+        points = points[np.linspace(0, len(points) - 1, max_points).astype(np.int64)]
+    everything = np.concatenate([points[:, :2], road_path[:, :2]]) if len(points) else road_path[:, :2]
+    span = np.ptp(everything, axis=0) + 1.0
+    scale = 10.0 / max(span)
+    fig, ax = plt.subplots(figsize=(max(4.0, span[0] * scale + 2.0), max(4.0, span[1] * scale + 1.0)))
+    if len(points):
+        lo, hi = np.percentile(points[:, 2], [2, 98])
+        sc = ax.scatter(points[:, 0], points[:, 1], c=points[:, 2], s=0.2, cmap='viridis', vmin=lo, vmax=hi,
+                        linewidths=0, rasterized=True)
+        fig.colorbar(sc, ax=ax, label='height z [m]', shrink=0.8)
+    ax.plot(road_path[:, 0], road_path[:, 1], color='red', linewidth=0.8, label='path')
+    ax.set_aspect('equal')
+    ax.set_xlabel('x [m]')
+    ax.set_ylabel('y [m]')
+    ax.set_title(title)
+    ax.legend(loc='upper right', fontsize='small')
+    try:
+        fig.savefig(path, dpi=150, bbox_inches='tight')
+    except OSError as exc:
+        raise DataFormatError(path, f'cannot write: {exc.strerror}') from exc
+    finally:
+        plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> str:
+    """Do the work of ``main``; returns the summary line.
+
+    Raises:
+        GdmError: any user-caused problem, with a message naming the file concerned.
+    """
+    cfg = build_config(args)
+    positions = load_positions(args.path, args.format)
+    sparse = None
+    if args.sparse is not None:
+        sparse = load_sparse(args.sparse)
+    if cfg.corridor.mode == 3 and (sparse is None or len(sparse) == 0):
+        print('warning: Mode 3 without sparse returns: every station takes the fallback width', file=sys.stderr)
+    model = None
+    if not args.stage1_only:
+        from gdm_ros.checkpoints import load_checkpoint
+        try:
+            model = load_checkpoint(args.checkpoint, device=cfg.model.device).model
+        except CheckpointError as exc:
+            raise CheckpointError(f'{exc} (or run with --stage1-only for the centroids alone)') from exc
+
+    from gdm_ros.imagine import imagine
+    try:
+        result = imagine(positions, sparse, cfg, model, progress=not args.quiet)
+    except PathError as exc:
+        raise PathError(f'{args.path}: {exc}') from exc
+    except PointCloudError as exc:
+        raise PointCloudError(f'{args.sparse}: {exc}') from exc
+
+    from gdm_ros.plyio import write_ply
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    write_ply(args.output, result.points, {'confidence': result.confidence})
+    written = [str(args.output)]
+    if not args.no_png:
+        png = args.png or args.output.with_suffix('.png')
+        what = 'stage-1 centroids' if model is None else f'{cfg.diffusion.sampler}, {cfg.diffusion.steps} steps'
+        write_top_view(png, result.points, result.path,
+                       f'{args.path.name}: Mode {cfg.corridor.mode}, {what}, {len(result.points):,} points')
+        written.append(str(png))
+    km = max(len(result.stations) * cfg.corridor.spacing, 1e-9) / 1000.0
+    return (f'{len(result.points):,} points over {km:.3f} km in {result.seconds:.1f} s '
+            f'({result.seconds / km:.1f} s/km) -> {", ".join(written)}')
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        summary = run(args)
+    except GdmError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    print(summary)
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

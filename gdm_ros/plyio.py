@@ -1,0 +1,202 @@
+"""PLY point clouds: write binary little-endian ``x y z`` float32 plus float32 fields; read the common variants.
+
+Reading accepts ``ascii``, ``binary_little_endian`` and ``binary_big_endian``, every scalar property type of the
+PLY spec (``char uchar short ushort int uint float double`` and their ``int8 ... float64`` aliases), and other
+elements (faces, edges) before or after the vertices: fixed-size ones are skipped in binary files; a binary element
+with list properties before the vertex element is walked row by row. Anything malformed raises
+:class:`~gdm_ros.errors.DataFormatError` naming the file.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gdm_ros.errors import DataFormatError
+
+_TYPES = {
+    'char': 'i1', 'int8': 'i1', 'uchar': 'u1', 'uint8': 'u1',
+    'short': 'i2', 'int16': 'i2', 'ushort': 'u2', 'uint16': 'u2',
+    'int': 'i4', 'int32': 'i4', 'uint': 'u4', 'uint32': 'u4',
+    'float': 'f4', 'float32': 'f4', 'double': 'f8', 'float64': 'f8',
+}
+_FORMATS = {'ascii': None, 'binary_little_endian': '<', 'binary_big_endian': '>'}
+
+
+@dataclass
+class _Element:
+    name: str
+    count: int
+    props: list[tuple[str, str]]            # (name, dtype code) of scalar properties
+    lists: list[tuple[str, str, str]]       # (name, count dtype, item dtype) of list properties
+    order: list[str]                        # property names in file order
+
+
+def write_ply(path: str | Path, points: np.ndarray, fields: dict[str, np.ndarray] | None = None) -> None:
+    """Write ``points`` (N, 3) as a binary little-endian PLY with x y z float32 and float32 ``fields``.
+
+    Raises:
+        DataFormatError: wrong shapes, a field name that is not a plain identifier, or the file cannot be written.
+    """
+    path = Path(path)
+    pts = np.asarray(points)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise DataFormatError(path, f'points must be an (N, 3) array, got shape {pts.shape}')
+    fields = dict(fields or {})
+    names = ['x', 'y', 'z', *fields]
+    for name, values in fields.items():
+        if not name.isidentifier() or name in ('x', 'y', 'z'):
+            raise DataFormatError(path, f'bad field name {name!r}')
+        if np.shape(values) != (len(pts),):
+            raise DataFormatError(path, f'field {name!r} has shape {np.shape(values)}, expected ({len(pts)},)')
+    data = np.empty(len(pts), dtype=np.dtype([(n, '<f4') for n in names]))
+    data['x'], data['y'], data['z'] = pts[:, 0], pts[:, 1], pts[:, 2]
+    for name, values in fields.items():
+        data[name] = values
+    header = ['ply', 'format binary_little_endian 1.0', 'comment written by gdm_ros',
+              f'element vertex {len(pts)}', *[f'property float {n}' for n in names], 'end_header']
+    try:
+        with open(path, 'wb') as fh:
+            fh.write(('\n'.join(header) + '\n').encode('ascii'))
+            fh.write(data.tobytes())
+    except OSError as exc:
+        raise DataFormatError(path, f'cannot write: {exc.strerror}') from exc
+
+
+def read_ply(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Read the vertices of a PLY file.
+
+    Returns:
+        points (N, 3) float64 and a dict of the other vertex properties (their own dtype, native byte order).
+
+    Raises:
+        DataFormatError: missing file, not a PLY, a malformed header, no vertex x/y/z, or truncated data.
+    """
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except OSError as exc:
+        raise DataFormatError(path, f'cannot read: {exc.strerror or exc}') from exc
+    fmt, elements, body = _parse_header(path, raw)
+    vertex = next((e for e in elements if e.name == 'vertex'), None)
+    if vertex is None:
+        raise DataFormatError(path, 'no "element vertex" in the header')
+    missing = [c for c in 'xyz' if c not in dict(vertex.props)]
+    if missing:
+        raise DataFormatError(path, f'vertex element has no {"/".join(missing)} property')
+    if fmt == 'ascii':
+        table = _read_ascii(path, raw[body:], elements, vertex)
+    else:
+        table = _read_binary(path, raw, body, _FORMATS[fmt], elements, vertex)
+    points = np.stack([table[c].astype(np.float64) for c in 'xyz'], axis=1)
+    fields = {name: np.ascontiguousarray(table[name]).astype(table[name].dtype.newbyteorder('='))
+              for name, _ in vertex.props if name not in ('x', 'y', 'z')}
+    return points, fields
+
+
+def _parse_header(path: Path, raw: bytes) -> tuple[str, list[_Element], int]:
+    if not raw.startswith(b'ply'):
+        raise DataFormatError(path, 'not a PLY file (no "ply" magic)')
+    end = raw.find(b'end_header')
+    if end < 0:
+        raise DataFormatError(path, 'header has no "end_header" line')
+    nl = raw.find(b'\n', end)
+    body = len(raw) if nl < 0 else nl + 1
+    try:
+        lines = raw[:end].decode('ascii').splitlines()
+    except UnicodeDecodeError as exc:
+        raise DataFormatError(path, 'header is not ASCII') from exc
+    fmt, elements = None, []
+    for no, line in enumerate(lines[1:], start=2):
+        tok = line.split()
+        if not tok or tok[0] in ('comment', 'obj_info'):
+            continue
+        if tok[0] == 'format':
+            if len(tok) < 2 or tok[1] not in _FORMATS:
+                raise DataFormatError(path, f'unknown PLY format {line.strip()!r}', line=no)
+            fmt = tok[1]
+        elif tok[0] == 'element':
+            if len(tok) != 3 or not tok[2].isdigit():
+                raise DataFormatError(path, f'bad element line {line.strip()!r}', line=no)
+            elements.append(_Element(tok[1], int(tok[2]), [], [], []))
+        elif tok[0] == 'property':
+            if not elements:
+                raise DataFormatError(path, 'property before any element', line=no)
+            el = elements[-1]
+            if len(tok) == 5 and tok[1] == 'list':
+                if tok[2] not in _TYPES or tok[3] not in _TYPES:
+                    raise DataFormatError(path, f'unknown list types in {line.strip()!r}', line=no)
+                el.lists.append((tok[4], _TYPES[tok[2]], _TYPES[tok[3]]))
+                el.order.append(tok[4])
+            elif len(tok) == 3 and tok[1] in _TYPES:
+                el.props.append((tok[2], _TYPES[tok[1]]))
+                el.order.append(tok[2])
+            else:
+                raise DataFormatError(path, f'bad property line {line.strip()!r}', line=no)
+        else:
+            raise DataFormatError(path, f'unexpected header line {line.strip()!r}', line=no)
+    if fmt is None:
+        raise DataFormatError(path, 'header has no "format" line')
+    return fmt, elements, body
+
+
+def _read_binary(path: Path, raw: bytes, offset: int, endian: str, elements: list[_Element],
+                 vertex: _Element) -> np.ndarray:
+    for el in elements:
+        if el is vertex:
+            if vertex.lists:
+                raise DataFormatError(path, 'list properties in the vertex element are not supported')
+            dtype = np.dtype([(n, endian + t) for n, t in el.props])
+            need = dtype.itemsize * el.count
+            if len(raw) - offset < need:
+                raise DataFormatError(path, f'truncated: {el.count} vertices need {need} bytes, '
+                                            f'{len(raw) - offset} present')
+            return np.frombuffer(raw, dtype=dtype, count=el.count, offset=offset)
+        offset = _skip_binary(path, raw, offset, endian, el)
+    raise AssertionError('unreachable: vertex is one of the elements')  # pragma: no cover
+
+
+def _skip_binary(path: Path, raw: bytes, offset: int, endian: str, el: _Element) -> int:
+    """Offset just past element ``el`` (rows with list properties are walked one by one)."""
+    types = dict(el.props)
+    lists = {n: (c, t) for n, c, t in el.lists}
+    if not lists:
+        return offset + el.count * sum(np.dtype(t).itemsize for t in types.values())
+    for _ in range(el.count):
+        for name in el.order:
+            if name in lists:
+                ctype, itype = lists[name]
+                if offset + np.dtype(ctype).itemsize > len(raw):
+                    raise DataFormatError(path, f'truncated in element {el.name!r}')
+                n = int(np.frombuffer(raw, endian + ctype, 1, offset)[0])
+                offset += np.dtype(ctype).itemsize + n * np.dtype(itype).itemsize
+            else:
+                offset += np.dtype(types[name]).itemsize
+    if offset > len(raw):
+        raise DataFormatError(path, f'truncated in element {el.name!r}')
+    return offset
+
+
+def _read_ascii(path: Path, body: bytes, elements: list[_Element], vertex: _Element) -> np.ndarray:
+    lines = body.decode('ascii', errors='replace').splitlines()
+    row = 0
+    for el in elements:
+        if el is vertex:
+            break
+        row += el.count
+    rows = [ln.split() for ln in lines[row:row + vertex.count]]
+    if len(rows) < vertex.count:
+        raise DataFormatError(path, f'truncated: {vertex.count} vertices declared, {len(rows)} lines present')
+    if vertex.lists:
+        raise DataFormatError(path, 'list properties in the vertex element are not supported')
+    width = len(vertex.props)
+    dtype = np.dtype([(n, t) for n, t in vertex.props])
+    table = np.empty(vertex.count, dtype=dtype)
+    try:
+        values = np.array([[float(v) for v in r] for r in rows], dtype=np.float64).reshape(-1, width)
+    except ValueError as exc:
+        raise DataFormatError(path, f'vertex lines must hold {width} numbers: {exc}') from exc
+    for k, (name, _) in enumerate(vertex.props):
+        table[name] = values[:, k]
+    return table

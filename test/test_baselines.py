@@ -1,0 +1,46 @@
+"""The corridor-extrusion baseline: ground band plus walls at +-w, at the configured density."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gdm_ros.baselines import extrude
+from gdm_ros.config import CorridorConfig, GdmConfig, ImagineConfig
+
+
+def _cfg(mode=1, ppm=100.0):
+    return GdmConfig(corridor=CorridorConfig(mode=mode), imagine=ImagineConfig(points_per_meter=ppm, tile_length=50))
+
+
+def test_band_and_walls_on_a_straight_path():
+    x = np.arange(0, 200.0, 0.5)
+    pos = np.stack([x, np.zeros_like(x), np.full_like(x, 5.0)], axis=1)
+    m = extrude(pos, None, _cfg(), wall_height=8.0, seed=1)
+    road = 5.0 - 1.73
+    per_metre = len(m.points) / len(m.stations)
+    assert per_metre == pytest.approx(100.0, rel=0.01)
+    band = np.abs(m.points[:, 2] - road) < 1e-9
+    walls = ~band
+    assert np.abs(m.points[band, 1]).max() <= 20.5
+    assert np.allclose(np.abs(m.points[walls, 1]), 20.0)
+    assert m.points[walls, 2].min() >= road and m.points[walls, 2].max() <= road + 8.0
+    # band and walls share each station's points in proportion to their areas (40 m vs 2 x 8 m)
+    assert band.mean() == pytest.approx(40 / 56, abs=0.02)
+    assert np.array_equal(m.points, extrude(pos, None, _cfg(), wall_height=8.0, seed=1).points)
+
+
+def test_mode3_widths_are_used_per_side():
+    x = np.arange(0, 150.0, 0.5)
+    pos = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
+    sparse = np.concatenate([np.c_[x[::4], np.full(len(x[::4]), 6.0), np.ones(len(x[::4]))],
+                             np.c_[x[::4], np.full(len(x[::4]), -11.0), np.ones(len(x[::4]))]])
+    m = extrude(pos, sparse, _cfg(mode=3), seed=0)
+    walls = m.points[:, 2] > -1.73 + 1e-9
+    assert set(np.round(np.unique(m.points[walls, 1]), 6)) == {6.0, -11.0}
+
+
+def test_loop_adds_no_second_band_or_wall():
+    th = np.linspace(0, 4 * np.pi, 1600)
+    lap2 = np.stack([45 * np.cos(th), 45 * np.sin(th), np.zeros_like(th)], axis=1)
+    one, two = extrude(lap2[:800], None, _cfg()), extrude(lap2, None, _cfg())
+    assert len(two.points) < 1.05 * len(one.points)
