@@ -48,6 +48,10 @@ class CorridorConfig:
     width_smoothing: float = _f(10.0, lo=0.0, hi=500.0, doc='Mode 3 smoothing length along the path [m]')
     spacing: float = _f(1.0, lo=0.1, hi=10.0, doc='centroid spacing along and across the path [m]')
     ground_offset: float = _f(1.73, lo=-10.0, hi=10.0, doc='height of the path frame above the road [m]')
+    sparse_min_height: float = _f(0.5, lo=-100.0, hi=100.0,
+                                  doc='Mode 3 ignores returns lower than this above the road [m]: ground '
+                                      'returns lie at every distance and say nothing about where the street ends')
+    tangent_window: float = _f(3.0, lo=0.1, hi=100.0, doc='tangents span this arc length on each side [m]')
 
 
 @dataclass(frozen=True)
@@ -61,15 +65,22 @@ class DiffusionConfig:
     sampler: str = _f('ddim', choices=('ddpm', 'ddim', 'dpmsolver'))
     steps: int = _f(10, lo=1, hi=100000, doc='denoising steps of the fast samplers (ddpm always uses all)')
     eta: float = _f(0.0, lo=0.0, hi=1.0, doc='DDIM stochasticity')
+    batch_points: int = _f(100_000, lo=1, hi=100_000_000,
+                           doc='most points (plus grid-context halo) sent through the network at once')
+    confidence_scale: float = _f(1.0, lo=1e-6, hi=1000.0,
+                                 doc='[m] confidence = exp(-d / scale), d = last change of the x0 estimate')
+    clip_horizontal: float = _f(1.5, lo=0.0, hi=1000.0,
+                                doc='[m] clip the x0 estimate to this along/across offset from the centroid; 0: off')
+    clip_vertical: tuple[float, float] = _f((-5.0, 40.0), doc='[m] clip range of the x0 estimate above the road')
 
 
 @dataclass(frozen=True)
 class ModelConfig:
     """The denoiser eps_theta(P_t, C, t)."""
 
-    hidden: int = _f(64, lo=4, hi=4096)
-    grid_channels: int = _f(32, lo=1, hi=4096)
-    grid_layers: int = _f(4, lo=0, hi=64)
+    hidden: int = _f(32, lo=4, hi=4096, doc='width of the per-point MLPs')
+    grid_channels: int = _f(48, lo=1, hi=4096, doc='channels of the corridor-grid convolution')
+    grid_layers: int = _f(8, lo=0, hi=64, doc='residual dilated 3x3 blocks on the grid; 0: no cross-group context')
     time_embed: int = _f(32, lo=2, hi=4096)
     device: str = _f('cpu', doc="torch device, e.g. 'cpu' or 'cuda:0'")
     num_threads: int = _f(0, lo=0, hi=1024, doc='torch intra-op threads; 0 keeps torch default')
@@ -80,9 +91,16 @@ class TrainConfig:
     """Training of the denoiser."""
 
     iterations: int = _f(3000, lo=1, hi=10_000_000)
-    batch_blocks: int = _f(1, lo=1, hi=1024)
+    batch_blocks: int = _f(4, lo=1, hi=1024, doc='crops (each at its own timestep) per optimiser step')
+    crop_length: int = _f(40, lo=1, hi=100_000, doc='stations (metres of path) per training crop')
     learning_rate: float = _f(1e-3, lo=1e-8, hi=10.0)
+    min_learning_rate: float = _f(1e-4, lo=0.0, hi=10.0, doc='end of the cosine decay of the learning rate')
+    grad_clip: float = _f(1.0, lo=0.0, hi=1e6, doc='max gradient norm; 0: no clipping')
     reg_weight: float = _f(5.0, lo=0.0, hi=1000.0, doc='r of the paper: weight of the mean/std regulariser')
+    sparse_per_block: int = _f(50, lo=1, hi=1_000_000, doc='Mode 3 returns sampled per block for the widths')
+    width_variants: int = _f(4, lo=1, hi=1000, doc='Mode 3 corridors (sparse draws) prepared per block')
+    mode1_fraction: float = _f(0.2, lo=0.0, hi=1.0, doc='share of crops on the fixed Mode 1 corridor')
+    max_seconds: float = _f(0.0, lo=0.0, hi=1e9, doc='stop after this wall time [s]; 0: no limit')
     seed: int = _f(0, lo=0)
     log_every: int = _f(50, lo=1)
     checkpoint_every: int = _f(500, lo=1)
@@ -109,23 +127,35 @@ class BlocksConfig:
     min_range: float = _f(3.0, lo=0.0, hi=1000.0)
     max_range: float = _f(80.0, lo=0.1, hi=1000.0)
     voxel: float = _f(0.1, lo=0.0, hi=10.0, doc='voxel pre-filter size before FPS [m]')
+    stride: float = _f(0.0, lo=0.0, hi=10000.0, doc='path length between block starts [m]; 0: block_length')
+    pushbroom: bool = _f(True, doc='also accumulate pushbroom line scans when the drive has them (synthetic)')
+    fps_tree_height: int = _f(7, lo=1, hi=16, doc='bucket height h of fpsample.bucket_fps_kdline_sampling')
 
 
 @dataclass(frozen=True)
 class NodeConfig:
     """imagine_node: topics, frames, tiling and outputs (see README, ROS interface)."""
 
-    path_source: str = _f('path', choices=('path', 'odom'))
-    map_frame: str = _f('map')
-    base_frame: str = _f('base_link')
-    tile_length: float = _f(30.0, lo=1.0, hi=10000.0)
-    lookahead: float = _f(10.0, lo=0.0, hi=1000.0)
+    path_source: str = _f('path', choices=('path', 'odom'), doc='track from nav_msgs/Path or nav_msgs/Odometry')
+    map_frame: str = _f('', doc='frame of the path/odometry and of the map; empty: adopt the first message\'s')
+    base_frame: str = _f('base_link', doc='frame of the poses (the robot); sensor mountings are relative to it')
+    tile_length: float = _f(30.0, lo=1.0, hi=10000.0, doc='path length imagined per tile [m]')
+    lookahead: float = _f(10.0, lo=0.0, hi=1000.0,
+                          doc='track needed past a tile end before it is made, so sparse returns there count [m]')
+    max_tiles_per_run: int = _f(4, lo=1, hi=1000, doc='a worker falling behind joins up to this many tiles')
     max_jump: float = _f(20.0, lo=0.01, hi=100000.0, doc='largest accepted step between poses [m]')
-    max_map_points: int = _f(2_000_000, lo=1000)
-    publish_voxel: float = _f(0.5, lo=0.01, hi=100.0)
-    output_dir: str = _f('.')
-    save_on_shutdown: bool = _f(False)
+    max_map_points: int = _f(2_000_000, lo=1000, doc='above it the published map is voxel-downsampled')
+    publish_voxel: float = _f(0.5, lo=0.01, hi=100.0, doc='voxel of the downsampled published map [m]')
+    output_dir: str = _f('.', doc='folder of PLY files written by ~/save_map')
+    save_on_shutdown: bool = _f(False, doc='write the map PLY when the node shuts down')
+    model: str = _f('checkpoint', choices=('checkpoint', 'none'),
+                    doc='none: the stage-1 baseline (corridor centroids only, no network)')
     checkpoint: str = _f('', doc='empty: the shipped checkpoint')
+    sensor_frames: tuple[str, ...] = _f((), doc='frames of sparse PointCloud2/Range data mounted on base_frame')
+    sensor_mountings: tuple[float, ...] = _f((), doc='[x y z roll pitch yaw] per sensor_frames entry, flattened')
+    range_topics: tuple[str, ...] = _f((), doc='sensor_msgs/Range topics (ultrasonic sensors)')
+    sparse_voxel: float = _f(0.25, lo=0.0, hi=100.0, doc='sparse returns kept one per voxel [m]; 0 keeps all')
+    warn_period: float = _f(5.0, lo=0.0, hi=3600.0, doc='throttle of repeated warnings [s]')
 
 
 @dataclass(frozen=True)
@@ -178,6 +208,10 @@ def _coerce(key: str, annotation: Any, value: Any) -> Any:
         return value
     if origin is tuple:
         args = typing.get_args(annotation)
+        if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]: any length
+            if not isinstance(value, (list, tuple)):
+                raise ConfigError(key, f'expected a list, got {value!r}')
+            return tuple(_coerce(f'{key}[{i}]', args[0], v) for i, v in enumerate(value))
         if not isinstance(value, (list, tuple)) or len(value) != len(args):
             raise ConfigError(key, f'expected a list of {len(args)} values, got {value!r}')
         return tuple(_coerce(f'{key}[{i}]', a, v) for i, (a, v) in enumerate(zip(args, value)))
@@ -260,6 +294,14 @@ def _check_cross_field(section: Any, prefix: str) -> None:
         raise ConfigError(key('beta_start'), 'must be smaller than beta_end')
     if isinstance(section, BlocksConfig) and section.min_range >= section.max_range:
         raise ConfigError(key('min_range'), 'must be smaller than max_range')
+    if isinstance(section, NodeConfig):
+        if len(section.sensor_mountings) != 6 * len(section.sensor_frames):
+            raise ConfigError(key('sensor_mountings'), f'needs 6 values [x y z roll pitch yaw] per sensor_frames '
+                                                       f'entry ({len(section.sensor_frames)} frames), got '
+                                                       f'{len(section.sensor_mountings)}')
+        if len(set(section.sensor_frames)) != len(section.sensor_frames) or '' in section.sensor_frames:
+            raise ConfigError(key('sensor_frames'), f'frames must be unique and non-empty: '
+                                                    f'{list(section.sensor_frames)}')
 
 
 def config_from_dict(data: dict[str, Any] | None) -> GdmConfig:
