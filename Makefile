@@ -5,7 +5,8 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.gdm-installed
 PYTEST_ARGS ?=
 
-.PHONY: setup demo test train data blocks benchmark clean-venv
+DATA ?= data
+.PHONY: setup demo test data train benchmark benchmark-quick demo-bag clean-venv
 
 $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -22,6 +23,24 @@ demo: setup
 
 test: setup
 	$(PY) -m pytest -q $(PYTEST_ARGS) test
+
+# --- the longer jobs (not part of demo/test): data -> train -> benchmark ---
+data: setup  ## synthetic KITTI-360-layout root (training 00, test I/II/III) and its block maps
+	$(VENV)/bin/gdm_synth $(DATA)/kitti360_synth --all
+	$(VENV)/bin/gdm_blocks $(DATA)/kitti360_synth --out $(DATA)/blocks
+
+train: setup  ## reproduce the shipped checkpoint from the training blocks
+	$(VENV)/bin/gdm_train --blocks $(DATA)/blocks/2013_05_28_drive_0000_sync --config config/train.yaml \
+		--out gdm_ros/resources/gdm_default.pt --threads 2
+
+benchmark: setup  ## benchmarks/RESULTS.md and its pictures (needs `make data`)
+	$(VENV)/bin/gdm_benchmark --root $(DATA)/kitti360_synth --blocks $(DATA)/blocks
+
+benchmark-quick: setup
+	$(VENV)/bin/gdm_benchmark --quick
+
+demo-bag: setup  ## regenerate bags/demo (bag + compact ground truth)
+	$(PY) -m gdm_ros.ros.demo_bag
 
 clean-venv:
 	rm -rf $(VENV)

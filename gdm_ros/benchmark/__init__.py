@@ -1,0 +1,1 @@
+"""The benchmark of the paper's Table I on our data: sequences, methods, cached runs, report and figures."""

@@ -1,0 +1,121 @@
+"""benchmarks/RESULTS.md: the paper's Table I layout filled with our measured runs, plus the paper's numbers."""
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterable
+
+#: Table I of the paper (KITTI-360, RTX 3060 Ti): (sequence, km, mode) -> (CD, IoU 6, IoU 4, IoU 2, seconds).
+PAPER_TABLE = {
+    ('I', 6.4, 1): (3.5, 61.3, 50.5, 36.6, 886), ('I', 6.4, 2): (3.3, 64.5, 51.9, 37.4, 884),
+    ('I', 6.4, 3): (2.4, 66.3, 53.8, 38.9, 878),
+    ('II', 4.7, 1): (6.8, 47.5, 38.2, 24.8, 565), ('II', 4.7, 2): (5.9, 49.9, 40.8, 23.7, 570),
+    ('II', 4.7, 3): (3.5, 63.0, 52.9, 30.9, 581),
+    ('III', 1.2, 1): (5.2, 42.4, 34.0, 17.0, 176), ('III', 1.2, 2): (4.7, 45.3, 39.2, 23.5, 159),
+    ('III', 1.2, 3): (3.6, 51.2, 48.5, 28.9, 179),
+}
+
+METHOD_LABELS = {
+    'gdm': 'GDM (ours, fast sampler)', 'gdm_ddpm': 'GDM, DDPM 1000 steps', 'centroids': 'stage-1 centroids only',
+    'extrusion': 'corridor extrusion',
+}
+
+
+def machine() -> str:
+    """CPU model and the threads torch uses, for the report header."""
+    model = platform.processor() or 'unknown CPU'
+    try:
+        for line in Path('/proc/cpuinfo').read_text().splitlines():
+            if line.startswith('model name'):
+                model = line.split(':', 1)[1].strip()
+                break
+    except OSError:
+        pass
+    import torch
+
+    return f'{model}, {os.cpu_count()} logical cores, torch threads {torch.get_num_threads()}, no GPU used'
+
+
+def git_commit(repo: Path) -> str:
+    """The commit of the code that ran (with '+dirty' when the work tree has changes)."""
+    try:
+        sha = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=repo, capture_output=True, text=True,
+                             check=True).stdout.strip()
+        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'], cwd=repo,
+                               capture_output=True, text=True).stdout.strip()
+        return sha + ('+dirty' if dirty else '')
+    except (OSError, subprocess.CalledProcessError):
+        return 'unknown'
+
+
+def _row(r: dict[str, Any], first: bool) -> str:
+    label = METHOD_LABELS.get(r['method'], r['method'])
+    seq = f"{r['sequence']} | {r['length_km']:.2f} km" if first else ' | '
+    return (f"| {seq} | {r['mode']} | {label} | {r['cd']:.2f} | {100 * r['iou_6']:.1f} | {100 * r['iou_4']:.1f} | "
+            f"{100 * r['iou_2']:.1f} | {r['seconds']:.1f} | {r['s_per_km']:.2f} |")
+
+
+def results_table(results: Iterable[dict[str, Any]]) -> str:
+    """Our Table I: one block of rows per sequence, modes in order, methods in :data:`METHOD_LABELS` order."""
+    order = {m: i for i, m in enumerate(METHOD_LABELS)}
+    rows = sorted(results, key=lambda r: (['I', 'II', 'III', 'quick'].index(r['sequence'])
+                                          if r['sequence'] in ('I', 'II', 'III', 'quick') else 9,
+                                          r['mode'], order.get(r['method'], 9)))
+    lines = ['| Seq. | Path distance | Mode | Method | CD avg. [m] | IoU 6 m [%] | IoU 4 m [%] | IoU 2 m [%] '
+             '| Completion time [s] | s/km |',
+             '|---|---|---|---|---|---|---|---|---|---|']
+    seen = set()
+    for r in rows:
+        lines.append(_row(r, r['sequence'] not in seen))
+        seen.add(r['sequence'])
+    return '\n'.join(lines)
+
+
+def paper_table() -> str:
+    """The paper's Table I, for reference only."""
+    lines = ['| Seq. | Path distance | Mode | CD avg. [m] | IoU 6 m [%] | IoU 4 m [%] | IoU 2 m [%] | Completion time [s] |',
+             '|---|---|---|---|---|---|---|---|']
+    for (seq, km, mode), (cd, i6, i4, i2, t) in PAPER_TABLE.items():
+        lines.append(f'| {seq} | {km} km | {mode} | {cd} | {i6} | {i4} | {i2} | {t} |')
+    return '\n'.join(lines)
+
+
+def speed_summary(results: list[dict[str, Any]]) -> str:
+    """Fast sampler vs DDPM-1000 on every (sequence, mode) where both ran: s/km, speed-up, CD change."""
+    by = {(r['sequence'], r['mode'], r['method']): r for r in results}
+    lines = []
+    for (seq, mode, method), r in sorted(by.items()):
+        if method != 'gdm_ddpm' or (seq, mode, 'gdm') not in by:
+            continue
+        fast = by[(seq, mode, 'gdm')]
+        lines.append(f"- Sequence {seq}, Mode {mode}: {fast['sampler']} {fast['steps']} steps "
+                     f"{fast['s_per_km']:.2f} s/km vs DDPM 1000 steps {r['s_per_km']:.1f} s/km "
+                     f"({r['seconds'] / fast['seconds']:.0f}x faster); CD {fast['cd']:.2f} m vs {r['cd']:.2f} m "
+                     f"({100 * (fast['cd'] - r['cd']) / r['cd']:+.1f} %).")
+    return '\n'.join(lines) or '- (no DDPM run in this report)'
+
+
+def write_results(path: Path, results: list[dict[str, Any]], *, command: str, repo: Path, checkpoint: str,
+                  data_note: str, extra_sections: Iterable[str] = ()) -> None:
+    """Write RESULTS.md."""
+    stamp = datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
+    text = [
+        '# Benchmark results', '',
+        f'Regenerate everything in this file (numbers and pictures): `{command}`', '',
+        f'- Commit: `{git_commit(repo)}`; run finished {stamp}',
+        f'- Machine: {machine()}',
+        f'- Checkpoint: `{checkpoint}`',
+        f'- Data: {data_note}',
+        '- Completion time: wall time of the whole generation of the sequence, measured in this run. '
+        'Times on this shared 2-core machine are noisy: compare ratios within one run, not across runs.', '',
+        '## Table I layout, our data', '', results_table(results), '',
+        '## Fast sampler vs the 1000-step DDPM', '', speed_summary(results), '',
+        "## The paper's Table I (KITTI-360, RTX 3060 Ti), for reference", '',
+        'Different data (real KITTI-360 vs our synthetic street worlds) and different hardware: the numbers are '
+        'not comparable one to one; the layout is the same.', '', paper_table(), '',
+    ]
+    text.extend(extra_sections)
+    path.write_text('\n'.join(text) + '\n')

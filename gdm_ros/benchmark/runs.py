@@ -1,0 +1,138 @@
+"""One benchmark run = (sequence, method, mode): generate, score, time, and cache the result.
+
+Methods, all on the same inputs (path, ground offset, Mode 3 sparse returns):
+
+- ``gdm``: stage 1 + the denoiser with the configured fast sampler (the product).
+- ``gdm_ddpm``: the same model with the paper's 1000-step DDPM sampler (for the speed ratio).
+- ``centroids``: the stage-1 centroids alone (no model).
+- ``extrusion``: a corridor extrusion, ground band at road height out to w plus walls at +-w.
+
+A result is cached as JSON next to a compact copy of the generated map, under a fingerprint of everything that
+determines it (config sections, checkpoint bytes, sparse draw, ground truth), so rerunning one row is cheap and a
+changed model or config never reuses a stale number.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from gdm_ros.baselines import extrude
+from gdm_ros.benchmark.sequences import Sequence
+from gdm_ros.config import GdmConfig
+from gdm_ros.imagine import ImaginedMap, imagine
+from gdm_ros.metrics import evaluate
+
+METHODS = ('gdm', 'gdm_ddpm', 'centroids', 'extrusion')
+MODES = (1, 2, 3)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """What to run: the sequence, the method, the mode, and the knobs shared by all runs."""
+
+    sequence: Sequence
+    method: str
+    mode: int
+    config: GdmConfig
+    sparse_per_block: int = 50
+    sparse_seed: int = 0
+
+
+def run_config(spec: RunSpec) -> GdmConfig:
+    """The configuration one run uses: the base config with this run's mode, ground offset and sampler."""
+    cfg = spec.config
+    corridor = dataclasses.replace(cfg.corridor, mode=spec.mode, ground_offset=spec.sequence.ground_offset)
+    diffusion = cfg.diffusion
+    if spec.method == 'gdm_ddpm':
+        diffusion = dataclasses.replace(diffusion, sampler='ddpm', steps=diffusion.num_train_timesteps)
+    return cfg.replace(corridor=corridor, diffusion=diffusion)
+
+
+def fingerprint(spec: RunSpec, checkpoint_digest: str) -> str:
+    """A digest of everything that determines a run's result."""
+    cfg = run_config(spec)
+    seq = spec.sequence
+    gt = np.ascontiguousarray(seq.gt[:: max(1, len(seq.gt) // 4096)])
+    payload = {
+        'sequence': seq.name, 'drive': seq.drive, 'method': spec.method, 'mode': spec.mode,
+        'corridor': dataclasses.asdict(cfg.corridor), 'imagine': dataclasses.asdict(cfg.imagine),
+        'diffusion': dataclasses.asdict(cfg.diffusion) if spec.method.startswith('gdm') else None,
+        'checkpoint': checkpoint_digest if spec.method.startswith('gdm') else None,
+        'sparse': [spec.sparse_per_block, spec.sparse_seed] if spec.mode == 3 else None,
+        'gt': hashlib.sha256(gt.tobytes()).hexdigest(), 'path': hashlib.sha256(seq.positions.tobytes()).hexdigest(),
+    }
+    return hashlib.sha256(json.dumps(payload, sort_keys=True, default=list).encode()).hexdigest()[:16]
+
+
+def generate(spec: RunSpec, model: Any) -> ImaginedMap:
+    """Generate the map of one run (no caching, no scoring)."""
+    cfg = run_config(spec)
+    seq = spec.sequence
+    sparse = seq.sparse(spec.sparse_per_block, spec.sparse_seed) if spec.mode == 3 else None
+    if spec.method == 'extrusion':
+        return extrude(seq.positions, sparse, cfg)
+    return imagine(seq.positions, sparse, cfg, model if spec.method.startswith('gdm') else None)
+
+
+def cache_paths(cache: Path, spec: RunSpec) -> tuple[Path, Path]:
+    """The JSON result and the compact map of a run in the cache folder."""
+    stem = cache / spec.sequence.name / f'{spec.method}_mode{spec.mode}'
+    return stem.with_suffix('.json'), stem.with_suffix('.npz')
+
+
+def run(spec: RunSpec, model: Any, checkpoint_digest: str, cache: Path | None) -> dict[str, Any]:
+    """Run, score and cache one (sequence, method, mode); a cached result with the same fingerprint is reused.
+
+    Returns:
+        The result: metrics (``cd``, ``iou_6``, ``iou_4``, ``iou_2``), ``seconds`` (completion time of the whole
+        generation), ``s_per_km``, ``points``, ``length_km`` and the run's identity.
+    """
+    key = fingerprint(spec, checkpoint_digest)
+    if cache is not None:
+        json_path, map_path = cache_paths(cache, spec)
+        if json_path.is_file() and map_path.is_file():
+            cached = json.loads(json_path.read_text())
+            if cached.get('fingerprint') == key:
+                return cached
+    result_map = generate(spec, model)
+    seq = spec.sequence
+    metrics = evaluate(seq.gt, result_map.points)
+    result = {
+        'fingerprint': key, 'sequence': seq.name, 'drive': seq.drive, 'method': spec.method, 'mode': spec.mode,
+        'length_km': seq.length_km, 'points': int(len(result_map.points)), 'seconds': result_map.seconds,
+        's_per_km': result_map.seconds / seq.length_km, **metrics,
+        'sampler': run_config(spec).diffusion.sampler if spec.method.startswith('gdm') else None,
+        'steps': run_config(spec).diffusion.steps if spec.method.startswith('gdm') else None,
+    }
+    if cache is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        origin = seq.positions[0]
+        np.savez_compressed(map_path, origin=origin, points=(result_map.points - origin).astype(np.float32),
+                            confidence=result_map.confidence, width_left=result_map.width_left,
+                            width_right=result_map.width_right)
+        json_path.write_text(json.dumps(result, indent=1))
+    return result
+
+
+def load_cached_map(cache: Path, spec: RunSpec) -> np.ndarray:
+    """World points of a cached run's map (float64)."""
+    _, map_path = cache_paths(cache, spec)
+    with np.load(map_path) as data:
+        return data['points'].astype(np.float64) + data['origin']
+
+
+def file_digest(path: Path | None) -> str:
+    """sha256 of a file (the checkpoint), or 'none'."""
+    if path is None:
+        return 'none'
+    h = hashlib.sha256()
+    with open(path, 'rb') as f:
+        for chunk in iter(lambda: f.read(1 << 20), b''):
+            h.update(chunk)
+    return h.hexdigest()

@@ -1,0 +1,71 @@
+"""Test sequences as the benchmark sees them: the input path, the ground-truth map, and the Mode 3 sparse returns.
+
+A sequence is a drive of a KITTI-360-layout root (real or synthetic) plus its block maps (``gdm_blocks``). The path
+is the drive's pose positions (what a robot's odometry gives); the ground truth is the union of the drive's block
+maps (150 m blocks, FPS to 50,000 points, within 40 m of the path), exactly the paper's protocol. The Mode 3
+sparse returns are ``per_block`` points drawn from each block's ground truth with a seeded generator, as the paper
+samples 50 LiDAR points per map.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from gdm_ros.datasets.blocks import list_blocks, load_block
+from gdm_ros.datasets.kitti360 import Kitti360Drive
+from gdm_ros.errors import GdmError
+from gdm_ros.paths import arc_length
+
+#: The benchmark's test sequences: Table I name -> drive number of the synthetic root (see benchmarks/README.md).
+TEST_SEQUENCES = {'I': 1, 'II': 2, 'III': 3}
+
+
+@dataclass(frozen=True)
+class Sequence:
+    """One test sequence.
+
+    Attributes:
+        name: Table I name ('I', 'II', 'III', or 'quick').
+        drive: drive folder name.
+        positions: (N, 3) float64 world positions of the pose frame, in driving order.
+        ground_offset: height of the pose frame above the road [m].
+        gt: (P, 3) float64 world ground-truth map (all block maps together).
+        block_points: list of (50000, 3) float64 world ground truth of each block (for the sparse draw).
+    """
+
+    name: str
+    drive: str
+    positions: np.ndarray
+    ground_offset: float
+    gt: np.ndarray
+    block_points: list[np.ndarray]
+
+    @property
+    def length_km(self) -> float:
+        """Path length [km]."""
+        return float(arc_length(self.positions)[-1]) / 1000.0
+
+    def sparse(self, per_block: int, seed: int) -> np.ndarray:
+        """``per_block`` ground-truth points of every block, drawn without replacement (seeded)."""
+        rng = np.random.default_rng([seed, 360])
+        picks = [b[rng.choice(len(b), size=min(per_block, len(b)), replace=False)] for b in self.block_points]
+        return np.concatenate(picks) if picks else np.zeros((0, 3))
+
+
+def load_sequence(name: str, root: str | Path, blocks: str | Path, drive: int | str) -> Sequence:
+    """Load a sequence from a KITTI-360-layout ``root`` and the block maps of the drive under ``blocks``.
+
+    Raises:
+        GdmError: the drive has no block maps (run ``gdm_blocks`` first).
+        DataFormatError: a pose or block file is malformed.
+    """
+    d = Kitti360Drive(root, drive)
+    folder = Path(blocks) / d.name
+    files = list_blocks(folder) if folder.is_dir() else []
+    if not files:
+        raise GdmError(f'no block maps for {d.name} in {folder}: run gdm_blocks on {root} first')
+    block_points = [load_block(f).points_world() for f in files]
+    return Sequence(name=name, drive=d.name, positions=d.poses.positions, ground_offset=d.ground_offset,
+                    gt=np.concatenate(block_points), block_points=block_points)

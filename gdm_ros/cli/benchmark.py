@@ -1,0 +1,211 @@
+"""gdm_benchmark: the paper's Table I on our data, with baselines, pictures and benchmarks/RESULTS.md.
+
+Runs Modes 1, 2, 3 of the shipped model (fast sampler) and the baselines (stage-1 centroids alone, corridor
+extrusion) on test sequences I, II, III, the 1000-step DDPM on the sequences named by ``--ddpm``, the any-shape
+experiment and Mode 1 on the real KITTI odometry paths; each run is cached under ``--cache`` so that rerunning one
+row is cheap. ``--quick`` makes a 300 m synthetic drive in a temporary folder and runs the pipeline end to end on
+it (a check of correctness, not of speed).
+
+Example (what benchmarks/RESULTS.md was made with):
+    gdm_benchmark --root data/kitti360_synth --blocks data/blocks
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from tqdm import tqdm
+
+from gdm_ros.errors import GdmError
+
+REPO = Path(__file__).resolve().parents[2]
+QUICK_LENGTH = 300.0
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='gdm_benchmark', description=__doc__.split('\n')[0],
+                                formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
+    p.add_argument('--root', type=Path, default=REPO / 'data' / 'kitti360_synth',
+                   help='KITTI-360-layout root of the test drives (gdm_synth)')
+    p.add_argument('--blocks', type=Path, default=REPO / 'data' / 'blocks', help='block maps (gdm_blocks)')
+    p.add_argument('--checkpoint', type=Path, default=None, help='denoiser checkpoint (default: the shipped one)')
+    p.add_argument('--config', type=Path, default=None, help='YAML config overriding the checkpoint config')
+    p.add_argument('--sequences', nargs='+', default=['I', 'II', 'III'], choices=['I', 'II', 'III'])
+    p.add_argument('--modes', nargs='+', type=int, default=[1, 2, 3], choices=[1, 2, 3])
+    p.add_argument('--methods', nargs='+', default=['gdm', 'centroids', 'extrusion'],
+                   choices=['gdm', 'centroids', 'extrusion'], help='methods run on every sequence and mode')
+    p.add_argument('--ddpm', nargs='*', default=['III'], choices=['I', 'II', 'III'],
+                   help='sequences on which the 1000-step DDPM also runs (Mode 3), for the speed ratio')
+    p.add_argument('--sparse-per-block', type=int, default=50, help='Mode 3 sparse returns per 150 m block')
+    p.add_argument('--seed', type=int, default=0, help='seed of the sparse draw and of generation')
+    p.add_argument('--steps', type=int, default=None, help='fast-sampler steps (default: the config\'s)')
+    p.add_argument('--out', type=Path, default=REPO / 'benchmarks', help='where RESULTS.md and PNGs go')
+    p.add_argument('--cache', type=Path, default=REPO / 'benchmarks' / 'cache', help='per-run cache')
+    p.add_argument('--real-dir', type=Path, default=REPO.parent / 'shared' / 'data' / 'real',
+                   help='real trajectories (Mode 1 on KITTI odometry paths; skipped when absent)')
+    p.add_argument('--no-anyshape', action='store_true', help='skip the any-shape experiment')
+    p.add_argument('--quick', action='store_true', help='a 300 m synthetic drive, end to end (< 2 minutes)')
+    return p
+
+
+def _quick_sequence(tmp: Path):
+    """A short synthetic drive with its block maps, made from scratch (the --quick benchmark)."""
+    from gdm_ros.benchmark.sequences import load_sequence
+    from gdm_ros.config import BlocksConfig
+    from gdm_ros.datasets.blocks import build_blocks
+    from gdm_ros.datasets.kitti360 import Kitti360Drive
+    from gdm_ros.datasets.synth.lidar import LidarModel
+    from gdm_ros.datasets.synth.world import DriveRecipe, write_drive
+
+    recipe = DriveRecipe(99, 'quick', (('procedural', 7, QUICK_LENGTH),), scene_seed=7, scan_spacing=4.0)
+    root, blocks = tmp / 'root', tmp / 'blocks'
+    write_drive(root, recipe, lidar=LidarModel(beams=32, azimuth_step_deg=0.8), pushbroom=None, progress=True)
+    drive = Kitti360Drive(root, 99)
+    build_blocks(drive, blocks / drive.name, BlocksConfig(num_points=20000), progress=True)
+    return load_sequence('quick', root, blocks, 99)
+
+
+def _specs(args, sequences, config) -> list:
+    from gdm_ros.benchmark.runs import RunSpec
+
+    specs = []
+    for seq in sequences:
+        for mode in args.modes:
+            for method in args.methods:
+                specs.append(RunSpec(seq, method, mode, config, args.sparse_per_block, args.seed))
+        if seq.name in args.ddpm and 3 in args.modes:
+            specs.append(RunSpec(seq, 'gdm_ddpm', 3, config, args.sparse_per_block, args.seed))
+    return specs
+
+
+def run_benchmark(args) -> list[dict[str, Any]]:
+    """Everything the CLI does; returns the result rows (also written to RESULTS.md)."""
+    import dataclasses
+
+    import torch
+
+    from gdm_ros.benchmark import figures, report, runs
+    from gdm_ros.benchmark.sequences import TEST_SEQUENCES, load_sequence
+    from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
+    from gdm_ros.config import load_config
+
+    if torch.get_num_threads() > 2:
+        torch.set_num_threads(2)  # the budget is stated for 2 cores
+    ckpt_path = args.checkpoint or default_checkpoint_path()
+    loaded = load_checkpoint(ckpt_path)
+    config = load_config(args.config) if args.config else loaded.config
+    config = config.replace(imagine=dataclasses.replace(config.imagine, seed=args.seed))
+    if args.steps is not None:
+        config = config.replace(diffusion=dataclasses.replace(config.diffusion, steps=args.steps))
+    digest = runs.file_digest(Path(ckpt_path))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix='gdm_quick_') as tmp:
+        if args.quick:
+            sequences = [_quick_sequence(Path(tmp))]
+            args.ddpm = []
+            cache = None
+        else:
+            sequences = [load_sequence(name, args.root, args.blocks, TEST_SEQUENCES[name])
+                         for name in args.sequences]
+            cache = Path(args.cache)
+        specs = _specs(args, sequences, config)
+        results = [runs.run(spec, loaded.model, digest, cache) for spec in tqdm(specs, desc='benchmark', unit='run')]
+        extra = []
+        if not args.quick:
+            extra += _figures(out, sequences, specs, cache, figures, runs)
+            if not args.no_anyshape:
+                extra += _anyshape(out, config, loaded.model)
+            extra += _real_paths(out, config, loaded.model, args.real_dir)
+            command = 'make benchmark'
+            report.write_results(out / 'RESULTS.md', results, command=command, repo=REPO,
+                                 checkpoint=f'{Path(ckpt_path).name} (sha256 {digest[:12]})',
+                                 data_note=_data_note(sequences), extra_sections=extra)
+        else:
+            print(report.results_table(results))
+    return results
+
+
+def _data_note(sequences) -> str:
+    parts = [f'{s.name}: {s.drive}, {s.length_km:.2f} km, {len(s.block_points)} blocks, {len(s.gt):,} GT points'
+             for s in sequences]
+    return ('synthetic street worlds in KITTI-360 layout (gdm_synth, see benchmarks/synth/), block maps by '
+            'gdm_blocks; ' + '; '.join(parts))
+
+
+def _figures(out: Path, sequences, specs, cache: Path, figures, runs) -> list[str]:
+    lines = ['## Pictures', '']
+    for seq in sequences:
+        mode_maps = {}
+        for spec in specs:
+            if spec.sequence is seq and spec.method == 'gdm':
+                mode_maps[f'Mode {spec.mode}'] = runs.load_cached_map(cache, spec)
+        ground = float(seq.positions[:, 2].mean() - seq.ground_offset)
+        top = figures.top_views(out / f'top_{seq.name}.png', seq.gt, mode_maps, seq.positions, ground,
+                                f'Sequence {seq.name} ({seq.length_km:.1f} km): ground truth vs GDM per mode')
+        lines.append(f'![top view {seq.name}]({top.name})')
+        m3 = [s for s in specs if s.sequence is seq and s.method == 'gdm' and s.mode == 3]
+        if m3:
+            err = figures.error_map(out / f'error_{seq.name}_mode3.png', seq.gt, runs.load_cached_map(cache, m3[0]),
+                                    seq.positions, f'Sequence {seq.name}, Mode 3: distance to ground truth')
+            lines.append(f'![error map {seq.name}]({err.name})')
+        lines.append('')
+    return lines
+
+
+def _anyshape(out: Path, config, model) -> list[str]:
+    from gdm_ros.benchmark.anyshape import run_anyshape
+
+    rows = run_anyshape(out, config, model)
+    lines = ['## Any-shape experiment (paper Sec. IV-C)', '',
+             'Noisy maps P_T (centroids every 1 m + standard Gaussian noise) of four outlines, denoised by the model '
+             '(Mode 1 sampler settings). Heights: 5th / 95th percentile of the denoised points.', '',
+             '| shape | points | time [s] | z p5 [m] | z p95 [m] | picture |', '|---|---|---|---|---|---|']
+    for r in rows:
+        lines.append(f"| {r['shape']} | {r['points']:,} | {r['seconds']:.1f} | {r['z_p5']:.2f} | {r['z_p95']:.2f} "
+                     f"| ![{r['shape']}]({r['png']}) |")
+    return lines + ['']
+
+
+def _real_paths(out: Path, config, model, real_dir: Path) -> list[str]:
+    from gdm_ros.benchmark.real_paths import run_real_path
+
+    folder = Path(real_dir) / 'kitti_odometry_gt_poses'
+    files = sorted(folder.glob('[0-9][0-9].txt')) if folder.is_dir() else []
+    if not files:
+        return ['## Real paths', '', f'Skipped: {folder} is absent.', '']
+    rows = [run_real_path(f, out, config, model) for f in tqdm(files, desc='real paths', unit='path')]
+    lines = ['## Mode 1 on real KITTI odometry paths (no ground truth map)', '',
+             'Coverage: share of 1 m cells within 0.75 w of the path holding a centroid (holes at turns lower it); '
+             'max centroids per cell > 1 would be a pile-up where the path revisits a place.', '',
+             '| sequence | km | time [s] | s/km | points | coverage [%] | max centroids per cell | p99 lateral [m] |',
+             '|---|---|---|---|---|---|---|---|']
+    for r in rows:
+        lines.append(f"| {r['sequence']} | {r['km']:.2f} | {r['seconds']:.1f} | {r['s_per_km']:.2f} | "
+                     f"{r['points']:,} | {100 * r['coverage']:.1f} | {r['max_centroids_per_cell']} | "
+                     f"{r['p99_lateral']:.1f} |")
+    total_km = sum(r['km'] for r in rows)
+    total_s = sum(r['seconds'] for r in rows)
+    lines += ['', f'All {len(rows)} paths: {total_km:.1f} km in {total_s:.0f} s ({total_s / total_km:.2f} s/km).', '']
+    lines += [f'![{r["sequence"]}]({r["png"]})' for r in rows[:3]]
+    return lines + ['']
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    t0 = time.perf_counter()
+    try:
+        run_benchmark(args)
+    except GdmError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    print(f'benchmark finished in {time.perf_counter() - t0:.0f} s')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

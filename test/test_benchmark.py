@@ -1,0 +1,73 @@
+"""The benchmark: run bookkeeping on a hand-made sequence, and the --quick pipeline end to end."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from gdm_ros.benchmark.report import results_table
+from gdm_ros.benchmark.runs import RunSpec, fingerprint, generate, run
+from gdm_ros.benchmark.sequences import Sequence
+from gdm_ros.config import GdmConfig
+from gdm_ros.metrics import evaluate
+
+
+def _street(length: float = 200.0) -> Sequence:
+    """A straight street: road out to 8 m each side, facades 8 m high at +-12 m, path frame 2 m above the road."""
+    rng = np.random.default_rng(5)
+    n = 20000
+    x = rng.uniform(0, length, n)
+    road = np.stack([x, rng.uniform(-8, 8, n), np.zeros(n)], axis=1)
+    side = np.where(rng.random(n) < 0.5, -12.0, 12.0)
+    wall = np.stack([x, side, rng.uniform(0, 8, n)], axis=1)
+    gt = np.concatenate([road, wall])
+    blocks = [gt[(gt[:, 0] >= a) & (gt[:, 0] < a + 100)] for a in (0.0, 100.0)]
+    s = np.arange(0.0, length, 0.5)
+    positions = np.stack([s, np.zeros_like(s), np.full_like(s, 2.0)], axis=1)
+    return Sequence('quick', 'hand_made', positions, 2.0, gt, blocks)
+
+
+def test_sparse_draw_is_seeded_and_from_the_ground_truth():
+    seq = _street()
+    a, b = seq.sparse(50, 3), seq.sparse(50, 3)
+    assert len(a) == 100 and np.array_equal(a, b)
+    assert not np.array_equal(a, seq.sparse(50, 4))
+    gt_rows = {tuple(p) for p in seq.gt}
+    assert all(tuple(p) in gt_rows for p in a)
+
+
+def test_run_scores_the_generated_map_and_caches_it(tmp_path):
+    seq = _street()
+    spec = RunSpec(seq, 'extrusion', 3, GdmConfig())
+    first = run(spec, None, 'none', tmp_path)
+    expected = evaluate(seq.gt, generate(spec, None).points)
+    assert first['cd'] == pytest.approx(expected['cd'])
+    assert first['iou_2'] == pytest.approx(expected['iou_2'])
+    assert first['s_per_km'] == pytest.approx(first['seconds'] / 0.1995, rel=0.01)
+    again = run(spec, None, 'none', tmp_path)
+    assert again == first  # served from the cache
+    other = RunSpec(seq, 'extrusion', 1, GdmConfig())
+    assert fingerprint(other, 'none') != fingerprint(spec, 'none')
+
+
+def test_mode3_widths_follow_the_walls_and_beat_mode1():
+    """On a 12 m wide street the Mode 3 widths find the facades and the extrusion scores better than Mode 1."""
+    seq = _street()
+    m1 = run(RunSpec(seq, 'extrusion', 1, GdmConfig()), None, 'none', None)
+    m3 = run(RunSpec(seq, 'extrusion', 3, GdmConfig()), None, 'none', None)
+    assert m3['cd'] < m1['cd']
+    table = results_table([m1, m3])
+    assert table.count('corridor extrusion') == 2
+
+
+def test_quick_benchmark_end_to_end(tmp_path, capsys):
+    from gdm_ros.checkpoints import default_checkpoint_path
+    from gdm_ros.cli.benchmark import main
+
+    if not default_checkpoint_path().is_file():
+        pytest.fail('the shipped checkpoint is missing')
+    assert main(['--quick', '--steps', '2', '--out', str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    rows = [line for line in out.splitlines() if line.startswith('|') and 'km' not in line[:3]]
+    for mode in (1, 2, 3):
+        for label in ('GDM (ours, fast sampler)', 'stage-1 centroids only', 'corridor extrusion'):
+            assert any(f'| {mode} | {label} |' in r for r in rows), (mode, label)
