@@ -1,0 +1,38 @@
+# ROS 2 parameters of imagine_node:
+#   ros2 run gdm_ros imagine_node --ros-args --params-file config/imagine_node.yaml
+# Every parameter mirrors a field of the typed configuration (gdm_ros/config.py); the same checks apply and an
+# invalid value stops start-up with a one-line error naming the parameter. mode, steps and width may be changed
+# while the node runs (ros2 param set /imagine_node mode 2); the others are read-only.
+imagine_node:
+  ros__parameters:
+    # --- inputs and frames ---
+    path_source: path          # path: nav_msgs/Path on `path` (full history or sliding window); odom: `odom`
+    map_frame: ''              # frame of the poses and of the map; '' adopts the frame of the first message
+    base_frame: base_link      # the robot frame the poses describe; sparse data in it is placed by the pose
+    # Sensors whose data (PointCloud2 on `sparse_points`, sensor_msgs/Range on range_topics) is not in the
+    # map frame: one frame per entry and [x y z roll pitch yaw] (m, rad; relative to base_frame) per frame,
+    # flattened. tf2 has no wheel outside a ROS install, so mountings are parameters here.
+    # Example: a roof LiDAR and one ultrasonic sensor at the front left corner, yawed 45 degrees.
+    #   sensor_frames: [velodyne, us_front_left]
+    #   sensor_mountings: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0,   3.7, 0.8, 0.5, 0.0, 0.0, 0.785]
+    #   range_topics: [ultrasonic/front_left]
+    max_jump: 20.0             # a pose farther than this from the last accepted one is rejected [m]
+    # --- stage 1: the corridor of group centroids ---
+    mode: 1                    # 1 fixed width, 2 random width in width_range, 3 width from sparse returns
+    width: 20.0                # half-width of Mode 1 and the Mode 3 fallback [m]
+    width_range: [15.0, 35.0]  # Mode 2 half-width interval [m]
+    ground_offset: 1.73        # height of the pose frame above the road [m]
+    # --- stage 2: the denoiser ---
+    model: checkpoint          # checkpoint: the group diffusion model; none: the stage-1 baseline (no network)
+    checkpoint: ''             # '' uses the checkpoint shipped with the package
+    sampler: ddim              # ddpm | ddim | dpmsolver
+    steps: 10                  # denoising steps of ddim/dpmsolver
+    points_per_meter: 333.3    # paper density: 50,000 points per 150 m
+    seed: 0                    # tile k uses seed + k
+    # --- tiles and outputs ---
+    tile_length: 30.0          # path length per tile [m]
+    lookahead: 10.0            # track needed past a tile end before it is imagined [m]
+    max_map_points: 2000000    # above it, imagined_map is published voxel-downsampled (the full map is kept)
+    publish_voxel: 0.5         # voxel of that downsampled view [m]
+    output_dir: .              # ~/save_map writes imagined_map_<time>.ply here
+    save_on_shutdown: false

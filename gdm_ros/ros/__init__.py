@@ -1,0 +1,4 @@
+"""Everything in gdm_ros that imports rclpy or ROS message packages: message conversions, QoS, the node, bags.
+
+The rest of gdm_ros is numpy-only and never imports this package (a test enforces it).
+"""

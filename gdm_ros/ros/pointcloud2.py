@@ -1,0 +1,191 @@
+"""numpy <-> sensor_msgs/PointCloud2, without sensor_msgs_py (it has no wheel).
+
+Writing produces the simplest layout every consumer understands: little-endian x y z float32 followed by any extra
+float32 fields (e.g. ``confidence``), packed, ``height = 1``. Reading accepts any layout real drivers publish:
+arbitrary field offsets and ``count``, ``point_step`` with padding (Velodyne/Ouster: x y z intensity ring ...),
+``row_step`` larger than ``width * point_step``, organized clouds (``height > 1``), big-endian data and every
+PointField datatype. The message buffer is viewed in place (``np.frombuffer`` with strides); only the selected
+fields are copied out.
+"""
+from __future__ import annotations
+
+from typing import Iterable, Mapping
+
+import numpy as np
+from builtin_interfaces.msg import Time
+from sensor_msgs.msg import PointCloud2, PointField
+
+from gdm_ros.errors import PointCloudError
+
+#: PointField datatype -> numpy type code (byte order added per message).
+DATATYPES: dict[int, str] = {
+    PointField.INT8: 'i1',
+    PointField.UINT8: 'u1',
+    PointField.INT16: 'i2',
+    PointField.UINT16: 'u2',
+    PointField.INT32: 'i4',
+    PointField.UINT32: 'u4',
+    PointField.FLOAT32: 'f4',
+    PointField.FLOAT64: 'f8',
+}
+_XYZ = ('x', 'y', 'z')
+
+
+def stamp_from_ns(ns: int) -> Time:
+    """A builtin_interfaces/Time from integer nanoseconds."""
+    ns = int(ns)
+    return Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def stamp_to_ns(stamp: Time) -> int:
+    """Integer nanoseconds of a builtin_interfaces/Time."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def to_pointcloud2(points: np.ndarray, fields: Mapping[str, np.ndarray] | None = None, frame_id: str = '',
+                   stamp: Time | int | None = None) -> PointCloud2:
+    """Pack points (and per-point float fields) into an unorganized PointCloud2.
+
+    Args:
+        points: (N, 3) coordinates (any float type; written as float32).
+        fields: extra per-point values by field name, each (N,), written as float32 after x y z.
+        frame_id: ``header.frame_id``.
+        stamp: ``header.stamp`` as a Time message or integer nanoseconds (None: zero).
+
+    Returns:
+        The message, ``is_dense`` true when every written value is finite.
+
+    Raises:
+        PointCloudError: wrong shapes, a field length that is not N, or a field named x, y or z.
+    """
+    fields = dict(fields or {})
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise PointCloudError(f'points must be an (N, 3) array, got shape {points.shape}')
+    n = len(points)
+    for name, values in fields.items():
+        if name in _XYZ or not name:
+            raise PointCloudError(f'extra field name {name!r} is reserved or empty')
+        if np.shape(values) != (n,):
+            raise PointCloudError(f'field {name!r} has shape {np.shape(values)}, expected ({n},)')
+    names = [*_XYZ, *fields]
+    dtype = np.dtype({'names': names, 'formats': ['<f4'] * len(names)})
+    packed = np.empty(n, dtype=dtype)
+    for axis, name in enumerate(_XYZ):
+        packed[name] = points[:, axis]
+    for name, values in fields.items():
+        packed[name] = values
+
+    msg = PointCloud2()
+    msg.header.frame_id = frame_id
+    if stamp is not None:
+        msg.header.stamp = stamp if isinstance(stamp, Time) else stamp_from_ns(stamp)
+    msg.height = 1
+    msg.width = n
+    msg.fields = [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1)
+                  for i, name in enumerate(names)]
+    msg.is_bigendian = False
+    msg.point_step = dtype.itemsize
+    msg.row_step = dtype.itemsize * n
+    # One bytes assignment: rclpy converts a bytes object to its array in one copy (element-wise is ~100x slower).
+    msg.data = packed.tobytes()
+    msg.is_dense = bool(np.isfinite(packed.view(np.float32)).all()) if n else True
+    return msg
+
+
+def from_pointcloud2(msg: PointCloud2, fields: Iterable[str] = ()) -> tuple[np.ndarray, dict[str, np.ndarray]]:
+    """Read x y z (and the requested fields) from a PointCloud2 of any layout.
+
+    Points with a non-finite x, y or z (the "no return" of organized clouds) are dropped, together with their
+    field values.
+
+    Args:
+        msg: the message.
+        fields: names of extra fields to return; a field with ``count > 1`` comes back as (N, count).
+
+    Returns:
+        ``(points, values)``: (N, 3) float64 coordinates and a dict of (N,) or (N, count) arrays in the
+        field's own numpy type.
+
+    Raises:
+        PointCloudError: the layout is inconsistent (data length, row_step, point_step), a field has an unknown
+            datatype or overruns the point, x/y/z or a requested field is missing.
+    """
+    wanted = list(fields)
+    layout = _layout(msg)
+    needed = [*_XYZ, *[name for name in wanted if name not in _XYZ]]
+    for name in needed:
+        if name not in layout:
+            have = ', '.join(layout) or 'none'
+            raise PointCloudError(f'PointCloud2 has no field {name!r} (fields: {have})')
+    height, width = int(msg.height), int(msg.width)
+    if height * width == 0:
+        return np.empty((0, 3)), {name: np.empty(0) for name in wanted}
+
+    order = '>' if msg.is_bigendian else '<'
+    dtype = np.dtype({
+        'names': needed,
+        'formats': [_field_format(order, *layout[name][1:]) for name in needed],
+        'offsets': [layout[name][0] for name in needed],
+        'itemsize': int(msg.point_step),
+    })
+    buffer = np.frombuffer(memoryview(msg.data), dtype=np.uint8)
+    # A strided view over the message buffer: rows of row_step bytes, each holding width points.
+    cloud = np.ndarray(shape=(height, width), dtype=dtype, buffer=buffer,
+                       strides=(int(msg.row_step), int(msg.point_step)))
+    xyz = [_first_element(cloud[name]).reshape(-1) for name in _XYZ]
+    points = np.stack(xyz, axis=1).astype(np.float64)
+    finite = np.isfinite(points).all(axis=1)
+    keep = None if finite.all() else finite
+    if keep is not None:
+        points = points[keep]
+    values: dict[str, np.ndarray] = {}
+    for name in wanted:
+        column = cloud[name].reshape(height * width, *cloud[name].shape[2:])
+        column = column.astype(column.dtype.newbyteorder('='))
+        values[name] = column if keep is None else column[keep]
+    return points, values
+
+
+def _first_element(column: np.ndarray) -> np.ndarray:
+    """x, y and z with ``count > 1`` are unusual; the first element is the coordinate."""
+    return column[..., 0] if column.ndim > 2 else column
+
+
+def _field_format(order: str, datatype: int, count: int) -> str | tuple:
+    base = order + DATATYPES[datatype]
+    return base if count == 1 else (base, (count,))
+
+
+def _layout(msg: PointCloud2) -> dict[str, tuple[int, int, int]]:
+    """Check the header fields of a cloud; returns name -> (offset, datatype, count).
+
+    Raises:
+        PointCloudError: with the specific inconsistency.
+    """
+    height, width = int(msg.height), int(msg.width)
+    point_step, row_step = int(msg.point_step), int(msg.row_step)
+    size = len(msg.data)
+    if height * width > 0:
+        if point_step <= 0:
+            raise PointCloudError(f'PointCloud2 point_step is {point_step} for {height}x{width} points')
+        if row_step < width * point_step:
+            raise PointCloudError(f'PointCloud2 row_step {row_step} is smaller than width*point_step '
+                                  f'= {width}*{point_step} = {width * point_step}')
+    if size != height * row_step:
+        raise PointCloudError(f'PointCloud2 data holds {size} bytes, expected height*row_step '
+                              f'= {height}*{row_step} = {height * row_step}')
+    layout: dict[str, tuple[int, int, int]] = {}
+    for f in msg.fields:
+        if f.name in layout:
+            raise PointCloudError(f'PointCloud2 field {f.name!r} appears twice')
+        if f.datatype not in DATATYPES:
+            raise PointCloudError(f'PointCloud2 field {f.name!r} has unknown datatype {f.datatype} '
+                                  f'(known: {sorted(DATATYPES)})')
+        count = max(int(f.count), 1)
+        end = int(f.offset) + np.dtype(DATATYPES[f.datatype]).itemsize * count
+        if height * width > 0 and end > point_step:
+            raise PointCloudError(f'PointCloud2 field {f.name!r} (offset {f.offset}, count {count}) ends at '
+                                  f'byte {end}, past point_step {point_step}')
+        layout[f.name] = (int(f.offset), int(f.datatype), count)
+    return layout

@@ -1,0 +1,20 @@
+"""QoS profiles of gdm_ros, named by what they carry.
+
+- path/odometry input: reliable, keep last 10, volatile (poses must not be lost silently; 10 absorbs bursts).
+- sensor data (sparse PointCloud2, Range): best effort, keep last 5 (rclpy's sensor-data profile); a best-effort
+  subscription also matches reliable publishers.
+- the latched map: reliable + transient local, depth 1, so a subscriber that joins late (RViz) gets the last map.
+- tiles: reliable, keep last 10, volatile: each tile once to whoever listens.
+"""
+from __future__ import annotations
+
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+
+PATH_INPUT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
+SENSOR_DATA = qos_profile_sensor_data
+LATCHED_MAP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TILE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                  durability=DurabilityPolicy.VOLATILE)

@@ -1,0 +1,89 @@
+"""imagine_node as users run it: the console script in its own process, with ``--ros-args --params-file``."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import rclpy
+from nav_msgs.msg import Path as PathMsg
+from sensor_msgs.msg import PointCloud2
+
+from conftest import wait_for
+from gdm_ros.ros import qos
+from gdm_ros.ros.poses import to_path
+from node_helpers import straight_track
+
+
+def _script() -> Path:
+    for candidate in (Path(sys.executable).parent / 'imagine_node',
+                      Path(sys.prefix) / 'lib' / 'gdm_ros' / 'imagine_node'):
+        if candidate.exists():
+            return candidate
+    pytest.fail('the imagine_node console script is not installed next to the interpreter (run make setup)')
+
+
+def _params(tmp_path: Path, **extra) -> Path:
+    values = {'model': 'none', 'map_frame': 'map', 'tile_length': 20.0, 'lookahead': 5.0,
+              'output_dir': str(tmp_path / 'out'), 'save_on_shutdown': True, **extra}
+    lines = ['imagine_node:', '  ros__parameters:'] + [f'    {k}: {v!r}' if isinstance(v, str) else
+                                                     f'    {k}: {str(v).lower() if isinstance(v, bool) else v}'
+                                                     for k, v in values.items()]
+    path = tmp_path / 'params.yaml'
+    path.write_text('\n'.join(lines) + '\n')
+    return path
+
+
+def _start(params: Path) -> subprocess.Popen:
+    return subprocess.Popen([str(_script()), '--ros-args', '--params-file', str(params)], env=dict(os.environ),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+@pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGTERM], ids=['SIGINT', 'SIGTERM'])
+def test_console_script_makes_tiles_and_shuts_down_cleanly(ros_context, ros_executor, tmp_path, sig):
+    proc = _start(_params(tmp_path))
+    try:
+        client = rclpy.create_node('process_client', context=ros_context)
+        tiles = []
+        client.create_subscription(PointCloud2, 'imagined_map/tile', tiles.append, qos.TILE)
+        pub = client.create_publisher(PathMsg, 'path', qos.PATH_INPUT)
+        ros_executor.add_node(client)
+        assert wait_for(lambda: pub.get_subscription_count() > 0 or proc.poll() is not None, 20.0)
+        assert proc.poll() is None, proc.communicate()[1]
+        positions, quats, stamps = straight_track(50.0, step=1.0)
+        for end in range(10, 51, 10):
+            pub.publish(to_path(positions[:end], quats[:end], stamps[:end], frame_id='map'))
+            time.sleep(0.05)
+        assert wait_for(lambda: len(tiles) >= 2, 10.0)
+        assert tiles[0].header.frame_id == 'map' and tiles[0].width > 500
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        out, err = proc.communicate(timeout=10)
+        elapsed = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 0, err
+    assert elapsed < 2.0, f'shutdown took {elapsed:.2f} s'
+    assert 'Traceback' not in err and 'exception' not in err.lower(), err
+    assert 'tile 0: path 0-20 m' in err + out
+    saved = list((tmp_path / 'out').glob('imagined_map_*.ply'))
+    assert len(saved) == 1 and saved[0].stat().st_size > 1000
+
+
+@pytest.mark.parametrize('extra, message', [
+    ({'model': 'checkpoint', 'checkpoint': '/nonexistent/model.pt'}, 'checkpoint not found'),
+    ({'mode': 5}, "'mode'"),
+    ({'tile_lenght': 30.0}, "'tile_lenght': unknown parameter"),
+])
+def test_bad_start_up_is_one_error_line_and_exit_status_1(tmp_path, extra, message):
+    proc = _start(_params(tmp_path, **extra))
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 1, (out, err)
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith('error: imagine_node: ') and message in lines[0], err
