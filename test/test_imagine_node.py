@@ -45,6 +45,23 @@ def test_growing_path_gives_ordered_tiles_that_cover_it(ros_context, ros_executo
     assert len(h.node.tile_latencies) == 3
 
 
+def test_finish_imagines_the_rest_of_the_drive(ros_context, ros_executor):
+    h = Harness(ros_context, ros_executor)
+    positions, quats, stamps = straight_track(75.0, step=1.0)
+    h.drive(positions, quats, stamps, every=10)
+    assert h.wait_tiles(2)  # 75 m of track, 10 m lookahead: two full tiles, the last 15 m wait
+    assert not h.wait_tiles(3, timeout=0.5)
+    client = h.client.create_client(Trigger, '/imagine_node/finish')
+    assert client.wait_for_service(timeout_sec=5.0)
+    future = client.call_async(Trigger.Request())
+    assert wait_for(future.done, 5.0) and future.result().success
+    assert h.wait_tiles(3)
+    assert h.node.finish(timeout=10.0)
+    allx = np.concatenate([cloud_points(m)[0][:, 0] for m in h.tiles])
+    covered = np.unique(np.floor(allx[(allx >= 0) & (allx < 75)]).astype(int))
+    assert covered.tolist() == list(range(75))
+
+
 def _left_right(msgs) -> tuple[float, float]:
     pts = np.concatenate([cloud_points(m)[0] for m in msgs])
     mid = (pts[:, 0] > 5) & (pts[:, 0] < 55)  # away from the ends of the sparse data

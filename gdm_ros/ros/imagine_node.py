@@ -130,11 +130,13 @@ class ImagineNode(Node):
         self._pending: collections.deque[_Pending] = collections.deque()
         self._sparse: list[_SparseChunk] = []  # sparse returns placed in the world
         self._store = MapStore(node_cfg.max_map_points, node_cfg.publish_voxel)
-        self._tile_end = 0.0  # end of the last tile published [m]
+        self._tile_end = 0.0  # end of the last tile made [m]
+        self._published_end = 0.0  # end of the last tile on the wire (or skipped after an error) [m]
         self._claimed = 0.0  # end of the last tile handed to the worker [m]
+        self._finish_to = 0.0  # finish(): imagine up to here without waiting for lookahead [m]
         self._tile_index = 0
         self._due_since: float | None = None
-        self._outbox: collections.deque[tuple[PointCloud2, PointCloud2, str, float]] = collections.deque()
+        self._outbox: collections.deque[tuple[PointCloud2, PointCloud2, str, float, float]] = collections.deque()
         self._last_warn: dict[str, float] = {}
         self.tile_latencies: list[float] = []  # seconds from the completing input to publication
 
@@ -151,6 +153,7 @@ class ImagineNode(Node):
         self._map_pub = self.create_publisher(PointCloud2, 'imagined_map', qos.LATCHED_MAP)
         self._tile_pub = self.create_publisher(PointCloud2, 'imagined_map/tile', qos.TILE)
         self.create_service(Trigger, '~/save_map', self._on_save_map, callback_group=outputs)
+        self.create_service(Trigger, '~/finish', self._on_finish, callback_group=outputs)
         self._guard = self.create_guard_condition(self._publish_results, callback_group=outputs)
         self.add_on_set_parameters_callback(self._on_set_parameters)
 
@@ -313,9 +316,12 @@ class ImagineNode(Node):
         node_cfg = config.node
         ready = self._track.length - node_cfg.lookahead - self._claimed
         count = min(int(ready // node_cfg.tile_length), node_cfg.max_tiles_per_run)
-        if count < 1:
-            return None
-        return self._claimed, self._claimed + count * node_cfg.tile_length
+        if count >= 1:
+            return self._claimed, self._claimed + count * node_cfg.tile_length
+        if self._finish_to - self._claimed >= config.corridor.spacing:  # end of the drive: no lookahead
+            return self._claimed, min(self._finish_to, self._claimed + node_cfg.max_tiles_per_run
+                                      * node_cfg.tile_length)
+        return None
 
     def _take_job(self) -> _Job | None:
         with self._lock:
@@ -385,6 +391,7 @@ class ImagineNode(Node):
                                           f'skipping it')
                     with self._lock:
                         self._tile_end = job.s1
+                        self._published_end = job.s1
                         self._tile_index += 1
                     continue
                 self._finish(job, result)
@@ -407,7 +414,7 @@ class ImagineNode(Node):
                 + (f' (published {len(map_points)}, voxel {self._store.voxel:g} m)' if len(map_points) < total
                    else ''))
         with self._lock:
-            self._outbox.append((tile_msg, map_msg, line, job.due_since))
+            self._outbox.append((tile_msg, map_msg, line, job.due_since, job.s1))
         self._guard.trigger()
 
     def _publish_results(self) -> None:
@@ -415,14 +422,50 @@ class ImagineNode(Node):
             with self._lock:
                 if not self._outbox:
                     return
-                tile_msg, map_msg, line, due = self._outbox.popleft()
+                tile_msg, map_msg, line, due, end = self._outbox.popleft()
                 newest_map = not self._outbox  # a backlog republishes only the newest whole map
             self._tile_pub.publish(tile_msg)
             if newest_map:
                 self._map_pub.publish(map_msg)
+            with self._lock:
+                self._published_end = max(self._published_end, end)
             latency = time.monotonic() - due
             self.tile_latencies.append(latency)
             self.get_logger().info(f'{line}; on the wire {latency:.2f} s after the track completed it')
+
+    # ----------------------------------------------------------------------------------------- end of drive
+    def request_finish(self) -> float:
+        """Imagine the rest of the track now, without waiting for ``lookahead`` (the drive has ended).
+
+        Returns:
+            The arc length [m] up to which the map will reach.
+        """
+        with self._lock:
+            spacing = self._config.corridor.spacing
+            self._finish_to = max(self._finish_to, math.floor(self._track.length / spacing) * spacing)
+            target = self._finish_to
+        self._wake.set()
+        return target
+
+    def finish(self, timeout: float = 60.0) -> bool:
+        """:meth:`request_finish`, then wait until those tiles are published; False on timeout.
+
+        The node must be spinning in an executor (the results are published there).
+        """
+        target = self.request_finish()
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                if self._published_end >= target - 1e-6:
+                    return True
+            time.sleep(0.05)
+        return False
+
+    def _on_finish(self, request, response):
+        target = self.request_finish()
+        response.success = True
+        response.message = f'imagining the track up to {target:.0f} m'
+        return response
 
     # ----------------------------------------------------------------------------------------- outputs
     def save_map(self, directory: str | Path | None = None) -> Path:

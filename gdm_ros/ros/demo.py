@@ -1,0 +1,132 @@
+"""gdm_demo (``make demo``): replay the shipped bag through imagine_node with the shipped model and score the map.
+
+Everything runs in one process on real ROS 2 machinery: an ``imagine_node`` and a player node on one private
+context and a multi-threaded executor; the player publishes the bag's stored messages (path, odometry, sparse
+returns) at ``--rate`` times the recorded speed, the node imagines the map tile by tile, and at the end of the bag
+the node finishes the remaining path. The map is saved as PLY, drawn next to the ground truth as a PNG, and
+scored (Chamfer distance, IoU at 6/4/2 m).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from gdm_ros.errors import GdmError
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def demo_dir() -> Path:
+    """The shipped demo folder: the source tree's ``bags/demo`` or the installed ``share/gdm_ros/bags/demo``.
+
+    Raises:
+        GdmError: neither exists.
+    """
+    candidates = [REPO / 'bags' / 'demo', Path(sys.prefix) / 'share' / 'gdm_ros' / 'bags' / 'demo']
+    for c in candidates:
+        if (c / 'bag' / 'metadata.yaml').is_file():
+            return c
+    raise GdmError('the demo bag is missing (looked in ' + ', '.join(map(str, candidates))
+                   + '); regenerate it with `make demo-bag`')
+
+
+def run_demo(folder: Path, out: Path, rate: float, mode: int, checkpoint: str, timeout: float) -> dict:
+    """Replay ``folder/bag`` into imagine_node; returns the metrics and file names.
+
+    Raises:
+        GdmError: bad bag, checkpoint or parameters, or the node produced no map in time.
+    """
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from gdm_ros.benchmark.figures import top_views
+    from gdm_ros.metrics import evaluate
+    from gdm_ros.ros.bagio import bag_info
+    from gdm_ros.ros.demo_bag import load_ground_truth
+    from gdm_ros.ros.imagine_node import ImagineNode
+    from gdm_ros.ros.replay import ReplayOptions, Replayer
+
+    bag = folder / 'bag'
+    gt = load_ground_truth(folder / 'ground_truth.npz')
+    info = bag_info(bag)
+    ground_offset = float(info.custom.get('gdm_ros.ground_offset', '1.73'))
+    out.mkdir(parents=True, exist_ok=True)
+    context = rclpy.Context()
+    rclpy.init(context=context, args=[])
+    executor = MultiThreadedExecutor(num_threads=4, context=context)
+    nodes = []
+    try:
+        overrides = [Parameter('mode', value=mode), Parameter('ground_offset', value=ground_offset),
+                     Parameter('output_dir', value=str(out)), Parameter('checkpoint', value=checkpoint)]
+        node = ImagineNode(context=context, parameter_overrides=overrides)
+        player = rclpy.create_node('gdm_demo_player', context=context)
+        nodes += [node, player]
+        for n in nodes:
+            executor.add_node(n)
+        spinner = threading.Thread(target=executor.spin, daemon=True)
+        spinner.start()
+        replayer = Replayer(player, bag, ReplayOptions(rate=rate, delay=0.5))
+        print(f'replaying {bag} ({info.duration_s:.0f} s of driving) at {rate:g}x into imagine_node, Mode {mode}')
+        t0 = time.perf_counter()
+        replayer.start()
+        if not replayer.wait(timeout):
+            raise GdmError(f'the replay did not finish within {timeout:.0f} s')
+        if replayer.error is not None:
+            raise GdmError(f'replay failed: {replayer.error}')
+        if not node.finish(timeout=timeout):
+            raise GdmError(f'imagine_node did not finish the map within {timeout:.0f} s')
+        seconds = time.perf_counter() - t0
+        ply = node.save_map(out)
+        points, _ = node.snapshot()
+    finally:
+        executor.shutdown(timeout_sec=2.0)
+        for n in nodes:
+            n.destroy_node()
+        if context.ok():
+            rclpy.shutdown(context=context)
+    if not len(points):
+        raise GdmError('imagine_node produced an empty map')
+    metrics = evaluate(gt, points)
+    positions = _path_positions(bag)
+    png = top_views(out / 'demo_top_view.png', gt, {f'imagined (Mode {mode})': points}, positions,
+                    float(np.median(positions[:, 2]) - ground_offset), 'gdm_ros demo: ground truth vs imagined map')
+    return {'ply': ply, 'png': png, 'points': len(points), 'seconds': seconds, **metrics}
+
+
+def _path_positions(bag: Path) -> np.ndarray:
+    """The drive's positions from the bag's /odom messages (for the picture)."""
+    from gdm_ros.ros.bagio import deserialize, iter_messages
+
+    positions = [deserialize(msg).pose.pose.position for msg in iter_messages(bag, ['/odom'])]
+    return np.array([[p.x, p.y, p.z] for p in positions])
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog='gdm_demo', description=__doc__.split('\n')[0])
+    p.add_argument('--demo', type=Path, default=None, help='demo folder with bag/ and ground_truth.npz')
+    p.add_argument('--out', type=Path, default=Path('out') / 'demo', help='where the PLY and PNG go')
+    p.add_argument('--rate', type=float, default=4.0, help='replay speed factor (default 4)')
+    p.add_argument('--mode', type=int, default=3, choices=[1, 2, 3], help='imagination mode (default 3)')
+    p.add_argument('--checkpoint', default='', help="denoiser checkpoint ('' = the shipped one)")
+    p.add_argument('--timeout', type=float, default=300.0, help='give up after this many seconds')
+    args = p.parse_args(argv)
+    try:
+        result = run_demo(args.demo or demo_dir(), args.out, args.rate, args.mode, args.checkpoint, args.timeout)
+    except GdmError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    print(f"imagined {result['points']:,} points in {result['seconds']:.1f} s (replay at {args.rate:g}x included)")
+    print(f"Chamfer distance {result['cd']:.2f} m; IoU 6 m {100 * result['iou_6']:.1f} %, "
+          f"4 m {100 * result['iou_4']:.1f} %, 2 m {100 * result['iou_2']:.1f} %")
+    print(f"map: {result['ply']}\npicture: {result['png']}")
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
