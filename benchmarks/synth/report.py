@@ -1,0 +1,164 @@
+"""Statistics and pictures of the generated synthetic world (writes benchmarks/synth/STATS.md, stats.json, PNGs).
+
+Usage (after ``make data``, i.e. ``gdm_synth DATA/kitti360_synth --all`` and ``gdm_blocks DATA/kitti360_synth
+--out DATA/blocks``)::
+
+    .venv/bin/python benchmarks/synth/report.py --root /work/data/kitti360_synth --blocks /work/data/blocks
+
+Optionally ``--time-km`` generates a fresh 1 km drive (the test-III recipe cut at 1000 m) into a temporary
+folder and times it: the generation benchmark of the issue (<= 10 min per km on 2 cores).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from gdm_ros.datasets.blocks import list_blocks, load_block
+from gdm_ros.datasets.kitti360 import Kitti360Drive
+from gdm_ros.datasets.synth.plots import top_view
+from gdm_ros.datasets.synth.stats import TARGETS, height_and_lateral, statistics_from_arrays
+
+HERE = Path(__file__).resolve().parent
+
+
+def drive_statistics(folder: Path) -> tuple[dict, list]:
+    heights, laterals, labels, blocks = [], [], [], []
+    length = 0.0
+    for f in list_blocks(folder):
+        b = load_block(f)
+        h, lat = height_and_lateral(b.points_world(), b.path, b.ground_offset)
+        heights.append(h)
+        laterals.append(lat)
+        if b.labels is not None:
+            labels.append(b.labels)
+        length += float(np.linalg.norm(np.diff(b.path, axis=0), axis=1).sum())
+        blocks.append(b)
+    lab = np.concatenate(labels) if len(labels) == len(heights) else None
+    stats = statistics_from_arrays(np.concatenate(heights), np.concatenate(laterals), length, lab)
+    stats['blocks'] = len(blocks)
+    per_block = [float((h > 3.0).mean()) for h in heights]
+    stats['share_above_3m_per_block'] = {'min': round(min(per_block), 3), 'median': round(float(np.median(per_block)), 3),
+                                         'max': round(max(per_block), 3)}
+    return stats, blocks
+
+
+def time_one_km() -> dict:
+    from gdm_ros.datasets.synth.world import RECIPES, write_drive
+
+    tmp = Path(tempfile.mkdtemp(prefix='gdm_synth_bench_'))
+    try:
+        t0 = time.perf_counter()
+        entry = write_drive(tmp, RECIPES['III'], max_length=1000.0)
+        seconds = time.perf_counter() - t0
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+    return {'length_m': round(entry['length_m'], 1), 'scans': entry['scans'], 'seconds': round(seconds, 1),
+            'seconds_per_km': round(seconds / (entry['length_m'] / 1000.0), 1)}
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    p.add_argument('--root', type=Path, required=True)
+    p.add_argument('--blocks', type=Path, required=True)
+    p.add_argument('--out', type=Path, default=HERE)
+    p.add_argument('--time-km', action='store_true')
+    args = p.parse_args()
+    world = yaml.safe_load((args.root / 'gdm_world.yaml').read_text())
+    seq_of = {v: k for k, v in world['sequences'].items()}
+    results: dict = {'machine': f'{platform.processor() or platform.machine()}, {os.cpu_count()} cores '
+                                f'(load average {os.getloadavg()[0]:.1f} at report time)', 'drives': {}}
+    first_blocks = None
+    for name, entry in sorted(world['drives'].items()):
+        folder = args.blocks / name
+        if not list_blocks(folder):
+            continue
+        stats, blocks = drive_statistics(folder)
+        km = entry['length_m'] / 1000.0
+        results['drives'][name] = {'sequence': seq_of.get(name, entry.get('sequence')), 'length_km': round(km, 3),
+                                   'scans': entry['scans'], 'generation_s': entry['seconds_total'],
+                                   'generation_s_per_km': round(entry['seconds_total'] / km, 1),
+                                   'path_source': entry['path_source'], 'pieces': entry['pieces'],
+                                   'objects': entry['objects'], 'stats': stats}
+        if first_blocks is None:
+            first_blocks = (name, blocks)
+    if args.time_km:
+        results['one_km_benchmark'] = time_one_km()
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / 'stats.json').write_text(json.dumps(results, indent=1))
+
+    # pictures: a block, a whole sequence, a scan (of the first drive, i.e. training 00)
+    name, blocks = first_blocks
+    b = blocks[min(5, len(blocks) - 1)]
+    top_view(args.out / 'block.png', b.points_world(), b.path, b.ground_offset, side=True,
+             title=f'{name} block {min(5, len(blocks) - 1)}: 50,000 FPS points, height above road')
+    pts = np.concatenate([x.points_world()[::4] for x in blocks])
+    path = np.concatenate([x.path for x in blocks])
+    top_view(args.out / 'sequence.png', pts, path, blocks[0].ground_offset, point_size=0.15,
+             title=f'{name}: all {len(blocks)} blocks (every 4th point)')
+    drive = Kitti360Drive(args.root, name)
+    frame = int(drive.frames_with_scans[len(drive.frames_with_scans) // 7])
+    scan = drive.scan_world(frame)
+    near = np.linalg.norm(drive.poses.positions[:, :2] - drive.velo_to_world(frame)[:2, 3], axis=1) < 80
+    top_view(args.out / 'scan.png', scan, drive.poses.positions[near], drive.ground_offset, point_size=0.6,
+             title=f'{name} frame {frame}: one Velodyne scan ({len(scan)} returns)')
+    _write_markdown(args.out / 'STATS.md', results)
+
+
+def _write_markdown(path: Path, results: dict) -> None:
+    lines = ['# Synthetic world: statistics', '',
+             'Made by `benchmarks/synth/report.py --root /work/data/kitti360_synth --blocks /work/data/blocks'
+             '` after `make data`', f'(machine: {results["machine"]}).', '',
+             '## Realism check (block maps, 50,000 FPS points per 150 m, within 40 m of the path)', '',
+             '| drive | seq | km | blocks | > 3 m above road | within 0.5 m of road | median lateral [m] | '
+             'ground / facades / vegetation / objects |', '|---|---|---|---|---|---|---|---|']
+    for name, d in results['drives'].items():
+        s = d['stats']
+        g = s.get('label_groups', {})
+        lines.append(f'| {name} | {d["sequence"]} | {d["length_km"]} | {s["blocks"]} | {s["share_above_3m"]} '
+                     f'(blocks {s["share_above_3m_per_block"]["min"]}-{s["share_above_3m_per_block"]["max"]}) | '
+                     f'{s["share_within_0.5m"]} | {s["median_lateral_m"]} | '
+                     f'{g.get("ground", "-")} / {g.get("facades", "-")} / {g.get("vegetation", "-")} / '
+                     f'{g.get("objects", "-")} |')
+    lines.append(f'| target (real tree-lined street, DESIGN.md) | | | | {TARGETS["share_above_3m"]} | '
+                 f'{TARGETS["share_within_0.5m"]} | {TARGETS["median_lateral_m"]} | |')
+    lines += ['', '## Height above the road (share of points)', '']
+    names = list(results['drives'])
+    if names:
+        bins = list(results['drives'][names[0]]['stats']['height_histogram'])
+        lines.append('| drive | ' + ' | '.join(bins) + ' |')
+        lines.append('|---|' + '---|' * len(bins))
+        for n in names:
+            h = results['drives'][n]['stats']['height_histogram']
+            lines.append(f'| {n} | ' + ' | '.join(str(h[b]) for b in bins) + ' |')
+        lines += ['', '## Density vs lateral distance from the path (points per m², both sides)', '']
+        bins = list(results['drives'][names[0]]['stats']['density_per_m2'])
+        lines.append('| drive | ' + ' | '.join(bins) + ' |')
+        lines.append('|---|' + '---|' * len(bins))
+        for n in names:
+            h = results['drives'][n]['stats']['density_per_m2']
+            lines.append(f'| {n} | ' + ' | '.join(str(h[b]) for b in bins) + ' |')
+    lines += ['', '## Generation time', '', '| drive | km | scans | seconds | s/km | path shapes |', '|---|---|---|---|---|---|']
+    for n, d in results['drives'].items():
+        lines.append(f'| {n} | {d["length_km"]} | {d["scans"]} | {d["generation_s"]} | {d["generation_s_per_km"]} | '
+                     f'{"+".join(str(p[1]) for p in d["pieces"])} ({d["path_source"]}) |')
+    if 'one_km_benchmark' in results:
+        b = results['one_km_benchmark']
+        lines += ['', f'1 km benchmark (test-III recipe cut at 1 km, one process): {b["seconds"]} s for '
+                      f'{b["length_m"]} m, {b["scans"]} scans = {b["seconds_per_km"]} s/km.']
+    lines += ['', 'Pictures: `block.png` (one block, top and side view), `sequence.png` (every block of the '
+                  'training drive), `scan.png` (one Velodyne scan in the world), coloured by height above the road.',
+              '']
+    path.write_text('\n'.join(lines))
+
+
+if __name__ == '__main__':
+    main()
