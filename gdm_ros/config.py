@@ -69,8 +69,9 @@ class DiffusionConfig:
                            doc='most points (plus grid-context halo) sent through the network at once')
     confidence_scale: float = _f(1.0, lo=1e-6, hi=1000.0,
                                  doc='[m] confidence = exp(-d / scale), d = last change of the x0 estimate')
-    clip_horizontal: float = _f(1.5, lo=0.0, hi=1000.0,
-                                doc='[m] clip the x0 estimate to this along/across offset from the centroid; 0: off')
+    clip_horizontal: float = _f(0.0, lo=0.0, hi=1000.0,
+                                doc='[m] clip the x0 estimate to this along/across offset from the centroid; '
+                                    '0: off (measured: clipping biased DDIM-10 maps, Chamfer 4.47 vs 4.00 m)')
     clip_vertical: tuple[float, float] = _f((-5.0, 40.0), doc='[m] clip range of the x0 estimate above the road')
 
 
@@ -82,6 +83,8 @@ class ModelConfig:
     grid_channels: int = _f(48, lo=1, hi=4096, doc='channels of the corridor-grid convolution')
     grid_layers: int = _f(8, lo=0, hi=64, doc='residual dilated 3x3 blocks on the grid; 0: no cross-group context')
     time_embed: int = _f(32, lo=2, hi=4096)
+    pooling: str = _f('mean_square', choices=('mean_max', 'mean_square'),
+                      doc='group pooling: mean+max, or the count-invariant mean+mean-square')
     device: str = _f('cpu', doc="torch device, e.g. 'cpu' or 'cuda:0'")
     num_threads: int = _f(0, lo=0, hi=1024, doc='torch intra-op threads; 0 keeps torch default')
 

@@ -1,0 +1,87 @@
+"""``gdm_train``: train the group denoiser on block maps (``make train`` reproduces the shipped checkpoint).
+
+Example::
+
+    gdm_train --blocks /work/data/blocks/2013_05_28_drive_0000_sync --config config/train.yaml \\
+        --out gdm_ros/resources/gdm_default.pt
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+# OpenMP threads that spin while they wait make a shared, busy machine 10x slower (measured: a 3x3 conv step
+# 160 ms with 2 spinning threads vs 10 ms passive); this must be set before torch loads its OpenMP runtime.
+os.environ.setdefault('OMP_WAIT_POLICY', 'PASSIVE')
+
+import torch  # noqa: E402
+
+from gdm_ros.config import load_config  # noqa: E402
+from gdm_ros.errors import GdmError  # noqa: E402
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog='gdm_train', description=__doc__.split('\n')[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument('--blocks', required=True, type=Path, help='folder of block_%%05d.npz maps (+ manifest.json)')
+    p.add_argument('--config', type=Path, default=None, help='YAML config (sections train, model, diffusion, ...)')
+    p.add_argument('--out', required=True, type=Path, help='checkpoint to write (periodically and at the end)')
+    p.add_argument('--resume', action='store_true', help='continue from --out if it exists')
+    p.add_argument('--threads', type=int, default=0, help='torch CPU threads (0: torch default)')
+    p.add_argument('--quiet', action='store_true', help='no progress bar')
+    return p
+
+
+def load_training_blocks(folder: Path) -> tuple[list, dict]:
+    """Read every block of ``folder`` for training, and describe them for the checkpoint's data recipe.
+
+    Raises:
+        GdmError: the folder holds no block or a block cannot be read.
+    """
+    from gdm_ros.datasets.blocks import list_blocks, load_block
+    from gdm_ros.training import BlockArrays
+
+    files = list_blocks(folder)
+    if not files:
+        raise GdmError(f'{folder}: no block_*.npz files (make blocks first)')
+    blocks = []
+    for f in files:
+        b = load_block(f)
+        blocks.append(BlockArrays(points=b.points_world(), path=b.path, ground_offset=float(b.ground_offset),
+                                  name=Path(f).name))
+    recipe: dict = {'blocks_dir': str(folder), 'files': [Path(f).name for f in files]}
+    manifest = Path(folder) / 'manifest.json'
+    if manifest.is_file():
+        try:
+            recipe['manifest'] = json.loads(manifest.read_text())
+        except (OSError, ValueError):
+            recipe['manifest'] = 'unreadable'
+    return blocks, recipe
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    try:
+        if args.threads > 0:
+            torch.set_num_threads(args.threads)
+        cfg = load_config(args.config)
+        from gdm_ros.training import TrainingData, train
+        blocks, recipe = load_training_blocks(args.blocks)
+        recipe['config_file'] = str(args.config) if args.config else None
+        data = TrainingData(blocks, cfg, seed=cfg.train.seed)
+        result = train(cfg, data, args.out, recipe=recipe, resume=args.resume, progress=not args.quiet)
+    except GdmError as exc:
+        print(f'error: {exc}', file=sys.stderr)
+        return 2
+    if os.environ.get('RANK', '0') != '0':  # under torchrun only rank 0 reports
+        return 0
+    print(f'trained {result.iterations} iterations in {result.seconds:.0f} s, final loss {result.loss:.4f} '
+          f'(mse {result.mse:.4f}) -> {result.checkpoint}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,252 @@
+"""Stage 2 at generation time: denoise the noisy map P_T = C + eps of a corridor, group by group (paper eq. 9-12).
+
+Each group lives in the frame of its stage-1 anchor (``Corridor.centroids - height * z``, the road point of the
+cell, see :mod:`gdm_ros.grouping`) rotated to the station's (along, left, up) axes. The sampler runs over all
+groups of the corridor together, one timestep at a time; within a timestep the network sees the groups in
+batches of about ``DiffusionConfig.batch_points`` points, each widened by the grid-context halo of the model
+(``model.receptive_field`` stations on both sides), so that memory stays bounded and the result does not depend
+on the batching. World coordinates are restored as ``p = A + R g`` in float64.
+
+Confidence (per point, in [0, 1]): ``exp(-d / confidence_scale)`` where ``d`` [m] is how far the point's
+predicted clean position moved between the last two sampler steps (the x0 estimate of the step before the last
+versus the final point). A point whose estimate had settled gets a value near 1; one the network was still moving
+by a metre gets ``exp(-1)`` with the default 1 m scale. With a single step there is no second estimate and the
+confidence is 1. Known (sparse) points kept by the constraint below have confidence 1.
+
+Sparse returns as constraints (``known``, RePaint-style replacement): every known point is assigned to the group
+that holds it (:func:`gdm_ros.grouping.assign_to_groups`, the rule that builds the training groups); that group's
+first slots are the known points, and after every step they are overwritten with the known positions noised to
+the new timestep (eq. 6), so the other points of the group, and through the grid its neighbours, are denoised
+around them; at the end they are exactly the known points. Measured with the shipped model, 50 returns per 150 m
+block, DDIM-10 on three held-out blocks: Chamfer distance 0.004-0.026 m lower (0.1-0.7 %), so it is kept
+(benchmarks/model/README.md).
+
+x0 clipping (``DiffusionConfig.clip_horizontal`` > 0, off by default) bounds the clean-point estimate to a group's
+extent, a guard for badly trained networks; with the shipped network it biased the maps, so it is off.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from gdm_ros.config import DiffusionConfig
+from gdm_ros.diffusion import make_sampler
+from gdm_ros.errors import GdmError
+from gdm_ros.grouping import assign_to_groups, corridor_features, corridor_origins, station_frames
+from gdm_ros.model import GroupBatch
+
+if TYPE_CHECKING:  # pragma: no cover
+    from gdm_ros.corridor import Corridor
+
+
+def _schedule_config(model: Any, diffusion: DiffusionConfig) -> DiffusionConfig:
+    """The sampler settings of ``diffusion`` on the noise schedule the model was trained with (when known)."""
+    trained = getattr(model, 'train_diffusion', None)
+    if trained is None:
+        return diffusion
+    import dataclasses
+    return dataclasses.replace(diffusion, num_train_timesteps=trained.num_train_timesteps,
+                               beta_start=trained.beta_start, beta_end=trained.beta_end,
+                               beta_schedule=trained.beta_schedule)
+
+
+class _Chunk:
+    """Constant network inputs of one batch of groups: core groups plus their grid-context halo."""
+
+    def __init__(self, groups: np.ndarray, core: np.ndarray, offsets: np.ndarray, cell: np.ndarray,
+                 features: np.ndarray, device: torch.device):
+        counts = offsets[groups + 1] - offsets[groups]
+        starts = np.repeat(offsets[groups], counts)
+        within = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        self.points = starts + within                                   # global point indices
+        self.core_points = np.repeat(core, counts)                      # which of them get updated
+        rows = cell[groups, 0] - cell[groups, 0].min()
+        cols = cell[groups, 1] - cell[:, 1].min()
+        self.grid_size = (int(rows.max()) + 1, int(cell[:, 1].max() - cell[:, 1].min()) + 1)
+        self.group = torch.from_numpy(np.repeat(np.arange(len(groups)), counts)).to(device)
+        self.features = torch.from_numpy(features[groups]).to(device)
+        self.cell = torch.from_numpy(np.stack([rows, cols], axis=1).astype(np.int64)).to(device)
+        self.sample = torch.zeros(len(groups), dtype=torch.int64, device=device)
+        self.index = torch.from_numpy(self.points).to(device)
+        self.core_index = torch.from_numpy(self.points[self.core_points]).to(device)
+        self.core_mask = torch.from_numpy(self.core_points).to(device)
+
+    def batch(self, x: torch.Tensor, t: int) -> GroupBatch:
+        return GroupBatch(x=x[self.index], group=self.group, features=self.features, cell=self.cell,
+                          sample=self.sample, t=torch.tensor([t], device=x.device), grid_size=self.grid_size)
+
+
+def _chunks(cell: np.ndarray, counts: np.ndarray, batch_points: int, halo: int,
+            features: np.ndarray, device: torch.device) -> list[_Chunk]:
+    """Split groups into runs of whole stations of at most ``batch_points`` points (at least one station each)."""
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    stations = cell[:, 0]
+    uniq, inverse = np.unique(stations, return_inverse=True)
+    per_station = np.bincount(inverse.reshape(-1), weights=counts, minlength=len(uniq))
+    chunks, start, acc = [], 0, 0.0
+    bounds = []
+    for k, n in enumerate(per_station):
+        if acc > 0 and acc + n > batch_points:
+            bounds.append((start, k))
+            start, acc = k, 0.0
+        acc += n
+    bounds.append((start, len(uniq)))
+    for a, b in bounds:
+        lo, hi = uniq[a], uniq[b - 1]
+        core = (stations >= lo) & (stations <= hi)
+        near = (stations >= lo - halo) & (stations <= hi + halo)
+        groups = np.flatnonzero(near & (counts > 0))
+        if not core[groups].any():
+            continue
+        chunks.append(_Chunk(groups, core[groups], offsets, cell, features, device))
+    return chunks
+
+
+def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: Any, diffusion: DiffusionConfig,
+                   rng: np.random.Generator, *, known: np.ndarray | None = None,
+                   progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Generate the points of every corridor group by reverse diffusion (see the module docstring).
+
+    Args:
+        corridor: stage-1 output (centroids, cells, lateral offsets, heights, widths, path).
+        points_per_group: (G,) number of points to generate in each group (0 allowed).
+        model: a :class:`~gdm_ros.model.GroupDenoiser` (or any callable taking a
+            :class:`~gdm_ros.model.GroupBatch` and returning eps_hat (N, 3)).
+        diffusion: sampler settings; the noise schedule is taken from the model's training when it carries one
+            (``model.train_diffusion``, set by :func:`gdm_ros.checkpoints.load_checkpoint`).
+        rng: source of all randomness (the initial noise and the DDPM/DDIM noise).
+        known: (K, 3) world points the map must pass through, or None.
+        progress: show a tqdm bar over the sampler steps.
+
+    Returns:
+        points (P, 3) float64 world, confidence (P,) float32 in [0, 1], group (P,) int64 index into the corridor;
+        points are ordered by group.
+
+    Raises:
+        GdmError: ``points_per_group`` does not match the corridor or is negative.
+    """
+    counts = np.asarray(points_per_group, dtype=np.int64).reshape(-1)
+    num_groups = len(corridor.centroids)
+    if len(counts) != num_groups:
+        raise GdmError(f'points_per_group has {len(counts)} entries for {num_groups} corridor groups')
+    if (counts < 0).any():
+        raise GdmError('points_per_group must not be negative')
+    group = np.repeat(np.arange(num_groups, dtype=np.int64), counts)
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.float32), group
+
+    origins = corridor_origins(corridor)
+    frames = station_frames(corridor.path, corridor.cell[:, 0])
+    features = corridor_features(corridor)
+    cfg = _schedule_config(model, diffusion)
+    sampler = make_sampler(cfg)
+    params = list(model.parameters()) if hasattr(model, 'parameters') else []
+    device = params[0].device if params else torch.device('cpu')
+    gen = torch.Generator(device=device)
+    gen.manual_seed(int(rng.integers(0, 2 ** 63 - 1)))
+
+    halo = int(getattr(model, 'receptive_field', 0))
+    chunks = _chunks(corridor.cell, counts, cfg.batch_points, halo, features, device)
+    x = torch.randn((total, 3), generator=gen, dtype=torch.float32, device=device)
+
+    slots, source, known_local = _known_slots(known, corridor, counts, origins, frames)
+    known_idx = torch.from_numpy(slots).to(device)
+    known_x0 = torch.from_numpy(known_local.astype(np.float32)).to(device)
+
+    def impose(x: torch.Tensor, t: int) -> torch.Tensor:
+        if len(slots) == 0:
+            return x
+        a = sampler.abar(t)
+        noise = torch.randn(known_x0.shape, generator=gen, dtype=x.dtype, device=device)
+        x[known_idx] = (a ** 0.5) * known_x0 + ((1.0 - a) ** 0.5) * noise
+        return x
+
+    timesteps = [int(t) for t in sampler.timesteps]
+    x = impose(x, timesteps[0])
+    x0_prev: torch.Tensor | None = None
+    x0_last: torch.Tensor | None = None
+    was_training = getattr(model, 'training', False)
+    if hasattr(model, 'eval'):
+        model.eval()
+    try:
+        with torch.inference_mode():
+            for t in tqdm(timesteps, desc='denoising', unit='step', disable=not progress, leave=False):
+                eps = torch.empty_like(x)
+                for chunk in chunks:
+                    out = model(chunk.batch(x, t))
+                    eps[chunk.core_index] = out[chunk.core_mask]
+                x0 = sampler.predict_x0(eps, t, x)
+                if cfg.clip_horizontal > 0:
+                    x0, eps = _clip_x0(x0, x, t, sampler, cfg)
+                x0_prev, x0_last = x0_last, x0
+                x = sampler.step(eps, t, x, gen)
+                x = impose(x, sampler.prev_timestep(t))
+    finally:
+        if was_training and hasattr(model, 'train'):
+            model.train()
+
+    if x0_prev is None:
+        conf = np.ones(total, dtype=np.float32)
+    else:
+        d = torch.linalg.vector_norm(x - x0_prev, dim=1).double().cpu().numpy()
+        conf = np.exp(-d / cfg.confidence_scale).astype(np.float32)
+    local = x.double().cpu().numpy()
+    if len(slots):
+        conf[slots] = 1.0
+    points = origins[group] + np.einsum('nij,nj->ni', frames[group], local)
+    if len(slots):
+        # exactly the given coordinates, not their float32 round trip through the group frame
+        points[slots] = np.asarray(known, dtype=np.float64).reshape(-1, 3)[source]
+    return points, np.clip(conf, 0.0, 1.0), group
+
+
+def _clip_x0(x0: torch.Tensor, x: torch.Tensor, t: int, sampler: Any,
+             cfg: DiffusionConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Clip the clean-point estimate to the group's extent and re-derive the noise that implies it.
+
+    At high t the x0 estimate divides the network's error by sqrt(abar_t) (1/0.006 at t = 999), so an imperfect
+    network throws estimates tens of metres away; a group's points, however, lie within ``clip_horizontal`` of
+    its centroid horizontally (by construction of the groups) and within ``clip_vertical`` of the road. Like
+    ``clip_sample`` of the diffusers schedulers, but with the bounds of a group instead of [-1, 1].
+    """
+    h = cfg.clip_horizontal
+    lo = torch.tensor([-h, -h, cfg.clip_vertical[0]], dtype=x0.dtype, device=x0.device)
+    hi = torch.tensor([h, h, cfg.clip_vertical[1]], dtype=x0.dtype, device=x0.device)
+    clipped = torch.maximum(torch.minimum(x0, hi), lo)
+    a = sampler.abar(t)
+    eps = (x - a ** 0.5 * clipped) / (1.0 - a) ** 0.5
+    return clipped, eps
+
+
+def _known_assignment(known: np.ndarray | None, corridor: 'Corridor',
+                      counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Global point slots taken by known points and the index of the known point in each slot."""
+    if known is None:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    grp = assign_to_groups(known, corridor)
+    src = np.flatnonzero(grp >= 0)
+    src = src[np.argsort(grp[src], kind='stable')]
+    g = grp[src]
+    # rank of each known point within its group; only as many as the group has slots are kept
+    first = np.searchsorted(g, g, side='left')
+    rank = np.arange(len(g)) - first
+    keep = rank < counts[g]
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    return (offsets[g[keep]] + rank[keep]).astype(np.int64), src[keep]
+
+
+def _known_slots(known: np.ndarray | None, corridor: 'Corridor', counts: np.ndarray,
+                 origins: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Slots, source indices and group-frame coordinates of the known points that fall in a group."""
+    slots, src = _known_assignment(known, corridor, counts)
+    if len(slots) == 0:
+        return slots, src, np.zeros((0, 3))
+    pts = np.asarray(known, dtype=np.float64).reshape(-1, 3)[src]
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    g = np.searchsorted(offsets, slots, side='right') - 1
+    local = np.einsum('nji,nj->ni', frames[g], pts - origins[g])
+    return slots, src, local

@@ -1,0 +1,37 @@
+"""Training loss of the group diffusion (paper eq. 14-15).
+
+``L = L_mse + r * (L_mean + L_std)`` with ``L_mean = mean(eps_hat)^2`` and ``L_std = (std(eps_hat) - 1)^2``
+over all predicted noise values of the batch: the regulariser (from Nunes et al. 2024) pulls the prediction's
+statistics toward those of the standard normal noise it estimates, which speeds up early training.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class LossParts:
+    """The total loss (a tensor, for backward) and its parts as floats (for logs)."""
+
+    total: torch.Tensor
+    mse: float
+    mean: float
+    std: float
+
+
+def diffusion_loss(eps_hat: torch.Tensor, eps: torch.Tensor, reg_weight: float) -> LossParts:
+    """``MSE(eps_hat, eps) + reg_weight * (mean(eps_hat)^2 + (std(eps_hat) - 1)^2)``.
+
+    Args:
+        eps_hat: predicted noise, any shape.
+        eps: the true noise, same shape.
+        reg_weight: r of the paper (5 by default in :class:`~gdm_ros.config.TrainConfig`).
+    """
+    mse = torch.mean((eps_hat - eps) ** 2)
+    l_mean = torch.mean(eps_hat) ** 2
+    l_std = (torch.std(eps_hat) - 1.0) ** 2
+    total = mse + reg_weight * (l_mean + l_std)
+    return LossParts(total=total, mse=float(mse.detach()), mean=float(l_mean.detach()),
+                     std=float(l_std.detach()))

@@ -1,0 +1,306 @@
+"""Training of the group denoiser on ground-truth block maps (paper Sec. III-B, eq. 6-8 and 14-15).
+
+Data: every block is split into the groups of its own stage-1 corridor (:mod:`gdm_ros.grouping`):
+``train.width_variants`` Mode 3 corridors, each from a different seeded draw of ``train.sparse_per_block``
+returns of the block (as the benchmark samples them), plus one Mode 1 corridor. A training sample is a *crop* of
+``train.crop_length`` stations of one corridor at one timestep; a step takes ``train.batch_blocks`` crops, draws
+t uniformly in [0, T) per crop and standard normal noise per point, noises the group-frame offsets with eq. 6 and
+regresses the noise with the loss of eq. 15 (:func:`gdm_ros.losses.diffusion_loss`). AdamW with a cosine decay
+from ``learning_rate`` to ``min_learning_rate`` and gradient clipping.
+
+Determinism: all randomness comes from ``train.seed`` (a numpy Generator for the crops and a torch Generator for
+the noise), and a run resumed from a checkpoint continues exactly as if it had not stopped (optimiser, schedule
+and generator states are in the checkpoint). On CPU with one thread two runs give bitwise identical weights; with
+several threads MKL may regroup floating-point sums when the machine is busy, so weights can differ in the last
+bits (about 1e-8) while the training is otherwise the same.
+
+Several GPUs: launched by ``torchrun`` (``WORLD_SIZE > 1``) the model is wrapped in DistributedDataParallel, each
+rank draws its own crops (seed + rank) on ``cuda:LOCAL_RANK`` (or gloo on CPU), and rank 0 logs and saves.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import os
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from gdm_ros.checkpoints import load_checkpoint, save_checkpoint
+from gdm_ros.config import GdmConfig
+from gdm_ros.corridor import build_corridor
+from gdm_ros.diffusion import NoiseSchedule
+from gdm_ros.errors import CheckpointError, GdmError
+from gdm_ros.grouping import TrainingGroups, group_block
+from gdm_ros.losses import diffusion_loss
+from gdm_ros.model import GroupBatch, build_model
+from gdm_ros.paths import resample_path
+
+
+@dataclass(frozen=True)
+class BlockArrays:
+    """The parts of a ground-truth block that training uses.
+
+    Attributes:
+        points: (N, 3) float64 world points.
+        path: (K, 3) float64 world positions of the block's poses.
+        ground_offset: height of the pose frame above the road [m].
+        name: for logs and the data recipe.
+    """
+
+    points: np.ndarray
+    path: np.ndarray
+    ground_offset: float
+    name: str = ''
+
+
+@dataclass
+class TrainResult:
+    """What :func:`train` did."""
+
+    iterations: int
+    seconds: float
+    loss: float
+    mse: float
+    history: list[dict[str, float]]
+    checkpoint: Path | None
+
+
+class TrainingData:
+    """Groups of every block and corridor variant, and the crop sampler over them."""
+
+    def __init__(self, blocks: Sequence[BlockArrays], cfg: GdmConfig, seed: int = 0):
+        """Prepare the groups (see the module docstring).
+
+        Raises:
+            GdmError: no block yields any group.
+        """
+        self.cfg = cfg
+        rng = np.random.default_rng([seed, 7919])
+        self.mode1: list[TrainingGroups] = []
+        self.mode3: list[list[TrainingGroups]] = []
+        self.names: list[str] = []
+        for block in blocks:
+            path = resample_path(block.path, spacing=cfg.corridor.spacing)
+            ccfg = dataclasses.replace(cfg.corridor, ground_offset=float(block.ground_offset))
+            corridor = build_corridor(path, dataclasses.replace(ccfg, mode=1), None, rng)
+            m1 = group_block(block.points, corridor)
+            variants = []
+            for _ in range(cfg.train.width_variants):
+                k = min(cfg.train.sparse_per_block, len(block.points))
+                sparse = block.points[rng.choice(len(block.points), size=k, replace=False)]
+                corridor = build_corridor(path, dataclasses.replace(ccfg, mode=3), sparse, rng)
+                variants.append(group_block(block.points, corridor))
+            if len(m1) == 0 and all(len(v) == 0 for v in variants):
+                continue
+            self.mode1.append(m1)
+            self.mode3.append(variants)
+            self.names.append(block.name)
+        if not self.mode1:
+            raise GdmError('no training block has points inside its corridor')
+
+    def __len__(self) -> int:
+        return len(self.mode1)
+
+    def sample(self, rng: np.random.Generator, count: int, schedule: NoiseSchedule,
+               gen: torch.Generator) -> tuple[GroupBatch, torch.Tensor, torch.Tensor]:
+        """``count`` random crops as one batch: (batch with noisy x, true noise, clean x0)."""
+        tc = self.cfg.train
+        crops = []
+        while len(crops) < count:
+            b = int(rng.integers(len(self.mode1)))
+            groups = self.mode1[b] if rng.random() < tc.mode1_fraction else \
+                self.mode3[b][int(rng.integers(len(self.mode3[b])))]
+            if len(groups) == 0:
+                continue
+            st = groups.cell[:, 0]
+            lo_st, hi_st = int(st.min()), int(st.max())
+            start = int(rng.integers(lo_st, max(lo_st, hi_st - tc.crop_length + 1) + 1))
+            sel = np.flatnonzero((st >= start) & (st < start + tc.crop_length))
+            if len(sel):
+                crops.append((groups, sel, start))
+        jmin = min(int(g.cell[s, 1].min()) for g, s, _ in crops)
+        jmax = max(int(g.cell[s, 1].max()) for g, s, _ in crops)
+        xs, grp, feats, cells, samples = [], [], [], [], []
+        base = 0
+        for k, (groups, sel, start) in enumerate(crops):
+            offsets = np.concatenate([[0], np.cumsum(groups.counts)])
+            counts = groups.counts[sel]
+            idx = np.repeat(offsets[sel], counts) + (np.arange(counts.sum())
+                                                      - np.repeat(np.cumsum(counts) - counts, counts))
+            xs.append(groups.local[idx])
+            grp.append(np.repeat(np.arange(len(sel)), counts) + base)
+            feats.append(groups.features[sel])
+            cells.append(np.stack([groups.cell[sel, 0] - start, groups.cell[sel, 1] - jmin], axis=1))
+            samples.append(np.full(len(sel), k))
+            base += len(sel)
+        x0 = torch.from_numpy(np.concatenate(xs).astype(np.float32))
+        group = torch.from_numpy(np.concatenate(grp).astype(np.int64))
+        sample = torch.from_numpy(np.concatenate(samples).astype(np.int64))
+        t = torch.from_numpy(rng.integers(0, schedule.num_train_timesteps, size=len(crops)).astype(np.int64))
+        eps = torch.randn(x0.shape, generator=gen)
+        xt = schedule.add_noise(x0, eps, t[sample[group]])
+        batch = GroupBatch(x=xt, group=group, features=torch.from_numpy(np.concatenate(feats)),
+                           cell=torch.from_numpy(np.concatenate(cells).astype(np.int64)), sample=sample, t=t,
+                           grid_size=(tc.crop_length, jmax - jmin + 1))
+        return batch, eps, x0
+
+
+def git_commit() -> str:
+    """The commit of the gdm_ros source tree (``+dirty`` when it has local changes), or 'unknown'."""
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=here, capture_output=True, text=True,
+                              timeout=10, check=True).stdout.strip()
+        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'], cwd=here,
+                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
+        return head + ('+dirty' if dirty else '')
+    except (OSError, subprocess.SubprocessError):
+        return 'unknown'
+
+
+def _learning_rate(cfg: GdmConfig, it: int) -> float:
+    tc = cfg.train
+    frac = min(it / max(tc.iterations, 1), 1.0)
+    return tc.min_learning_rate + 0.5 * (tc.learning_rate - tc.min_learning_rate) * (1 + math.cos(math.pi * frac))
+
+
+def _resumable(cfg: GdmConfig) -> GdmConfig:
+    """The parts of a config that must agree to resume: all but the device, threads and the run length."""
+    return cfg.replace(model=dataclasses.replace(cfg.model, device='cpu', num_threads=0),
+                       train=dataclasses.replace(cfg.train, iterations=1, max_seconds=0.0))
+
+
+def _dist_info() -> tuple[int, int, int]:
+    world = int(os.environ.get('WORLD_SIZE', '1'))
+    return world, int(os.environ.get('RANK', '0')), int(os.environ.get('LOCAL_RANK', '0'))
+
+
+def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe: dict[str, Any] | None = None,
+          resume: bool = False, progress: bool = True,
+          log: Callable[[str], None] | None = None) -> TrainResult:
+    """Train a denoiser (see the module docstring) and save it to ``out`` (None: do not save).
+
+    Args:
+        cfg: the full configuration; ``train`` and ``model`` drive this run, all of it goes in the checkpoint.
+        data: the prepared groups.
+        out: checkpoint path, written every ``train.checkpoint_every`` iterations and at the end.
+        recipe: description of the training data stored in the checkpoint meta.
+        resume: continue from ``out`` when it exists (its config must match ``cfg``).
+        progress: tqdm bar.
+        log: called with one line per ``train.log_every`` iterations (default: tqdm.write).
+
+    Raises:
+        CheckpointError: resuming from a file that is corrupt or was trained with another config.
+    """
+    tc = cfg.train
+    world, rank, local_rank = _dist_info()
+    distributed = world > 1
+    device = torch.device(cfg.model.device)
+    if distributed:
+        import torch.distributed as dist
+        from torch.nn.parallel import DistributedDataParallel
+        backend = 'nccl' if device.type == 'cuda' else 'gloo'
+        own_group = not dist.is_initialized()
+        if own_group:
+            dist.init_process_group(backend=backend)
+        if device.type == 'cuda':
+            device = torch.device('cuda', local_rank)
+            torch.cuda.set_device(device)
+    torch.manual_seed(tc.seed)
+    model = build_model(dataclasses.replace(cfg.model, device=str(device)))
+    schedule = NoiseSchedule(cfg.diffusion)
+    opt = torch.optim.AdamW(model.parameters(), lr=tc.learning_rate, weight_decay=1e-4)
+    rng = np.random.default_rng([tc.seed, rank])
+    gen = torch.Generator().manual_seed(tc.seed * 1000 + rank)
+    start_it, history, elapsed_before = 0, [], 0.0
+
+    if resume and out is not None and Path(out).exists():
+        loaded = load_checkpoint(out, device=str(device))
+        if _resumable(loaded.config) != _resumable(cfg):
+            raise CheckpointError(f'{out}: cannot resume, the checkpoint was trained with another config '
+                                  '(start a new --out or pass the same --config)')
+        state = loaded.train_state
+        if state is None:
+            raise CheckpointError(f'{out}: cannot resume, the checkpoint holds no training state')
+        model.load_state_dict(loaded.model.state_dict())
+        opt.load_state_dict(state['optimizer'])
+        rng.bit_generator.state = json.loads(state['numpy_rng'])
+        gen.set_state(state['torch_gen'])
+        start_it = int(state['iteration'])
+        history = json.loads(state['history'])
+        elapsed_before = float(state['seconds'])
+
+    net: torch.nn.Module = model
+    if distributed:
+        net = DistributedDataParallel(model, device_ids=[device.index] if device.type == 'cuda' else None)
+    writer = log or tqdm.write
+    is_main = rank == 0
+    meta_base = {'recipe': recipe or {}, 'git_commit': git_commit(), 'blocks': len(data)}
+
+    def save(it: int, loss: float, mse: float, seconds: float) -> None:
+        if out is None or not is_main:
+            return
+        state = {'optimizer': opt.state_dict(), 'numpy_rng': json.dumps(rng.bit_generator.state),
+                 'torch_gen': gen.get_state(), 'iteration': it, 'history': json.dumps(history),
+                 'seconds': seconds}
+        save_checkpoint(out, model, cfg, {**meta_base, 'iteration': it, 'loss': loss, 'mse': mse,
+                                          'seconds': round(seconds, 1)}, train_state=state)
+
+    t0 = time.perf_counter()
+    loss_avg = mse_avg = float('nan')
+    window: list[tuple[float, float]] = []
+    it = start_it
+    bar = tqdm(total=tc.iterations, initial=start_it, desc='training', unit='it',
+               disable=not (progress and is_main))
+    net.train()
+    try:
+        while it < tc.iterations:
+            if tc.max_seconds > 0 and elapsed_before + time.perf_counter() - t0 >= tc.max_seconds:
+                break
+            batch, eps, _ = data.sample(rng, tc.batch_blocks, schedule, gen)
+            batch = batch.to(device)
+            for group in opt.param_groups:
+                group['lr'] = _learning_rate(cfg, it)
+            eps_hat = net(batch)
+            parts = diffusion_loss(eps_hat, eps.to(device), tc.reg_weight)
+            opt.zero_grad(set_to_none=True)
+            parts.total.backward()
+            if tc.grad_clip > 0:
+                torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+            opt.step()
+            it += 1
+            window.append((float(parts.total.detach()), parts.mse))
+            bar.update(1)
+            if it % tc.log_every == 0 or it == tc.iterations:
+                loss_avg = float(np.mean([w[0] for w in window]))
+                mse_avg = float(np.mean([w[1] for w in window]))
+                window = []
+                seconds = elapsed_before + time.perf_counter() - t0
+                history.append({'iteration': it, 'loss': loss_avg, 'mse': mse_avg, 'seconds': round(seconds, 1)})
+                bar.set_postfix(loss=f'{loss_avg:.4f}')
+                if is_main:
+                    writer(f'it {it} loss {loss_avg:.4f} mse {mse_avg:.4f} lr {_learning_rate(cfg, it):.2e} '
+                           f'{seconds:.0f} s')
+            if it % tc.checkpoint_every == 0:
+                save(it, loss_avg, mse_avg, elapsed_before + time.perf_counter() - t0)
+    finally:
+        bar.close()
+    if window:
+        loss_avg = float(np.mean([w[0] for w in window]))
+        mse_avg = float(np.mean([w[1] for w in window]))
+    seconds = elapsed_before + time.perf_counter() - t0
+    save(it, loss_avg, mse_avg, seconds)
+    if distributed:
+        dist.barrier()
+        if own_group:
+            dist.destroy_process_group()
+    return TrainResult(iterations=it, seconds=seconds, loss=loss_avg, mse=mse_avg, history=history,
+                       checkpoint=Path(out) if out is not None else None)

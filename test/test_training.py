@@ -1,0 +1,193 @@
+"""Training: the loss goes down, runs are deterministic and resumable, checkpoints fail loudly when damaged."""
+from __future__ import annotations
+
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from gdm_ros.checkpoints import FORMAT, FORMAT_VERSION, load_checkpoint, save_checkpoint
+from gdm_ros.config import GdmConfig, config_from_dict
+from gdm_ros.diffusion import NoiseSchedule
+from gdm_ros.errors import CheckpointError
+from gdm_ros.losses import diffusion_loss
+from gdm_ros.model import build_model
+from gdm_ros.training import BlockArrays, TrainingData, train
+
+
+def synth_block(seed: int, length: float = 30.0, n: int = 6000) -> BlockArrays:
+    """A straight street: road between walls 6 m left and 5 m right, in world coordinates."""
+    rng = np.random.default_rng(seed)
+    s = rng.uniform(0, length, n)
+    kind = rng.random(n)
+    lat = np.where(kind < 0.5, rng.uniform(-5, 6, n), np.where(kind < 0.75, 6.0, -5.0))
+    z = np.where(kind < 0.5, 0.0, rng.uniform(0, 6, n))
+    pts = np.stack([s, lat, z], 1) + rng.normal(0, 0.03, (n, 3))
+    k = int(length) + 1
+    path = np.stack([np.arange(k, dtype=float), np.zeros(k), np.full(k, 1.7)], 1)
+    return BlockArrays(points=pts, path=path, ground_offset=1.7, name=f'synth{seed}')
+
+
+def tiny_config(**train) -> GdmConfig:
+    t = {'iterations': 30, 'log_every': 5, 'checkpoint_every': 10, 'batch_blocks': 2, 'crop_length': 8,
+         'width_variants': 2, 'sparse_per_block': 40}
+    t.update(train)
+    return config_from_dict({'model': {'hidden': 16, 'grid_channels': 8, 'grid_layers': 2},
+                             'corridor': {'width': 8.0, 'width_max': 10.0}, 'train': t})
+
+
+@pytest.fixture
+def one_thread():
+    """One torch thread: bitwise determinism needs a fixed summation order (with 2 threads MKL may regroup sums
+    on a busy machine), and spinning OpenMP threads make these tiny steps 10x slower on a shared machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope='module')
+def data():
+    return TrainingData([synth_block(0), synth_block(1)], tiny_config())
+
+
+def test_loss_is_mse_plus_weighted_moment_penalties():
+    eps = torch.randn(1000, 3)
+    hat = 0.5 * eps + 0.2
+    parts = diffusion_loss(hat, eps, 5.0)
+    expected = torch.mean((hat - eps) ** 2) + 5.0 * (hat.mean() ** 2 + (hat.std() - 1) ** 2)
+    torch.testing.assert_close(parts.total, expected)
+    assert diffusion_loss(eps, eps, 5.0).mse == 0.0
+
+
+def test_training_lowers_the_loss_on_a_tiny_set(data, tmp_path, one_thread):
+    cfg = tiny_config(iterations=120, learning_rate=3e-3)
+    sched = NoiseSchedule(cfg.diffusion)
+    batch, eps, _ = data.sample(np.random.default_rng(99), 8, sched, torch.Generator().manual_seed(99))
+
+    def held_out_mse(model) -> float:
+        with torch.no_grad():
+            return diffusion_loss(model.eval()(batch), eps, cfg.train.reg_weight).mse
+
+    torch.manual_seed(cfg.train.seed)
+    before = held_out_mse(build_model(cfg.model))  # train() starts from these same initial weights
+    result = train(cfg, data, tmp_path / 'm.pt', progress=False, log=lambda _: None)
+    after = held_out_mse(load_checkpoint(tmp_path / 'm.pt').model)
+    assert result.iterations == 120
+    assert result.history[-1]['mse'] < result.history[0]['mse']
+    assert after < 0.7 * before and after < 0.8
+
+
+def test_training_is_deterministic_and_resumes_exactly(data, tmp_path, one_thread):
+    cfg = tiny_config(iterations=20)
+    a, b = tmp_path / 'a.pt', tmp_path / 'b.pt'
+    copied = {}
+
+    def log(line: str) -> None:  # at it 15 the file on disk holds the state of it 10
+        if line.startswith('it 15 ') and not copied:
+            shutil.copy(a, tmp_path / 'mid.pt')
+            copied['done'] = True
+
+    train(cfg, data, a, progress=False, log=log)
+    train(cfg, data, b, progress=False, log=lambda _: None)
+    wa, wb = load_checkpoint(a).model.state_dict(), load_checkpoint(b).model.state_dict()
+    for k in wa:
+        torch.testing.assert_close(wa[k], wb[k], atol=0, rtol=0)
+
+    mid = tmp_path / 'mid.pt'
+    assert load_checkpoint(mid).meta['iteration'] == 10
+    resumed = train(cfg, data, mid, resume=True, progress=False, log=lambda _: None)
+    assert resumed.iterations == 20
+    wr = load_checkpoint(mid).model.state_dict()
+    for k in wa:
+        torch.testing.assert_close(wr[k], wa[k], atol=0, rtol=0)
+
+    other = tiny_config(iterations=20, learning_rate=5e-3)
+    with pytest.raises(CheckpointError, match='another config'):
+        train(other, data, mid, resume=True, progress=False, log=lambda _: None)
+
+
+def test_checkpoint_round_trip(tmp_path):
+    cfg = tiny_config()
+    model = build_model(cfg.model)
+    path = save_checkpoint(tmp_path / 'm.pt', model, cfg, {'recipe': {'blocks': 2}, 'git_commit': 'abc'})
+    loaded = load_checkpoint(path)
+    assert loaded.config == cfg
+    assert loaded.meta['recipe'] == {'blocks': 2} and loaded.meta['git_commit'] == 'abc'
+    assert not loaded.model.training
+    assert loaded.model.train_diffusion == cfg.diffusion
+    for k, v in model.state_dict().items():
+        torch.testing.assert_close(loaded.model.state_dict()[k], v, atol=0, rtol=0)
+
+
+def _one_line_error(path) -> str:
+    with pytest.raises(CheckpointError) as info:
+        load_checkpoint(path)
+    msg = str(info.value)
+    assert '\n' not in msg and str(path) in msg
+    return msg
+
+
+def test_missing_corrupt_and_mismatched_checkpoints_raise_checkpoint_error(tmp_path):
+    assert 'not found' in _one_line_error(tmp_path / 'nope.pt')
+
+    junk = tmp_path / 'junk.pt'
+    junk.write_bytes(np.random.default_rng(0).bytes(5000))
+    assert 'not a readable checkpoint' in _one_line_error(junk)
+
+    cfg = tiny_config()
+    good = save_checkpoint(tmp_path / 'good.pt', build_model(cfg.model), cfg, {})
+    cut = tmp_path / 'cut.pt'
+    cut.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    assert 'not a readable checkpoint' in _one_line_error(cut)
+
+    foreign = tmp_path / 'foreign.pt'
+    torch.save({'weights': torch.zeros(3)}, foreign)
+    assert 'not a gdm_ros checkpoint' in _one_line_error(foreign)
+
+    payload = torch.load(good, weights_only=True)
+    old = tmp_path / 'old.pt'
+    torch.save({**payload, 'version': FORMAT_VERSION + 1}, old)
+    assert 'format version' in _one_line_error(old)
+
+    wrong = dict(payload)
+    wrong['config'] = {**payload['config'], 'model': {**payload['config']['model'], 'hidden': 24}}
+    mismatch = tmp_path / 'mismatch.pt'
+    torch.save(wrong, mismatch)
+    assert 'do not match' in _one_line_error(mismatch)
+
+    bad_cfg = tmp_path / 'badcfg.pt'
+    torch.save({**payload, 'config': {'model': {'hiden': 3}}}, bad_cfg)
+    assert 'invalid config' in _one_line_error(bad_cfg)
+    assert payload['format'] == FORMAT
+
+
+def test_gdm_train_cli_trains_from_block_files(tmp_path, capsys, one_thread):
+    from gdm_ros.cli.train import main
+    from gdm_ros.datasets.blocks import BlockMap, save_block
+
+    folder = tmp_path / 'blocks'
+    folder.mkdir()
+    for k in range(2):
+        b = synth_block(10 + k)
+        origin = b.points.mean(0)
+        save_block(folder / f'block_{k:05d}.npz', BlockMap(points=(b.points - origin).astype(np.float32),
+                                                           origin=origin, path=b.path,
+                                                           frames=np.arange(5, dtype=np.int64),
+                                                           ground_offset=b.ground_offset))
+    cfg_file = tmp_path / 'train.yaml'
+    cfg_file.write_text('model: {hidden: 8, grid_channels: 8, grid_layers: 1}\n'
+                        'corridor: {width: 8.0, width_max: 10.0}\n'
+                        'train: {iterations: 6, log_every: 3, crop_length: 8, batch_blocks: 2, width_variants: 1}\n')
+    out = tmp_path / 'model.pt'
+    assert main(['--blocks', str(folder), '--config', str(cfg_file), '--out', str(out), '--quiet']) == 0
+    loaded = load_checkpoint(out)
+    assert loaded.meta['iteration'] == 6
+    assert loaded.meta['recipe']['files'] == ['block_00000.npz', 'block_00001.npz']
+    assert loaded.config.model.hidden == 8
+    assert 'trained 6 iterations' in capsys.readouterr().out
+
+    assert main(['--blocks', str(tmp_path / 'empty'), '--out', str(out), '--quiet']) == 2
+    err = capsys.readouterr().err
+    assert err.startswith('error: ') and err.count('\n') == 1
