@@ -16,7 +16,8 @@ imagine_node:
     #   sensor_frames: [velodyne, us_front_left]
     #   sensor_mountings: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0,   3.7, 0.8, 0.5, 0.0, 0.0, 0.785]
     #   range_topics: [ultrasonic/front_left]
-    max_jump: 20.0             # a pose farther than this from the last accepted one is rejected [m]
+    max_jump: 20.0             # a pose farther than max_jump + max_speed * dt from the last accepted one is
+    max_speed: 40.0            #   rejected [m, m/s]: a pause in the input is driving, a jump at one stamp is not
     # --- stage 1: the corridor of group centroids ---
     mode: 1                    # 1 fixed width, 2 random width in width_range, 3 width from sparse returns
     width: 20.0                # half-width of Mode 1 and the Mode 3 fallback [m]

@@ -147,6 +147,9 @@ class NodeConfig:
                           doc='track needed past a tile end before it is made, so sparse returns there count [m]')
     max_tiles_per_run: int = _f(4, lo=1, hi=1000, doc='a worker falling behind joins up to this many tiles')
     max_jump: float = _f(20.0, lo=0.01, hi=100000.0, doc='largest accepted step between poses [m]')
+    max_speed: float = _f(40.0, lo=0.0, hi=1000.0,
+                          doc='poses dt seconds apart may also be max_speed * dt farther apart (dropped messages) '
+                              '[m/s]')
     max_map_points: int = _f(2_000_000, lo=1000, doc='above it the published map is voxel-downsampled')
     publish_voxel: float = _f(0.5, lo=0.01, hi=100.0, doc='voxel of the downsampled published map [m]')
     output_dir: str = _f('.', doc='folder of PLY files written by ~/save_map')

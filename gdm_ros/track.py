@@ -3,8 +3,11 @@
 Real pose streams repeat themselves (a full-history nav_msgs/Path re-sends every pose; a sliding window re-sends
 the last few), arrive out of order, and now and then carry garbage (NaN after a filter reset, a relocalisation
 jump). :class:`PathTrack` keeps one strictly time-ordered track: a pose whose stamp is already in the track is a
-duplicate and dropped silently; a pose that goes back in time, is not finite, or jumps farther than ``max_jump``
-from the last accepted pose is rejected, and the update says why. Pure numpy: no ROS here.
+duplicate and dropped silently; a pose that goes back in time, is not finite, or jumps farther from the last
+accepted pose than ``max_jump + max_speed * dt`` is rejected, and the update says why. The speed term matters: when
+messages are dropped (a stalled executor, a lossy link) the next pose may lie tens of metres ahead after a pause of
+seconds, which is driving, not a relocalisation jump; a fixed distance bound would reject every later pose for ever.
+Pure numpy: no ROS here.
 """
 from __future__ import annotations
 
@@ -44,13 +47,17 @@ class PathTrack:
     """A growing, time-ordered track of poses with arc length.
 
     Args:
-        max_jump: largest accepted distance between consecutive accepted poses [m].
+        max_jump: largest accepted distance between consecutive accepted poses at (almost) the same stamp [m].
+        max_speed: fastest plausible motion [m/s]; poses ``dt`` seconds apart may be ``max_speed * dt`` farther.
     """
 
-    def __init__(self, max_jump: float):
+    def __init__(self, max_jump: float, max_speed: float = 40.0):
         if not max_jump > 0:
             raise PathError(f'max_jump must be positive, got {max_jump}')
+        if not max_speed >= 0:
+            raise PathError(f'max_speed must not be negative, got {max_speed}')
         self.max_jump = float(max_jump)
+        self.max_speed = float(max_speed)
         self._n = 0
         self._stamps = np.empty(256, dtype=np.int64)
         self._positions = np.empty((256, 3))
@@ -136,8 +143,10 @@ class PathTrack:
         if self._n and stamps[0] <= self._stamps[self._n - 1]:
             return False
         prev = self._positions[self._n - 1:self._n] if self._n else positions[:1]
+        prev_t = self._stamps[self._n - 1:self._n] if self._n else stamps[:1]
         steps = np.linalg.norm(np.diff(np.concatenate([prev, positions]), axis=0), axis=1)
-        if (steps > self.max_jump).any():
+        dt = np.diff(np.concatenate([prev_t, stamps])) * 1e-9
+        if (steps > self.max_jump + self.max_speed * dt).any():
             return False
         self._append(stamps, positions, normalize_quaternions(quaternions), steps)
         update.added += len(stamps)
@@ -158,9 +167,10 @@ class PathTrack:
                                    f'{(last - stamp) * 1e-9:.3f} s before the last accepted pose')
                 return
             step = float(np.linalg.norm(position - self._positions[self._n - 1]))
-            if step > self.max_jump:
-                update._reject('jump', f'{step:.1f} m from the last accepted pose exceeds max_jump '
-                                       f'{self.max_jump:g} m')
+            dt = (stamp - last) * 1e-9
+            if step > self.max_jump + self.max_speed * dt:
+                update._reject('jump', f'{step:.1f} m in {dt:.2f} s from the last accepted pose exceeds max_jump '
+                                       f'{self.max_jump:g} m + max_speed {self.max_speed:g} m/s')
                 return
         else:
             step = 0.0

@@ -114,3 +114,18 @@ def test_growth_beyond_initial_capacity():
     for a in range(0, 2000, 300):
         track.add(stamps[a:a + 300], positions[a:a + 300])
     assert len(track) == 2000 and track.length == pytest.approx(999.5)
+
+
+def test_a_gap_in_the_input_is_driving_not_a_jump():
+    """Dropped messages: the next pose is 30 m ahead after 3 s (10 m/s); it and the poses after it are accepted."""
+    track = PathTrack(20.0, max_speed=40.0)
+    t0 = 1_000_000_000
+    dt = 100_000_000  # 10 Hz
+    first = np.stack([np.arange(10.0), np.zeros(10), np.zeros(10)], axis=1)
+    track.add(t0 + dt * np.arange(10), first, np.tile([0.0, 0, 0, 1], (10, 1)))
+    later = first + [39.0, 0, 0]  # 30 m past the last pose, 3 s later
+    update = track.add(t0 + dt * (np.arange(10) + 39), later, np.tile([0.0, 0, 0, 1], (10, 1)))
+    assert update.added == 10 and update.rejected == 0
+    # A relocalisation jump of 1 km within one 20 Hz period is still rejected.
+    jump = track.add(np.array([t0 + dt * 49 + 50_000_000]), later[-1:] + [1000.0, 0, 0], np.array([[0.0, 0, 0, 1]]))
+    assert jump.rejected == 1 and jump.reasons[0].startswith('jump')

@@ -39,7 +39,8 @@ def top_views(out: Path, gt: np.ndarray, maps: dict[str, np.ndarray], path: np.n
               title: str) -> Path:
     """Ground truth and each generated map from above, coloured by height above the road (same scale)."""
     panels = [('ground truth', gt), *maps.items()]
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.6), squeeze=False)
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.6), squeeze=False, sharex=True,
+                             sharey=True)
     sc = None
     for ax, (name, pts) in zip(axes[0], panels):
         (p,) = _thin(pts)

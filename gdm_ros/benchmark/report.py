@@ -61,9 +61,9 @@ def _row(r: dict[str, Any], first: bool) -> str:
 def results_table(results: Iterable[dict[str, Any]]) -> str:
     """Our Table I: one block of rows per sequence, modes in order, methods in :data:`METHOD_LABELS` order."""
     order = {m: i for i, m in enumerate(METHOD_LABELS)}
-    rows = sorted(results, key=lambda r: (['I', 'II', 'III', 'quick'].index(r['sequence'])
-                                          if r['sequence'] in ('I', 'II', 'III', 'quick') else 9,
-                                          r['mode'], order.get(r['method'], 9)))
+    names = ['I', 'II', 'III', 'quick']
+    rows = sorted(results, key=lambda r: (names.index(r['sequence']) if r['sequence'] in names else 9,
+                                          r['sequence'], r['mode'], order.get(r['method'], 9)))
     lines = ['| Seq. | Path distance | Mode | Method | CD avg. [m] | IoU 6 m [%] | IoU 4 m [%] | IoU 2 m [%] '
              '| Completion time [s] | s/km |',
              '|---|---|---|---|---|---|---|---|---|---|']

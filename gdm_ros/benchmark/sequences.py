@@ -47,6 +47,15 @@ class Sequence:
         """Path length [km]."""
         return float(arc_length(self.positions)[-1]) / 1000.0
 
+    def head(self, blocks: int, block_length: float = 150.0) -> 'Sequence':
+        """The first ``blocks`` blocks: the path up to ``blocks * block_length`` metres and their ground truth."""
+        s = arc_length(self.positions)
+        keep = s <= blocks * block_length + 1e-9
+        parts = self.block_points[:blocks]
+        return Sequence(name=f'{self.name} (first {blocks * block_length:g} m)', drive=self.drive,
+                        positions=self.positions[keep], ground_offset=self.ground_offset, gt=np.concatenate(parts),
+                        block_points=parts)
+
     def sparse(self, per_block: int, seed: int) -> np.ndarray:
         """``per_block`` ground-truth points of every block, drawn without replacement (seeded)."""
         rng = np.random.default_rng([seed, 360])

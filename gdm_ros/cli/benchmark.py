@@ -39,7 +39,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--methods', nargs='+', default=['gdm', 'centroids', 'extrusion'],
                    choices=['gdm', 'centroids', 'extrusion'], help='methods run on every sequence and mode')
     p.add_argument('--ddpm', nargs='*', default=['III'], choices=['I', 'II', 'III'],
-                   help='sequences on which the 1000-step DDPM also runs (Mode 3), for the speed ratio')
+                   help='sequences on whose first --ddpm-blocks blocks the 1000-step DDPM and the fast sampler '
+                        'both run (Mode 3), for the speed ratio and the CD comparison')
+    p.add_argument('--ddpm-blocks', type=int, default=1, help='150 m blocks used for the DDPM comparison')
     p.add_argument('--sparse-per-block', type=int, default=50, help='Mode 3 sparse returns per 150 m block')
     p.add_argument('--seed', type=int, default=0, help='seed of the sparse draw and of generation')
     p.add_argument('--steps', type=int, default=None, help='fast-sampler steps (default: the config\'s)')
@@ -77,8 +79,10 @@ def _specs(args, sequences, config) -> list:
         for mode in args.modes:
             for method in args.methods:
                 specs.append(RunSpec(seq, method, mode, config, args.sparse_per_block, args.seed))
-        if seq.name in args.ddpm and 3 in args.modes:
-            specs.append(RunSpec(seq, 'gdm_ddpm', 3, config, args.sparse_per_block, args.seed))
+        if seq.name in args.ddpm:
+            head = seq.head(args.ddpm_blocks)
+            for method in ('gdm', 'gdm_ddpm'):
+                specs.append(RunSpec(head, method, 3, config, args.sparse_per_block, args.seed))
     return specs
 
 

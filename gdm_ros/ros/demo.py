@@ -79,6 +79,7 @@ def run_demo(folder: Path, out: Path, rate: float, mode: int, checkpoint: str, t
             raise GdmError(f'the replay did not finish within {timeout:.0f} s')
         if replayer.error is not None:
             raise GdmError(f'replay failed: {replayer.error}')
+        _wait_until_settled(node)
         if not node.finish(timeout=timeout):
             raise GdmError(f'imagine_node did not finish the map within {timeout:.0f} s')
         seconds = time.perf_counter() - t0
@@ -97,6 +98,20 @@ def run_demo(folder: Path, out: Path, rate: float, mode: int, checkpoint: str, t
     png = top_views(out / 'demo_top_view.png', gt, {f'imagined (Mode {mode})': points}, positions,
                     float(np.median(positions[:, 2]) - ground_offset), 'gdm_ros demo: ground truth vs imagined map')
     return {'ply': ply, 'png': png, 'points': len(points), 'seconds': seconds, **metrics}
+
+
+def _wait_until_settled(node, quiet: float = 1.0, timeout: float = 30.0) -> None:
+    """Wait until the node's track has not grown for ``quiet`` seconds: the last published messages may still
+    be in the executor's queue when the player is done."""
+    deadline = time.monotonic() + timeout
+    last, since = -1.0, time.monotonic()
+    while time.monotonic() < deadline:
+        length = node.track.length
+        if length != last:
+            last, since = length, time.monotonic()
+        elif time.monotonic() - since >= quiet:
+            return
+        time.sleep(0.05)
 
 
 def _path_positions(bag: Path) -> np.ndarray:

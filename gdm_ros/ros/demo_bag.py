@@ -18,7 +18,7 @@ import numpy as np
 from gdm_ros.errors import DataFormatError, GdmError
 
 DEMO_DRIVE = 42
-DEMO_LENGTH = 450.0
+DEMO_LENGTH = 470.0  # three full 150 m blocks of ground truth
 DEMO_SEED = 4242
 QUANTUM = 0.01  # ground-truth quantisation [m]
 

@@ -126,7 +126,7 @@ class ImagineNode(Node):
         self._lock = threading.Lock()
         self._wake = threading.Event()
         self._stop = threading.Event()
-        self._track = PathTrack(node_cfg.max_jump)
+        self._track = PathTrack(node_cfg.max_jump, node_cfg.max_speed)
         self._pending: collections.deque[_Pending] = collections.deque()
         self._sparse: list[_SparseChunk] = []  # sparse returns placed in the world
         self._store = MapStore(node_cfg.max_map_points, node_cfg.publish_voxel)
