@@ -51,6 +51,10 @@ class CorridorConfig:
     sparse_min_height: float = _f(0.5, lo=-100.0, hi=100.0,
                                   doc='Mode 3 ignores returns lower than this above the road [m]: ground '
                                       'returns lie at every distance and say nothing about where the street ends')
+    sparse_width_rule: str = _f('farthest', choices=('nearest', 'farthest'),
+                                doc="Mode 3 width per side: 'nearest' elevated return (the paper's rule) or "
+                                    "'farthest' return of any height plus sparse_margin (how far the map reaches)")
+    sparse_margin: float = _f(3.0, lo=0.0, hi=100.0, doc="Mode 3 'farthest' rule: metres added to the return")
     tangent_window: float = _f(3.0, lo=0.1, hi=100.0, doc='tangents span this arc length on each side [m]')
 
 
@@ -118,6 +122,11 @@ class ImagineConfig:
     tile_margin: float = _f(20.0, lo=0.0, hi=1000.0, doc='context generated past each tile end [m]')
     seed: int = _f(0, lo=0)
     sparse_constraint: bool = _f(True, doc='Mode 3: keep groups that hold a sparse return through it')
+    centroid_stage: str = _f('paper', choices=('paper', 'learned'),
+                             doc='paper: stage-1 centroids at road height; learned: gdm_ros.centroid_stage raises '
+                                 'them to sampled heights (needs the height-cluster denoiser gdm_learned.pt)')
+    centroid_checkpoint: str = _f('', doc='learned centroid stage file; empty: gdm_ros/resources/centroid_learned.pt')
+    centroid_steps: int = _f(10, lo=1, hi=1000, doc='DDIM steps of the learned centroid stage')
 
 
 @dataclass(frozen=True)

@@ -253,11 +253,17 @@ def _sparse_widths(path: ResampledPath, cfg: CorridorConfig,
             d = chunk[pt, :2] - path.points[st, :2]
             along = np.einsum('ij,ij->i', d, path.tangents[st, :2])
             lat = np.einsum('ij,ij->i', d, path.normals[st, :2])
-            ok = ((np.abs(along) <= cfg.sparse_window) & (np.abs(lat) <= reach)
-                  & (chunk[pt, 2] - road[st] >= cfg.sparse_min_height))
+            ok = (np.abs(along) <= cfg.sparse_window) & (np.abs(lat) <= reach)
+            if cfg.sparse_width_rule == 'nearest':
+                ok &= chunk[pt, 2] - road[st] >= cfg.sparse_min_height
             st, lat = st[ok], lat[ok]
             side = (lat < 0).astype(np.int64)  # a return exactly on the tangent counts as left
-            np.minimum.at(nearest, (side, st), np.abs(lat))
+            if cfg.sparse_width_rule == 'nearest':
+                np.minimum.at(nearest, (side, st), np.abs(lat))
+            else:  # 'farthest': the map reaches at least as far as any return seen on that side
+                found = np.where(np.isfinite(nearest), nearest, -np.inf)
+                np.maximum.at(found, (side, st), np.abs(lat) + cfg.sparse_margin)
+                nearest = np.where(np.isfinite(found), found, np.inf)
     widths = []
     for raw in nearest:
         value = np.where(np.isfinite(raw), np.minimum(raw, cfg.width_max), 0.0)

@@ -129,7 +129,8 @@ def test_ground_offset_zero_puts_band_at_path_height():
 
 
 def _mode3(**kw):
-    return dataclasses.replace(CFG, mode=3, **kw)
+    """Mode 3 with the paper's nearest-return rule unless a test asks otherwise."""
+    return dataclasses.replace(CFG, mode=3, **{'sparse_width_rule': 'nearest', **kw})
 
 
 def _walls(x0, x1, left, right, road=-1.73, height=3.0, step=2.0):
@@ -138,6 +139,26 @@ def _walls(x0, x1, left, right, road=-1.73, height=3.0, step=2.0):
     wr = np.stack([x, np.full_like(x, -right), np.full_like(x, road + height)], axis=1)
     ground = np.stack([x, np.where(np.arange(len(x)) % 2, 2.0, -2.0), np.full_like(x, road)], axis=1)
     return np.concatenate([wl, wr, ground])
+
+
+def test_mode3_farthest_rule_reaches_the_farthest_return_of_any_height_per_side():
+    pos = _line(200.0, origin=(0, 0, 0))
+    x = np.arange(-10.0, 210.0, 2.0)
+    ground_far = np.stack([x, np.full_like(x, 25.0), np.full_like(x, -1.73)], axis=1)  # open land on the left
+    sparse = np.concatenate([_walls(-10, 210, left=8.3, right=15.6), ground_far])
+    c = _corridor(pos, cfg=_mode3(sparse_width_rule='farthest', sparse_margin=2.0), sparse=sparse)
+    assert np.allclose(c.width_left, 27.0, atol=1e-6)   # 25 m ground return + 2 m margin, not the 8.3 m wall
+    assert np.allclose(c.width_right, 17.6, atol=1e-6)  # the farthest right return is the 15.6 m facade
+    nearest = _corridor(pos, cfg=_mode3(), sparse=sparse)
+    assert np.allclose(nearest.width_left, 8.3, atol=1e-6)
+
+
+def test_mode3_farthest_rule_falls_back_where_no_return_is_near():
+    pos = _line(200.0, origin=(0, 0, 0))
+    sparse = _walls(0, 60, left=8.0, right=8.0)
+    c = _corridor(pos, cfg=_mode3(sparse_width_rule='farthest', sparse_margin=0.0), sparse=sparse)
+    assert np.allclose(c.width_left[20:40], 8.0, atol=1e-6)
+    assert np.allclose(c.width_left[120:], CFG.width)
 
 
 def test_mode3_widths_per_side_ignore_ground_returns():

@@ -69,7 +69,7 @@ def _left_right(msgs) -> tuple[float, float]:
 
 
 def test_sparse_points_in_map_frame_set_the_width_on_their_side(ros_context, ros_executor):
-    h = Harness(ros_context, ros_executor, mode=3)
+    h = Harness(ros_context, ros_executor, mode=3, sparse_margin=0.0)
     xs = np.arange(-10.0, 90.0, 2.0)
     wall = np.stack([xs, np.full_like(xs, 8.0), np.full_like(xs, 1.0)], axis=1)
     h.sparse_pub.publish(to_pointcloud2(wall, frame_id='map'))
@@ -84,7 +84,7 @@ def test_sparse_points_in_map_frame_set_the_width_on_their_side(ros_context, ros
 
 def test_sensor_frame_cloud_is_placed_by_pose_and_mounting(ros_context, ros_executor):
     """A backward-facing sensor (yaw 180 deg) 1 m behind base_link sees a wall 8 m to its left = robot's right."""
-    h = Harness(ros_context, ros_executor, mode=3, sensor_frames=['rear_lidar'],
+    h = Harness(ros_context, ros_executor, mode=3, sparse_margin=0.0, sensor_frames=['rear_lidar'],
                 sensor_mountings=[-1.0, 0.0, 0.5, 0.0, 0.0, math.pi])
     positions, quats, stamps = straight_track(80.0, step=1.0)
     for n, k in enumerate(range(0, len(stamps), 2)):
@@ -102,7 +102,7 @@ def test_sensor_frame_cloud_is_placed_by_pose_and_mounting(ros_context, ros_exec
 
 
 def test_range_sensor_returns_set_the_width(ros_context, ros_executor):
-    h = Harness(ros_context, ros_executor, mode=3, sensor_frames=['us_left'], range_topics=['ultrasonic/left'],
+    h = Harness(ros_context, ros_executor, mode=3, sparse_margin=0.0, sensor_frames=['us_left'], range_topics=['ultrasonic/left'],
                 sensor_mountings=[0.0, 0.5, 0.0, 0.0, 0.0, math.pi / 2])
     pub = h.range_pub('ultrasonic/left')
     positions, quats, stamps = straight_track(80.0, step=1.0)
@@ -299,7 +299,7 @@ def test_revisited_place_keeps_the_existing_map(ros_context, ros_executor):
 
 
 def test_old_sparse_returns_are_forgotten_but_a_prior_spanning_the_route_is_kept(ros_context, ros_executor):
-    h = Harness(ros_context, ros_executor, mode=3, sensor_frames=['lidar'], sensor_mountings=[0.0] * 6)
+    h = Harness(ros_context, ros_executor, mode=3, sparse_margin=0.0, sensor_frames=['lidar'], sensor_mountings=[0.0] * 6)
     positions, quats, stamps = straight_track(400.0, step=1.0)
     xs = np.arange(0.0, 401.0, 5.0)
     prior = np.stack([xs, np.full_like(xs, 8.0), np.ones_like(xs)], axis=1)  # one message for the whole route
