@@ -9,6 +9,8 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from scipy.spatial import cKDTree  # noqa: E402
+
 from gdm_ros.metrics import nearest_distances  # noqa: E402
 
 _MAX_PLOT_POINTS = 400_000
@@ -35,17 +37,30 @@ def _top(ax, points: np.ndarray, colour: np.ndarray, title: str, cmap: str, vmin
     return sc
 
 
-def top_views(out: Path, gt: np.ndarray, maps: dict[str, np.ndarray], path: np.ndarray, ground: float,
+def height_above_road(points: np.ndarray, path: np.ndarray, ground_offset: float) -> np.ndarray:
+    """Height of each point above the road under the nearest path pose (hilly drives need the local road)."""
+    _, idx = cKDTree(path[:, :2]).query(points[:, :2], k=1, workers=-1)
+    return points[:, 2] - (path[idx, 2] - ground_offset)
+
+
+def top_views(out: Path, gt: np.ndarray, maps: dict[str, np.ndarray], path: np.ndarray, ground_offset: float,
               title: str) -> Path:
     """Ground truth and each generated map from above, coloured by height above the road (same scale)."""
     panels = [('ground truth', gt), *maps.items()]
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.2 * len(panels), 4.6), squeeze=False, sharex=True,
-                             sharey=True)
+    span = np.ptp(gt[:, :2], axis=0) + 1.0
+    cols = 1 if span[0] > 2.5 * span[1] else min(2, len(panels))  # long east-west drives: one panel a row
+    rows = int(np.ceil(len(panels) / cols))
+    panel_w = 11.0 / cols
+    panel_h = float(np.clip(panel_w * span[1] / span[0], 1.6, 7.0))
+    fig, axes = plt.subplots(rows, cols, figsize=(cols * panel_w + 1.2, rows * panel_h + 0.8), squeeze=False,
+                             sharex=True, sharey=True, constrained_layout=True)
     sc = None
-    for ax, (name, pts) in zip(axes[0], panels):
+    for ax, (name, pts) in zip(axes.ravel(), panels):
         (p,) = _thin(pts)
-        sc = _top(ax, p, p[:, 2] - ground, name, 'viridis', -1.0, 15.0, path)
-    fig.colorbar(sc, ax=axes[0].tolist(), shrink=0.8, label='height above path ground [m]')
+        sc = _top(ax, p, height_above_road(p, path, ground_offset), name, 'viridis', -1.0, 15.0, path)
+    for ax in axes.ravel()[len(panels):]:
+        ax.set_visible(False)
+    fig.colorbar(sc, ax=axes.ravel().tolist(), shrink=0.8, label='height above the road [m]')
     fig.suptitle(title, fontsize=10)
     fig.savefig(out, dpi=130)
     plt.close(fig)

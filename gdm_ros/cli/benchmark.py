@@ -37,7 +37,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--sequences', nargs='+', default=['I', 'II', 'III'], choices=['I', 'II', 'III'])
     p.add_argument('--modes', nargs='+', type=int, default=[1, 2, 3], choices=[1, 2, 3])
     p.add_argument('--methods', nargs='+', default=['gdm', 'centroids', 'extrusion'],
-                   choices=['gdm', 'centroids', 'extrusion'], help='methods run on every sequence and mode')
+                   choices=['gdm', 'gdm_learned', 'centroids', 'extrusion'],
+                   help='methods run on every sequence and mode (gdm_learned: the learned centroid stage)')
+    p.add_argument('--learned-checkpoint', type=Path, default=None,
+                   help='height-cluster denoiser of gdm_learned (default: gdm_ros/resources/gdm_learned.pt)')
+    p.add_argument('--centroid-checkpoint', type=Path, default=None,
+                   help='learned centroid stage of gdm_learned (default: gdm_ros/resources/centroid_learned.pt)')
     p.add_argument('--ddpm', nargs='*', default=['III'], choices=['I', 'II', 'III'],
                    help='sequences on whose first --ddpm-blocks blocks the 1000-step DDPM and the fast sampler '
                         'both run (Mode 3), for the speed ratio and the CD comparison')
@@ -105,6 +110,9 @@ def run_benchmark(args) -> list[dict[str, Any]]:
     config = config.replace(imagine=dataclasses.replace(config.imagine, seed=args.seed))
     if args.steps is not None:
         config = config.replace(diffusion=dataclasses.replace(config.diffusion, steps=args.steps))
+    if args.centroid_checkpoint is not None:
+        config = config.replace(imagine=dataclasses.replace(config.imagine,
+                                                            centroid_checkpoint=str(args.centroid_checkpoint)))
     digest = runs.file_digest(Path(ckpt_path))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -118,7 +126,9 @@ def run_benchmark(args) -> list[dict[str, Any]]:
                          for name in args.sequences]
             cache = Path(args.cache)
         specs = _specs(args, sequences, config)
-        results = [runs.run(spec, loaded.model, digest, cache) for spec in tqdm(specs, desc='benchmark', unit='run')]
+        learned = _learned_model(args, runs) if 'gdm_learned' in args.methods else None
+        results = [runs.run(spec, *(learned if spec.method == 'gdm_learned' else (loaded.model, digest)), cache)
+                   for spec in tqdm(specs, desc='benchmark', unit='run')]
         extra = []
         if not args.quick:
             extra += _figures(out, sequences, specs, cache, figures, runs)
@@ -132,6 +142,17 @@ def run_benchmark(args) -> list[dict[str, Any]]:
         else:
             print(report.results_table(results))
     return results
+
+
+def _learned_model(args, runs) -> tuple[Any, str]:
+    """The height-cluster denoiser of ``gdm_learned`` and a digest of it and of the centroid-stage file."""
+    from gdm_ros.centroid_stage import default_centroid_checkpoint_path, default_learned_checkpoint_path
+    from gdm_ros.checkpoints import load_checkpoint
+
+    path = args.learned_checkpoint or default_learned_checkpoint_path()
+    stage = args.centroid_checkpoint or default_centroid_checkpoint_path()
+    digest = runs.file_digest(Path(path)) + runs.file_digest(Path(stage))[:16]
+    return load_checkpoint(path).model, digest
 
 
 def _data_note(sequences) -> str:
@@ -148,8 +169,7 @@ def _figures(out: Path, sequences, specs, cache: Path, figures, runs) -> list[st
         for spec in specs:
             if spec.sequence is seq and spec.method == 'gdm':
                 mode_maps[f'Mode {spec.mode}'] = runs.load_cached_map(cache, spec)
-        ground = float(seq.positions[:, 2].mean() - seq.ground_offset)
-        top = figures.top_views(out / f'top_{seq.name}.png', seq.gt, mode_maps, seq.positions, ground,
+        top = figures.top_views(out / f'top_{seq.name}.png', seq.gt, mode_maps, seq.positions, seq.ground_offset,
                                 f'Sequence {seq.name} ({seq.length_km:.1f} km): ground truth vs GDM per mode')
         lines.append(f'![top view {seq.name}]({top.name})')
         m3 = [s for s in specs if s.sequence is seq and s.method == 'gdm' and s.mode == 3]

@@ -95,8 +95,8 @@ def run_demo(folder: Path, out: Path, rate: float, mode: int, checkpoint: str, t
         raise GdmError('imagine_node produced an empty map')
     metrics = evaluate(gt, points)
     positions = _path_positions(bag)
-    png = top_views(out / 'demo_top_view.png', gt, {f'imagined (Mode {mode})': points}, positions,
-                    float(np.median(positions[:, 2]) - ground_offset), 'gdm_ros demo: ground truth vs imagined map')
+    png = top_views(out / 'demo_top_view.png', gt, {f'imagined (Mode {mode})': points}, positions, ground_offset,
+                    'gdm_ros demo: ground truth vs imagined map')
     return {'ply': ply, 'png': png, 'points': len(points), 'seconds': seconds, **metrics}
 
 
