@@ -18,6 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
+from gdm_ros.benchmark.figures import height_above_road  # noqa: E402
 from gdm_ros.config import GdmConfig  # noqa: E402
 from gdm_ros.corridor import cell_keys  # noqa: E402
 from gdm_ros.datasets.kitti_odometry import kitti_odometry_to_z_up, read_kitti_odometry  # noqa: E402
@@ -63,8 +64,9 @@ def _plot(path: Path, title: str, points: np.ndarray, positions: np.ndarray) -> 
     idx = rng.choice(len(points), size=min(len(points), 400_000), replace=False)
     p = points[idx]
     fig, ax = plt.subplots(figsize=(7, 7))
-    ax.scatter(p[:, 0], p[:, 1], c=p[:, 2] - positions[:, 2].min() + KITTI_CAMERA_HEIGHT, s=0.03,
-               cmap='viridis', vmin=-1, vmax=15, linewidths=0, rasterized=True)
+    sc = ax.scatter(p[:, 0], p[:, 1], c=height_above_road(p, positions, KITTI_CAMERA_HEIGHT), s=0.03,
+                    cmap='viridis', vmin=-1, vmax=15, linewidths=0, rasterized=True)
+    fig.colorbar(sc, ax=ax, shrink=0.7, label='height above the road [m]')
     ax.plot(positions[:, 0], positions[:, 1], 'r-', lw=0.5, label='path')
     ax.set_aspect('equal')
     ax.legend(fontsize=8)
