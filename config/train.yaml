@@ -4,17 +4,19 @@
 # Keys not given take the defaults of gdm_ros/config.py; the checkpoint stores the full resolved config.
 # The corridor section is stage 1 as run on every training block to make its groups (Mode 3 from sparse
 # returns sampled from the block, plus Mode 1 for a share of the crops); ground_offset comes from each block.
-# RESULT of the shipped checkpoint (2026-12-14, 2 shared CPU cores, torch 2.13 CPU, 2 threads):
-#   OMP_WAIT_POLICY=PASSIVE gdm_train --blocks /work/data/blocks/2013_05_28_drive_0000_sync \
+# RESULT of the shipped checkpoint (2026-12-14, 2 CPU cores shared with another training job, torch 2.13 CPU,
+# 2 threads; Mode 3 training corridors with the 'farthest' width rule, the default since it was measured better):
+#   OMP_WAIT_POLICY=PASSIVE gdm_train --blocks data/blocks/2013_05_28_drive_0000_sync \
 #       --config config/train.yaml --out gdm_ros/resources/gdm_default.pt --threads 2
-#   29 blocks (drive 0000), 3000 iterations in 536 s of training (+ ~10 s preparing groups), final loss
-#   (noise MSE, r = 0) 0.176 averaged over the last 100 iterations; 2.6 MB file (weights + optimiser state).
-#   Held-out check (drive 0001 blocks 0/10/20/30, Mode 3, DDIM-10, 333 points/m): Chamfer 4.01 m vs 4.52 m for the
-#   stage-1 centroids alone (benchmarks/model/README.md).
+#   29 blocks (drive 0000), 3000 iterations in 863 s, final loss (noise MSE, r = 0) 0.179 averaged over the last
+#   100 iterations; 2.6 MB file (weights + optimiser state). Benchmark: benchmarks/RESULTS.md.
+#   (The first checkpoint, trained with the 'nearest' rule on a less loaded machine: 536 s, loss 0.176.)
 corridor:
   width: 20.0
   width_min: 3.0
   width_max: 40.0
+  sparse_width_rule: farthest   # Mode 3 training corridors as the benchmark runs them
+  sparse_margin: 3.0
 diffusion:
   num_train_timesteps: 1000
   beta_schedule: linear
