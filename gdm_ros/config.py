@@ -127,6 +127,8 @@ class ImagineConfig:
                                  'them to sampled heights (needs the height-cluster denoiser gdm_learned.pt)')
     centroid_checkpoint: str = _f('', doc='learned centroid stage file; empty: gdm_ros/resources/centroid_learned.pt')
     centroid_steps: int = _f(10, lo=1, hi=1000, doc='DDIM steps of the learned centroid stage')
+    centroid_temperature: float = _f(0.8, lo=0.0, hi=2.0,
+                                     doc='scale of the learned centroid stage\'s initial noise (< 1: likelier streets)')
 
 
 @dataclass(frozen=True)

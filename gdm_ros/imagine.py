@@ -14,6 +14,11 @@ Density: ``points_per_meter`` is preserved per metre of path (:func:`points_per_
 shared by the cells across its band, so a wide street spreads the same points over more cells, and cells dropped
 because they were already mapped (loops, repeated passes) cost no points.
 
+Centroid stage (``ImagineConfig.centroid_stage``): ``paper`` (default) denoises the stage-1 groups at road height as
+in the paper; ``learned`` widens each tile's cells to ``corridor.width_max`` on both sides (the mode's widths become
+conditions), lets :mod:`gdm_ros.centroid_stage` sample which height groups stand over each cell, and denoises those
+with the height-cluster denoiser that must then be passed as ``model`` (``gdm_ros/resources/gdm_learned.pt``).
+
 Determinism: with the same inputs, config and seed the result is bit-identical. Randomness comes from
 ``numpy.random.default_rng`` streams keyed by ``(seed, purpose, first station of the tile)``, so a tile's points do
 not depend on which other tiles are generated in the same call.
@@ -141,8 +146,12 @@ def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConf
         near = _crop(sparse, sub, reach) if use_sparse else np.zeros((0, 3))
         lo_xy = sub.points[:, :2].min(axis=0) - widest
         hi_xy = sub.points[:, :2].max(axis=0) + widest
+        skip = done.near(lo_xy, hi_xy)
         corridor = build_corridor(sub, ccfg, near, np.random.default_rng([seed, _STREAM_WIDTHS]),
-                                  s_range=(a, b), skip_keys=done.near(lo_xy, hi_xy))
+                                  s_range=(a, b), skip_keys=skip)
+        if config.imagine.centroid_stage == 'learned':
+            from gdm_ros.centroid_stage import widen_corridor  # its cells reach width_max; widths kept
+            corridor = widen_corridor(corridor, sub, ccfg, (a, b), skip)
         done.add(corridor.keys)
         known = near[np.isin(cell_keys(near, ccfg.spacing), corridor.keys)] if use_sparse else near
         station = int(round(a / ccfg.spacing))
@@ -232,8 +241,14 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
             elif len(corridor):
                 counts = points_per_group(corridor, config.imagine.points_per_meter)
                 known = tile.known if known_on and len(tile.known) else None
-                points, conf, group = denoise_groups(corridor, counts, model, config.diffusion, tile.rng,
-                                                     known=known, progress=progress and total == 1)
+                if config.imagine.centroid_stage == 'learned':
+                    from gdm_ros.centroid_stage import imagine_tile
+                    near = tile.known if ccfg.mode == 3 and len(tile.known) else None
+                    points, conf, group = imagine_tile(corridor, near, model, config, tile.rng,
+                                                       progress=progress and total == 1)
+                else:
+                    points, conf, group = denoise_groups(corridor, counts, model, config.diffusion, tile.rng,
+                                                         known=known, progress=progress and total == 1)
             else:
                 points, conf, group = np.zeros((0, 3)), np.zeros(0, np.float32), np.zeros(0, np.int64)
             emitted = corridor.emitted_stations

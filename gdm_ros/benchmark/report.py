@@ -19,7 +19,8 @@ PAPER_TABLE = {
 }
 
 METHOD_LABELS = {
-    'gdm': 'GDM (ours, fast sampler)', 'gdm_ddpm': 'GDM, DDPM 1000 steps', 'centroids': 'stage-1 centroids only',
+    'gdm': 'GDM (ours, fast sampler)', 'gdm_learned': 'GDM, learned centroid stage (gdm_learned.pt)',
+    'gdm_ddpm': 'GDM, DDPM 1000 steps', 'centroids': 'stage-1 centroids only',
     'extrusion': 'corridor extrusion',
 }
 
@@ -106,7 +107,8 @@ def write_results(path: Path, results: list[dict[str, Any]], *, command: str, re
         '# Benchmark results', '',
         f'Regenerate everything in this file (numbers and pictures): `{command}`', '',
         f'- Commit: `{git_commit(repo)}`; run finished {stamp}',
-        f'- Machine: {machine()}',
+        f'- Machine: {machine()}; load average when the report was written (1/5/15 min): '
+        + ' / '.join(f'{x:.1f}' for x in os.getloadavg()) + ' (above 2 means other jobs shared the cores)',
         f'- Checkpoint: `{checkpoint}`',
         f'- Data: {data_note}',
         '- Completion time: wall time of the whole generation of the sequence, measured in this run. '
@@ -118,4 +120,9 @@ def write_results(path: Path, results: list[dict[str, Any]], *, command: str, re
         'not comparable one to one; the layout is the same.', '', paper_table(), '',
     ]
     text.extend(extra_sections)
+    text += ['## Component benchmarks (each made by its own command, stated in its file)', '',
+             '- `benchmarks/node/RESULTS.md`: imagine_node on a simulated 10 km drive at 20 Hz (tile latency, RSS, '
+             'input backlog).',
+             '- `benchmarks/model/README.md`: the denoiser candidates compared, sampler speed and quality.',
+             '- `benchmarks/synth/STATS.md`: statistics and pictures of the synthetic street worlds.', '']
     path.write_text('\n'.join(text) + '\n')

@@ -4,6 +4,8 @@ Methods, all on the same inputs (path, ground offset, Mode 3 sparse returns):
 
 - ``gdm``: stage 1 + the denoiser with the configured fast sampler (the product).
 - ``gdm_ddpm``: the same model with the paper's 1000-step DDPM sampler (for the speed ratio).
+- ``gdm_learned``: the learned centroid stage (:mod:`gdm_ros.centroid_stage`) + its height-cluster denoiser,
+  ``imagine.centroid_stage = learned``; the caller passes that denoiser as the run's model.
 - ``centroids``: the stage-1 centroids alone (no model).
 - ``extrusion``: a corridor extrusion, ground band at road height out to w plus walls at +-w.
 
@@ -28,7 +30,7 @@ from gdm_ros.config import GdmConfig
 from gdm_ros.imagine import ImaginedMap, imagine
 from gdm_ros.metrics import evaluate
 
-METHODS = ('gdm', 'gdm_ddpm', 'centroids', 'extrusion')
+METHODS = ('gdm', 'gdm_learned', 'gdm_ddpm', 'centroids', 'extrusion')
 MODES = (1, 2, 3)
 
 
@@ -51,7 +53,10 @@ def run_config(spec: RunSpec) -> GdmConfig:
     diffusion = cfg.diffusion
     if spec.method == 'gdm_ddpm':
         diffusion = dataclasses.replace(diffusion, sampler='ddpm', steps=diffusion.num_train_timesteps)
-    return cfg.replace(corridor=corridor, diffusion=diffusion)
+    stage = 'learned' if spec.method == 'gdm_learned' else 'paper'
+    imagine_cfg = dataclasses.replace(cfg.imagine, centroid_stage=stage) if spec.method.startswith('gdm') \
+        else cfg.imagine
+    return cfg.replace(corridor=corridor, diffusion=diffusion, imagine=imagine_cfg)
 
 
 def fingerprint(spec: RunSpec, checkpoint_digest: str) -> str:
@@ -61,13 +66,23 @@ def fingerprint(spec: RunSpec, checkpoint_digest: str) -> str:
     gt = np.ascontiguousarray(seq.gt[:: max(1, len(seq.gt) // 4096)])
     payload = {
         'sequence': seq.name, 'drive': seq.drive, 'method': spec.method, 'mode': spec.mode,
-        'corridor': dataclasses.asdict(cfg.corridor), 'imagine': dataclasses.asdict(cfg.imagine),
+        'corridor': dataclasses.asdict(cfg.corridor), 'imagine': _imagine_fingerprint(cfg),
         'diffusion': dataclasses.asdict(cfg.diffusion) if spec.method.startswith('gdm') else None,
         'checkpoint': checkpoint_digest if spec.method.startswith('gdm') else None,
         'sparse': [spec.sparse_per_block, spec.sparse_seed] if spec.mode == 3 else None,
         'gt': hashlib.sha256(gt.tobytes()).hexdigest(), 'path': hashlib.sha256(seq.positions.tobytes()).hexdigest(),
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=list).encode()).hexdigest()[:16]
+
+
+def _imagine_fingerprint(cfg: GdmConfig) -> dict[str, Any]:
+    """The imagine section as fingerprinted; the paper variant leaves out the learned-stage fields, so that runs
+    cached before those fields existed stay valid."""
+    fields = dataclasses.asdict(cfg.imagine)
+    if fields.get('centroid_stage') == 'paper':
+        for key in ('centroid_stage', 'centroid_checkpoint', 'centroid_steps', 'centroid_temperature'):
+            fields.pop(key, None)
+    return fields
 
 
 def generate(spec: RunSpec, model: Any) -> ImaginedMap:
