@@ -34,7 +34,8 @@ train: setup  ## reproduce the shipped checkpoint from the training blocks
 		--out gdm_ros/resources/gdm_default.pt --threads 2
 
 benchmark: setup  ## benchmarks/RESULTS.md and its pictures (needs `make data`)
-	$(VENV)/bin/gdm_benchmark --root $(DATA)/kitti360_synth --blocks $(DATA)/blocks
+	$(VENV)/bin/gdm_benchmark --root $(DATA)/kitti360_synth --blocks $(DATA)/blocks \
+		--methods gdm gdm_learned centroids extrusion
 
 benchmark-quick: setup
 	$(VENV)/bin/gdm_benchmark --quick
