@@ -8,8 +8,9 @@ from gdm_ros.baselines import extrude
 from gdm_ros.config import CorridorConfig, GdmConfig, ImagineConfig
 
 
-def _cfg(mode=1, ppm=100.0):
-    return GdmConfig(corridor=CorridorConfig(mode=mode), imagine=ImagineConfig(points_per_meter=ppm, tile_length=50))
+def _cfg(mode=1, ppm=100.0, **corridor):
+    return GdmConfig(corridor=CorridorConfig(mode=mode, **corridor),
+                     imagine=ImagineConfig(points_per_meter=ppm, tile_length=50))
 
 
 def test_band_and_walls_on_a_straight_path():
@@ -34,7 +35,7 @@ def test_mode3_widths_are_used_per_side():
     pos = np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1)
     sparse = np.concatenate([np.c_[x[::4], np.full(len(x[::4]), 6.0), np.ones(len(x[::4]))],
                              np.c_[x[::4], np.full(len(x[::4]), -11.0), np.ones(len(x[::4]))]])
-    m = extrude(pos, sparse, _cfg(mode=3), seed=0)
+    m = extrude(pos, sparse, _cfg(mode=3, sparse_margin=0.0), seed=0)  # walls exactly at the farthest returns
     walls = m.points[:, 2] > -1.73 + 1e-9
     assert set(np.round(np.unique(m.points[walls, 1]), 6)) == {6.0, -11.0}
 

@@ -86,10 +86,11 @@ def test_mode3_with_sparse_pcd_and_ply(tmp_path, capsys):
     pcd.write_bytes(b'VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH %d\nHEIGHT 1\n'
                     b'POINTS %d\nDATA binary\n' % (len(walls), len(walls)) + walls.astype('<f4').tobytes())
     results = []
+    (tmp_path / 'c.yaml').write_text('corridor:\n  sparse_margin: 0.0\n')  # widths exactly at the walls
     for sparse in (tmp_path / 's.ply', pcd):
         out = tmp_path / (sparse.suffix[1:] + '.ply')
         rc, _, _ = _run(capsys, tmp_path / 'p.npy', '--sparse', sparse, '--mode', 3, '--stage1-only', '--no-png',
-                        '-o', out, '--quiet', '--ground-offset', 0)
+                        '-o', out, '--quiet', '--ground-offset', 0, '--config', tmp_path / 'c.yaml')
         assert rc == 0
         results.append(read_ply(out)[0])
     assert np.array_equal(results[0], results[1])
