@@ -71,3 +71,19 @@ def test_quick_benchmark_end_to_end(tmp_path, capsys):
     for mode in (1, 2, 3):
         for label in ('GDM (ours, fast sampler)', 'stage-1 centroids only', 'corridor extrusion'):
             assert any(f'| {mode} | {label} |' in r for r in rows), (mode, label)
+
+
+def test_learned_summary_states_the_shortfall():
+    from gdm_ros.benchmark.report import learned_summary
+
+    rows = []
+    for seq, (paper, learned) in {'I': (2.0, 1.6), 'II': (2.0, 1.7), 'III': (2.0, 1.5)}.items():
+        rows.append({'sequence': seq, 'mode': 3, 'method': 'gdm', 'cd': paper, 'iou_2': 0.20, 's_per_km': 3.0})
+        rows.append({'sequence': seq, 'mode': 3, 'method': 'gdm_learned', 'cd': learned, 'iou_2': 0.23,
+                     's_per_km': 6.0})
+    text = learned_summary(rows)
+    assert '20.0 % lower' in text and '+3.0 points' in text
+    assert 'short by 5.0 % of Chamfer and 2.0 points' in text
+    rows = [dict(r, cd=1.0) if r['method'] == 'gdm_learned' else r for r in rows]
+    rows = [dict(r, iou_2=0.30) if r['method'] == 'gdm_learned' else r for r in rows]
+    assert 'met.' in learned_summary(rows) and 'not met' not in learned_summary(rows)

@@ -99,6 +99,35 @@ def speed_summary(results: list[dict[str, Any]]) -> str:
     return '\n'.join(lines) or '- (no DDPM run in this report)'
 
 
+def learned_summary(results: list[dict[str, Any]]) -> str:
+    """The learned centroid stage against the paper variant, Mode 3, averaged over the main sequences (issue 8)."""
+    by = {(r['sequence'], r['mode'], r['method']): r for r in results}
+    seqs = [q for q in ('I', 'II', 'III') if (q, 3, 'gdm') in by and (q, 3, 'gdm_learned') in by]
+    if not seqs:
+        return '- (the learned centroid stage did not run in this report)'
+    paper_cd = sum(by[(q, 3, 'gdm')]['cd'] for q in seqs) / len(seqs)
+    learned_cd = sum(by[(q, 3, 'gdm_learned')]['cd'] for q in seqs) / len(seqs)
+    paper_iou = sum(by[(q, 3, 'gdm')]['iou_2'] for q in seqs) / len(seqs)
+    learned_iou = sum(by[(q, 3, 'gdm_learned')]['iou_2'] for q in seqs) / len(seqs)
+    cut = 100.0 * (paper_cd - learned_cd) / paper_cd
+    gain = 100.0 * (learned_iou - paper_iou)
+    speed = max(by[(q, 3, 'gdm_learned')]['s_per_km'] for q in seqs)
+    wins = cut >= 25.0 and gain >= 5.0 and speed <= 10.0
+    lines = [f'- Mode 3, mean over sequences {", ".join(seqs)}: Chamfer {paper_cd:.2f} m (paper variant) vs '
+             f'{learned_cd:.2f} m (learned), {cut:.1f} % lower; IoU 2 m {100 * paper_iou:.1f} % vs '
+             f'{100 * learned_iou:.1f} %, {gain:+.1f} points; slowest learned run {speed:.1f} s/km.',
+             f'- Goal (issue 8): >= 25 % lower Chamfer and >= 5 points more IoU at 2 m within 10 s/km: '
+             + ('met.' if wins else f'not met (short by {max(0.0, 25.0 - cut):.1f} % of Chamfer and '
+                                     f'{max(0.0, 5.0 - gain):.1f} points of IoU), so the paper variant stays the '
+                                     'default.')]
+    if not wins:
+        lines.append('- Why (benchmarks/learned/README.md): the grid diffusion of height profiles was trained for '
+                     'minutes on 29 blocks and samples too few points where no sparse return constrains it; its '
+                     'height-cluster denoiser does not yet beat a uniform jitter around the raised centroids; '
+                     'without sparse returns (Modes 1, 2) it imagines structures that are not there.')
+    return '\n'.join(lines)
+
+
 def write_results(path: Path, results: list[dict[str, Any]], *, command: str, repo: Path, checkpoint: str,
                   data_note: str, extra_sections: Iterable[str] = ()) -> None:
     """Write RESULTS.md."""
@@ -115,6 +144,7 @@ def write_results(path: Path, results: list[dict[str, Any]], *, command: str, re
         'Times on this shared 2-core machine are noisy: compare ratios within one run, not across runs.', '',
         '## Table I layout, our data', '', results_table(results), '',
         '## Fast sampler vs the 1000-step DDPM', '', speed_summary(results), '',
+        '## Beyond the paper: the learned centroid stage vs the paper variant', '', learned_summary(results), '',
         "## The paper's Table I (KITTI-360, RTX 3060 Ti), for reference", '',
         'Different data (real KITTI-360 vs our synthetic street worlds) and different hardware: the numbers are '
         'not comparable one to one; the layout is the same.', '', paper_table(), '',
