@@ -36,6 +36,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from gdm_ros.checkpoints import save_atomic
 from gdm_ros.config import DiffusionConfig
 from gdm_ros.diffusion import make_sampler
 from gdm_ros.errors import CheckpointError
@@ -219,14 +220,7 @@ def save_centroid_stage(path: str | Path, net: CentroidNet, diffusion: Diffusion
     path = Path(path)
     payload = {'format': FORMAT, 'net': dataclasses.asdict(net.cfg), 'diffusion': dataclasses.asdict(diffusion),
                'state_dict': {k: v.detach().cpu() for k, v in net.state_dict().items()}, 'meta': dict(meta)}
-    tmp = path.with_name(path.name + '.tmp')
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        torch.save(payload, tmp)
-        tmp.replace(path)
-    except OSError as exc:
-        raise CheckpointError(f'{path}: cannot write centroid stage: {exc.strerror or exc}') from exc
-    return path
+    return save_atomic(path, payload, 'centroid stage')
 
 
 def load_centroid_stage(path: str | Path | None = None) -> CentroidStage:

@@ -68,13 +68,23 @@ def save_checkpoint(path: str | Path, model: torch.nn.Module, config: GdmConfig,
     }
     if train_state is not None:
         payload['train_state'] = train_state
+    return save_atomic(path, payload, 'checkpoint')
+
+
+def save_atomic(path: str | Path, payload: dict[str, Any], what: str) -> Path:
+    """``torch.save`` to a temporary sibling renamed over ``path``, so a crash never leaves half a file.
+
+    Raises:
+        CheckpointError: the file cannot be written (``what`` names it in the message).
+    """
+    path = Path(path)
     tmp = path.with_name(path.name + '.tmp')
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         torch.save(payload, tmp)
         tmp.replace(path)
     except OSError as exc:
-        raise CheckpointError(f'{path}: cannot write checkpoint: {exc.strerror or exc}') from exc
+        raise CheckpointError(f'{path}: cannot write {what}: {exc.strerror or exc}') from exc
     return path
 
 
