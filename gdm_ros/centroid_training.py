@@ -29,7 +29,7 @@ import torch
 from gdm_ros.centroid_stage import (HEIGHT_EDGES, NUM_BINS, CentroidNet, CentroidNetConfig, condition_grid,
                                     height_bin, rasterise_profile, save_centroid_stage, widen_corridor)
 from gdm_ros.config import GdmConfig
-from gdm_ros.corridor import build_corridor, station_widths
+from gdm_ros.corridor import station_widths
 from gdm_ros.diffusion import NoiseSchedule
 from gdm_ros.errors import GdmError
 from gdm_ros.grouping import (TrainingGroups, assign_to_groups, corridor_features, station_frames)
@@ -202,25 +202,5 @@ def cluster_groups(points: np.ndarray, corridor) -> TrainingGroups:
 class ClusterTrainingData(TrainingData):
     """:class:`gdm_ros.training.TrainingData` with height-cluster groups (same corridor variants and crops)."""
 
-    def __init__(self, blocks: Sequence[BlockArrays], cfg: GdmConfig, seed: int = 0):  # noqa: D107
-        self.cfg = cfg
-        rng = np.random.default_rng([seed, 7919])
-        self.mode1, self.mode3, self.names = [], [], []
-        for block in blocks:
-            path = resample_path(block.path, spacing=cfg.corridor.spacing)
-            ccfg = dataclasses.replace(cfg.corridor, ground_offset=float(block.ground_offset))
-            m1 = cluster_groups(block.points, widen_corridor(
-                build_corridor(path, dataclasses.replace(ccfg, mode=1), None, rng), path, ccfg, None, None))
-            variants = []
-            for _ in range(cfg.train.width_variants):
-                k = min(cfg.train.sparse_per_block, len(block.points))
-                sparse = block.points[rng.choice(len(block.points), size=k, replace=False)]
-                corridor = build_corridor(path, dataclasses.replace(ccfg, mode=3), sparse, rng)
-                variants.append(cluster_groups(block.points, widen_corridor(corridor, path, ccfg, None, None)))
-            if len(m1) == 0 and all(len(v) == 0 for v in variants):
-                continue
-            self.mode1.append(m1)
-            self.mode3.append(variants)
-            self.names.append(block.name)
-        if not self.mode1:
-            raise GdmError('no training block has points inside its corridor')
+    def groups(self, points: np.ndarray, corridor, ccfg) -> TrainingGroups:
+        return cluster_groups(points, widen_corridor(corridor, corridor.path, ccfg, None, None))

@@ -91,13 +91,13 @@ class TrainingData:
             path = resample_path(block.path, spacing=cfg.corridor.spacing)
             ccfg = dataclasses.replace(cfg.corridor, ground_offset=float(block.ground_offset))
             corridor = build_corridor(path, dataclasses.replace(ccfg, mode=1), None, rng)
-            m1 = group_block(block.points, corridor)
+            m1 = self.groups(block.points, corridor, ccfg)
             variants = []
             for _ in range(cfg.train.width_variants):
                 k = min(cfg.train.sparse_per_block, len(block.points))
                 sparse = block.points[rng.choice(len(block.points), size=k, replace=False)]
                 corridor = build_corridor(path, dataclasses.replace(ccfg, mode=3), sparse, rng)
-                variants.append(group_block(block.points, corridor))
+                variants.append(self.groups(block.points, corridor, ccfg))
             if len(m1) == 0 and all(len(v) == 0 for v in variants):
                 continue
             self.mode1.append(m1)
@@ -105,6 +105,10 @@ class TrainingData:
             self.names.append(block.name)
         if not self.mode1:
             raise GdmError('no training block has points inside its corridor')
+
+    def groups(self, points: np.ndarray, corridor, ccfg) -> TrainingGroups:
+        """The training groups of one block on one corridor (subclasses change the grouping only)."""
+        return group_block(points, corridor)
 
     def __len__(self) -> int:
         return len(self.mode1)
