@@ -252,13 +252,19 @@ def test_converted_kitti360_bag_replayed_into_imagine_node(tmp_path, ros_context
     player.start()
     assert player.wait(timeout=20.0) and player.error is None
     assert player.published == info.message_count
-    # 195 m of path: tiles of 30 m up to the lookahead behind the end.
-    assert h.wait_tiles(h.expected_tiles(), timeout=20.0) and h.expected_tiles() >= 5
     odom = [bagio.deserialize(m).pose.pose.position for m in bagio.iter_messages(bag, ['/odom'])]
     xyz = np.array([[p.x, p.y, p.z] for p in odom])
     length = float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum())
+    # The last messages may still wait in the executor when the player is done: let the track catch up first.
     assert wait_for(lambda: abs(h.node.track.length - length) < 0.02 * length, timeout=10.0), \
         (h.node.track.length, length)
+    # 195 m of path: tiles of 30 m up to the lookahead behind the end. A worker that falls behind the 10x
+    # replay joins due tiles into one message, so count the metres published, not the messages.
+    tile_length = h.node._config.node.tile_length
+    assert h.expected_tiles() >= 5
+    assert wait_for(lambda: h.node._published_end >= h.expected_tiles() * tile_length - 1e-6, timeout=20.0), \
+        (h.node._published_end, h.expected_tiles())
+    assert h.wait_tiles(1)
     pts = np.concatenate([cloud_points(m)[0] for m in h.tiles])
     assert all(m.header.frame_id == 'map' for m in h.tiles) and len(pts) > 1000
     # The map lies around the replayed path (world coordinates of the drive, not the origin).
