@@ -1,0 +1,110 @@
+"""Choose sampler and stage settings on the validation drive (never on a test sequence): Mode 3 maps.
+
+For each variant (``section.key=value`` overrides of the config, several separated by commas; the section defaults
+to ``diffusion``) it generates the Mode 3 map of the validation drive ``val`` with ``--method gdm`` (the shipped
+denoiser) or ``gdm_learned`` (the learned centroid stage and its denoiser), and prints Chamfer distance, IoU at
+6/4/2 m and how the points sit relative to the road (share more than 1 m below it, share within 0.5 m of it), next
+to the stage-1 centroids, the corridor extrusion and the ground truth itself.
+
+Run (after ``make data``)::
+
+    OMP_WAIT_POLICY=PASSIVE PYTHONPATH=. .venv/bin/python benchmarks/model/tune_sampler.py \\
+        --variant default= --variant clip_heights=true,clip_vertical=-1:40
+    OMP_WAIT_POLICY=PASSIVE PYTHONPATH=. .venv/bin/python benchmarks/model/tune_sampler.py --method gdm_learned \\
+        --variant imagine.centroid_temperature=0.6 --variant imagine.centroid_temperature=0.8
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from gdm_ros.benchmark.runs import RunSpec, generate
+from gdm_ros.benchmark.sequences import VALIDATION_SEQUENCES, load_sequence
+from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
+from gdm_ros.config import GdmConfig, section_from_dict
+from gdm_ros.metrics import evaluate
+from gdm_ros.paths import resample_path
+
+
+def heights_above_road(points: np.ndarray, positions: np.ndarray, ground_offset: float) -> np.ndarray:
+    """Height of every point above the road under its nearest path station [m]."""
+    path = resample_path(positions, spacing=1.0)
+    _, i = cKDTree(path.points[:, :2]).query(points[:, :2])
+    return points[:, 2] - (path.points[i, 2] - ground_offset)
+
+
+def parse_variant(text: str) -> tuple[str, dict[str, dict]]:
+    """``name=`` or ``[section.]key=value,...`` (tuples as ``a:b``) -> (label, {section: overrides})."""
+    if text.endswith('=') and ',' not in text:
+        return text[:-1], {}
+    overrides: dict[str, dict] = {}
+    for part in text.split(','):
+        key, value = part.split('=', 1)
+        section, _, key = key.rpartition('.')
+        if ':' in value:
+            parsed = [float(v) for v in value.split(':')]
+        elif value in ('true', 'false'):
+            parsed = value == 'true'
+        else:
+            try:
+                parsed = int(value)
+            except ValueError:
+                try:
+                    parsed = float(value)
+                except ValueError:
+                    parsed = value
+        overrides.setdefault(section or 'diffusion', {})[key] = parsed
+    return text, overrides
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument('--root', type=Path, default=Path('data/kitti360_synth'))
+    parser.add_argument('--blocks', type=Path, default=Path('data/blocks'))
+    parser.add_argument('--method', choices=('gdm', 'gdm_learned'), default='gdm')
+    parser.add_argument('--checkpoint', type=Path, default=None, help="the method's denoiser; default: shipped")
+    parser.add_argument('--variant', action='append', default=[], help='config overrides, e.g. steps=20 or imagine.seed=1')
+    parser.add_argument('--json', type=Path, default=None, help='also write the rows here')
+    args = parser.parse_args(argv)
+
+    seq = load_sequence('val', args.root, args.blocks, VALIDATION_SEQUENCES['val'])
+    if args.method == 'gdm_learned':
+        from gdm_ros.centroid_stage import default_learned_checkpoint_path
+        model = load_checkpoint(args.checkpoint or default_learned_checkpoint_path()).model
+    else:
+        model = load_checkpoint(args.checkpoint or default_checkpoint_path()).model
+    base = GdmConfig()
+    rows = []
+
+    def row(label: str, points: np.ndarray) -> None:
+        h = heights_above_road(points, seq.positions, seq.ground_offset)
+        m = evaluate(seq.gt, points)
+        rows.append({'variant': label, **m, 'below_1m': float(np.mean(h < -1.0)),
+                     'road_0.5m': float(np.mean(np.abs(h) < 0.5)), 'points': int(len(points))})
+        r = rows[-1]
+        print(f'{label:45s} CD {r["cd"]:.3f}  IoU6 {r["iou_6"] * 100:.1f} IoU4 {r["iou_4"] * 100:.1f} '
+              f'IoU2 {r["iou_2"] * 100:.1f}  below-1m {r["below_1m"] * 100:.1f} %  road {r["road_0.5m"] * 100:.1f} %',
+              flush=True)
+
+    row('ground truth', seq.gt)
+    for method in ('centroids', 'extrusion'):
+        row(method, generate(RunSpec(seq, method, 3, base), None).points)
+    for text in args.variant or ['default=']:
+        label, overrides = parse_variant(text)
+        sections = {name: section_from_dict(type(getattr(base, name)),
+                                            {**dataclasses.asdict(getattr(base, name)), **values}, name)
+                    for name, values in overrides.items()}
+        row(label, generate(RunSpec(seq, args.method, 3, base.replace(**sections)), model).points)
+    if args.json:
+        args.json.write_text(json.dumps(rows, indent=1))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
