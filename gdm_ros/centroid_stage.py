@@ -427,7 +427,9 @@ def imagine_tile(corridor: Any, known: np.ndarray | None, model: Any, config: An
                                    config.corridor.ground_offset, config.imagine.centroid_steps,
                                    config.imagine.centroid_temperature)
     if len(groups):
-        points, conf, group = denoise_groups(raised, groups.counts, model, config.diffusion, rng, progress=progress)
+        # Height clipping bounds heights above the road; these groups are framed at their raised centroids.
+        diffusion = dataclasses.replace(config.diffusion, clip_heights=False)
+        points, conf, group = denoise_groups(raised, groups.counts, model, diffusion, rng, progress=progress)
         group = groups.parent[group]
     else:
         points, conf, group = np.zeros((0, 3)), np.zeros(0, np.float32), np.zeros(0, np.int64)

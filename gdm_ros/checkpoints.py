@@ -20,7 +20,7 @@ from typing import Any
 import torch
 
 from gdm_ros.config import GdmConfig, config_from_dict
-from gdm_ros.errors import CheckpointError, ConfigError
+from gdm_ros.errors import CheckpointError, ConfigError, GdmError
 from gdm_ros.model import GroupDenoiser, build_model
 
 FORMAT = 'gdm_ros-checkpoint'
@@ -116,7 +116,10 @@ def load_checkpoint(path: str | Path | None = None, device: str = 'cpu') -> Load
     except ConfigError as exc:
         raise CheckpointError(f'{path}: invalid config in checkpoint: {exc}') from exc
     config = config.replace(model=dataclasses.replace(config.model, device=device, num_threads=0))
-    model = build_model(config.model)
+    try:
+        model = build_model(config.model, config.diffusion)
+    except GdmError as exc:
+        raise CheckpointError(f'{path}: cannot build its network: {exc}') from exc
     try:
         model.load_state_dict(payload['state_dict'], strict=True)
     except (RuntimeError, TypeError, AttributeError) as exc:

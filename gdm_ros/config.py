@@ -76,7 +76,9 @@ class DiffusionConfig:
     clip_horizontal: float = _f(0.0, lo=0.0, hi=1000.0,
                                 doc='[m] clip the x0 estimate to this along/across offset from the centroid; '
                                     '0: off (measured: clipping biased DDIM-10 maps, Chamfer 4.47 vs 4.00 m)')
-    clip_vertical: tuple[float, float] = _f((-5.0, 40.0), doc='[m] clip range of the x0 estimate above the road')
+    clip_vertical: tuple[float, float] = _f((-1.0, 40.0), doc='[m] clip range of the x0 estimate above the road')
+    clip_heights: bool = _f(True, doc='clip the height of the x0 estimate to clip_vertical (gdm_ros/denoise.py: '
+                                      'measured better on the validation drive)')
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,12 @@ class ModelConfig:
     time_embed: int = _f(32, lo=2, hi=4096)
     pooling: str = _f('mean_square', choices=('mean_max', 'mean_square'),
                       doc='group pooling: mean+max, or the count-invariant mean+mean-square')
+    preconditioning: str = _f('none', choices=('none', 'edm', 'noise_scaled'),
+                              doc="none: the network sees x_t and predicts eps (paper); edm: Karras et al.'s "
+                                  'input/skip/output scaling per axis from data_std; noise_scaled: x_t plus a '
+                                  'copy in units of the noise level (gdm_ros/model.py)')
+    data_std: tuple[float, float, float] = _f((0.33, 0.33, 6.0),
+                                              doc='[m] spread of clean group offsets (along, left, up), for edm')
     device: str = _f('cpu', doc="torch device, e.g. 'cpu' or 'cuda:0'")
     num_threads: int = _f(0, lo=0, hi=1024, doc='torch intra-op threads; 0 keeps torch default')
 

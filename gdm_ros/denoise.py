@@ -21,8 +21,14 @@ around them; at the end they are exactly the known points. Measured with the shi
 block, DDIM-10 on three held-out blocks: Chamfer distance 0.004-0.026 m lower (0.1-0.7 %), so it is kept
 (benchmarks/model/README.md).
 
-x0 clipping (``DiffusionConfig.clip_horizontal`` > 0, off by default) bounds the clean-point estimate to a group's
-extent, a guard for badly trained networks; with the shipped network it biased the maps, so it is off.
+x0 clipping, like diffusers' ``clip_sample`` but with the bounds of a street: ``clip_heights`` (on by default) keeps
+the height of every clean-point estimate within ``clip_vertical`` of the road (default -1 m to 40 m: less than 0.5 %
+of ground-truth points lie more than 1 m below the road under their station). Unclipped, a network unsure of a cell
+sends some of its points below the road, where nothing exists; measured on the validation drive (Mode 3, shipped
+model, ``benchmarks/model/tune_sampler.py``) clipping at -1 m lowered the share of points more than 1 m below the
+road from 9.4 % to 1.9 % and raised IoU at 2 m from 25.7 % to 26.4 % (Chamfer 1.88 -> 1.83 m).
+``clip_horizontal`` > 0 (off) also bounds the along/across offsets to a group's extent, a guard for badly trained
+networks; with the shipped network it biased the maps, so it is off.
 """
 from __future__ import annotations
 
@@ -180,7 +186,7 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: An
                     out = model(chunk.batch(x, t))
                     eps[chunk.core_index] = out[chunk.core_mask]
                 x0 = sampler.predict_x0(eps, t, x)
-                if cfg.clip_horizontal > 0:
+                if cfg.clip_horizontal > 0 or cfg.clip_heights:
                     x0, eps = _clip_x0(x0, x, t, sampler, cfg)
                 x0_prev, x0_last = x0_last, x0
                 x = sampler.step(eps, t, x, gen)
@@ -213,9 +219,10 @@ def _clip_x0(x0: torch.Tensor, x: torch.Tensor, t: int, sampler: Any,
     its centroid horizontally (by construction of the groups) and within ``clip_vertical`` of the road. Like
     ``clip_sample`` of the diffusers schedulers, but with the bounds of a group instead of [-1, 1].
     """
-    h = cfg.clip_horizontal
-    lo = torch.tensor([-h, -h, cfg.clip_vertical[0]], dtype=x0.dtype, device=x0.device)
-    hi = torch.tensor([h, h, cfg.clip_vertical[1]], dtype=x0.dtype, device=x0.device)
+    h = cfg.clip_horizontal if cfg.clip_horizontal > 0 else float('inf')
+    z_lo, z_hi = cfg.clip_vertical
+    lo = torch.tensor([-h, -h, z_lo], dtype=x0.dtype, device=x0.device)
+    hi = torch.tensor([h, h, z_hi], dtype=x0.dtype, device=x0.device)
     clipped = torch.maximum(torch.minimum(x0, hi), lo)
     a = sampler.abar(t)
     eps = (x - a ** 0.5 * clipped) / (1.0 - a) ** 0.5

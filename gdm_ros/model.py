@@ -14,17 +14,35 @@ This network spends little per point and puts the context across groups on a sma
 
 ``grid_layers = 0`` leaves out step 3 (the group-only PointNet baseline of ``benchmarks/model/``).
 Nothing here assumes CUDA; the device comes from :class:`~gdm_ros.config.ModelConfig`.
+
+Preconditioning (``ModelConfig.preconditioning = 'edm'``, Karras et al. 2022, written for the VP process): group
+offsets are far from the unit scale the noise schedule assumes (along/left spread ~0.33 m, heights 0-30 m), so raw
+x_t reaches the network at very different scales across t and axes, and at low t predicting eps of a road point
+means dividing a tiny input by sqrt(1 - abar_t). With ``x~ = x_t / sqrt(abar)``, ``sigma^2 = (1 - abar) / abar``,
+``r = sqrt(sigma^2 + data_std^2)`` per axis, the network sees ``x~ / r`` (unit variance at every t) and its output
+F gives ``eps_hat = (sigma / r) x~ / r - (data_std / r) F``: at high noise F predicts the clean offset in units of
+data_std, at low noise it predicts -eps; both targets have unit variance. This is exactly EDM's c_in / c_skip / c_out
+with the x0 estimate turned back into eps, so the samplers, the loss and the checkpoints are unchanged.
+
+``preconditioning = 'noise_scaled'`` keeps the eps output and adds a second copy of the input in units of the noise
+level, ``S tanh(x_t / (S sqrt(1 - abar_t)))`` with S = 5: for a point on the road (clean offset 0) that copy *is*
+eps, whatever t, where the raw input would have to be divided by a t-dependent factor of up to 100; points far
+from their anchor saturate it and are read from the raw copy.
 """
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Sequence
 
+import numpy as np
 import torch
 from torch import nn
 from torch.nn import functional as F
 
-from gdm_ros.config import ModelConfig
+from gdm_ros.config import DiffusionConfig, ModelConfig
+from gdm_ros.diffusion import NoiseSchedule
+from gdm_ros.errors import ConfigError, GdmError
 from gdm_ros.grouping import NUM_GROUP_FEATURES
 
 
@@ -81,15 +99,29 @@ class _GridBlock(nn.Module):
         return grid + self.mix(F.silu(y))
 
 
+#: bound of the noise-scaled input copy (``preconditioning = 'noise_scaled'``), in units of the noise level
+_SATURATION = 5.0
+
+
 class GroupDenoiser(nn.Module):
     """eps_theta(P_t, C, t): predicts the noise of every point of every group (see the module docstring)."""
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, alphas_cumprod: Sequence[float] | None = None):
         super().__init__()
         self.cfg = cfg
+        if cfg.preconditioning != 'none':
+            if alphas_cumprod is None:
+                raise GdmError(f'{cfg.preconditioning} preconditioning needs the noise schedule '
+                               '(build_model(cfg, diffusion))')
+            if cfg.preconditioning == 'edm' and min(cfg.data_std) <= 0:
+                raise ConfigError('model.data_std', f'must be > 0 on every axis for edm, got {cfg.data_std}')
+            # not in the state_dict: rebuilt from the checkpoint's diffusion section
+            self.register_buffer('abar', torch.as_tensor(np.asarray(alphas_cumprod), dtype=torch.float64),
+                                 persistent=False)
+            self.register_buffer('data_std', torch.tensor(cfg.data_std, dtype=torch.float64), persistent=False)
         h, c, e = cfg.hidden, cfg.grid_channels, cfg.time_embed
         self.time_mlp = nn.Sequential(nn.Linear(e, e), nn.SiLU(), nn.Linear(e, e))
-        self.point_in = nn.Linear(3, h)
+        self.point_in = nn.Linear(6 if cfg.preconditioning == 'noise_scaled' else 3, h)
         self.group_bias = nn.Linear(NUM_GROUP_FEATURES + e, h)
         self.point_hidden = nn.Linear(h, h)
         self.pool = nn.Linear(2 * h + NUM_GROUP_FEATURES, c)
@@ -109,7 +141,12 @@ class GroupDenoiser(nn.Module):
         num_groups = batch.features.shape[0]
         temb = self.time_mlp(timestep_embedding(batch.t, self.cfg.time_embed))        # (B, e)
         gb = self.group_bias(torch.cat([batch.features, temb[batch.sample]], dim=1))  # (G, h)
-        hpt = F.silu(self.point_in(batch.x) + gb[batch.group])
+        x, mix = batch.x, None
+        if self.cfg.preconditioning == 'edm':
+            x, mix = self._precondition(batch)
+        elif self.cfg.preconditioning == 'noise_scaled':
+            x = self._noise_scaled(batch)
+        hpt = F.silu(self.point_in(x) + gb[batch.group])
         hpt = F.silu(self.point_hidden(hpt))                                          # (N, h)
         pooled = _pool(hpt, batch.group, num_groups, self.cfg.pooling)
         ctx = self.pool(torch.cat([pooled, batch.features], dim=1))                   # (G, c)
@@ -125,7 +162,24 @@ class GroupDenoiser(nn.Module):
                 grid = block(grid, temb)
             ctx = grid.permute(0, 2, 3, 1).reshape(nb * rows * cols, -1)[flat]
         ctx = self.context(ctx)                                                       # (G, h)
-        return self.out(F.silu(self.head(hpt) + ctx[batch.group]))
+        out = self.out(F.silu(self.head(hpt) + ctx[batch.group]))
+        if mix is None:
+            return out
+        skip, scale = mix
+        return skip * x - scale * out
+
+    def _noise_scaled(self, batch: GroupBatch) -> torch.Tensor:
+        """(N, 6) input: x_t and its soft-saturated copy in units of the noise level (module docstring)."""
+        noise = torch.sqrt(1.0 - self.abar[batch.t][batch.sample][batch.group][:, None]).to(batch.x.dtype)
+        return torch.cat([batch.x, _SATURATION * torch.tanh(batch.x / (_SATURATION * noise))], dim=1)
+
+    def _precondition(self, batch: GroupBatch) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
+        """Network input x~ / r and the factors of ``eps_hat = skip * input - scale * F`` (module docstring)."""
+        abar = self.abar[batch.t][batch.sample][batch.group][:, None]                 # (N, 1) float64
+        sigma = torch.sqrt((1.0 - abar) / abar)
+        r = torch.sqrt(sigma ** 2 + self.data_std ** 2)                               # (N, 3)
+        x = (batch.x.double() / torch.sqrt(abar) / r).to(batch.x.dtype)
+        return x, ((sigma / r).to(x.dtype), (self.data_std / r).to(x.dtype))
 
 
 def _pool(h: torch.Tensor, group: torch.Tensor, num_groups: int, mode: str = 'mean_max') -> torch.Tensor:
@@ -148,11 +202,20 @@ def _pool(h: torch.Tensor, group: torch.Tensor, num_groups: int, mode: str = 'me
     return torch.cat([total / count, peak], dim=1)
 
 
-def build_model(cfg: ModelConfig) -> GroupDenoiser:
-    """A freshly initialised :class:`GroupDenoiser` on ``cfg.device``."""
+def build_model(cfg: ModelConfig, diffusion: DiffusionConfig | None = None) -> GroupDenoiser:
+    """A freshly initialised :class:`GroupDenoiser` on ``cfg.device``.
+
+    Args:
+        cfg: the network.
+        diffusion: the noise schedule it is trained with; needed (and only used) by ``preconditioning = 'edm'``.
+
+    Raises:
+        GdmError: edm preconditioning without a schedule; ConfigError for a non-positive ``data_std``.
+    """
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
-    return GroupDenoiser(cfg).to(torch.device(cfg.device))
+    abar = NoiseSchedule(diffusion).alphas_cumprod if diffusion is not None else None
+    return GroupDenoiser(cfg, abar).to(torch.device(cfg.device))
 
 
 def count_parameters(model: nn.Module) -> int:

@@ -219,7 +219,7 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
             device = torch.device('cuda', local_rank)
             torch.cuda.set_device(device)
     torch.manual_seed(tc.seed)
-    model = build_model(dataclasses.replace(cfg.model, device=str(device)))
+    model = build_model(dataclasses.replace(cfg.model, device=str(device)), cfg.diffusion)
     schedule = NoiseSchedule(cfg.diffusion)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.learning_rate, weight_decay=1e-4)
     rng = np.random.default_rng([tc.seed, rank])

@@ -153,7 +153,7 @@ def _corridor(heading_deg: float = 37.0, length: float = 30.0, curve: float = 0.
 
 @pytest.mark.parametrize('sampler', ['ddim', 'dpmsolver'])
 def test_group_frames_are_restored_exactly(sampler):
-    cfg = DiffusionConfig(sampler=sampler, steps=8)
+    cfg = DiffusionConfig(sampler=sampler, steps=8, clip_heights=False)  # targets reach 5 m below
     corridor = _corridor()
     counts = np.full(len(corridor), 3)
     pts, conf, group = denoise_groups(corridor, counts, ConstantTargetOracle(cfg), cfg, np.random.default_rng(0))
@@ -227,3 +227,13 @@ def test_x0_clipping_keeps_points_inside_their_group():
     unclipped, _, _ = denoise_groups(corridor, counts, WildModel(), dataclasses.replace(cfg, clip_horizontal=0.0),
                                      np.random.default_rng(0))
     assert np.abs(unclipped - corridor.centroids[group]).max() > 100.0
+
+
+def test_height_clipping_alone_bounds_only_the_height():
+    corridor = _corridor()
+    counts = np.full(len(corridor), 2)
+    cfg = DiffusionConfig(steps=10, clip_heights=True, clip_vertical=(-1.0, 30.0))
+    pts, _, group = denoise_groups(corridor, counts, WildModel(), cfg, np.random.default_rng(0))
+    d = pts - corridor.centroids[group]
+    assert d[:, 2].min() >= -1.0 - 1e-4 and d[:, 2].max() <= 30.0 + 1e-4
+    assert np.abs(d[:, :2]).max() > 100.0  # the wild horizontal estimates are left alone

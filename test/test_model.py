@@ -1,6 +1,7 @@
 """The denoiser: shapes, permutation equivariance inside a group, and the reach of its grid context."""
 from __future__ import annotations
 
+import pytest
 import torch
 
 from gdm_ros.config import ModelConfig
@@ -98,3 +99,53 @@ def test_output_does_not_depend_on_how_many_points_a_group_has():
                          batch.t, batch.grid_size)
     out = model(batch)
     torch.testing.assert_close(model(doubled), out.repeat(2, 1), atol=1e-5, rtol=1e-5)
+
+
+def test_edm_preconditioning_gives_unit_scale_inputs_and_targets():
+    """The network input and the F that reproduces the true noise have unit spread at every t (per axis)."""
+    from gdm_ros.config import DiffusionConfig
+    from gdm_ros.diffusion import NoiseSchedule
+
+    cfg = ModelConfig(hidden=8, grid_channels=8, grid_layers=1, preconditioning='edm', data_std=(0.3, 0.3, 5.0))
+    diffusion = DiffusionConfig()
+    model = build_model(cfg, diffusion)
+    schedule = NoiseSchedule(diffusion)
+    gen = torch.Generator().manual_seed(0)
+    n = 20000
+    x0 = torch.randn((n, 3), generator=gen) * torch.tensor(cfg.data_std)
+    eps = torch.randn((n, 3), generator=gen)
+    for t in (0, 100, 500, 999):
+        xt = schedule.add_noise(x0, eps, t).float()
+        batch = GroupBatch(x=xt, group=torch.zeros(n, dtype=torch.int64), features=torch.zeros(1, 3),
+                           cell=torch.zeros(1, 2, dtype=torch.int64), sample=torch.zeros(1, dtype=torch.int64),
+                           t=torch.tensor([t]), grid_size=(1, 1))
+        inp, (skip, scale) = model._precondition(batch)
+        target = (skip * inp - eps) / scale   # the F for which eps_hat == eps
+        assert torch.allclose(inp.std(0), torch.ones(3), atol=0.05), (t, inp.std(0))
+        assert torch.allclose(target.std(0), torch.ones(3), atol=0.05), (t, target.std(0))
+        assert model(batch).shape == (n, 3)
+
+
+def test_edm_preconditioning_needs_the_schedule():
+    from gdm_ros.errors import GdmError
+
+    with pytest.raises(GdmError):
+        build_model(ModelConfig(preconditioning='edm'))
+
+
+def test_noise_scaled_input_of_a_road_point_is_its_noise():
+    from gdm_ros.config import DiffusionConfig
+    from gdm_ros.diffusion import NoiseSchedule
+
+    cfg = ModelConfig(hidden=8, grid_channels=8, grid_layers=1, preconditioning='noise_scaled')
+    diffusion = DiffusionConfig()
+    model = build_model(cfg, diffusion)
+    eps = torch.tensor([[0.3, -0.5, 0.2], [1.0, 0.1, -0.4]])
+    for t in (0, 50, 999):
+        xt = NoiseSchedule(diffusion).add_noise(torch.zeros(2, 3), eps, t).float()
+        batch = GroupBatch(x=xt, group=torch.zeros(2, dtype=torch.int64), features=torch.zeros(1, 3),
+                           cell=torch.zeros(1, 2, dtype=torch.int64), sample=torch.zeros(1, dtype=torch.int64),
+                           t=torch.tensor([t]), grid_size=(1, 1))
+        inp = model._noise_scaled(batch)
+        assert torch.allclose(inp[:, 3:], eps, atol=0.02), t  # tanh is near-linear well inside its bound
+        assert model(batch).shape == (2, 3)
