@@ -133,7 +133,7 @@ def run_benchmark(args) -> list[dict[str, Any]]:
         if not args.quick:
             extra += _figures(out, sequences, specs, cache, figures, runs)
             if not args.no_anyshape:
-                extra += _anyshape(out, config, loaded.model)
+                extra += _anyshape(out, config, loaded.model, learned[0] if learned is not None else None)
             extra += _real_paths(out, config, loaded.model, args.real_dir)
             command = 'make benchmark'
             report.write_results(out / 'RESULTS.md', results, command=command, repo=REPO,
@@ -181,17 +181,26 @@ def _figures(out: Path, sequences, specs, cache: Path, figures, runs) -> list[st
     return lines
 
 
-def _anyshape(out: Path, config, model) -> list[str]:
+def _anyshape(out: Path, config, model, learned=None) -> list[str]:
+    """Both centroid-stage variants on the four outlines (the learned one when its denoiser is given)."""
+    import dataclasses
+
     from gdm_ros.benchmark.anyshape import run_anyshape
 
     rows = run_anyshape(out, config, model)
+    if learned is not None:
+        cfg = config.replace(imagine=dataclasses.replace(config.imagine, centroid_stage='learned'))
+        rows += run_anyshape(out, cfg, learned)
     lines = ['## Any-shape experiment (paper Sec. IV-C)', '',
              'Noisy maps P_T (centroids every 1 m + standard Gaussian noise) of four outlines, denoised by the model '
-             '(Mode 1 sampler settings). Heights: 5th / 95th percentile of the denoised points.', '',
-             '| shape | points | time [s] | z p5 [m] | z p95 [m] | picture |', '|---|---|---|---|---|---|']
+             '(Mode 1 sampler settings). Heights: 5th / 95th percentile of the denoised points. The learned '
+             'centroid stage widens every outline to `corridor.width_max` and decides itself where groups stand, so '
+             'its maps reach past the outline: the experiment shows what it imagines with no street around.', '',
+             '| shape | centroid stage | points | time [s] | z p5 [m] | z p95 [m] | picture |',
+             '|---|---|---|---|---|---|---|']
     for r in rows:
-        lines.append(f"| {r['shape']} | {r['points']:,} | {r['seconds']:.1f} | {r['z_p5']:.2f} | {r['z_p95']:.2f} "
-                     f"| ![{r['shape']}]({r['png']}) |")
+        lines.append(f"| {r['shape']} | {r['variant']} | {r['points']:,} | {r['seconds']:.1f} | {r['z_p5']:.2f} "
+                     f"| {r['z_p95']:.2f} | ![{r['shape']}]({r['png']}) |")
     return lines + ['']
 
 
