@@ -26,6 +26,7 @@ imagine_node:
     # --- stage 2: the denoiser ---
     model: checkpoint          # checkpoint: the group diffusion model; none: the stage-1 baseline (no network)
     checkpoint: ''             # '' uses the checkpoint shipped with the package
+    model_threads: 1           # torch threads of the worker; 1 leaves a core to the executor (0: torch default)
     sampler: ddim              # ddpm | ddim | dpmsolver
     steps: 10                  # denoising steps of ddim/dpmsolver
     points_per_meter: 333.3    # paper density: 50,000 points per 150 m

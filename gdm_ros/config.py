@@ -176,6 +176,9 @@ class NodeConfig:
     model: str = _f('checkpoint', choices=('checkpoint', 'none'),
                     doc='none: the stage-1 baseline (corridor centroids only, no network)')
     checkpoint: str = _f('', doc='empty: the shipped checkpoint')
+    model_threads: int = _f(1, lo=0, hi=1024,
+                            doc='torch threads of the worker; 1 leaves the other cores to the executor and to '
+                                'the robot\'s other nodes; 0: torch default (all cores)')
     sensor_frames: tuple[str, ...] = _f((), doc='frames of sparse PointCloud2/Range data mounted on base_frame')
     sensor_mountings: tuple[float, ...] = _f((), doc='[x y z roll pitch yaw] per sensor_frames entry, flattened')
     range_topics: tuple[str, ...] = _f((), doc='sensor_msgs/Range topics (ultrasonic sensors)')

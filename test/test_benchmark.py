@@ -87,3 +87,30 @@ def test_learned_summary_states_the_shortfall():
     rows = [dict(r, cd=1.0) if r['method'] == 'gdm_learned' else r for r in rows]
     rows = [dict(r, iou_2=0.30) if r['method'] == 'gdm_learned' else r for r in rows]
     assert 'met.' in learned_summary(rows) and 'not met' not in learned_summary(rows)
+
+
+def _node_result(**changes) -> dict:
+    base = {'command': '.venv/bin/python benchmarks/node/bench_node.py --length 10000', 'length_km': 10.0,
+            'speed': 10.0, 'rate': 20.0, 'window': 100, 'wall_s': 1000.0, 'model': 'checkpoint',
+            'checkpoint': 'gdm_default.pt', 'mode': 1, 'sampler': 'ddim', 'steps': 10, 'tile_length': 30.0,
+            'points_per_meter': 333.3, 'tiles': 333, 'tiles_expected': 333, 'points': 3_300_000, 'poses': 20001,
+            'merged': 20001, 'track_m': 10000.0, 'latency_s': {'p50': 0.2, 'p95': 0.4, 'max': 0.9, 'n': 333},
+            'node_latency_s': None, 'generation_s': None, 'warnings': 0, 'rss_mib': 700.0, 'exit_s': 0.6,
+            'exit_code': 0, 'cpus': 2, 'load_before': [0.1, 0.2, 0.3], 'load_after': [0.5, 0.6, 0.7]}
+    return {**base, **changes}
+
+
+def test_node_table_states_each_goal(tmp_path):
+    from gdm_ros.benchmark.report import node_section, node_table
+
+    good = node_table(_node_result())
+    assert good.count('met') == 4 and 'not met' not in good and '0.20 / 0.40 / 0.90 s' in good
+    bad = node_table(_node_result(latency_s={'p50': 0.5, 'p95': 3.0, 'max': 9.0, 'n': 333}, merged=19000,
+                                  rss_mib=1500.0, exit_s=5.0))
+    assert bad.count('**not met**') == 4
+    assert node_section(tmp_path / 'missing.json') == []
+    path = tmp_path / 'results.json'
+    import json
+    path.write_text(json.dumps(_node_result()))
+    section = '\n'.join(node_section(path))
+    assert section.startswith('## imagine_node') and 'bench_node.py --length 10000' in section

@@ -1,35 +1,49 @@
 #!/usr/bin/env python3
 """Benchmark of imagine_node on a simulated drive (not a test): tile latency, peak RSS, input backlog.
 
-A driver node publishes a winding road as nav_msgs/Path at a fixed rate (default 20 Hz, sliding window of the
-last poses, 10 m/s, 10 km) to an ImagineNode running as ``imagine_node``'s ``main()`` runs it (a
-MultiThreadedExecutor with two threads, the model on the worker thread). Both run in this process so that the
-node's track can be inspected: the driver is small, and the peak RSS reported is that of the whole process (an
-upper bound of the node's).
+The node runs as users run it: its console script (``imagine_node --ros-args --params-file ...``) in a process of
+its own. This process plays the robot: it publishes a winding road as nav_msgs/Path at a fixed rate (default
+20 Hz, a sliding window of the last 100 poses, 10 m/s, 10 km) and subscribes to the tiles.
+
+Why two processes: an earlier version ran the driver and the node in one Python process. There the driver's
+publish calls, its 2 ms polling loop and the node's worker shared one GIL, and tiles stalled for seconds while
+using a tenth of a second of CPU (measured: a slow tile took 4.5 s of wall time and 0.18 s of thread CPU time,
+and one path publish call blocked for 1.2 s). Those stalls belonged to the benchmark, not to the node.
 
 Measured:
 - tile latency: from the publication of the path message that completed a tile (the first message holding the
-  pose stamped like the tile's header) to the arrival of the tile at a subscriber;
-- input backlog: for every path message, the delay until its newest pose is in the node's track, and whether
-  every pose arrived;
-- peak RSS (ru_maxrss) and the wall time of the run.
+  pose stamped like the tile's header) to the arrival of the tile here, across both processes;
+- the node's own view, from its log: time from "tile due" to "on the wire", and the generation time per tile;
+- input backlog: the node's shutdown line reports how many poses its track merged (all of them, if the input
+  never backed up), and the tiles must reach the end of the drive;
+- peak RSS of the node process (VmHWM), and the time from SIGINT to its exit.
 
-Example (the command behind benchmarks/node/RESULTS.md)::
+Example (the command behind the imagine_node section of benchmarks/RESULTS.md, which ``make benchmark`` copies
+from the ``--json`` file)::
 
-    .venv/bin/python benchmarks/node/bench_node.py --length 10000 --speed 10 --rate 20
+    .venv/bin/python benchmarks/node/bench_node.py --length 10000 --speed 10 --rate 20 \\
+        --json benchmarks/node/results.json
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
-import resource
+import re
+import signal
+import subprocess
 import sys
 import tempfile
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+import yaml
+
+_TILE_LINE = re.compile(r'tile \d+: path .* in ([0-9.]+) s .*on the wire ([0-9.]+) s')
+_STOP_LINE = re.compile(r'stopped: track of (\d+) poses over ([0-9.]+) m, map of (\d+) points')
 
 
 def road(length: float, step: float, seed: int = 0) -> np.ndarray:
@@ -43,6 +57,47 @@ def road(length: float, step: float, seed: int = 0) -> np.ndarray:
     z = 3.0 * np.sin(2 * np.pi * s / 900.0)
     xy = np.cumsum(np.stack([np.cos(yaw), np.sin(yaw)], axis=1) * step, axis=0)
     return np.column_stack([xy, z])
+
+
+def _node_script() -> Path:
+    for candidate in (Path(sys.executable).parent / 'imagine_node',
+                      Path(sys.prefix) / 'lib' / 'gdm_ros' / 'imagine_node'):
+        if candidate.exists():
+            return candidate
+    raise SystemExit('imagine_node console script not found: run `make setup` first')
+
+
+def _peak_rss_mib(pid: int) -> float:
+    """VmHWM (peak resident set) of a live process [MiB], NaN when /proc cannot tell."""
+    try:
+        for line in Path(f'/proc/{pid}/status').read_text().splitlines():
+            if line.startswith('VmHWM:'):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float('nan')
+
+
+def _parameters(args, tmp: Path) -> dict[str, Any]:
+    params: dict[str, Any] = {'map_frame': 'map', 'tile_length': args.tile_length, 'mode': args.mode,
+                              'warn_period': 5.0, 'output_dir': str(tmp)}
+    if args.steps is not None:
+        params['steps'] = args.steps
+    if args.points_per_meter is not None:
+        params['points_per_meter'] = args.points_per_meter
+    if args.model == 'none':
+        params['model'] = 'none'
+    elif args.model == 'untrained':
+        from gdm_ros.checkpoints import save_checkpoint
+        from gdm_ros.config import GdmConfig
+        from gdm_ros.model import build_model
+
+        path = tmp / 'untrained.pt'
+        save_checkpoint(path, build_model(GdmConfig().model), GdmConfig(), {'note': 'untrained, benchmark only'})
+        params['checkpoint'] = str(path)
+    elif args.checkpoint:
+        params['checkpoint'] = args.checkpoint
+    return params
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,138 +114,139 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--steps', type=int, default=None, help='sampler steps (default: the config default)')
     parser.add_argument('--points-per-meter', type=float, default=None)
     parser.add_argument('--tile-length', type=float, default=30.0)
+    parser.add_argument('--json', type=Path, default=None,
+                        help='write the result here (benchmarks/node/results.json feeds benchmarks/RESULTS.md)')
     args = parser.parse_args(argv)
-
+    load_before = list(os.getloadavg())
     os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     import rclpy
     from nav_msgs.msg import Path as PathMsg
-    from rclpy.executors import MultiThreadedExecutor, SingleThreadedExecutor
-    from rclpy.parameter import Parameter
+    from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import PointCloud2
     from tqdm import tqdm
 
-    from gdm_ros.errors import GdmError
+    from gdm_ros.benchmark.report import node_table
     from gdm_ros.ros import qos
-    from gdm_ros.ros.imagine_node import ImagineNode
     from gdm_ros.ros.pointcloud2 import stamp_to_ns
     from gdm_ros.ros.poses import to_path
     from gdm_ros.transforms import heading_quaternions
 
-    overrides = {'map_frame': 'map', 'tile_length': args.tile_length, 'mode': args.mode, 'warn_period': 5.0,
-                 'output_dir': tempfile.gettempdir()}
-    if args.steps is not None:
-        overrides['steps'] = args.steps
-    if args.points_per_meter is not None:
-        overrides['points_per_meter'] = args.points_per_meter
-    if args.model == 'none':
-        overrides['model'] = 'none'
-    elif args.model == 'untrained':
-        from gdm_ros.checkpoints import save_checkpoint
-        from gdm_ros.config import GdmConfig
-        from gdm_ros.model import build_model
-
-        tmp = Path(tempfile.mkdtemp()) / 'untrained.pt'
-        save_checkpoint(tmp, build_model(GdmConfig().model), GdmConfig(), {'note': 'untrained, benchmark only'})
-        overrides['checkpoint'] = str(tmp)
-    elif args.checkpoint:
-        overrides['checkpoint'] = args.checkpoint
-
-    step = args.speed / args.rate
-    positions = road(args.length, step)
+    tmp = Path(tempfile.mkdtemp(prefix='bench_node_'))
+    params_file = tmp / 'params.yaml'
+    params_file.write_text(yaml.safe_dump({'imagine_node': {'ros__parameters': _parameters(args, tmp)}}))
+    positions = road(args.length, args.speed / args.rate)
     quats = heading_quaternions(positions)
-    t0_ns = 1_700_000_000 * 1_000_000_000
-    stamps = t0_ns + (np.arange(len(positions)) * 1e9 / args.rate).astype(np.int64)
+    stamps = 1_700_000_000 * 1_000_000_000 + (np.arange(len(positions)) * 1e9 / args.rate).astype(np.int64)
 
-    rss_before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    proc = subprocess.Popen([str(_node_script()), '--ros-args', '--params-file', str(params_file)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
+    log: list[str] = []
+    ready = threading.Event()
+
+    def read_log() -> None:
+        for line in proc.stdout:
+            log.append(line.rstrip())
+            if 'warmed up' in line or 'model: none' in line:
+                ready.set()
+
+    threading.Thread(target=read_log, daemon=True).start()
     rclpy.init()
-    try:
-        node = ImagineNode(parameter_overrides=[Parameter(k, value=v) for k, v in overrides.items()])
-    except GdmError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
-    node_exec = MultiThreadedExecutor(num_threads=2)
-    node_exec.add_node(node)
     driver = rclpy.create_node('bench_driver')
-    drv_exec = SingleThreadedExecutor()
-    drv_exec.add_node(driver)
+    executor = SingleThreadedExecutor()
+    executor.add_node(driver)
     received: list[tuple[float, int, int]] = []  # (arrival time, header stamp, points)
     driver.create_subscription(PointCloud2, 'imagined_map/tile',
                                lambda m: received.append((time.monotonic(), stamp_to_ns(m.header.stamp), m.width)),
                                qos.TILE)
     pub = driver.create_publisher(PathMsg, 'path', qos.PATH_INPUT)
-    threads = [threading.Thread(target=e.spin, daemon=True) for e in (node_exec, drv_exec)]
-    for t in threads:
-        t.start()
-    while pub.get_subscription_count() == 0:
+    threading.Thread(target=executor.spin, daemon=True).start()
+    deadline = time.monotonic() + 120.0
+    while (pub.get_subscription_count() == 0 or not ready.is_set()) and time.monotonic() < deadline:
+        if proc.poll() is not None:
+            print('\n'.join(log[-20:]), file=sys.stderr)
+            return 2
         time.sleep(0.05)
 
     sent_at = np.zeros(len(positions))  # publication time of the first message holding each pose
-    lags: list[float] = []
     period = 1.0 / args.rate
     start = time.monotonic()
-    pending: list[tuple[int, float]] = []  # (stamp of the newest pose of a message, publication time)
-
-    def drain() -> None:
-        last = node.track.last_stamp or 0
-        now = time.monotonic()
-        while pending and pending[0][0] <= last:
-            lags.append(now - pending.pop(0)[1])
-
     with tqdm(total=len(positions), unit='pose', desc='driving', mininterval=2.0) as bar:
         for i in range(len(positions)):
-            target = start + i * period
-            while (now := time.monotonic()) < target:
-                drain()  # polled every ~2 ms: the resolution of the input lag
-                time.sleep(min(0.002, target - now))
+            pause = start + i * period - time.monotonic()
+            if pause > 0:
+                time.sleep(pause)
             a = max(0, i + 1 - args.window)
             pub.publish(to_path(positions[a:i + 1], quats[a:i + 1], stamps[a:i + 1], frame_id='map'))
             sent_at[i] = time.monotonic()
-            pending.append((int(stamps[i]), sent_at[i]))
             bar.update(1)
-    deadline = time.monotonic() + 30.0
-    expected = int((node.track.length - node._config.node.lookahead) // args.tile_length)
-    while time.monotonic() < deadline and (pending or sum(1 for _ in received) < 1 or
-                                           node._tile_end < expected * args.tile_length):
-        drain()
-        time.sleep(0.002)
+    lookahead = 10.0  # the node's default: the last tile needs this much track past its end
+    expected = int((args.length - lookahead) // args.tile_length)
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline and len(received) < expected:
+        time.sleep(0.05)
+    time.sleep(1.0)  # a joined last tile or a straggler
     wall = time.monotonic() - start
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    index = {int(s): k for k, s in enumerate(stamps)}
-    latency = np.array([t - sent_at[index[s]] for t, s, _ in received if s in index])
-    points = sum(n for _, _, n in received)
-    lags_a = np.array(lags) if lags else np.array([np.nan])
-    node.stop()
-    node_exec.shutdown(timeout_sec=2.0)
-    drv_exec.shutdown(timeout_sec=2.0)
-    node.destroy_node()
+    rss = _peak_rss_mib(proc.pid)
+    t_sig = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=10.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+    exit_s = time.monotonic() - t_sig
+    executor.shutdown(timeout_sec=2.0)
     driver.destroy_node()
     rclpy.try_shutdown()
+    time.sleep(0.2)  # the reader thread drains the last lines
 
-    cfg = node._config
+    index = {int(s): k for k, s in enumerate(stamps)}
+    latency = np.array([t - sent_at[index[s]] for t, s, _ in received if s in index])
+    tiles = [_TILE_LINE.search(line) for line in log]
+    generation = np.array([float(m.group(1)) for m in tiles if m])
+    on_wire = np.array([float(m.group(2)) for m in tiles if m])
+    stop = next((m for m in map(_STOP_LINE.search, log) if m), None)
+    warnings = [line for line in log if '[WARN]' in line]
+    result = {
+        'command': ' '.join(['.venv/bin/python benchmarks/node/bench_node.py',
+                             *(argv if argv is not None else sys.argv[1:])]),
+        'length_km': args.length / 1000, 'speed': args.speed, 'rate': args.rate, 'window': args.window,
+        'wall_s': wall, 'model': args.model, 'checkpoint': _checkpoint_name(args),
+        'mode': args.mode, 'sampler': 'ddim', 'steps': args.steps or 10, 'tile_length': args.tile_length,
+        'points_per_meter': args.points_per_meter or 333.3,
+        'tiles': len(received), 'tiles_expected': expected, 'points': int(sum(n for _, _, n in received)),
+        'poses': len(positions), 'merged': int(stop.group(1)) if stop else -1,
+        'track_m': float(stop.group(2)) if stop else float('nan'),
+        'latency_s': _stats(latency), 'node_latency_s': _stats(on_wire), 'generation_s': _stats(generation),
+        'warnings': len(warnings), 'first_warnings': warnings[:3],
+        'rss_mib': rss, 'exit_s': exit_s, 'exit_code': proc.returncode,
+        'cpus': os.cpu_count(), 'load_before': load_before, 'load_after': list(os.getloadavg()),
+    }
     print()
-    print(f'| drive | {args.length / 1000:g} km at {args.speed:g} m/s, path at {args.rate:g} Hz '
-          f'(window {args.window} poses), {wall:.0f} s wall |')
-    print('|---|---|')
-    print(f'| model | {args.model} {overrides.get("checkpoint", "")} (mode {cfg.corridor.mode}, '
-          f'{cfg.diffusion.sampler} {cfg.diffusion.steps} steps, {cfg.imagine.points_per_meter:g} pts/m) |')
-    print(f'| tiles | {len(received)} of {args.tile_length:g} m, {points:,} points |')
-    if len(latency):
-        print(f'| tile latency p50 / p95 / max | {np.percentile(latency, 50):.2f} / '
-              f'{np.percentile(latency, 95):.2f} / {latency.max():.2f} s |')
-    print(f'| tile due -> on the wire (node clock) p50 / p95 | '
-          f'{_pct(node.tile_latencies, 50)} / {_pct(node.tile_latencies, 95)} s |')
-    print(f'| input lag (message -> in the track) p50 / p95 / max | {np.nanpercentile(lags_a, 50) * 1e3:.1f} / '
-          f'{np.nanpercentile(lags_a, 95) * 1e3:.1f} / {np.nanmax(lags_a) * 1e3:.1f} ms |')
-    print(f'| poses merged | {len(node.track)} of {len(positions)} (messages never waited: '
-          f'{"yes" if len(node.track) == len(positions) else "NO"}) |')
-    print(f'| peak RSS (whole process) | {rss / 1024:.0f} MiB (before the node: {rss_before / 1024:.0f} MiB) |')
-    print(f'| machine | {os.cpu_count()} CPUs, torch threads default |')
+    print(node_table(result))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1) + '\n')
     return 0
 
 
-def _pct(values, q) -> str:
-    return f'{np.percentile(values, q):.2f}' if len(values) else 'n/a'
+def _checkpoint_name(args) -> str:
+    """Which network ran: the file and the start of its sha256 (the cost depends on its size, not its weights)."""
+    if args.model != 'checkpoint':
+        return args.model
+    from gdm_ros.benchmark.runs import file_digest
+    from gdm_ros.checkpoints import default_checkpoint_path
+
+    path = Path(args.checkpoint or default_checkpoint_path())
+    return f'{path.name}, sha256 {file_digest(path)[:12]}'
+
+
+def _stats(values: np.ndarray) -> dict[str, float] | None:
+    """p50 / p95 / max of a sample, or None when it is empty."""
+    if len(values) == 0:
+        return None
+    return {'p50': float(np.percentile(values, 50)), 'p95': float(np.percentile(values, 95)),
+            'max': float(np.max(values)), 'n': int(len(values))}
 
 
 if __name__ == '__main__':

@@ -1,6 +1,7 @@
 """benchmarks/RESULTS.md: the paper's Table I layout filled with our measured runs, plus the paper's numbers."""
 from __future__ import annotations
 
+import json
 import os
 import platform
 import subprocess
@@ -125,7 +126,53 @@ def learned_summary(results: list[dict[str, Any]]) -> str:
                      'minutes on 29 blocks and samples too few points where no sparse return constrains it; its '
                      'height-cluster denoiser does not yet beat a uniform jitter around the raised centroids; '
                      'without sparse returns (Modes 1, 2) it imagines structures that are not there.')
+    lines.append('- Its sampling temperature (0.8) was chosen on the validation drive `val`, not on these test '
+                 'sequences (benchmarks/learned/README.md has the sweep).')
     return '\n'.join(lines)
+
+
+def node_table(r: dict[str, Any]) -> str:
+    """One run of benchmarks/node/bench_node.py (its ``--json``) as a markdown table, with the goals of issue 6."""
+    def trio(stats: dict[str, float] | None, fmt: str = '{:.2f}') -> str:
+        return 'n/a' if stats is None else ' / '.join(fmt.format(stats[k]) for k in ('p50', 'p95', 'max'))
+
+    lat = r['latency_s']
+    met = lat is not None and lat['p95'] <= 1.0
+    complete = r['merged'] == r['poses'] and r['tiles'] >= r['tiles_expected']
+    return '\n'.join([
+        '| measure | result | goal |', '|---|---|---|',
+        f"| drive | {r['length_km']:g} km at {r['speed']:g} m/s, nav_msgs/Path at {r['rate']:g} Hz "
+        f"(sliding window of {r['window']} poses), {r['wall_s']:.0f} s wall | |",
+        f"| node | `imagine_node` console script in its own process; {r['model']} ({r['checkpoint']}), "
+        f"Mode {r['mode']}, {r['sampler']} {r['steps']} steps, {r['points_per_meter']:g} points/m, "
+        f"{r['tile_length']:g} m tiles | |",
+        f"| tiles received | {r['tiles']} (drive needs {r['tiles_expected']}), {r['points']:,} points | |",
+        f"| tile latency (path message that completed the tile -> tile received), p50 / p95 / max | "
+        f"{trio(lat)} s | p95 <= 1 s: {'met' if met else '**not met**'} |",
+        f"| node log: tile due -> on the wire, p50 / p95 / max | {trio(r['node_latency_s'])} s | |",
+        f"| node log: generation per tile, p50 / p95 / max | {trio(r['generation_s'])} s | |",
+        f"| poses in the node's track at shutdown | {r['merged']:,} of {r['poses']:,} "
+        f"({r['track_m']:.0f} m); {r['warnings']} warnings | input never backs up: "
+        f"{'met' if complete else '**not met**'} |",
+        f"| peak RSS of the node process (VmHWM) | {r['rss_mib']:.0f} MiB | <= 1 GiB: "
+        f"{'met' if r['rss_mib'] <= 1024 else '**not met**'} |",
+        f"| SIGINT -> exit | {r['exit_s']:.2f} s, exit code {r['exit_code']} | within 2 s: "
+        f"{'met' if r['exit_s'] <= 2.0 and r['exit_code'] == 0 else '**not met**'} |",
+        f"| machine | {r['cpus']} CPUs; load average (1/5/15 min) before "
+        + ' / '.join(f'{x:.1f}' for x in r['load_before']) + ', after '
+        + ' / '.join(f'{x:.1f}' for x in r['load_after']) + ' | |',
+    ])
+
+
+def node_section(path: Path) -> list[str]:
+    """The imagine_node benchmark (issue 6) from the ``--json`` of benchmarks/node/bench_node.py, if it was run."""
+    if not path.is_file():
+        return []
+    result = json.loads(path.read_text())
+    return ['## imagine_node online on a simulated drive', '',
+            f"Made by `{result['command']}` (this section is copied from its `--json`, "
+            f"`benchmarks/node/{path.name}`); the load average says whether the machine was idle.", '',
+            node_table(result), '']
 
 
 def write_results(path: Path, results: list[dict[str, Any]], *, command: str, repo: Path, checkpoint: str,
@@ -150,9 +197,9 @@ def write_results(path: Path, results: list[dict[str, Any]], *, command: str, re
         'not comparable one to one; the layout is the same.', '', paper_table(), '',
     ]
     text.extend(extra_sections)
+    text.extend(node_section(repo / 'benchmarks' / 'node' / 'results.json'))
     text += ['## Component benchmarks (each made by its own command, stated in its file)', '',
-             '- `benchmarks/node/RESULTS.md`: imagine_node on a simulated 10 km drive at 20 Hz (tile latency, RSS, '
-             'input backlog).',
+             '- `benchmarks/node/RESULTS.md`: earlier imagine_node runs and how to read them.',
              '- `benchmarks/model/README.md`: the denoiser candidates compared, sampler speed and quality.',
              '- `benchmarks/synth/STATS.md`: statistics and pictures of the synthetic street worlds.', '']
     path.write_text('\n'.join(text) + '\n')

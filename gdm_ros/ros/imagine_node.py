@@ -21,6 +21,7 @@ from __future__ import annotations
 import collections
 import datetime
 import math
+import os
 import sys
 import threading
 import time
@@ -173,6 +174,9 @@ class ImagineNode(Node):
         from gdm_ros.checkpoints import load_checkpoint  # torch is imported only when a model is used
 
         loaded = load_checkpoint(node_cfg.checkpoint or None)
+        if node_cfg.model_threads > 0:
+            import torch
+            torch.set_num_threads(node_cfg.model_threads)  # process-wide; the worker is its only user
         self._checkpoint_name = node_cfg.checkpoint or '(shipped default)'
         return loaded.model, loaded.config
 
@@ -530,6 +534,8 @@ class ImagineNode(Node):
 
 def main(args: list[str] | None = None) -> int:
     """Console script ``imagine_node``: run the node until Ctrl-C or SIGTERM."""
+    # Before torch loads: OpenMP threads that spin while idle would take the cores the executor threads need.
+    os.environ.setdefault('OMP_WAIT_POLICY', 'PASSIVE')
     try:
         rclpy.init(args=args)
     except Exception as exc:  # rclpy raises its C-level RCLError for malformed --ros-args
@@ -553,6 +559,8 @@ def main(args: list[str] | None = None) -> int:
         pass
     finally:
         stopped = node.stop()
+        node.get_logger().info(f'stopped: track of {len(node.track)} poses over {node.track.length:.0f} m, '
+                               f'map of {node.map_points} points')
         if node._config.node.save_on_shutdown and node.map_points:
             try:
                 node.get_logger().info(f'map saved to {node.save_map()}')
