@@ -28,6 +28,9 @@ with the x0 estimate turned back into eps, so the samplers, the loss and the che
 level, ``S tanh(x_t / (S sqrt(1 - abar_t)))`` with S = 5: for a point on the road (clean offset 0) that copy *is*
 eps, whatever t, where the raw input would have to be divided by a t-dependent factor of up to 100; points far
 from their anchor saturate it and are read from the raw copy.
+
+Neither option beat ``none`` on the validation drive (benchmarks/model/README.md, last section), so the shipped
+checkpoint uses ``none``; they stay for experiments (e.g. with longer training or other data).
 """
 from __future__ import annotations
 
