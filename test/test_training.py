@@ -1,6 +1,7 @@
 """Training: the loss goes down, runs are deterministic and resumable, checkpoints fail loudly when damaged."""
 from __future__ import annotations
 
+import dataclasses
 import shutil
 
 import numpy as np
@@ -106,6 +107,12 @@ def test_training_is_deterministic_and_resumes_exactly(data, tmp_path, one_threa
     other = tiny_config(iterations=20, learning_rate=5e-3)
     with pytest.raises(CheckpointError, match='another config'):
         train(other, data, mid, resume=True, progress=False, log=lambda _: None)
+    # sampler settings play no part in training: a run resumes across a change of their defaults
+    sampler_only = cfg.replace(diffusion=dataclasses.replace(cfg.diffusion, steps=25, clip_heights=False))
+    assert train(sampler_only, data, mid, resume=True, progress=False, log=lambda _: None).iterations == 20
+    schedule = cfg.replace(diffusion=dataclasses.replace(cfg.diffusion, beta_end=0.03))
+    with pytest.raises(CheckpointError, match='another config'):
+        train(schedule, data, mid, resume=True, progress=False, log=lambda _: None)
 
 
 def test_checkpoint_round_trip(tmp_path):
