@@ -1,16 +1,19 @@
-# Training configuration of the shipped checkpoint gdm_ros/resources/gdm_default.pt (make train).
-#   gdm_train --blocks /work/data/blocks/2013_05_28_drive_0000_sync --config config/train.yaml \
-#       --out gdm_ros/resources/gdm_default.pt
+# Training configuration of the shipped checkpoint gdm_ros/resources/gdm_default.pt, stage 1 of 2 (make train):
+#   gdm_train --blocks data/blocks/2013_05_28_drive_0000_sync --config config/train.yaml \
+#       --out gdm_ros/resources/gdm_default.pt --threads 2
+# then stage 2 continues the same run to 6000 iterations (config/train_continue.yaml, --resume).
 # Keys not given take the defaults of gdm_ros/config.py; the checkpoint stores the full resolved config.
 # The corridor section is stage 1 as run on every training block to make its groups (Mode 3 from sparse
 # returns sampled from the block, plus Mode 1 for a share of the crops); ground_offset comes from each block.
-# RESULT of the shipped checkpoint (2026-12-14, 2 CPU cores shared with another training job, torch 2.13 CPU,
-# 2 threads; Mode 3 training corridors with the 'farthest' width rule, the default since it was measured better):
-#   OMP_WAIT_POLICY=PASSIVE gdm_train --blocks data/blocks/2013_05_28_drive_0000_sync \
-#       --config config/train.yaml --out gdm_ros/resources/gdm_default.pt --threads 2
-#   29 blocks (drive 0000), 3000 iterations in 863 s, final loss (noise MSE, r = 0) 0.179 averaged over the last
-#   100 iterations; 2.6 MB file (weights + optimiser state). Benchmark: benchmarks/RESULTS.md.
-#   (The first checkpoint, trained with the 'nearest' rule on a less loaded machine: 536 s, loss 0.176.)
+# RESULT (torch 2.13 CPU; Mode 3 training corridors with the 'farthest' width rule, the default since it was
+# measured better), 29 blocks of drive 0000:
+#   stage 1 (2026-12-14, 2 threads, cores shared with another training job): 3000 iterations in 863 s, loss (noise
+#   MSE, r = 0) 0.179 over the last 100 iterations;
+#   stage 2 (2026-12-15, 1 thread, otherwise idle machine): iterations 3001-6000 in 695 s (1558 s in all), loss
+#   0.174. 2.6 MB file (weights + optimiser state).
+#   Why two stages: the loss hardly moves after 3000 iterations, but the maps do: on the validation drive
+#   (benchmarks/model/README.md) continuing to 6000 raised IoU 2 m from 26.4 to 27.0 % and the share of points on
+#   the road from 27 to 47 % (ground truth 45.5 %). Benchmark: benchmarks/RESULTS.md.
 corridor:
   width: 20.0
   width_min: 3.0
