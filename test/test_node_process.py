@@ -69,7 +69,9 @@ def test_console_script_makes_tiles_and_shuts_down_cleanly(ros_context, ros_exec
             proc.kill()
             proc.communicate()
     assert proc.returncode == 0, err
-    assert elapsed < 2.0, f'shutdown took {elapsed:.2f} s'
+    # A hang guard, not a timing test (the 2 s goal is measured by benchmarks/node/bench_node.py): a loaded CI
+    # machine can stretch a clean shutdown past 2 s.
+    assert elapsed < 8.0, f'shutdown took {elapsed:.2f} s'
     assert 'Traceback' not in err and 'exception' not in err.lower(), err
     assert 'tile 0: path 0-20 m' in err + out
     saved = list((tmp_path / 'out').glob('imagined_map_*.ply'))
