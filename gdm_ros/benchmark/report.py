@@ -171,7 +171,9 @@ def node_section(path: Path) -> list[str]:
     result = json.loads(path.read_text())
     return ['## imagine_node online on a simulated drive', '',
             f"Made by `{result['command']}` (this section is copied from its `--json`, "
-            f"`benchmarks/node/{path.name}`); the load average says whether the machine was idle.", '',
+            f"`benchmarks/node/{path.name}`); the load average says whether the machine was idle. The node's cost "
+            'depends on the size of its network, not on its weights: the checkpoint named is the file that ran, '
+            'which may be an earlier training of the same network than the one in the header.', '',
             node_table(result), '']
 
 
