@@ -58,6 +58,11 @@ class CorridorConfig:
     tangent_window: float = _f(3.0, lo=0.1, hi=100.0, doc='tangents span this arc length on each side [m]')
 
 
+#: The fields of :class:`DiffusionConfig` that define the forward process a network is trained on; the others only
+#: steer sampling and may differ between training and generation.
+SCHEDULE_FIELDS = ('num_train_timesteps', 'beta_start', 'beta_end', 'beta_schedule')
+
+
 @dataclass(frozen=True)
 class DiffusionConfig:
     """Noise schedule and sampler (paper Sec. III-A/B)."""

@@ -38,7 +38,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from gdm_ros.config import DiffusionConfig
+from gdm_ros.config import SCHEDULE_FIELDS, DiffusionConfig
 from gdm_ros.diffusion import make_sampler
 from gdm_ros.errors import GdmError
 from gdm_ros.grouping import assign_to_groups, corridor_features, corridor_origins, station_frames
@@ -54,9 +54,7 @@ def _schedule_config(model: Any, diffusion: DiffusionConfig) -> DiffusionConfig:
     if trained is None:
         return diffusion
     import dataclasses
-    return dataclasses.replace(diffusion, num_train_timesteps=trained.num_train_timesteps,
-                               beta_start=trained.beta_start, beta_end=trained.beta_end,
-                               beta_schedule=trained.beta_schedule)
+    return dataclasses.replace(diffusion, **{name: getattr(trained, name) for name in SCHEDULE_FIELDS})
 
 
 class _Chunk:

@@ -121,7 +121,9 @@ class GroupDenoiser(nn.Module):
             # not in the state_dict: rebuilt from the checkpoint's diffusion section
             self.register_buffer('abar', torch.as_tensor(np.asarray(alphas_cumprod), dtype=torch.float64),
                                  persistent=False)
-            self.register_buffer('data_std', torch.tensor(cfg.data_std, dtype=torch.float64), persistent=False)
+            if cfg.preconditioning == 'edm':
+                self.register_buffer('data_std', torch.tensor(cfg.data_std, dtype=torch.float64),
+                                     persistent=False)
         h, c, e = cfg.hidden, cfg.grid_channels, cfg.time_embed
         self.time_mlp = nn.Sequential(nn.Linear(e, e), nn.SiLU(), nn.Linear(e, e))
         self.point_in = nn.Linear(6 if cfg.preconditioning == 'noise_scaled' else 3, h)
@@ -171,14 +173,18 @@ class GroupDenoiser(nn.Module):
         skip, scale = mix
         return skip * x - scale * out
 
+    def _point_abar(self, batch: GroupBatch) -> torch.Tensor:
+        """(N, 1) float64 abar_t of every point's grid."""
+        return self.abar[batch.t][batch.sample][batch.group][:, None]
+
     def _noise_scaled(self, batch: GroupBatch) -> torch.Tensor:
         """(N, 6) input: x_t and its soft-saturated copy in units of the noise level (module docstring)."""
-        noise = torch.sqrt(1.0 - self.abar[batch.t][batch.sample][batch.group][:, None]).to(batch.x.dtype)
+        noise = torch.sqrt(1.0 - self._point_abar(batch)).to(batch.x.dtype)
         return torch.cat([batch.x, _SATURATION * torch.tanh(batch.x / (_SATURATION * noise))], dim=1)
 
     def _precondition(self, batch: GroupBatch) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """Network input x~ / r and the factors of ``eps_hat = skip * input - scale * F`` (module docstring)."""
-        abar = self.abar[batch.t][batch.sample][batch.group][:, None]                 # (N, 1) float64
+        abar = self._point_abar(batch)
         sigma = torch.sqrt((1.0 - abar) / abar)
         r = torch.sqrt(sigma ** 2 + self.data_std ** 2)                               # (N, 3)
         x = (batch.x.double() / torch.sqrt(abar) / r).to(batch.x.dtype)

@@ -34,7 +34,7 @@ import torch
 from tqdm import tqdm
 
 from gdm_ros.checkpoints import load_checkpoint, save_checkpoint
-from gdm_ros.config import DiffusionConfig, GdmConfig
+from gdm_ros.config import SCHEDULE_FIELDS, DiffusionConfig, GdmConfig
 from gdm_ros.corridor import build_corridor
 from gdm_ros.diffusion import NoiseSchedule
 from gdm_ros.errors import CheckpointError, GdmError
@@ -180,9 +180,7 @@ def _resumable(cfg: GdmConfig) -> GdmConfig:
     """The parts of a config that must agree to resume: all but the device, threads, the run length and the
     sampler settings (training uses only the noise schedule of the diffusion section; sampler defaults may change
     between releases without touching a run)."""
-    d = cfg.diffusion
-    schedule = DiffusionConfig(num_train_timesteps=d.num_train_timesteps, beta_start=d.beta_start,
-                               beta_end=d.beta_end, beta_schedule=d.beta_schedule)
+    schedule = DiffusionConfig(**{name: getattr(cfg.diffusion, name) for name in SCHEDULE_FIELDS})
     return cfg.replace(model=dataclasses.replace(cfg.model, device='cpu', num_threads=0),
                        train=dataclasses.replace(cfg.train, iterations=1, max_seconds=0.0), diffusion=schedule)
 
