@@ -88,8 +88,10 @@ def save_atomic(path: str | Path, payload: dict[str, Any], what: str) -> Path:
     return path
 
 
-def load_checkpoint(path: str | Path | None = None, device: str = 'cpu') -> LoadedModel:
+def load_checkpoint(path: str | Path | None = None, device: str = 'cpu', num_threads: int = 0) -> LoadedModel:
     """Open a checkpoint (``None``: the shipped default) and rebuild its network on ``device``.
+
+    ``num_threads`` > 0 sets torch's intra-op threads (process-wide), 0 leaves them as they are.
 
     Raises:
         CheckpointError: the file is missing, unreadable, not a gdm_ros checkpoint, of another format version,
@@ -115,7 +117,7 @@ def load_checkpoint(path: str | Path | None = None, device: str = 'cpu') -> Load
         config = config_from_dict(payload['config'])
     except ConfigError as exc:
         raise CheckpointError(f'{path}: invalid config in checkpoint: {exc}') from exc
-    config = config.replace(model=dataclasses.replace(config.model, device=device, num_threads=0))
+    config = config.replace(model=dataclasses.replace(config.model, device=device, num_threads=num_threads))
     try:
         model = build_model(config.model, config.diffusion)
     except GdmError as exc:

@@ -173,10 +173,8 @@ class ImagineNode(Node):
             return None, None
         from gdm_ros.checkpoints import load_checkpoint  # torch is imported only when a model is used
 
-        loaded = load_checkpoint(node_cfg.checkpoint or None)
-        if node_cfg.model_threads > 0:
-            import torch
-            torch.set_num_threads(node_cfg.model_threads)  # process-wide; the worker is its only user
+        # torch threads are process-wide; the worker is their only user
+        loaded = load_checkpoint(node_cfg.checkpoint or None, num_threads=node_cfg.model_threads)
         self._checkpoint_name = node_cfg.checkpoint or '(shipped default)'
         return loaded.model, loaded.config
 
