@@ -22,21 +22,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from gdm_ros.benchmark.figures import height_above_road
 from gdm_ros.benchmark.runs import RunSpec, generate
 from gdm_ros.benchmark.sequences import VALIDATION_SEQUENCES, load_sequence
 from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
 from gdm_ros.config import GdmConfig, section_from_dict
 from gdm_ros.metrics import evaluate
 from gdm_ros.paths import resample_path
-
-
-def heights_above_road(points: np.ndarray, positions: np.ndarray, ground_offset: float) -> np.ndarray:
-    """Height of every point above the road under its nearest path station [m]."""
-    path = resample_path(positions, spacing=1.0)
-    _, i = cKDTree(path.points[:, :2]).query(points[:, :2])
-    return points[:, 2] - (path.points[i, 2] - ground_offset)
 
 
 def parse_variant(text: str) -> tuple[str, dict[str, dict]]:
@@ -69,7 +62,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--blocks', type=Path, default=Path('data/blocks'))
     parser.add_argument('--method', choices=('gdm', 'gdm_learned'), default='gdm')
     parser.add_argument('--checkpoint', type=Path, default=None, help="the method's denoiser; default: shipped")
-    parser.add_argument('--variant', action='append', default=[], help='config overrides, e.g. steps=20 or imagine.seed=1')
+    parser.add_argument('--variant', action='append', default=[],
+                        help='config overrides, e.g. steps=20 or imagine.seed=1')
     parser.add_argument('--json', type=Path, default=None, help='also write the rows here')
     args = parser.parse_args(argv)
 
@@ -82,8 +76,10 @@ def main(argv: list[str] | None = None) -> int:
     base = GdmConfig()
     rows = []
 
+    stations = resample_path(seq.positions, spacing=1.0).points  # the road under every metre of path
+
     def row(label: str, points: np.ndarray) -> None:
-        h = heights_above_road(points, seq.positions, seq.ground_offset)
+        h = height_above_road(points, stations, seq.ground_offset)
         m = evaluate(seq.gt, points)
         rows.append({'variant': label, **m, 'below_1m': float(np.mean(h < -1.0)),
                      'road_0.5m': float(np.mean(np.abs(h) < 0.5)), 'points': int(len(points))})

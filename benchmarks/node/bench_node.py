@@ -127,11 +127,13 @@ def main(argv: list[str] | None = None) -> int:
     from tqdm import tqdm
 
     from gdm_ros.benchmark.report import node_table
+    from gdm_ros.config import GdmConfig
     from gdm_ros.ros import qos
     from gdm_ros.ros.pointcloud2 import stamp_to_ns
     from gdm_ros.ros.poses import to_path
     from gdm_ros.transforms import heading_quaternions
 
+    defaults = GdmConfig()  # what the node uses for every parameter the params file leaves out
     tmp = Path(tempfile.mkdtemp(prefix='bench_node_'))
     params_file = tmp / 'params.yaml'
     params_file.write_text(yaml.safe_dump({'imagine_node': {'ros__parameters': _parameters(args, tmp)}}))
@@ -180,8 +182,8 @@ def main(argv: list[str] | None = None) -> int:
             pub.publish(to_path(positions[a:i + 1], quats[a:i + 1], stamps[a:i + 1], frame_id='map'))
             sent_at[i] = time.monotonic()
             bar.update(1)
-    lookahead = 10.0  # the node's default: the last tile needs this much track past its end
-    expected = int((args.length - lookahead) // args.tile_length)
+    # the last tile needs the node's lookahead of track past its end (the params file leaves it at its default)
+    expected = int((args.length - defaults.node.lookahead) // args.tile_length)
     deadline = time.monotonic() + 60.0
     while time.monotonic() < deadline and len(received) < expected:
         time.sleep(0.05)
@@ -212,8 +214,8 @@ def main(argv: list[str] | None = None) -> int:
                              *(argv if argv is not None else sys.argv[1:])]),
         'length_km': args.length / 1000, 'speed': args.speed, 'rate': args.rate, 'window': args.window,
         'wall_s': wall, 'model': args.model, 'checkpoint': _checkpoint_name(args),
-        'mode': args.mode, 'sampler': 'ddim', 'steps': args.steps or 10, 'tile_length': args.tile_length,
-        'points_per_meter': args.points_per_meter or 333.3,
+        'mode': args.mode, 'sampler': defaults.diffusion.sampler, 'steps': args.steps or defaults.diffusion.steps,
+        'tile_length': args.tile_length, 'points_per_meter': args.points_per_meter or defaults.imagine.points_per_meter,
         'tiles': len(received), 'tiles_expected': expected, 'points': int(sum(n for _, _, n in received)),
         'poses': len(positions), 'merged': int(stop.group(1)) if stop else -1,
         'track_m': float(stop.group(2)) if stop else float('nan'),
