@@ -124,6 +124,12 @@ class TrainConfig:
     seed: int = _f(0, lo=0)
     log_every: int = _f(50, lo=1)
     checkpoint_every: int = _f(500, lo=1)
+    ema_decay: float = _f(0.0, lo=0.0, hi=0.99999,
+                          doc='the saved weights are an exponential moving average of the trained ones with this '
+                              'decay per iteration (warmed up as min(decay, (1 + it) / (10 + it))); 0: the last '
+                              'weights')
+    snapshot_every: int = _f(0, lo=0, doc='also keep a numbered copy OUT.itNNNNNN.pt every this many iterations '
+                                         '(to judge snapshots on validation maps); 0: none')
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,9 @@ returns of the block (as the benchmark samples them), plus one Mode 1 corridor. 
 ``train.crop_length`` stations of one corridor at one timestep; a step takes ``train.batch_blocks`` crops, draws
 t uniformly in [0, T) per crop and standard normal noise per point, noises the group-frame offsets with eq. 6 and
 regresses the noise with the loss of eq. 15 (:func:`gdm_ros.losses.diffusion_loss`). AdamW with a cosine decay
-from ``learning_rate`` to ``min_learning_rate`` and gradient clipping.
+from ``learning_rate`` to ``min_learning_rate`` and gradient clipping. With ``train.ema_decay`` > 0 the checkpoint's
+weights are an exponential moving average of the trained ones (:class:`WeightAverage`; the trained weights travel
+in the resume state): the maps of single snapshots of one run differ more than their losses do.
 
 Determinism: all randomness comes from ``train.seed`` (a numpy Generator for the crops and a torch Generator for
 the noise), and a run resumed from a checkpoint continues exactly as if it had not stopped (optimiser, schedule
@@ -19,6 +21,7 @@ rank draws its own crops (seed + rank) on ``cuda:LOCAL_RANK`` (or gloo on CPU), 
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 import json
 import math
@@ -157,6 +160,37 @@ class TrainingData:
         return batch, eps, x0
 
 
+class WeightAverage:
+    """Exponential moving average of a network's parameters (buffers are copied, not averaged).
+
+    The decay is warmed up as ``min(decay, (1 + n) / (10 + n))`` after ``n`` updates, so the first weights of a
+    run, far from anything useful, are forgotten quickly.
+    """
+
+    def __init__(self, model: torch.nn.Module, decay: float, updates: int = 0):
+        self.decay = float(decay)
+        self.updates = int(updates)
+        self.model = copy.deepcopy(model).eval()
+        for p in self.model.parameters():
+            p.requires_grad_(False)
+
+    @torch.no_grad()
+    def update(self, model: torch.nn.Module) -> None:
+        """Move the average towards ``model``'s current parameters."""
+        d = min(self.decay, (1 + self.updates) / (10 + self.updates))
+        self.updates += 1
+        for avg, p in zip(self.model.parameters(), model.parameters()):
+            avg.mul_(d).add_(p.detach(), alpha=1.0 - d)
+        for avg, b in zip(self.model.buffers(), model.buffers()):
+            avg.copy_(b)
+
+
+def snapshot_path(out: str | Path, iteration: int) -> Path:
+    """Where ``train.snapshot_every`` keeps the checkpoint of ``iteration``: ``OUT.itNNNNNN.pt``."""
+    out = Path(out)
+    return out.with_name(f'{out.stem}.it{iteration:06d}{out.suffix}')
+
+
 def git_commit() -> str:
     """The commit of the gdm_ros source tree (``+dirty`` when it has local changes), or 'unknown'."""
     here = Path(__file__).resolve().parent
@@ -177,12 +211,13 @@ def _learning_rate(cfg: GdmConfig, it: int) -> float:
 
 
 def _resumable(cfg: GdmConfig) -> GdmConfig:
-    """The parts of a config that must agree to resume: all but the device, threads, the run length and the
-    sampler settings (training uses only the noise schedule of the diffusion section; sampler defaults may change
-    between releases without touching a run)."""
+    """The parts of a config that must agree to resume: all but the device, threads, the run length, the
+    snapshot interval and the sampler settings (training uses only the noise schedule of the diffusion section;
+    sampler defaults may change between releases without touching a run)."""
     schedule = DiffusionConfig(**{name: getattr(cfg.diffusion, name) for name in SCHEDULE_FIELDS})
     return cfg.replace(model=dataclasses.replace(cfg.model, device='cpu', num_threads=0),
-                       train=dataclasses.replace(cfg.train, iterations=1, max_seconds=0.0), diffusion=schedule)
+                       train=dataclasses.replace(cfg.train, iterations=1, max_seconds=0.0, snapshot_every=0),
+                       diffusion=schedule)
 
 
 def _dist_info() -> tuple[int, int, int]:
@@ -237,13 +272,18 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
         state = loaded.train_state
         if state is None:
             raise CheckpointError(f'{out}: cannot resume, the checkpoint holds no training state')
-        model.load_state_dict(loaded.model.state_dict())
+        # With an average the file's weights are the average; the trained ones are in the resume state.
+        model.load_state_dict(state['model'] if 'model' in state else loaded.model.state_dict())
         opt.load_state_dict(state['optimizer'])
         rng.bit_generator.state = json.loads(state['numpy_rng'])
         gen.set_state(state['torch_gen'])
         start_it = int(state['iteration'])
         history = json.loads(state['history'])
         elapsed_before = float(state['seconds'])
+    average = WeightAverage(model, tc.ema_decay) if tc.ema_decay > 0 else None
+    if average is not None and start_it > 0:
+        average.model.load_state_dict(loaded.model.state_dict())
+        average.updates = start_it
 
     net: torch.nn.Module = model
     if distributed:
@@ -258,8 +298,14 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
         state = {'optimizer': opt.state_dict(), 'numpy_rng': json.dumps(rng.bit_generator.state),
                  'torch_gen': gen.get_state(), 'iteration': it, 'history': json.dumps(history),
                  'seconds': seconds}
-        save_checkpoint(out, model, cfg, {**meta_base, 'iteration': it, 'loss': loss, 'mse': mse,
-                                          'seconds': round(seconds, 1)}, train_state=state)
+        shipped = model
+        if average is not None:
+            state['model'] = {k: v.detach().cpu() for k, v in model.state_dict().items()}
+            shipped = average.model
+        meta = {**meta_base, 'iteration': it, 'loss': loss, 'mse': mse, 'seconds': round(seconds, 1)}
+        save_checkpoint(out, shipped, cfg, meta, train_state=state)
+        if tc.snapshot_every > 0 and it % tc.snapshot_every == 0:
+            save_checkpoint(snapshot_path(out, it), shipped, cfg, meta, train_state=state)
 
     t0 = time.perf_counter()
     loss_avg = mse_avg = float('nan')
@@ -283,6 +329,8 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
             if tc.grad_clip > 0:
                 torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
             opt.step()
+            if average is not None:
+                average.update(model)
             it += 1
             window.append((float(parts.total.detach()), parts.mse))
             bar.update(1)
@@ -296,7 +344,7 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
                 if is_main:
                     writer(f'it {it} loss {loss_avg:.4f} mse {mse_avg:.4f} lr {_learning_rate(cfg, it):.2e} '
                            f'{seconds:.0f} s')
-            if it % tc.checkpoint_every == 0:
+            if it % tc.checkpoint_every == 0 or (tc.snapshot_every > 0 and it % tc.snapshot_every == 0):
                 save(it, loss_avg, mse_avg, elapsed_before + time.perf_counter() - t0)
     finally:
         bar.close()

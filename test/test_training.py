@@ -14,7 +14,7 @@ from gdm_ros.diffusion import NoiseSchedule
 from gdm_ros.errors import CheckpointError
 from gdm_ros.losses import diffusion_loss
 from gdm_ros.model import build_model
-from gdm_ros.training import BlockArrays, TrainingData, train
+from gdm_ros.training import BlockArrays, TrainingData, WeightAverage, snapshot_path, train
 
 
 def synth_block(seed: int, length: float = 30.0, n: int = 6000) -> BlockArrays:
@@ -113,6 +113,49 @@ def test_training_is_deterministic_and_resumes_exactly(data, tmp_path, one_threa
     schedule = cfg.replace(diffusion=dataclasses.replace(cfg.diffusion, beta_end=0.03))
     with pytest.raises(CheckpointError, match='another config'):
         train(schedule, data, mid, resume=True, progress=False, log=lambda _: None)
+
+
+def test_weight_average_follows_its_closed_form():
+    net = torch.nn.Linear(2, 1)
+    average = WeightAverage(net, decay=0.5)
+    start = net.weight.detach().clone()
+    with torch.no_grad():
+        net.weight.fill_(1.0)
+    average.update(net)  # warm-up decay min(0.5, 1/10) = 0.1
+    torch.testing.assert_close(average.model.weight, 0.1 * start + 0.9)
+    average.update(net)  # min(0.5, 2/11)
+    d = 2 / 11
+    torch.testing.assert_close(average.model.weight, d * (0.1 * start + 0.9) + (1 - d))
+    for _ in range(50):
+        average.update(net)
+    torch.testing.assert_close(average.model.weight, torch.ones_like(start), atol=1e-6, rtol=0)
+    assert not average.model.weight.requires_grad
+
+
+def test_averaged_run_ships_the_average_resumes_exactly_and_keeps_snapshots(data, tmp_path, one_thread):
+    cfg = tiny_config(iterations=20, ema_decay=0.9, snapshot_every=10)
+    a, plain = tmp_path / 'a.pt', tmp_path / 'plain.pt'
+    train(cfg, data, a, progress=False, log=lambda _: None)
+    train(tiny_config(iterations=20), data, plain, progress=False, log=lambda _: None)
+    shipped, trained = load_checkpoint(a), load_checkpoint(plain).model.state_dict()
+    # the trained weights are those of the run without an average; the file's weights differ from them
+    for k, v in shipped.train_state['model'].items():
+        torch.testing.assert_close(v, trained[k], atol=0, rtol=0)
+    weights = shipped.model.state_dict()
+    assert any(not torch.equal(weights[k], trained[k]) for k in trained)
+
+    mid = snapshot_path(a, 10)
+    assert mid.name == 'a.it000010.pt' and snapshot_path(a, 20).is_file()
+    assert load_checkpoint(mid).meta['iteration'] == 10
+    train(cfg, data, mid, resume=True, progress=False, log=lambda _: None)
+    resumed = load_checkpoint(mid)
+    for k, v in weights.items():
+        torch.testing.assert_close(resumed.model.state_dict()[k], v, atol=0, rtol=0)
+        torch.testing.assert_close(resumed.train_state['model'][k], trained[k], atol=0, rtol=0)
+    # the average is part of the run: a file trained without one does not resume into one
+    with pytest.raises(CheckpointError, match='another config'):
+        train(tiny_config(iterations=30, ema_decay=0.9), data, plain, resume=True, progress=False,
+              log=lambda _: None)
 
 
 def test_checkpoint_round_trip(tmp_path):
