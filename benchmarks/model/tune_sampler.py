@@ -1,10 +1,11 @@
-"""Choose sampler and stage settings on the validation drive (never on a test sequence): Mode 3 maps.
+"""Choose sampler, stage and training settings on the validation drives (never on a test sequence): Mode 3 maps.
 
 For each variant (``section.key=value`` overrides of the config, several separated by commas; the section defaults
-to ``diffusion``) it generates the Mode 3 map of the validation drive ``val`` with ``--method gdm`` (the shipped
-denoiser) or ``gdm_learned`` (the learned centroid stage and its denoiser), and prints Chamfer distance, IoU at
-6/4/2 m and how the points sit relative to the road (share more than 1 m below it, share within 0.5 m of it), next
-to the stage-1 centroids, the corridor extrusion and the ground truth itself.
+to ``diffusion``) it generates the Mode 3 map of each validation drive (``val``, ``val2``) with ``--method gdm``
+(the shipped denoiser) or ``gdm_learned`` (the learned centroid stage and its denoiser), and prints Chamfer
+distance, IoU at 6/4/2 m and how the points sit relative to the road (share more than 1 m below it, share within
+0.5 m of it), next to the stage-1 centroids, the corridor extrusion and the ground truth itself; then the mean of
+every row over the drives.
 
 Run (after ``make data``)::
 
@@ -12,10 +13,14 @@ Run (after ``make data``)::
         --variant default= --variant clip_heights=true,clip_vertical=-1:40
     OMP_WAIT_POLICY=PASSIVE PYTHONPATH=. .venv/bin/python benchmarks/model/tune_sampler.py --method gdm_learned \\
         --variant imagine.centroid_temperature=0.6 --variant imagine.centroid_temperature=0.8
+
+Snapshots of one training run (``train.snapshot_every``) are compared by passing ``--checkpoint`` once per file;
+``--trained`` adds, for a run with a weight average (``train.ema_decay``), the trained weights kept in each file.
 """
 from __future__ import annotations
 
 import argparse
+import copy
 import dataclasses
 import json
 import sys
@@ -56,47 +61,70 @@ def parse_variant(text: str) -> tuple[str, dict[str, dict]]:
     return text, overrides
 
 
+_MEASURES = ('cd', 'iou_6', 'iou_4', 'iou_2', 'below_1m', 'road_0.5m')
+
+
+def _print(r: dict) -> None:
+    print(f'{r["variant"]:45s} CD {r["cd"]:.3f}  IoU6 {r["iou_6"] * 100:.1f} IoU4 {r["iou_4"] * 100:.1f} '
+          f'IoU2 {r["iou_2"] * 100:.1f}  below-1m {r["below_1m"] * 100:.1f} %  road {r["road_0.5m"] * 100:.1f} %',
+          flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--root', type=Path, default=Path('data/kitti360_synth'))
     parser.add_argument('--blocks', type=Path, default=Path('data/blocks'))
     parser.add_argument('--method', choices=('gdm', 'gdm_learned'), default='gdm')
-    parser.add_argument('--checkpoint', type=Path, default=None, help="the method's denoiser; default: shipped")
+    parser.add_argument('--checkpoint', type=Path, action='append', default=[],
+                        help="the method's denoiser (repeat to compare files); default: shipped")
+    parser.add_argument('--trained', action='store_true',
+                        help='also the trained weights of a file whose weights are an average')
     parser.add_argument('--variant', action='append', default=[],
                         help='config overrides, e.g. steps=20 or imagine.seed=1')
+    parser.add_argument('--sequence', nargs='+', choices=list(VALIDATION_SEQUENCES), default=list(VALIDATION_SEQUENCES),
+                        help='validation drives (rows per drive, then their mean)')
     parser.add_argument('--json', type=Path, default=None, help='also write the rows here')
     args = parser.parse_args(argv)
 
-    seq = load_sequence('val', args.root, args.blocks, VALIDATION_SEQUENCES['val'])
     if args.method == 'gdm_learned':
         from gdm_ros.centroid_stage import default_learned_checkpoint_path
-        model = load_checkpoint(args.checkpoint or default_learned_checkpoint_path()).model
+        files = args.checkpoint or [default_learned_checkpoint_path()]
     else:
-        model = load_checkpoint(args.checkpoint or default_checkpoint_path()).model
+        files = args.checkpoint or [default_checkpoint_path()]
+    models = []
+    for file in files:
+        loaded = load_checkpoint(file)
+        models.append((file.stem if len(files) > 1 else '', loaded.model))
+        if args.trained and loaded.train_state and 'model' in loaded.train_state:
+            trained = copy.deepcopy(loaded.model)
+            trained.load_state_dict(loaded.train_state['model'])
+            models.append((f'{file.stem} trained', trained))
     base = GdmConfig()
-    rows = []
-
-    stations = resample_path(seq.positions, spacing=1.0).points  # the road under every metre of path
-
-    def row(label: str, points: np.ndarray) -> None:
-        h = height_above_road(points, stations, seq.ground_offset)
-        m = evaluate(seq.gt, points)
-        rows.append({'variant': label, **m, 'below_1m': float(np.mean(h < -1.0)),
-                     'road_0.5m': float(np.mean(np.abs(h) < 0.5)), 'points': int(len(points))})
-        r = rows[-1]
-        print(f'{label:45s} CD {r["cd"]:.3f}  IoU6 {r["iou_6"] * 100:.1f} IoU4 {r["iou_4"] * 100:.1f} '
-              f'IoU2 {r["iou_2"] * 100:.1f}  below-1m {r["below_1m"] * 100:.1f} %  road {r["road_0.5m"] * 100:.1f} %',
-              flush=True)
-
-    row('ground truth', seq.gt)
-    for method in ('centroids', 'extrusion'):
-        row(method, generate(RunSpec(seq, method, 3, base), None).points)
+    runs = [('centroids', 'centroids', base, None), ('extrusion', 'extrusion', base, None)]
     for text in args.variant or ['default=']:
         label, overrides = parse_variant(text)
         sections = {name: section_from_dict(type(getattr(base, name)),
                                             {**dataclasses.asdict(getattr(base, name)), **values}, name)
                     for name, values in overrides.items()}
-        row(label, generate(RunSpec(seq, args.method, 3, base.replace(**sections)), model).points)
+        runs += [(f'{name} {label}'.strip(), args.method, base.replace(**sections), model) for name, model in models]
+
+    rows = []
+    for drive in args.sequence:
+        seq = load_sequence(drive, args.root, args.blocks, VALIDATION_SEQUENCES[drive])
+        stations = resample_path(seq.positions, spacing=1.0).points  # the road under every metre of path
+        print(f'--- {drive} ({seq.length_km:.2f} km)')
+        for label, method, cfg, model in [('ground truth', None, base, None)] + runs:
+            points = seq.gt if method is None else generate(RunSpec(seq, method, 3, cfg), model).points
+            h = height_above_road(points, stations, seq.ground_offset)
+            rows.append({'sequence': drive, 'variant': label, **evaluate(seq.gt, points),
+                         'below_1m': float(np.mean(h < -1.0)), 'road_0.5m': float(np.mean(np.abs(h) < 0.5)),
+                         'points': int(len(points))})
+            _print(rows[-1])
+    if len(args.sequence) > 1:
+        print(f'--- mean of {", ".join(args.sequence)}')
+        for label in dict.fromkeys(r['variant'] for r in rows):
+            mine = [r for r in rows if r['variant'] == label]
+            _print({'variant': label, **{k: float(np.mean([r[k] for r in mine])) for k in _MEASURES}})
     if args.json:
         args.json.write_text(json.dumps(rows, indent=1))
     return 0

@@ -20,9 +20,9 @@ from gdm_ros.paths import arc_length
 
 #: The benchmark's test sequences: Table I name -> drive number of the synthetic root (see benchmarks/README.md).
 TEST_SEQUENCES = {'I': 1, 'II': 2, 'III': 3}
-#: The validation drive (``gdm_synth --sequence val``): sampler and stage settings are chosen on it, never on a test
-#: sequence.
-VALIDATION_SEQUENCES = {'val': 4}
+#: The validation drives (``gdm_synth --sequence val val2``): sampler, stage and training settings are chosen on
+#: them, never on a test sequence.
+VALIDATION_SEQUENCES = {'val': 4, 'val2': 5}
 
 
 @dataclass(frozen=True)

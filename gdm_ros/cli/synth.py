@@ -1,4 +1,4 @@
-"""``gdm_synth``: generate synthetic street worlds in KITTI-360 layout (training "00", test I, II, III).
+"""``gdm_synth``: generate synthetic street worlds in KITTI-360 layout (training "00", test I-III, validation).
 
 Examples::
 

@@ -76,15 +76,16 @@ class DriveRecipe:
 
 
 #: The project's splits: training "00" (4.4 km on the real shapes of KITTI odometry 00 and 07), test I/II/III
-#: (6.4, 4.7 and 1.2 km on the real shapes of 02+05, 08+09 and 06, other scene seeds) and a validation drive
-#: "val" (0.9 km on the shape of KITTI 10, its own scene seed) on which sampler settings are chosen, so that no
-#: setting is tuned on a test sequence.
+#: (6.4, 4.7 and 1.2 km on the real shapes of 02+05, 08+09 and 06, other scene seeds) and the validation drives
+#: "val" and "val2" (0.9 km each on the shapes of KITTI 10 and of 03+04, own scene seeds) on which sampler
+#: and training settings are chosen, so that no setting is tuned on a test sequence.
 RECIPES: dict[str, DriveRecipe] = {
     '00': DriveRecipe(0, '00', (('kitti', '00', 0.0, None), ('kitti', '07', 0.0, None)), scene_seed=1000),
     'I': DriveRecipe(1, 'I', (('kitti', '02', 0.0, None), ('kitti', '05', 0.0, 1333.0)), scene_seed=2001),
     'II': DriveRecipe(2, 'II', (('kitti', '08', 0.0, None), ('kitti', '09', 0.0, 1477.0)), scene_seed=2002),
     'III': DriveRecipe(3, 'III', (('kitti', '06', 0.0, 1200.0),), scene_seed=2003),
     'val': DriveRecipe(4, 'val', (('kitti', '10', 0.0, None),), scene_seed=2004),
+    'val2': DriveRecipe(5, 'val2', (('kitti', '03', 0.0, None), ('kitti', '04', 0.0, None)), scene_seed=2005),
 }
 
 
