@@ -117,6 +117,9 @@ class TrainConfig:
     min_learning_rate: float = _f(1e-4, lo=0.0, hi=10.0, doc='end of the cosine decay of the learning rate')
     grad_clip: float = _f(1.0, lo=0.0, hi=1e6, doc='max gradient norm; 0: no clipping')
     reg_weight: float = _f(5.0, lo=0.0, hi=1000.0, doc='r of the paper: weight of the mean/std regulariser')
+    loss_weighting: str = _f('uniform', choices=('uniform', 'preconditioned'),
+                             doc='uniform: the noise MSE of the paper; preconditioned: the MSE of the edm network '
+                                 'output (needs model.preconditioning = edm; gdm_ros/model.py loss_weight)')
     sparse_per_block: int = _f(50, lo=1, hi=1_000_000, doc='Mode 3 returns sampled per block for the widths')
     width_variants: int = _f(4, lo=1, hi=1000, doc='Mode 3 corridors (sparse draws) prepared per block')
     mode1_fraction: float = _f(0.2, lo=0.0, hi=1.0, doc='share of crops on the fixed Mode 1 corridor')

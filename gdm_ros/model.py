@@ -173,6 +173,23 @@ class GroupDenoiser(nn.Module):
         skip, scale = mix
         return skip * x - scale * out
 
+    def loss_weight(self, batch: GroupBatch) -> torch.Tensor:
+        """(N, 3) weights that make the noise MSE the MSE of the edm network output F (EDM's lambda(sigma)).
+
+        ``eps_hat - eps = -(data_std / r) (F - F_target)``, so weighting by ``(r / data_std)^2`` trains F with unit
+        weight at every t. Without it the noise MSE hardly sees F at high noise (weight ~ data_std^2 / sigma^2),
+        where F alone decides the x0 estimate the first sampler steps follow.
+
+        Raises:
+            GdmError: the network is not edm-preconditioned.
+        """
+        if self.cfg.preconditioning != 'edm':
+            raise GdmError(f'a preconditioned loss needs model.preconditioning = edm, not '
+                           f'{self.cfg.preconditioning!r}')
+        abar = self._point_abar(batch)
+        r2 = (1.0 - abar) / abar + self.data_std ** 2
+        return (r2 / self.data_std ** 2).to(batch.x.dtype)
+
     def _point_abar(self, batch: GroupBatch) -> torch.Tensor:
         """(N, 1) float64 abar_t of every point's grid."""
         return self.abar[batch.t][batch.sample][batch.group][:, None]

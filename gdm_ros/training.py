@@ -40,7 +40,7 @@ from gdm_ros.checkpoints import load_checkpoint, save_checkpoint
 from gdm_ros.config import SCHEDULE_FIELDS, DiffusionConfig, GdmConfig
 from gdm_ros.corridor import build_corridor
 from gdm_ros.diffusion import NoiseSchedule
-from gdm_ros.errors import CheckpointError, GdmError
+from gdm_ros.errors import CheckpointError, ConfigError, GdmError
 from gdm_ros.grouping import TrainingGroups, group_block
 from gdm_ros.losses import diffusion_loss
 from gdm_ros.model import GroupBatch, build_model
@@ -256,6 +256,8 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
         if device.type == 'cuda':
             device = torch.device('cuda', local_rank)
             torch.cuda.set_device(device)
+    if tc.loss_weighting == 'preconditioned' and cfg.model.preconditioning != 'edm':
+        raise ConfigError('train.loss_weighting', 'preconditioned needs model.preconditioning = edm')
     torch.manual_seed(tc.seed)
     model = build_model(dataclasses.replace(cfg.model, device=str(device)), cfg.diffusion)
     schedule = NoiseSchedule(cfg.diffusion)
@@ -323,7 +325,8 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
             for group in opt.param_groups:
                 group['lr'] = _learning_rate(cfg, it)
             eps_hat = net(batch)
-            parts = diffusion_loss(eps_hat, eps.to(device), tc.reg_weight)
+            weight = model.loss_weight(batch) if tc.loss_weighting == 'preconditioned' else None
+            parts = diffusion_loss(eps_hat, eps.to(device), tc.reg_weight, weight)
             opt.zero_grad(set_to_none=True)
             parts.total.backward()
             if tc.grad_clip > 0:

@@ -126,6 +126,27 @@ def test_edm_preconditioning_gives_unit_scale_inputs_and_targets():
         assert model(batch).shape == (n, 3)
 
 
+def test_preconditioned_loss_weight_turns_the_noise_mse_into_the_mse_of_f():
+    """weight * (eps_hat - eps)^2 == (F - F_target)^2 for every point, axis and t; other networks refuse."""
+    from gdm_ros.config import DiffusionConfig
+    from gdm_ros.errors import GdmError
+
+    cfg = ModelConfig(hidden=8, grid_channels=8, grid_layers=1, preconditioning='edm', data_std=(0.3, 0.3, 5.0))
+    model = build_model(cfg, DiffusionConfig())
+    for t in (0, 400, 999):
+        batch = grid_batch(rows=4, cols=3, t=t)
+        eps = torch.randn(batch.x.shape, generator=torch.Generator().manual_seed(t))
+        inp, (skip, scale) = model._precondition(batch)
+        f_target = (skip * inp - eps) / scale
+        with torch.no_grad():
+            eps_hat = model(batch)
+            f = (skip * inp - eps_hat) / scale
+        weighted = model.loss_weight(batch) * (eps_hat - eps) ** 2
+        torch.testing.assert_close(weighted, (f - f_target) ** 2, rtol=2e-3, atol=1e-5)
+    with pytest.raises(GdmError, match='preconditioning = edm'):
+        build_model(ModelConfig(hidden=8, grid_channels=8, grid_layers=1)).loss_weight(grid_batch())
+
+
 def test_edm_preconditioning_needs_the_schedule():
     from gdm_ros.errors import GdmError
 

@@ -158,6 +158,14 @@ def test_averaged_run_ships_the_average_resumes_exactly_and_keeps_snapshots(data
               log=lambda _: None)
 
 
+def test_preconditioned_loss_needs_an_edm_network(data, tmp_path):
+    from gdm_ros.errors import ConfigError
+
+    with pytest.raises(ConfigError, match='loss_weighting'):
+        train(tiny_config(loss_weighting='preconditioned'), data, tmp_path / 'm.pt', progress=False)
+    assert not (tmp_path / 'm.pt').exists()
+
+
 def test_checkpoint_round_trip(tmp_path):
     cfg = tiny_config()
     model = build_model(cfg.model)
