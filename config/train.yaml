@@ -1,19 +1,11 @@
-# Training configuration of the shipped checkpoint gdm_ros/resources/gdm_default.pt, stage 1 of 2 (make train):
+# Training configuration of the shipped checkpoint gdm_ros/resources/gdm_default.pt (make train):
 #   gdm_train --blocks data/blocks/2013_05_28_drive_0000_sync --config config/train.yaml \
-#       --out gdm_ros/resources/gdm_default.pt --threads 2
-# then stage 2 continues the same run to 6000 iterations (config/train_continue.yaml, --resume).
+#       --out gdm_ros/resources/gdm_default.pt --threads 1
 # Keys not given take the defaults of gdm_ros/config.py; the checkpoint stores the full resolved config.
 # The corridor section is stage 1 as run on every training block to make its groups (Mode 3 from sparse
 # returns sampled from the block, plus Mode 1 for a share of the crops); ground_offset comes from each block.
-# RESULT (torch 2.13 CPU; Mode 3 training corridors with the 'farthest' width rule, the default since it was
-# measured better), 29 blocks of drive 0000:
-#   stage 1 (2026-12-14, 2 threads, cores shared with another training job): 3000 iterations in 863 s, loss (noise
-#   MSE, r = 0) 0.179 over the last 100 iterations;
-#   stage 2 (2026-12-15, 1 thread, otherwise idle machine): iterations 3001-6000 in 695 s (1558 s in all), loss
-#   0.174. 2.6 MB file (weights + optimiser state).
-#   Why two stages: the loss hardly moves after 3000 iterations, but the maps do: on the validation drive
-#   (benchmarks/model/README.md) continuing to 6000 raised IoU 2 m from 26.4 to 27.0 % and the share of points on
-#   the road from 27 to 47 % (ground truth 45.5 %). Benchmark: benchmarks/RESULTS.md.
+# One torch thread: the run is then bitwise reproducible (two threads were not faster for this small network).
+# RESULT: see the end of this file.
 corridor:
   width: 20.0
   width_min: 3.0
@@ -32,8 +24,13 @@ model:
   grid_layers: 8
   time_embed: 32
   pooling: mean_square     # count-invariant (benchmarks/model/README.md: max-pooling learned the point count)
+  # Karras et al.'s input/skip/output scaling per axis (gdm_ros/model.py), trained with its own loss weighting
+  # (train.loss_weighting); data_std is the rms of the training groups' offsets (along, left, up).
+  preconditioning: edm
+  data_std: [0.33, 0.33, 6.0]
 train:
-  iterations: 3000
+  iterations: 6000
+  ema_decay: 0.999         # the file's weights are the moving average (the trained ones are in its resume state)
   batch_blocks: 4          # crops of one block each, each at its own timestep
   crop_length: 40          # stations (m of path) per crop
   learning_rate: 0.002
@@ -44,10 +41,14 @@ train:
   # and DDIM-10 maps of block 5 after 1000 iterations had 99 % of their points > 3 m above the road
   # (Chamfer 5.9 m vs 4.48 m for the centroids); with r = 0, 300 iterations already gave 3.99 m.
   reg_weight: 0.0
+  # The noise MSE weighted by (r / data_std)^2, i.e. the MSE of the edm network output: with the plain noise MSE
+  # the output is hardly trained at high noise, where it alone sets the x0 estimate the first DDIM steps follow
+  # (benchmarks/model/README.md, last section).
+  loss_weighting: preconditioned
   sparse_per_block: 50     # as the benchmark samples Mode 3 returns (50 per 150 m block)
   width_variants: 4
   mode1_fraction: 0.2
-  max_seconds: 1500.0      # guard for the shared 2-core machine
+  max_seconds: 5000.0      # guard for the shared 2-core machine
   seed: 0
   log_every: 100
   checkpoint_every: 250
