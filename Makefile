@@ -29,7 +29,7 @@ data: setup  ## synthetic KITTI-360-layout root (training 00, test I/II/III) and
 	$(VENV)/bin/gdm_synth $(DATA)/kitti360_synth --all
 	$(VENV)/bin/gdm_blocks $(DATA)/kitti360_synth --out $(DATA)/blocks
 
-train: setup  ## reproduce the shipped checkpoint from the training blocks (6000 iterations, one thread: bitwise)
+train: setup  ## reproduce the shipped checkpoint from the training blocks (1000 iterations, one thread: bitwise)
 	$(VENV)/bin/gdm_train --blocks $(DATA)/blocks/2013_05_28_drive_0000_sync --config config/train.yaml \
 		--out gdm_ros/resources/gdm_default.pt --threads 1
 

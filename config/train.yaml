@@ -29,7 +29,7 @@ model:
   preconditioning: edm
   data_std: [0.33, 0.33, 6.0]
 train:
-  iterations: 6000
+  iterations: 1000         # chosen on the validation maps: longer runs made worse maps (see RESULT below)
   ema_decay: 0.999         # the file's weights are the moving average (the trained ones are in its resume state)
   batch_blocks: 4          # crops of one block each, each at its own timestep
   crop_length: 40          # stations (m of path) per crop

@@ -22,15 +22,18 @@ means dividing a tiny input by sqrt(1 - abar_t). With ``x~ = x_t / sqrt(abar)``,
 ``r = sqrt(sigma^2 + data_std^2)`` per axis, the network sees ``x~ / r`` (unit variance at every t) and its output
 F gives ``eps_hat = (sigma / r) x~ / r - (data_std / r) F``: at high noise F predicts the clean offset in units of
 data_std, at low noise it predicts -eps; both targets have unit variance. This is exactly EDM's c_in / c_skip / c_out
-with the x0 estimate turned back into eps, so the samplers, the loss and the checkpoints are unchanged.
+with the x0 estimate turned back into eps, so the samplers and the checkpoints are unchanged. Its loss must be
+EDM's too (:meth:`GroupDenoiser.loss_weight`, ``train.loss_weighting = preconditioned``): the plain noise MSE
+weights F by ``(data_std / r)^2``, so at high noise F, which alone sets the x0 estimate there, is hardly trained.
 
 ``preconditioning = 'noise_scaled'`` keeps the eps output and adds a second copy of the input in units of the noise
 level, ``S tanh(x_t / (S sqrt(1 - abar_t)))`` with S = 5: for a point on the road (clean offset 0) that copy *is*
 eps, whatever t, where the raw input would have to be divided by a t-dependent factor of up to 100; points far
 from their anchor saturate it and are read from the raw copy.
 
-Neither option beat ``none`` on the validation drive (benchmarks/model/README.md, last section), so the shipped
-checkpoint uses ``none``; they stay for experiments (e.g. with longer training or other data).
+The shipped checkpoint uses ``edm`` with the preconditioned loss (measured on the validation drives,
+benchmarks/model/README.md, last section); ``none`` is the paper's parametrisation, and ``noise_scaled`` was not
+better than it; both stay for experiments.
 """
 from __future__ import annotations
 
