@@ -120,6 +120,8 @@ class TrainConfig:
     loss_weighting: str = _f('uniform', choices=('uniform', 'preconditioned'),
                              doc='uniform: the noise MSE of the paper; preconditioned: the MSE of the edm network '
                                  'output (needs model.preconditioning = edm; gdm_ros/model.py loss_weight)')
+    loss_weight_cap: float = _f(0.0, lo=0.0, hi=1e9, doc='preconditioned: cap of the per-value weight (high-noise '
+                                                         'terms, mostly the unpredictable in-cell offsets); 0: none')
     sparse_per_block: int = _f(50, lo=1, hi=1_000_000, doc='Mode 3 returns sampled per block for the widths')
     width_variants: int = _f(4, lo=1, hi=1000, doc='Mode 3 corridors (sparse draws) prepared per block')
     mode1_fraction: float = _f(0.2, lo=0.0, hi=1.0, doc='share of crops on the fixed Mode 1 corridor')

@@ -24,9 +24,10 @@ block, DDIM-10 on three held-out blocks: Chamfer distance 0.004-0.026 m lower (0
 x0 clipping, like diffusers' ``clip_sample`` but with the bounds of a street: ``clip_heights`` (on by default) keeps
 the height of every clean-point estimate within ``clip_vertical`` of the road (default -1 m to 40 m: less than 0.5 %
 of ground-truth points lie more than 1 m below the road under their station). Unclipped, a network unsure of a cell
-sends some of its points below the road, where nothing exists; measured on the validation drive (Mode 3, shipped
-model, ``benchmarks/model/tune_sampler.py``) clipping at -1 m lowered the share of points more than 1 m below the
-road from 9.4 % to 1.9 % and raised IoU at 2 m from 25.7 % to 26.4 % (Chamfer 1.88 -> 1.83 m).
+sends some of its points below the road, where nothing exists; measured on the validation drive (Mode 3, the eps
+network shipped before, ``benchmarks/model/tune_sampler.py``) clipping at -1 m lowered the share of points more
+than 1 m below the road from 9.4 % to 1.9 % and raised IoU at 2 m from 25.7 % to 26.4 % (Chamfer 1.88 -> 1.83 m).
+The preconditioned network shipped now hardly needs it (the same maps within 0.01 m with and without).
 ``clip_horizontal`` > 0 (off) also bounds the along/across offsets to a group's extent, a guard for badly trained
 networks; with the shipped network it biased the maps, so it is off.
 """

@@ -326,6 +326,8 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
                 group['lr'] = _learning_rate(cfg, it)
             eps_hat = net(batch)
             weight = model.loss_weight(batch) if tc.loss_weighting == 'preconditioned' else None
+            if weight is not None and tc.loss_weight_cap > 0:
+                weight = weight.clamp_max(tc.loss_weight_cap)
             parts = diffusion_loss(eps_hat, eps.to(device), tc.reg_weight, weight)
             opt.zero_grad(set_to_none=True)
             parts.total.backward()

@@ -166,6 +166,19 @@ def test_preconditioned_loss_needs_an_edm_network(data, tmp_path):
     assert not (tmp_path / 'm.pt').exists()
 
 
+def test_loss_weight_cap_changes_a_preconditioned_run(data, tmp_path, one_thread):
+    edm = {'preconditioning': 'edm', 'hidden': 16, 'grid_channels': 8, 'grid_layers': 2}
+
+    def run(cap: float, name: str) -> dict:
+        cfg = tiny_config(iterations=5, loss_weighting='preconditioned', loss_weight_cap=cap)
+        cfg = cfg.replace(model=dataclasses.replace(cfg.model, **edm))
+        train(cfg, data, tmp_path / name, progress=False, log=lambda _: None)
+        return load_checkpoint(tmp_path / name).model.state_dict()
+
+    free, capped = run(0.0, 'free.pt'), run(4.0, 'capped.pt')
+    assert any(not torch.equal(free[k], capped[k]) for k in free)
+
+
 def test_checkpoint_round_trip(tmp_path):
     cfg = tiny_config()
     model = build_model(cfg.model)

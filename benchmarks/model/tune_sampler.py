@@ -33,6 +33,7 @@ from gdm_ros.benchmark.runs import RunSpec, generate
 from gdm_ros.benchmark.sequences import VALIDATION_SEQUENCES, load_sequence
 from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
 from gdm_ros.config import GdmConfig, section_from_dict
+from gdm_ros.datasets.synth.world import RECIPES
 from gdm_ros.metrics import evaluate
 from gdm_ros.paths import resample_path
 
@@ -81,8 +82,10 @@ def main(argv: list[str] | None = None) -> int:
                         help='also the trained weights of a file whose weights are an average')
     parser.add_argument('--variant', action='append', default=[],
                         help='config overrides, e.g. steps=20 or imagine.seed=1')
-    parser.add_argument('--sequence', nargs='+', choices=list(VALIDATION_SEQUENCES), default=list(VALIDATION_SEQUENCES),
-                        help='validation drives (rows per drive, then their mean)')
+    parser.add_argument('--sequence', nargs='+', choices=[*VALIDATION_SEQUENCES, 'train'],
+                        default=list(VALIDATION_SEQUENCES),
+                        help='validation drives (rows per drive, then their mean); train: the first 6 blocks of '
+                             'the training drive, to tell overfitting from other changes')
     parser.add_argument('--json', type=Path, default=None, help='also write the rows here')
     args = parser.parse_args(argv)
 
@@ -110,7 +113,10 @@ def main(argv: list[str] | None = None) -> int:
 
     rows = []
     for drive in args.sequence:
-        seq = load_sequence(drive, args.root, args.blocks, VALIDATION_SEQUENCES[drive])
+        if drive == 'train':
+            seq = load_sequence(drive, args.root, args.blocks, RECIPES['00'].drive).head(6)
+        else:
+            seq = load_sequence(drive, args.root, args.blocks, VALIDATION_SEQUENCES[drive])
         stations = resample_path(seq.positions, spacing=1.0).points  # the road under every metre of path
         print(f'--- {drive} ({seq.length_km:.2f} km)')
         for label, method, cfg, model in [('ground truth', None, base, None)] + runs:
