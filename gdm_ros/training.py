@@ -5,10 +5,13 @@ Data: every block is split into the groups of its own stage-1 corridor (:mod:`gd
 returns of the block (as the benchmark samples them), plus one Mode 1 corridor. A training sample is a *crop* of
 ``train.crop_length`` stations of one corridor at one timestep; a step takes ``train.batch_blocks`` crops, draws
 t uniformly in [0, T) per crop and standard normal noise per point, noises the group-frame offsets with eq. 6 and
-regresses the noise with the loss of eq. 15 (:func:`gdm_ros.losses.diffusion_loss`). AdamW with a cosine decay
-from ``learning_rate`` to ``min_learning_rate`` and gradient clipping. With ``train.ema_decay`` > 0 the checkpoint's
-weights are an exponential moving average of the trained ones (:class:`WeightAverage`; the trained weights travel
-in the resume state): the maps of single snapshots of one run differ more than their losses do.
+regresses the noise with the loss of eq. 15 (:func:`gdm_ros.losses.diffusion_loss`; with
+``train.loss_weighting = preconditioned`` weighted per value so that it is the MSE of the edm network's output,
+:meth:`gdm_ros.model.GroupDenoiser.loss_weight`, optionally capped at ``train.loss_weight_cap``). AdamW with a
+cosine decay from ``learning_rate`` to ``min_learning_rate`` and gradient clipping. With ``train.ema_decay`` > 0
+the checkpoint's weights are an exponential moving average of the trained ones (:class:`WeightAverage`; the
+trained weights travel in the resume state): the maps of single snapshots of one run differ more than their
+losses do.
 
 Determinism: all randomness comes from ``train.seed`` (a numpy Generator for the crops and a torch Generator for
 the noise), and a run resumed from a checkpoint continues exactly as if it had not stopped (optimiser, schedule
