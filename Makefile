@@ -25,7 +25,7 @@ test: setup
 	$(PY) -m pytest -q $(PYTEST_ARGS) test
 
 # --- the longer jobs (not part of demo/test): data -> train -> benchmark ---
-data: setup  ## synthetic KITTI-360-layout root (training 00, test I/II/III) and its block maps
+data: setup  ## synthetic KITTI-360-layout root (training 00, test I/II/III, validation val/val2) and its block maps
 	$(VENV)/bin/gdm_synth $(DATA)/kitti360_synth --all
 	$(VENV)/bin/gdm_blocks $(DATA)/kitti360_synth --out $(DATA)/blocks
 
