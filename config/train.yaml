@@ -25,9 +25,10 @@ model:
   time_embed: 32
   pooling: mean_square     # count-invariant (benchmarks/model/README.md: max-pooling learned the point count)
   # Karras et al.'s input/skip/output scaling per axis (gdm_ros/model.py), trained with its own loss weighting
-  # (train.loss_weighting); data_std is the rms of the training groups' offsets (along, left, up).
+  # (train.loss_weighting). data_std: along and left are the rms of the training groups' offsets; up is 3 m, half
+  # its rms (6.1 m), chosen on the validation drives (IoU 2 m 30.2 % vs 29.4 % with 6 m and 28.4 % with 12 m).
   preconditioning: edm
-  data_std: [0.33, 0.33, 6.0]
+  data_std: [0.33, 0.33, 3.0]
 train:
   iterations: 1000         # chosen on the validation maps: longer runs made worse maps (see RESULT below)
   ema_decay: 0.999         # the file's weights are the moving average (the trained ones are in its resume state)
