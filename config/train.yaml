@@ -54,9 +54,9 @@ train:
   log_every: 100
   checkpoint_every: 250
 # RESULT (torch 2.13 CPU, 1 thread, otherwise idle 2-core machine): 1000 iterations over the 29
-# blocks of drive 0000 in 255 s, final loss (weighted) 0.758, noise MSE 0.203; 3.4 MB file (EMA weights + resume
+# blocks of drive 0000 in 249 s, final loss (weighted) 0.943, noise MSE 0.206; 3.4 MB file (EMA weights + resume
 # state: optimiser and the trained weights). make train reproduced an earlier run of this file bit for bit.
 # Why 1000 iterations: on the validation drives val and val2 (Mode 3, DDIM-10, benchmarks/model/README.md) the maps
 # of a 6000-iteration run got worse with every 1000 iterations (IoU 2 m 30.3 -> 26.8 %, Chamfer 1.68 -> 1.88 m)
 # while the loss stayed flat, and on blocks of this training drive too (not overfitting); full runs of 1000 and
-# 2000 iterations gave IoU 2 m 29.4 and 28.9 %. Benchmark: benchmarks/RESULTS.md.
+# 2000 iterations gave IoU 2 m 29.4 and 28.9 % (with data_std up 6 m). Benchmark: benchmarks/RESULTS.md.
