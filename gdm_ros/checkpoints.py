@@ -4,14 +4,16 @@ A checkpoint is one ``torch.save`` file holding a dict::
 
     format: 'gdm_ros-checkpoint'   version: FORMAT_VERSION
     config: GdmConfig.to_dict() of the training run (the model section rebuilds the network)
-    state_dict: the network weights
+    state_dict: the network weights (with ``train.ema_decay`` > 0: the moving average of the trained ones)
     meta: plain data, e.g. {'recipe': {...data...}, 'git_commit': ..., 'iteration': ..., 'loss': ...}
-    train_state: optional optimiser / RNG state for resuming (left out of the shipped file)
+    train_state: optional optimiser / RNG state for resuming, and under 'model' the trained weights of a run with
+        a moving average (:meth:`LoadedModel.trained_model`)
 
 It is read with ``torch.load(weights_only=True)``, so opening a checkpoint never runs code from it.
 """
 from __future__ import annotations
 
+import copy
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,6 +45,14 @@ class LoadedModel:
     config: GdmConfig
     meta: dict[str, Any]
     train_state: dict[str, Any] | None = None
+
+    def trained_model(self) -> GroupDenoiser | None:
+        """The network with the trained weights of a run whose file holds their moving average, else None."""
+        if not self.train_state or 'model' not in self.train_state:
+            return None
+        trained = copy.deepcopy(self.model)
+        trained.load_state_dict(self.train_state['model'])
+        return trained
 
 
 def default_checkpoint_path() -> Path:

@@ -338,6 +338,9 @@ def _check_cross_field(section: Any, prefix: str) -> None:
         raise ConfigError(key('beta_start'), 'must be smaller than beta_end')
     if isinstance(section, BlocksConfig) and section.min_range >= section.max_range:
         raise ConfigError(key('min_range'), 'must be smaller than max_range')
+    if (isinstance(section, GdmConfig) and section.train.loss_weighting == 'preconditioned'
+            and section.model.preconditioning != 'edm'):
+        raise ConfigError(key('train.loss_weighting'), 'preconditioned needs model.preconditioning = edm')
     if isinstance(section, NodeConfig):
         if len(section.sensor_mountings) != 6 * len(section.sensor_frames):
             raise ConfigError(key('sensor_mountings'), f'needs 6 values [x y z roll pitch yaw] per sensor_frames '

@@ -40,10 +40,10 @@ import torch
 from tqdm import tqdm
 
 from gdm_ros.checkpoints import load_checkpoint, save_checkpoint
-from gdm_ros.config import SCHEDULE_FIELDS, DiffusionConfig, GdmConfig
+from gdm_ros.config import SCHEDULE_FIELDS, DiffusionConfig, GdmConfig, validate
 from gdm_ros.corridor import build_corridor
 from gdm_ros.diffusion import NoiseSchedule
-from gdm_ros.errors import CheckpointError, ConfigError, GdmError
+from gdm_ros.errors import CheckpointError, GdmError
 from gdm_ros.grouping import TrainingGroups, group_block
 from gdm_ros.losses import diffusion_loss
 from gdm_ros.model import GroupBatch, build_model
@@ -244,7 +244,9 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
 
     Raises:
         CheckpointError: resuming from a file that is corrupt or was trained with another config.
+        ConfigError: ``cfg`` is invalid (it is checked again here: a config assembled with ``replace`` is not).
     """
+    validate(cfg)
     tc = cfg.train
     world, rank, local_rank = _dist_info()
     distributed = world > 1
@@ -259,8 +261,6 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
         if device.type == 'cuda':
             device = torch.device('cuda', local_rank)
             torch.cuda.set_device(device)
-    if tc.loss_weighting == 'preconditioned' and cfg.model.preconditioning != 'edm':
-        raise ConfigError('train.loss_weighting', 'preconditioned needs model.preconditioning = edm')
     torch.manual_seed(tc.seed)
     model = build_model(dataclasses.replace(cfg.model, device=str(device)), cfg.diffusion)
     schedule = NoiseSchedule(cfg.diffusion)
@@ -285,10 +285,9 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
         start_it = int(state['iteration'])
         history = json.loads(state['history'])
         elapsed_before = float(state['seconds'])
-    average = WeightAverage(model, tc.ema_decay) if tc.ema_decay > 0 else None
+    average = WeightAverage(model, tc.ema_decay, updates=start_it) if tc.ema_decay > 0 else None
     if average is not None and start_it > 0:
         average.model.load_state_dict(loaded.model.state_dict())
-        average.updates = start_it
 
     net: torch.nn.Module = model
     if distributed:

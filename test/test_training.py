@@ -161,17 +161,21 @@ def test_averaged_run_ships_the_average_resumes_exactly_and_keeps_snapshots(data
 def test_preconditioned_loss_needs_an_edm_network(data, tmp_path):
     from gdm_ros.errors import ConfigError
 
-    with pytest.raises(ConfigError, match='loss_weighting'):
-        train(tiny_config(loss_weighting='preconditioned'), data, tmp_path / 'm.pt', progress=False)
+    with pytest.raises(ConfigError, match='loss_weighting'):  # at load time, before any data is prepared
+        tiny_config(loss_weighting='preconditioned')
+    assembled = tiny_config().replace(train=dataclasses.replace(tiny_config().train, loss_weighting='preconditioned'))
+    with pytest.raises(ConfigError, match='loss_weighting'):  # and by train() for a config built with replace()
+        train(assembled, data, tmp_path / 'm.pt', progress=False)
     assert not (tmp_path / 'm.pt').exists()
 
 
 def test_loss_weight_cap_changes_a_preconditioned_run(data, tmp_path, one_thread):
-    edm = {'preconditioning': 'edm', 'hidden': 16, 'grid_channels': 8, 'grid_layers': 2}
+    base = tiny_config(iterations=5)
 
     def run(cap: float, name: str) -> dict:
-        cfg = tiny_config(iterations=5, loss_weighting='preconditioned', loss_weight_cap=cap)
-        cfg = cfg.replace(model=dataclasses.replace(cfg.model, **edm))
+        cfg = config_from_dict({**base.to_dict(), 'model': {**base.to_dict()['model'], 'preconditioning': 'edm'},
+                                'train': {**base.to_dict()['train'], 'loss_weighting': 'preconditioned',
+                                          'loss_weight_cap': cap}})
         train(cfg, data, tmp_path / name, progress=False, log=lambda _: None)
         return load_checkpoint(tmp_path / name).model.state_dict()
 

@@ -20,7 +20,6 @@ Snapshots of one training run (``train.snapshot_every``) are compared by passing
 from __future__ import annotations
 
 import argparse
-import copy
 import dataclasses
 import json
 import sys
@@ -98,9 +97,8 @@ def main(argv: list[str] | None = None) -> int:
     for file in files:
         loaded = load_checkpoint(file)
         models.append((file.stem if len(files) > 1 else '', loaded.model))
-        if args.trained and loaded.train_state and 'model' in loaded.train_state:
-            trained = copy.deepcopy(loaded.model)
-            trained.load_state_dict(loaded.train_state['model'])
+        trained = loaded.trained_model() if args.trained else None
+        if trained is not None:
             models.append((f'{file.stem} trained', trained))
     base = GdmConfig()
     runs = [('centroids', 'centroids', base, None), ('extrusion', 'extrusion', base, None)]

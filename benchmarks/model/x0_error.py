@@ -16,7 +16,6 @@ Run (after ``make data``)::
 from __future__ import annotations
 
 import argparse
-import copy
 import sys
 from pathlib import Path
 
@@ -35,10 +34,9 @@ TIMESTEPS = (50, 200, 400, 600, 800, 950)
 def _model(spec: str):
     path, _, which = spec.partition(':')
     loaded = load_checkpoint(path)
-    model = loaded.model
-    if which == 'trained':
-        model = copy.deepcopy(model)
-        model.load_state_dict(loaded.train_state['model'])
+    model = loaded.trained_model() if which == 'trained' else loaded.model
+    if model is None:
+        raise SystemExit(f'{path}: holds no trained weights besides its average (no train.ema_decay)')
     return f'{Path(path).stem}{" trained" if which else ""}', model, loaded.config
 
 
