@@ -6,7 +6,7 @@ STAMP := $(VENV)/.gdm-installed
 PYTEST_ARGS ?=
 
 DATA ?= data
-.PHONY: setup demo test data train benchmark benchmark-quick demo-bag clean-venv
+.PHONY: setup lint demo test data train benchmark benchmark-quick demo-bag clean-venv
 
 $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -20,6 +20,10 @@ setup: $(STAMP)
 
 demo: setup
 	$(VENV)/bin/gdm_demo
+
+lint: setup  ## the lint and type gate (ruff.toml, setup.cfg [mypy])
+	$(VENV)/bin/ruff check gdm_ros test benchmarks
+	$(VENV)/bin/mypy
 
 test: setup
 	$(PY) -m pytest -q $(PYTEST_ARGS) test
