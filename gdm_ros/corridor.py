@@ -341,6 +341,8 @@ def _candidates(path: ResampledPath, width_left: np.ndarray, width_right: np.nda
         wr = np.maximum(width_right[a], width_right[b])
         gap = np.maximum(np.linalg.norm(d_o + wl[:, None] * (n_b - n_a), axis=1),
                          np.linalg.norm(d_o - wr[:, None] * (n_b - n_a), axis=1))
+        if not np.isfinite(gap).all():  # a NaN here would become a garbage count (and a crash) below
+            raise PathError('the path has non-finite normals; it cannot be laid out')
         count = np.clip(np.ceil(gap / (0.5 * sp) - 1e-9).astype(np.int64) - 1, 1, None)
         owner = np.repeat(b, count)
         k = np.arange(count.sum()) - np.repeat(np.cumsum(count) - count, count) + 1

@@ -135,7 +135,12 @@ def _horizontal_tangents(points: np.ndarray, half: int) -> np.ndarray:
     if not valid.any():
         raise PathError('the path has no horizontal extent: tangents are undefined')
     if not valid.all():
-        nearest = np.interp(idx, idx[valid], idx[valid]).round().astype(int)
+        # Interpolating indices would map an invalid station onto itself (a path that doubles back exactly on a
+        # station has ahead == behind there): pick the nearest valid station explicitly.
+        good = idx[valid]
+        right = np.clip(np.searchsorted(good, idx), 0, len(good) - 1)
+        left = np.clip(right - 1, 0, len(good) - 1)
+        nearest = np.where(np.abs(good[left] - idx) <= np.abs(good[right] - idx), good[left], good[right])
         d, norm = d[nearest], norm[nearest]
     t = d / norm[:, None]
     return np.concatenate([t, np.zeros((n, 1))], axis=1)
