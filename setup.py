@@ -36,17 +36,22 @@ setup(
     maintainer_email='gdm-ros@example.com',
     description='Group diffusion map imagination for ROS 2 Jazzy',
     license='Apache-2.0',
+    # The rule (README, "Entry points"): an executable that needs ROS (rclpy, ROS messages or rosbags) is the
+    # main() of a module in gdm_ros/ros/, every other one of a module in gdm_ros/cli/. Tools a ROS user runs with
+    # `ros2 run gdm_ros <name>` keep ROS-style names; the package's own pipeline steps are gdm_<step>.
     entry_points={
         'console_scripts': [
+            # gdm_ros/ros/: need ROS
             'imagine_node = gdm_ros.ros.imagine_node:main',
             'replay = gdm_ros.ros.replay:main',
             'kitti360_to_bag = gdm_ros.ros.kitti360_to_bag:main',
             'gdm_demo = gdm_ros.ros.demo:main',
+            # gdm_ros/cli/: no ROS
             'gdm_imagine = gdm_ros.cli.imagine:main',
-            'gdm_train = gdm_ros.cli.train:main',
-            'gdm_benchmark = gdm_ros.cli.benchmark:main',
             'gdm_synth = gdm_ros.cli.synth:main',
             'gdm_blocks = gdm_ros.cli.blocks:main',
+            'gdm_train = gdm_ros.cli.train:main',
+            'gdm_benchmark = gdm_ros.cli.benchmark:main',
         ],
     },
 )

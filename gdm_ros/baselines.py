@@ -11,10 +11,9 @@
 """
 from __future__ import annotations
 
-import time
-
 import numpy as np
 
+from gdm_ros.assembly import MapAssembly
 from gdm_ros.config import GdmConfig
 from gdm_ros.corridor import Corridor, cell_keys
 from gdm_ros.errors import GdmError
@@ -95,25 +94,9 @@ def extrude(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
     Raises:
         PathError, PointCloudError, GdmError: as :func:`gdm_ros.imagine.imagine`.
     """
-    t0 = time.perf_counter()
-    pts, keys, cents, wls, wrs, ss, paths = [], [], [], [], [], [], []
+    assembly = MapAssembly()
     for tile in iter_tiles(positions, sparse, config, s_range=s_range, skip_keys=skip_keys, seed=seed):
-        c = tile.corridor
-        pts.append(extrude_corridor(c, config.imagine.points_per_meter, tile.rng, config.corridor.ground_offset,
-                                    wall_height))
-        keys.append(c.keys)
-        cents.append(c.centroids)
-        e = c.emitted_stations
-        wls.append(c.width_left[e])
-        wrs.append(c.width_right[e])
-        ss.append(c.path.s[e])
-        paths.append(c.path.points[e])
-    points = np.concatenate(pts) if pts else np.zeros((0, 3))
-    return ImaginedMap(points=points, confidence=np.zeros(len(points), np.float32),
-                       keys=np.concatenate(keys) if keys else np.zeros(0, np.int64),
-                       width_left=np.concatenate(wls) if wls else np.zeros(0),
-                       width_right=np.concatenate(wrs) if wrs else np.zeros(0),
-                       seconds=time.perf_counter() - t0, stations=np.concatenate(ss) if ss else np.zeros(0),
-                       path=np.concatenate(paths) if paths else np.zeros((0, 3)),
-                       centroids=np.concatenate(cents) if cents else np.zeros((0, 3)),
-                       group=np.full(len(points), -1, dtype=np.int64))
+        points = extrude_corridor(tile.corridor, config.imagine.points_per_meter, tile.rng,
+                                  config.corridor.ground_offset, wall_height)
+        assembly.add(tile.corridor, points, np.zeros(len(points), np.float32), None)
+    return assembly.build()

@@ -32,6 +32,7 @@ from typing import Any, Iterator
 import numpy as np
 from tqdm import tqdm
 
+from gdm_ros.assembly import MapAssembly
 from gdm_ros.config import GdmConfig
 from gdm_ros.corridor import Corridor, build_corridor, cell_keys, check_sparse, keys_to_cells
 from gdm_ros.errors import GdmError
@@ -226,9 +227,7 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
         from gdm_ros.denoise import denoise_groups  # torch is only needed for stage 2
     ccfg = config.corridor
     known_on = ccfg.mode == 3 and config.imagine.sparse_constraint
-    parts: dict[str, list[np.ndarray]] = {k: [] for k in
-                                          ('points', 'conf', 'keys', 'wl', 'wr', 's', 'path', 'cent', 'group')}
-    n_groups = 0
+    assembly = MapAssembly(started=t0)
     tiles = iter_tiles(positions, sparse, config, s_range=s_range, skip_keys=skip_keys, seed=seed)
     total = count_tiles(positions, config, s_range)
     with tqdm(total=total, desc='imagining', unit='tile', disable=not progress) as bar:
@@ -251,28 +250,10 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
                                                          known=known, progress=progress and total == 1)
             else:
                 points, conf, group = np.zeros((0, 3)), np.zeros(0, np.float32), np.zeros(0, np.int64)
-            emitted = corridor.emitted_stations
-            parts['points'].append(np.asarray(points, dtype=np.float64))
-            parts['conf'].append(np.asarray(conf, dtype=np.float32))
-            parts['group'].append(np.asarray(group, dtype=np.int64) + n_groups)
-            parts['keys'].append(corridor.keys)
-            parts['cent'].append(corridor.centroids)
-            parts['wl'].append(corridor.width_left[emitted])
-            parts['wr'].append(corridor.width_right[emitted])
-            parts['s'].append(corridor.path.s[emitted])
-            parts['path'].append(corridor.path.points[emitted])
-            n_groups += len(corridor)
+            assembly.add(corridor, points, conf, group)
             bar.update(1)
         bar.update(max(0, total - bar.n))
-
-    def cat(name: str, shape: tuple[int, ...], dtype: Any) -> np.ndarray:
-        return np.concatenate(parts[name]) if parts[name] else np.zeros(shape, dtype=dtype)
-
-    return ImaginedMap(points=cat('points', (0, 3), np.float64), confidence=cat('conf', (0,), np.float32),
-                       keys=cat('keys', (0,), np.int64), width_left=cat('wl', (0,), np.float64),
-                       width_right=cat('wr', (0,), np.float64), seconds=time.perf_counter() - t0,
-                       stations=cat('s', (0,), np.float64), path=cat('path', (0, 3), np.float64),
-                       centroids=cat('cent', (0, 3), np.float64), group=cat('group', (0,), np.int64))
+    return assembly.build()
 
 
 class _KeyIndex:

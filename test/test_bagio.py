@@ -149,6 +149,26 @@ def test_pointcloud2_layout():
         bagio.pointcloud2_msg(np.array([[np.nan, 0, 0]]), 0, 'map')
 
 
+def test_bag_cloud_and_node_cloud_share_one_layout():
+    # The bag's PointCloud2 (rosbags typestore) and the node's (rclpy) come from one packer: same fields, same
+    # bytes; and the node's general reader reads the bag's message after a CDR round trip.
+    from gdm_ros.ros.pointcloud2 import from_pointcloud2, to_pointcloud2
+
+    pts = np.random.default_rng(4).normal(size=(7, 3)) * 30
+    bag_msg = bagio.pointcloud2_msg(pts, 5, 'map')
+    node_msg = to_pointcloud2(pts, frame_id='map', stamp=5)
+    assert [(f.name, f.offset, f.datatype, f.count) for f in bag_msg.fields] == \
+        [(f.name, f.offset, f.datatype, f.count) for f in node_msg.fields]
+    assert (bag_msg.point_step, bag_msg.row_step, bag_msg.is_dense) == \
+        (node_msg.point_step, node_msg.row_step, node_msg.is_dense)
+    assert bag_msg.data.tobytes() == bytes(node_msg.data)
+    store = bagio.typestore()
+    decoded = store.deserialize_cdr(store.serialize_cdr(bag_msg, 'sensor_msgs/msg/PointCloud2'),
+                                    'sensor_msgs/msg/PointCloud2')
+    read, _ = from_pointcloud2(decoded)
+    np.testing.assert_array_equal(read, pts.astype(np.float32).astype(np.float64))
+
+
 def test_existing_output_is_refused_and_untouched(tmp_path):
     out = tmp_path / 'bag'
     out.mkdir()

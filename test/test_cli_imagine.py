@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.cli.imagine import load_positions, main
-from gdm_ros.plyio import read_ply, write_ply
+from gdm_ros.io.ply import read_ply, write_ply
 
 
 def _positions(n=120):

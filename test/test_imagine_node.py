@@ -181,7 +181,7 @@ def test_late_subscriber_gets_latched_map_and_view_is_downsampled(ros_context, r
 
 
 def test_save_map_service_writes_a_ply_that_reads_back(ros_context, ros_executor, tmp_path):
-    from gdm_ros.plyio import read_ply
+    from gdm_ros.io.ply import read_ply
 
     h = Harness(ros_context, ros_executor, output_dir=str(tmp_path / 'maps'))
     positions, quats, stamps = straight_track(45.0, step=1.0)

@@ -1,7 +1,9 @@
 """The package as a ROS 2 user gets it: a colcon build into a fresh workspace."""
 from __future__ import annotations
 
+import ast
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -42,3 +44,38 @@ def test_colcon_build_installs_executables_marker_and_share(tmp_path):
     assert (install / 'share' / 'ament_index' / 'resource_index' / 'packages' / 'gdm_ros').is_file()
     assert (install / 'share' / 'gdm_ros' / 'package.xml').is_file()
     assert (install / 'share' / 'gdm_ros' / 'config' / 'imagine_node.yaml').is_file()
+
+
+def _console_scripts() -> dict[str, str]:
+    """setup.py's console scripts, name -> 'module:function', read from the source (not a possibly stale install)."""
+    tree = ast.parse((REPO / 'setup.py').read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Dict):
+            for key, value in zip(node.keys, node.values):
+                if isinstance(key, ast.Constant) and key.value == 'console_scripts':
+                    entries = [e.value for e in value.elts]
+                    return dict(tuple(part.strip() for part in e.split('=')) for e in entries)
+    raise AssertionError('setup.py declares no console_scripts')
+
+
+def test_readme_entry_point_table_matches_setup_py():
+    text = (REPO / 'README.md').read_text()
+    section = text.split('## Entry points', 1)[1].split('\n## ', 1)[0]
+    rows = dict(re.findall(r'^\| `([\w-]+)` \| `([\w.]+:\w+)` \|', section, flags=re.M))
+    assert rows == _console_scripts()
+
+
+def test_entry_points_follow_the_placement_rule():
+    # gdm_ros/ros/ holds the executables that need ROS; test_import_boundary keeps ROS out of gdm_ros/cli/.
+    from test_import_boundary import ROS_ONLY, _module_names
+
+    scripts = _console_scripts()
+    assert 'gdm_benchmark' in scripts and 'imagine_node' in scripts
+    for name, target in scripts.items():
+        module, function = target.split(':')
+        assert function == 'main', name
+        package = module.split('.')[1]
+        assert package in ('ros', 'cli'), f'{name}: {module} is neither in gdm_ros/ros/ nor gdm_ros/cli/'
+        imported = _module_names(REPO / (module.replace('.', '/') + '.py'))
+        needs_ros = any(m.split('.')[0] in ROS_ONLY or m.startswith('gdm_ros.ros.') for m in imported)
+        assert needs_ros == (package == 'ros'), f'{name}: needs ROS {needs_ros}, placed in gdm_ros/{package}/'

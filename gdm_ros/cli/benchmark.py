@@ -20,6 +20,7 @@ from typing import Any
 
 from tqdm import tqdm
 
+from gdm_ros.cli.common import report_user_error
 from gdm_ros.errors import GdmError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -234,8 +235,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         run_benchmark(args)
     except GdmError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
+        return report_user_error('gdm_benchmark', exc)
     print(f'benchmark finished in {time.perf_counter() - t0:.0f} s')
     return 0
 

@@ -14,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+from gdm_ros.cli.common import console_main
 from gdm_ros.errors import GdmError
 
 
@@ -30,31 +31,29 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+@console_main('gdm_blocks')
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``gdm_blocks``; returns the exit status (2 on a user error)."""
     args = _parser().parse_args(argv)
-    try:
-        from gdm_ros.config import load_config
-        from gdm_ros.datasets.blocks import build_blocks
-        from gdm_ros.datasets.kitti360 import Kitti360Drive
+    from gdm_ros.config import load_config
+    from gdm_ros.datasets.blocks import build_blocks
+    from gdm_ros.datasets.kitti360 import Kitti360Drive
 
-        cfg = load_config(args.config).blocks
-        if args.drive:
-            drives = [int(d) if d.isdigit() else d for d in args.drive]
-        else:
-            poses_dir = args.root / 'data_poses'
-            if not poses_dir.is_dir():
-                raise GdmError(f'{poses_dir} does not exist: not a KITTI-360 layout root')
-            drives = sorted(p.name for p in poses_dir.iterdir() if (p / 'poses.txt').is_file())
-            if not drives:
-                raise GdmError(f'no drive with poses.txt under {poses_dir}')
-        for d in drives:
-            t0 = time.perf_counter()
-            drive = Kitti360Drive(args.root, d)
-            files = build_blocks(drive, args.out / drive.name, cfg, progress=not args.quiet, limit=args.limit)
-            print(f'{drive.name}: {len(files)} blocks in {time.perf_counter() - t0:.0f} s -> {args.out / drive.name}')
-    except GdmError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
+    cfg = load_config(args.config).blocks
+    if args.drive:
+        drives = [int(d) if d.isdigit() else d for d in args.drive]
+    else:
+        poses_dir = args.root / 'data_poses'
+        if not poses_dir.is_dir():
+            raise GdmError(f'{poses_dir} does not exist: not a KITTI-360 layout root')
+        drives = sorted(p.name for p in poses_dir.iterdir() if (p / 'poses.txt').is_file())
+        if not drives:
+            raise GdmError(f'no drive with poses.txt under {poses_dir}')
+    for d in drives:
+        t0 = time.perf_counter()
+        drive = Kitti360Drive(args.root, d)
+        files = build_blocks(drive, args.out / drive.name, cfg, progress=not args.quiet, limit=args.limit)
+        print(f'{drive.name}: {len(files)} blocks in {time.perf_counter() - t0:.0f} s -> {args.out / drive.name}')
     return 0
 
 

@@ -16,8 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
+from gdm_ros.cli.common import console_main
 from gdm_ros.config import GdmConfig, load_config, validate
-from gdm_ros.errors import CheckpointError, DataFormatError, GdmError, PathError, PointCloudError
+from gdm_ros.errors import CheckpointError, DataFormatError, PathError, PointCloudError
 
 FORMATS = ('auto', 'kitti360-poses', 'cam0-to-world', 'kitti-odometry', 'xyz')
 _COLUMNS = {12: 'kitti-odometry', 13: 'kitti360-poses', 17: 'cam0-to-world', 3: 'xyz'}
@@ -153,10 +154,10 @@ def load_sparse(path: Path) -> np.ndarray:
         raise DataFormatError(path, 'no such file')
     suffix = path.suffix.lower()
     if suffix == '.ply':
-        from gdm_ros.plyio import read_ply
+        from gdm_ros.io.ply import read_ply
         points, _ = read_ply(path)
     elif suffix == '.pcd':
-        from gdm_ros.pcdio import read_pcd
+        from gdm_ros.io.pcd import read_pcd
         points, _ = read_pcd(path)
     elif suffix in ('.npy', '.csv', '.txt', '.xyz'):
         points = _load_xyz(path)
@@ -251,7 +252,7 @@ def run(args: argparse.Namespace) -> str:
     except PointCloudError as exc:
         raise PointCloudError(f'{args.sparse}: {exc}') from exc
 
-    from gdm_ros.plyio import write_ply
+    from gdm_ros.io.ply import write_ply
     args.output.parent.mkdir(parents=True, exist_ok=True)
     write_ply(args.output, result.points, {'confidence': result.confidence})
     written = [str(args.output)]
@@ -266,14 +267,10 @@ def run(args: argparse.Namespace) -> str:
             f'({result.seconds / km:.1f} s/km) -> {", ".join(written)}')
 
 
+@console_main('gdm_imagine')
 def main(argv: list[str] | None = None) -> int:
-    args = _parser().parse_args(argv)
-    try:
-        summary = run(args)
-    except GdmError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
-    print(summary)
+    """Entry point of ``gdm_imagine``; returns the exit status (2 on a user error)."""
+    print(run(_parser().parse_args(argv)))
     return 0
 
 

@@ -15,6 +15,7 @@ import sys
 import time
 from pathlib import Path
 
+from gdm_ros.cli.common import console_main
 from gdm_ros.errors import GdmError
 
 
@@ -38,28 +39,26 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+@console_main('gdm_synth')
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``gdm_synth``; returns the exit status (2 on a user error)."""
     args = _parser().parse_args(argv)
-    try:
-        from gdm_ros.datasets.synth.lidar import LidarModel, PushbroomModel
-        from gdm_ros.datasets.synth.world import RECIPES, write_drive
+    from gdm_ros.datasets.synth.lidar import LidarModel, PushbroomModel
+    from gdm_ros.datasets.synth.world import RECIPES, write_drive
 
-        if not args.beams >= 1 or not 0.01 <= args.azimuth_step <= 45:
-            raise GdmError('--beams must be >= 1 and --azimuth-step in [0.01, 45] degrees')
-        lidar = LidarModel(beams=args.beams, azimuth_step_deg=args.azimuth_step)
-        pushbroom = None if args.no_pushbroom else PushbroomModel()
-        names = list(RECIPES) if args.all else args.sequence
-        t0 = time.perf_counter()
-        for seq in names:
-            entry = write_drive(args.root, RECIPES[seq], lidar=lidar, pushbroom=pushbroom, real_dir=args.real_dir,
-                                max_length=args.max_length, progress=not args.quiet)
-            km = entry['length_m'] / 1000.0
-            print(f'{seq}: {entry["length_m"]:.0f} m, {entry["scans"]} scans, {entry["seconds_total"]:.0f} s '
-                  f'({entry["seconds_total"] / max(km, 1e-9):.0f} s/km), path {entry["path_source"]}')
-        print(f'total {time.perf_counter() - t0:.0f} s -> {args.root}')
-    except GdmError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
+    if not args.beams >= 1 or not 0.01 <= args.azimuth_step <= 45:
+        raise GdmError('--beams must be >= 1 and --azimuth-step in [0.01, 45] degrees')
+    lidar = LidarModel(beams=args.beams, azimuth_step_deg=args.azimuth_step)
+    pushbroom = None if args.no_pushbroom else PushbroomModel()
+    names = list(RECIPES) if args.all else args.sequence
+    t0 = time.perf_counter()
+    for seq in names:
+        entry = write_drive(args.root, RECIPES[seq], lidar=lidar, pushbroom=pushbroom, real_dir=args.real_dir,
+                            max_length=args.max_length, progress=not args.quiet)
+        km = entry['length_m'] / 1000.0
+        print(f'{seq}: {entry["length_m"]:.0f} m, {entry["scans"]} scans, {entry["seconds_total"]:.0f} s '
+              f'({entry["seconds_total"] / max(km, 1e-9):.0f} s/km), path {entry["path_source"]}')
+    print(f'total {time.perf_counter() - t0:.0f} s -> {args.root}')
     return 0
 
 

@@ -19,6 +19,7 @@ os.environ.setdefault('OMP_WAIT_POLICY', 'PASSIVE')
 
 import torch  # noqa: E402
 
+from gdm_ros.cli.common import console_main  # noqa: E402
 from gdm_ros.config import load_config  # noqa: E402
 from gdm_ros.errors import GdmError  # noqa: E402
 
@@ -62,20 +63,18 @@ def load_training_blocks(folder: Path) -> tuple[list, dict]:
     return blocks, recipe
 
 
+@console_main('gdm_train')
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``gdm_train``; returns the exit status (2 on a user error)."""
     args = _parser().parse_args(argv)
-    try:
-        if args.threads > 0:
-            torch.set_num_threads(args.threads)
-        cfg = load_config(args.config)
-        from gdm_ros.training import TrainingData, train
-        blocks, recipe = load_training_blocks(args.blocks)
-        recipe['config_file'] = str(args.config) if args.config else None
-        data = TrainingData(blocks, cfg, seed=cfg.train.seed)
-        result = train(cfg, data, args.out, recipe=recipe, resume=args.resume, progress=not args.quiet)
-    except GdmError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    cfg = load_config(args.config)
+    from gdm_ros.training import TrainingData, train
+    blocks, recipe = load_training_blocks(args.blocks)
+    recipe['config_file'] = str(args.config) if args.config else None
+    data = TrainingData(blocks, cfg, seed=cfg.train.seed)
+    result = train(cfg, data, args.out, recipe=recipe, resume=args.resume, progress=not args.quiet)
     if os.environ.get('RANK', '0') != '0':  # under torchrun only rank 0 reports
         return 0
     print(f'trained {result.iterations} iterations in {result.seconds:.0f} s, final loss {result.loss:.4f} '

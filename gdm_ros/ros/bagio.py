@@ -40,6 +40,7 @@ from rosbags.rosbag2.errors import ReaderError, WriterError
 from rosbags.typesys import Stores, get_typestore
 
 from gdm_ros.errors import BagError
+from gdm_ros.ros.pointcloud2 import FieldSpec, float32_fields, pack_cloud
 
 STORAGES = ('mcap', 'sqlite3')
 COMPRESSIONS = ('none', 'zstd')
@@ -457,7 +458,9 @@ def odometry_msg(position: np.ndarray, quaternion: np.ndarray, stamp_ns: int, fr
 
 
 def pointcloud2_msg(points: np.ndarray, stamp_ns: int, frame_id: str):
-    """sensor_msgs/PointCloud2 (typestore object): unorganized, x y z float32, little-endian, point_step 12.
+    """sensor_msgs/PointCloud2 (typestore object) in the layout of :func:`gdm_ros.ros.pointcloud2.pack_cloud`.
+
+    Unorganized, x y z float32, little-endian, point_step 12: the same bytes the node's publisher writes.
 
     Raises:
         BagError: points not an (N, 3) array of finite values.
@@ -467,14 +470,13 @@ def pointcloud2_msg(points: np.ndarray, stamp_ns: int, frame_id: str):
         raise BagError(f'a PointCloud2 for a bag needs (N, 3) points, got shape {pts.shape}')
     if not np.all(np.isfinite(pts)):
         raise BagError('a PointCloud2 for a bag needs finite points')
+    packed = pack_cloud(pts)
     t = typestore().types
     field_cls = t['sensor_msgs/msg/PointField']
-    fields = [field_cls(name=n, offset=4 * i, datatype=field_cls.FLOAT32, count=1) for i, n in enumerate('xyz')]
-    data = np.ascontiguousarray(pts, dtype='<f4').view(np.uint8).reshape(-1)
-    n = pts.shape[0]
-    return t['sensor_msgs/msg/PointCloud2'](header=header_msg(stamp_ns, frame_id), height=1, width=n, fields=fields,
-                                            is_bigendian=False, point_step=12, row_step=12 * n, data=data,
-                                            is_dense=True)
+    fields = [field_cls(name=f.name, offset=f.offset, datatype=f.datatype, count=f.count) for f in packed.fields]
+    return t['sensor_msgs/msg/PointCloud2'](header=header_msg(stamp_ns, frame_id), height=1, width=packed.width,
+                                            fields=fields, is_bigendian=False, point_step=packed.point_step,
+                                            row_step=packed.row_step, data=packed.data, is_dense=packed.is_dense)
 
 
 def pointcloud2_points(msg) -> np.ndarray:
@@ -483,8 +485,8 @@ def pointcloud2_points(msg) -> np.ndarray:
     Raises:
         BagError: the cloud is not the packed little-endian x y z float32 layout this module writes.
     """
-    names = [(f.name, f.offset, f.datatype, f.count) for f in msg.fields]
-    if (msg.point_step != 12 or msg.is_bigendian or names[:3] != [('x', 0, 7, 1), ('y', 4, 7, 1), ('z', 8, 7, 1)]):
+    fields = tuple(FieldSpec(name=f.name, offset=f.offset, datatype=f.datatype, count=f.count) for f in msg.fields)
+    if msg.point_step != 12 or msg.is_bigendian or fields[:3] != float32_fields('xyz'):
         raise BagError('not a packed x y z float32 PointCloud2 (use gdm_ros.ros.pointcloud2 for general clouds)')
     raw = np.asarray(msg.data, dtype=np.uint8)
     return np.frombuffer(raw.tobytes(), dtype='<f4').reshape(-1, 3).astype(np.float64)

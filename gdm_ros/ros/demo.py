@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from gdm_ros.cli.common import console_main
 from gdm_ros.errors import GdmError
 
 REPO = Path(__file__).resolve().parents[2]
@@ -122,7 +123,9 @@ def _path_positions(bag: Path) -> np.ndarray:
     return np.array([[p.x, p.y, p.z] for p in positions])
 
 
+@console_main('gdm_demo')
 def main(argv: list[str] | None = None) -> int:
+    """Entry point of ``gdm_demo``; returns the exit status (2 on a user error)."""
     p = argparse.ArgumentParser(prog='gdm_demo', description=__doc__.split('\n')[0])
     p.add_argument('--demo', type=Path, default=None, help='demo folder with bag/ and ground_truth.npz')
     p.add_argument('--out', type=Path, default=Path('out') / 'demo', help='where the PLY and PNG go')
@@ -131,11 +134,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument('--checkpoint', default='', help="denoiser checkpoint ('' = the shipped one)")
     p.add_argument('--timeout', type=float, default=300.0, help='give up after this many seconds')
     args = p.parse_args(argv)
-    try:
-        result = run_demo(args.demo or demo_dir(), args.out, args.rate, args.mode, args.checkpoint, args.timeout)
-    except GdmError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
+    result = run_demo(args.demo or demo_dir(), args.out, args.rate, args.mode, args.checkpoint, args.timeout)
     print(f"imagined {result['points']:,} points in {result['seconds']:.1f} s (replay at {args.rate:g}x included)")
     print(f"Chamfer distance {result['cd']:.2f} m; IoU 6 m {100 * result['iou_6']:.1f} %, "
           f"4 m {100 * result['iou_4']:.1f} %, 2 m {100 * result['iou_2']:.1f} %")

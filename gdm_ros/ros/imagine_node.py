@@ -477,7 +477,7 @@ class ImagineNode(Node):
             OSError: the folder cannot be written.
             GdmError: the map cannot be encoded.
         """
-        from gdm_ros.plyio import write_ply
+        from gdm_ros.io.ply import write_ply
 
         with self._lock:
             points, confidence = self._store.full()

@@ -41,6 +41,7 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
+from gdm_ros.cli.common import console_main
 from gdm_ros.datasets.kitti360 import (
     VELODYNE_HEIGHT,
     Kitti360Drive,
@@ -51,7 +52,7 @@ from gdm_ros.datasets.kitti360 import (
     read_poses_txt,
 )
 from gdm_ros.datasets.kitti_odometry import CAM_TO_Z_UP, kitti_odometry_to_z_up, read_kitti_odometry
-from gdm_ros.errors import BagError, DataFormatError, GdmError
+from gdm_ros.errors import BagError, DataFormatError
 from gdm_ros.paths import arc_length
 from gdm_ros.ros import bagio
 
@@ -496,22 +497,19 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@console_main('kitti360_to_bag')
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``kitti360_to_bag``; returns the exit status (2 on a user error)."""
     args = build_parser().parse_args(argv)
-    try:
-        source = load_pose_source(args.input, args.format, args.drive, args.ground_offset, args.pose_hz,
-                                  args.start_time)
-        options = ConvertOptions(
-            rate=args.rate, window=args.window, scans=args.scans, sparse_per_block=args.sparse_per_block,
-            block_length=args.block_length, min_range=args.min_range, max_range=args.max_range,
-            max_lateral=args.max_lateral, seed=args.seed, frame_id=args.frame_id,
-            child_frame_id=args.child_frame_id, storage=args.storage, compression=args.compress,
-            progress=not args.no_progress)
-        counts = convert(source, args.output, options)
-    except GdmError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        return 2
+    source = load_pose_source(args.input, args.format, args.drive, args.ground_offset, args.pose_hz,
+                              args.start_time)
+    options = ConvertOptions(
+        rate=args.rate, window=args.window, scans=args.scans, sparse_per_block=args.sparse_per_block,
+        block_length=args.block_length, min_range=args.min_range, max_range=args.max_range,
+        max_lateral=args.max_lateral, seed=args.seed, frame_id=args.frame_id,
+        child_frame_id=args.child_frame_id, storage=args.storage, compression=args.compress,
+        progress=not args.no_progress)
+    counts = convert(source, args.output, options)
     if source.ground_offset is None:
         print('warning: ground_offset of the pose frame is unknown and not recorded; pass --ground-offset',
               file=sys.stderr)

@@ -1,7 +1,9 @@
 """numpy <-> sensor_msgs/PointCloud2, without sensor_msgs_py (it has no wheel).
 
 Writing produces the simplest layout every consumer understands: little-endian x y z float32 followed by any extra
-float32 fields (e.g. ``confidence``), packed, ``height = 1``. Reading accepts any layout real drivers publish:
+float32 fields (e.g. ``confidence``), packed, ``height = 1``. That layout is described once, message-free
+(:func:`pack_cloud`), and both the rclpy message (:func:`to_pointcloud2`) and the rosbags message of a bag
+(:func:`gdm_ros.ros.bagio.pointcloud2_msg`) are filled from it. Reading accepts any layout real drivers publish:
 arbitrary field offsets and ``count``, ``point_step`` with padding (Velodyne/Ouster: x y z intensity ring ...),
 ``row_step`` larger than ``width * point_step``, organized clouds (``height > 1``), big-endian data and every
 PointField datatype. The message buffer is viewed in place (``np.frombuffer`` with strides); only the selected
@@ -9,7 +11,8 @@ fields are copied out.
 """
 from __future__ import annotations
 
-from typing import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from builtin_interfaces.msg import Time
@@ -29,6 +32,82 @@ DATATYPES: dict[int, str] = {
     PointField.FLOAT64: 'f8',
 }
 _XYZ = ('x', 'y', 'z')
+#: the one datatype this package writes
+FLOAT32: int = PointField.FLOAT32
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """One PointField, independent of the message class that will carry it (rclpy or rosbags)."""
+
+    name: str
+    offset: int
+    datatype: int
+    count: int = 1
+
+
+@dataclass(frozen=True)
+class PackedCloud:
+    """An unorganized cloud in the layout this package writes, ready to be put into any PointCloud2 class.
+
+    Attributes:
+        fields: x, y, z, then the extra fields, each little-endian float32 at offset ``4 * i``.
+        point_step: bytes per point.
+        width: number of points (``height`` is 1).
+        data: (width * point_step,) uint8, the message's ``data``.
+        is_dense: every written value is finite.
+    """
+
+    fields: tuple[FieldSpec, ...]
+    point_step: int
+    width: int
+    data: np.ndarray
+    is_dense: bool
+
+    @property
+    def row_step(self) -> int:
+        """Bytes per row: the whole cloud, as ``height`` is 1."""
+        return self.point_step * self.width
+
+
+def float32_fields(names: Sequence[str]) -> tuple[FieldSpec, ...]:
+    """The fields of a packed little-endian float32 cloud holding ``names`` in this order."""
+    return tuple(FieldSpec(name=name, offset=4 * i, datatype=FLOAT32) for i, name in enumerate(names))
+
+
+def pack_cloud(points: np.ndarray, fields: Mapping[str, np.ndarray] | None = None) -> PackedCloud:
+    """Pack points (and per-point float fields) into the layout every cloud of this package has.
+
+    Args:
+        points: (N, 3) coordinates (any float type; written as float32).
+        fields: extra per-point values by field name, each (N,), written as float32 after x y z.
+
+    Returns:
+        The packed cloud.
+
+    Raises:
+        PointCloudError: wrong shapes, a field length that is not N, or a field named x, y or z.
+    """
+    extra = dict(fields or {})
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise PointCloudError(f'points must be an (N, 3) array, got shape {points.shape}')
+    n = len(points)
+    for name, values in extra.items():
+        if name in _XYZ or not name:
+            raise PointCloudError(f'extra field name {name!r} is reserved or empty')
+        if np.shape(values) != (n,):
+            raise PointCloudError(f'field {name!r} has shape {np.shape(values)}, expected ({n},)')
+    names = [*_XYZ, *extra]
+    dtype = np.dtype({'names': names, 'formats': ['<f4'] * len(names)})
+    packed = np.empty(n, dtype=dtype)
+    for axis, name in enumerate(_XYZ):
+        packed[name] = points[:, axis]
+    for name, values in extra.items():
+        packed[name] = values
+    dense = bool(np.isfinite(packed.view(np.float32)).all()) if n else True
+    return PackedCloud(fields=float32_fields(names), point_step=dtype.itemsize, width=n,
+                       data=packed.view(np.uint8).reshape(-1), is_dense=dense)
 
 
 def stamp_from_ns(ns: int) -> Time:
@@ -58,38 +137,20 @@ def to_pointcloud2(points: np.ndarray, fields: Mapping[str, np.ndarray] | None =
     Raises:
         PointCloudError: wrong shapes, a field length that is not N, or a field named x, y or z.
     """
-    fields = dict(fields or {})
-    points = np.asarray(points)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise PointCloudError(f'points must be an (N, 3) array, got shape {points.shape}')
-    n = len(points)
-    for name, values in fields.items():
-        if name in _XYZ or not name:
-            raise PointCloudError(f'extra field name {name!r} is reserved or empty')
-        if np.shape(values) != (n,):
-            raise PointCloudError(f'field {name!r} has shape {np.shape(values)}, expected ({n},)')
-    names = [*_XYZ, *fields]
-    dtype = np.dtype({'names': names, 'formats': ['<f4'] * len(names)})
-    packed = np.empty(n, dtype=dtype)
-    for axis, name in enumerate(_XYZ):
-        packed[name] = points[:, axis]
-    for name, values in fields.items():
-        packed[name] = values
-
+    packed = pack_cloud(points, fields)
     msg = PointCloud2()
     msg.header.frame_id = frame_id
     if stamp is not None:
         msg.header.stamp = stamp if isinstance(stamp, Time) else stamp_from_ns(stamp)
     msg.height = 1
-    msg.width = n
-    msg.fields = [PointField(name=name, offset=4 * i, datatype=PointField.FLOAT32, count=1)
-                  for i, name in enumerate(names)]
+    msg.width = packed.width
+    msg.fields = [PointField(name=f.name, offset=f.offset, datatype=f.datatype, count=f.count) for f in packed.fields]
     msg.is_bigendian = False
-    msg.point_step = dtype.itemsize
-    msg.row_step = dtype.itemsize * n
+    msg.point_step = packed.point_step
+    msg.row_step = packed.row_step
     # One bytes assignment: rclpy converts a bytes object to its array in one copy (element-wise is ~100x slower).
-    msg.data = packed.tobytes()
-    msg.is_dense = bool(np.isfinite(packed.view(np.float32)).all()) if n else True
+    msg.data = packed.data.tobytes()
+    msg.is_dense = packed.is_dense
     return msg
 
 

@@ -24,7 +24,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos
 
-from gdm_ros.errors import BagError, GdmError
+from gdm_ros.cli.common import console_main
+from gdm_ros.errors import BagError
 from gdm_ros.ros import bagio
 
 FALLBACK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -229,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+@console_main('replay')
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``replay``; returns the exit status (2 on a user error, 0 after Ctrl-C)."""
     import rclpy
@@ -242,7 +244,6 @@ def main(argv: list[str] | None = None) -> int:
     context = rclpy.Context()
     rclpy.init(args=argv, context=context)
     node = executor = replayer = None
-    status = 0
     try:
         node = Node('replay', context=context)
         replayer = Replayer(node, args.bag, options)
@@ -261,9 +262,6 @@ def main(argv: list[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.1)
         if replayer.error is not None:
             raise replayer.error
-    except GdmError as exc:
-        print(f'error: {exc}', file=sys.stderr)
-        status = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -275,7 +273,7 @@ def main(argv: list[str] | None = None) -> int:
             node.destroy_node()
         if context.ok():
             rclpy.shutdown(context=context)
-    return status
+    return 0
 
 
 if __name__ == '__main__':

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.errors import DataFormatError
-from gdm_ros.plyio import read_ply, write_ply
+from gdm_ros.io.ply import read_ply, write_ply
 
 
 def test_round_trip_binary_little_endian(tmp_path):

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.errors import DataFormatError
-from gdm_ros.pcdio import lzf_decompress, read_pcd
+from gdm_ros.io.pcd import lzf_decompress, read_pcd
 
 
 def _header(fields, sizes, types, counts, n, data):
