@@ -57,7 +57,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _numbers(path: Path, text: str, columns: int | None = None, sep: str | None = None) -> np.ndarray:
     """Rows of numbers of a text file (blank and '#' lines skipped, one non-numeric header line allowed)."""
-    rows = []
+    rows: list[list[float]] = []
     for no, line in enumerate(text.splitlines(), start=1):
         line = line.strip()
         if not line or line.startswith('#'):

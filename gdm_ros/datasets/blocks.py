@@ -18,6 +18,7 @@ import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import fpsample
 import numpy as np
@@ -97,14 +98,15 @@ def load_block(path: str | Path) -> BlockMap:
 def save_block(path: str | Path, block: BlockMap) -> None:
     """Write a block file atomically (temporary file, then rename)."""
     path = Path(path)
-    arrays = dict(points=block.points.astype(np.float32), origin=block.origin, path=block.path,
-                  frames=block.frames.astype(np.int64), ground_offset=np.float64(block.ground_offset))
+    arrays: dict[str, np.ndarray] = dict(points=block.points.astype(np.float32), origin=block.origin, path=block.path,
+                                         frames=block.frames.astype(np.int64),
+                                         ground_offset=np.asarray(block.ground_offset, dtype=np.float64))
     if block.labels is not None:
         arrays['labels'] = block.labels.astype(np.uint8)
     if block.s_range is not None:
         arrays['s_range'] = np.asarray(block.s_range, dtype=np.float64)
     tmp = path.with_name(path.stem + '.tmp.npz')
-    np.savez(tmp, **arrays)
+    np.savez(tmp, allow_pickle=False, **arrays)
     tmp.replace(path)
 
 
@@ -247,9 +249,9 @@ def build_blocks(drive: Kitti360Drive, out_dir: str | Path, cfg: BlocksConfig, *
     if limit is not None:
         ranges = ranges[:limit]
     manifest_path = out / MANIFEST
-    manifest = {'format': FORMAT, 'root': str(drive.root.resolve()), 'drive': drive.name,
-                'config': _config_dict(cfg), 'ground_offset': drive.ground_offset,
-                'path_length_m': float(frame_s[-1]), 'blocks': [], 'complete': False}
+    manifest: dict[str, Any] = {'format': FORMAT, 'root': str(drive.root.resolve()), 'drive': drive.name,
+                                'config': _config_dict(cfg), 'ground_offset': drive.ground_offset,
+                                'path_length_m': float(frame_s[-1]), 'blocks': [], 'complete': False}
     if manifest_path.is_file():
         try:
             old = json.loads(manifest_path.read_text())

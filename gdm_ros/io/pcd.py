@@ -97,10 +97,15 @@ def _int(path: Path, header: dict[str, list[str]], key: str) -> int:
         raise DataFormatError(path, f'header {key} is missing or not an integer') from exc
 
 
+def _names(dtype: np.dtype) -> tuple[str, ...]:
+    """The field names of a structured dtype (every table here is one)."""
+    return dtype.names or ()
+
+
 def _ascii(path: Path, body: bytes, dtype: np.dtype, n: int) -> np.ndarray:
-    rows = body.decode('ascii', errors='replace').split('\n')
-    rows = [r.split() for r in rows if r.strip()][:n]
-    width = sum(int(np.prod(dtype[k].shape)) if dtype[k].shape else 1 for k in range(len(dtype)))
+    lines = body.decode('ascii', errors='replace').split('\n')
+    rows = [r.split() for r in lines if r.strip()][:n]
+    width = sum(int(np.prod(dtype[name].shape)) for name in _names(dtype))
     if len(rows) < n:
         raise DataFormatError(path, f'truncated: {n} points declared, {len(rows)} lines present')
     try:
@@ -109,7 +114,7 @@ def _ascii(path: Path, body: bytes, dtype: np.dtype, n: int) -> np.ndarray:
         raise DataFormatError(path, f'point lines must hold {width} numbers') from exc
     table = np.empty(n, dtype=dtype)
     col = 0
-    for name in dtype.names:
+    for name in _names(dtype):
         k = int(np.prod(dtype[name].shape)) if dtype[name].shape else 1
         table[name] = values[:, col:col + k].reshape(table[name].shape)
         col += k
@@ -126,7 +131,7 @@ def _compressed(path: Path, body: bytes, dtype: np.dtype, n: int) -> np.ndarray:
     # binary_compressed stores each field for all points, one field after the other.
     table = np.empty(n, dtype=dtype)
     start = 0
-    for name in dtype.names:
+    for name in _names(dtype):
         sub = dtype[name]
         size = sub.itemsize * n
         table[name] = np.frombuffer(flat, dtype=sub.base, count=n * max(1, int(np.prod(sub.shape))),

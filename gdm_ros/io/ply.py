@@ -21,7 +21,8 @@ _TYPES = {
     'int': 'i4', 'int32': 'i4', 'uint': 'u4', 'uint32': 'u4',
     'float': 'f4', 'float32': 'f4', 'double': 'f8', 'float64': 'f8',
 }
-_FORMATS = {'ascii': None, 'binary_little_endian': '<', 'binary_big_endian': '>'}
+#: PLY format -> numpy byte order of its binary data ('' for ascii, which has none)
+_FORMATS = {'ascii': '', 'binary_little_endian': '<', 'binary_big_endian': '>'}
 
 
 @dataclass

@@ -21,7 +21,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Final, Literal
 
 import numpy as np
 import yaml
@@ -44,7 +44,7 @@ from gdm_ros.ros.pointcloud2 import FieldSpec, float32_fields, pack_cloud
 
 STORAGES = ('mcap', 'sqlite3')
 COMPRESSIONS = ('none', 'zstd')
-BAG_VERSION = 9
+BAG_VERSION: Final[Literal[9]] = 9
 CUSTOM_PREFIX = 'gdm_ros.'
 
 _PLUGINS = {'mcap': StoragePlugin.MCAP, 'sqlite3': StoragePlugin.SQLITE3}

@@ -219,6 +219,7 @@ def load_pose_source(path: str | Path, fmt: str = 'auto', drive: str | None = No
     if ground_offset is not None and not math.isfinite(ground_offset):
         raise BagError(f'--ground-offset must be finite, got {ground_offset}')
     resolved = detect_format(path) if fmt == 'auto' else fmt
+    offset: float | None  # a lone pose file outside a KITTI-360 layout has none
     if resolved == 'kitti360':
         if not path.is_dir():
             raise DataFormatError(path, '--format kitti360 needs a KITTI-360 root folder (with data_poses/)')
@@ -413,8 +414,9 @@ def convert(source: PoseSource, output: str | Path, options: ConvertOptions = Co
     if size > _WARN_BYTES and options.compression == 'none':
         print(f'warning: /path messages hold about {size / 1024 ** 3:.1f} GiB; consider --window, a lower --rate '
               'or --compress zstd', file=sys.stderr)
+    # options.scans without a drive was refused above
     sparse = sample_sparse(source.drive, source, options, np.random.default_rng(options.seed)) \
-        if options.scans else []
+        if options.scans and source.drive is not None else []
     poses_msgs = bagio.pose_stamped_msgs(positions, quats, stamps, options.frame_id)
     lin, ang = _twists(source.poses, stamps)
     row_of_frame = {int(f): i for i, f in enumerate(source.frames)}
