@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from gdm_ros.errors import BagError
-from gdm_ros.ros import bagio
+from gdm_ros.ros import bag_messages, bagio
 
 
 def _fields(obj):
@@ -45,15 +45,15 @@ def _messages(rng):
     quat = rng.normal(size=(n, 4))
     quat /= np.linalg.norm(quat, axis=1, keepdims=True)
     stamps = 1_000_000_000 + np.arange(n, dtype=np.int64) * 100_000_000
-    poses = bagio.pose_stamped_msgs(pos, quat, stamps, 'map')
+    poses = bag_messages.pose_stamped_msgs(pos, quat, stamps, 'map')
     out = []
     for i in range(n):
         t = int(stamps[i])
-        out.append(('/path', t, bagio.path_msg(poses[:i + 1], t, 'map')))
-        out.append(('/odom', t, bagio.odometry_msg(pos[i], quat[i], t, 'map', 'base_link',
+        out.append(('/path', t, bag_messages.path_msg(poses[:i + 1], t, 'map')))
+        out.append(('/odom', t, bag_messages.odometry_msg(pos[i], quat[i], t, 'map', 'base_link',
                                                    rng.normal(size=3), rng.normal(size=3))))
         if i % 2 == 0:
-            out.append(('/sparse_points', t, bagio.pointcloud2_msg(rng.normal(size=(5 + i, 3)) * 20, t, 'map')))
+            out.append(('/sparse_points', t, bag_messages.pointcloud2_msg(rng.normal(size=(5 + i, 3)) * 20, t, 'map')))
     return out
 
 
@@ -137,16 +137,16 @@ def test_mcap_readable_by_independent_reader(tmp_path, compression):
 
 def test_pointcloud2_layout():
     pts = np.array([[1.0, -2.0, 3.5], [1e5, 0.25, -7.0]])
-    msg = bagio.pointcloud2_msg(pts, 5, 'map')
+    msg = bag_messages.pointcloud2_msg(pts, 5, 'map')
     assert msg.point_step == 12 and msg.row_step == 24 and msg.width == 2 and msg.height == 1
     assert not msg.is_bigendian and msg.data.dtype == np.uint8
     assert [(f.name, f.offset, f.datatype, f.count) for f in msg.fields] == [('x', 0, 7, 1), ('y', 4, 7, 1),
                                                                              ('z', 8, 7, 1)]
-    np.testing.assert_allclose(bagio.pointcloud2_points(msg), pts.astype(np.float32))
+    np.testing.assert_allclose(bag_messages.pointcloud2_points(msg), pts.astype(np.float32))
     with pytest.raises(BagError, match=r'\(N, 3\)'):
-        bagio.pointcloud2_msg(np.zeros((3, 2)), 0, 'map')
+        bag_messages.pointcloud2_msg(np.zeros((3, 2)), 0, 'map')
     with pytest.raises(BagError, match='finite'):
-        bagio.pointcloud2_msg(np.array([[np.nan, 0, 0]]), 0, 'map')
+        bag_messages.pointcloud2_msg(np.array([[np.nan, 0, 0]]), 0, 'map')
 
 
 def test_bag_cloud_and_node_cloud_share_one_layout():
@@ -155,7 +155,7 @@ def test_bag_cloud_and_node_cloud_share_one_layout():
     from gdm_ros.ros.pointcloud2 import from_pointcloud2, to_pointcloud2
 
     pts = np.random.default_rng(4).normal(size=(7, 3)) * 30
-    bag_msg = bagio.pointcloud2_msg(pts, 5, 'map')
+    bag_msg = bag_messages.pointcloud2_msg(pts, 5, 'map')
     node_msg = to_pointcloud2(pts, frame_id='map', stamp=5)
     assert [(f.name, f.offset, f.datatype, f.count) for f in bag_msg.fields] == \
         [(f.name, f.offset, f.datatype, f.count) for f in node_msg.fields]
@@ -283,9 +283,9 @@ def test_comparator_detects_differences():
         decoded = ts.deserialize_cdr(ts.serialize_cdr(msg, TYPES[topic]), TYPES[topic])
         assert_msg_equal(msg, decoded)
     odom = msgs[1][2]
-    other = bagio.odometry_msg([0, 0, 0], [0, 0, 0, 1], 5, 'map', 'base_link')
+    other = bag_messages.odometry_msg([0, 0, 0], [0, 0, 0, 1], 5, 'map', 'base_link')
     with pytest.raises(AssertionError):
         assert_msg_equal(odom, other)
     cloud = msgs[2][2]
     with pytest.raises(AssertionError):
-        assert_msg_equal(cloud, bagio.pointcloud2_msg(np.zeros((5, 3)), 1_000_000_000, 'map'))
+        assert_msg_equal(cloud, bag_messages.pointcloud2_msg(np.zeros((5, 3)), 1_000_000_000, 'map'))

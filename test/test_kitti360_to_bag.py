@@ -18,7 +18,7 @@ from gdm_ros.datasets.kitti360 import (
     write_velodyne_bin,
 )
 from gdm_ros.datasets.kitti_odometry import CAM_TO_Z_UP, kitti_odometry_to_z_up, read_kitti_odometry
-from gdm_ros.ros import bagio
+from gdm_ros.ros import bag_messages, bagio
 from gdm_ros.ros.kitti360_to_bag import main
 
 DRIVE = '2013_05_28_drive_0003_sync'
@@ -128,7 +128,7 @@ def test_kitti360_root_with_scans(kitti_root, tmp_path, capsys):
         assert m.header.frame_id == 'map' and _stamp(m) == t
         frame = frames_by_stamp[t]  # published at the time of the scan it came from
         assert frame in SCAN_FRAMES
-        pts = bagio.pointcloud2_points(m)
+        pts = bag_messages.pointcloud2_points(m)
         world = drive.scan_world(frame)
         dist, idx = cKDTree(world).query(pts)
         assert dist.max() < 1e-3  # every point is one of that scan's returns (float32 on the wire)
@@ -143,7 +143,7 @@ def test_sampling_is_seeded_and_options_apply(kitti_root, tmp_path):
     def sparse_points(name, *extra):
         out = tmp_path / name
         assert main([str(kitti_root), '--drive', DRIVE, '--scans', '-o', str(out), '--no-progress', *extra]) == 0
-        return out, np.concatenate([bagio.pointcloud2_points(m) for _, m in _read(out)['/sparse_points']])
+        return out, np.concatenate([bag_messages.pointcloud2_points(m) for _, m in _read(out)['/sparse_points']])
 
     _, a = sparse_points('a')
     _, b = sparse_points('b')

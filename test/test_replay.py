@@ -15,7 +15,7 @@ from conftest import wait_for
 from rosbags.interfaces import QosDurability, QosReliability
 
 from gdm_ros.errors import BagError
-from gdm_ros.ros import bagio
+from gdm_ros.ros import bag_messages, bagio
 from gdm_ros.ros.replay import FALLBACK_QOS, Replayer, ReplayOptions, message_class, qos_from_bag
 from test_bagio import assert_msg_equal
 
@@ -32,13 +32,13 @@ def _make_bag(path: Path, seconds: float = 1.0, hz: float = 10.0, storage: str =
     stamps = T0 + np.round(np.arange(n) * 1e9 / hz).astype(np.int64)
     pos = np.cumsum(rng.normal(size=(n, 3)), axis=0)
     quat = np.tile([0.0, 0.0, np.sin(0.2), np.cos(0.2)], (n, 1))
-    poses = bagio.pose_stamped_msgs(pos, quat, stamps, 'map')
+    poses = bag_messages.pose_stamped_msgs(pos, quat, stamps, 'map')
     msgs = []
     for i, t in enumerate(stamps.tolist()):
-        msgs.append(('/path', t, bagio.path_msg(poses[:i + 1], t, 'map')))
-        msgs.append(('/odom', t, bagio.odometry_msg(pos[i], quat[i], t, 'map', 'base_link', [1.0, 0, 0])))
+        msgs.append(('/path', t, bag_messages.path_msg(poses[:i + 1], t, 'map')))
+        msgs.append(('/odom', t, bag_messages.odometry_msg(pos[i], quat[i], t, 'map', 'base_link', [1.0, 0, 0])))
         if i % 4 == 0:
-            msgs.append(('/sparse_points', t, bagio.pointcloud2_msg(rng.normal(size=(20, 3)) * 30, t, 'map')))
+            msgs.append(('/sparse_points', t, bag_messages.pointcloud2_msg(rng.normal(size=(20, 3)) * 30, t, 'map')))
     with bagio.BagWriter(path, storage=storage) as bag:
         bag.add_topic('/path', TYPES['/path'], bagio.make_qos('reliable', 'transient_local', 3))
         bag.add_topic('/odom', TYPES['/odom'])

@@ -15,6 +15,9 @@ from gdm_ros.datasets.kitti360 import PoseTable
 from gdm_ros.datasets.tables import parse_floats, read_lines, to_rigid
 from gdm_ros.errors import DataFormatError
 
+#: Height of KITTI's left camera above the road [m] (KITTI sensor setup: cameras at 1.65 m).
+KITTI_CAMERA_HEIGHT = 1.65
+
 #: Rotation from camera axes (x right, y down, z forward) to z-up axes (x forward, y left, z up).
 CAM_TO_Z_UP = np.array([[0.0, 0.0, 1.0, 0.0],
                         [-1.0, 0.0, 0.0, 0.0],

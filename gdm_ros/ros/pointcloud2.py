@@ -3,11 +3,12 @@
 Writing produces the simplest layout every consumer understands: little-endian x y z float32 followed by any extra
 float32 fields (e.g. ``confidence``), packed, ``height = 1``. That layout is described once, message-free
 (:func:`pack_cloud`), and both the rclpy message (:func:`to_pointcloud2`) and the rosbags message of a bag
-(:func:`gdm_ros.ros.bagio.pointcloud2_msg`) are filled from it. Reading accepts any layout real drivers publish:
-arbitrary field offsets and ``count``, ``point_step`` with padding (Velodyne/Ouster: x y z intensity ring ...),
-``row_step`` larger than ``width * point_step``, organized clouds (``height > 1``), big-endian data and every
-PointField datatype. The message buffer is viewed in place (``np.frombuffer`` with strides); only the selected
-fields are copied out.
+(:func:`gdm_ros.ros.bag_messages.pointcloud2_msg`) are filled from it.
+
+Reading accepts any layout real drivers publish: arbitrary field offsets and ``count``, ``point_step`` with padding
+(Velodyne/Ouster: x y z intensity ring ...), ``row_step`` larger than ``width * point_step``, organized clouds
+(``height > 1``), big-endian data and every PointField datatype. The message buffer is viewed in place
+(``np.frombuffer`` with strides); only the selected fields are copied out.
 """
 from __future__ import annotations
 
