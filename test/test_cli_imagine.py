@@ -128,7 +128,7 @@ def test_bad_path_files_give_one_line_errors(tmp_path, capsys, make, match):
     f = make(tmp_path)
     rc, _, err = _run(capsys, f, '--stage1-only', '--no-png', '-o', tmp_path / 'm.ply', '--quiet')
     assert rc == 2
-    assert err.startswith('error: ') and err.count('\n') == 1 and f.name in err and match in err
+    assert err.startswith('error: gdm_imagine: ') and err.count('\n') == 1 and f.name in err and match in err
 
 
 def _write(path, text):

@@ -233,7 +233,8 @@ def test_clear_errors(real_data, kitti_root, tmp_path, capsys):
     assert '--format kitti-odometry' in capsys.readouterr().err
     assert main([str(cam0), '--format', 'kitti-odometry', '-o', str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.startswith('error: ') and 'expected 12 numbers, got 17' in err and '--format kitti-odometry' in err
+    assert err.startswith('error: kitti360_to_bag: ') and 'expected 12 numbers, got 17' in err
+    assert '--format kitti-odometry' in err
     assert main([str(odo), '--format', 'kitti360-poses', '-o', str(out)]) == 2
     assert 'columns' in capsys.readouterr().err
     with pytest.raises(SystemExit) as exc:

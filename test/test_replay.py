@@ -203,7 +203,7 @@ def test_replay_cli(tmp_path, ros_context, ros_executor):
     cmd = [sys.executable, '-m', 'gdm_ros.ros.replay']
 
     bad = subprocess.run([*cmd, str(tmp_path / 'missing')], env=env, capture_output=True, text=True, timeout=60)
-    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith('error: ')
+    assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith('error: replay: ')
 
     from rclpy.node import Node
 
