@@ -98,5 +98,5 @@ def extrude(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
     for tile in iter_tiles(positions, sparse, config, s_range=s_range, skip_keys=skip_keys, seed=seed):
         points = extrude_corridor(tile.corridor, config.imagine.points_per_meter, tile.rng,
                                   config.corridor.ground_offset, wall_height)
-        assembly.add(tile.corridor, points, np.zeros(len(points), np.float32), None)
+        assembly.add(tile.corridor, points, np.zeros(len(points), np.float32), group=None)  # no centroid owns them
     return assembly.build()

@@ -45,3 +45,23 @@ def test_loop_adds_no_second_band_or_wall():
     lap2 = np.stack([45 * np.cos(th), 45 * np.sin(th), np.zeros_like(th)], axis=1)
     one, two = extrude(lap2[:800], None, _cfg()), extrude(lap2, None, _cfg())
     assert len(two.points) < 1.05 * len(one.points)
+
+
+def test_baseline_and_stage1_maps_share_one_assembly():
+    # imagine(model=None) and extrude() are joined by gdm_ros.assembly: same per-tile bookkeeping, group rules
+    # of their own (stage-1 points index the joined centroids; extrusion points belong to none).
+    from gdm_ros.imagine import imagine
+
+    t = np.linspace(0.0, 2.0 * np.pi, 400)
+    pos = np.stack([60.0 * np.cos(t), 40.0 * np.sin(t), np.zeros_like(t)], axis=1)  # several tiles, one loop
+    cfg = _cfg()
+    ext = extrude(pos, None, cfg, seed=2)
+    cen = imagine(pos, None, cfg, None, seed=2)
+    for name in ('keys', 'centroids', 'width_left', 'width_right', 'stations', 'path'):
+        assert np.array_equal(getattr(ext, name), getattr(cen, name)), name
+    assert len(np.unique(cen.keys)) == len(cen.keys)
+    assert np.array_equal(cen.group, np.arange(len(cen.centroids)))
+    assert np.array_equal(cen.points, cen.centroids)
+    assert (ext.group == -1).all() and ext.confidence.dtype == np.float32 and not ext.confidence.any()
+    empty = extrude(pos, None, cfg, s_range=(1e6, 2e6))
+    assert empty.points.shape == (0, 3) and empty.keys.dtype == np.int64 and empty.group.dtype == np.int64
