@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import functools
 import sys
-from typing import Callable, ParamSpec
+from collections.abc import Callable
+from typing import ParamSpec
 
 from gdm_ros.errors import GdmError
 
