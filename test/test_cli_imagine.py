@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.cli.imagine import load_positions, main
-from gdm_ros.plyio import read_ply, write_ply
+from gdm_ros.io.ply import read_ply, write_ply
 
 
 def _positions(n=120):
@@ -128,7 +128,7 @@ def test_bad_path_files_give_one_line_errors(tmp_path, capsys, make, match):
     f = make(tmp_path)
     rc, _, err = _run(capsys, f, '--stage1-only', '--no-png', '-o', tmp_path / 'm.ply', '--quiet')
     assert rc == 2
-    assert err.startswith('error: ') and err.count('\n') == 1 and f.name in err and match in err
+    assert err.startswith('error: gdm_imagine: ') and err.count('\n') == 1 and f.name in err and match in err
 
 
 def _write(path, text):
