@@ -12,7 +12,7 @@ corridor:
   width_max: 40.0
   sparse_width_rule: farthest   # Mode 3 training corridors as the benchmark runs them
   sparse_margin: 3.0
-diffusion:
+schedule:                  # the forward process; the checkpoint carries it, generation never overrides it
   num_train_timesteps: 1000
   beta_schedule: linear
   beta_start: 0.0001
@@ -23,7 +23,6 @@ model:
   grid_channels: 48
   grid_layers: 8
   time_embed: 32
-  pooling: mean_square     # count-invariant (benchmarks/model/README.md: max-pooling learned the point count)
   # Karras et al.'s input/skip/output scaling per axis (gdm_ros/model.py), trained with its own loss weighting
   # (train.loss_weighting). data_std: along and left are the rms of the training groups' offsets; up is 3 m, half
   # its rms (6.1 m), chosen on the validation drives (IoU 2 m 30.2 % vs 29.4 % with 6 m and 28.4 % with 12 m).
@@ -37,7 +36,7 @@ train:
   learning_rate: 0.002
   min_learning_rate: 0.0001
   grad_clip: 1.0
-  # r of the paper is 5; measured here it ruins sampling: the batch-wide std(eps_hat) = 1 penalty makes the
+  # r of the paper is 5 (the default is 0, as here); measured here it ruins sampling: the batch-wide std(eps_hat) = 1 penalty makes the
   # network inflate its predictions where noise is not predictable (low t: MSE 1.2-1.3, worse than predicting 0),
   # and DDIM-10 maps of block 5 after 1000 iterations had 99 % of their points > 3 m above the road
   # (Chamfer 5.9 m vs 4.48 m for the centroids); with r = 0, 300 iterations already gave 3.99 m.

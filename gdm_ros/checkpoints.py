@@ -3,7 +3,8 @@
 A checkpoint is one ``torch.save`` file holding a dict::
 
     format: 'gdm_ros-checkpoint'   version: FORMAT_VERSION
-    config: GdmConfig.to_dict() of the training run (the model section rebuilds the network)
+    config: GdmConfig.to_dict() of the training run (the model section rebuilds the network; files written before
+        the schedule/sampling split hold a diffusion section, which :func:`gdm_ros.config.config_from_dict` maps)
     state_dict: the network weights (with ``train.ema_decay`` > 0: the moving average of the trained ones)
     meta: plain data, e.g. {'recipe': {...data...}, 'git_commit': ..., 'iteration': ..., 'loss': ...}
     train_state: optional optimiser / RNG state for resuming, and under 'model' the trained weights of a run with
@@ -22,8 +23,9 @@ from typing import Any
 import torch
 
 from gdm_ros.config import GdmConfig, config_from_dict
+from gdm_ros.denoiser import TrainedDenoiser
 from gdm_ros.errors import CheckpointError, ConfigError, GdmError
-from gdm_ros.model import GroupDenoiser, build_model
+from gdm_ros.model import build_model
 
 FORMAT = 'gdm_ros-checkpoint'
 FORMAT_VERSION = 1
@@ -34,25 +36,25 @@ class LoadedModel:
     """A checkpoint opened for use.
 
     Attributes:
-        model: the network in eval mode on the requested device, with ``train_diffusion`` set to the noise
-            schedule it was trained with.
+        model: the network (in eval mode, on the requested device) with the noise schedule it was trained on,
+            ready for :func:`gdm_ros.imagine.imagine`; ``model.network`` is the torch module.
         config: the full configuration of the training run.
         meta: the checkpoint's metadata (data recipe, git commit, iteration, loss, ...).
         train_state: optimiser and RNG state when the file holds them (for resuming), else None.
     """
 
-    model: GroupDenoiser
+    model: TrainedDenoiser
     config: GdmConfig
     meta: dict[str, Any]
     train_state: dict[str, Any] | None = None
 
-    def trained_model(self) -> GroupDenoiser | None:
+    def trained_model(self) -> TrainedDenoiser | None:
         """The network with the trained weights of a run whose file holds their moving average, else None."""
         if not self.train_state or 'model' not in self.train_state:
             return None
-        trained = copy.deepcopy(self.model)
+        trained = copy.deepcopy(self.model.network)
         trained.load_state_dict(self.train_state['model'])
-        return trained
+        return TrainedDenoiser(trained, self.model.schedule)
 
 
 def default_checkpoint_path() -> Path:
@@ -68,7 +70,7 @@ def save_checkpoint(path: str | Path, model: torch.nn.Module, config: GdmConfig,
         CheckpointError: the file cannot be written.
     """
     path = Path(path)
-    module = model.module if hasattr(model, 'module') else model  # unwrap DistributedDataParallel
+    module = model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model
     payload: dict[str, Any] = {
         'format': FORMAT,
         'version': FORMAT_VERSION,
@@ -129,7 +131,7 @@ def load_checkpoint(path: str | Path | None = None, device: str = 'cpu', num_thr
         raise CheckpointError(f'{path}: invalid config in checkpoint: {exc}') from exc
     config = config.replace(model=dataclasses.replace(config.model, device=device, num_threads=num_threads))
     try:
-        model = build_model(config.model, config.diffusion)
+        model = build_model(config.model, config.schedule)
     except GdmError as exc:
         raise CheckpointError(f'{path}: cannot build its network: {exc}') from exc
     try:
@@ -138,7 +140,5 @@ def load_checkpoint(path: str | Path | None = None, device: str = 'cpu', num_thr
         first = str(exc).strip().splitlines()
         detail = ' '.join(line.strip() for line in first[:3])[:300]
         raise CheckpointError(f'{path}: weights do not match the model config in the file: {detail}') from exc
-    model.eval()
-    model.train_diffusion = config.diffusion
-    return LoadedModel(model=model, config=config, meta=dict(payload['meta']),
+    return LoadedModel(model=TrainedDenoiser(model, config.schedule), config=config, meta=dict(payload['meta']),
                        train_state=payload.get('train_state'))

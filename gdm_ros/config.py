@@ -58,19 +58,21 @@ class CorridorConfig:
     tangent_window: float = _f(3.0, lo=0.1, hi=100.0, doc='tangents span this arc length on each side [m]')
 
 
-#: The fields of :class:`DiffusionConfig` that define the forward process a network is trained on; the others only
-#: steer sampling and may differ between training and generation.
-SCHEDULE_FIELDS = ('num_train_timesteps', 'beta_start', 'beta_end', 'beta_schedule')
-
-
 @dataclass(frozen=True)
-class DiffusionConfig:
-    """Noise schedule and sampler (paper Sec. III-A/B)."""
+class ScheduleConfig:
+    """The forward noise process (paper eq. 1-2, 6), fixed by the checkpoint: a network only denoises the
+    schedule it was trained on, so generation takes this section from the checkpoint, never from the caller."""
 
     num_train_timesteps: int = _f(1000, lo=2, hi=100000)
     beta_start: float = _f(1e-4, lo=1e-8, hi=0.5)
     beta_end: float = _f(0.02, lo=1e-8, hi=0.999)
     beta_schedule: str = _f('linear', choices=('linear', 'scaled_linear', 'cosine'))
+
+
+@dataclass(frozen=True)
+class SamplingConfig:
+    """How stage 2 samples a map from a trained network (run time: may differ from the training run's)."""
+
     sampler: str = _f('ddim', choices=('ddpm', 'ddim', 'dpmsolver'))
     steps: int = _f(10, lo=1, hi=100000, doc='denoising steps of the fast samplers (ddpm always uses all)')
     eta: float = _f(0.0, lo=0.0, hi=1.0, doc='DDIM stochasticity')
@@ -78,9 +80,6 @@ class DiffusionConfig:
                            doc='most points (plus grid-context halo) sent through the network at once')
     confidence_scale: float = _f(1.0, lo=1e-6, hi=1000.0,
                                  doc='[m] confidence = exp(-d / scale), d = last change of the x0 estimate')
-    clip_horizontal: float = _f(0.0, lo=0.0, hi=1000.0,
-                                doc='[m] clip the x0 estimate to this along/across offset from the centroid; '
-                                    '0: off (measured: clipping biased DDIM-10 maps, Chamfer 4.47 vs 4.00 m)')
     clip_vertical: tuple[float, float] = _f((-1.0, 40.0), doc='[m] clip range of the x0 estimate above the road')
     clip_heights: bool = _f(True, doc='clip the height of the x0 estimate to clip_vertical (gdm_ros/denoise.py: '
                                       'measured better on the validation drive)')
@@ -94,12 +93,9 @@ class ModelConfig:
     grid_channels: int = _f(48, lo=1, hi=4096, doc='channels of the corridor-grid convolution')
     grid_layers: int = _f(8, lo=0, hi=64, doc='residual dilated 3x3 blocks on the grid; 0: no cross-group context')
     time_embed: int = _f(32, lo=2, hi=4096)
-    pooling: str = _f('mean_square', choices=('mean_max', 'mean_square'),
-                      doc='group pooling: mean+max, or the count-invariant mean+mean-square')
-    preconditioning: str = _f('none', choices=('none', 'edm', 'noise_scaled'),
+    preconditioning: str = _f('none', choices=('none', 'edm'),
                               doc="none: the network sees x_t and predicts eps (paper); edm: Karras et al.'s "
-                                  'input/skip/output scaling per axis from data_std; noise_scaled: x_t plus a '
-                                  'copy in units of the noise level (gdm_ros/model.py)')
+                                  'input/skip/output scaling per axis from data_std (gdm_ros/model.py)')
     data_std: tuple[float, float, float] = _f((0.33, 0.33, 6.0),
                                               doc='[m] spread of clean group offsets (along, left, up), for edm')
     device: str = _f('cpu', doc="torch device, e.g. 'cpu' or 'cuda:0'")
@@ -116,12 +112,12 @@ class TrainConfig:
     learning_rate: float = _f(1e-3, lo=1e-8, hi=10.0)
     min_learning_rate: float = _f(1e-4, lo=0.0, hi=10.0, doc='end of the cosine decay of the learning rate')
     grad_clip: float = _f(1.0, lo=0.0, hi=1e6, doc='max gradient norm; 0: no clipping')
-    reg_weight: float = _f(5.0, lo=0.0, hi=1000.0, doc='r of the paper: weight of the mean/std regulariser')
+    reg_weight: float = _f(0.0, lo=0.0, hi=1000.0,
+                           doc='r of the paper (5 there): weight of the mean/std regulariser; 0, as the shipped '
+                               'recipe: r = 5 ruined sampling here (config/train.yaml)')
     loss_weighting: str = _f('uniform', choices=('uniform', 'preconditioned'),
                              doc='uniform: the noise MSE of the paper; preconditioned: the MSE of the edm network '
                                  'output (needs model.preconditioning = edm; gdm_ros/model.py loss_weight)')
-    loss_weight_cap: float = _f(0.0, lo=0.0, hi=1e9, doc='preconditioned: cap of the per-value weight (high-noise '
-                                                         'terms, mostly the unpredictable in-cell offsets); 0: none')
     sparse_per_block: int = _f(50, lo=1, hi=1_000_000, doc='Mode 3 returns sampled per block for the widths')
     width_variants: int = _f(4, lo=1, hi=1000, doc='Mode 3 corridors (sparse draws) prepared per block')
     mode1_fraction: float = _f(0.2, lo=0.0, hi=1.0, doc='share of crops on the fixed Mode 1 corridor')
@@ -146,13 +142,6 @@ class ImagineConfig:
     tile_margin: float = _f(20.0, lo=0.0, hi=1000.0, doc='context generated past each tile end [m]')
     seed: int = _f(0, lo=0)
     sparse_constraint: bool = _f(True, doc='Mode 3: keep groups that hold a sparse return through it')
-    centroid_stage: str = _f('paper', choices=('paper', 'learned'),
-                             doc='paper: stage-1 centroids at road height; learned: gdm_ros.centroid_stage raises '
-                                 'them to sampled heights (needs the height-cluster denoiser gdm_learned.pt)')
-    centroid_checkpoint: str = _f('', doc='learned centroid stage file; empty: gdm_ros/resources/centroid_learned.pt')
-    centroid_steps: int = _f(10, lo=1, hi=1000, doc='DDIM steps of the learned centroid stage')
-    centroid_temperature: float = _f(0.8, lo=0.0, hi=2.0,
-                                     doc='scale of the learned centroid stage\'s initial noise (< 1: likelier streets)')
 
 
 @dataclass(frozen=True)
@@ -207,7 +196,8 @@ class GdmConfig:
     """Root of the configuration: one section per component."""
 
     corridor: CorridorConfig = field(default_factory=CorridorConfig)
-    diffusion: DiffusionConfig = field(default_factory=DiffusionConfig)
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
+    sampling: SamplingConfig = field(default_factory=SamplingConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
     imagine: ImagineConfig = field(default_factory=ImagineConfig)
@@ -289,7 +279,7 @@ def _build(cls: type, data: Any, prefix: str) -> Any:
     for name, value in data.items():
         key = f'{prefix}.{name}' if prefix else name
         annotation = hints[name]
-        if dataclasses.is_dataclass(annotation):
+        if isinstance(annotation, type) and dataclasses.is_dataclass(annotation):
             kwargs[name] = _build(annotation, value, key)
         else:
             kwargs[name] = _coerce(key, annotation, value)
@@ -334,7 +324,7 @@ def _check_cross_field(section: Any, prefix: str) -> None:
             raise ConfigError(key('width_range'), f'need 0 < low <= high, got {list(section.width_range)}')
         if section.width_min > section.width_max:
             raise ConfigError(key('width_min'), 'must not exceed width_max')
-    if isinstance(section, DiffusionConfig) and section.beta_start >= section.beta_end:
+    if isinstance(section, ScheduleConfig) and section.beta_start >= section.beta_end:
         raise ConfigError(key('beta_start'), 'must be smaller than beta_end')
     if isinstance(section, BlocksConfig) and section.min_range >= section.max_range:
         raise ConfigError(key('min_range'), 'must be smaller than max_range')
@@ -351,12 +341,74 @@ def _check_cross_field(section: Any, prefix: str) -> None:
                                                     f'{list(section.sensor_frames)}')
 
 
+#: Keys that configs and checkpoints of earlier releases hold and this one does not: (section, key) -> (the values
+#: that meant what this release always does, or None for any value; what to do otherwise). Such a key is dropped.
+_RETIRED_KEYS: dict[tuple[str, str], tuple[tuple[Any, ...] | None, str]] = {
+    ('model', 'pooling'): (('mean_square',), 'mean + max pooling was removed (the network learned the point count '
+                                             'from it, benchmarks/model/README.md); retrain with the default '
+                                             'mean + mean-square pooling (make train) and delete the key'),
+    ('sampling', 'clip_horizontal'): ((0, 0.0), 'horizontal x0 clipping was removed (it biased the maps, '
+                                                'benchmarks/model/README.md); delete the key'),
+    ('train', 'loss_weight_cap'): ((0, 0.0), 'the loss weight cap was removed (not better, benchmarks/model/'
+                                             'README.md); delete the key'),
+    ('imagine', 'centroid_stage'): (('paper',), 'the learned centroid stage was removed (benchmarks/learned/'
+                                                'README.md; its code is in commit 26c0d9e); delete the key and use '
+                                                'the shipped checkpoint'),
+    ('imagine', 'centroid_checkpoint'): (None, ''),
+    ('imagine', 'centroid_steps'): (None, ''),
+    ('imagine', 'centroid_temperature'): (None, ''),
+}
+
+#: Values of kept keys that earlier releases accepted: (section, key, value) -> what to do.
+_RETIRED_VALUES: dict[tuple[str, str, Any], str] = {
+    ('model', 'preconditioning', 'noise_scaled'): 'noise_scaled preconditioning was removed (not better than none, '
+                                                  'benchmarks/model/README.md); retrain with edm (make train)',
+}
+
+
+def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` in the layout of this release: the old ``diffusion`` section split into ``schedule`` and
+    ``sampling``, retired keys at their inert values dropped (see :data:`_RETIRED_KEYS`).
+
+    Raises:
+        ConfigError: a retired key or value that changed behaviour, or old and new layout mixed.
+    """
+    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
+    old = data.pop('diffusion', None)
+    if old is not None:
+        if 'schedule' in data or 'sampling' in data:
+            raise ConfigError('diffusion', 'the old diffusion section is now schedule + sampling; give one layout')
+        if not isinstance(old, dict):
+            raise ConfigError('diffusion', f'expected a mapping, got {type(old).__name__}')
+        names = {f.name for f in dataclasses.fields(ScheduleConfig)}
+        data['schedule'] = {k: v for k, v in old.items() if k in names}
+        data['sampling'] = {k: v for k, v in old.items() if k not in names}
+    for (section, key), (inert, advice) in _RETIRED_KEYS.items():
+        part = data.get(section)
+        if not isinstance(part, dict) or key not in part:
+            continue
+        value = part.pop(key)
+        if inert is not None and value not in inert:
+            raise ConfigError(f'{section}.{key}', f'{value!r}: {advice}')
+    for (section, key, value), advice in _RETIRED_VALUES.items():
+        part = data.get(section)
+        if isinstance(part, dict) and part.get(key) == value:
+            raise ConfigError(f'{section}.{key}', f'{value!r}: {advice}')
+    return data
+
+
 def config_from_dict(data: dict[str, Any] | None) -> GdmConfig:
     """Build and validate a :class:`GdmConfig` from a nested dict; missing keys take defaults.
 
+    The layout of earlier releases (a ``diffusion`` section, retired options at their inert values, as the shipped
+    checkpoint stores its config) is upgraded first; a retired option that changed behaviour is an error that
+    says what to do.
+
     Raises:
-        ConfigError: unknown key, wrong type or out-of-range value.
+        ConfigError: unknown key, wrong type, out-of-range value or retired option.
     """
+    if isinstance(data, dict):
+        data = _upgrade(data)
     return _build(GdmConfig, data, '')
 
 

@@ -3,7 +3,7 @@
 Each group lives in the frame of its stage-1 anchor (``Corridor.centroids - height * z``, the road point of the
 cell, see :mod:`gdm_ros.grouping`) rotated to the station's (along, left, up) axes. The sampler runs over all
 groups of the corridor together, one timestep at a time; within a timestep the network sees the groups in
-batches of about ``DiffusionConfig.batch_points`` points, each widened by the grid-context halo of the model
+batches of about ``SamplingConfig.batch_points`` points, each widened by the grid-context halo of the model
 (``model.receptive_field`` stations on both sides), so that memory stays bounded and the result does not depend
 on the batching. World coordinates are restored as ``p = A + R g`` in float64.
 
@@ -21,41 +21,42 @@ around them; at the end they are exactly the known points. Measured with the shi
 block, DDIM-10 on three held-out blocks: Chamfer distance 0.004-0.026 m lower (0.1-0.7 %), so it is kept
 (benchmarks/model/README.md).
 
-x0 clipping, like diffusers' ``clip_sample`` but with the bounds of a street: ``clip_heights`` (on by default) keeps
-the height of every clean-point estimate within ``clip_vertical`` of the road (default -1 m to 40 m: less than 0.5 %
-of ground-truth points lie more than 1 m below the road under their station). Unclipped, a network unsure of a cell
-sends some of its points below the road, where nothing exists; measured on the validation drive (Mode 3, the eps
-network shipped before, ``benchmarks/model/tune_sampler.py``) clipping at -1 m lowered the share of points more
-than 1 m below the road from 9.4 % to 1.9 % and raised IoU at 2 m from 25.7 % to 26.4 % (Chamfer 1.88 -> 1.83 m).
-The preconditioned network shipped now hardly needs it (the same maps within 0.01 m with and without).
-``clip_horizontal`` > 0 (off) also bounds the along/across offsets to a group's extent, a guard for badly trained
-networks; with the shipped network it biased the maps, so it is off.
+Per-step constraints: after every sampler step each constraint (a callable ``(sample, timestep) -> sample`` on all
+points in their group frames) replaces what it knows about the sample at the new timestep; the sparse-return
+replacement above is one. They run in :func:`_sample`, in the order :func:`denoise_groups` lists them.
+
+x0 clipping, like diffusers' ``clip_sample`` but with the bounds of a street: ``clip_heights`` (on by default) has
+the sampler keep the height of every clean-point estimate within ``clip_vertical`` of the road (default -1 m to
+40 m: less than 0.5 % of ground-truth points lie more than 1 m below the road under their station), and step with
+the noise that the clipped estimate implies. Unclipped, a network unsure of a cell sends some of its points below
+the road, where nothing exists; measured on the validation drive (Mode 3, the eps network shipped before,
+``benchmarks/model/tune_sampler.py``) clipping at -1 m lowered the share of points more than 1 m below the road
+from 9.4 % to 1.9 % and raised IoU at 2 m from 25.7 % to 26.4 % (Chamfer 1.88 -> 1.83 m). The preconditioned
+network shipped now hardly needs it (the same maps within 0.01 m with and without).
+
+Stopping: ``should_stop`` is asked before every sampler step; when it returns True, :class:`~gdm_ros.errors.Cancelled`
+is raised, so a node that shuts down waits at most one step.
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from gdm_ros.config import SCHEDULE_FIELDS, DiffusionConfig
-from gdm_ros.diffusion import make_sampler
-from gdm_ros.errors import GdmError
+from gdm_ros.config import SamplingConfig
+from gdm_ros.denoiser import Denoiser
+from gdm_ros.diffusion import SampleBounds, Sampler, make_sampler
+from gdm_ros.errors import Cancelled, GdmError
 from gdm_ros.grouping import assign_to_groups, corridor_features, corridor_origins, station_frames
 from gdm_ros.model import GroupBatch
 
 if TYPE_CHECKING:  # pragma: no cover
     from gdm_ros.corridor import Corridor
 
-
-def _schedule_config(model: Any, diffusion: DiffusionConfig) -> DiffusionConfig:
-    """The sampler settings of ``diffusion`` on the noise schedule the model was trained with (when known)."""
-    trained = getattr(model, 'train_diffusion', None)
-    if trained is None:
-        return diffusion
-    import dataclasses
-    return dataclasses.replace(diffusion, **{name: getattr(trained, name) for name in SCHEDULE_FIELDS})
+#: A per-step constraint: the sample (all points, group frames) at a timestep -> the constrained sample.
+StepConstraint = Callable[[torch.Tensor, int], torch.Tensor]
 
 
 class _Chunk:
@@ -110,20 +111,20 @@ def _chunks(cell: np.ndarray, counts: np.ndarray, batch_points: int, halo: int,
     return chunks
 
 
-def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: Any, diffusion: DiffusionConfig,
+def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: Denoiser, sampling: SamplingConfig,
                    rng: np.random.Generator, *, known: np.ndarray | None = None,
+                   should_stop: Callable[[], bool] | None = None,
                    progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Generate the points of every corridor group by reverse diffusion (see the module docstring).
 
     Args:
         corridor: stage-1 output (centroids, cells, lateral offsets, heights, widths, path).
         points_per_group: (G,) number of points to generate in each group (0 allowed).
-        model: a :class:`~gdm_ros.model.GroupDenoiser` (or any callable taking a
-            :class:`~gdm_ros.model.GroupBatch` and returning eps_hat (N, 3)).
-        diffusion: sampler settings; the noise schedule is taken from the model's training when it carries one
-            (``model.train_diffusion``, set by :func:`gdm_ros.checkpoints.load_checkpoint`).
+        model: the network and the noise schedule it was trained on (e.g. ``load_checkpoint(...).model``).
+        sampling: run-time sampler settings (sampler, steps, eta, clipping, batching, confidence).
         rng: source of all randomness (the initial noise and the DDPM/DDIM noise).
         known: (K, 3) world points the map must pass through, or None.
+        should_stop: asked before every sampler step; True stops the generation.
         progress: show a tqdm bar over the sampler steps.
 
     Returns:
@@ -132,6 +133,7 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: An
 
     Raises:
         GdmError: ``points_per_group`` does not match the corridor or is negative.
+        Cancelled: ``should_stop`` returned True.
     """
     counts = np.asarray(points_per_group, dtype=np.int64).reshape(-1)
     num_groups = len(corridor.centroids)
@@ -146,59 +148,25 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: An
 
     origins = corridor_origins(corridor)
     frames = station_frames(corridor.path, corridor.cell[:, 0])
-    features = corridor_features(corridor)
-    cfg = _schedule_config(model, diffusion)
-    sampler = make_sampler(cfg)
-    params = list(model.parameters()) if hasattr(model, 'parameters') else []
-    device = params[0].device if params else torch.device('cpu')
+    device = model.device
+    sampler = make_sampler(model.schedule, sampling, _height_bounds(sampling, device))
     gen = torch.Generator(device=device)
     gen.manual_seed(int(rng.integers(0, 2 ** 63 - 1)))
-
-    halo = int(getattr(model, 'receptive_field', 0))
-    chunks = _chunks(corridor.cell, counts, cfg.batch_points, halo, features, device)
+    chunks = _chunks(corridor.cell, counts, sampling.batch_points, int(model.receptive_field),
+                     corridor_features(corridor), device)
     x = torch.randn((total, 3), generator=gen, dtype=torch.float32, device=device)
 
     slots, source, known_local = _known_slots(known, corridor, counts, origins, frames)
-    known_idx = torch.from_numpy(slots).to(device)
-    known_x0 = torch.from_numpy(known_local.astype(np.float32)).to(device)
-
-    def impose(x: torch.Tensor, t: int) -> torch.Tensor:
-        if len(slots) == 0:
-            return x
-        a = sampler.abar(t)
-        noise = torch.randn(known_x0.shape, generator=gen, dtype=x.dtype, device=device)
-        x[known_idx] = (a ** 0.5) * known_x0 + ((1.0 - a) ** 0.5) * noise
-        return x
-
-    timesteps = [int(t) for t in sampler.timesteps]
-    x = impose(x, timesteps[0])
-    x0_prev: torch.Tensor | None = None
-    x0_last: torch.Tensor | None = None
-    was_training = getattr(model, 'training', False)
-    if hasattr(model, 'eval'):
-        model.eval()
-    try:
-        with torch.inference_mode():
-            for t in tqdm(timesteps, desc='denoising', unit='step', disable=not progress, leave=False):
-                eps = torch.empty_like(x)
-                for chunk in chunks:
-                    out = model(chunk.batch(x, t))
-                    eps[chunk.core_index] = out[chunk.core_mask]
-                x0 = sampler.predict_x0(eps, t, x)
-                if cfg.clip_horizontal > 0 or cfg.clip_heights:
-                    x0, eps = _clip_x0(x0, x, t, sampler, cfg)
-                x0_prev, x0_last = x0_last, x0
-                x = sampler.step(eps, t, x, gen)
-                x = impose(x, sampler.prev_timestep(t))
-    finally:
-        if was_training and hasattr(model, 'train'):
-            model.train()
+    constraints: list[StepConstraint] = []
+    if len(slots):
+        constraints.append(KnownPoints(slots, known_local, sampler, gen))
+    x, x0_prev = _sample(model, sampler, chunks, x, constraints, gen, should_stop, progress)
 
     if x0_prev is None:
         conf = np.ones(total, dtype=np.float32)
     else:
         d = torch.linalg.vector_norm(x - x0_prev, dim=1).double().cpu().numpy()
-        conf = np.exp(-d / cfg.confidence_scale).astype(np.float32)
+        conf = np.exp(-d / sampling.confidence_scale).astype(np.float32)
     local = x.double().cpu().numpy()
     if len(slots):
         conf[slots] = 1.0
@@ -209,23 +177,67 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: An
     return points, np.clip(conf, 0.0, 1.0), group
 
 
-def _clip_x0(x0: torch.Tensor, x: torch.Tensor, t: int, sampler: Any,
-             cfg: DiffusionConfig) -> tuple[torch.Tensor, torch.Tensor]:
-    """Clip the clean-point estimate to the group's extent and re-derive the noise that implies it.
+def _height_bounds(sampling: SamplingConfig, device: torch.device) -> SampleBounds | None:
+    """The sampler's clip range of the clean-point estimate: heights above the road only (group frames)."""
+    if not sampling.clip_heights:
+        return None
+    inf = float('inf')
+    z_lo, z_hi = sampling.clip_vertical
+    return SampleBounds(low=torch.tensor([-inf, -inf, z_lo], dtype=torch.float32, device=device),
+                        high=torch.tensor([inf, inf, z_hi], dtype=torch.float32, device=device))
 
-    At high t the x0 estimate divides the network's error by sqrt(abar_t) (1/0.006 at t = 999), so an imperfect
-    network throws estimates tens of metres away; a group's points, however, lie within ``clip_horizontal`` of
-    its centroid horizontally (by construction of the groups) and within ``clip_vertical`` of the road. Like
-    ``clip_sample`` of the diffusers schedulers, but with the bounds of a group instead of [-1, 1].
+
+def _sample(model: Denoiser, sampler: Sampler, chunks: Sequence[_Chunk], x: torch.Tensor,
+            constraints: Sequence[StepConstraint], gen: torch.Generator, should_stop: Callable[[], bool] | None,
+            progress: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The reverse process from ``x`` at the first timestep: the final sample and the x0 estimate of the step
+    before the last (None with a single step).
+
+    Raises:
+        Cancelled: ``should_stop`` returned True before a step.
     """
-    h = cfg.clip_horizontal if cfg.clip_horizontal > 0 else float('inf')
-    z_lo, z_hi = cfg.clip_vertical
-    lo = torch.tensor([-h, -h, z_lo], dtype=x0.dtype, device=x0.device)
-    hi = torch.tensor([h, h, z_hi], dtype=x0.dtype, device=x0.device)
-    clipped = torch.maximum(torch.minimum(x0, hi), lo)
-    a = sampler.abar(t)
-    eps = (x - a ** 0.5 * clipped) / (1.0 - a) ** 0.5
-    return clipped, eps
+    timesteps = [int(t) for t in sampler.timesteps]
+    for constraint in constraints:
+        x = constraint(x, timesteps[0])
+    x0_prev: torch.Tensor | None = None
+    x0_last: torch.Tensor | None = None
+    with torch.inference_mode():
+        for t in tqdm(timesteps, desc='denoising', unit='step', disable=not progress, leave=False):
+            if should_stop is not None and should_stop():
+                raise Cancelled(f'denoising stopped before the sampler step at t = {t}')
+            eps = torch.empty_like(x)
+            for chunk in chunks:
+                out = model.predict_noise(chunk.batch(x, t))
+                eps[chunk.core_index] = out[chunk.core_mask]
+            step = sampler.step(eps, t, x, gen)
+            x0_prev, x0_last = x0_last, step.pred_original_sample
+            x = step.prev_sample
+            for constraint in constraints:
+                x = constraint(x, sampler.prev_timestep(t))
+    return x, x0_prev
+
+
+class KnownPoints:
+    """RePaint-style constraint: known slots hold the known points noised to the current timestep (eq. 6).
+
+    Args:
+        slots: (K,) global point indices taken by known points.
+        local: (K, 3) their group-frame coordinates.
+        sampler: gives abar_t.
+        generator: draws the noise (the run's generator, so the result stays seeded).
+    """
+
+    def __init__(self, slots: np.ndarray, local: np.ndarray, sampler: Sampler, generator: torch.Generator):
+        self.sampler = sampler
+        self.generator = generator
+        self.slots = torch.from_numpy(slots).to(generator.device)
+        self.x0 = torch.from_numpy(local.astype(np.float32)).to(generator.device)
+
+    def __call__(self, x: torch.Tensor, t: int) -> torch.Tensor:
+        a = self.sampler.abar(t)
+        noise = torch.randn(self.x0.shape, generator=self.generator, dtype=x.dtype, device=x.device)
+        x[self.slots] = (a ** 0.5) * self.x0 + ((1.0 - a) ** 0.5) * noise
+        return x
 
 
 def _known_assignment(known: np.ndarray | None, corridor: 'Corridor',

@@ -1,9 +1,11 @@
 """Noise schedule and samplers of the group diffusion (paper Sec. III-A/B, eq. 1-2 and 6-10).
 
 Every group is diffused in its own frame ``g = p - C`` (eq. 5-8), so the schedule math is the plain DDPM math on
-per-point 3-vectors; :mod:`gdm_ros.denoise` does the frame changes. The samplers follow the shape of the
-``diffusers`` schedulers so that they are familiar: ``set_timesteps(n)``, ``.timesteps`` (descending ints),
-``step(eps, t, x_t, generator) -> x_prev`` and ``add_noise(x0, eps, t)``.
+per-point 3-vectors; :mod:`gdm_ros.denoise` does the frame changes. The samplers have the shape of the
+``diffusers`` schedulers: ``set_timesteps(n)``, ``.timesteps`` (descending ints), ``add_noise(x0, eps, t)`` and
+``step(eps, t, x_t, generator) -> SamplerOutput(prev_sample, pred_original_sample)``; like diffusers'
+``clip_sample``, a sampler built with :class:`SampleBounds` clips its clean-sample estimate (here to bounds of any
+shape, e.g. per axis or per point) and steps with the noise that the clipped estimate implies.
 
 * :class:`DDPMSampler`: eq. 9-10 of the paper, ``x_{t-1} = (x_t - beta_t / sqrt(1 - abar_t) eps) / sqrt(alpha_t)
   + sqrt(beta_t) z``. With fewer than ``T`` steps the same formula is applied between the visited timesteps with
@@ -18,11 +20,12 @@ Tensors are torch tensors of any shape; schedule scalars are computed in float64
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from gdm_ros.config import DiffusionConfig
+from gdm_ros.config import SamplingConfig, ScheduleConfig
 from gdm_ros.errors import ConfigError
 
 
@@ -45,7 +48,36 @@ def make_betas(schedule: str, num_timesteps: int, beta_start: float = 1e-4, beta
         steps = np.arange(num_timesteps + 1, dtype=np.float64) / num_timesteps
         abar = np.cos((steps + s) / (1 + s) * math.pi / 2) ** 2
         return np.clip(1.0 - abar[1:] / abar[:-1], 0.0, 0.999)
-    raise ConfigError('diffusion.beta_schedule', f'unknown schedule {schedule!r}')
+    raise ConfigError('schedule.beta_schedule', f'unknown schedule {schedule!r}')
+
+
+@dataclass(frozen=True)
+class SamplerOutput:
+    """What one sampler step gives (the fields of diffusers' scheduler outputs).
+
+    Attributes:
+        prev_sample: x at the next (lower) timestep, :meth:`Sampler.prev_timestep`.
+        pred_original_sample: the clean-sample estimate x0 of this step, clipped when the sampler has bounds.
+    """
+
+    prev_sample: torch.Tensor
+    pred_original_sample: torch.Tensor
+
+
+@dataclass(frozen=True)
+class SampleBounds:
+    """Bounds of the clean-sample estimate, broadcastable to the sample (per axis, per point, or both).
+
+    Attributes:
+        low, high: tensors in the sample's dtype and device; +-inf leaves a value unbounded.
+    """
+
+    low: torch.Tensor
+    high: torch.Tensor
+
+    def clip(self, x0: torch.Tensor) -> torch.Tensor:
+        """``x0`` clamped into ``[low, high]``."""
+        return torch.maximum(torch.minimum(x0, self.high), self.low)
 
 
 class NoiseSchedule:
@@ -56,7 +88,7 @@ class NoiseSchedule:
         num_train_timesteps: T.
     """
 
-    def __init__(self, cfg: DiffusionConfig):
+    def __init__(self, cfg: ScheduleConfig):
         self.num_train_timesteps = cfg.num_train_timesteps
         self.betas = make_betas(cfg.beta_schedule, cfg.num_train_timesteps, cfg.beta_start, cfg.beta_end)
         self.alphas = 1.0 - self.betas
@@ -83,12 +115,13 @@ class NoiseSchedule:
         return a.sqrt() * x0 + (1.0 - a).sqrt() * eps
 
 
-class _Sampler(NoiseSchedule):
-    """Shared timestep bookkeeping of the samplers."""
+class Sampler(NoiseSchedule):
+    """Shared timestep bookkeeping, x0 estimate and clipping of the samplers; subclasses give :meth:`_update`."""
 
-    def __init__(self, cfg: DiffusionConfig):
-        super().__init__(cfg)
-        self.eta = cfg.eta
+    def __init__(self, schedule: ScheduleConfig, eta: float = 0.0, bounds: SampleBounds | None = None):
+        super().__init__(schedule)
+        self.eta = eta
+        self.bounds = bounds
         self.timesteps = np.arange(self.num_train_timesteps - 1, -1, -1, dtype=np.int64)
         self._prev = self._prev_table()
 
@@ -100,7 +133,7 @@ class _Sampler(NoiseSchedule):
         """
         T = self.num_train_timesteps
         if not 1 <= num_inference_steps <= T:
-            raise ConfigError('diffusion.steps', f'{num_inference_steps} is outside [1, {T}]')
+            raise ConfigError('sampling.steps', f'{num_inference_steps} is outside [1, {T}]')
         ts = np.round(np.arange(T, 0, -T / num_inference_steps)).astype(np.int64) - 1
         self.timesteps = np.unique(ts)[::-1].copy()
         self._prev = self._prev_table()
@@ -122,18 +155,39 @@ class _Sampler(NoiseSchedule):
         a = self.abar(int(t))
         return (x_t - math.sqrt(1.0 - a) * eps) / math.sqrt(a)
 
+    def step(self, eps: torch.Tensor, t: int, x_t: torch.Tensor,
+             generator: torch.Generator | None = None) -> SamplerOutput:
+        """One reverse step from ``t`` to :meth:`prev_timestep` given the network's noise prediction ``eps``.
+
+        With :attr:`bounds` the clean-sample estimate is clipped and the step follows the noise it implies, as
+        diffusers' ``clip_sample`` does.
+        """
+        t = int(t)
+        # The updates are written in the noise (DDIM and DPM-Solver recompute x0 from it): a few vector operations
+        # that keep maps bit-identical to those made before the sampler returned its estimate.
+        x0 = self.predict_x0(eps, t, x_t)
+        if self.bounds is not None:
+            x0 = self.bounds.clip(x0)
+            a = self.abar(t)
+            eps = (x_t - a ** 0.5 * x0) / (1.0 - a) ** 0.5
+        return SamplerOutput(prev_sample=self._update(eps, t, x_t, generator), pred_original_sample=x0)
+
+    def _update(self, eps: torch.Tensor, t: int, x_t: torch.Tensor,
+                generator: torch.Generator | None) -> torch.Tensor:
+        """x at :meth:`prev_timestep` from x at ``t`` and the (possibly clip-implied) noise ``eps``."""
+        raise NotImplementedError
+
     @staticmethod
     def _noise(like: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
         return torch.randn(like.shape, generator=generator, dtype=like.dtype, device=like.device)
 
 
-class DDPMSampler(_Sampler):
+class DDPMSampler(Sampler):
     """Ancestral DDPM sampler, paper eq. 9-10 (variance sigma_t^2 = beta_t, as in the paper)."""
 
-    def step(self, eps: torch.Tensor, t: int, x_t: torch.Tensor,
-             generator: torch.Generator | None = None) -> torch.Tensor:
-        """One reverse step from ``t`` to :meth:`prev_timestep`; no noise is added on the last step."""
-        t = int(t)
+    def _update(self, eps: torch.Tensor, t: int, x_t: torch.Tensor,
+                generator: torch.Generator | None) -> torch.Tensor:
+        """Eq. 9-10 between the visited timesteps; no noise is added on the last step."""
         prev = self.prev_timestep(t)
         a_t, a_prev = self.abar(t), self.abar(prev)
         alpha = a_t / a_prev
@@ -144,13 +198,12 @@ class DDPMSampler(_Sampler):
         return mean + math.sqrt(beta) * self._noise(x_t, generator)
 
 
-class DDIMSampler(_Sampler):
+class DDIMSampler(Sampler):
     """DDIM (Song et al. 2021): deterministic for ``eta = 0``."""
 
-    def step(self, eps: torch.Tensor, t: int, x_t: torch.Tensor,
-             generator: torch.Generator | None = None) -> torch.Tensor:
-        """One reverse step from ``t`` to :meth:`prev_timestep`."""
-        t = int(t)
+    def _update(self, eps: torch.Tensor, t: int, x_t: torch.Tensor,
+                generator: torch.Generator | None) -> torch.Tensor:
+        """Song et al.'s eq. 12 with sigma_t scaled by ``eta``."""
         prev = self.prev_timestep(t)
         a_t, a_prev = self.abar(t), self.abar(prev)
         x0 = self.predict_x0(eps, t, x_t)
@@ -161,25 +214,26 @@ class DDIMSampler(_Sampler):
         return out
 
 
-class DPMSolverSampler(_Sampler):
+class DPMSolverSampler(Sampler):
     """DPM-Solver++ (2M) of Lu et al. 2022, data prediction, first order on the first and the last step."""
 
-    def reset(self) -> None:
+    def __init__(self, schedule: ScheduleConfig, eta: float = 0.0, bounds: SampleBounds | None = None):
         self._last_x0: torch.Tensor | None = None
         self._last_h: float | None = None
+        super().__init__(schedule, eta, bounds)
 
-    def __init__(self, cfg: DiffusionConfig):
-        super().__init__(cfg)
-        self.reset()
+    def reset(self) -> None:
+        """Forget the previous step's x0 estimate (a new trajectory starts)."""
+        self._last_x0 = None
+        self._last_h = None
 
     def _lambda(self, t: int) -> float:
         a = self.abar(t)
         return 0.5 * math.log(a / (1.0 - a))
 
-    def step(self, eps: torch.Tensor, t: int, x_t: torch.Tensor,
-             generator: torch.Generator | None = None) -> torch.Tensor:
-        """One multistep update from ``t`` to :meth:`prev_timestep` (``generator`` unused: deterministic)."""
-        t = int(t)
+    def _update(self, eps: torch.Tensor, t: int, x_t: torch.Tensor,
+                generator: torch.Generator | None) -> torch.Tensor:
+        """One multistep update (``generator`` unused: deterministic)."""
         prev = self.prev_timestep(t)
         x0 = self.predict_x0(eps, t, x_t)
         if prev < 0:
@@ -197,15 +251,21 @@ class DPMSolverSampler(_Sampler):
         return out
 
 
-def make_sampler(cfg: DiffusionConfig) -> _Sampler:
-    """The sampler named by ``cfg.sampler`` with its timesteps set (ddpm: all T, others: ``cfg.steps``).
+def make_sampler(schedule: ScheduleConfig, sampling: SamplingConfig,
+                 bounds: SampleBounds | None = None) -> Sampler:
+    """The sampler named by ``sampling.sampler`` with its timesteps set (ddpm: all T, others: ``sampling.steps``).
+
+    Args:
+        schedule: the noise process the network was trained on.
+        sampling: the run-time sampler settings (``eta`` is used by DDIM only).
+        bounds: clip range of the clean-sample estimate, or None.
 
     Raises:
         ConfigError: unknown sampler or a step count outside [1, T].
     """
-    classes = {'ddpm': DDPMSampler, 'ddim': DDIMSampler, 'dpmsolver': DPMSolverSampler}
-    if cfg.sampler not in classes:
-        raise ConfigError('diffusion.sampler', f'unknown sampler {cfg.sampler!r}')
-    sampler = classes[cfg.sampler](cfg)
-    sampler.set_timesteps(cfg.num_train_timesteps if cfg.sampler == 'ddpm' else cfg.steps)
+    classes: dict[str, type[Sampler]] = {'ddpm': DDPMSampler, 'ddim': DDIMSampler, 'dpmsolver': DPMSolverSampler}
+    if sampling.sampler not in classes:
+        raise ConfigError('sampling.sampler', f'unknown sampler {sampling.sampler!r}')
+    sampler = classes[sampling.sampler](schedule, sampling.eta, bounds)
+    sampler.set_timesteps(schedule.num_train_timesteps if sampling.sampler == 'ddpm' else sampling.steps)
     return sampler

@@ -52,3 +52,8 @@ class CheckpointError(GdmError):
 
 class BagError(GdmError):
     """A rosbag2 bag cannot be written or read."""
+
+
+class Cancelled(GdmError):
+    """A long computation stopped because its caller asked it to (e.g. a node shutting down between sampler
+    steps); nothing it would have returned was produced."""

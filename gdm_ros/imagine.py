@@ -14,11 +14,6 @@ Density: ``points_per_meter`` is preserved per metre of path (:func:`points_per_
 shared by the cells across its band, so a wide street spreads the same points over more cells, and cells dropped
 because they were already mapped (loops, repeated passes) cost no points.
 
-Centroid stage (``ImagineConfig.centroid_stage``): ``paper`` (default) denoises the stage-1 groups at road height as
-in the paper; ``learned`` widens each tile's cells to ``corridor.width_max`` on both sides (the mode's widths become
-conditions), lets :mod:`gdm_ros.centroid_stage` sample which height groups stand over each cell, and denoises those
-with the height-cluster denoiser that must then be passed as ``model`` (``gdm_ros/resources/gdm_learned.pt``).
-
 Determinism: with the same inputs, config and seed the result is bit-identical. Randomness comes from
 ``numpy.random.default_rng`` streams keyed by ``(seed, purpose, first station of the tile)``, so a tile's points do
 not depend on which other tiles are generated in the same call.
@@ -27,7 +22,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, Iterator
+from typing import TYPE_CHECKING, Any, Callable, Iterator
 
 import numpy as np
 from tqdm import tqdm
@@ -36,6 +31,9 @@ from gdm_ros.config import GdmConfig
 from gdm_ros.corridor import Corridor, build_corridor, cell_keys, check_sparse, keys_to_cells
 from gdm_ros.errors import GdmError
 from gdm_ros.paths import ResampledPath, check_positions, resample_path
+
+if TYPE_CHECKING:  # pragma: no cover - torch is only imported for stage 2
+    from gdm_ros.denoiser import Denoiser
 
 _STREAM_WIDTHS = 0
 _STREAM_TILE = 1
@@ -149,9 +147,6 @@ def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConf
         skip = done.near(lo_xy, hi_xy)
         corridor = build_corridor(sub, ccfg, near, np.random.default_rng([seed, _STREAM_WIDTHS]),
                                   s_range=(a, b), skip_keys=skip)
-        if config.imagine.centroid_stage == 'learned':
-            from gdm_ros.centroid_stage import widen_corridor  # its cells reach width_max; widths kept
-            corridor = widen_corridor(corridor, sub, ccfg, (a, b), skip)
         done.add(corridor.keys)
         known = near[np.isin(cell_keys(near, ccfg.spacing), corridor.keys)] if use_sparse else near
         station = int(round(a / ccfg.spacing))
@@ -194,20 +189,23 @@ def points_per_group(corridor: Corridor, points_per_meter: float) -> np.ndarray:
     return np.diff(np.concatenate([[0.0], total])).astype(np.int64)
 
 
-def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, model: Any, *,
+def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, model: 'Denoiser | None', *,
             s_range: tuple[float, float] | None = None, skip_keys: np.ndarray | None = None,
-            seed: int | None = None, progress: bool = False) -> ImaginedMap:
+            seed: int | None = None, should_stop: Callable[[], bool] | None = None,
+            progress: bool = False) -> ImaginedMap:
     """Imagine the map around a path.
 
     Args:
         positions: (N, 3) float64 world positions of the path frame, z up, in driving order.
         sparse: (K, 3) float64 world sparse returns (used in Mode 3), or None.
-        config: the whole configuration (corridor, diffusion, imagine sections are used).
-        model: the denoiser (e.g. ``load_checkpoint(...).model``), or None for the stage-1 baseline: the
-            centroids themselves with confidence 0.
+        config: the whole configuration (corridor, sampling, imagine sections are used; the noise schedule is
+            the model's).
+        model: the denoiser (:class:`gdm_ros.denoiser.Denoiser`, e.g. ``load_checkpoint(...).model``), or None
+            for the stage-1 baseline: the centroids themselves with confidence 0.
         s_range: generate only stations with global arc length in ``[s0, s1)`` (the node's new tiles).
         skip_keys: world cell keys already mapped (:attr:`ImaginedMap.keys` of earlier calls); not generated again.
         seed: overrides ``config.imagine.seed``.
+        should_stop: asked before every sampler step; True stops the call (a node shutting down).
         progress: show a tqdm progress bar over the tiles.
 
     Returns:
@@ -216,14 +214,16 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
     Raises:
         PathError: the path is malformed (wrong shape, non-finite, too short).
         PointCloudError: the sparse returns are malformed.
-        GdmError: a bad seed or ``s_range``; errors of stage 2 propagate.
+        GdmError: a bad seed or ``s_range``, or a model that is not a Denoiser; errors of stage 2 propagate.
+        Cancelled: ``should_stop`` returned True.
     """
     t0 = time.perf_counter()
-    if model is not None and not callable(model):
-        raise GdmError(f'model must be a denoiser module or None, got {type(model).__name__}')
-    denoise_groups = None
     if model is not None:
         from gdm_ros.denoise import denoise_groups  # torch is only needed for stage 2
+        from gdm_ros.denoiser import Denoiser
+        if not isinstance(model, Denoiser):
+            raise GdmError(f'model must be a gdm_ros.denoiser.Denoiser (e.g. load_checkpoint(...).model) or None, '
+                           f'got {type(model).__name__}')
     ccfg = config.corridor
     known_on = ccfg.mode == 3 and config.imagine.sparse_constraint
     parts: dict[str, list[np.ndarray]] = {k: [] for k in
@@ -234,21 +234,15 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
     with tqdm(total=total, desc='imagining', unit='tile', disable=not progress) as bar:
         for tile in tiles:
             corridor = tile.corridor
-            if denoise_groups is None:
+            if model is None:
                 points = corridor.centroids
                 conf = np.zeros(len(points), dtype=np.float32)
                 group = np.arange(len(points), dtype=np.int64)
             elif len(corridor):
                 counts = points_per_group(corridor, config.imagine.points_per_meter)
                 known = tile.known if known_on and len(tile.known) else None
-                if config.imagine.centroid_stage == 'learned':
-                    from gdm_ros.centroid_stage import imagine_tile
-                    near = tile.known if ccfg.mode == 3 and len(tile.known) else None
-                    points, conf, group = imagine_tile(corridor, near, model, config, tile.rng,
-                                                       progress=progress and total == 1)
-                else:
-                    points, conf, group = denoise_groups(corridor, counts, model, config.diffusion, tile.rng,
-                                                         known=known, progress=progress and total == 1)
+                points, conf, group = denoise_groups(corridor, counts, model, config.sampling, tile.rng, known=known,
+                                                     should_stop=should_stop, progress=progress and total == 1)
             else:
                 points, conf, group = np.zeros((0, 3)), np.zeros(0, np.float32), np.zeros(0, np.int64)
             emitted = corridor.emitted_stations

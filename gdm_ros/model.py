@@ -5,8 +5,8 @@ This network spends little per point and puts the context across groups on a sma
 
 1. per point: a 2-layer MLP (width ``hidden``) of the noisy offset g_t (in the station frame), with a bias from
    the group's features and the timestep embedding;
-2. per group: mean- and max- or mean-square-pooling of those point features (a PointNet over the ~8 points of
-   a group; ``pooling = mean_square`` is count-invariant, see :func:`_pool`);
+2. per group: mean- and mean-square-pooling of those point features (a PointNet over the ~8 points of a group,
+   count-invariant, see :func:`_pool`);
 3. across groups: the pooled vectors are scattered into the path-aligned corridor grid (station x lateral cell),
    and ``grid_layers`` residual 3x3 convolutions with dilations 1, 2, 4, 8, ... give every group a receptive
    field of ``receptive_field`` cells (15 m with 4 layers) in both directions at a cost per cell, not per point;
@@ -26,14 +26,9 @@ with the x0 estimate turned back into eps, so the samplers and the checkpoints a
 EDM's too (:meth:`GroupDenoiser.loss_weight`, ``train.loss_weighting = preconditioned``): the plain noise MSE
 weights F by ``(data_std / r)^2``, so at high noise F, which alone sets the x0 estimate there, is hardly trained.
 
-``preconditioning = 'noise_scaled'`` keeps the eps output and adds a second copy of the input in units of the noise
-level, ``S tanh(x_t / (S sqrt(1 - abar_t)))`` with S = 5: for a point on the road (clean offset 0) that copy *is*
-eps, whatever t, where the raw input would have to be divided by a t-dependent factor of up to 100; points far
-from their anchor saturate it and are read from the raw copy.
-
 The shipped checkpoint uses ``edm`` with the preconditioned loss (measured on the validation drives,
-benchmarks/model/README.md, last section); ``none`` is the paper's parametrisation, and ``noise_scaled`` was not
-better than it; both stay for experiments.
+benchmarks/model/README.md, last section); ``none`` is the paper's parametrisation. Variants measured and not
+kept (max pooling, a noise-scaled input copy) are in benchmarks/model/README.md.
 """
 from __future__ import annotations
 
@@ -46,7 +41,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from gdm_ros.config import DiffusionConfig, ModelConfig
+from gdm_ros.config import ModelConfig, ScheduleConfig
 from gdm_ros.diffusion import NoiseSchedule
 from gdm_ros.errors import ConfigError, GdmError
 from gdm_ros.grouping import NUM_GROUP_FEATURES
@@ -105,31 +100,28 @@ class _GridBlock(nn.Module):
         return grid + self.mix(F.silu(y))
 
 
-#: bound of the noise-scaled input copy (``preconditioning = 'noise_scaled'``), in units of the noise level
-_SATURATION = 5.0
-
-
 class GroupDenoiser(nn.Module):
     """eps_theta(P_t, C, t): predicts the noise of every point of every group (see the module docstring)."""
+
+    # buffers of the edm preconditioning (absent with ``preconditioning = 'none'``)
+    abar: torch.Tensor
+    data_std: torch.Tensor
 
     def __init__(self, cfg: ModelConfig, alphas_cumprod: Sequence[float] | None = None):
         super().__init__()
         self.cfg = cfg
-        if cfg.preconditioning != 'none':
+        if cfg.preconditioning == 'edm':
             if alphas_cumprod is None:
-                raise GdmError(f'{cfg.preconditioning} preconditioning needs the noise schedule '
-                               '(build_model(cfg, diffusion))')
-            if cfg.preconditioning == 'edm' and min(cfg.data_std) <= 0:
+                raise GdmError('edm preconditioning needs the noise schedule (build_model(cfg, schedule))')
+            if min(cfg.data_std) <= 0:
                 raise ConfigError('model.data_std', f'must be > 0 on every axis for edm, got {cfg.data_std}')
-            # not in the state_dict: rebuilt from the checkpoint's diffusion section
+            # not in the state_dict: rebuilt from the checkpoint's schedule section
             self.register_buffer('abar', torch.as_tensor(np.asarray(alphas_cumprod), dtype=torch.float64),
                                  persistent=False)
-            if cfg.preconditioning == 'edm':
-                self.register_buffer('data_std', torch.tensor(cfg.data_std, dtype=torch.float64),
-                                     persistent=False)
+            self.register_buffer('data_std', torch.tensor(cfg.data_std, dtype=torch.float64), persistent=False)
         h, c, e = cfg.hidden, cfg.grid_channels, cfg.time_embed
         self.time_mlp = nn.Sequential(nn.Linear(e, e), nn.SiLU(), nn.Linear(e, e))
-        self.point_in = nn.Linear(6 if cfg.preconditioning == 'noise_scaled' else 3, h)
+        self.point_in = nn.Linear(3, h)
         self.group_bias = nn.Linear(NUM_GROUP_FEATURES + e, h)
         self.point_hidden = nn.Linear(h, h)
         self.pool = nn.Linear(2 * h + NUM_GROUP_FEATURES, c)
@@ -152,11 +144,9 @@ class GroupDenoiser(nn.Module):
         x, mix = batch.x, None
         if self.cfg.preconditioning == 'edm':
             x, mix = self._precondition(batch)
-        elif self.cfg.preconditioning == 'noise_scaled':
-            x = self._noise_scaled(batch)
         hpt = F.silu(self.point_in(x) + gb[batch.group])
         hpt = F.silu(self.point_hidden(hpt))                                          # (N, h)
-        pooled = _pool(hpt, batch.group, num_groups, self.cfg.pooling)
+        pooled = _pool(hpt, batch.group, num_groups)
         ctx = self.pool(torch.cat([pooled, batch.features], dim=1))                   # (G, c)
         if self.blocks:
             rows, cols = batch.grid_size
@@ -197,11 +187,6 @@ class GroupDenoiser(nn.Module):
         """(N, 1) float64 abar_t of every point's grid."""
         return self.abar[batch.t][batch.sample][batch.group][:, None]
 
-    def _noise_scaled(self, batch: GroupBatch) -> torch.Tensor:
-        """(N, 6) input: x_t and its soft-saturated copy in units of the noise level (module docstring)."""
-        noise = torch.sqrt(1.0 - self._point_abar(batch)).to(batch.x.dtype)
-        return torch.cat([batch.x, _SATURATION * torch.tanh(batch.x / (_SATURATION * noise))], dim=1)
-
     def _precondition(self, batch: GroupBatch) -> tuple[torch.Tensor, tuple[torch.Tensor, torch.Tensor]]:
         """Network input x~ / r and the factors of ``eps_hat = skip * input - scale * F`` (module docstring)."""
         abar = self._point_abar(batch)
@@ -211,39 +196,35 @@ class GroupDenoiser(nn.Module):
         return x, ((sigma / r).to(x.dtype), (self.data_std / r).to(x.dtype))
 
 
-def _pool(h: torch.Tensor, group: torch.Tensor, num_groups: int, mode: str = 'mean_max') -> torch.Tensor:
-    """(G, 2h): mean and max (``mean_max``) or mean and mean square (``mean_square``) of each group's features.
+def _pool(h: torch.Tensor, group: torch.Tensor, num_groups: int) -> torch.Tensor:
+    """(G, 2h): mean and mean square of each group's features; empty groups give zeros.
 
-    Mean and mean square are independent of how many points a group has. Max-pooling is not: the maximum of
+    Both are independent of how many points a group has. Max-pooling (measured and removed) is not: the maximum of
     more samples is larger, and in ground-truth blocks the point count of a 1 m cell tells what stands there (a
     facade cell holds many points, a road cell few), a cue that does not exist at inference, where every group
     gets the same count. A network with max-pooling learned it: fed 23 points per group it raised 65 % of the
-    points more than 3 m above the road, fed 3 points 5 % (benchmarks/model/README.md). Empty groups give zeros.
+    points more than 3 m above the road, fed 3 points 5 % (benchmarks/model/README.md).
     """
     width = h.shape[1]
     count = torch.bincount(group, minlength=num_groups).clamp_min(1).to(h.dtype)[:, None]
     total = h.new_zeros(num_groups, width).index_add_(0, group, h)
-    if mode == 'mean_square':
-        square = h.new_zeros(num_groups, width).index_add_(0, group, h * h)
-        return torch.cat([total / count, square / count], dim=1)
-    index = group[:, None].expand(-1, width)
-    peak = h.new_zeros(num_groups, width).scatter_reduce(0, index, h, 'amax', include_self=False)
-    return torch.cat([total / count, peak], dim=1)
+    square = h.new_zeros(num_groups, width).index_add_(0, group, h * h)
+    return torch.cat([total / count, square / count], dim=1)
 
 
-def build_model(cfg: ModelConfig, diffusion: DiffusionConfig | None = None) -> GroupDenoiser:
+def build_model(cfg: ModelConfig, schedule: ScheduleConfig | None = None) -> GroupDenoiser:
     """A freshly initialised :class:`GroupDenoiser` on ``cfg.device``.
 
     Args:
         cfg: the network.
-        diffusion: the noise schedule it is trained with; needed (and only used) by ``preconditioning = 'edm'``.
+        schedule: the noise schedule it is trained with; needed (and only used) by ``preconditioning = 'edm'``.
 
     Raises:
         GdmError: edm preconditioning without a schedule; ConfigError for a non-positive ``data_std``.
     """
     if cfg.num_threads > 0:
         torch.set_num_threads(cfg.num_threads)
-    abar = NoiseSchedule(diffusion).alphas_cumprod if diffusion is not None else None
+    abar = NoiseSchedule(schedule).alphas_cumprod.tolist() if schedule is not None else None
     return GroupDenoiser(cfg, abar).to(torch.device(cfg.device))
 
 

@@ -7,7 +7,7 @@ returns of the block (as the benchmark samples them), plus one Mode 1 corridor. 
 t uniformly in [0, T) per crop and standard normal noise per point, noises the group-frame offsets with eq. 6 and
 regresses the noise with the loss of eq. 15 (:func:`gdm_ros.losses.diffusion_loss`; with
 ``train.loss_weighting = preconditioned`` weighted per value so that it is the MSE of the edm network's output,
-:meth:`gdm_ros.model.GroupDenoiser.loss_weight`, optionally capped at ``train.loss_weight_cap``). AdamW with a
+:meth:`gdm_ros.model.GroupDenoiser.loss_weight`). AdamW with a
 cosine decay from ``learning_rate`` to ``min_learning_rate`` and gradient clipping. With ``train.ema_decay`` > 0
 the checkpoint's weights are an exponential moving average of the trained ones (:class:`WeightAverage`; the
 trained weights travel in the resume state): the maps of single snapshots of one run differ more than their
@@ -40,13 +40,13 @@ import torch
 from tqdm import tqdm
 
 from gdm_ros.checkpoints import load_checkpoint, save_checkpoint
-from gdm_ros.config import SCHEDULE_FIELDS, DiffusionConfig, GdmConfig, validate
+from gdm_ros.config import GdmConfig, SamplingConfig, validate
 from gdm_ros.corridor import build_corridor
 from gdm_ros.diffusion import NoiseSchedule
 from gdm_ros.errors import CheckpointError, GdmError
 from gdm_ros.grouping import TrainingGroups, group_block
 from gdm_ros.losses import diffusion_loss
-from gdm_ros.model import GroupBatch, build_model
+from gdm_ros.model import GroupBatch, GroupDenoiser, build_model
 from gdm_ros.paths import resample_path
 
 
@@ -123,7 +123,7 @@ class TrainingData:
                gen: torch.Generator) -> tuple[GroupBatch, torch.Tensor, torch.Tensor]:
         """``count`` random crops as one batch: (batch with noisy x, true noise, clean x0)."""
         tc = self.cfg.train
-        crops = []
+        crops: list[tuple[TrainingGroups, np.ndarray, int]] = []
         while len(crops) < count:
             b = int(rng.integers(len(self.mode1)))
             groups = self.mode1[b] if rng.random() < tc.mode1_fraction else \
@@ -184,8 +184,8 @@ class WeightAverage:
         self.updates += 1
         for avg, p in zip(self.model.parameters(), model.parameters()):
             avg.mul_(d).add_(p.detach(), alpha=1.0 - d)
-        for avg, b in zip(self.model.buffers(), model.buffers()):
-            avg.copy_(b)
+        for avg_buffer, buffer in zip(self.model.buffers(), model.buffers()):
+            avg_buffer.copy_(buffer)
 
 
 def snapshot_path(out: str | Path, iteration: int) -> Path:
@@ -215,17 +215,111 @@ def _learning_rate(cfg: GdmConfig, it: int) -> float:
 
 def _resumable(cfg: GdmConfig) -> GdmConfig:
     """The parts of a config that must agree to resume: all but the device, threads, the run length, the
-    snapshot interval and the sampler settings (training uses only the noise schedule of the diffusion section;
-    sampler defaults may change between releases without touching a run)."""
-    schedule = DiffusionConfig(**{name: getattr(cfg.diffusion, name) for name in SCHEDULE_FIELDS})
+    snapshot interval and the sampling section (training uses only the noise schedule; sampler defaults may change
+    between releases without touching a run)."""
     return cfg.replace(model=dataclasses.replace(cfg.model, device='cpu', num_threads=0),
                        train=dataclasses.replace(cfg.train, iterations=1, max_seconds=0.0, snapshot_every=0),
-                       diffusion=schedule)
+                       sampling=SamplingConfig())
 
 
 def _dist_info() -> tuple[int, int, int]:
     world = int(os.environ.get('WORLD_SIZE', '1'))
     return world, int(os.environ.get('RANK', '0')), int(os.environ.get('LOCAL_RANK', '0'))
+
+
+@dataclass
+class _Run:
+    """The state of one training run that a checkpoint saves and a resume restores."""
+
+    cfg: GdmConfig
+    model: GroupDenoiser
+    opt: torch.optim.Optimizer
+    rng: np.random.Generator
+    gen: torch.Generator
+    average: WeightAverage | None = None
+    iteration: int = 0
+    history: list[dict[str, float]] = dataclasses.field(default_factory=list)
+    seconds_before: float = 0.0
+
+    def resume(self, out: Path) -> None:
+        """Continue from the checkpoint ``out``.
+
+        Raises:
+            CheckpointError: the file is corrupt, holds no training state or was trained with another config.
+        """
+        loaded = load_checkpoint(out, device=str(next(self.model.parameters()).device))
+        if _resumable(loaded.config) != _resumable(self.cfg):
+            raise CheckpointError(f'{out}: cannot resume, the checkpoint was trained with another config '
+                                  '(start a new --out or pass the same --config)')
+        state = loaded.train_state
+        if state is None:
+            raise CheckpointError(f'{out}: cannot resume, the checkpoint holds no training state')
+        # With an average the file's weights are the average; the trained ones are in the resume state.
+        shipped = loaded.model.network.state_dict()
+        self.model.load_state_dict(state['model'] if 'model' in state else shipped)
+        self.opt.load_state_dict(state['optimizer'])
+        self.rng.bit_generator.state = json.loads(state['numpy_rng'])
+        self.gen.set_state(state['torch_gen'])
+        self.iteration = int(state['iteration'])
+        self.history = json.loads(state['history'])
+        self.seconds_before = float(state['seconds'])
+        if self.average is not None:
+            self.average = WeightAverage(self.model, self.average.decay, updates=self.iteration)
+            if self.iteration > 0:
+                self.average.model.load_state_dict(shipped)
+
+    def save(self, out: Path, meta: dict[str, Any], seconds: float) -> None:
+        """Write the checkpoint (and the snapshot ``train.snapshot_every`` asks for)."""
+        state = {'optimizer': self.opt.state_dict(), 'numpy_rng': json.dumps(self.rng.bit_generator.state),
+                 'torch_gen': self.gen.get_state(), 'iteration': self.iteration,
+                 'history': json.dumps(self.history), 'seconds': seconds}
+        shipped: torch.nn.Module = self.model
+        if self.average is not None:
+            state['model'] = {k: v.detach().cpu() for k, v in self.model.state_dict().items()}
+            shipped = self.average.model
+        save_checkpoint(out, shipped, self.cfg, meta, train_state=state)
+        every = self.cfg.train.snapshot_every
+        if every > 0 and self.iteration % every == 0:
+            save_checkpoint(snapshot_path(out, self.iteration), shipped, self.cfg, meta, train_state=state)
+
+
+def _step(run: _Run, net: torch.nn.Module, data: TrainingData, schedule: NoiseSchedule,
+          device: torch.device) -> tuple[float, float]:
+    """One optimiser step; (total loss, noise MSE)."""
+    tc = run.cfg.train
+    batch, eps, _ = data.sample(run.rng, tc.batch_blocks, schedule, run.gen)
+    batch = batch.to(device)
+    for group in run.opt.param_groups:
+        group['lr'] = _learning_rate(run.cfg, run.iteration)
+    eps_hat = net(batch)
+    weight = run.model.loss_weight(batch) if tc.loss_weighting == 'preconditioned' else None
+    parts = diffusion_loss(eps_hat, eps.to(device), tc.reg_weight, weight)
+    run.opt.zero_grad(set_to_none=True)
+    parts.total.backward()
+    if tc.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(run.model.parameters(), tc.grad_clip)
+    run.opt.step()
+    if run.average is not None:
+        run.average.update(run.model)
+    run.iteration += 1
+    return float(parts.total.detach()), parts.mse
+
+
+def _means(window: list[tuple[float, float]]) -> tuple[float, float]:
+    """Mean total loss and mean noise MSE of the iterations since the last log line."""
+    return float(np.mean([w[0] for w in window])), float(np.mean([w[1] for w in window]))
+
+
+def _start_distributed(device: torch.device, local_rank: int) -> tuple[torch.device, bool]:
+    """Join the torchrun process group: this rank's device, and whether this call created the group."""
+    import torch.distributed as dist
+    own_group = not dist.is_initialized()
+    if own_group:
+        dist.init_process_group(backend='nccl' if device.type == 'cuda' else 'gloo')
+    if device.type == 'cuda':
+        device = torch.device('cuda', local_rank)
+        torch.cuda.set_device(device)
+    return device, own_group
 
 
 def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe: dict[str, Any] | None = None,
@@ -249,120 +343,70 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
     validate(cfg)
     tc = cfg.train
     world, rank, local_rank = _dist_info()
-    distributed = world > 1
-    device = torch.device(cfg.model.device)
-    if distributed:
-        import torch.distributed as dist
-        from torch.nn.parallel import DistributedDataParallel
-        backend = 'nccl' if device.type == 'cuda' else 'gloo'
-        own_group = not dist.is_initialized()
-        if own_group:
-            dist.init_process_group(backend=backend)
-        if device.type == 'cuda':
-            device = torch.device('cuda', local_rank)
-            torch.cuda.set_device(device)
+    device, own_group = torch.device(cfg.model.device), False
+    if world > 1:
+        device, own_group = _start_distributed(device, local_rank)
     torch.manual_seed(tc.seed)
-    model = build_model(dataclasses.replace(cfg.model, device=str(device)), cfg.diffusion)
-    schedule = NoiseSchedule(cfg.diffusion)
+    model = build_model(dataclasses.replace(cfg.model, device=str(device)), cfg.schedule)
+    schedule = NoiseSchedule(cfg.schedule)
     opt = torch.optim.AdamW(model.parameters(), lr=tc.learning_rate, weight_decay=1e-4)
-    rng = np.random.default_rng([tc.seed, rank])
-    gen = torch.Generator().manual_seed(tc.seed * 1000 + rank)
-    start_it, history, elapsed_before = 0, [], 0.0
-
+    run = _Run(cfg, model, opt, np.random.default_rng([tc.seed, rank]),
+               torch.Generator().manual_seed(tc.seed * 1000 + rank))
+    if tc.ema_decay > 0:
+        run.average = WeightAverage(model, tc.ema_decay)
     if resume and out is not None and Path(out).exists():
-        loaded = load_checkpoint(out, device=str(device))
-        if _resumable(loaded.config) != _resumable(cfg):
-            raise CheckpointError(f'{out}: cannot resume, the checkpoint was trained with another config '
-                                  '(start a new --out or pass the same --config)')
-        state = loaded.train_state
-        if state is None:
-            raise CheckpointError(f'{out}: cannot resume, the checkpoint holds no training state')
-        # With an average the file's weights are the average; the trained ones are in the resume state.
-        model.load_state_dict(state['model'] if 'model' in state else loaded.model.state_dict())
-        opt.load_state_dict(state['optimizer'])
-        rng.bit_generator.state = json.loads(state['numpy_rng'])
-        gen.set_state(state['torch_gen'])
-        start_it = int(state['iteration'])
-        history = json.loads(state['history'])
-        elapsed_before = float(state['seconds'])
-    average = WeightAverage(model, tc.ema_decay, updates=start_it) if tc.ema_decay > 0 else None
-    if average is not None and start_it > 0:
-        average.model.load_state_dict(loaded.model.state_dict())
+        run.resume(Path(out))
 
     net: torch.nn.Module = model
-    if distributed:
+    if world > 1:
+        from torch.nn.parallel import DistributedDataParallel
         net = DistributedDataParallel(model, device_ids=[device.index] if device.type == 'cuda' else None)
     writer = log or tqdm.write
     is_main = rank == 0
     meta_base = {'recipe': recipe or {}, 'git_commit': git_commit(), 'blocks': len(data)}
-
-    def save(it: int, loss: float, mse: float, seconds: float) -> None:
-        if out is None or not is_main:
-            return
-        state = {'optimizer': opt.state_dict(), 'numpy_rng': json.dumps(rng.bit_generator.state),
-                 'torch_gen': gen.get_state(), 'iteration': it, 'history': json.dumps(history),
-                 'seconds': seconds}
-        shipped = model
-        if average is not None:
-            state['model'] = {k: v.detach().cpu() for k, v in model.state_dict().items()}
-            shipped = average.model
-        meta = {**meta_base, 'iteration': it, 'loss': loss, 'mse': mse, 'seconds': round(seconds, 1)}
-        save_checkpoint(out, shipped, cfg, meta, train_state=state)
-        if tc.snapshot_every > 0 and it % tc.snapshot_every == 0:
-            save_checkpoint(snapshot_path(out, it), shipped, cfg, meta, train_state=state)
-
     t0 = time.perf_counter()
     loss_avg = mse_avg = float('nan')
+
+    def save(seconds: float | None = None) -> None:
+        if out is not None and is_main:
+            seconds = run.seconds_before + time.perf_counter() - t0 if seconds is None else seconds
+            meta = {**meta_base, 'iteration': run.iteration, 'loss': loss_avg, 'mse': mse_avg,
+                    'seconds': round(seconds, 1)}
+            run.save(Path(out), meta, seconds)
+
     window: list[tuple[float, float]] = []
-    it = start_it
-    bar = tqdm(total=tc.iterations, initial=start_it, desc='training', unit='it',
+    bar = tqdm(total=tc.iterations, initial=run.iteration, desc='training', unit='it',
                disable=not (progress and is_main))
     net.train()
     try:
-        while it < tc.iterations:
-            if tc.max_seconds > 0 and elapsed_before + time.perf_counter() - t0 >= tc.max_seconds:
+        while run.iteration < tc.iterations:
+            if tc.max_seconds > 0 and run.seconds_before + time.perf_counter() - t0 >= tc.max_seconds:
                 break
-            batch, eps, _ = data.sample(rng, tc.batch_blocks, schedule, gen)
-            batch = batch.to(device)
-            for group in opt.param_groups:
-                group['lr'] = _learning_rate(cfg, it)
-            eps_hat = net(batch)
-            weight = model.loss_weight(batch) if tc.loss_weighting == 'preconditioned' else None
-            if weight is not None and tc.loss_weight_cap > 0:
-                weight = weight.clamp_max(tc.loss_weight_cap)
-            parts = diffusion_loss(eps_hat, eps.to(device), tc.reg_weight, weight)
-            opt.zero_grad(set_to_none=True)
-            parts.total.backward()
-            if tc.grad_clip > 0:
-                torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
-            opt.step()
-            if average is not None:
-                average.update(model)
-            it += 1
-            window.append((float(parts.total.detach()), parts.mse))
+            window.append(_step(run, net, data, schedule, device))
+            it = run.iteration
             bar.update(1)
             if it % tc.log_every == 0 or it == tc.iterations:
-                loss_avg = float(np.mean([w[0] for w in window]))
-                mse_avg = float(np.mean([w[1] for w in window]))
+                loss_avg, mse_avg = _means(window)
                 window = []
-                seconds = elapsed_before + time.perf_counter() - t0
-                history.append({'iteration': it, 'loss': loss_avg, 'mse': mse_avg, 'seconds': round(seconds, 1)})
+                seconds = run.seconds_before + time.perf_counter() - t0
+                run.history.append({'iteration': it, 'loss': loss_avg, 'mse': mse_avg,
+                                    'seconds': round(seconds, 1)})
                 bar.set_postfix(loss=f'{loss_avg:.4f}')
                 if is_main:
                     writer(f'it {it} loss {loss_avg:.4f} mse {mse_avg:.4f} lr {_learning_rate(cfg, it):.2e} '
                            f'{seconds:.0f} s')
             if it % tc.checkpoint_every == 0 or (tc.snapshot_every > 0 and it % tc.snapshot_every == 0):
-                save(it, loss_avg, mse_avg, elapsed_before + time.perf_counter() - t0)
+                save()
     finally:
         bar.close()
     if window:
-        loss_avg = float(np.mean([w[0] for w in window]))
-        mse_avg = float(np.mean([w[1] for w in window]))
-    seconds = elapsed_before + time.perf_counter() - t0
-    save(it, loss_avg, mse_avg, seconds)
-    if distributed:
+        loss_avg, mse_avg = _means(window)
+    seconds = run.seconds_before + time.perf_counter() - t0
+    save(seconds)
+    if world > 1:
+        import torch.distributed as dist
         dist.barrier()
         if own_group:
             dist.destroy_process_group()
-    return TrainResult(iterations=it, seconds=seconds, loss=loss_avg, mse=mse_avg, history=history,
+    return TrainResult(iterations=run.iteration, seconds=seconds, loss=loss_avg, mse=mse_avg, history=run.history,
                        checkpoint=Path(out) if out is not None else None)

@@ -144,7 +144,7 @@ def test_bad_sparse_checkpoint_and_options(tmp_path, capsys):
     rc, _, err = _run(capsys, tmp_path / 'p.npy', '--checkpoint', _write(tmp_path / 'c.pt', 'x'), '--quiet')
     assert rc == 2 and 'c.pt' in err and err.count('\n') == 1
     rc, _, err = _run(capsys, tmp_path / 'p.npy', '--steps', 0, '--stage1-only', '--quiet')
-    assert rc == 2 and 'diffusion.steps' in err
+    assert rc == 2 and 'sampling.steps' in err
     with pytest.raises(SystemExit) as info:
         main(['--help'])
     assert info.value.code == 0

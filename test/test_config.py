@@ -3,8 +3,8 @@ from __future__ import annotations
 
 import pytest
 
-from gdm_ros.config import (CorridorConfig, GdmConfig, NodeConfig, config_from_dict, load_config,
-                            section_from_dict)
+from gdm_ros.config import (CorridorConfig, GdmConfig, NodeConfig, SamplingConfig, ScheduleConfig, config_from_dict,
+                            load_config, section_from_dict)
 from gdm_ros.errors import ConfigError
 
 
@@ -15,12 +15,56 @@ def test_defaults_are_valid_and_round_trip():
 
 def test_yaml_overrides_only_given_keys(tmp_path):
     path = tmp_path / 'c.yaml'
-    path.write_text('corridor:\n  mode: 3\n  width_range: [10, 30]\ndiffusion:\n  steps: 25\n')
+    path.write_text('corridor:\n  mode: 3\n  width_range: [10, 30]\nsampling:\n  steps: 25\n')
     cfg = load_config(path)
     assert cfg.corridor.mode == 3
     assert cfg.corridor.width_range == (10.0, 30.0)
-    assert cfg.diffusion.steps == 25
+    assert cfg.sampling.steps == 25
     assert cfg.corridor.width == CorridorConfig().width
+
+
+def test_the_old_diffusion_section_is_split_into_schedule_and_sampling():
+    old = {'diffusion': {'num_train_timesteps': 500, 'beta_end': 0.03, 'sampler': 'dpmsolver', 'steps': 7,
+                         'clip_horizontal': 0.0, 'clip_heights': False}}
+    cfg = config_from_dict(old)
+    assert cfg.schedule == ScheduleConfig(num_train_timesteps=500, beta_end=0.03)
+    assert cfg.sampling == SamplingConfig(sampler='dpmsolver', steps=7, clip_heights=False)
+    with pytest.raises(ConfigError, match='one layout'):
+        config_from_dict({'diffusion': {'steps': 3}, 'sampling': {'steps': 4}})
+
+
+def test_the_shipped_checkpoint_config_loads_in_the_old_layout():
+    import torch
+
+    from gdm_ros.checkpoints import default_checkpoint_path
+    stored = torch.load(default_checkpoint_path(), map_location='cpu', weights_only=True)['config']
+    cfg = config_from_dict(stored)  # the file of session 3 holds a diffusion section and model.pooling
+    assert cfg.schedule == ScheduleConfig() and cfg.sampling.sampler == 'ddim'
+    assert cfg.model.preconditioning == 'edm' and cfg.train.reg_weight == 0.0
+
+
+@pytest.mark.parametrize('section, key, value, advice', [
+    ('model', 'pooling', 'mean_max', 'retrain'),
+    ('model', 'preconditioning', 'noise_scaled', 'retrain'),
+    ('diffusion', 'clip_horizontal', 1.5, 'delete the key'),
+    ('train', 'loss_weight_cap', 10.0, 'delete the key'),
+    ('imagine', 'centroid_stage', 'learned', '26c0d9e'),
+])
+def test_removed_options_fail_with_what_to_do(section, key, value, advice):
+    with pytest.raises(ConfigError, match=advice) as info:
+        config_from_dict({section: {key: value}})
+    assert info.value.key.endswith(key)
+
+
+def test_removed_options_at_their_inert_values_are_dropped():
+    old = {'model': {'pooling': 'mean_square'}, 'train': {'loss_weight_cap': 0.0},
+           'imagine': {'centroid_stage': 'paper', 'centroid_checkpoint': '', 'centroid_steps': 10,
+                       'centroid_temperature': 0.8}}
+    assert config_from_dict(old) == GdmConfig()
+
+
+def test_reg_weight_defaults_to_the_shipped_recipe():
+    assert GdmConfig().train.reg_weight == 0.0
 
 
 @pytest.mark.parametrize('data, key', [
@@ -31,9 +75,10 @@ def test_yaml_overrides_only_given_keys(tmp_path):
     ({'corridor': {'width': 'wide'}}, 'corridor.width'),
     ({'corridor': {'width_range': [30, 10]}}, 'corridor.width_range'),
     ({'corridor': {'width_range': [10]}}, 'corridor.width_range'),
-    ({'diffusion': {'steps': 2.5}}, 'diffusion.steps'),
-    ({'diffusion': {'sampler': 'euler'}}, 'diffusion.sampler'),
-    ({'diffusion': {'beta_start': 0.1, 'beta_end': 0.01}}, 'diffusion.beta_start'),
+    ({'sampling': {'steps': 2.5}}, 'sampling.steps'),
+    ({'sampling': {'sampler': 'euler'}}, 'sampling.sampler'),
+    ({'schedule': {'beta_start': 0.1, 'beta_end': 0.01}}, 'schedule.beta_start'),
+    ({'schedule': {'steps': 10}}, 'schedule.steps'),
     ({'node': {'save_on_shutdown': 'yes'}}, 'node.save_on_shutdown'),
     ({'corridor': 5}, 'corridor'),
 ])

@@ -6,9 +6,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from gdm_ros.config import CorridorConfig, DiffusionConfig, GdmConfig, ImagineConfig, ModelConfig
+from gdm_ros.config import CorridorConfig, GdmConfig, ImagineConfig, ModelConfig, SamplingConfig, ScheduleConfig
 from gdm_ros.corridor import build_corridor
-from gdm_ros.errors import GdmError, PathError, PointCloudError
+from gdm_ros.errors import Cancelled, GdmError, PathError, PointCloudError
 from gdm_ros.imagine import imagine, iter_tiles, points_per_group
 from gdm_ros.paths import resample_path
 
@@ -21,7 +21,7 @@ def _s_curve(length=400.0):
 def _cfg(mode=1, tile=60.0, ppm=40.0, **imagine_kw):
     return GdmConfig(corridor=CorridorConfig(mode=mode),
                      imagine=ImagineConfig(tile_length=tile, points_per_meter=ppm, **imagine_kw),
-                     diffusion=DiffusionConfig(steps=2))
+                     sampling=SamplingConfig(steps=2))
 
 
 @pytest.mark.parametrize('mode', [1, 2, 3])
@@ -104,11 +104,22 @@ def test_bad_sparse_and_seed_raise_clear_errors():
 
 
 def _tiny_model():
-    """A real (untrained, tiny) GroupDenoiser from gdm_ros.model, honouring the denoise_groups interface."""
+    """A real (untrained, tiny) GroupDenoiser from gdm_ros.model with the default schedule."""
     torch = pytest.importorskip('torch')
+    from gdm_ros.denoiser import TrainedDenoiser
     from gdm_ros.model import build_model
     torch.manual_seed(0)
-    return build_model(ModelConfig(hidden=8, grid_channels=4, grid_layers=1, time_embed=8))
+    return TrainedDenoiser(build_model(ModelConfig(hidden=8, grid_channels=4, grid_layers=1, time_embed=8)),
+                           ScheduleConfig())
+
+
+def test_a_bare_network_is_refused_and_should_stop_cancels():
+    model = _tiny_model()
+    pos = _s_curve(60.0)
+    with pytest.raises(GdmError, match='Denoiser'):
+        imagine(pos, None, _cfg(), model.network)
+    with pytest.raises(Cancelled):
+        imagine(pos, None, _cfg(), model, should_stop=lambda: True)
 
 
 def test_stage2_density_determinism_and_confidence():

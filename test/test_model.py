@@ -93,7 +93,7 @@ def test_grids_of_a_batch_do_not_mix_and_shared_cells_are_averaged():
 def test_output_does_not_depend_on_how_many_points_a_group_has():
     # duplicating every point changes each group's count but not its point set: the outputs must not change
     torch.manual_seed(0)
-    model = build_model(ModelConfig(hidden=16, grid_channels=8, grid_layers=2, pooling='mean_square')).eval()
+    model = build_model(ModelConfig(hidden=16, grid_channels=8, grid_layers=2)).eval()
     batch = grid_batch(per_group=3)
     doubled = GroupBatch(batch.x.repeat(2, 1), batch.group.repeat(2), batch.features, batch.cell, batch.sample,
                          batch.t, batch.grid_size)
@@ -103,13 +103,12 @@ def test_output_does_not_depend_on_how_many_points_a_group_has():
 
 def test_edm_preconditioning_gives_unit_scale_inputs_and_targets():
     """The network input and the F that reproduces the true noise have unit spread at every t (per axis)."""
-    from gdm_ros.config import DiffusionConfig
+    from gdm_ros.config import ScheduleConfig
     from gdm_ros.diffusion import NoiseSchedule
 
     cfg = ModelConfig(hidden=8, grid_channels=8, grid_layers=1, preconditioning='edm', data_std=(0.3, 0.3, 5.0))
-    diffusion = DiffusionConfig()
-    model = build_model(cfg, diffusion)
-    schedule = NoiseSchedule(diffusion)
+    model = build_model(cfg, ScheduleConfig())
+    schedule = NoiseSchedule(ScheduleConfig())
     gen = torch.Generator().manual_seed(0)
     n = 20000
     x0 = torch.randn((n, 3), generator=gen) * torch.tensor(cfg.data_std)
@@ -128,11 +127,11 @@ def test_edm_preconditioning_gives_unit_scale_inputs_and_targets():
 
 def test_preconditioned_loss_weight_turns_the_noise_mse_into_the_mse_of_f():
     """weight * (eps_hat - eps)^2 == (F - F_target)^2 for every point, axis and t; other networks refuse."""
-    from gdm_ros.config import DiffusionConfig
+    from gdm_ros.config import ScheduleConfig
     from gdm_ros.errors import GdmError
 
     cfg = ModelConfig(hidden=8, grid_channels=8, grid_layers=1, preconditioning='edm', data_std=(0.3, 0.3, 5.0))
-    model = build_model(cfg, DiffusionConfig())
+    model = build_model(cfg, ScheduleConfig())
     for t in (0, 400, 999):
         batch = grid_batch(rows=4, cols=3, t=t)
         eps = torch.randn(batch.x.shape, generator=torch.Generator().manual_seed(t))
@@ -152,21 +151,3 @@ def test_edm_preconditioning_needs_the_schedule():
 
     with pytest.raises(GdmError):
         build_model(ModelConfig(preconditioning='edm'))
-
-
-def test_noise_scaled_input_of_a_road_point_is_its_noise():
-    from gdm_ros.config import DiffusionConfig
-    from gdm_ros.diffusion import NoiseSchedule
-
-    cfg = ModelConfig(hidden=8, grid_channels=8, grid_layers=1, preconditioning='noise_scaled')
-    diffusion = DiffusionConfig()
-    model = build_model(cfg, diffusion)
-    eps = torch.tensor([[0.3, -0.5, 0.2], [1.0, 0.1, -0.4]])
-    for t in (0, 50, 999):
-        xt = NoiseSchedule(diffusion).add_noise(torch.zeros(2, 3), eps, t).float()
-        batch = GroupBatch(x=xt, group=torch.zeros(2, dtype=torch.int64), features=torch.zeros(1, 3),
-                           cell=torch.zeros(1, 2, dtype=torch.int64), sample=torch.zeros(1, dtype=torch.int64),
-                           t=torch.tensor([t]), grid_size=(1, 1))
-        inp = model._noise_scaled(batch)
-        assert torch.allclose(inp[:, 3:], eps, atol=0.02), t  # tanh is near-linear well inside its bound
-        assert model(batch).shape == (2, 3)

@@ -64,7 +64,7 @@ def test_loss_is_mse_plus_weighted_moment_penalties():
 
 def test_training_lowers_the_loss_on_a_tiny_set(data, tmp_path, one_thread):
     cfg = tiny_config(iterations=120, learning_rate=3e-3)
-    sched = NoiseSchedule(cfg.diffusion)
+    sched = NoiseSchedule(cfg.schedule)
     batch, eps, _ = data.sample(np.random.default_rng(99), 8, sched, torch.Generator().manual_seed(99))
 
     def held_out_mse(model) -> float:
@@ -74,7 +74,7 @@ def test_training_lowers_the_loss_on_a_tiny_set(data, tmp_path, one_thread):
     torch.manual_seed(cfg.train.seed)
     before = held_out_mse(build_model(cfg.model))  # train() starts from these same initial weights
     result = train(cfg, data, tmp_path / 'm.pt', progress=False, log=lambda _: None)
-    after = held_out_mse(load_checkpoint(tmp_path / 'm.pt').model)
+    after = held_out_mse(load_checkpoint(tmp_path / 'm.pt').model.network)
     assert result.iterations == 120
     assert result.history[-1]['mse'] < result.history[0]['mse']
     assert after < 0.7 * before and after < 0.8
@@ -92,7 +92,7 @@ def test_training_is_deterministic_and_resumes_exactly(data, tmp_path, one_threa
 
     train(cfg, data, a, progress=False, log=log)
     train(cfg, data, b, progress=False, log=lambda _: None)
-    wa, wb = load_checkpoint(a).model.state_dict(), load_checkpoint(b).model.state_dict()
+    wa, wb = load_checkpoint(a).model.network.state_dict(), load_checkpoint(b).model.network.state_dict()
     for k in wa:
         torch.testing.assert_close(wa[k], wb[k], atol=0, rtol=0)
 
@@ -100,7 +100,7 @@ def test_training_is_deterministic_and_resumes_exactly(data, tmp_path, one_threa
     assert load_checkpoint(mid).meta['iteration'] == 10
     resumed = train(cfg, data, mid, resume=True, progress=False, log=lambda _: None)
     assert resumed.iterations == 20
-    wr = load_checkpoint(mid).model.state_dict()
+    wr = load_checkpoint(mid).model.network.state_dict()
     for k in wa:
         torch.testing.assert_close(wr[k], wa[k], atol=0, rtol=0)
 
@@ -108,9 +108,9 @@ def test_training_is_deterministic_and_resumes_exactly(data, tmp_path, one_threa
     with pytest.raises(CheckpointError, match='another config'):
         train(other, data, mid, resume=True, progress=False, log=lambda _: None)
     # sampler settings play no part in training: a run resumes across a change of their defaults
-    sampler_only = cfg.replace(diffusion=dataclasses.replace(cfg.diffusion, steps=25, clip_heights=False))
+    sampler_only = cfg.replace(sampling=dataclasses.replace(cfg.sampling, steps=25, clip_heights=False))
     assert train(sampler_only, data, mid, resume=True, progress=False, log=lambda _: None).iterations == 20
-    schedule = cfg.replace(diffusion=dataclasses.replace(cfg.diffusion, beta_end=0.03))
+    schedule = cfg.replace(schedule=dataclasses.replace(cfg.schedule, beta_end=0.03))
     with pytest.raises(CheckpointError, match='another config'):
         train(schedule, data, mid, resume=True, progress=False, log=lambda _: None)
 
@@ -137,11 +137,11 @@ def test_averaged_run_ships_the_average_resumes_exactly_and_keeps_snapshots(data
     a, plain = tmp_path / 'a.pt', tmp_path / 'plain.pt'
     train(cfg, data, a, progress=False, log=lambda _: None)
     train(tiny_config(iterations=20), data, plain, progress=False, log=lambda _: None)
-    shipped, trained = load_checkpoint(a), load_checkpoint(plain).model.state_dict()
+    shipped, trained = load_checkpoint(a), load_checkpoint(plain).model.network.state_dict()
     # the trained weights are those of the run without an average; the file's weights differ from them
     for k, v in shipped.train_state['model'].items():
         torch.testing.assert_close(v, trained[k], atol=0, rtol=0)
-    weights = shipped.model.state_dict()
+    weights = shipped.model.network.state_dict()
     assert any(not torch.equal(weights[k], trained[k]) for k in trained)
 
     mid = snapshot_path(a, 10)
@@ -150,7 +150,7 @@ def test_averaged_run_ships_the_average_resumes_exactly_and_keeps_snapshots(data
     train(cfg, data, mid, resume=True, progress=False, log=lambda _: None)
     resumed = load_checkpoint(mid)
     for k, v in weights.items():
-        torch.testing.assert_close(resumed.model.state_dict()[k], v, atol=0, rtol=0)
+        torch.testing.assert_close(resumed.model.network.state_dict()[k], v, atol=0, rtol=0)
         torch.testing.assert_close(resumed.train_state['model'][k], trained[k], atol=0, rtol=0)
     # the average is part of the run: a file trained without one does not resume into one
     with pytest.raises(CheckpointError, match='another config'):
@@ -169,20 +169,6 @@ def test_preconditioned_loss_needs_an_edm_network(data, tmp_path):
     assert not (tmp_path / 'm.pt').exists()
 
 
-def test_loss_weight_cap_changes_a_preconditioned_run(data, tmp_path, one_thread):
-    base = tiny_config(iterations=5)
-
-    def run(cap: float, name: str) -> dict:
-        cfg = config_from_dict({**base.to_dict(), 'model': {**base.to_dict()['model'], 'preconditioning': 'edm'},
-                                'train': {**base.to_dict()['train'], 'loss_weighting': 'preconditioned',
-                                          'loss_weight_cap': cap}})
-        train(cfg, data, tmp_path / name, progress=False, log=lambda _: None)
-        return load_checkpoint(tmp_path / name).model.state_dict()
-
-    free, capped = run(0.0, 'free.pt'), run(4.0, 'capped.pt')
-    assert any(not torch.equal(free[k], capped[k]) for k in free)
-
-
 def test_checkpoint_round_trip(tmp_path):
     cfg = tiny_config()
     model = build_model(cfg.model)
@@ -190,10 +176,10 @@ def test_checkpoint_round_trip(tmp_path):
     loaded = load_checkpoint(path)
     assert loaded.config == cfg
     assert loaded.meta['recipe'] == {'blocks': 2} and loaded.meta['git_commit'] == 'abc'
-    assert not loaded.model.training
-    assert loaded.model.train_diffusion == cfg.diffusion
+    assert not loaded.model.network.training
+    assert loaded.model.schedule == cfg.schedule
     for k, v in model.state_dict().items():
-        torch.testing.assert_close(loaded.model.state_dict()[k], v, atol=0, rtol=0)
+        torch.testing.assert_close(loaded.model.network.state_dict()[k], v, atol=0, rtol=0)
 
 
 def _one_line_error(path) -> str:

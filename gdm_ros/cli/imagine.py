@@ -175,12 +175,12 @@ def build_config(args: argparse.Namespace) -> GdmConfig:
     cfg = load_config(args.config)
     corridor = {k: v for k, v in (('mode', args.mode), ('width', args.width),
                                   ('ground_offset', args.ground_offset)) if v is not None}
-    diffusion = {k: v for k, v in (('sampler', args.sampler), ('steps', args.steps)) if v is not None}
+    sampling = {k: v for k, v in (('sampler', args.sampler), ('steps', args.steps)) if v is not None}
     imagine = {k: v for k, v in (('seed', args.seed), ('points_per_meter', args.points_per_meter))
                if v is not None}
     model = {'device': args.device} if args.device else {}
     cfg = cfg.replace(corridor=validate(dataclasses.replace(cfg.corridor, **corridor), 'corridor'),
-                      diffusion=validate(dataclasses.replace(cfg.diffusion, **diffusion), 'diffusion'),
+                      sampling=validate(dataclasses.replace(cfg.sampling, **sampling), 'sampling'),
                       imagine=validate(dataclasses.replace(cfg.imagine, **imagine), 'imagine'),
                       model=validate(dataclasses.replace(cfg.model, **model), 'model'))
     return cfg
@@ -257,7 +257,7 @@ def run(args: argparse.Namespace) -> str:
     written = [str(args.output)]
     if not args.no_png:
         png = args.png or args.output.with_suffix('.png')
-        what = 'stage-1 centroids' if model is None else f'{cfg.diffusion.sampler}, {cfg.diffusion.steps} steps'
+        what = 'stage-1 centroids' if model is None else f'{cfg.sampling.sampler}, {cfg.sampling.steps} steps'
         write_top_view(png, result.points, result.path,
                        f'{args.path.name}: Mode {cfg.corridor.mode}, {what}, {len(result.points):,} points')
         written.append(str(png))

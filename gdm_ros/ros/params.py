@@ -1,7 +1,7 @@
 """ROS parameters of imagine_node, mirroring the typed configuration (gdm_ros.config).
 
 Every parameter is a field of one config section under a flat name (``mode`` is ``corridor.mode``, ``steps`` is
-``diffusion.steps``, ``tile_length`` is ``node.tile_length``; see :data:`PARAMETERS`). The values are turned into
+``sampling.steps``, ``tile_length`` is ``node.tile_length``; see :data:`PARAMETERS`). The values are turned into
 sections with :func:`gdm_ros.config.section_from_dict`, so the checks (types, ranges, choices, cross-field rules)
 and the error messages are those of the config model, naming the parameter. Parameters are declared with dynamic
 typing so that ``-p width:=25`` (an integer) is accepted for a float field, as the config model accepts it.
@@ -16,13 +16,13 @@ from typing import Any
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
-from gdm_ros.config import (CorridorConfig, DiffusionConfig, GdmConfig, ImagineConfig, NodeConfig,
+from gdm_ros.config import (CorridorConfig, GdmConfig, ImagineConfig, NodeConfig, SamplingConfig,
                             section_from_dict)
 from gdm_ros.errors import ConfigError
 
-_SECTIONS: dict[str, type] = {'corridor': CorridorConfig, 'diffusion': DiffusionConfig,
+_SECTIONS: dict[str, type] = {'corridor': CorridorConfig, 'sampling': SamplingConfig,
                               'imagine': ImagineConfig, 'node': NodeConfig}
-_PICK = {'corridor': None, 'diffusion': ('sampler', 'steps', 'eta'),
+_PICK: dict[str, tuple[str, ...] | None] = {'corridor': None, 'sampling': ('sampler', 'steps', 'eta'),
          'imagine': ('points_per_meter', 'seed', 'sparse_constraint'), 'node': None}
 
 #: ROS parameter name -> (config section, field). The rest of a section (e.g. the noise schedule) comes from the
@@ -31,7 +31,7 @@ PARAMETERS: dict[str, tuple[str, str]] = {
     f.name: (section, f.name)
     for section, cls in _SECTIONS.items()
     for f in dataclasses.fields(cls)
-    if _PICK[section] is None or f.name in _PICK[section]
+    if (_PICK[section] is None or f.name in (_PICK[section] or ()))
 }
 
 #: Parameters that may be changed at run time (they take effect at the next tile).

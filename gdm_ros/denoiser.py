@@ -1,0 +1,74 @@
+"""The contract between stage 2 and a trained network.
+
+:func:`gdm_ros.denoise.denoise_groups` samples with any :class:`Denoiser`: something that predicts the noise of a
+:class:`~gdm_ros.model.GroupBatch`, says on which noise schedule it was trained (the sampler must run on that one,
+whatever the run-time sampler settings are) and how far its grid context reaches (groups are batched with that
+halo, so the batching does not change the result). :class:`TrainedDenoiser` is the package's own: a
+:class:`~gdm_ros.model.GroupDenoiser` together with its schedule, what :func:`gdm_ros.checkpoints.load_checkpoint`
+opens a file to. Tests and experiments pass their own (closed-form oracles, mixtures of two networks).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import torch
+
+from gdm_ros.config import ScheduleConfig
+from gdm_ros.model import GroupBatch, GroupDenoiser
+
+
+@runtime_checkable
+class Denoiser(Protocol):
+    """What stage 2 needs of a trained network."""
+
+    @property
+    def schedule(self) -> ScheduleConfig:
+        """The forward process the network was trained on."""
+        ...
+
+    @property
+    def receptive_field(self) -> int:
+        """How many grid cells away (each direction) a group's output depends on other groups' inputs."""
+        ...
+
+    @property
+    def device(self) -> torch.device:
+        """Where the network's inputs must be."""
+        ...
+
+    def predict_noise(self, batch: GroupBatch) -> torch.Tensor:
+        """eps_hat (N, 3) for the points of ``batch`` (called under ``torch.inference_mode``)."""
+        ...
+
+
+@dataclass(frozen=True)
+class TrainedDenoiser:
+    """A :class:`~gdm_ros.model.GroupDenoiser` and the noise schedule it was trained on (a :class:`Denoiser`).
+
+    The network is put in eval mode: this object is for sampling; training works on the module itself.
+
+    Attributes:
+        network: the torch module.
+        schedule: the schedule section of its training run.
+    """
+
+    network: GroupDenoiser
+    schedule: ScheduleConfig
+
+    def __post_init__(self) -> None:
+        self.network.eval()
+
+    @property
+    def receptive_field(self) -> int:
+        """The network's grid reach in cells (:attr:`gdm_ros.model.GroupDenoiser.receptive_field`)."""
+        return self.network.receptive_field
+
+    @property
+    def device(self) -> torch.device:
+        """The device of the network's weights."""
+        return next(self.network.parameters()).device
+
+    def predict_noise(self, batch: GroupBatch) -> torch.Tensor:
+        """eps_hat (N, 3) float32 for the points of ``batch``."""
+        return self.network(batch)
