@@ -31,7 +31,7 @@ def diffusion_loss(eps_hat: torch.Tensor, eps: torch.Tensor, reg_weight: float,
     Args:
         eps_hat: predicted noise, any shape.
         eps: the true noise, same shape.
-        reg_weight: r of the paper (5 by default in :class:`~gdm_ros.config.TrainConfig`).
+        reg_weight: r of the paper (5 there; :class:`~gdm_ros.config.TrainConfig` defaults to 0, see its doc).
         weight: per-value weights broadcastable to ``eps``; None: 1. ``LossParts.mse`` stays the plain noise MSE,
             comparable across weightings.
     """

@@ -241,6 +241,17 @@ class _Run:
     history: list[dict[str, float]] = dataclasses.field(default_factory=list)
     seconds_before: float = 0.0
 
+    @classmethod
+    def start(cls, cfg: GdmConfig, device: torch.device, rank: int) -> '_Run':
+        """A fresh run: initial weights from ``train.seed``, this rank's random streams."""
+        tc = cfg.train
+        torch.manual_seed(tc.seed)
+        model = build_model(dataclasses.replace(cfg.model, device=str(device)), cfg.schedule)
+        opt = torch.optim.AdamW(model.parameters(), lr=tc.learning_rate, weight_decay=1e-4)
+        average = WeightAverage(model, tc.ema_decay) if tc.ema_decay > 0 else None
+        return cls(cfg, model, opt, np.random.default_rng([tc.seed, rank]),
+                   torch.Generator().manual_seed(tc.seed * 1000 + rank), average)
+
     def resume(self, out: Path) -> None:
         """Continue from the checkpoint ``out``.
 
@@ -322,6 +333,14 @@ def _start_distributed(device: torch.device, local_rank: int) -> tuple[torch.dev
     return device, own_group
 
 
+def _stop_distributed(own_group: bool) -> None:
+    """Wait for every rank, and leave the process group when :func:`_start_distributed` created it."""
+    import torch.distributed as dist
+    dist.barrier()
+    if own_group:
+        dist.destroy_process_group()
+
+
 def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe: dict[str, Any] | None = None,
           resume: bool = False, progress: bool = True,
           log: Callable[[str], None] | None = None) -> TrainResult:
@@ -346,17 +365,10 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
     device, own_group = torch.device(cfg.model.device), False
     if world > 1:
         device, own_group = _start_distributed(device, local_rank)
-    torch.manual_seed(tc.seed)
-    model = build_model(dataclasses.replace(cfg.model, device=str(device)), cfg.schedule)
-    schedule = NoiseSchedule(cfg.schedule)
-    opt = torch.optim.AdamW(model.parameters(), lr=tc.learning_rate, weight_decay=1e-4)
-    run = _Run(cfg, model, opt, np.random.default_rng([tc.seed, rank]),
-               torch.Generator().manual_seed(tc.seed * 1000 + rank))
-    if tc.ema_decay > 0:
-        run.average = WeightAverage(model, tc.ema_decay)
+    run = _Run.start(cfg, device, rank)
     if resume and out is not None and Path(out).exists():
         run.resume(Path(out))
-
+    model, schedule = run.model, NoiseSchedule(cfg.schedule)
     net: torch.nn.Module = model
     if world > 1:
         from torch.nn.parallel import DistributedDataParallel
@@ -404,9 +416,6 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
     seconds = run.seconds_before + time.perf_counter() - t0
     save(seconds)
     if world > 1:
-        import torch.distributed as dist
-        dist.barrier()
-        if own_group:
-            dist.destroy_process_group()
+        _stop_distributed(own_group)
     return TrainResult(iterations=run.iteration, seconds=seconds, loss=loss_avg, mse=mse_avg, history=run.history,
                        checkpoint=Path(out) if out is not None else None)

@@ -29,12 +29,13 @@ from gdm_ros.model import GroupBatch, build_model, count_parameters
 from gdm_ros.paths import resample_path
 from gdm_ros.training import BlockArrays, TrainingData, train
 
-# As run for the table in README.md (max pooling, the paper's r = 5); the shipped model is C with
-# pooling='mean_square' and r = 0, for the reasons given in README.md.
+# The table in README.md was run with max pooling (removed since: it learned the point count) and the paper's
+# r = 5; the script now trains with the shipped choices (mean + mean-square pooling, r = 0), so its numbers differ
+# from that table; the ranking of the candidates is what it is for.
 CANDIDATES = {
-    'A pointnet h32, no grid': ModelConfig(hidden=32, grid_channels=32, grid_layers=0, pooling='mean_max'),
-    'B pointnet h32 + grid c32 x4': ModelConfig(hidden=32, grid_channels=32, grid_layers=4, pooling='mean_max'),
-    'C pointnet h32 + grid c48 x8': ModelConfig(hidden=32, grid_channels=48, grid_layers=8, pooling='mean_max'),
+    'A pointnet h32, no grid': ModelConfig(hidden=32, grid_channels=32, grid_layers=0),
+    'B pointnet h32 + grid c32 x4': ModelConfig(hidden=32, grid_channels=32, grid_layers=4),
+    'C pointnet h32 + grid c48 x8': ModelConfig(hidden=32, grid_channels=48, grid_layers=8),
 }
 
 
@@ -51,7 +52,6 @@ def synthetic_street(seed: int, length: float = 150.0, n: int = 50_000) -> Block
     road = {side: rng.uniform(3.0, 8.0) for side in (1, -1)}
     facade = {side: road[side] + rng.uniform(2.0, 12.0) for side in (1, -1)}
     height = {side: rng.uniform(6.0, 25.0) for side in (1, -1)}
-    pts, weights = [], []
     m = 4 * n
     k = rng.integers(0, len(rp), m)
     side = np.where(rng.random(m) < 0.5, 1, -1)
@@ -105,7 +105,7 @@ def seconds_per_step(cfg: ModelConfig) -> float:
 
 
 def held_out_mse(model, data: TrainingData, cfg: GdmConfig) -> float:
-    sched = NoiseSchedule(cfg.diffusion)
+    sched = NoiseSchedule(cfg.schedule)
     rng, gen = np.random.default_rng(123), torch.Generator().manual_seed(123)
     values = []
     with torch.no_grad():
@@ -126,7 +126,7 @@ def generation_check(model, block: BlockArrays, cfg: GdmConfig, steps: int = 10)
     ccfg = dataclasses.replace(cfg.corridor, mode=3, ground_offset=block.ground_offset)
     corridor = build_corridor(path, ccfg, sparse, rng)
     ppg = np.full(len(corridor), max(1, int(round(333.3 * path.length / max(len(corridor), 1)))))
-    d = dataclasses.replace(cfg.diffusion, sampler='ddim', steps=steps)
+    d = dataclasses.replace(cfg.sampling, sampler='ddim', steps=steps)
     t0 = time.perf_counter()
     pts, conf, _ = denoise_groups(corridor, ppg, model, d, rng)
     gen_s = time.perf_counter() - t0
@@ -163,9 +163,9 @@ def main() -> None:
         res = train(cfg, data, ckpt, progress=False, log=lambda line: None)
         from gdm_ros.checkpoints import load_checkpoint
         model = load_checkpoint(ckpt).model
-        row = {'candidate': name, 'params': count_parameters(model), 's_per_step_333k': round(sps, 3),
+        row = {'candidate': name, 'params': count_parameters(model.network), 's_per_step_333k': round(sps, 3),
                'iterations': res.iterations, 'train_s': round(res.seconds), 'train_loss': round(res.loss, 4),
-               'held_out_mse': round(held_out_mse(model, test, cfg), 4)}
+               'held_out_mse': round(held_out_mse(model.network, test, cfg), 4)}
         row.update(generation_check(model, test_blocks[0], cfg))
         rows.append(row)
         print(json.dumps(row), flush=True)

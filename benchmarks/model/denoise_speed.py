@@ -19,6 +19,7 @@ from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
 from gdm_ros.config import GdmConfig
 from gdm_ros.corridor import build_corridor
 from gdm_ros.denoise import denoise_groups
+from gdm_ros.denoiser import TrainedDenoiser
 from gdm_ros.model import build_model
 from gdm_ros.paths import resample_path
 
@@ -33,7 +34,7 @@ def run(model, cfg: GdmConfig, length: float, sampler: str, steps: int) -> tuple
     cor = corridor(length, cfg)
     path_m = cor.path.length
     ppg = np.full(len(cor), 8)
-    d = dataclasses.replace(cfg.diffusion, sampler=sampler, steps=steps)
+    d = dataclasses.replace(cfg.sampling, sampler=sampler, steps=steps)
     t0 = time.perf_counter()
     pts, _, _ = denoise_groups(cor, ppg, model, d, np.random.default_rng(0))
     dt = time.perf_counter() - t0
@@ -51,7 +52,7 @@ def main() -> None:
         model, cfg, what = loaded.model, loaded.config, 'shipped checkpoint'
     else:
         cfg = GdmConfig()
-        model, what = build_model(cfg.model), 'untrained default ModelConfig'
+        model, what = TrainedDenoiser(build_model(cfg.model), cfg.schedule), 'untrained default ModelConfig'
     print(f'model: {what} ({cfg.model.hidden=}, {cfg.model.grid_channels=}, {cfg.model.grid_layers=})')
     for sampler, steps, length in (('ddim', 10, args.length), ('dpmsolver', 10, args.length),
                                    ('ddim', 25, args.length), ('ddpm', 1000, args.ddpm_length)):

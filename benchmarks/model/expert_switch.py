@@ -24,21 +24,24 @@ from gdm_ros.benchmark.runs import RunSpec, generate
 from gdm_ros.benchmark.sequences import VALIDATION_SEQUENCES, load_sequence
 from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
 from gdm_ros.config import GdmConfig
+from gdm_ros.denoiser import Denoiser
 from gdm_ros.metrics import evaluate
+from gdm_ros.model import GroupBatch
 from gdm_ros.paths import resample_path
 
 
-class ExpertSwitch(torch.nn.Module):
-    """``high`` for steps at t >= switch, ``low`` below; the sampler settings come from ``high``."""
+class ExpertSwitch:
+    """A Denoiser: ``high`` for steps at t >= switch, ``low`` below; the noise schedule is ``high``'s."""
 
-    def __init__(self, high: torch.nn.Module, low: torch.nn.Module, switch: int):
-        super().__init__()
+    def __init__(self, high: Denoiser, low: Denoiser, switch: int):
         self.high, self.low, self.switch = high, low, switch
-        self.train_diffusion = high.train_diffusion
+        self.schedule = high.schedule
+        self.device = high.device
         self.receptive_field = max(high.receptive_field, low.receptive_field)
 
-    def forward(self, batch):
-        return self.low(batch) if int(batch.t.max()) < self.switch else self.high(batch)
+    def predict_noise(self, batch: GroupBatch) -> torch.Tensor:
+        expert = self.low if int(batch.t.max()) < self.switch else self.high
+        return expert.predict_noise(batch)
 
 
 def main(argv: list[str] | None = None) -> int:

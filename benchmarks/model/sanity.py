@@ -58,7 +58,7 @@ def main() -> None:
         if args.ddpm:
             runs.append(('ddpm1000', 'ddpm', 1000, None))
         for name, sampler, steps, known in runs:
-            d = dataclasses.replace(cfg.diffusion, sampler=sampler, steps=steps)
+            d = dataclasses.replace(cfg.sampling, sampler=sampler, steps=steps)
             t0 = time.perf_counter()
             pts, conf, _ = denoise_groups(cor, ppg, loaded.model, d, np.random.default_rng(args.seed), known=known)
             row[f'cd_{name}'] = chamfer(gt, pts)

@@ -1,8 +1,8 @@
 """Choose sampler, stage and training settings on the validation drives (never on a test sequence): Mode 3 maps.
 
 For each variant (``section.key=value`` overrides of the config, several separated by commas; the section defaults
-to ``diffusion``) it generates the Mode 3 map of each validation drive (``val``, ``val2``) with ``--method gdm``
-(the shipped denoiser) or ``gdm_learned`` (the learned centroid stage and its denoiser), and prints Chamfer
+to ``sampling``) it generates the Mode 3 map of each validation drive (``val``, ``val2``) with the shipped
+denoiser (or the ``--checkpoint`` files), and prints Chamfer
 distance, IoU at 6/4/2 m and how the points sit relative to the road (share more than 1 m below it, share within
 0.5 m of it), next to the stage-1 centroids, the corridor extrusion and the ground truth itself; then the mean of
 every row over the drives.
@@ -11,8 +11,6 @@ Run (after ``make data``)::
 
     OMP_WAIT_POLICY=PASSIVE PYTHONPATH=. .venv/bin/python benchmarks/model/tune_sampler.py \\
         --variant default= --variant clip_heights=true,clip_vertical=-1:40
-    OMP_WAIT_POLICY=PASSIVE PYTHONPATH=. .venv/bin/python benchmarks/model/tune_sampler.py --method gdm_learned \\
-        --variant imagine.centroid_temperature=0.6 --variant imagine.centroid_temperature=0.8
 
 Snapshots of one training run (``train.snapshot_every``) are compared by passing ``--checkpoint`` once per file;
 ``--trained`` adds, for a run with a weight average (``train.ema_decay``), the trained weights kept in each file.
@@ -57,7 +55,7 @@ def parse_variant(text: str) -> tuple[str, dict[str, dict]]:
                     parsed = float(value)
                 except ValueError:
                     parsed = value
-        overrides.setdefault(section or 'diffusion', {})[key] = parsed
+        overrides.setdefault(section or 'sampling', {})[key] = parsed
     return text, overrides
 
 
@@ -74,7 +72,6 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--root', type=Path, default=Path('data/kitti360_synth'))
     parser.add_argument('--blocks', type=Path, default=Path('data/blocks'))
-    parser.add_argument('--method', choices=('gdm', 'gdm_learned'), default='gdm')
     parser.add_argument('--checkpoint', type=Path, action='append', default=[],
                         help="the method's denoiser (repeat to compare files); default: shipped")
     parser.add_argument('--trained', action='store_true',
@@ -88,11 +85,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--json', type=Path, default=None, help='also write the rows here')
     args = parser.parse_args(argv)
 
-    if args.method == 'gdm_learned':
-        from gdm_ros.centroid_stage import default_learned_checkpoint_path
-        files = args.checkpoint or [default_learned_checkpoint_path()]
-    else:
-        files = args.checkpoint or [default_checkpoint_path()]
+    files = args.checkpoint or [default_checkpoint_path()]
     models = []
     for file in files:
         loaded = load_checkpoint(file)
@@ -107,7 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         sections = {name: section_from_dict(type(getattr(base, name)),
                                             {**dataclasses.asdict(getattr(base, name)), **values}, name)
                     for name, values in overrides.items()}
-        runs += [(f'{name} {label}'.strip(), args.method, base.replace(**sections), model) for name, model in models]
+        runs += [(f'{name} {label}'.strip(), 'gdm', base.replace(**sections), model) for name, model in models]
 
     rows = []
     for drive in args.sequence:

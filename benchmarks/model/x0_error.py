@@ -53,7 +53,7 @@ def main(argv: list[str] | None = None) -> int:
     blocks, _ = load_training_blocks(args.blocks)
     cfg = models[0][2]  # corridors and crops as the first checkpoint was trained
     data = TrainingData(blocks, cfg, seed=5)
-    schedule = NoiseSchedule(cfg.diffusion)
+    schedule = NoiseSchedule(cfg.schedule)
     batch, eps, x0 = data.sample(np.random.default_rng(1), args.crops, schedule, torch.Generator().manual_seed(1))
     road, high = x0[:, 2].abs() < 0.25, x0[:, 2] > 3.0
     print(f'{len(x0):,} points: {road.float().mean() * 100:.0f} % on the road, {high.float().mean() * 100:.0f} % '
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
             at_t = GroupBatch(xt, batch.group, batch.features, batch.cell, batch.sample,
                               torch.full_like(batch.t, t), batch.grid_size)
             with torch.no_grad():
-                eps_hat = model(at_t)
+                eps_hat = model.predict_noise(at_t)
             a = schedule.abar(t)
             dz = ((xt - (1 - a) ** 0.5 * eps_hat) / a ** 0.5 - x0)[:, 2]
             print(f'{name:28s} {t:4d}  {float(((eps_hat - eps) ** 2).mean()):9.4f}  '

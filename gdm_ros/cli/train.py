@@ -27,7 +27,7 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='gdm_train', description=__doc__.split('\n')[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument('--blocks', required=True, type=Path, help='folder of block_%%05d.npz maps (+ manifest.json)')
-    p.add_argument('--config', type=Path, default=None, help='YAML config (sections train, model, diffusion, ...)')
+    p.add_argument('--config', type=Path, default=None, help='YAML config (sections train, model, schedule, ...)')
     p.add_argument('--out', required=True, type=Path, help='checkpoint to write (periodically and at the end)')
     p.add_argument('--resume', action='store_true', help='continue from --out if it exists')
     p.add_argument('--threads', type=int, default=0, help='torch CPU threads (0: torch default)')
