@@ -13,10 +13,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from gdm_ros.errors import PointCloudError
+from gdm_ros.voxels import occupied_keys, voxel_indices, voxel_rows
 
 #: voxel sizes of the paper's IoU columns [m]
 IOU_VOXELS = (6.0, 4.0, 2.0)
-_BITS = 21  # per axis when three voxel indices are packed into one int64
 
 
 def _cloud(points: np.ndarray, name: str) -> np.ndarray:
@@ -58,49 +58,18 @@ def chamfer_terms(gt: np.ndarray, gen: np.ndarray) -> tuple[float, float]:
     return float(nearest_distances(p, g).mean()), float(nearest_distances(g, p).mean())
 
 
-def voxel_keys(points: np.ndarray, voxel: float, base: np.ndarray | None = None) -> np.ndarray:
-    """Sorted unique keys of the voxels ``floor(x / voxel)`` that ``points`` occupy.
-
-    The integer voxel indices, minus ``base`` (an integer (3,) offset, default their own minimum), are packed into
-    one int64 when they fit in 21 bits per axis (2 million voxels, e.g. 4,000 km at 2 m), else kept as rows of a
-    structured (i, j, k) int64 array; either way two clouds keyed with the same ``base`` can be intersected with
-    :func:`numpy.intersect1d`. The offset only moves the keys, never the voxel boundaries.
-
-    Raises:
-        PointCloudError: ``voxel`` is not positive, or the cloud is empty or malformed.
-    """
-    return _keys(_voxel_index(_cloud(points, 'points'), voxel), base)
-
-
-def _voxel_index(pts: np.ndarray, voxel: float) -> np.ndarray:
-    if not voxel > 0:
-        raise PointCloudError(f'voxel size must be positive, got {voxel}')
-    return np.floor(pts / voxel).astype(np.int64)
-
-
-def _keys(idx: np.ndarray, base: np.ndarray | None) -> np.ndarray:
-    idx = idx - (idx.min(axis=0) if base is None else np.asarray(base, dtype=np.int64))
-    if (idx.min(axis=0) >= 0).all() and (idx.max(axis=0) < (1 << _BITS)).all():
-        return np.unique((idx[:, 0] << (2 * _BITS)) | (idx[:, 1] << _BITS) | idx[:, 2])
-    return np.unique(_rows(idx))
-
-
-def _rows(idx: np.ndarray) -> np.ndarray:
-    return np.ascontiguousarray(idx).view(np.dtype([('i', np.int64), ('j', np.int64), ('k', np.int64)])).reshape(-1)
-
-
 def iou(gt: np.ndarray, gen: np.ndarray, voxel: float) -> float:
     """``|G & P| / |G | P|`` over the sparse sets of occupied voxels ``floor(x / voxel)`` (in [0, 1]).
 
     Raises:
         PointCloudError: either cloud is empty or malformed, or ``voxel`` is not positive.
     """
-    ig = _voxel_index(_cloud(gt, 'ground truth'), voxel)
-    ip = _voxel_index(_cloud(gen, 'generated map'), voxel)
+    ig = voxel_indices(_cloud(gt, 'ground truth'), voxel)
+    ip = voxel_indices(_cloud(gen, 'generated map'), voxel)
     base = np.minimum(ig.min(axis=0), ip.min(axis=0))
-    kg, kp = _keys(ig, base), _keys(ip, base)
+    kg, kp = occupied_keys(ig, base), occupied_keys(ip, base)
     if kg.dtype != kp.dtype:  # one fits in packed int64, the other does not: compare both as rows
-        kg, kp = np.unique(_rows(ig - base)), np.unique(_rows(ip - base))
+        kg, kp = np.unique(voxel_rows(ig - base)), np.unique(voxel_rows(ip - base))
     inter = len(np.intersect1d(kg, kp, assume_unique=True))
     return inter / float(len(kg) + len(kp) - inter)
 

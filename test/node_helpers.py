@@ -72,8 +72,8 @@ class Harness:
         self.path_pub.publish(to_path(positions, quats, stamps, frame_id=frame))
 
     def expected_tiles(self) -> int:
-        cfg = self.node._config.node
-        return max(0, int((self.node.track.length - cfg.lookahead) // cfg.tile_length))
+        cfg = self.node.session.config.node
+        return max(0, int((self.node.session.track.length - cfg.lookahead) // cfg.tile_length))
 
     def drive(self, positions, quats, stamps, *, every: int = 10, window: int | None = None):
         """Publish growing paths (full history, or a sliding window of ``window`` poses).
@@ -85,14 +85,14 @@ class Harness:
             end = min(end, len(positions))
             start = 0 if window is None else max(0, end - window)
             self.publish_path(positions[start:end], quats[start:end], stamps[start:end])
-            assert self.wait_track(end), f'track has {len(self.node.track)} poses, expected {end}'
+            assert self.wait_track(end), f'track has {len(self.node.session.track)} poses, expected {end}'
             assert self.wait_tiles(self.expected_tiles())
 
     def wait_tiles(self, count: int, timeout: float = 10.0) -> bool:
         return wait_for(lambda: len(self.tiles) >= count, timeout)
 
     def wait_track(self, count: int, timeout: float = 5.0) -> bool:
-        return wait_for(lambda: len(self.node.track) >= count, timeout)
+        return wait_for(lambda: len(self.node.session.track) >= count, timeout)
 
     def publish_odometry(self, positions, quats, stamps, frame='map'):
         for p, q, t in zip(positions, quats, stamps):

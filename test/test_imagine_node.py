@@ -73,7 +73,7 @@ def test_sparse_points_in_map_frame_set_the_width_on_their_side(ros_context, ros
     xs = np.arange(-10.0, 90.0, 2.0)
     wall = np.stack([xs, np.full_like(xs, 8.0), np.full_like(xs, 1.0)], axis=1)
     h.sparse_pub.publish(to_pointcloud2(wall, frame_id='map'))
-    assert wait_for(lambda: h.node.sparse_status()[1] == len(wall), 5.0)
+    assert wait_for(lambda: h.node.session.sparse_status()[1] == len(wall), 5.0)
     positions, quats, stamps = straight_track(80.0, step=1.0)
     h.drive(positions, quats, stamps, every=10)
     assert h.wait_tiles(2)
@@ -92,18 +92,18 @@ def test_sensor_frame_cloud_is_placed_by_pose_and_mounting(ros_context, ros_exec
         pts = np.array([[0.0, 8.0, 0.5], [2.0, 8.0, 0.5], [-2.0, 8.0, 0.5]])
         h.sparse_pub.publish(to_pointcloud2(pts, frame_id='rear_lidar', stamp=int(stamps[k])))
         # Sensor-data QoS is best effort, keep last 5: pace the messages as a driver would.
-        assert wait_for(lambda: h.node.sparse_status()[0] == n + 1, 5.0)
+        assert wait_for(lambda: h.node.session.sparse_status()[0] == n + 1, 5.0)
     h.drive(positions, quats, stamps, every=10)
     assert h.wait_tiles(2)
-    assert h.node.sparse_status() == (0, 41 * 3)
+    assert h.node.session.sparse_status() == (0, 41 * 3)
     left, right = _left_right(h.tiles)
     assert left == pytest.approx(20.0, abs=1.0)
     assert -9.0 <= right <= -6.0, right
 
 
 def test_range_sensor_returns_set_the_width(ros_context, ros_executor):
-    h = Harness(ros_context, ros_executor, mode=3, sparse_margin=0.0, sensor_frames=['us_left'], range_topics=['ultrasonic/left'],
-                sensor_mountings=[0.0, 0.5, 0.0, 0.0, 0.0, math.pi / 2])
+    h = Harness(ros_context, ros_executor, mode=3, sparse_margin=0.0, sensor_frames=['us_left'],
+                range_topics=['ultrasonic/left'], sensor_mountings=[0.0, 0.5, 0.0, 0.0, 0.0, math.pi / 2])
     pub = h.range_pub('ultrasonic/left')
     positions, quats, stamps = straight_track(80.0, step=1.0)
     sent = 0
@@ -116,10 +116,10 @@ def test_range_sensor_returns_set_the_width(ros_context, ros_executor):
         msg.range = [7.5, math.inf, 12.0, math.nan][k % 4] if k % 3 == 0 else 7.5
         sent += msg.range == 7.5
         pub.publish(msg)
-        assert wait_for(lambda: h.node.sparse_status()[0] == sent, 5.0)
+        assert wait_for(lambda: h.node.session.sparse_status()[0] == sent, 5.0)
     h.drive(positions, quats, stamps, every=10)
     assert h.wait_tiles(2)
-    assert h.node.sparse_status()[1] == sent
+    assert h.node.session.sparse_status()[1] == sent
     left, right = _left_right(h.tiles)
     assert 6.0 <= left <= 9.0, left
     assert right == pytest.approx(-20.0, abs=1.0)
@@ -127,7 +127,7 @@ def test_range_sensor_returns_set_the_width(ros_context, ros_executor):
 
 def _arc(n: int = 121):
     """A gentle left curve, 1 m steps, 20 Hz stamps."""
-    from gdm_ros.transforms import heading_quaternions
+    from gdm_ros.online.transforms import heading_quaternions
 
     yaw = np.linspace(0.0, 1.0, n)
     positions = np.cumsum(np.stack([np.cos(yaw), np.sin(yaw), 0.01 * np.ones(n)], axis=1), axis=0)
@@ -142,7 +142,7 @@ def test_sliding_window_path_gives_the_same_map_as_full_path(ros_context, ros_ex
         h = Harness(ros_context, ros_executor, mode=2)
         h.drive(positions, quats, stamps, every=5, window=window)
         assert h.wait_tiles(3)
-        maps.append(h.node.snapshot())
+        maps.append(h.node.session.snapshot())
         for node in (h.node, h.client):
             ros_executor.remove_node(node)
             node.destroy_node()
@@ -159,7 +159,7 @@ def test_odometry_source(ros_context, ros_executor):
         assert h.wait_track(min(a + 10, len(stamps)))
     assert h.wait_tiles(2)
     assert h.tiles[0].header.frame_id == 'odom'  # map_frame '' adopted the odometry frame
-    assert h.node.track.length == pytest.approx(75.0)
+    assert h.node.session.track.length == pytest.approx(75.0)
 
 
 def test_late_subscriber_gets_latched_map_and_view_is_downsampled(ros_context, ros_executor):
@@ -169,7 +169,7 @@ def test_late_subscriber_gets_latched_map_and_view_is_downsampled(ros_context, r
     positions, quats, stamps = straight_track(75.0, step=1.0)
     h.drive(positions, quats, stamps, every=15)
     assert h.wait_tiles(2)
-    full, _ = h.node.snapshot()
+    full, _ = h.node.session.snapshot()
     late = rclpy.create_node('late_rviz', context=ros_context)
     got = []
     late.create_subscription(PointCloud2, 'imagined_map', got.append, qos.LATCHED_MAP)
@@ -194,7 +194,7 @@ def test_save_map_service_writes_a_ply_that_reads_back(ros_context, ros_executor
     response = future.result()
     assert response.success, response.message
     points, fields = read_ply(response.message)
-    full, conf = h.node.snapshot()
+    full, conf = h.node.session.snapshot()
     assert response.message.startswith(str(tmp_path / 'maps'))
     np.testing.assert_allclose(points, full, atol=1e-3)
     np.testing.assert_array_equal(fields['confidence'], conf)
@@ -268,7 +268,7 @@ def test_shipped_params_file_is_valid(ros_context):
         for name, value in given.items():
             if name != 'model':
                 assert node.get_parameter(name).value == value, name
-        assert node._config.node.tile_length == given['tile_length']
+        assert node.session.config.node.tile_length == given['tile_length']
     finally:
         node.destroy_node()
 
@@ -285,10 +285,10 @@ def test_revisited_place_keeps_the_existing_map(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor)
     h.drive(positions[:62], quats[:62], stamps[:62], every=10)
     assert h.wait_tiles(1)
-    first, _ = h.node.snapshot()
+    first, _ = h.node.session.snapshot()
     h.drive(positions, quats, stamps, every=10)
     assert h.wait_tiles(4)
-    full, _ = h.node.snapshot()
+    full, _ = h.node.session.snapshot()
     np.testing.assert_array_equal(full[:len(first)], first)  # the map made on the way out is kept as it was
     cells = [set(map(tuple, np.floor(cloud_points(m)[0][:, :2]).astype(int).tolist())) for m in h.tiles]
     for i in range(len(cells)):
@@ -299,16 +299,17 @@ def test_revisited_place_keeps_the_existing_map(ros_context, ros_executor):
 
 
 def test_old_sparse_returns_are_forgotten_but_a_prior_spanning_the_route_is_kept(ros_context, ros_executor):
-    h = Harness(ros_context, ros_executor, mode=3, sparse_margin=0.0, sensor_frames=['lidar'], sensor_mountings=[0.0] * 6)
+    h = Harness(ros_context, ros_executor, mode=3, sparse_margin=0.0, sensor_frames=['lidar'],
+                sensor_mountings=[0.0] * 6)
     positions, quats, stamps = straight_track(400.0, step=1.0)
     xs = np.arange(0.0, 401.0, 5.0)
     prior = np.stack([xs, np.full_like(xs, 8.0), np.ones_like(xs)], axis=1)  # one message for the whole route
     h.sparse_pub.publish(to_pointcloud2(prior, frame_id='map'))
-    assert wait_for(lambda: h.node.sparse_status()[1] == len(prior), 5.0)
+    assert wait_for(lambda: h.node.session.sparse_status()[1] == len(prior), 5.0)
     h.sparse_pub.publish(to_pointcloud2(np.array([[0.0, -8.0, 1.0]]), frame_id='lidar', stamp=int(stamps[0])))
-    assert wait_for(lambda: h.node.sparse_status()[0] == 1, 5.0)
+    assert wait_for(lambda: h.node.session.sparse_status()[0] == 1, 5.0)
     h.drive(positions, quats, stamps, every=25)
     assert h.wait_tiles(13)
-    assert h.node.sparse_status() == (0, len(prior))  # the early lidar return is gone, 300 m behind
+    assert h.node.session.sparse_status() == (0, len(prior))  # the early lidar return is gone, 300 m behind
     pts, _ = cloud_points(h.tiles[-1])
     assert 6.0 <= pts[:, 1].max() <= 9.0

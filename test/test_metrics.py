@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from gdm_ros.errors import PointCloudError
-from gdm_ros.metrics import chamfer_distance, evaluate, iou, nearest_distances, voxel_keys
+from gdm_ros.metrics import chamfer_distance, evaluate, iou, nearest_distances
+from gdm_ros.voxels import occupied_voxel_keys
 
 
 def _grid(n=20, step=1.0):
@@ -57,7 +58,7 @@ def test_iou_matches_a_set_computation_and_is_sparse():
         assert iou(a, b, v) == pytest.approx(len(sa & sb) / len(sa | sb))
     # maps kilometres apart in two corners cost two voxels, not a dense grid between them
     far = np.array([[0.0, 0, 0], [1e6, 1e6, 10.0]])
-    assert len(voxel_keys(far, 0.5)) == 2
+    assert len(occupied_voxel_keys(far, 0.5)) == 2
     assert iou(far, far + [0.1, 0, 0], 0.5) == 1.0
 
 
@@ -66,10 +67,10 @@ def test_huge_coordinates_use_row_keys_and_agree():
     a = rng.uniform(0, 100, (500, 3))
     b = a + rng.normal(0, 2, (500, 3))
     offset = np.array([3e7, -2e7, 0.0])  # beyond 2^21 voxels of 2 m from the origin
-    assert voxel_keys(a + offset, 2.0).dtype == np.int64  # keys are relative to the cloud's own minimum
+    assert occupied_voxel_keys(a + offset, 2.0).dtype == np.int64  # keys are relative to the cloud's own minimum
     assert iou(a + offset, b + offset, 0.01) == pytest.approx(iou(a, b, 0.01))
     big = np.array([[0.0, 0, 0], [1e7, 0, 0]])
-    assert voxel_keys(big, 1.0).dtype.names is not None  # span > 2^21 voxels: structured rows
+    assert occupied_voxel_keys(big, 1.0).dtype.names is not None  # span > 2^21 voxels: structured rows
 
 
 @pytest.mark.parametrize('gt, gen', [

@@ -26,9 +26,9 @@ def running(ros_context, ros_executor):
     h.drive(positions[:46], quats[:46], stamps[:46], every=15)
     assert h.wait_tiles(1) and len(h.tiles) == 1
     h.full = (positions, quats, stamps)
-    h.before = h.node.snapshot()
-    h.track_before = h.node.track.positions.copy()
-    h.sparse_before = h.node.sparse_status()
+    h.before = h.node.session.snapshot()
+    h.track_before = h.node.session.track.positions.copy()
+    h.sparse_before = h.node.session.sparse_status()
     return h
 
 
@@ -89,7 +89,7 @@ def test_one_pose_path_on_a_fresh_node(ros_context, ros_executor, capfd):
     h.publish_path(positions[:1], quats[:1], stamps[:1])
     assert h.wait_track(1)
     time.sleep(0.2)
-    assert h.node.map_points == 0 and not h.tiles
+    assert h.node.session.map_points == 0 and not h.tiles
     h.drive(positions, quats, stamps, every=15)
     assert h.wait_tiles(1)
 
@@ -115,7 +115,7 @@ def test_bad_clouds(running, capfd, case):
     make, expect = BAD_CLOUDS[case]
     running.sparse_pub.publish(make())
     assert wait_for(lambda: expect in capfd.readouterr().err, 5.0), f'no warning containing {expect!r}'
-    assert running.node.sparse_status() == running.sparse_before
+    assert running.node.session.sparse_status() == running.sparse_before
     _assert_unchanged(running)
     _assert_alive(running)
 
@@ -125,16 +125,16 @@ def test_range_without_a_valid_echo_is_ignored(running, value):
     pub = running.range_pub('range')
     pub.publish(_range(value))
     pub.publish(_range(2.0))  # a valid one after it: once it is in, the bad one has been handled
-    assert wait_for(lambda: running.node.sparse_status()[0] == running.sparse_before[0] + 1, 5.0)
+    assert wait_for(lambda: running.node.session.sparse_status()[0] == running.sparse_before[0] + 1, 5.0)
     _assert_unchanged(running)
     _assert_alive(running)
 
 
 def _assert_unchanged(h) -> None:
-    points, conf = h.node.snapshot()
+    points, conf = h.node.session.snapshot()
     np.testing.assert_array_equal(points, h.before[0])
     np.testing.assert_array_equal(conf, h.before[1])
-    np.testing.assert_array_equal(h.node.track.positions, h.track_before)
+    np.testing.assert_array_equal(h.node.session.track.positions, h.track_before)
     assert len(h.tiles) == 1
 
 
@@ -143,7 +143,7 @@ def _assert_alive(h) -> None:
     positions, quats, stamps = h.full
     h.publish_path(positions[:80], quats[:80], stamps[:80])
     assert h.wait_tiles(2), 'no second tile after the bad input'
-    np.testing.assert_array_equal(h.node.snapshot()[0][:len(h.before[0])], h.before[0])
+    np.testing.assert_array_equal(h.node.session.snapshot()[0][:len(h.before[0])], h.before[0])
 
 
 def test_unstamped_full_history_path_uses_the_header_stamp(ros_context, ros_executor, capfd):
@@ -156,4 +156,4 @@ def test_unstamped_full_history_path_uses_the_header_stamp(ros_context, ros_exec
         assert h.wait_track(end - 1)
     assert h.wait_tiles(1)
     assert 'no distinct stamps' in capfd.readouterr().err
-    np.testing.assert_array_equal(h.node.track.stamps, stamps[1:])
+    np.testing.assert_array_equal(h.node.session.track.stamps, stamps[1:])

@@ -6,7 +6,7 @@ import pytest
 
 from gdm_ros.errors import PathError
 from gdm_ros.ros.poses import from_odometry, from_path, to_odometry, to_path
-from gdm_ros.transforms import heading_quaternions
+from gdm_ros.online.transforms import heading_quaternions
 
 
 def test_path_roundtrip():

@@ -256,14 +256,14 @@ def test_converted_kitti360_bag_replayed_into_imagine_node(tmp_path, ros_context
     xyz = np.array([[p.x, p.y, p.z] for p in odom])
     length = float(np.linalg.norm(np.diff(xyz, axis=0), axis=1).sum())
     # The last messages may still wait in the executor when the player is done: let the track catch up first.
-    assert wait_for(lambda: abs(h.node.track.length - length) < 0.02 * length, timeout=10.0), \
-        (h.node.track.length, length)
+    assert wait_for(lambda: abs(h.node.session.track.length - length) < 0.02 * length, timeout=10.0), \
+        (h.node.session.track.length, length)
     # 195 m of path: tiles of 30 m up to the lookahead behind the end. A worker that falls behind the 10x
     # replay joins due tiles into one message, so count the metres published, not the messages.
-    tile_length = h.node._config.node.tile_length
+    tile_length = h.node.session.config.node.tile_length
     assert h.expected_tiles() >= 5
-    assert wait_for(lambda: h.node._published_end >= h.expected_tiles() * tile_length - 1e-6, timeout=20.0), \
-        (h.node._published_end, h.expected_tiles())
+    assert wait_for(lambda: h.node.session.published_end >= h.expected_tiles() * tile_length - 1e-6, timeout=20.0), \
+        (h.node.session.published_end, h.expected_tiles())
     assert h.wait_tiles(1)
     pts = np.concatenate([cloud_points(m)[0] for m in h.tiles])
     assert all(m.header.frame_id == 'map' for m in h.tiles) and len(pts) > 1000

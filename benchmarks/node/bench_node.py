@@ -131,7 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     from gdm_ros.ros import qos
     from gdm_ros.ros.pointcloud2 import stamp_to_ns
     from gdm_ros.ros.poses import to_path
-    from gdm_ros.transforms import heading_quaternions
+    from gdm_ros.online.transforms import heading_quaternions
 
     defaults = GdmConfig()  # what the node uses for every parameter the params file leaves out
     tmp = Path(tempfile.mkdtemp(prefix='bench_node_'))

@@ -84,7 +84,7 @@ def run_demo(folder: Path, out: Path, rate: float, mode: int, checkpoint: str, t
             raise GdmError(f'imagine_node did not finish the map within {timeout:.0f} s')
         seconds = time.perf_counter() - t0
         ply = node.save_map(out)
-        points, _ = node.snapshot()
+        points, _ = node.session.snapshot()
     finally:
         executor.shutdown(timeout_sec=2.0)
         for n in nodes:
@@ -106,7 +106,7 @@ def _wait_until_settled(node, quiet: float = 1.0, timeout: float = 30.0) -> None
     deadline = time.monotonic() + timeout
     last, since = -1.0, time.monotonic()
     while time.monotonic() < deadline:
-        length = node.track.length
+        length = node.session.track.length
         if length != last:
             last, since = length, time.monotonic()
         elif time.monotonic() - since >= quiet:

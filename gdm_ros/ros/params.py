@@ -15,6 +15,7 @@ from typing import Any
 
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from gdm_ros.config import (CorridorConfig, DiffusionConfig, GdmConfig, ImagineConfig, NodeConfig,
                             section_from_dict)
@@ -22,7 +23,7 @@ from gdm_ros.errors import ConfigError
 
 _SECTIONS: dict[str, type] = {'corridor': CorridorConfig, 'diffusion': DiffusionConfig,
                               'imagine': ImagineConfig, 'node': NodeConfig}
-_PICK = {'corridor': None, 'diffusion': ('sampler', 'steps', 'eta'),
+_PICK: dict[str, tuple[str, ...] | None] = {'corridor': None, 'diffusion': ('sampler', 'steps', 'eta'),
          'imagine': ('points_per_meter', 'seed', 'sparse_constraint'), 'node': None}
 
 #: ROS parameter name -> (config section, field). The rest of a section (e.g. the noise schedule) comes from the
@@ -31,7 +32,7 @@ PARAMETERS: dict[str, tuple[str, str]] = {
     f.name: (section, f.name)
     for section, cls in _SECTIONS.items()
     for f in dataclasses.fields(cls)
-    if _PICK[section] is None or f.name in _PICK[section]
+    if (pick := _PICK[section]) is None or f.name in pick
 }
 
 #: Parameters that may be changed at run time (they take effect at the next tile).
@@ -80,6 +81,20 @@ def check_overrides(node: Node) -> None:
     for name in given:
         if not node.has_parameter(name) and not name.startswith('qos_overrides.'):
             raise ConfigError(name, f'unknown parameter of {node.get_name()} (known: {", ".join(PARAMETERS)})')
+
+
+def changed_config(node: Node, changes: list[Parameter], base: GdmConfig | None) -> GdmConfig:
+    """The configuration with ``changes`` (a set_parameters request) applied, validated as at start-up.
+
+    Raises:
+        ConfigError: a parameter is read-only at run time, or the new value is invalid (naming the parameter).
+    """
+    given = values(node)
+    for p in changes:
+        if p.name not in RUNTIME:
+            raise ConfigError(p.name, 'read-only at run time')
+        given[p.name] = p.value
+    return build_config(given, base)
 
 
 def build_config(params: dict[str, Any], base: GdmConfig | None = None) -> GdmConfig:

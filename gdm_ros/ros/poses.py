@@ -2,7 +2,7 @@
 
 A pose series is positions (N, 3) float64, quaternions (N, 4) float64 in ROS order x y z w, and stamps (N,)
 int64 nanoseconds. Nothing is validated here (a NaN in a message comes out as a NaN): deciding what to accept is
-the job of :class:`gdm_ros.track.PathTrack`.
+the job of :class:`gdm_ros.online.track.PathTrack`.
 """
 from __future__ import annotations
 

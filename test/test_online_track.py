@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.errors import PathError
-from gdm_ros.track import PathTrack
+from gdm_ros.online.track import PathTrack
 
 SEC = 1_000_000_000
 

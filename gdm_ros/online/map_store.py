@@ -10,16 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from gdm_ros.errors import GdmError
-
-_BITS = 21
-_HALF = 1 << (_BITS - 1)
-
-
-def voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
-    """One int64 key per point for its cubic voxel (21 bits per axis: +-1M voxels around the origin)."""
-    idx = np.floor(points / voxel).astype(np.int64) + _HALF
-    idx = np.clip(idx, 0, (1 << _BITS) - 1)
-    return (idx[:, 0] << (2 * _BITS)) | (idx[:, 1] << _BITS) | idx[:, 2]
+from gdm_ros.voxels import point_voxel_keys
 
 
 def _sorted_insert(sorted_keys: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -116,7 +107,7 @@ class MapStore:
         self._keys, _ = _sorted_insert(self._keys, keys)
         self._tiles += 1
         # One point per voxel, and only voxels the coarse view does not hold yet (tiles may touch at seams).
-        vk = voxel_keys(points, self.voxel)
+        vk = point_voxel_keys(points, self.voxel)
         _, first = np.unique(vk, return_index=True)
         self._coarse_keys, fresh = _sorted_insert(self._coarse_keys, vk[first])
         first = np.sort(first[fresh])

@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from gdm_ros.errors import PathError
-from gdm_ros.transforms import normalize_quaternions, slerp
+from gdm_ros.online.transforms import normalize_quaternions, slerp
 
 _IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 

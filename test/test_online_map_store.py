@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from gdm_ros.errors import GdmError
-from gdm_ros.mapstore import MapStore, voxel_keys
+from gdm_ros.online.map_store import MapStore
+from gdm_ros.voxels import point_voxel_keys
 
 
 def tile(x0: float, n: int, rng):
@@ -38,9 +39,9 @@ def test_view_is_downsampled_above_the_cap_and_full_map_kept():
     pts, conf = store.view()
     assert len(store) == 12000 and len(store.full()[0]) == 12000
     assert 0 < len(pts) <= 5000 and len(conf) == len(pts)
-    vk = voxel_keys(pts, 2.0)
+    vk = point_voxel_keys(pts, 2.0)
     assert len(np.unique(vk)) == len(vk)  # one point per voxel, no duplicates across tile seams
-    full_voxels = np.unique(voxel_keys(store.full()[0], 2.0))
+    full_voxels = np.unique(point_voxel_keys(store.full()[0], 2.0))
     assert len(np.unique(vk)) == min(len(full_voxels), 5000)
 
 
@@ -63,12 +64,12 @@ def test_bad_tiles_rejected():
 
 def test_voxel_keys_distinguish_axes_and_negative_coordinates():
     pts = np.array([[0.5, 0, 0], [0, 0.5, 0], [0, 0, 0.5], [-0.5, 0, 0], [0.2, 0.2, 0.2]])
-    k = voxel_keys(pts, 0.4)
-    assert len(np.unique(k[:4])) == 4 and k[4] == voxel_keys(np.array([[0.1, 0.1, 0.1]]), 0.4)[0]
+    k = point_voxel_keys(pts, 0.4)
+    assert len(np.unique(k[:4])) == 4 and k[4] == point_voxel_keys(np.array([[0.1, 0.1, 0.1]]), 0.4)[0]
 
 
 def test_sorted_insert_merges_without_duplicates():
-    from gdm_ros.mapstore import _sorted_insert
+    from gdm_ros.online.map_store import _sorted_insert
 
     merged, fresh = _sorted_insert(np.array([2, 5, 9], dtype=np.int64), np.array([9, 1, 5, 7, 7, 12]))
     assert merged.tolist() == [1, 2, 5, 7, 9, 12]

@@ -1,0 +1,10 @@
+"""The ROS-free core of imagine_node: everything the node decides, in numpy, testable without rclpy.
+
+- :mod:`~gdm_ros.online.track`: the driven track, poses merged by stamp (duplicates, bad poses rejected).
+- :mod:`~gdm_ros.online.scheduler`: which stretch of the track is imagined next (lookahead, joining, finish).
+- :mod:`~gdm_ros.online.sparse_buffer`: sparse returns waiting for poses, placed by pose and mounting, selected
+  near a tile.
+- :mod:`~gdm_ros.online.map_store`: the growing map, its remembered cells and its bounded published view.
+- :mod:`~gdm_ros.online.transforms`: quaternions, roll-pitch-yaw and 4x4 transforms (no tf2 here).
+- :mod:`~gdm_ros.online.session`: the four composed into one thread-safe object the node feeds.
+"""

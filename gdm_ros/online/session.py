@@ -1,0 +1,340 @@
+"""One drive, imagined online: the track, the tile scheduler, the sparse buffer and the map store composed.
+
+:class:`OnlineSession` is what imagine_node runs, without ROS: the node converts messages to numpy and feeds
+them in (:meth:`~OnlineSession.add_poses`, :meth:`~OnlineSession.add_sparse`); its worker thread takes the next
+:class:`TileJob`, imagines it (:meth:`~OnlineSession.run`) and hands the result back
+(:meth:`~OnlineSession.complete`); once the tile is on the wire the node says so
+(:meth:`~OnlineSession.published`).
+
+Thread-safety: the lock lives here, in the core. Every public method may be called from any thread (subscription
+callbacks, the worker, service callbacks); each takes the session's lock for the few microseconds it touches the
+state, and none holds it during a generation (:meth:`~OnlineSession.run`) or while calling ``on_warning``. The
+parts it composes (:mod:`track`, :mod:`scheduler`, :mod:`sparse_buffer`, :mod:`map_store`) are plain
+single-threaded objects.
+"""
+from __future__ import annotations
+
+import datetime
+import math
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from gdm_ros.config import GdmConfig, NodeConfig
+from gdm_ros.imagine import ImaginedMap, imagine
+from gdm_ros.online.map_store import MapStore
+from gdm_ros.online.scheduler import TileScheduler, TileSpan
+from gdm_ros.online.sparse_buffer import MAX_WAITING, Added, SparseBuffer, mountings
+from gdm_ros.online.track import PathTrack
+
+#: ``on_warning(message)``: receives the warnings, at most one of each kind per ``node.warn_period``
+Warn = Callable[[str], Any]
+
+
+@dataclass(frozen=True)
+class TileJob:
+    """Everything the worker needs to imagine one claimed span, copied out of the session.
+
+    Attributes:
+        span: the claimed span (index, arc-length interval, due time).
+        positions: (M, 3) the track from a lookahead before the span to a lookahead past it.
+        window_start: arc length of ``positions[0]`` [m].
+        sparse: (K, 3) world sparse returns near the span, or None.
+        skip_keys: cell keys already mapped (the whole map's; :func:`gdm_ros.imagine.iter_tiles` keeps those near).
+        config: the configuration at claim time (run-time parameter changes apply from the next tile on).
+        stamp: stamp of the pose that completed the span [ns] (the tile message's stamp, whatever the timing).
+    """
+
+    span: TileSpan
+    positions: np.ndarray
+    window_start: float
+    sparse: np.ndarray | None
+    skip_keys: np.ndarray
+    config: GdmConfig
+    stamp: int
+
+    @property
+    def seed(self) -> int:
+        """Tile ``k`` is imagined with ``config.imagine.seed + k``."""
+        return self.config.imagine.seed + self.span.index
+
+    @property
+    def s_range(self) -> tuple[float, float]:
+        """The span in the arc length of ``positions``."""
+        return self.span.start - self.window_start, self.span.end - self.window_start
+
+    def describe(self) -> str:
+        return f'tile {self.span.index} ({self.span.start:.0f}-{self.span.end:.0f} m)'
+
+    def report(self, result: ImaginedMap, update: MapUpdate, pack_seconds: float) -> str:
+        """The log line of the finished tile."""
+        span = self.span
+        line = (f'tile {span.index}: path {span.start:.0f}-{span.end:.0f} m, {len(result.points)} points in '
+                f'{result.seconds:.2f} s (+{pack_seconds:.2f} s to pack); map {update.total} points')
+        if len(update.points) < update.total:
+            line += f' (published {len(update.points)}, voxel {update.voxel:g} m)'
+        return line
+
+
+@dataclass(frozen=True)
+class MapUpdate:
+    """The map after a tile was added: what to publish (possibly voxel-downsampled) and the full size."""
+
+    points: np.ndarray
+    confidence: np.ndarray
+    total: int
+    voxel: float
+
+
+@dataclass(frozen=True)
+class FinishStatus:
+    """The answer to "the drive has ended": how far the map will reach and whether anything is left to do."""
+
+    target: float
+    nothing_left: bool
+
+
+class OnlineSession:
+    """The state of one drive (see the module docstring).
+
+    Args:
+        config: the validated configuration (``node`` section: track, tiles, sparse data, map store).
+        on_warning: receives the warnings (throttled: see :meth:`warn`).
+        clock: monotonic seconds, for the tile latencies and the throttling of warnings.
+    """
+
+    def __init__(self, config: GdmConfig, on_warning: Warn | None = None,
+                 clock: Callable[[], float] = time.monotonic):
+        node = config.node
+        self._lock = threading.Lock()
+        self._changed = threading.Condition(self._lock)  # notified when a span is published
+        self._config = config
+        self._frame = node.map_frame
+        self._on_warning = on_warning or (lambda message: None)
+        self._last_warning: dict[str, float] = {}
+        self._clock = clock
+        self._track = PathTrack(node.max_jump, node.max_speed)
+        self._scheduler = TileScheduler(node.tile_length, node.lookahead, node.max_tiles_per_run,
+                                        config.corridor.spacing)
+        self._sparse = SparseBuffer(mountings(node), node.sparse_voxel)
+        self._store = MapStore(node.max_map_points, node.publish_voxel)
+        self._closed = False
+
+    # ------------------------------------------------------------------ state, read by the node and by tests
+    @property
+    def config(self) -> GdmConfig:
+        with self._lock:
+            return self._config
+
+    def set_config(self, config: GdmConfig) -> None:
+        """Use ``config`` from the next tile on (run-time parameters: mode, steps, width)."""
+        with self._lock:
+            self._config = config
+
+    @property
+    def frame(self) -> str:
+        """Frame of the track and the map ('' until adopted from the first pose message)."""
+        with self._lock:
+            return self._frame
+
+    @property
+    def track(self) -> PathTrack:
+        """The track (its arrays are read-only views; read ``len`` and ``length`` freely)."""
+        return self._track
+
+    @property
+    def last_stamp(self) -> int | None:
+        with self._lock:
+            return self._track.last_stamp
+
+    @property
+    def published_end(self) -> float:
+        with self._lock:
+            return self._scheduler.published_end
+
+    @property
+    def map_points(self) -> int:
+        with self._lock:
+            return len(self._store)
+
+    def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
+        """The whole map (points, confidence) as read-only views that later tiles do not change."""
+        with self._lock:
+            return self._store.full()
+
+    def sparse_status(self) -> tuple[int, int]:
+        """(messages waiting for the track to reach their stamp, sparse points placed in the world)."""
+        with self._lock:
+            return self._sparse.status()
+
+    def warn(self, kind: str, message: str) -> None:
+        """Pass ``message`` on, unless one of the same ``kind`` went out less than ``node.warn_period`` ago.
+
+        Never call with the lock held: ``on_warning`` may take a while (a ROS logger publishes to /rosout).
+        """
+        now = self._clock()
+        with self._lock:
+            due = now - self._last_warning.get(kind, -math.inf) >= self._config.node.warn_period
+            if due:
+                self._last_warning[kind] = now
+        if due:
+            self._on_warning(message)
+
+    # ------------------------------------------------------------------------------------------ inputs
+    def add_poses(self, stamps: np.ndarray, positions: np.ndarray, quaternions: np.ndarray | None, frame: str,
+                  source: str) -> int:
+        """Merge poses in ``frame`` into the track (the first message's frame is adopted when none is set).
+
+        Returns:
+            The number of poses added (duplicates and rejected poses are not; the rejections are warned about).
+        """
+        with self._lock:
+            if not self._frame:
+                self._frame = frame
+            track_frame = self._frame
+            if frame == track_frame:
+                update = self._track.add(stamps, positions, quaternions)
+                self._scheduler.track_grew(self._track.length, self._clock())
+        if frame != track_frame:
+            self.warn('frame', f'{source} message in frame {frame!r} dropped: the track is in {track_frame!r}')
+            return 0
+        for reason in update.reasons:
+            self.warn(reason.split(':')[0], f'{source}: {update.rejected} pose(s) rejected, {reason}')
+        return update.added
+
+    def add_sparse(self, frame: str, stamp: int, points: np.ndarray, source: str) -> None:
+        """Take (K, 3) sparse returns in ``frame`` stamped ``stamp`` [ns] (see :mod:`sparse_buffer`)."""
+        with self._lock:
+            added = self._sparse.add(frame, stamp, points, self._frame, self._track.length)
+            known = sorted({self._frame, *self._sparse.mounts} - {''})
+        if added is Added.OVERFLOW:
+            self.warn('pending', f'{source}: more than {MAX_WAITING} messages stamped after the newest pose; '
+                                  f'dropping the oldest (is the pose source running?)')
+        elif added is Added.UNKNOWN_FRAME:
+            self.warn('unknown frame', f'{source} message in unknown frame {frame!r} dropped (known: {known}; '
+                                        f'add it to sensor_frames with its mounting: tf2 is not available here)')
+
+    # ------------------------------------------------------------------------------------------ tiles
+    def next_job(self) -> TileJob | None:
+        """Claim the due span and copy out what imagining it needs; None when nothing is due."""
+        with self._lock:
+            early = self._sparse.place(self._track)
+            job = self._claim()
+        if early:
+            self.warn('early', 'sparse data stamped before the first pose dropped')
+        return job
+
+    def _claim(self) -> TileJob | None:
+        config = self._config
+        span = self._scheduler.claim(self._track.length, self._clock())
+        if span is None:
+            return None
+        spacing, lookahead = config.corridor.spacing, config.node.lookahead
+        start = max(0.0, math.floor((span.start - lookahead) / spacing) * spacing)
+        positions = self._track.window(start, span.end + lookahead)
+        reach = config.corridor.width_max + config.corridor.sparse_window
+        sparse = self._sparse.select(positions, span.start, reach, use=config.corridor.mode == 3)
+        done = int(np.searchsorted(self._track.s, span.end + lookahead - 1e-9))
+        stamp = int(self._track.stamps[min(done, len(self._track) - 1)])
+        return TileJob(span, positions, float(start), sparse, self._store.keys, config, stamp)
+
+    def run(self, job: TileJob, model: Any) -> ImaginedMap:
+        """Imagine ``job`` (without the lock: this is the long part).
+
+        Raises:
+            GdmError: the generation failed (the caller skips the span with :meth:`skip`).
+        """
+        return imagine(job.positions, job.sparse, job.config, model, s_range=job.s_range,
+                       skip_keys=job.skip_keys, seed=job.seed)
+
+    def complete(self, job: TileJob, result: ImaginedMap) -> MapUpdate | None:
+        """Add a finished tile to the map; None (and nothing added) once the session is closed."""
+        with self._lock:
+            if self._closed:
+                return None
+            self._store.add_tile(result.points, result.confidence, result.keys)
+            points, confidence = self._store.view()
+            return MapUpdate(points, confidence, len(self._store), self._store.voxel)
+
+    def skip(self, job: TileJob) -> None:
+        """Give up on ``job`` (its generation failed): the map has a gap there, and nobody waits for it."""
+        self.published(job.span)
+
+    def published(self, span: TileSpan) -> None:
+        """``span`` is on the wire."""
+        with self._lock:
+            self._scheduler.published(span)
+            self._changed.notify_all()
+
+    def finish(self) -> FinishStatus:
+        """The drive has ended: imagine the rest of the track without waiting for lookahead."""
+        with self._lock:
+            target = self._scheduler.finish(self._track.length)
+            return FinishStatus(target, self._scheduler.nothing_left())
+
+    def nothing_left(self) -> bool:
+        """Everything claimed or released so far is published."""
+        with self._lock:
+            return self._scheduler.nothing_left()
+
+    def wait_until_published(self, timeout: float) -> bool:
+        """Wait until :meth:`nothing_left`; False when ``timeout`` [s] passed first."""
+        with self._changed:
+            return self._changed.wait_for(self._scheduler.nothing_left, timeout)
+
+    def save_map(self, folder: str | Path) -> Path:
+        """Write the whole map as a binary little-endian PLY (x y z confidence) named by the time; returns its path.
+
+        Raises:
+            OSError: the folder cannot be created or written.
+            GdmError: the map cannot be encoded.
+        """
+        from gdm_ros.plyio import write_ply
+
+        points, confidence = self.snapshot()
+        folder = Path(folder).expanduser()
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / f'imagined_map_{datetime.datetime.now().strftime("%Y%m%d_%H%M%S_%f")}.ply'
+        write_ply(path, points, {'confidence': confidence})
+        return path
+
+    def close(self) -> None:
+        """Stop taking tiles into the map (at shutdown: a tile finishing late does not change a map being saved)."""
+        with self._lock:
+            self._closed = True
+
+
+def warm_up(config: GdmConfig, model: Any) -> float:
+    """One tiny generation, so that torch's first call (allocations, kernels: seconds) is not a tile's latency.
+
+    Returns:
+        Its wall time [s].
+
+    Raises:
+        GdmError: the model cannot run.
+    """
+    t0 = time.perf_counter()
+    positions = np.stack([np.arange(12.0), np.zeros(12), np.zeros(12)], axis=1)
+    imagine(positions, None, config, model, s_range=(4.0, 6.0), seed=0)
+    return time.perf_counter() - t0
+
+
+def load_model(node: NodeConfig) -> tuple[Any, GdmConfig | None, str]:
+    """The denoiser the node runs: ``(model, the configuration it was trained with, a name for the log)``.
+
+    ``model: none`` gives ``(None, None, ...)``: the stage-1 baseline. torch is imported only when a model is used.
+
+    Raises:
+        CheckpointError: the checkpoint is missing, corrupt or does not match.
+    """
+    if node.model == 'none':
+        return None, None, 'stage-1 baseline (model: none)'
+    from gdm_ros.checkpoints import load_checkpoint
+
+    # torch threads are process-wide; the node's worker is their only user
+    loaded = load_checkpoint(node.checkpoint or None, num_threads=node.model_threads)
+    return loaded.model, loaded.config, f'checkpoint {node.checkpoint or "(shipped default)"}'

@@ -1,0 +1,119 @@
+"""Run one node as a process: start up, spin until SIGINT or SIGTERM, then shut down in order.
+
+rclpy's own signal handlers shut the ROS context down the moment a signal arrives. Whatever the node then logs
+while stopping ("stopped: ...", "map saved to ...") fails with "Failed to publish log message to rosout:
+publisher's context is invalid", and a second Ctrl-C raises KeyboardInterrupt wherever the main thread is (for
+instance half-way through writing a PLY file). Here a signal only *requests* the stop: the main thread runs the
+node's own shutdown while ROS is still up, and shuts ROS down last; signals arriving meanwhile are absorbed.
+
+Start-up (importing torch, loading a checkpoint) takes seconds, so during it the first SIGINT or SIGTERM raises
+KeyboardInterrupt at once, and the caller exits quietly.
+"""
+from __future__ import annotations
+
+import signal
+import sys
+import threading
+from types import FrameType
+from typing import Callable, TypeVar
+
+import rclpy
+from rclpy.executors import MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+
+from gdm_ros.errors import ConfigError, GdmError
+
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+N = TypeVar('N', bound=Node)
+
+
+class StopRequest:
+    """SIGINT and SIGTERM handlers for the whole life of the process (installed on construction).
+
+    Attributes:
+        requested: set by the first signal.
+    """
+
+    def __init__(self) -> None:
+        self.requested = threading.Event()
+        self._starting = True
+        for sig in _SIGNALS:
+            signal.signal(sig, self._on_signal)
+
+    def _on_signal(self, signum: int, frame: FrameType | None) -> None:
+        self.requested.set()
+        if self._starting:
+            self._starting = False  # a second signal while the start-up unwinds must not raise again
+            raise KeyboardInterrupt
+
+    def started(self) -> None:
+        """From now on a signal only sets :attr:`requested` (the node is up and can stop in order)."""
+        self._starting = False
+
+
+def init(args: list[str] | None) -> None:
+    """``rclpy.init`` without rclpy's signal handlers (see the module docstring).
+
+    Raises:
+        Exception: rclpy's C-level RCLError for malformed ``--ros-args``.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+
+
+def spin_until_stopped(node: Node, stop: StopRequest, on_stop: Callable[[], None], num_threads: int = 2) -> None:
+    """Spin ``node`` in a multi-threaded executor until ``stop`` is requested, then shut everything down.
+
+    ``on_stop()`` runs in the main thread while the executor still spins and the context is valid, so it may log,
+    publish and answer services. Then the executor, the node and rclpy are shut down, in that order. A callback
+    that raises ends the spinning too (its traceback is printed by rclpy).
+    """
+    stop.started()
+    executor = MultiThreadedExecutor(num_threads=num_threads)
+    executor.add_node(node)
+    spinner = threading.Thread(target=executor.spin, name='executor', daemon=True)
+    spinner.start()
+    try:
+        while spinner.is_alive() and not stop.requested.wait(0.1):
+            pass
+        on_stop()
+    finally:
+        executor.shutdown(timeout_sec=1.0)
+        spinner.join(timeout=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+def run_node(name: str, make: Callable[[], N], on_stop: Callable[[N], None], args: list[str] | None = None) -> int:
+    """The ``main`` of a node's console script: start up, spin until SIGINT or SIGTERM, shut down in order.
+
+    Args:
+        name: the executable's name, for the error line.
+        make: builds the node (after ``rclpy.init``).
+        on_stop: the node's own shutdown, run with ROS still up (see :func:`spin_until_stopped`).
+        args: command line (``--ros-args ...``); None: ``sys.argv``.
+
+    Returns:
+        The exit status: 0 after a signal (also one during start-up), 1 when the start-up failed (one line on
+        stderr says why).
+    """
+    stop = StopRequest()
+    try:
+        init(args)
+    except KeyboardInterrupt:
+        return 0
+    except Exception as exc:  # rclpy raises its C-level RCLError for malformed --ros-args
+        print(f'error: {name}: cannot initialise ROS: {str(exc).splitlines()[0]}', file=sys.stderr)
+        return 1
+    try:
+        node = make()
+    except KeyboardInterrupt:  # stopped during start-up (importing torch, loading a checkpoint)
+        rclpy.try_shutdown()
+        return 0
+    except GdmError as exc:
+        reason = f'parameter {exc.key!r}: {exc.reason}' if isinstance(exc, ConfigError) else str(exc)
+        print(f'error: {name}: {reason}', file=sys.stderr)
+        rclpy.try_shutdown()
+        return 1
+    spin_until_stopped(node, stop, lambda: on_stop(node))
+    return 0

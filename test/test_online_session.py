@@ -1,0 +1,199 @@
+"""OnlineSession without ROS: what the node feeds in and what comes out, on the stage-1 baseline (no model)."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+
+import numpy as np
+import pytest
+
+from gdm_ros.config import CorridorConfig, GdmConfig, NodeConfig
+from gdm_ros.imagine import imagine
+from gdm_ros.online.session import OnlineSession, warm_up
+
+T0 = 1_700_000_000 * 1_000_000_000
+DT = 50_000_000
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now
+
+
+def config(mode: int = 1, **node) -> GdmConfig:
+    base = GdmConfig()
+    return base.replace(corridor=dataclasses.replace(base.corridor, mode=mode, sparse_margin=0.0),
+                        node=dataclasses.replace(base.node, **{'map_frame': 'map', **node}))
+
+
+def straight(n: int, step: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    positions = np.stack([np.arange(n) * step, np.zeros(n), np.zeros(n)], axis=1)
+    return T0 + DT * np.arange(n, dtype=np.int64), positions
+
+
+def session_with(cfg: GdmConfig, warnings: list[str] | None = None) -> tuple[OnlineSession, Clock]:
+    clock = Clock()
+    return OnlineSession(cfg, (warnings.append if warnings is not None else None), clock), clock
+
+
+def test_a_job_carries_the_window_the_stamp_of_the_completing_pose_and_the_seed():
+    session, clock = session_with(config())
+    stamps, positions = straight(60)
+    assert session.add_poses(stamps[:35], positions[:35], None, 'map', 'path') == 35
+    assert session.next_job() is None  # 34 m < 30 + 10
+    clock.now = 3.0
+    session.add_poses(stamps, positions, None, 'map', 'path')  # 59 m: tile 0 due (duplicates are dropped)
+    clock.now = 4.0
+    job = session.next_job()
+    assert job is not None and (job.span.index, job.span.start, job.span.end) == (0, 0.0, 30.0)
+    assert job.span.due_since == 3.0 and job.seed == 0 and job.window_start == 0.0
+    assert job.positions[-1, 0] == pytest.approx(40.0)  # the window reaches lookahead past the tile end
+    assert job.stamp == stamps[40]  # the pose at s = 40 m completed the tile
+    assert job.s_range == (0.0, 30.0) and job.sparse is None and len(job.skip_keys) == 0
+    result = session.run(job, None)
+    update = session.complete(job, result)
+    assert update is not None and update.total == len(result.points) > 0
+    session.published(job.span)
+    assert session.published_end == 30.0 and session.map_points == len(result.points)
+    later = session.next_job()
+    assert later is None  # 59 m: the next tile needs 70 m
+
+
+def test_tiles_match_one_imagine_call_over_the_whole_path():
+    """Tile by tile through the session equals imagining the same stretches in one call (no seams, no overlap)."""
+    cfg = config()
+    session, _ = session_with(cfg)
+    stamps, positions = straight(101)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    jobs = []
+    while (job := session.next_job()) is not None:
+        result = session.run(job, None)
+        session.complete(job, result)
+        session.published(job.span)
+        jobs.append(job)
+    assert [(j.span.start, j.span.end) for j in jobs] == [(0.0, 90.0)]  # three due tiles joined (max 4)
+    whole = imagine(positions, None, cfg, None, s_range=(0.0, 90.0))
+    np.testing.assert_array_equal(session.snapshot()[0], whole.points)
+
+
+def test_finish_reports_the_target_and_then_nothing_left():
+    session, _ = session_with(config())
+    stamps, positions = straight(76)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    job = session.next_job()
+    assert job is not None and job.span.end == 60.0
+    status = session.finish()
+    assert status.target == 75.0 and not status.nothing_left
+    session.complete(job, session.run(job, None))
+    session.published(job.span)
+    rest = session.next_job()
+    assert rest is not None and (rest.span.start, rest.span.end) == (60.0, 75.0)
+    assert not session.wait_until_published(0.01)
+    waiter = threading.Thread(target=lambda: session.published(rest.span))
+    waiter.start()
+    assert session.wait_until_published(5.0)
+    waiter.join()
+    again = session.finish()
+    assert again.target == 75.0 and again.nothing_left
+
+
+def test_a_skipped_job_is_not_waited_for():
+    session, _ = session_with(config())
+    stamps, positions = straight(41)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    job = session.next_job()
+    assert job is not None
+    session.skip(job)
+    assert session.nothing_left() and session.map_points == 0
+
+
+def test_the_first_frame_is_adopted_and_other_frames_are_dropped_with_a_warning():
+    warnings: list[str] = []
+    session, _ = session_with(config(map_frame=''), warnings)
+    stamps, positions = straight(5)
+    assert session.frame == ''
+    assert session.add_poses(stamps[:3], positions[:3], None, 'odom', 'odom') == 3
+    assert session.frame == 'odom'
+    assert session.add_poses(stamps[3:], positions[3:], None, 'map', 'path') == 0
+    assert len(session.track) == 3 and "frame 'map' dropped" in warnings[-1]
+
+
+def test_rejected_poses_are_warned_about_by_reason():
+    warnings: list[str] = []
+    session, _ = session_with(config(), warnings)
+    stamps, positions = straight(5)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    bad = positions[-1:] + [[math.nan, 0.0, 0.0]]
+    assert session.add_poses(stamps[-1:] + DT, bad, None, 'map', 'path') == 0
+    assert session.add_poses(stamps[:1] - DT, positions[:1], None, 'map', 'path') == 0
+    assert any('non-finite pose' in w for w in warnings) and any('back in time' in w for w in warnings)
+
+
+def test_warnings_are_throttled_per_kind():
+    warnings: list[str] = []
+    session, clock = session_with(config(warn_period=5.0), warnings)
+    for t in (0.0, 1.0, 4.9, 5.0, 6.0):
+        clock.now = t
+        session.warn('a', f'a at {t}')
+        session.warn('b', f'b at {t}')
+    assert warnings == ['a at 0.0', 'b at 0.0', 'a at 5.0', 'b at 5.0']
+
+
+def test_sensor_returns_reach_the_job_in_mode_3_only():
+    cfg = config(mode=3, sensor_frames=('lidar',), sensor_mountings=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
+    warnings: list[str] = []
+    session, _ = session_with(cfg, warnings)
+    stamps, positions = straight(60)
+    for k in range(0, 60, 5):  # ahead of the poses: they wait
+        session.add_sparse('lidar', int(stamps[k]), np.array([[0.0, 8.0, 0.0]]), 'sparse_points')
+    session.add_sparse('camera', int(stamps[0]), np.ones((1, 3)), 'sparse_points')
+    assert session.sparse_status() == (12, 0) and 'unknown frame' in warnings[-1]
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    job = session.next_job()
+    assert job is not None and job.sparse is not None
+    assert session.sparse_status() == (0, 12)
+    np.testing.assert_allclose(job.sparse[:, 1:], np.tile([8.0, 1.0], (len(job.sparse), 1)))
+    result = session.run(job, None)
+    assert 6.0 <= result.points[:, 1].max() <= 9.0  # the returns at 8 m bound the left side
+    session.set_config(dataclasses.replace(cfg, corridor=CorridorConfig(mode=1)))
+    session.published(job.span)
+
+
+def test_a_closed_session_takes_no_more_tiles():
+    session, _ = session_with(config())
+    stamps, positions = straight(41)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    job = session.next_job()
+    assert job is not None
+    result = session.run(job, None)
+    session.close()
+    assert session.complete(job, result) is None and session.map_points == 0
+
+
+def test_save_map_writes_the_whole_map(tmp_path):
+    from gdm_ros.plyio import read_ply
+
+    session, _ = session_with(config())
+    stamps, positions = straight(41)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    job = session.next_job()
+    assert job is not None
+    session.complete(job, session.run(job, None))
+    path = session.save_map(tmp_path / 'maps')
+    points, fields = read_ply(path)
+    np.testing.assert_allclose(points, session.snapshot()[0], atol=1e-3)
+    assert fields['confidence'].shape == (len(points),)
+
+
+def test_warm_up_without_a_model_is_a_tiny_generation():
+    assert warm_up(config(), None) >= 0.0
+
+
+def test_node_config_defaults_are_what_the_session_uses():
+    cfg = config()
+    session, _ = session_with(cfg)
+    assert session.config is cfg and isinstance(cfg.node, NodeConfig) and session.last_stamp is None
