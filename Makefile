@@ -16,7 +16,17 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 	@for f in $(VENV)/lib/gdm_ros/*; do ln -sf "../lib/gdm_ros/$$(basename $$f)" $(VENV)/bin/; done
 	@touch $(STAMP)
 
-setup: $(STAMP)
+# `ros2 run gdm_ros <exe>` / `ros2 pkg` with AMENT_PREFIX_PATH=$(VENV) look for the ament index marker and
+# share/gdm_ros in that prefix, and run lib/gdm_ros/<exe>. An editable install writes no marker and no share
+# folder, so make them here (links into the checkout, like the editable install itself).
+INDEX := $(VENV)/share/ament_index/resource_index/packages/gdm_ros
+$(INDEX): resource/gdm_ros $(STAMP)
+	@mkdir -p $(dir $(INDEX)) $(VENV)/share/gdm_ros
+	ln -sfnT $(CURDIR)/package.xml $(VENV)/share/gdm_ros/package.xml
+	ln -sfnT $(CURDIR)/config $(VENV)/share/gdm_ros/config
+	cp resource/gdm_ros $(INDEX)
+
+setup: $(STAMP) $(INDEX)
 
 demo: setup
 	$(VENV)/bin/gdm_demo

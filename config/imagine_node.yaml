@@ -1,9 +1,11 @@
 # ROS 2 parameters of imagine_node:
 #   ros2 run gdm_ros imagine_node --ros-args --params-file config/imagine_node.yaml
+# Keyed `/**` so that they apply under any node name and namespace (-r __node:=... -r __ns:=/robot1).
 # Every parameter mirrors a field of the typed configuration (gdm_ros/config.py); the same checks apply and an
 # invalid value stops start-up with a one-line error naming the parameter. mode, steps and width may be changed
-# while the node runs (ros2 param set /imagine_node mode 2); the others are read-only.
-imagine_node:
+# while the node runs (ros2 param set /imagine_node mode 2); the others are read-only (ros2 param describe shows
+# each parameter's type, range and constraints).
+/**:
   ros__parameters:
     # --- inputs and frames ---
     path_source: path          # path: nav_msgs/Path on `path` (full history or sliding window); odom: `odom`

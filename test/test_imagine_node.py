@@ -203,9 +203,11 @@ def test_save_map_service_writes_a_ply_that_reads_back(ros_context, ros_executor
 def test_runtime_parameters_validated_by_the_config_model(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor)
     results = h.node.set_parameters([Parameter('mode', value=7)])
-    assert not results[0].successful and "'mode'" in results[0].reason and '[1, 2, 3]' in results[0].reason
+    assert not results[0].successful and 'mode' in results[0].reason and 'Max: 3' in results[0].reason
     results = h.node.set_parameters([Parameter('steps', value=0)])
-    assert not results[0].successful and "'steps'" in results[0].reason
+    assert not results[0].successful and 'steps' in results[0].reason
+    results = h.node.set_parameters([Parameter('width_min', value=50.0)])  # read-only
+    assert not results[0].successful
     results = h.node.set_parameters([Parameter('tile_length', value=10.0)])
     assert not results[0].successful
     assert h.node.set_parameters([Parameter('width', value=10)])[0].successful  # an int for a float is fine
@@ -262,7 +264,7 @@ def test_shipped_params_file_is_valid(ros_context):
     from gdm_ros.ros.imagine_node import ImagineNode
 
     path = Path(__file__).resolve().parents[1] / 'config' / 'imagine_node.yaml'
-    given = yaml.safe_load(path.read_text())['imagine_node']['ros__parameters']
+    given = yaml.safe_load(path.read_text())['/**']['ros__parameters']
     node = ImagineNode(context=ros_context, cli_args=['--ros-args', '--params-file', str(path), '-p', 'model:=none'])
     try:
         for name, value in given.items():

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import pytest
 import rclpy
+import yaml
 from nav_msgs.msg import Path as PathMsg
 from sensor_msgs.msg import PointCloud2
 
@@ -30,11 +31,8 @@ def _script() -> Path:
 def _params(tmp_path: Path, **extra) -> Path:
     values = {'model': 'none', 'map_frame': 'map', 'tile_length': 20.0, 'lookahead': 5.0,
               'output_dir': str(tmp_path / 'out'), 'save_on_shutdown': True, **extra}
-    lines = ['imagine_node:', '  ros__parameters:'] + [f'    {k}: {v!r}' if isinstance(v, str) else
-                                                     f'    {k}: {str(v).lower() if isinstance(v, bool) else v}'
-                                                     for k, v in values.items()]
     path = tmp_path / 'params.yaml'
-    path.write_text('\n'.join(lines) + '\n')
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': values}}))  # any node name and namespace
     return path
 
 

@@ -136,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     defaults = GdmConfig()  # what the node uses for every parameter the params file leaves out
     tmp = Path(tempfile.mkdtemp(prefix='bench_node_'))
     params_file = tmp / 'params.yaml'
-    params_file.write_text(yaml.safe_dump({'imagine_node': {'ros__parameters': _parameters(args, tmp)}}))
+    params_file.write_text(yaml.safe_dump({'/**': {'ros__parameters': _parameters(args, tmp)}}))
     positions = road(args.length, args.speed / args.rate)
     quats = heading_quaternions(positions)
     stamps = 1_700_000_000 * 1_000_000_000 + (np.arange(len(positions)) * 1e9 / args.rate).astype(np.int64)

@@ -57,7 +57,6 @@ class ImagineNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('imagine_node', **kwargs)
         params.declare(self)
-        params.check_overrides(self)
         self._model, self._base, model_name = load_model(params.build_config(params.values(self)).node)
         self.session = OnlineSession(params.build_config(params.values(self), self._base), self.get_logger().warning)
         node_cfg = self.session.config.node

@@ -3,17 +3,23 @@
 Every parameter is a field of one config section under a flat name (``mode`` is ``corridor.mode``, ``steps`` is
 ``diffusion.steps``, ``tile_length`` is ``node.tile_length``; see :data:`PARAMETERS`). The values are turned into
 sections with :func:`gdm_ros.config.section_from_dict`, so the checks (types, ranges, choices, cross-field rules)
-and the error messages are those of the config model, naming the parameter. Parameters are declared with dynamic
-typing so that ``-p width:=25`` (an integer) is accepted for a float field, as the config model accepts it.
+and the error messages are those of the config model, naming the parameter.
 
-Only :data:`RUNTIME` parameters may change while the node runs; the others are read-only after start-up.
+Descriptors are statically typed and say what the config model enforces, so ``ros2 param describe`` tells the
+truth: the type of the field, its range (``floating_point_range`` / ``integer_range`` from the field's ``lo`` /
+``hi``), its choices and cross-field rules (``additional_constraints``), and ``read_only`` for everything but
+:data:`RUNTIME`. An integer given for a double parameter (``-p width:=25``, ``ros2 param set ... width 25``) is
+taken as that double; the parameter's type never changes. NaN and infinity are refused with the reason.
 """
 from __future__ import annotations
 
 import dataclasses
+import math
+import typing
 from typing import Any
 
-from rcl_interfaces.msg import ParameterDescriptor
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType, ParameterValue
+from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
@@ -23,8 +29,9 @@ from gdm_ros.errors import ConfigError
 
 _SECTIONS: dict[str, type] = {'corridor': CorridorConfig, 'diffusion': DiffusionConfig,
                               'imagine': ImagineConfig, 'node': NodeConfig}
-_PICK: dict[str, tuple[str, ...] | None] = {'corridor': None, 'diffusion': ('sampler', 'steps', 'eta'),
-         'imagine': ('points_per_meter', 'seed', 'sparse_constraint'), 'node': None}
+_PICK: dict[str, tuple[str, ...] | None] = {
+    'corridor': None, 'diffusion': ('sampler', 'steps', 'eta'),
+    'imagine': ('points_per_meter', 'seed', 'sparse_constraint'), 'node': None}
 
 #: ROS parameter name -> (config section, field). The rest of a section (e.g. the noise schedule) comes from the
 #: checkpoint's configuration, because the network was trained with it.
@@ -38,6 +45,59 @@ PARAMETERS: dict[str, tuple[str, str]] = {
 #: Parameters that may be changed at run time (they take effect at the next tile).
 RUNTIME = ('mode', 'steps', 'width')
 
+#: Rules between fields (gdm_ros.config._check_cross_field), for ``additional_constraints``.
+_RULES = {
+    'width_range': 'two values [low, high] with 0 < low <= high',
+    'width_min': 'at most width_max',
+    'width_max': 'at least width_min',
+    'sensor_frames': 'unique, non-empty frame names',
+    'sensor_mountings': '6 values [x y z roll pitch yaw] (m, rad) per sensor_frames entry, flattened',
+}
+
+_INT64_MAX = 2 ** 63 - 1
+_TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
+          float: ParameterType.PARAMETER_DOUBLE, str: ParameterType.PARAMETER_STRING}
+_ARRAYS = {str: ParameterType.PARAMETER_STRING_ARRAY, float: ParameterType.PARAMETER_DOUBLE_ARRAY}
+
+
+def _field(name: str) -> tuple[dataclasses.Field, Any]:
+    """The config field behind a parameter and its annotation."""
+    section, field = PARAMETERS[name]
+    cls = _SECTIONS[section]
+    return next(f for f in dataclasses.fields(cls) if f.name == field), typing.get_type_hints(cls)[field]
+
+
+def parameter_type(name: str) -> int:
+    """The ``ParameterType`` of a parameter, from the annotation of its config field."""
+    _, annotation = _field(name)
+    if typing.get_origin(annotation) is tuple:
+        return _ARRAYS[typing.get_args(annotation)[0]]
+    return _TYPES[annotation]
+
+
+def descriptor(name: str) -> ParameterDescriptor:
+    """The static descriptor of a parameter: type, documentation, range, constraints, read-only flag."""
+    field, _ = _field(name)
+    kind = parameter_type(name)
+    doc = field.metadata.get('doc', '')
+    section, _ = PARAMETERS[name]
+    d = ParameterDescriptor(name=name, type=kind, read_only=name not in RUNTIME,
+                            description=f'{doc} (config: {section}.{field.name})' if doc else
+                            f'config field {section}.{field.name}')
+    lo, hi = field.metadata.get('range', (None, None))
+    choices = field.metadata.get('choices')
+    if choices is not None and kind == ParameterType.PARAMETER_INTEGER:
+        lo, hi = min(choices), max(choices)
+    if kind == ParameterType.PARAMETER_DOUBLE and (lo, hi) != (None, None):
+        d.floating_point_range = [FloatingPointRange(from_value=-math.inf if lo is None else float(lo),
+                                                     to_value=math.inf if hi is None else float(hi), step=0.0)]
+    elif kind == ParameterType.PARAMETER_INTEGER and (lo, hi) != (None, None):
+        d.integer_range = [IntegerRange(from_value=-_INT64_MAX - 1 if lo is None else int(lo),
+                                        to_value=_INT64_MAX if hi is None else int(hi), step=0)]
+    rules = [f'one of {", ".join(map(str, choices))}'] if choices is not None else []
+    d.additional_constraints = '; '.join(rules + ([_RULES[name]] if name in _RULES else []))
+    return d
+
 
 def _plain(value: Any) -> Any:
     return list(value) if isinstance(value, tuple) else value
@@ -49,26 +109,65 @@ def defaults(base: GdmConfig | None = None) -> dict[str, Any]:
     return {name: _plain(getattr(getattr(base, section), field)) for name, (section, field) in PARAMETERS.items()}
 
 
-def declare(node: Node, base: GdmConfig | None = None) -> None:
-    """Declare every parameter on ``node`` with its default, documentation and read-only flag."""
-    docs = {name: dataclasses.fields(_SECTIONS[section])[
-        [f.name for f in dataclasses.fields(_SECTIONS[section])].index(field)].metadata.get('doc', '')
-        for name, (section, field) in PARAMETERS.items()}
-    for name, value in defaults(base).items():
-        descriptor = ParameterDescriptor(name=name, description=docs[name], dynamic_typing=True,
-                                         read_only=name not in RUNTIME)
-        node.declare_parameter(name, value, descriptor)
+def _typed(name: str, value: Any) -> Any:
+    """``value`` as the parameter's own type: int -> float for doubles, an empty or unset list -> []."""
+    kind = parameter_type(name)
+    if value is None or isinstance(value, (bytes, bytearray)) or type(value).__name__ == 'array':
+        value = list(value or [])
+    if kind == ParameterType.PARAMETER_DOUBLE and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if kind == ParameterType.PARAMETER_DOUBLE_ARRAY and isinstance(value, (list, tuple)):
+        return [float(v) if isinstance(v, int) and not isinstance(v, bool) else v for v in value]
+    return list(value) if isinstance(value, tuple) else value
+
+
+def _value_message(kind: int, value: Any) -> ParameterValue:
+    slot = {ParameterType.PARAMETER_BOOL: 'bool_value', ParameterType.PARAMETER_INTEGER: 'integer_value',
+            ParameterType.PARAMETER_DOUBLE: 'double_value', ParameterType.PARAMETER_STRING: 'string_value',
+            ParameterType.PARAMETER_STRING_ARRAY: 'string_array_value',
+            ParameterType.PARAMETER_DOUBLE_ARRAY: 'double_array_value'}[kind]
+    return ParameterValue(type=kind, **{slot: value})
+
+
+def declare(node: Node) -> None:
+    """Declare every parameter on ``node``, statically typed, with the value given at start-up or its default.
+
+    Each parameter is declared first with dynamic typing, which takes any given value; that value is checked and
+    converted to the field's type, and then the static descriptor is applied with the converted value.
+
+    Raises:
+        ConfigError: a given value has the wrong type, is not finite, or breaks a rule of the config model
+            (naming the parameter), or the name is not a parameter of the node.
+    """
+    given = {}
+    for name, default in defaults().items():
+        node.declare_parameter(name, default, ParameterDescriptor(name=name, dynamic_typing=True))
+        given[name] = _typed(name, node.get_parameter(name).value)
+    check_overrides(node)
+    build_config(given)  # the config model's checks and messages, before ROS's own
+    for name, value in given.items():
+        try:
+            node.set_descriptor(name, descriptor(name), _value_message(parameter_type(name), value))
+        except ParameterException as exc:
+            raise ConfigError(name, f'{value!r} does not fit the parameter ({exc})') from exc
+    node.add_pre_set_parameters_callback(_as_declared_types)
+
+
+def _as_declared_types(changes: list[Parameter]) -> list[Parameter]:
+    """Pre-set callback: an integer for a double parameter becomes that double (the type never changes)."""
+    out = []
+    for p in changes:
+        if p.name in PARAMETERS and p.type_ in (Parameter.Type.INTEGER, Parameter.Type.INTEGER_ARRAY):
+            kind = parameter_type(p.name)
+            if kind in (ParameterType.PARAMETER_DOUBLE, ParameterType.PARAMETER_DOUBLE_ARRAY):
+                p = Parameter(p.name, Parameter.Type(kind), _typed(p.name, p.value))
+        out.append(p)
+    return out
 
 
 def values(node: Node) -> dict[str, Any]:
-    """Current parameter values by name (ROS gives an empty YAML list as unset or as an empty byte array)."""
-    out = {}
-    for name, default in defaults().items():
-        value = node.get_parameter(name).value
-        if isinstance(default, list) and (value is None or isinstance(value, (bytes, bytearray))):
-            value = []
-        out[name] = list(value) if isinstance(value, (list, tuple)) or type(value).__name__ == 'array' else value
-    return out
+    """Current parameter values by name, as plain Python values."""
+    return {name: _typed(name, node.get_parameter(name).value) for name in PARAMETERS}
 
 
 def check_overrides(node: Node) -> None:
@@ -93,8 +192,14 @@ def changed_config(node: Node, changes: list[Parameter], base: GdmConfig | None)
     for p in changes:
         if p.name not in RUNTIME:
             raise ConfigError(p.name, 'read-only at run time')
-        given[p.name] = p.value
+        given[p.name] = _typed(p.name, p.value)
     return build_config(given, base)
+
+
+def _check_finite(name: str, value: Any) -> None:
+    numbers = value if isinstance(value, (list, tuple)) else [value]
+    if any(isinstance(v, float) and not math.isfinite(v) for v in numbers):
+        raise ConfigError(name, f'must be finite, got {value!r}')
 
 
 def build_config(params: dict[str, Any], base: GdmConfig | None = None) -> GdmConfig:
@@ -105,6 +210,8 @@ def build_config(params: dict[str, Any], base: GdmConfig | None = None) -> GdmCo
     """
     base = base or GdmConfig()
     sections = {}
+    for name, value in params.items():
+        _check_finite(name, value)
     for section, cls in _SECTIONS.items():
         data = {k: _plain(v) for k, v in dataclasses.asdict(getattr(base, section)).items()}
         for name, (sec, field) in PARAMETERS.items():

@@ -1,0 +1,133 @@
+"""imagine_node's parameters as the ROS command line sees them: the params file under any name and namespace, and
+the descriptors, types and ranges through the parameter services of a real client node."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+import rclpy
+import yaml
+from rcl_interfaces.msg import Parameter as ParameterMsg
+from rcl_interfaces.msg import ParameterType, ParameterValue
+from rcl_interfaces.srv import DescribeParameters, GetParameters, SetParameters
+from rclpy.parameter import Parameter
+
+from conftest import wait_for
+from gdm_ros.errors import ConfigError
+from gdm_ros.ros import params
+from gdm_ros.ros.imagine_node import ImagineNode
+
+PARAMS_FILE = Path(__file__).resolve().parents[1] / 'config' / 'imagine_node.yaml'
+
+
+def _call(client_node, srv_type, name: str, request):
+    client = client_node.create_client(srv_type, name)
+    assert client.wait_for_service(timeout_sec=5.0), name
+    future = client.call_async(request)
+    assert wait_for(future.done, 5.0), name
+    return future.result()
+
+
+@pytest.fixture
+def robot1(ros_context, ros_executor, tmp_path):
+    """The node renamed and namespaced, with a params file keyed ``/**`` (plus a client node)."""
+    values = yaml.safe_load(PARAMS_FILE.read_text())['/**']['ros__parameters']
+    values.update(model='none', tile_length=25.0, width=12.5, sensor_frames=['lidar'],
+                  sensor_mountings=[0.5, 0.0, 1.8, 0.0, 0.0, 0.0])
+    path = tmp_path / 'params.yaml'
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': values}}))
+    node = ImagineNode(context=ros_context, cli_args=['--ros-args', '--params-file', str(path),
+                                                      '-r', '__node:=imaginer', '-r', '__ns:=/robot1'])
+    client = rclpy.create_node('param_client', context=ros_context)
+    ros_executor.add_node(node)
+    ros_executor.add_node(client)
+    return node, client, values
+
+
+def test_params_file_applies_under_a_remapped_name_and_namespace(robot1):
+    node, _, values = robot1
+    assert node.get_fully_qualified_name() == '/robot1/imaginer'
+    for name, value in values.items():
+        assert node.get_parameter(name).value == value, name
+    cfg = node.session.config
+    assert cfg.node.tile_length == 25.0 and cfg.corridor.width == 12.5 and cfg.node.sensor_frames == ('lidar',)
+
+
+def test_describe_parameters_tells_types_ranges_constraints_and_read_only(robot1):
+    _, client, _ = robot1
+    names = ['width', 'mode', 'steps', 'tile_length', 'sampler', 'width_range', 'sensor_frames', 'seed',
+             'save_on_shutdown']
+    response = _call(client, DescribeParameters, '/robot1/imaginer/describe_parameters',
+                     DescribeParameters.Request(names=names))
+    got = {d.name: d for d in response.descriptors}
+    assert got['width'].type == ParameterType.PARAMETER_DOUBLE and not got['width'].read_only
+    r = got['width'].floating_point_range[0]
+    assert (r.from_value, r.to_value) == (1.0, 100.0)
+    assert got['mode'].type == ParameterType.PARAMETER_INTEGER and not got['mode'].read_only
+    assert (got['mode'].integer_range[0].from_value, got['mode'].integer_range[0].to_value) == (1, 3)
+    assert got['mode'].additional_constraints == 'one of 1, 2, 3'
+    assert got['steps'].integer_range[0].from_value == 1 and not got['steps'].read_only
+    assert got['tile_length'].read_only and got['tile_length'].floating_point_range[0].from_value == 1.0
+    assert got['sampler'].type == ParameterType.PARAMETER_STRING and 'ddim' in got['sampler'].additional_constraints
+    assert got['width_range'].type == ParameterType.PARAMETER_DOUBLE_ARRAY
+    assert '0 < low <= high' in got['width_range'].additional_constraints
+    assert got['sensor_frames'].type == ParameterType.PARAMETER_STRING_ARRAY
+    assert got['seed'].integer_range[0].from_value == 0
+    assert got['save_on_shutdown'].type == ParameterType.PARAMETER_BOOL
+    assert all(d.description for d in got.values())
+    # Every parameter is statically typed.
+    everything = _call(client, DescribeParameters, '/robot1/imaginer/describe_parameters',
+                       DescribeParameters.Request(names=list(params.PARAMETERS)))
+    assert all(not d.dynamic_typing and d.type != ParameterType.PARAMETER_NOT_SET for d in everything.descriptors)
+
+
+def _set(client, name: str, value: ParameterValue):
+    request = SetParameters.Request(parameters=[ParameterMsg(name=name, value=value)])
+    return _call(client, SetParameters, '/robot1/imaginer/set_parameters', request).results[0]
+
+
+def test_set_parameters_keeps_the_type_and_refuses_with_reasons(robot1):
+    node, client, _ = robot1
+    # `ros2 param set /robot1/imaginer width 25` sends an integer: taken as the double 25.0.
+    result = _set(client, 'width', ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=25))
+    assert result.successful, result.reason
+    got = _call(client, GetParameters, '/robot1/imaginer/get_parameters', GetParameters.Request(names=['width']))
+    assert got.values[0].type == ParameterType.PARAMETER_DOUBLE and got.values[0].double_value == 25.0
+    assert node.session.config.corridor.width == 25.0
+    for bad in (math.nan, math.inf, 150.0):
+        result = _set(client, 'width', ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=bad))
+        assert not result.successful and 'width' in result.reason and 'range' in result.reason, result.reason
+    result = _set(client, 'steps', ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=4.0))
+    assert not result.successful and 'type' in result.reason  # an integer parameter stays one
+    result = _set(client, 'tile_length', ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=40.0))
+    assert not result.successful and 'read-only' in result.reason
+    result = _set(client, 'mode', ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=2))
+    assert result.successful and node.session.config.corridor.mode == 2
+    assert node.get_parameter('width').type_ == Parameter.Type.DOUBLE
+
+
+@pytest.mark.parametrize('name, value, message', [
+    ('width', float('nan'), 'must be finite'),
+    ('sensor_mountings', [0.0, 0.0, float('inf'), 0.0, 0.0, 0.0], 'must be finite'),
+    ('tile_length', 'long', 'expected a number'),
+    ('mode', 5, 'not one of [1, 2, 3]'),
+])
+def test_bad_start_up_values_name_the_parameter(ros_context, name, value, message):
+    overrides = [Parameter('model', value='none'), Parameter(name, value=value)]
+    if name == 'sensor_mountings':
+        overrides.append(Parameter('sensor_frames', value=['lidar']))
+    with pytest.raises(ConfigError) as info:
+        ImagineNode(context=ros_context, parameter_overrides=overrides)
+    assert info.value.key == name and message in info.value.reason, info.value
+
+
+def test_an_integer_given_at_start_up_for_a_double_is_that_double(ros_context):
+    node = ImagineNode(context=ros_context, parameter_overrides=[
+        Parameter('model', value='none'), Parameter('width', value=25), Parameter('width_range', value=[10, 30])])
+    try:
+        assert node.get_parameter('width').type_ == Parameter.Type.DOUBLE and node.get_parameter('width').value == 25.0
+        assert node.get_parameter('width_range').type_ == Parameter.Type.DOUBLE_ARRAY
+        assert node.session.config.corridor.width_range == (10.0, 30.0)
+    finally:
+        node.destroy_node()
