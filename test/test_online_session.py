@@ -175,7 +175,7 @@ def test_a_closed_session_takes_no_more_tiles():
 
 
 def test_save_map_writes_the_whole_map(tmp_path):
-    from gdm_ros.plyio import read_ply
+    from gdm_ros.io.ply import read_ply
 
     session, _ = session_with(config())
     stamps, positions = straight(41)
