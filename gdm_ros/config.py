@@ -6,6 +6,9 @@ types and out-of-range values raise :class:`~gdm_ros.errors.ConfigError` naming 
 
 Each field may carry ``metadata`` with ``range=(lo, hi)`` (inclusive, either end may be None) and/or
 ``choices=(...)``; :func:`validate` enforces them, so adding a field with its bounds is a one-line change.
+
+Dicts in the layout of earlier releases (configs and the configs stored in checkpoints) are upgraded first by
+:func:`gdm_ros.config_legacy.upgrade`.
 """
 from __future__ import annotations
 
@@ -18,6 +21,7 @@ from typing import Any
 
 import yaml
 
+from gdm_ros.config_legacy import upgrade
 from gdm_ros.errors import ConfigError
 
 
@@ -341,62 +345,6 @@ def _check_cross_field(section: Any, prefix: str) -> None:
                                                     f'{list(section.sensor_frames)}')
 
 
-#: Keys that configs and checkpoints of earlier releases hold and this one does not: (section, key) -> (the values
-#: that meant what this release always does, or None for any value; what to do otherwise). Such a key is dropped.
-_RETIRED_KEYS: dict[tuple[str, str], tuple[tuple[Any, ...] | None, str]] = {
-    ('model', 'pooling'): (('mean_square',), 'mean + max pooling was removed (the network learned the point count '
-                                             'from it, benchmarks/model/README.md); retrain with the default '
-                                             'mean + mean-square pooling (make train) and delete the key'),
-    ('sampling', 'clip_horizontal'): ((0, 0.0), 'horizontal x0 clipping was removed (it biased the maps, '
-                                                'benchmarks/model/README.md); delete the key'),
-    ('train', 'loss_weight_cap'): ((0, 0.0), 'the loss weight cap was removed (not better, benchmarks/model/'
-                                             'README.md); delete the key'),
-    ('imagine', 'centroid_stage'): (('paper',), 'the learned centroid stage was removed (benchmarks/learned/'
-                                                'README.md; its code is in commit 26c0d9e); delete the key and use '
-                                                'the shipped checkpoint'),
-    ('imagine', 'centroid_checkpoint'): (None, ''),
-    ('imagine', 'centroid_steps'): (None, ''),
-    ('imagine', 'centroid_temperature'): (None, ''),
-}
-
-#: Values of kept keys that earlier releases accepted: (section, key, value) -> what to do.
-_RETIRED_VALUES: dict[tuple[str, str, Any], str] = {
-    ('model', 'preconditioning', 'noise_scaled'): 'noise_scaled preconditioning was removed (not better than none, '
-                                                  'benchmarks/model/README.md); retrain with edm (make train)',
-}
-
-
-def _upgrade(data: dict[str, Any]) -> dict[str, Any]:
-    """``data`` in the layout of this release: the old ``diffusion`` section split into ``schedule`` and
-    ``sampling``, retired keys at their inert values dropped (see :data:`_RETIRED_KEYS`).
-
-    Raises:
-        ConfigError: a retired key or value that changed behaviour, or old and new layout mixed.
-    """
-    data = {k: dict(v) if isinstance(v, dict) else v for k, v in data.items()}
-    old = data.pop('diffusion', None)
-    if old is not None:
-        if 'schedule' in data or 'sampling' in data:
-            raise ConfigError('diffusion', 'the old diffusion section is now schedule + sampling; give one layout')
-        if not isinstance(old, dict):
-            raise ConfigError('diffusion', f'expected a mapping, got {type(old).__name__}')
-        names = {f.name for f in dataclasses.fields(ScheduleConfig)}
-        data['schedule'] = {k: v for k, v in old.items() if k in names}
-        data['sampling'] = {k: v for k, v in old.items() if k not in names}
-    for (section, key), (inert, advice) in _RETIRED_KEYS.items():
-        part = data.get(section)
-        if not isinstance(part, dict) or key not in part:
-            continue
-        value = part.pop(key)
-        if inert is not None and value not in inert:
-            raise ConfigError(f'{section}.{key}', f'{value!r}: {advice}')
-    for (section, key, value), advice in _RETIRED_VALUES.items():
-        part = data.get(section)
-        if isinstance(part, dict) and part.get(key) == value:
-            raise ConfigError(f'{section}.{key}', f'{value!r}: {advice}')
-    return data
-
-
 def config_from_dict(data: dict[str, Any] | None) -> GdmConfig:
     """Build and validate a :class:`GdmConfig` from a nested dict; missing keys take defaults.
 
@@ -408,7 +356,7 @@ def config_from_dict(data: dict[str, Any] | None) -> GdmConfig:
         ConfigError: unknown key, wrong type, out-of-range value or retired option.
     """
     if isinstance(data, dict):
-        data = _upgrade(data)
+        data = upgrade(data, {f.name for f in dataclasses.fields(ScheduleConfig)})
     return _build(GdmConfig, data, '')
 
 
