@@ -33,6 +33,10 @@
     steps: 10                  # denoising steps of ddim/dpmsolver
     points_per_meter: 333.3    # paper density: 50,000 points per 150 m
     seed: 0                    # tile k uses seed + k
+    # --- the vehicle: the volume it swept along the path is known to be free ---
+    free_driven_volume: true   # the sampler keeps points out of that volume (they land on the road)
+    vehicle_half_width: 1.5    # [m] either side of the path
+    vehicle_height: 2.5        # [m] above the road
     # --- tiles and outputs ---
     tile_length: 30.0          # path length per tile [m]
     lookahead: 10.0            # track needed past a tile end before it is imagined [m]

@@ -34,6 +34,9 @@ the road, where nothing exists; measured on the validation drive (Mode 3, the ep
 from 9.4 % to 1.9 % and raised IoU at 2 m from 25.7 % to 26.4 % (Chamfer 1.88 -> 1.83 m). The preconditioned
 network shipped now hardly needs it (the same maps within 0.01 m with and without).
 
+The driven volume (``vehicle`` with ``sampling.free_driven_volume``, on by default): the sampler also projects
+clean-point estimates that fall inside the volume the vehicle swept onto the road (:mod:`gdm_ros.free_space`).
+
 Stopping: ``should_stop`` is asked before every sampler step; when it returns True, :class:`~gdm_ros.errors.Cancelled`
 is raised, so a node that shuts down waits at most one step.
 """
@@ -45,10 +48,11 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from gdm_ros.config import SamplingConfig
+from gdm_ros.config import SamplingConfig, VehicleConfig
 from gdm_ros.denoiser import Denoiser
-from gdm_ros.diffusion import SampleBounds, Sampler, make_sampler
+from gdm_ros.diffusion import ChainedRules, CleanSampleRule, SampleBounds, Sampler, make_sampler
 from gdm_ros.errors import Cancelled, GdmError
+from gdm_ros.free_space import DrivenVolume
 from gdm_ros.grouping import assign_to_groups, corridor_features, corridor_origins, station_frames
 from gdm_ros.model import GroupBatch
 
@@ -113,7 +117,7 @@ def _chunks(cell: np.ndarray, counts: np.ndarray, batch_points: int, halo: int,
 
 def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: Denoiser, sampling: SamplingConfig,
                    rng: np.random.Generator, *, known: np.ndarray | None = None,
-                   should_stop: Callable[[], bool] | None = None,
+                   vehicle: VehicleConfig | None = None, should_stop: Callable[[], bool] | None = None,
                    progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Generate the points of every corridor group by reverse diffusion (see the module docstring).
 
@@ -124,6 +128,8 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
         sampling: run-time sampler settings (sampler, steps, eta, clipping, batching, confidence).
         rng: source of all randomness (the initial noise and the DDPM/DDIM noise).
         known: (K, 3) world points the map must pass through, or None.
+        vehicle: the vehicle that drove the path; with ``sampling.free_driven_volume`` the volume it swept is kept
+            free (:mod:`gdm_ros.free_space`). None: no such knowledge.
         should_stop: asked before every sampler step; True stops the generation.
         progress: show a tqdm bar over the sampler steps.
 
@@ -149,7 +155,11 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
     origins = corridor_origins(corridor)
     frames = station_frames(corridor.path, corridor.cell[:, 0])
     device = model.device
-    sampler = make_sampler(model.schedule, sampling, _height_bounds(sampling, device))
+    rules: list[CleanSampleRule] = [rule for rule in (_height_bounds(sampling, device),) if rule is not None]
+    if vehicle is not None and sampling.free_driven_volume:
+        rules.append(DrivenVolume(np.asarray(corridor.lateral)[group], vehicle, device))
+    sampler = make_sampler(model.schedule, sampling, rules[0] if len(rules) == 1 else ChainedRules(rules)
+                           if rules else None)
     gen = torch.Generator(device=device)
     gen.manual_seed(int(rng.integers(0, 2 ** 63 - 1)))
     chunks = _chunks(corridor.cell, counts, sampling.batch_points, int(model.receptive_field),

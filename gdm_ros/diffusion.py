@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol, Sequence
 
 import numpy as np
 import torch
@@ -80,6 +81,27 @@ class SampleBounds:
         return torch.maximum(torch.minimum(x0, self.high), self.low)
 
 
+class CleanSampleRule(Protocol):
+    """What a sampler may apply to its clean-sample estimate before stepping: a clip or a projection."""
+
+    def clip(self, x0: torch.Tensor) -> torch.Tensor:
+        """``x0`` moved to where the rule allows it (the input may be modified and returned)."""
+        ...
+
+
+@dataclass(frozen=True)
+class ChainedRules:
+    """Several clean-sample rules applied in order (e.g. the height clip, then the driven-volume projection)."""
+
+    rules: Sequence[CleanSampleRule]
+
+    def clip(self, x0: torch.Tensor) -> torch.Tensor:
+        """``x0`` after every rule in turn."""
+        for rule in self.rules:
+            x0 = rule.clip(x0)
+        return x0
+
+
 class NoiseSchedule:
     """betas, alphas and cumulative alphas of a T-step forward process.
 
@@ -118,7 +140,7 @@ class NoiseSchedule:
 class Sampler(NoiseSchedule):
     """Shared timestep bookkeeping, x0 estimate and clipping of the samplers; subclasses give :meth:`_update`."""
 
-    def __init__(self, schedule: ScheduleConfig, eta: float = 0.0, bounds: SampleBounds | None = None):
+    def __init__(self, schedule: ScheduleConfig, eta: float = 0.0, bounds: CleanSampleRule | None = None):
         super().__init__(schedule)
         self.eta = eta
         self.bounds = bounds
@@ -217,7 +239,7 @@ class DDIMSampler(Sampler):
 class DPMSolverSampler(Sampler):
     """DPM-Solver++ (2M) of Lu et al. 2022, data prediction, first order on the first and the last step."""
 
-    def __init__(self, schedule: ScheduleConfig, eta: float = 0.0, bounds: SampleBounds | None = None):
+    def __init__(self, schedule: ScheduleConfig, eta: float = 0.0, bounds: CleanSampleRule | None = None):
         self._last_x0: torch.Tensor | None = None
         self._last_h: float | None = None
         super().__init__(schedule, eta, bounds)
@@ -252,13 +274,13 @@ class DPMSolverSampler(Sampler):
 
 
 def make_sampler(schedule: ScheduleConfig, sampling: SamplingConfig,
-                 bounds: SampleBounds | None = None) -> Sampler:
+                 bounds: CleanSampleRule | None = None) -> Sampler:
     """The sampler named by ``sampling.sampler`` with its timesteps set (ddpm: all T, others: ``sampling.steps``).
 
     Args:
         schedule: the noise process the network was trained on.
         sampling: the run-time sampler settings (``eta`` is used by DDIM only).
-        bounds: clip range of the clean-sample estimate, or None.
+        bounds: clip range (or other rule) of the clean-sample estimate, or None.
 
     Raises:
         ConfigError: unknown sampler or a step count outside [1, T].

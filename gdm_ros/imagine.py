@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable, Iterator
+from typing import TYPE_CHECKING, Callable, Iterator
 
 import numpy as np
 from tqdm import tqdm
@@ -241,7 +241,8 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
                 counts = points_per_group(corridor, config.imagine.points_per_meter)
                 known = tile.known if known_on and len(tile.known) else None
                 points, conf, group = denoise_groups(corridor, counts, model, config.sampling, tile.rng, known=known,
-                                                     should_stop=should_stop, progress=progress and total == 1)
+                                                     vehicle=config.vehicle, should_stop=should_stop,
+                                                     progress=progress and total == 1)
             else:
                 points, conf, group = np.zeros((0, 3)), np.zeros(0, np.float32), np.zeros(0, np.int64)
             assembly.add(corridor, points, conf, group)

@@ -23,20 +23,22 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from gdm_ros.config import (CorridorConfig, GdmConfig, ImagineConfig, NodeConfig, SamplingConfig,
+from gdm_ros.config import (CorridorConfig, GdmConfig, ImagineConfig, NodeConfig, SamplingConfig, VehicleConfig,
                             section_from_dict)
 from gdm_ros.errors import ConfigError
 
 _SECTIONS: dict[str, type] = {'corridor': CorridorConfig, 'sampling': SamplingConfig,
-                              'imagine': ImagineConfig, 'node': NodeConfig}
+                              'imagine': ImagineConfig, 'node': NodeConfig, 'vehicle': VehicleConfig}
 _PICK: dict[str, tuple[str, ...] | None] = {
-    'corridor': None, 'sampling': ('sampler', 'steps', 'eta'),
-    'imagine': ('points_per_meter', 'seed', 'sparse_constraint'), 'node': None}
+    'corridor': None, 'sampling': ('sampler', 'steps', 'eta', 'free_driven_volume'),
+    'imagine': ('points_per_meter', 'seed', 'sparse_constraint'), 'node': None, 'vehicle': None}
+#: Sections whose field names need their section to be clear as flat parameter names (``vehicle_height``).
+_PREFIX = {'vehicle': 'vehicle_'}
 
 #: ROS parameter name -> (config section, field). The rest of a section (e.g. the noise schedule) comes from the
 #: checkpoint's configuration, because the network was trained with it.
 PARAMETERS: dict[str, tuple[str, str]] = {
-    f.name: (section, f.name)
+    _PREFIX.get(section, '') + f.name: (section, f.name)
     for section, cls in _SECTIONS.items()
     for f in dataclasses.fields(cls)
     if (pick := _PICK[section]) is None or f.name in pick
