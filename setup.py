@@ -38,7 +38,7 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'imagine_node = gdm_ros.ros.imagine_node:main',
+            'imagine_node = gdm_ros.ros.spin:imagine_node',  # signal handlers before the heavy imports
             'replay = gdm_ros.ros.replay:main',
             'kitti360_to_bag = gdm_ros.ros.kitti360_to_bag:main',
             'gdm_demo = gdm_ros.ros.demo:main',

@@ -33,7 +33,7 @@ networks; with the shipped network it biased the maps, so it is off.
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 import torch
@@ -41,7 +41,7 @@ from tqdm import tqdm
 
 from gdm_ros.config import SCHEDULE_FIELDS, DiffusionConfig
 from gdm_ros.diffusion import make_sampler
-from gdm_ros.errors import GdmError
+from gdm_ros.errors import Cancelled, GdmError
 from gdm_ros.grouping import assign_to_groups, corridor_features, corridor_origins, station_frames
 from gdm_ros.model import GroupBatch
 
@@ -111,8 +111,8 @@ def _chunks(cell: np.ndarray, counts: np.ndarray, batch_points: int, halo: int,
 
 
 def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: Any, diffusion: DiffusionConfig,
-                   rng: np.random.Generator, *, known: np.ndarray | None = None,
-                   progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                   rng: np.random.Generator, *, known: np.ndarray | None = None, progress: bool = False,
+                   should_stop: Callable[[], bool] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Generate the points of every corridor group by reverse diffusion (see the module docstring).
 
     Args:
@@ -125,6 +125,7 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: An
         rng: source of all randomness (the initial noise and the DDPM/DDIM noise).
         known: (K, 3) world points the map must pass through, or None.
         progress: show a tqdm bar over the sampler steps.
+        should_stop: asked before every sampler step; True abandons the generation (a node shutting down).
 
     Returns:
         points (P, 3) float64 world, confidence (P,) float32 in [0, 1], group (P,) int64 index into the corridor;
@@ -132,6 +133,7 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: An
 
     Raises:
         GdmError: ``points_per_group`` does not match the corridor or is negative.
+        Cancelled: ``should_stop`` returned True.
     """
     counts = np.asarray(points_per_group, dtype=np.int64).reshape(-1)
     num_groups = len(corridor.centroids)
@@ -180,6 +182,8 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: An
     try:
         with torch.inference_mode():
             for t in tqdm(timesteps, desc='denoising', unit='step', disable=not progress, leave=False):
+                if should_stop is not None and should_stop():
+                    raise Cancelled('stopped between two sampler steps')
                 eps = torch.empty_like(x)
                 for chunk in chunks:
                     out = model(chunk.batch(x, t))

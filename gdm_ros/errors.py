@@ -52,3 +52,7 @@ class CheckpointError(GdmError):
 
 class BagError(GdmError):
     """A rosbag2 bag cannot be written or read."""
+
+
+class Cancelled(GdmError):
+    """A generation was stopped on request (between two sampler steps): not a failure, nothing to report."""

@@ -27,14 +27,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 from tqdm import tqdm
 
 from gdm_ros.config import GdmConfig
 from gdm_ros.corridor import Corridor, build_corridor, cell_keys, check_sparse, keys_to_cells
-from gdm_ros.errors import GdmError
+from gdm_ros.errors import Cancelled, GdmError
 from gdm_ros.paths import ResampledPath, check_positions, resample_path
 
 _STREAM_WIDTHS = 0
@@ -196,7 +196,8 @@ def points_per_group(corridor: Corridor, points_per_meter: float) -> np.ndarray:
 
 def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, model: Any, *,
             s_range: tuple[float, float] | None = None, skip_keys: np.ndarray | None = None,
-            seed: int | None = None, progress: bool = False) -> ImaginedMap:
+            seed: int | None = None, progress: bool = False,
+            should_stop: Callable[[], bool] | None = None) -> ImaginedMap:
     """Imagine the map around a path.
 
     Args:
@@ -209,6 +210,7 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
         skip_keys: world cell keys already mapped (:attr:`ImaginedMap.keys` of earlier calls); not generated again.
         seed: overrides ``config.imagine.seed``.
         progress: show a tqdm progress bar over the tiles.
+        should_stop: asked between tiles and sampler steps; True raises Cancelled (a node shutting down).
 
     Returns:
         The imagined map (possibly empty when every cell is skipped).
@@ -217,6 +219,7 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
         PathError: the path is malformed (wrong shape, non-finite, too short).
         PointCloudError: the sparse returns are malformed.
         GdmError: a bad seed or ``s_range``; errors of stage 2 propagate.
+        Cancelled: ``should_stop`` returned True.
     """
     t0 = time.perf_counter()
     if model is not None and not callable(model):
@@ -233,6 +236,8 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
     total = count_tiles(positions, config, s_range)
     with tqdm(total=total, desc='imagining', unit='tile', disable=not progress) as bar:
         for tile in tiles:
+            if should_stop is not None and should_stop():
+                raise Cancelled('stopped between two tiles')
             corridor = tile.corridor
             if denoise_groups is None:
                 points = corridor.centroids
@@ -248,7 +253,8 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
                                                        progress=progress and total == 1)
                 else:
                     points, conf, group = denoise_groups(corridor, counts, model, config.diffusion, tile.rng,
-                                                         known=known, progress=progress and total == 1)
+                                                         known=known, progress=progress and total == 1,
+                                                         should_stop=should_stop)
             else:
                 points, conf, group = np.zeros((0, 3)), np.zeros(0, np.float32), np.zeros(0, np.int64)
             emitted = corridor.emitted_stations

@@ -70,7 +70,7 @@ def test_console_script_makes_tiles_and_shuts_down_cleanly(ros_context, ros_exec
     # A hang guard, not a timing test (the 2 s goal is measured by benchmarks/node/bench_node.py): a loaded CI
     # machine can stretch a clean shutdown past 2 s.
     assert elapsed < 8.0, f'shutdown took {elapsed:.2f} s'
-    assert 'Traceback' not in err and 'exception' not in err.lower(), err
+    assert 'Traceback' not in err and 'exception' not in err.lower() and 'Failed to publish' not in err, err
     assert 'tile 0: path 0-20 m' in err + out
     saved = list((tmp_path / 'out').glob('imagined_map_*.ply'))
     assert len(saved) == 1 and saved[0].stat().st_size > 1000

@@ -197,3 +197,30 @@ def test_node_config_defaults_are_what_the_session_uses():
     cfg = config()
     session, _ = session_with(cfg)
     assert session.config is cfg and isinstance(cfg.node, NodeConfig) and session.last_stamp is None
+
+
+def test_save_map_refuses_an_empty_map_and_answers_absolute_paths(tmp_path, monkeypatch):
+    from gdm_ros.errors import GdmError
+
+    session, _ = session_with(config())
+    with pytest.raises(GdmError, match='empty'):
+        session.save_map(tmp_path)
+    stamps, positions = straight(41)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    job = session.next_job()
+    assert job is not None
+    session.complete(job, session.run(job, None))
+    monkeypatch.chdir(tmp_path)
+    path = session.save_map('relative/maps')
+    assert path.is_absolute() and path.parent == tmp_path / 'relative' / 'maps' and path.is_file()
+
+
+def test_finish_status_messages():
+    session, _ = session_with(config())
+    assert session.finish().describe() == 'nothing to imagine: no poses received yet'
+    stamps, positions = straight(46)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    assert session.finish().describe() == 'imagining the track up to 45 m'
+    while (job := session.next_job()) is not None:
+        session.published(job.span)
+    assert session.finish().describe().startswith('nothing left to imagine: the map already reaches 45 m')

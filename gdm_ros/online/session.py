@@ -25,6 +25,7 @@ from typing import Any, Callable
 import numpy as np
 
 from gdm_ros.config import GdmConfig, NodeConfig
+from gdm_ros.errors import GdmError
 from gdm_ros.imagine import ImaginedMap, imagine
 from gdm_ros.online.map_store import MapStore
 from gdm_ros.online.scheduler import TileScheduler, TileSpan
@@ -92,10 +93,24 @@ class MapUpdate:
 
 @dataclass(frozen=True)
 class FinishStatus:
-    """The answer to "the drive has ended": how far the map will reach and whether anything is left to do."""
+    """The answer to "the drive has ended": how far the map will reach and whether anything is left to do.
+
+    Attributes:
+        target: arc length the map reaches once everything released is published [m].
+        nothing_left: everything up to ``target`` is already published (a second finish, or no track).
+        poses: poses in the track.
+    """
 
     target: float
     nothing_left: bool
+    poses: int
+
+    def describe(self) -> str:
+        if self.poses == 0:
+            return 'nothing to imagine: no poses received yet'
+        if self.nothing_left:
+            return f'nothing left to imagine: the map already reaches {self.target:.0f} m, the end of the track'
+        return f'imagining the track up to {self.target:.0f} m'
 
 
 class OnlineSession:
@@ -242,14 +257,15 @@ class OnlineSession:
         stamp = int(self._track.stamps[min(done, len(self._track) - 1)])
         return TileJob(span, positions, float(start), sparse, self._store.keys, config, stamp)
 
-    def run(self, job: TileJob, model: Any) -> ImaginedMap:
+    def run(self, job: TileJob, model: Any, should_stop: Callable[[], bool] | None = None) -> ImaginedMap:
         """Imagine ``job`` (without the lock: this is the long part).
 
         Raises:
+            Cancelled: ``should_stop`` returned True (checked between sampler steps).
             GdmError: the generation failed (the caller skips the span with :meth:`skip`).
         """
         return imagine(job.positions, job.sparse, job.config, model, s_range=job.s_range,
-                       skip_keys=job.skip_keys, seed=job.seed)
+                       skip_keys=job.skip_keys, seed=job.seed, should_stop=should_stop)
 
     def complete(self, job: TileJob, result: ImaginedMap) -> MapUpdate | None:
         """Add a finished tile to the map; None (and nothing added) once the session is closed."""
@@ -274,7 +290,7 @@ class OnlineSession:
         """The drive has ended: imagine the rest of the track without waiting for lookahead."""
         with self._lock:
             target = self._scheduler.finish(self._track.length)
-            return FinishStatus(target, self._scheduler.nothing_left())
+            return FinishStatus(target, self._scheduler.nothing_left(), len(self._track))
 
     def nothing_left(self) -> bool:
         """Everything claimed or released so far is published."""
@@ -289,14 +305,19 @@ class OnlineSession:
     def save_map(self, folder: str | Path) -> Path:
         """Write the whole map as a binary little-endian PLY (x y z confidence) named by the time; returns its path.
 
+        Returns:
+            The absolute path of the file.
+
         Raises:
+            GdmError: the map is empty (nothing imagined yet), or it cannot be encoded.
             OSError: the folder cannot be created or written.
-            GdmError: the map cannot be encoded.
         """
         from gdm_ros.plyio import write_ply
 
         points, confidence = self.snapshot()
-        folder = Path(folder).expanduser()
+        if not len(points):
+            raise GdmError('the map is empty: no tile has been imagined yet')
+        folder = Path(folder).expanduser().resolve()
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / f'imagined_map_{datetime.datetime.now().strftime("%Y%m%d_%H%M%S_%f")}.ply'
         write_ply(path, points, {'confidence': confidence})
@@ -308,18 +329,19 @@ class OnlineSession:
             self._closed = True
 
 
-def warm_up(config: GdmConfig, model: Any) -> float:
+def warm_up(config: GdmConfig, model: Any, should_stop: Callable[[], bool] | None = None) -> float:
     """One tiny generation, so that torch's first call (allocations, kernels: seconds) is not a tile's latency.
 
     Returns:
         Its wall time [s].
 
     Raises:
+        Cancelled: ``should_stop`` returned True.
         GdmError: the model cannot run.
     """
     t0 = time.perf_counter()
     positions = np.stack([np.arange(12.0), np.zeros(12), np.zeros(12)], axis=1)
-    imagine(positions, None, config, model, s_range=(4.0, 6.0), seed=0)
+    imagine(positions, None, config, model, s_range=(4.0, 6.0), seed=0, should_stop=should_stop)
     return time.perf_counter() - t0
 
 

@@ -32,16 +32,13 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2, Range
 from std_srvs.srv import Trigger
 
-from gdm_ros.errors import ConfigError, GdmError, PointCloudError
+from gdm_ros.errors import Cancelled, ConfigError, GdmError, PointCloudError
 from gdm_ros.imagine import ImaginedMap
 from gdm_ros.online.scheduler import TileSpan
 from gdm_ros.online.session import OnlineSession, TileJob, load_model, warm_up
 from gdm_ros.ros import params, qos, spin
 from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns, to_pointcloud2
 from gdm_ros.ros.poses import PoseSeries, from_odometry, from_path
-
-_Outgoing = tuple[PointCloud2, PointCloud2, str, TileSpan]  # tile, whole map, log line, span
-
 
 class ImagineNode(Node):
     """The imagine_node ROS 2 node. It never spins itself: add it to an executor (see :func:`main`).
@@ -61,7 +58,7 @@ class ImagineNode(Node):
         self.session = OnlineSession(params.build_config(params.values(self), self._base), self.get_logger().warning)
         node_cfg = self.session.config.node
         self._wake, self._stop = threading.Event(), threading.Event()
-        self._outbox: queue.SimpleQueue[_Outgoing] = queue.SimpleQueue()
+        self._outbox: queue.SimpleQueue[tuple[PointCloud2, PointCloud2, str, TileSpan]] = queue.SimpleQueue()
         self.tile_latencies: list[float] = []  # seconds from the completing input to publication
 
         inputs, outputs = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
@@ -137,17 +134,22 @@ class ImagineNode(Node):
 
     # ----------------------------------------------------------------------------------------- worker
     def _work(self) -> None:
-        if self._model is not None:
-            try:
-                self.get_logger().info(f'model warmed up in {warm_up(self.session.config, self._model):.1f} s')
-            except GdmError as exc:
+        stopping = self._stop.is_set  # asked between sampler steps: a stop never waits for a whole tile
+        try:
+            if self._model is not None:
+                seconds = warm_up(self.session.config, self._model, stopping)
+                self.get_logger().info(f'model warmed up in {seconds:.1f} s')
+        except GdmError as exc:
+            if not isinstance(exc, Cancelled):
                 self.get_logger().warning(f'model warm-up failed: {exc}')
-        while not self._stop.is_set():
+        while not stopping():
             self._wake.wait(timeout=0.5)
             self._wake.clear()
-            while not self._stop.is_set() and (job := self.session.next_job()) is not None:
+            while not stopping() and (job := self.session.next_job()) is not None:
                 try:
-                    result = self.session.run(job, self._model)
+                    result = self.session.run(job, self._model, stopping)
+                except Cancelled:
+                    return
                 except GdmError as exc:
                     self.session.warn('imagine', f'{job.describe()} failed: {exc}; skipping it')
                     self.session.skip(job)
@@ -186,15 +188,15 @@ class ImagineNode(Node):
     def _on_finish(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         status = self.session.finish()
         self._wake.set()
-        response.success, response.message = True, f'imagining the track up to {status.target:.0f} m'
+        response.success, response.message = True, status.describe()
         return response
 
     def save_map(self, directory: str | Path | None = None) -> Path:
-        """Write the whole map as a binary little-endian PLY (x y z confidence) and return its path.
+        """Write the whole map as a binary little-endian PLY (x y z confidence) and return its absolute path.
 
         Raises:
-            OSError: the folder cannot be written.
-            GdmError: the map cannot be encoded.
+            GdmError: the map is empty, or it cannot be encoded.
+            OSError: the folder cannot be created or written.
         """
         return self.session.save_map(directory if directory is not None else self.session.config.node.output_dir)
 
@@ -222,26 +224,25 @@ class ImagineNode(Node):
         """The end of the process (ROS still up): stop the worker, report, and save the map when asked to."""
         stopped = self.stop()
         track, session = self.session.track, self.session
-        self.get_logger().info(f'stopped: track of {len(track)} poses over {track.length:.0f} m, '
-                               f'map of {session.map_points} points')
+        self.get_logger().info(f'stopped: track of {len(track)} poses over {track.length:.0f} m, map of '
+                               f'{session.map_points} points' + ('' if stopped else '; a tile in progress abandoned'))
         if session.config.node.save_on_shutdown and session.map_points:
             try:
                 self.get_logger().info(f'map saved to {self.save_map()}')
             except (OSError, GdmError) as exc:
                 self.get_logger().error(f'could not save the map on shutdown: {exc}')
-        if not stopped:
-            self.get_logger().warning('a tile was still being imagined at shutdown; it is abandoned')
 
     def destroy_node(self) -> None:
         self.stop()
         super().destroy_node()
 
 
-def main(args: list[str] | None = None) -> int:
-    """Console script ``imagine_node``: run the node until Ctrl-C or SIGTERM (exit status 0; 1 on a bad start)."""
+def main(args: list[str] | None = None, stop: spin.StopRequest | None = None) -> int:
+    """Run the node until Ctrl-C or SIGTERM (exit status 0; 1 on a bad start). The console script enters at
+    :func:`gdm_ros.ros.spin.imagine_node`, which installs the signal handlers before this module is imported."""
     # Before torch loads: OpenMP threads that spin while idle would take the cores the executor threads need.
     os.environ.setdefault('OMP_WAIT_POLICY', 'PASSIVE')
-    return spin.run_node('imagine_node', ImagineNode, ImagineNode.shut_down, args)
+    return spin.run_node('imagine_node', ImagineNode, ImagineNode.shut_down, args, stop)
 
 
 if __name__ == '__main__':

@@ -6,26 +6,26 @@ publisher's context is invalid", and a second Ctrl-C raises KeyboardInterrupt wh
 instance half-way through writing a PLY file). Here a signal only *requests* the stop: the main thread runs the
 node's own shutdown while ROS is still up, and shuts ROS down last; signals arriving meanwhile are absorbed.
 
-Start-up (importing torch, loading a checkpoint) takes seconds, so during it the first SIGINT or SIGTERM raises
-KeyboardInterrupt at once, and the caller exits quietly.
+Start-up (importing rclpy, scipy and torch, loading a checkpoint) takes seconds, so during it the first SIGINT or
+SIGTERM raises KeyboardInterrupt at once and the process exits quietly with status 0. That is why this module
+imports nothing heavy at the top: the console scripts enter here (:func:`imagine_node`) and install the handlers
+before the node's module is imported.
 """
 from __future__ import annotations
 
+import importlib
+import os
 import signal
 import sys
 import threading
 from types import FrameType
-from typing import Callable, TypeVar
+from typing import TYPE_CHECKING, Callable, NoReturn, TypeVar
 
-import rclpy
-from rclpy.executors import MultiThreadedExecutor
-from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
-
-from gdm_ros.errors import ConfigError, GdmError
+if TYPE_CHECKING:
+    from rclpy.node import Node
 
 _SIGNALS = (signal.SIGINT, signal.SIGTERM)
-N = TypeVar('N', bound=Node)
+N = TypeVar('N', bound='Node')
 
 
 class StopRequest:
@@ -52,15 +52,6 @@ class StopRequest:
         self._starting = False
 
 
-def init(args: list[str] | None) -> None:
-    """``rclpy.init`` without rclpy's signal handlers (see the module docstring).
-
-    Raises:
-        Exception: rclpy's C-level RCLError for malformed ``--ros-args``.
-    """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-
-
 def spin_until_stopped(node: Node, stop: StopRequest, on_stop: Callable[[], None], num_threads: int = 2) -> None:
     """Spin ``node`` in a multi-threaded executor until ``stop`` is requested, then shut everything down.
 
@@ -68,6 +59,9 @@ def spin_until_stopped(node: Node, stop: StopRequest, on_stop: Callable[[], None
     publish and answer services. Then the executor, the node and rclpy are shut down, in that order. A callback
     that raises ends the spinning too (its traceback is printed by rclpy).
     """
+    import rclpy
+    from rclpy.executors import MultiThreadedExecutor
+
     stop.started()
     executor = MultiThreadedExecutor(num_threads=num_threads)
     executor.add_node(node)
@@ -84,22 +78,31 @@ def spin_until_stopped(node: Node, stop: StopRequest, on_stop: Callable[[], None
         rclpy.try_shutdown()
 
 
-def run_node(name: str, make: Callable[[], N], on_stop: Callable[[N], None], args: list[str] | None = None) -> int:
-    """The ``main`` of a node's console script: start up, spin until SIGINT or SIGTERM, shut down in order.
+def run_node(name: str, make: Callable[[], N], on_stop: Callable[[N], None], args: list[str] | None = None,
+             stop: StopRequest | None = None) -> int:
+    """The ``main`` of a node's process: start up, spin until SIGINT or SIGTERM, shut down in order.
 
     Args:
         name: the executable's name, for the error line.
         make: builds the node (after ``rclpy.init``).
         on_stop: the node's own shutdown, run with ROS still up (see :func:`spin_until_stopped`).
         args: command line (``--ros-args ...``); None: ``sys.argv``.
+        stop: the signal handlers, when the caller installed them already.
 
     Returns:
         The exit status: 0 after a signal (also one during start-up), 1 when the start-up failed (one line on
         stderr says why).
     """
-    stop = StopRequest()
+    stop = stop or StopRequest()
     try:
-        init(args)
+        import rclpy
+        from rclpy.signals import SignalHandlerOptions
+
+        from gdm_ros.errors import ConfigError, GdmError
+    except KeyboardInterrupt:
+        return 0
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except KeyboardInterrupt:
         return 0
     except Exception as exc:  # rclpy raises its C-level RCLError for malformed --ros-args
@@ -117,3 +120,28 @@ def run_node(name: str, make: Callable[[], N], on_stop: Callable[[N], None], arg
         return 1
     spin_until_stopped(node, stop, lambda: on_stop(node))
     return 0
+
+
+def _console(module: str) -> NoReturn:
+    """Install the signal handlers, import ``module`` (seconds), run its ``main`` and end the process.
+
+    The process ends with ``os._exit``, without the interpreter's teardown: tearing torch down takes 1.3-1.9 s on
+    these machines (measured: ``python -c 'import torch'`` exits 1.3 s after its last statement), which alone
+    would break the 2 s stop, and a worker thread still inside torch then aborts the process. By then the node
+    is shut down, its files are written and closed, and ROS is shut down; only the output streams need a flush.
+    """
+    stop = StopRequest()
+    try:
+        status = int(importlib.import_module(module).main(None, stop))
+    except KeyboardInterrupt:  # while importing the node's module
+        status = 0
+    for sig in _SIGNALS:  # nothing is left to stop: later signals must not kill a process that is ending well
+        signal.signal(sig, signal.SIG_IGN)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(status)
+
+
+def imagine_node() -> NoReturn:
+    """Console script ``imagine_node`` (see :func:`gdm_ros.ros.imagine_node.main`)."""
+    _console('gdm_ros.ros.imagine_node')
