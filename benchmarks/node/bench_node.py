@@ -18,11 +18,17 @@ Measured:
   never backed up), and the tiles must reach the end of the drive;
 - peak RSS of the node process (VmHWM), and the time from SIGINT to its exit.
 
-Example (the command behind the imagine_node section of benchmarks/RESULTS.md, which ``make benchmark`` copies
-from the ``--json`` file)::
+In Mode 3 (``--mode 3``) the driver also publishes sparse returns on ``sparse_points`` (``--sparse-per-150m``,
+default 50 as in the paper), each in ``base_link`` stamped like the pose it comes with (see
+:func:`sparse_returns`); the node places them by the pose at that stamp, as it would a real sensor's.
+
+Examples (the first is the command behind the imagine_node section of benchmarks/RESULTS.md, which
+``make benchmark`` copies from the ``--json`` file; the others are the Mode 3 runs at 10 and 20 m/s)::
 
     .venv/bin/python benchmarks/node/bench_node.py --length 10000 --speed 10 --rate 20 \\
         --json benchmarks/node/results.json
+    .venv/bin/python benchmarks/node/bench_node.py --mode 3 --length 10000 --speed 10 --json /tmp/mode3_10.json
+    .venv/bin/python benchmarks/node/bench_node.py --mode 3 --length 10000 --speed 20 --json /tmp/mode3_20.json
 """
 from __future__ import annotations
 
@@ -43,6 +49,7 @@ import numpy as np
 import yaml
 
 _TILE_LINE = re.compile(r'tile \d+: path .* in ([0-9.]+) s .*on the wire ([0-9.]+) s')
+_SPAN_LINE = re.compile(r'tile \d+: path (\d+)-(\d+) m')  # more than tile_length: due tiles were joined
 _STOP_LINE = re.compile(r'stopped: track of (\d+) poses over ([0-9.]+) m, map of (\d+) points')
 
 
@@ -57,6 +64,29 @@ def road(length: float, step: float, seed: int = 0) -> np.ndarray:
     z = 3.0 * np.sin(2 * np.pi * s / 900.0)
     xy = np.cumsum(np.stack([np.cos(yaw), np.sin(yaw)], axis=1) * step, axis=0)
     return np.column_stack([xy, z])
+
+
+def sparse_returns(positions: np.ndarray, per_150m: int, seed: int = 1) -> dict[int, np.ndarray]:
+    """Sparse range returns along the road, as a roof sensor would report them, ``per_150m`` per 150 m of travel.
+
+    Each return lies on one side of the road (alternating at random) at a width that changes slowly along it
+    (8-25 m), 0-15 m ahead of the vehicle and -1.5-5 m above the sensor. It is given in ``base_link`` (the
+    heading-aligned pose frame) and published with the pose at which it is due, so the node places it with the
+    pose interpolated at its stamp.
+
+    Returns:
+        Pose index -> (1, 3) point in ``base_link``.
+    """
+    if per_150m <= 0:
+        return {}
+    rng = np.random.default_rng(seed)
+    s = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(positions, axis=0), axis=1))])
+    marks = np.arange(0.0, s[-1], 150.0 / per_150m)
+    width = 16.5 + 8.5 * np.sin(2 * np.pi * marks / 400.0 + rng.uniform(0, 6.3))
+    side = rng.choice([-1.0, 1.0], len(marks))
+    index = np.minimum(np.searchsorted(s, marks), len(positions) - 1)
+    points = np.stack([rng.uniform(0.0, 15.0, len(marks)), side * width, rng.uniform(-1.5, 5.0, len(marks))], axis=1)
+    return {int(i): p[None] for i, p in zip(index, points)}
 
 
 def _node_script() -> Path:
@@ -111,6 +141,8 @@ def main(argv: list[str] | None = None) -> int:
                              'default architecture (same cost as a trained one); none: the stage-1 baseline')
     parser.add_argument('--checkpoint', default='', help='checkpoint file (default: the shipped one)')
     parser.add_argument('--mode', type=int, default=1, choices=(1, 2, 3))
+    parser.add_argument('--sparse-per-150m', type=int, default=50,
+                        help='Mode 3: sparse returns published on sparse_points per 150 m of travel (paper: 50)')
     parser.add_argument('--steps', type=int, default=None, help='sampler steps (default: the config default)')
     parser.add_argument('--points-per-meter', type=float, default=None)
     parser.add_argument('--tile-length', type=float, default=30.0)
@@ -129,7 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     from gdm_ros.benchmark.report import node_table
     from gdm_ros.config import GdmConfig
     from gdm_ros.ros import qos
-    from gdm_ros.ros.pointcloud2 import stamp_to_ns
+    from gdm_ros.ros.pointcloud2 import stamp_to_ns, to_pointcloud2
     from gdm_ros.ros.poses import to_path
     from gdm_ros.online.transforms import heading_quaternions
 
@@ -162,7 +194,10 @@ def main(argv: list[str] | None = None) -> int:
                                lambda m: received.append((time.monotonic(), stamp_to_ns(m.header.stamp), m.width)),
                                qos.TILE)
     pub = driver.create_publisher(PathMsg, 'path', qos.PATH_INPUT)
-    threading.Thread(target=executor.spin, daemon=True).start()
+    sparse_pub = driver.create_publisher(PointCloud2, 'sparse_points', qos.SENSOR_DATA)
+    sparse = sparse_returns(positions, args.sparse_per_150m) if args.mode == 3 else {}
+    spinner = threading.Thread(target=executor.spin, daemon=True)
+    spinner.start()
     deadline = time.monotonic() + 120.0
     while (pub.get_subscription_count() == 0 or not ready.is_set()) and time.monotonic() < deadline:
         if proc.poll() is not None:
@@ -181,11 +216,21 @@ def main(argv: list[str] | None = None) -> int:
             a = max(0, i + 1 - args.window)
             pub.publish(to_path(positions[a:i + 1], quats[a:i + 1], stamps[a:i + 1], frame_id='map'))
             sent_at[i] = time.monotonic()
+            if i in sparse:
+                sparse_pub.publish(to_pointcloud2(sparse[i], frame_id='base_link', stamp=int(stamps[i])))
             bar.update(1)
     # the last tile needs the node's lookahead of track past its end (the params file leaves it at its default)
     expected = int((args.length - defaults.node.lookahead) // args.tile_length)
+    index = {int(s): k for k, s in enumerate(stamps)}
+    arc = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(positions, axis=0), axis=1))])
+
+    def covered() -> float:
+        """Track length the received tiles reach [m]: a tile's stamp is the pose a lookahead past its end. A
+        worker that falls behind joins due tiles, so count metres, not messages."""
+        return max((arc[index[t]] - defaults.node.lookahead for _, t, _ in received if t in index), default=0.0)
+
     deadline = time.monotonic() + 60.0
-    while time.monotonic() < deadline and len(received) < expected:
+    while time.monotonic() < deadline and covered() < expected * args.tile_length - args.speed / args.rate:
         time.sleep(0.05)
     time.sleep(1.0)  # a joined last tile or a straggler
     wall = time.monotonic() - start
@@ -198,11 +243,11 @@ def main(argv: list[str] | None = None) -> int:
         proc.kill()
     exit_s = time.monotonic() - t_sig
     executor.shutdown(timeout_sec=2.0)
+    spinner.join(timeout=2.0)
     driver.destroy_node()
     rclpy.try_shutdown()
     time.sleep(0.2)  # the reader thread drains the last lines
 
-    index = {int(s): k for k, s in enumerate(stamps)}
     latency = np.array([t - sent_at[index[s]] for t, s, _ in received if s in index])
     tiles = [_TILE_LINE.search(line) for line in log]
     generation = np.array([float(m.group(1)) for m in tiles if m])
@@ -214,9 +259,14 @@ def main(argv: list[str] | None = None) -> int:
                              *(argv if argv is not None else sys.argv[1:])]),
         'length_km': args.length / 1000, 'speed': args.speed, 'rate': args.rate, 'window': args.window,
         'wall_s': wall, 'model': args.model, 'checkpoint': _checkpoint_name(args),
-        'mode': args.mode, 'sampler': defaults.diffusion.sampler, 'steps': args.steps or defaults.diffusion.steps,
+        'mode': args.mode, 'sparse_per_150m': args.sparse_per_150m if args.mode == 3 else 0,
+        'sparse_sent': len(sparse), 'sampler': defaults.diffusion.sampler,
+        'steps': args.steps or defaults.diffusion.steps,
         'tile_length': args.tile_length, 'points_per_meter': args.points_per_meter or defaults.imagine.points_per_meter,
-        'tiles': len(received), 'tiles_expected': expected, 'points': int(sum(n for _, _, n in received)),
+        'tiles': len(received), 'tiles_expected': expected, 'covered_m': covered(),
+        'joined_messages': sum(1 for m in map(_SPAN_LINE.search, log)
+                               if m and float(m.group(2)) - float(m.group(1)) > args.tile_length + 0.5),
+        'points': int(sum(n for _, _, n in received)),
         'poses': len(positions), 'merged': int(stop.group(1)) if stop else -1,
         'track_m': float(stop.group(2)) if stop else float('nan'),
         'latency_s': _stats(latency), 'node_latency_s': _stats(on_wire), 'generation_s': _stats(generation),
