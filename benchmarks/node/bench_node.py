@@ -97,6 +97,35 @@ def _node_script() -> Path:
     raise SystemExit('imagine_node console script not found: run `make setup` first')
 
 
+def _start_node(params_file: Path) -> tuple[subprocess.Popen, list[str], threading.Event]:
+    """The node's console script in its own process; its log lines are collected, ``ready`` set once it is up."""
+    proc = subprocess.Popen([str(_node_script()), '--ros-args', '--params-file', str(params_file)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
+    log: list[str] = []
+    ready = threading.Event()
+
+    def read_log() -> None:
+        assert proc.stdout is not None
+        for line in proc.stdout:
+            log.append(line.rstrip())
+            if 'warmed up' in line or 'model: none' in line:
+                ready.set()
+
+    threading.Thread(target=read_log, daemon=True).start()
+    return proc, log, ready
+
+
+def _interrupt(proc: subprocess.Popen) -> float:
+    """SIGINT, as Ctrl-C would; seconds until the process ended (killed after 10 s)."""
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=10.0)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+    return time.monotonic() - t0
+
+
 def _peak_rss_mib(pid: int) -> float:
     """VmHWM (peak resident set) of a live process [MiB], NaN when /proc cannot tell."""
     try:
@@ -130,7 +159,7 @@ def _parameters(args, tmp: Path) -> dict[str, Any]:
     return params
 
 
-def main(argv: list[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--length', type=float, default=10000.0, help='drive length [m]')
     parser.add_argument('--speed', type=float, default=10.0, help='vehicle speed [m/s]')
@@ -148,7 +177,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--tile-length', type=float, default=30.0)
     parser.add_argument('--json', type=Path, default=None,
                         help='write the result here (benchmarks/node/results.json feeds benchmarks/RESULTS.md)')
-    args = parser.parse_args(argv)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
     load_before = list(os.getloadavg())
     os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -156,35 +189,20 @@ def main(argv: list[str] | None = None) -> int:
     from nav_msgs.msg import Path as PathMsg
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import PointCloud2
-    from tqdm import tqdm
 
     from gdm_ros.benchmark.report import node_table
     from gdm_ros.config import GdmConfig
     from gdm_ros.ros import qos
-    from gdm_ros.ros.pointcloud2 import stamp_to_ns, to_pointcloud2
-    from gdm_ros.ros.poses import to_path
-    from gdm_ros.online.transforms import heading_quaternions
+    from gdm_ros.ros.pointcloud2 import stamp_to_ns
 
     defaults = GdmConfig()  # what the node uses for every parameter the params file leaves out
     tmp = Path(tempfile.mkdtemp(prefix='bench_node_'))
     params_file = tmp / 'params.yaml'
     params_file.write_text(yaml.safe_dump({'/**': {'ros__parameters': _parameters(args, tmp)}}))
     positions = road(args.length, args.speed / args.rate)
-    quats = heading_quaternions(positions)
     stamps = 1_700_000_000 * 1_000_000_000 + (np.arange(len(positions)) * 1e9 / args.rate).astype(np.int64)
 
-    proc = subprocess.Popen([str(_node_script()), '--ros-args', '--params-file', str(params_file)],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=dict(os.environ))
-    log: list[str] = []
-    ready = threading.Event()
-
-    def read_log() -> None:
-        for line in proc.stdout:
-            log.append(line.rstrip())
-            if 'warmed up' in line or 'model: none' in line:
-                ready.set()
-
-    threading.Thread(target=read_log, daemon=True).start()
+    proc, log, ready = _start_node(params_file)
     rclpy.init()
     driver = rclpy.create_node('bench_driver')
     executor = SingleThreadedExecutor()
@@ -205,20 +223,8 @@ def main(argv: list[str] | None = None) -> int:
             return 2
         time.sleep(0.05)
 
-    sent_at = np.zeros(len(positions))  # publication time of the first message holding each pose
-    period = 1.0 / args.rate
     start = time.monotonic()
-    with tqdm(total=len(positions), unit='pose', desc='driving', mininterval=2.0) as bar:
-        for i in range(len(positions)):
-            pause = start + i * period - time.monotonic()
-            if pause > 0:
-                time.sleep(pause)
-            a = max(0, i + 1 - args.window)
-            pub.publish(to_path(positions[a:i + 1], quats[a:i + 1], stamps[a:i + 1], frame_id='map'))
-            sent_at[i] = time.monotonic()
-            if i in sparse:
-                sparse_pub.publish(to_pointcloud2(sparse[i], frame_id='base_link', stamp=int(stamps[i])))
-            bar.update(1)
+    sent_at = _drive(pub, sparse_pub, positions, stamps, sparse, args)
     # the last tile needs the node's lookahead of track past its end (the params file leaves it at its default)
     expected = int((args.length - defaults.node.lookahead) // args.tile_length)
     index = {int(s): k for k, s in enumerate(stamps)}
@@ -235,19 +241,31 @@ def main(argv: list[str] | None = None) -> int:
     time.sleep(1.0)  # a joined last tile or a straggler
     wall = time.monotonic() - start
     rss = _peak_rss_mib(proc.pid)
-    t_sig = time.monotonic()
-    proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout=10.0)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-    exit_s = time.monotonic() - t_sig
+    exit_s = _interrupt(proc)
     executor.shutdown(timeout_sec=2.0)
     spinner.join(timeout=2.0)
     driver.destroy_node()
     rclpy.try_shutdown()
     time.sleep(0.2)  # the reader thread drains the last lines
 
+    result = _summary(args, argv, log, received, sent_at, index, len(sparse), expected, covered())
+    result.update(wall_s=wall, rss_mib=rss, exit_s=exit_s, exit_code=proc.returncode, load_before=load_before,
+                  load_after=list(os.getloadavg()))
+    print()
+    print(node_table(result))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=1) + '\n')
+    return 0
+
+
+def _summary(args: argparse.Namespace, argv: list[str] | None, log: list[str], received: list[tuple[float, int, int]],
+             sent_at: np.ndarray, index: dict[int, int], sparse_sent: int, expected: int,
+             covered_m: float) -> dict[str, Any]:
+    """The result record of a run (benchmarks/node/results.json), from the tiles received and the node's log."""
+    from gdm_ros.config import GdmConfig
+
+    defaults = GdmConfig()
     latency = np.array([t - sent_at[index[s]] for t, s, _ in received if s in index])
     tiles = [_TILE_LINE.search(line) for line in log]
     generation = np.array([float(m.group(1)) for m in tiles if m])
@@ -258,28 +276,53 @@ def main(argv: list[str] | None = None) -> int:
         'command': ' '.join(['.venv/bin/python benchmarks/node/bench_node.py',
                              *(argv if argv is not None else sys.argv[1:])]),
         'length_km': args.length / 1000, 'speed': args.speed, 'rate': args.rate, 'window': args.window,
-        'wall_s': wall, 'model': args.model, 'checkpoint': _checkpoint_name(args),
+        'model': args.model, 'checkpoint': _checkpoint_name(args),
         'mode': args.mode, 'sparse_per_150m': args.sparse_per_150m if args.mode == 3 else 0,
-        'sparse_sent': len(sparse), 'sampler': defaults.diffusion.sampler,
+        'sparse_sent': sparse_sent, 'sampler': defaults.diffusion.sampler,
         'steps': args.steps or defaults.diffusion.steps,
         'tile_length': args.tile_length, 'points_per_meter': args.points_per_meter or defaults.imagine.points_per_meter,
-        'tiles': len(received), 'tiles_expected': expected, 'covered_m': covered(),
+        'tiles': len(received), 'tiles_expected': expected, 'covered_m': covered_m,
         'joined_messages': sum(1 for m in map(_SPAN_LINE.search, log)
                                if m and float(m.group(2)) - float(m.group(1)) > args.tile_length + 0.5),
         'points': int(sum(n for _, _, n in received)),
-        'poses': len(positions), 'merged': int(stop.group(1)) if stop else -1,
+        'poses': len(sent_at), 'merged': int(stop.group(1)) if stop else -1,
         'track_m': float(stop.group(2)) if stop else float('nan'),
         'latency_s': _stats(latency), 'node_latency_s': _stats(on_wire), 'generation_s': _stats(generation),
         'warnings': len(warnings), 'first_warnings': warnings[:3],
-        'rss_mib': rss, 'exit_s': exit_s, 'exit_code': proc.returncode,
-        'cpus': os.cpu_count(), 'load_before': load_before, 'load_after': list(os.getloadavg()),
+        'cpus': os.cpu_count(),
     }
-    print()
-    print(node_table(result))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=1) + '\n')
-    return 0
+    return result
+
+
+def _drive(pub: Any, sparse_pub: Any, positions: np.ndarray, stamps: np.ndarray, sparse: dict[int, np.ndarray],
+           args: argparse.Namespace) -> np.ndarray:
+    """Publish the drive in real time: a sliding-window path per pose, and the sparse returns due at it.
+
+    Returns:
+        The publication time of the first message holding each pose (monotonic seconds).
+    """
+    from tqdm import tqdm
+
+    from gdm_ros.online.transforms import heading_quaternions
+    from gdm_ros.ros.pointcloud2 import to_pointcloud2
+    from gdm_ros.ros.poses import to_path
+
+    quats = heading_quaternions(positions)
+    sent_at = np.zeros(len(positions))
+    period = 1.0 / args.rate
+    start = time.monotonic()
+    with tqdm(total=len(positions), unit='pose', desc='driving', mininterval=2.0) as bar:
+        for i in range(len(positions)):
+            pause = start + i * period - time.monotonic()
+            if pause > 0:
+                time.sleep(pause)
+            a = max(0, i + 1 - args.window)
+            pub.publish(to_path(positions[a:i + 1], quats[a:i + 1], stamps[a:i + 1], frame_id='map'))
+            sent_at[i] = time.monotonic()
+            if i in sparse:
+                sparse_pub.publish(to_pointcloud2(sparse[i], frame_id='base_link', stamp=int(stamps[i])))
+            bar.update(1)
+    return sent_at
 
 
 def _checkpoint_name(args) -> str:
