@@ -22,8 +22,9 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml
 INDEX := $(VENV)/share/ament_index/resource_index/packages/gdm_ros
 $(INDEX): resource/gdm_ros $(STAMP)
 	@mkdir -p $(dir $(INDEX)) $(VENV)/share/gdm_ros
-	ln -sfnT $(CURDIR)/package.xml $(VENV)/share/gdm_ros/package.xml
-	ln -sfnT $(CURDIR)/config $(VENV)/share/gdm_ros/config
+	rm -rf $(VENV)/share/gdm_ros/package.xml $(VENV)/share/gdm_ros/config
+	ln -s $(CURDIR)/package.xml $(VENV)/share/gdm_ros/package.xml
+	ln -s $(CURDIR)/config $(VENV)/share/gdm_ros/config
 	cp resource/gdm_ros $(INDEX)
 
 setup: $(STAMP) $(INDEX)
