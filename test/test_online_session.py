@@ -159,8 +159,12 @@ def test_sensor_returns_reach_the_job_in_mode_3_only():
     np.testing.assert_allclose(job.sparse[:, 1:], np.tile([8.0, 1.0], (len(job.sparse), 1)))
     result = session.run(job, None)
     assert 6.0 <= result.points[:, 1].max() <= 9.0  # the returns at 8 m bound the left side
-    session.set_config(dataclasses.replace(cfg, corridor=CorridorConfig(mode=1)))
     session.published(job.span)
+    session.set_config(cfg.replace(corridor=CorridorConfig(mode=1)))  # a run-time change: from the next tile on
+    later, more = straight(100)
+    session.add_poses(later, more, None, 'map', 'path')
+    job = session.next_job()
+    assert job is not None and job.span.start == 30.0 and job.sparse is None and job.config.corridor.mode == 1
 
 
 def test_a_closed_session_takes_no_more_tiles():
