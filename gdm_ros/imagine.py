@@ -30,7 +30,7 @@ from tqdm import tqdm
 from gdm_ros.assembly import MapAssembly
 from gdm_ros.config import GdmConfig
 from gdm_ros.corridor import Corridor, build_corridor, cell_keys, check_sparse, keys_to_cells
-from gdm_ros.errors import GdmError
+from gdm_ros.errors import Cancelled, GdmError
 from gdm_ros.paths import ResampledPath, check_positions, resample_path
 
 if TYPE_CHECKING:  # pragma: no cover - torch is only imported for stage 2
@@ -206,7 +206,8 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
         s_range: generate only stations with global arc length in ``[s0, s1)`` (the node's new tiles).
         skip_keys: world cell keys already mapped (:attr:`ImaginedMap.keys` of earlier calls); not generated again.
         seed: overrides ``config.imagine.seed``.
-        should_stop: asked before every sampler step; True stops the call (a node shutting down).
+        should_stop: asked between tiles and before every sampler step; True raises Cancelled (a node shutting
+            down).
         progress: show a tqdm progress bar over the tiles.
 
     Returns:
@@ -232,6 +233,8 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
     total = count_tiles(positions, config, s_range)
     with tqdm(total=total, desc='imagining', unit='tile', disable=not progress) as bar:
         for tile in tiles:
+            if should_stop is not None and should_stop():
+                raise Cancelled('stopped between two tiles')
             corridor = tile.corridor
             if model is None:
                 points = corridor.centroids

@@ -159,8 +159,12 @@ def test_sensor_returns_reach_the_job_in_mode_3_only():
     np.testing.assert_allclose(job.sparse[:, 1:], np.tile([8.0, 1.0], (len(job.sparse), 1)))
     result = session.run(job, None)
     assert 6.0 <= result.points[:, 1].max() <= 9.0  # the returns at 8 m bound the left side
-    session.set_config(dataclasses.replace(cfg, corridor=CorridorConfig(mode=1)))
     session.published(job.span)
+    session.set_config(cfg.replace(corridor=CorridorConfig(mode=1)))  # a run-time change: from the next tile on
+    later, more = straight(100)
+    session.add_poses(later, more, None, 'map', 'path')
+    job = session.next_job()
+    assert job is not None and job.span.start == 30.0 and job.sparse is None and job.config.corridor.mode == 1
 
 
 def test_a_closed_session_takes_no_more_tiles():
@@ -197,3 +201,30 @@ def test_node_config_defaults_are_what_the_session_uses():
     cfg = config()
     session, _ = session_with(cfg)
     assert session.config is cfg and isinstance(cfg.node, NodeConfig) and session.last_stamp is None
+
+
+def test_save_map_refuses_an_empty_map_and_answers_absolute_paths(tmp_path, monkeypatch):
+    from gdm_ros.errors import GdmError
+
+    session, _ = session_with(config())
+    with pytest.raises(GdmError, match='empty'):
+        session.save_map(tmp_path)
+    stamps, positions = straight(41)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    job = session.next_job()
+    assert job is not None
+    session.complete(job, session.run(job, None))
+    monkeypatch.chdir(tmp_path)
+    path = session.save_map('relative/maps')
+    assert path.is_absolute() and path.parent == tmp_path / 'relative' / 'maps' and path.is_file()
+
+
+def test_finish_status_messages():
+    session, _ = session_with(config())
+    assert session.finish().describe() == 'nothing to imagine: no poses received yet'
+    stamps, positions = straight(46)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    assert session.finish().describe() == 'imagining the track up to 45 m'
+    while (job := session.next_job()) is not None:
+        session.published(job.span)
+    assert session.finish().describe().startswith('nothing left to imagine: the map already reaches 45 m')
