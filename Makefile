@@ -39,7 +39,7 @@ train: setup  ## reproduce the shipped checkpoint from the training blocks (1000
 
 benchmark: setup  ## benchmarks/RESULTS.md and its pictures (needs `make data`)
 	$(VENV)/bin/gdm_benchmark --root $(DATA)/kitti360_synth --blocks $(DATA)/blocks \
-		--methods gdm gdm_learned centroids extrusion
+		--methods gdm centroids extrusion
 
 benchmark-quick: setup
 	$(VENV)/bin/gdm_benchmark --quick

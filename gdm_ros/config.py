@@ -203,6 +203,15 @@ class NodeConfig:
 
 
 @dataclass(frozen=True)
+class VehicleConfig:
+    """The vehicle that drove the path: the volume it swept is known to be free (plausibility, issue 13)."""
+
+    half_width: float = _f(1.5, lo=0.1, hi=10.0, doc='half of the vehicle width: the swept volume reaches this '
+                                                    'far either side of the path [m]')
+    height: float = _f(2.5, lo=0.5, hi=10.0, doc='vehicle height above the road: top of the swept volume [m]')
+
+
+@dataclass(frozen=True)
 class GdmConfig:
     """Root of the configuration: one section per component."""
 
@@ -213,6 +222,7 @@ class GdmConfig:
     imagine: ImagineConfig = field(default_factory=ImagineConfig)
     blocks: BlocksConfig = field(default_factory=BlocksConfig)
     node: NodeConfig = field(default_factory=NodeConfig)
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (tuples as lists), the inverse of :func:`config_from_dict`."""

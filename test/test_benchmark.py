@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gdm_ros.benchmark.report import results_table
-from gdm_ros.benchmark.runs import RunSpec, fingerprint, generate, run
-from gdm_ros.benchmark.sequences import Sequence
+from gdm_ros.evaluation.report import results_table
+from gdm_ros.evaluation.runs import RunSpec, fingerprint, generate, ground_truth_row, run
+from gdm_ros.evaluation.sequences import Sequence
 from gdm_ros.config import GdmConfig
 from gdm_ros.metrics import evaluate
 
@@ -43,6 +43,8 @@ def test_run_scores_the_generated_map_and_caches_it(tmp_path):
     assert first['cd'] == pytest.approx(expected['cd'])
     assert first['iou_2'] == pytest.approx(expected['iou_2'])
     assert first['s_per_km'] == pytest.approx(first['seconds'] / 0.1995, rel=0.01)
+    assert first['swept_volume'] == 0.0  # the extrusion's ground band lies at road height, its walls at +-w
+    assert 0.0 < first['road_share'] <= 1.0 and first['height_w1'] > 0.0
     again = run(spec, None, 'none', tmp_path)
     assert again == first  # served from the cache
     other = RunSpec(seq, 'extrusion', 1, GdmConfig())
@@ -59,6 +61,21 @@ def test_mode3_widths_follow_the_walls_and_beat_mode1():
     assert table.count('corridor extrusion') == 2
 
 
+def test_ground_truth_row_holds_its_own_plausibility_and_heads_the_table():
+    seq = _street()
+    gt = ground_truth_row(seq, GdmConfig())
+    road = np.abs(seq.gt[:, 2]) <= 0.5
+    assert gt['swept_volume'] == 0.0 and gt['height_w1'] == 0.0
+    assert gt['road_share'] == 1.0  # within 3 m of the path there is only road
+    assert gt['above_3m'] == pytest.approx(float(np.mean(seq.gt[:, 2] >= 3.0)))
+    assert gt['height_band_1'] == pytest.approx(float(np.mean(road)))
+    m3 = run(RunSpec(seq, 'extrusion', 3, GdmConfig()), None, 'none', None)
+    lines = results_table([m3, gt]).splitlines()
+    assert 'swept volume [%]' in lines[0] and 'height W1 [m]' in lines[0]
+    assert '| - | ground truth (its own values) | n/a |' in lines[2] and '| 0.00 | 100.0 |' in lines[2]
+    assert 'corridor extrusion' in lines[3]
+
+
 def test_quick_benchmark_end_to_end(tmp_path, capsys):
     from gdm_ros.checkpoints import default_checkpoint_path
     from gdm_ros.cli.benchmark import main
@@ -68,25 +85,14 @@ def test_quick_benchmark_end_to_end(tmp_path, capsys):
     assert main(['--quick', '--steps', '2', '--out', str(tmp_path)]) == 0
     out = capsys.readouterr().out
     rows = [line for line in out.splitlines() if line.startswith('|') and 'km' not in line[:3]]
+    assert 'swept volume [%]' in rows[0] and 'road at path [%]' in rows[0] and 'height bands [%]' in rows[0]
     for mode in (1, 2, 3):
         for label in ('GDM (ours, fast sampler)', 'stage-1 centroids only', 'corridor extrusion'):
             assert any(f'| {mode} | {label} |' in r for r in rows), (mode, label)
-
-
-def test_learned_summary_states_the_shortfall():
-    from gdm_ros.benchmark.report import learned_summary
-
-    rows = []
-    for seq, (paper, learned) in {'I': (2.0, 1.6), 'II': (2.0, 1.7), 'III': (2.0, 1.5)}.items():
-        rows.append({'sequence': seq, 'mode': 3, 'method': 'gdm', 'cd': paper, 'iou_2': 0.20, 's_per_km': 3.0})
-        rows.append({'sequence': seq, 'mode': 3, 'method': 'gdm_learned', 'cd': learned, 'iou_2': 0.23,
-                     's_per_km': 6.0})
-    text = learned_summary(rows)
-    assert '20.0 % lower' in text and '+3.0 points' in text
-    assert 'short by 5.0 % of Chamfer and 2.0 points' in text
-    rows = [dict(r, cd=1.0) if r['method'] == 'gdm_learned' else r for r in rows]
-    rows = [dict(r, iou_2=0.30) if r['method'] == 'gdm_learned' else r for r in rows]
-    assert 'met.' in learned_summary(rows) and 'not met' not in learned_summary(rows)
+    truth = [r for r in rows if 'ground truth (its own values)' in r]
+    assert len(truth) == 1 and '| 0.00 |' in truth[0]  # no ground-truth point inside the driven volume
+    cells = [r.split('|') for r in rows[2:]]
+    assert all(len(c) == len(rows[0].split('|')) and 'n/a' not in c[11] for c in cells)  # every swept value
 
 
 def _node_result(**changes) -> dict:
@@ -101,7 +107,7 @@ def _node_result(**changes) -> dict:
 
 
 def test_node_table_states_each_goal(tmp_path):
-    from gdm_ros.benchmark.report import node_section, node_table
+    from gdm_ros.evaluation.report import node_section, node_table
 
     good = node_table(_node_result())
     assert good.count('met') == 4 and 'not met' not in good and '0.20 / 0.40 / 0.90 s' in good

@@ -2,8 +2,8 @@ import os, sys, dataclasses, json
 os.environ.setdefault('OMP_WAIT_POLICY','PASSIVE')
 import torch; torch.set_num_threads(2)
 from pathlib import Path
-from gdm_ros.benchmark import runs
-from gdm_ros.benchmark.sequences import TEST_SEQUENCES, load_sequence
+from gdm_ros.evaluation import runs
+from gdm_ros.evaluation.sequences import TEST_SEQUENCES, load_sequence
 from gdm_ros.checkpoints import load_checkpoint, default_checkpoint_path
 paper = load_checkpoint(None)
 cfg = paper.config.replace(imagine=dataclasses.replace(paper.config.imagine, seed=0))

@@ -1,6 +1,6 @@
 """Benchmark the learned centroid stage against the paper variant on sequences I, II, III (benchmarks/learned/).
 
-Runs ``gdm_learned`` through :func:`gdm_ros.benchmark.runs.run` (same sequences, sparse draws, seed and cache as
+Runs ``gdm_learned`` through :func:`gdm_ros.evaluation.runs.run` (same sequences, sparse draws, seed and cache as
 ``gdm_benchmark``) and compares it with the cached ``gdm`` (paper variant) rows of the same cache.
 
     OMP_WAIT_POLICY=PASSIVE .venv/bin/python benchmarks/learned/run_learned.py --modes 3 1 2
@@ -33,8 +33,8 @@ def main() -> int:
     p.add_argument('--out', type=Path, default=REPO / 'benchmarks' / 'learned' / 'results.json')
     args = p.parse_args()
     torch.set_num_threads(2)
-    from gdm_ros.benchmark import runs
-    from gdm_ros.benchmark.sequences import TEST_SEQUENCES, load_sequence
+    from gdm_ros.evaluation import runs
+    from gdm_ros.evaluation.sequences import TEST_SEQUENCES, load_sequence
     from gdm_ros.centroid_stage import default_centroid_checkpoint_path, default_learned_checkpoint_path
     from gdm_ros.checkpoints import load_checkpoint
 

@@ -27,9 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-from gdm_ros.benchmark.figures import height_above_road
-from gdm_ros.benchmark.runs import RunSpec, generate
-from gdm_ros.benchmark.sequences import VALIDATION_SEQUENCES, load_sequence
+from gdm_ros.metrics import height_above_road
+from gdm_ros.evaluation.runs import RunSpec, generate
+from gdm_ros.evaluation.sequences import VALIDATION_SEQUENCES, load_sequence
 from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
 from gdm_ros.config import GdmConfig, section_from_dict
 from gdm_ros.datasets.synth.world import RECIPES

@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     from sensor_msgs.msg import PointCloud2
     from tqdm import tqdm
 
-    from gdm_ros.benchmark.report import node_table
+    from gdm_ros.evaluation.report import node_table
     from gdm_ros.config import GdmConfig
     from gdm_ros.ros import qos
     from gdm_ros.ros.pointcloud2 import stamp_to_ns
@@ -236,7 +236,7 @@ def _checkpoint_name(args) -> str:
     """Which network ran: the file and the start of its sha256 (the cost depends on its size, not its weights)."""
     if args.model != 'checkpoint':
         return args.model
-    from gdm_ros.benchmark.runs import file_digest
+    from gdm_ros.evaluation.runs import file_digest
     from gdm_ros.checkpoints import default_checkpoint_path
 
     path = Path(args.checkpoint or default_checkpoint_path())

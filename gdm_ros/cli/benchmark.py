@@ -3,8 +3,9 @@
 Runs Modes 1, 2, 3 of the shipped model (fast sampler) and the baselines (stage-1 centroids alone, corridor
 extrusion) on test sequences I, II, III, the 1000-step DDPM on the sequences named by ``--ddpm``, the any-shape
 experiment and Mode 1 on the real KITTI odometry paths; each run is cached under ``--cache`` so that rerunning one
-row is cheap. ``--quick`` makes a 300 m synthetic drive in a temporary folder and runs the pipeline end to end on
-it (a check of correctness, not of speed).
+row is cheap. Every run is scored by CD and IoU and by the plausibility metrics (swept volume, road share at the
+path, height profile), next to the ground truth's own values. ``--quick`` makes a 300 m synthetic drive in a
+temporary folder and runs the pipeline end to end on it (a check of correctness, not of speed).
 
 Example (what benchmarks/RESULTS.md was made with):
     gdm_benchmark --root data/kitti360_synth --blocks data/blocks
@@ -21,6 +22,7 @@ from typing import Any
 from tqdm import tqdm
 
 from gdm_ros.errors import GdmError
+from gdm_ros.evaluation.report import SEQUENCE_METHODS
 
 REPO = Path(__file__).resolve().parents[2]
 QUICK_LENGTH = 300.0
@@ -36,13 +38,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--config', type=Path, default=None, help='YAML config overriding the checkpoint config')
     p.add_argument('--sequences', nargs='+', default=['I', 'II', 'III'], choices=['I', 'II', 'III'])
     p.add_argument('--modes', nargs='+', type=int, default=[1, 2, 3], choices=[1, 2, 3])
-    p.add_argument('--methods', nargs='+', default=['gdm', 'centroids', 'extrusion'],
-                   choices=['gdm', 'gdm_learned', 'centroids', 'extrusion'],
-                   help='methods run on every sequence and mode (gdm_learned: the learned centroid stage)')
-    p.add_argument('--learned-checkpoint', type=Path, default=None,
-                   help='height-cluster denoiser of gdm_learned (default: gdm_ros/resources/gdm_learned.pt)')
-    p.add_argument('--centroid-checkpoint', type=Path, default=None,
-                   help='learned centroid stage of gdm_learned (default: gdm_ros/resources/centroid_learned.pt)')
+    p.add_argument('--methods', nargs='+', default=list(SEQUENCE_METHODS), choices=SEQUENCE_METHODS,
+                   help='methods run on every sequence and mode')
     p.add_argument('--ddpm', nargs='*', default=['III'], choices=['I', 'II', 'III'],
                    help='sequences on whose first --ddpm-blocks blocks the 1000-step DDPM and the fast sampler '
                         'both run (Mode 3), for the speed ratio and the CD comparison')
@@ -61,7 +58,7 @@ def _parser() -> argparse.ArgumentParser:
 
 def _quick_sequence(tmp: Path):
     """A short synthetic drive with its block maps, made from scratch (the --quick benchmark)."""
-    from gdm_ros.benchmark.sequences import load_sequence
+    from gdm_ros.evaluation.sequences import load_sequence
     from gdm_ros.config import BlocksConfig
     from gdm_ros.datasets.blocks import build_blocks
     from gdm_ros.datasets.kitti360 import Kitti360Drive
@@ -77,7 +74,7 @@ def _quick_sequence(tmp: Path):
 
 
 def _specs(args, sequences, config) -> list:
-    from gdm_ros.benchmark.runs import RunSpec
+    from gdm_ros.evaluation.runs import RunSpec
 
     specs = []
     for seq in sequences:
@@ -97,8 +94,8 @@ def run_benchmark(args) -> list[dict[str, Any]]:
 
     import torch
 
-    from gdm_ros.benchmark import figures, report, runs
-    from gdm_ros.benchmark.sequences import TEST_SEQUENCES, load_sequence
+    from gdm_ros.evaluation import figures, report, runs
+    from gdm_ros.evaluation.sequences import TEST_SEQUENCES, load_sequence
     from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
     from gdm_ros.config import load_config
 
@@ -110,49 +107,36 @@ def run_benchmark(args) -> list[dict[str, Any]]:
     config = config.replace(imagine=dataclasses.replace(config.imagine, seed=args.seed))
     if args.steps is not None:
         config = config.replace(diffusion=dataclasses.replace(config.diffusion, steps=args.steps))
-    if args.centroid_checkpoint is not None:
-        config = config.replace(imagine=dataclasses.replace(config.imagine,
-                                                            centroid_checkpoint=str(args.centroid_checkpoint)))
     digest = runs.file_digest(Path(ckpt_path))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(prefix='gdm_quick_') as tmp:
-        if args.quick:
-            sequences = [_quick_sequence(Path(tmp))]
+    legend = report.plausibility_legend(config.vehicle.half_width, config.vehicle.height)
+    if args.quick:
+        with tempfile.TemporaryDirectory(prefix='gdm_quick_') as tmp:
             args.ddpm = []
-            cache = None
-        else:
-            sequences = [load_sequence(name, args.root, args.blocks, TEST_SEQUENCES[name])
-                         for name in args.sequences]
-            cache = Path(args.cache)
-        specs = _specs(args, sequences, config)
-        learned = _learned_model(args, runs) if 'gdm_learned' in args.methods else None
-        results = [runs.run(spec, *(learned if spec.method == 'gdm_learned' else (loaded.model, digest)), cache)
-                   for spec in tqdm(specs, desc='benchmark', unit='run')]
-        extra = []
-        if not args.quick:
-            extra += _figures(out, sequences, specs, cache, figures, runs)
-            if not args.no_anyshape:
-                extra += _anyshape(out, config, loaded.model, learned[0] if learned is not None else None)
-            extra += _real_paths(out, config, loaded.model, args.real_dir)
-            command = 'make benchmark'
-            report.write_results(out / 'RESULTS.md', results, command=command, repo=REPO,
-                                 checkpoint=f'{Path(ckpt_path).name} (sha256 {digest[:12]})',
-                                 data_note=_data_note(sequences), extra_sections=extra)
-        else:
-            print(report.results_table(results))
+            _, results = _score(args, [_quick_sequence(Path(tmp))], config, loaded.model, digest, None, runs)
+        print(report.results_table(results))
+        print(legend)
+        return results
+    sequences = [load_sequence(name, args.root, args.blocks, TEST_SEQUENCES[name]) for name in args.sequences]
+    cache = Path(args.cache)
+    specs, results = _score(args, sequences, config, loaded.model, digest, cache, runs)
+    extra = _figures(out, sequences, specs, cache, figures, runs)
+    if not args.no_anyshape:
+        extra += _anyshape(out, config, loaded.model)
+    extra += _real_paths(out, config, loaded.model, args.real_dir)
+    report.write_results(out / 'RESULTS.md', results, command='make benchmark', repo=REPO,
+                         checkpoint=f'{Path(ckpt_path).name} (sha256 {digest[:12]})',
+                         data_note=_data_note(sequences), legend=legend, extra_sections=extra)
     return results
 
 
-def _learned_model(args, runs) -> tuple[Any, str]:
-    """The height-cluster denoiser of ``gdm_learned`` and a digest of it and of the centroid-stage file."""
-    from gdm_ros.centroid_stage import default_centroid_checkpoint_path, default_learned_checkpoint_path
-    from gdm_ros.checkpoints import load_checkpoint
-
-    path = args.learned_checkpoint or default_learned_checkpoint_path()
-    stage = args.centroid_checkpoint or default_centroid_checkpoint_path()
-    digest = runs.file_digest(Path(path)) + runs.file_digest(Path(stage))[:16]
-    return load_checkpoint(path).model, digest
+def _score(args, sequences, config, model, digest: str, cache: Path | None, runs) -> tuple[list, list[dict[str, Any]]]:
+    """Run (or read from the cache) every run of ``sequences``; the ground truth's own row per scored sequence."""
+    specs = _specs(args, sequences, config)
+    results = [runs.run(spec, model, digest, cache) for spec in tqdm(specs, desc='benchmark', unit='run')]
+    scored = list({id(spec.sequence): spec.sequence for spec in specs}.values())  # heads of --ddpm included
+    return specs, results + [runs.ground_truth_row(seq, config) for seq in scored]
 
 
 def _data_note(sequences) -> str:
@@ -174,38 +158,36 @@ def _figures(out: Path, sequences, specs, cache: Path, figures, runs) -> list[st
         lines.append(f'![top view {seq.name}]({top.name})')
         m3 = [s for s in specs if s.sequence is seq and s.method == 'gdm' and s.mode == 3]
         if m3:
-            err = figures.error_map(out / f'error_{seq.name}_mode3.png', seq.gt, runs.load_cached_map(cache, m3[0]),
-                                    seq.positions, f'Sequence {seq.name}, Mode 3: distance to ground truth')
-            lines.append(f'![error map {seq.name}]({err.name})')
+            imagined = runs.load_cached_map(cache, m3[0])
+            err = figures.error_map(out / f'error_{seq.name}_mode3.png', seq.gt, imagined, seq.positions,
+                                    f'Sequence {seq.name}, Mode 3: distance to ground truth')
+            vehicle = (m3[0].config.vehicle.half_width, m3[0].config.vehicle.height)
+            section = figures.cross_section(out / f'section_{seq.name}_mode3.png', seq.gt, imagined, seq.positions,
+                                            seq.ground_offset, f'Sequence {seq.name}, Mode 3: cross-section density '
+                                            '(ground truth | imagined)', vehicle=vehicle)
+            lines += [f'![error map {seq.name}]({err.name})', f'![cross-section {seq.name}]({section.name})']
         lines.append('')
     return lines
 
 
-def _anyshape(out: Path, config, model, learned=None) -> list[str]:
-    """Both centroid-stage variants on the four outlines (the learned one when its denoiser is given)."""
-    import dataclasses
-
-    from gdm_ros.benchmark.anyshape import run_anyshape
+def _anyshape(out: Path, config, model) -> list[str]:
+    """The model on the four outlines of the paper's any-shape experiment."""
+    from gdm_ros.evaluation.anyshape import run_anyshape
 
     rows = run_anyshape(out, config, model)
-    if learned is not None:
-        cfg = config.replace(imagine=dataclasses.replace(config.imagine, centroid_stage='learned'))
-        rows += run_anyshape(out, cfg, learned)
     lines = ['## Any-shape experiment (paper Sec. IV-C)', '',
              'Noisy maps P_T (centroids every 1 m + standard Gaussian noise) of four outlines, denoised by the model '
-             '(Mode 1 sampler settings). Heights: 5th / 95th percentile of the denoised points. The learned '
-             'centroid stage widens every outline to `corridor.width_max` and decides itself where groups stand, so '
-             'its maps reach past the outline: the experiment shows what it imagines with no street around.', '',
-             '| shape | centroid stage | points | time [s] | z p5 [m] | z p95 [m] | picture |',
-             '|---|---|---|---|---|---|---|']
+             '(Mode 1 sampler settings). Heights: 5th / 95th percentile of the denoised points.', '',
+             '| shape | points | time [s] | z p5 [m] | z p95 [m] | picture |',
+             '|---|---|---|---|---|---|']
     for r in rows:
-        lines.append(f"| {r['shape']} | {r['variant']} | {r['points']:,} | {r['seconds']:.1f} | {r['z_p5']:.2f} "
+        lines.append(f"| {r['shape']} | {r['points']:,} | {r['seconds']:.1f} | {r['z_p5']:.2f} "
                      f"| {r['z_p95']:.2f} | ![{r['shape']}]({r['png']}) |")
     return lines + ['']
 
 
 def _real_paths(out: Path, config, model, real_dir: Path) -> list[str]:
-    from gdm_ros.benchmark.real_paths import run_real_path
+    from gdm_ros.evaluation.real_paths import run_real_path
 
     folder = Path(real_dir) / 'kitti_odometry_gt_poses'
     files = sorted(folder.glob('[0-9][0-9].txt')) if folder.is_dir() else []

@@ -4,7 +4,8 @@ Everything runs in one process on real ROS 2 machinery: an ``imagine_node`` and 
 context and a multi-threaded executor; the player publishes the bag's stored messages (path, odometry, sparse
 returns) at ``--rate`` times the recorded speed, the node imagines the map tile by tile, and at the end of the bag
 the node finishes the remaining path. The map is saved as PLY, drawn next to the ground truth as a PNG, and
-scored (Chamfer distance, IoU at 6/4/2 m).
+scored (Chamfer distance, IoU at 6/4/2 m, and the plausibility metrics of :func:`gdm_ros.metrics.plausibility`
+next to the ground truth's own values).
 """
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import argparse
 import sys
 import threading
 import time
+import typing
 from pathlib import Path
 
 import numpy as np
@@ -45,8 +47,9 @@ def run_demo(folder: Path, out: Path, rate: float, mode: int, checkpoint: str, t
     from rclpy.executors import MultiThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from gdm_ros.benchmark.figures import top_views
-    from gdm_ros.metrics import evaluate
+    from gdm_ros.config import VehicleConfig
+    from gdm_ros.evaluation.figures import top_views
+    from gdm_ros.metrics import evaluate, plausibility
     from gdm_ros.ros.bagio import bag_info
     from gdm_ros.ros.demo_bag import load_ground_truth
     from gdm_ros.ros.imagine_node import ImagineNode
@@ -95,9 +98,31 @@ def run_demo(folder: Path, out: Path, rate: float, mode: int, checkpoint: str, t
         raise GdmError('imagine_node produced an empty map')
     metrics = evaluate(gt, points)
     positions = _path_positions(bag)
+    vehicle = VehicleConfig()
+    scores = {name: plausibility(cloud, positions, ground_offset, gt, half_width=vehicle.half_width,
+                                 height=vehicle.height) for name, cloud in (('imagined', points), ('truth', gt))}
     png = top_views(out / 'demo_top_view.png', gt, {f'imagined (Mode {mode})': points}, positions, ground_offset,
                     'gdm_ros demo: ground truth vs imagined map')
-    return {'ply': ply, 'png': png, 'points': len(points), 'seconds': seconds, **metrics}
+    return {'ply': ply, 'png': png, 'points': len(points), 'seconds': seconds, 'plausibility': scores, **metrics}
+
+
+def plausibility_lines(scores: dict) -> list[str]:
+    """The imagined map's plausibility metrics beside the ground truth's own, one line each."""
+    ours, truth = scores['imagined'], scores['truth']
+
+    def pct(value: float) -> str:
+        return 'n/a' if value != value else f'{100 * value:.1f} %'
+
+    rows = [('inside the driven volume', pct(ours.swept_volume), pct(truth.swept_volume)),
+            ('on the road, of the points within 3 m of the path', pct(ours.road_share), pct(truth.road_share)),
+            ('more than 3 m above the road', pct(ours.above_3m), pct(truth.above_3m)),
+            ('height bands <-0.5 / +-0.5 / 0.5-3 / 3-10 / >10 m',
+             ' / '.join(f'{100 * v:.0f}' for v in ours.height_bands) + ' %',
+             ' / '.join(f'{100 * v:.0f}' for v in truth.height_bands) + ' %')]
+    lines = [f'{name}: {a} (ground truth {b})' for name, a, b in rows]
+    w1 = 'n/a' if ours.height_w1 is None else f'{ours.height_w1:.2f} m'
+    lines.append(f'height distance to the ground truth (1-D Wasserstein): {w1}')
+    return lines
 
 
 def _wait_until_settled(node, quiet: float = 1.0, timeout: float = 30.0) -> None:
@@ -115,10 +140,12 @@ def _wait_until_settled(node, quiet: float = 1.0, timeout: float = 30.0) -> None
 
 
 def _path_positions(bag: Path) -> np.ndarray:
-    """The drive's positions from the bag's /odom messages (for the picture)."""
+    """The drive's positions from the bag's /odom messages (the path the metrics and the picture use)."""
+    from nav_msgs.msg import Odometry
+
     from gdm_ros.ros.bagio import deserialize, iter_messages
 
-    positions = [deserialize(msg).pose.pose.position for msg in iter_messages(bag, ['/odom'])]
+    positions = [typing.cast(Odometry, deserialize(msg)).pose.pose.position for msg in iter_messages(bag, ['/odom'])]
     return np.array([[p.x, p.y, p.z] for p in positions])
 
 
@@ -139,6 +166,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"imagined {result['points']:,} points in {result['seconds']:.1f} s (replay at {args.rate:g}x included)")
     print(f"Chamfer distance {result['cd']:.2f} m; IoU 6 m {100 * result['iou_6']:.1f} %, "
           f"4 m {100 * result['iou_4']:.1f} %, 2 m {100 * result['iou_2']:.1f} %")
+    print('\n'.join(plausibility_lines(result['plausibility'])))
     print(f"map: {result['ply']}\npicture: {result['png']}")
     return 0
 

@@ -18,7 +18,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from scipy.spatial import cKDTree  # noqa: E402
 
-from gdm_ros.benchmark.figures import height_above_road  # noqa: E402
+from gdm_ros.metrics import height_above_road  # noqa: E402
 from gdm_ros.config import GdmConfig  # noqa: E402
 from gdm_ros.corridor import cell_keys  # noqa: E402
 from gdm_ros.datasets.kitti_odometry import kitti_odometry_to_z_up, read_kitti_odometry  # noqa: E402

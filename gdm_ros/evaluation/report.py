@@ -9,6 +9,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable
 
+from gdm_ros.metrics import STATION_SPACING
+
 #: Table I of the paper (KITTI-360, RTX 3060 Ti): (sequence, km, mode) -> (CD, IoU 6, IoU 4, IoU 2, seconds).
 PAPER_TABLE = {
     ('I', 6.4, 1): (3.5, 61.3, 50.5, 36.6, 886), ('I', 6.4, 2): (3.3, 64.5, 51.9, 37.4, 884),
@@ -19,11 +21,14 @@ PAPER_TABLE = {
     ('III', 1.2, 3): (3.6, 51.2, 48.5, 28.9, 179),
 }
 
+#: The methods in table order, with their labels: the one list of the benchmark's methods (the CLI offers the
+#: ones run on every sequence; ``gdm_ddpm`` runs where ``--ddpm`` says). ``ground_truth`` is the reference row.
 METHOD_LABELS = {
-    'gdm': 'GDM (ours, fast sampler)', 'gdm_learned': 'GDM, learned centroid stage (gdm_learned.pt)',
-    'gdm_ddpm': 'GDM, DDPM 1000 steps', 'centroids': 'stage-1 centroids only',
-    'extrusion': 'corridor extrusion',
+    'ground_truth': 'ground truth (its own values)', 'gdm': 'GDM (ours, fast sampler)',
+    'gdm_ddpm': 'GDM, DDPM 1000 steps', 'centroids': 'stage-1 centroids only', 'extrusion': 'corridor extrusion',
 }
+#: The methods a benchmark run can be asked for on every sequence and mode.
+SEQUENCE_METHODS = ('gdm', 'centroids', 'extrusion')
 
 
 def machine() -> str:
@@ -53,22 +58,37 @@ def git_commit(repo: Path) -> str:
         return 'unknown'
 
 
+def _pct(value: float | None, digits: int = 1) -> str:
+    return 'n/a' if value is None or value != value else f'{100 * value:.{digits}f}'
+
+
+def _num(value: float | None, digits: int = 2) -> str:
+    return 'n/a' if value is None or value != value else f'{value:.{digits}f}'
+
+
 def _row(r: dict[str, Any], first: bool) -> str:
     label = METHOD_LABELS.get(r['method'], r['method'])
     seq = f"{r['sequence']} | {r['length_km']:.2f} km" if first else ' | '
-    return (f"| {seq} | {r['mode']} | {label} | {r['cd']:.2f} | {100 * r['iou_6']:.1f} | {100 * r['iou_4']:.1f} | "
-            f"{100 * r['iou_2']:.1f} | {r['seconds']:.1f} | {r['s_per_km']:.2f} |")
+    mode = '-' if r.get('mode') is None else r['mode']
+    bands = ' / '.join(_pct(r.get(f'height_band_{k}'), 0) for k in range(5))
+    return (f"| {seq} | {mode} | {label} | {_num(r.get('cd'))} | {_pct(r.get('iou_6'))} | {_pct(r.get('iou_4'))} | "
+            f"{_pct(r.get('iou_2'))} | {_num(r.get('seconds'), 1)} | {_num(r.get('s_per_km'))} | "
+            f"{_pct(r.get('swept_volume'), 2)} | {_pct(r.get('road_share'))} | {_pct(r.get('above_3m'))} | "
+            f"{_num(r.get('height_w1'))} | {bands} |")
 
 
 def results_table(results: Iterable[dict[str, Any]]) -> str:
-    """Our Table I: one block of rows per sequence, modes in order, methods in :data:`METHOD_LABELS` order."""
+    """Our Table I plus the plausibility columns: one block of rows per sequence, the ground truth's own values
+    first, then modes in order, methods in :data:`METHOD_LABELS` order."""
     order = {m: i for i, m in enumerate(METHOD_LABELS)}
     names = ['I', 'II', 'III', 'quick']
     rows = sorted(results, key=lambda r: (names.index(r['sequence']) if r['sequence'] in names else 9,
-                                          r['sequence'], r['mode'], order.get(r['method'], 9)))
+                                          r['sequence'], -1 if r.get('mode') is None else r['mode'],
+                                          order.get(r['method'], 9)))
     lines = ['| Seq. | Path distance | Mode | Method | CD avg. [m] | IoU 6 m [%] | IoU 4 m [%] | IoU 2 m [%] '
-             '| Completion time [s] | s/km |',
-             '|---|---|---|---|---|---|---|---|---|---|']
+             '| Completion time [s] | s/km | swept volume [%] | road at path [%] | > 3 m [%] | height W1 [m] '
+             '| height bands [%] |',
+             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
     seen = set()
     for r in rows:
         lines.append(_row(r, r['sequence'] not in seen))
@@ -76,9 +96,22 @@ def results_table(results: Iterable[dict[str, Any]]) -> str:
     return '\n'.join(lines)
 
 
+def plausibility_legend(vehicle_half_width: float, vehicle_height: float) -> str:
+    """What the plausibility columns of :func:`results_table` measure."""
+    return ('Plausibility columns (gdm_ros/metrics.py, issue 13), heights above the road under the nearest path '
+            f'station (every {STATION_SPACING:g} m): *swept volume*: share of the points within '
+            f'{vehicle_half_width:g} m of the path horizontally and 0.3-{vehicle_height:g} m above the road, '
+            'where the vehicle itself drove (config `vehicle`); *road at path*: of the points within 3 m of the '
+            'path, the share within 0.5 m of the road; *> 3 m*: share 3 m or more above the road; *height W1*: 1-D '
+            "Wasserstein distance between the map's and the ground truth's heights; *height bands*: shares below "
+            '-0.5 / -0.5..0.5 / 0.5..3 / 3..10 / above 10 m. The ground-truth row of each sequence holds its own '
+            'values.')
+
+
 def paper_table() -> str:
     """The paper's Table I, for reference only."""
-    lines = ['| Seq. | Path distance | Mode | CD avg. [m] | IoU 6 m [%] | IoU 4 m [%] | IoU 2 m [%] | Completion time [s] |',
+    lines = ['| Seq. | Path distance | Mode | CD avg. [m] | IoU 6 m [%] | IoU 4 m [%] | IoU 2 m [%] '
+             '| Completion time [s] |',
              '|---|---|---|---|---|---|---|---|']
     for (seq, km, mode), (cd, i6, i4, i2, t) in PAPER_TABLE.items():
         lines.append(f'| {seq} | {km} km | {mode} | {cd} | {i6} | {i4} | {i2} | {t} |')
@@ -98,37 +131,6 @@ def speed_summary(results: list[dict[str, Any]]) -> str:
                      f"({r['seconds'] / fast['seconds']:.0f}x faster); CD {fast['cd']:.2f} m vs {r['cd']:.2f} m "
                      f"({100 * (fast['cd'] - r['cd']) / r['cd']:+.1f} %).")
     return '\n'.join(lines) or '- (no DDPM run in this report)'
-
-
-def learned_summary(results: list[dict[str, Any]]) -> str:
-    """The learned centroid stage against the paper variant, Mode 3, averaged over the main sequences (issue 8)."""
-    by = {(r['sequence'], r['mode'], r['method']): r for r in results}
-    seqs = [q for q in ('I', 'II', 'III') if (q, 3, 'gdm') in by and (q, 3, 'gdm_learned') in by]
-    if not seqs:
-        return '- (the learned centroid stage did not run in this report)'
-    paper_cd = sum(by[(q, 3, 'gdm')]['cd'] for q in seqs) / len(seqs)
-    learned_cd = sum(by[(q, 3, 'gdm_learned')]['cd'] for q in seqs) / len(seqs)
-    paper_iou = sum(by[(q, 3, 'gdm')]['iou_2'] for q in seqs) / len(seqs)
-    learned_iou = sum(by[(q, 3, 'gdm_learned')]['iou_2'] for q in seqs) / len(seqs)
-    cut = 100.0 * (paper_cd - learned_cd) / paper_cd
-    gain = 100.0 * (learned_iou - paper_iou)
-    speed = max(by[(q, 3, 'gdm_learned')]['s_per_km'] for q in seqs)
-    wins = cut >= 25.0 and gain >= 5.0 and speed <= 10.0
-    lines = [f'- Mode 3, mean over sequences {", ".join(seqs)}: Chamfer {paper_cd:.2f} m (paper variant) vs '
-             f'{learned_cd:.2f} m (learned), {cut:.1f} % lower; IoU 2 m {100 * paper_iou:.1f} % vs '
-             f'{100 * learned_iou:.1f} %, {gain:+.1f} points; slowest learned run {speed:.1f} s/km.',
-             f'- Goal (issue 8): >= 25 % lower Chamfer and >= 5 points more IoU at 2 m within 10 s/km: '
-             + ('met.' if wins else f'not met (short by {max(0.0, 25.0 - cut):.1f} % of Chamfer and '
-                                     f'{max(0.0, 5.0 - gain):.1f} points of IoU), so the paper variant stays the '
-                                     'default.')]
-    if not wins:
-        lines.append('- Why (benchmarks/learned/README.md): the grid diffusion of height profiles was trained for '
-                     'minutes on 29 blocks and samples too few points where no sparse return constrains it; its '
-                     'height-cluster denoiser does not yet beat a uniform jitter around the raised centroids; '
-                     'without sparse returns (Modes 1, 2) it imagines structures that are not there.')
-    lines.append('- Its sampling temperature (0.8) was chosen on the validation drive `val`, not on these test '
-                 'sequences (benchmarks/learned/README.md has the sweep).')
-    return '\n'.join(lines)
 
 
 def node_table(r: dict[str, Any]) -> str:
@@ -178,8 +180,8 @@ def node_section(path: Path) -> list[str]:
 
 
 def write_results(path: Path, results: list[dict[str, Any]], *, command: str, repo: Path, checkpoint: str,
-                  data_note: str, extra_sections: Iterable[str] = ()) -> None:
-    """Write RESULTS.md."""
+                  data_note: str, legend: str = '', extra_sections: Iterable[str] = ()) -> None:
+    """Write RESULTS.md (``legend``: a paragraph under the main table, e.g. :func:`plausibility_legend`)."""
     stamp = datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
     text = [
         '# Benchmark results', '',
@@ -191,9 +193,8 @@ def write_results(path: Path, results: list[dict[str, Any]], *, command: str, re
         f'- Data: {data_note}',
         '- Completion time: wall time of the whole generation of the sequence, measured in this run. '
         'Times on this shared 2-core machine are noisy: compare ratios within one run, not across runs.', '',
-        '## Table I layout, our data', '', results_table(results), '',
+        '## Table I layout, our data, with plausibility', '', results_table(results), '', legend, '',
         '## Fast sampler vs the 1000-step DDPM', '', speed_summary(results), '',
-        '## Beyond the paper: the learned centroid stage vs the paper variant', '', learned_summary(results), '',
         "## The paper's Table I (KITTI-360, RTX 3060 Ti), for reference", '',
         'Different data (real KITTI-360 vs our synthetic street worlds) and different hardware: the numbers are '
         'not comparable one to one; the layout is the same.', '', paper_table(), '',

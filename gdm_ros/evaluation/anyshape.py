@@ -71,24 +71,18 @@ def noisy_map(shape: Shape, config: GdmConfig, seed: int) -> np.ndarray:
 
 
 def run_anyshape(out_dir: Path, config: GdmConfig, model: Any, seed: int = 0) -> list[dict[str, Any]]:
-    """Denoise every shape, write one before/after PNG per shape, return a summary row per shape.
-
-    ``config.imagine.centroid_stage`` picks the variant (``model`` must be its denoiser); the learned variant's
-    pictures are named ``anyshape_learned_<shape>.png`` so that both variants' pictures can sit side by side.
-    """
+    """Denoise every shape, write one before/after PNG per shape (``anyshape_<shape>.png``), return a summary row
+    per shape."""
     cfg = shape_config(config)
-    variant = cfg.imagine.centroid_stage
-    prefix = 'anyshape_' if variant == 'paper' else f'anyshape_{variant}_'
     rows = []
     for k, shape in enumerate(shapes()):
         before = noisy_map(shape, cfg, seed)
         after = imagine(shape.path, None, cfg, model, seed=seed)
         slug = ['straight', 'curved', 'ring', 'square'][k]
-        png = out_dir / f'{prefix}{slug}.png'
-        _plot(png, shape.name if variant == 'paper' else f'{shape.name}, {variant} centroid stage', before,
-              after.points)
+        png = out_dir / f'anyshape_{slug}.png'
+        _plot(png, shape.name, before, after.points)
         z = after.points[:, 2]
-        rows.append({'shape': shape.name, 'variant': variant, 'png': png.name, 'points': len(after.points),
+        rows.append({'shape': shape.name, 'png': png.name, 'points': len(after.points),
                      'seconds': after.seconds, 'z_p5': float(np.percentile(z, 5)),
                      'z_p95': float(np.percentile(z, 95))})
     return rows

@@ -1,4 +1,5 @@
-"""Benchmark pictures: top views of generated vs ground-truth maps, and the error-distance map of the paper's Fig. 5."""
+"""Benchmark pictures: top views of generated vs ground-truth maps, the error-distance map of the paper's Fig. 5, and
+cross-sections (height above the road against the signed lateral offset from the path)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -8,10 +9,10 @@ import matplotlib
 matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
+from matplotlib.colors import LogNorm  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
 
-from scipy.spatial import cKDTree  # noqa: E402
-
-from gdm_ros.metrics import nearest_distances  # noqa: E402
+from gdm_ros.metrics import height_above_road, nearest_distances, path_frame  # noqa: E402
 
 _MAX_PLOT_POINTS = 400_000
 
@@ -37,12 +38,6 @@ def _top(ax, points: np.ndarray, colour: np.ndarray, title: str, cmap: str, vmin
     return sc
 
 
-def height_above_road(points: np.ndarray, path: np.ndarray, ground_offset: float) -> np.ndarray:
-    """Height of each point above the road under the nearest path pose (hilly drives need the local road)."""
-    _, idx = cKDTree(path[:, :2]).query(points[:, :2], k=1, workers=-1)
-    return points[:, 2] - (path[idx, 2] - ground_offset)
-
-
 def top_views(out: Path, gt: np.ndarray, maps: dict[str, np.ndarray], path: np.ndarray, ground_offset: float,
               title: str) -> Path:
     """Ground truth and each generated map from above, coloured by height above the road (same scale)."""
@@ -54,13 +49,13 @@ def top_views(out: Path, gt: np.ndarray, maps: dict[str, np.ndarray], path: np.n
     panel_h = float(np.clip(panel_w * span[1] / span[0], 1.6, 7.0))
     fig, axes = plt.subplots(rows, cols, figsize=(cols * panel_w + 1.2, rows * panel_h + 0.8), squeeze=False,
                              sharex=True, sharey=True, constrained_layout=True)
-    sc = None
+    drawn = []
     for ax, (name, pts) in zip(axes.ravel(), panels):
         (p,) = _thin(pts)
-        sc = _top(ax, p, height_above_road(p, path, ground_offset), name, 'viridis', -1.0, 15.0, path)
+        drawn.append(_top(ax, p, height_above_road(p, path, ground_offset), name, 'viridis', -1.0, 15.0, path))
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
-    fig.colorbar(sc, ax=axes.ravel().tolist(), shrink=0.8, label='height above the road [m]')
+    fig.colorbar(drawn[-1], ax=axes.ravel().tolist(), shrink=0.8, label='height above the road [m]')
     fig.suptitle(title, fontsize=10)
     fig.savefig(out, dpi=130)
     plt.close(fig)
@@ -77,5 +72,39 @@ def error_map(out: Path, gt: np.ndarray, gen: np.ndarray, path: np.ndarray, titl
               'jet', 0.0, vmax, path)
     fig.colorbar(sc, ax=ax, shrink=0.8, label=f'distance to ground truth [m] (clipped at {vmax:g})')
     fig.savefig(out, dpi=130)
+    plt.close(fig)
+    return out
+
+
+def cross_section(out: Path, gt: np.ndarray, gen: np.ndarray, path: np.ndarray, ground_offset: float, title: str,
+                  vehicle: tuple[float, float] = (1.5, 2.5), lateral: float = 40.0,
+                  heights: tuple[float, float] = (-3.0, 25.0)) -> Path:
+    """Density of the ground truth's and a generated map's points over (signed lateral offset from the path,
+    height above the road), side by side on one logarithmic scale of the share of each map's points per cell;
+    the rectangle is the volume the vehicle (half width, height) swept.
+
+    Raises:
+        PointCloudError: a cloud is empty or malformed.
+        PathError: the path is malformed or too short.
+    """
+    bins = (np.arange(-lateral, lateral + 1e-9, 0.5), np.arange(heights[0], heights[1] + 1e-9, 0.25))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), sharey=True, constrained_layout=True)
+    images = []
+    for ax, (name, pts) in zip(axes, (('ground truth', gt), ('imagined', gen))):
+        frame = path_frame(pts, path, ground_offset)
+        hist, _, _ = np.histogram2d(frame.lateral, frame.height, bins=bins)
+        share = hist.T / max(len(pts), 1)
+        images.append(ax.pcolormesh(bins[0], bins[1], np.ma.masked_equal(share, 0.0), cmap='magma_r',
+                                    norm=LogNorm(vmin=1e-6, vmax=1e-2), rasterized=True))
+        half_width, height = vehicle
+        ax.add_patch(Rectangle((-half_width, 0.3), 2 * half_width, height - 0.3, fill=False, ec='tab:blue', lw=0.8))
+        ax.axhline(0.0, color='0.6', lw=0.4)
+        ax.set_title(f'{name} ({len(pts):,} points)', fontsize=9)
+        ax.set_xlabel('lateral offset from the path [m] (left +)')
+        ax.tick_params(labelsize=7)
+    axes[0].set_ylabel('height above the road [m]')
+    fig.colorbar(images[-1], ax=axes.tolist(), shrink=0.9, label='share of the map\'s points per 0.5 x 0.25 m cell')
+    fig.suptitle(title, fontsize=10)
+    fig.savefig(out, dpi=110)
     plt.close(fig)
     return out

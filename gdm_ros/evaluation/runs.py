@@ -4,14 +4,15 @@ Methods, all on the same inputs (path, ground offset, Mode 3 sparse returns):
 
 - ``gdm``: stage 1 + the denoiser with the configured fast sampler (the product).
 - ``gdm_ddpm``: the same model with the paper's 1000-step DDPM sampler (for the speed ratio).
-- ``gdm_learned``: the learned centroid stage (:mod:`gdm_ros.centroid_stage`) + its height-cluster denoiser,
-  ``imagine.centroid_stage = learned``; the caller passes that denoiser as the run's model.
 - ``centroids``: the stage-1 centroids alone (no model).
 - ``extrusion``: a corridor extrusion, ground band at road height out to w plus walls at +-w.
 
-A result is cached as JSON next to a compact copy of the generated map, under a fingerprint of everything that
-determines it (config sections, checkpoint bytes, sparse draw, ground truth), so rerunning one row is cheap and a
-changed model or config never reuses a stale number.
+Each run is scored by the paper's Table I metrics and by the plausibility metrics (:func:`gdm_ros.metrics.
+plausibility`: swept volume, road share at the path, height profile) with the vehicle of the config's ``vehicle``
+section; :func:`ground_truth_row` scores the ground truth itself the same way. A result is cached as JSON next to
+a compact copy of the generated map, under a fingerprint of everything that determines it (config sections,
+checkpoint bytes, sparse draw, ground truth, the scores computed), so rerunning one row is cheap and a changed
+model or config never reuses a stale number.
 """
 from __future__ import annotations
 
@@ -25,13 +26,13 @@ from typing import Any
 import numpy as np
 
 from gdm_ros.baselines import extrude
-from gdm_ros.benchmark.sequences import Sequence
+from gdm_ros.evaluation.sequences import Sequence
 from gdm_ros.config import GdmConfig
 from gdm_ros.imagine import ImaginedMap, imagine
-from gdm_ros.metrics import evaluate
+from gdm_ros.metrics import evaluate, plausibility
 
-METHODS = ('gdm', 'gdm_learned', 'gdm_ddpm', 'centroids', 'extrusion')
-MODES = (1, 2, 3)
+#: Bumped when a run's stored scores change (a cached result without them must be computed again).
+SCORES_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -53,10 +54,7 @@ def run_config(spec: RunSpec) -> GdmConfig:
     diffusion = cfg.diffusion
     if spec.method == 'gdm_ddpm':
         diffusion = dataclasses.replace(diffusion, sampler='ddpm', steps=diffusion.num_train_timesteps)
-    stage = 'learned' if spec.method == 'gdm_learned' else 'paper'
-    imagine_cfg = dataclasses.replace(cfg.imagine, centroid_stage=stage) if spec.method.startswith('gdm') \
-        else cfg.imagine
-    return cfg.replace(corridor=corridor, diffusion=diffusion, imagine=imagine_cfg)
+    return cfg.replace(corridor=corridor, diffusion=diffusion)
 
 
 def fingerprint(spec: RunSpec, checkpoint_digest: str) -> str:
@@ -66,23 +64,14 @@ def fingerprint(spec: RunSpec, checkpoint_digest: str) -> str:
     gt = np.ascontiguousarray(seq.gt[:: max(1, len(seq.gt) // 4096)])
     payload = {
         'sequence': seq.name, 'drive': seq.drive, 'method': spec.method, 'mode': spec.mode,
-        'corridor': dataclasses.asdict(cfg.corridor), 'imagine': _imagine_fingerprint(cfg),
+        'corridor': dataclasses.asdict(cfg.corridor), 'imagine': dataclasses.asdict(cfg.imagine),
         'diffusion': dataclasses.asdict(cfg.diffusion) if spec.method.startswith('gdm') else None,
         'checkpoint': checkpoint_digest if spec.method.startswith('gdm') else None,
         'sparse': [spec.sparse_per_block, spec.sparse_seed] if spec.mode == 3 else None,
         'gt': hashlib.sha256(gt.tobytes()).hexdigest(), 'path': hashlib.sha256(seq.positions.tobytes()).hexdigest(),
+        'scores': [SCORES_VERSION, dataclasses.asdict(cfg.vehicle)],
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=list).encode()).hexdigest()[:16]
-
-
-def _imagine_fingerprint(cfg: GdmConfig) -> dict[str, Any]:
-    """The imagine section as fingerprinted; the paper variant leaves out the learned-stage fields, so that runs
-    cached before those fields existed stay valid."""
-    fields = dataclasses.asdict(cfg.imagine)
-    if fields.get('centroid_stage') == 'paper':
-        for key in ('centroid_stage', 'centroid_checkpoint', 'centroid_steps', 'centroid_temperature'):
-            fields.pop(key, None)
-    return fields
 
 
 def generate(spec: RunSpec, model: Any) -> ImaginedMap:
@@ -105,8 +94,9 @@ def run(spec: RunSpec, model: Any, checkpoint_digest: str, cache: Path | None) -
     """Run, score and cache one (sequence, method, mode); a cached result with the same fingerprint is reused.
 
     Returns:
-        The result: metrics (``cd``, ``iou_6``, ``iou_4``, ``iou_2``), ``seconds`` (completion time of the whole
-        generation), ``s_per_km``, ``points``, ``length_km`` and the run's identity.
+        The result: metrics (``cd``, ``iou_6``, ``iou_4``, ``iou_2`` and the keys of
+        :meth:`gdm_ros.metrics.Plausibility.as_dict`), ``seconds`` (completion time of the whole generation),
+        ``s_per_km``, ``points``, ``length_km`` and the run's identity.
     """
     key = fingerprint(spec, checkpoint_digest)
     if cache is not None:
@@ -122,6 +112,7 @@ def run(spec: RunSpec, model: Any, checkpoint_digest: str, cache: Path | None) -
         'fingerprint': key, 'sequence': seq.name, 'drive': seq.drive, 'method': spec.method, 'mode': spec.mode,
         'length_km': seq.length_km, 'points': int(len(result_map.points)), 'seconds': result_map.seconds,
         's_per_km': result_map.seconds / seq.length_km, **metrics,
+        **score_plausibility(seq, result_map.points, spec.config),
         'sampler': run_config(spec).diffusion.sampler if spec.method.startswith('gdm') else None,
         'steps': run_config(spec).diffusion.steps if spec.method.startswith('gdm') else None,
     }
@@ -133,6 +124,20 @@ def run(spec: RunSpec, model: Any, checkpoint_digest: str, cache: Path | None) -
                             width_right=result_map.width_right)
         json_path.write_text(json.dumps(result, indent=1))
     return result
+
+
+def score_plausibility(seq: Sequence, points: np.ndarray, config: GdmConfig) -> dict[str, float | None]:
+    """The plausibility metrics of a map of ``seq`` (heights compared with the sequence's ground truth)."""
+    vehicle = config.vehicle
+    return plausibility(points, seq.positions, seq.ground_offset, seq.gt, half_width=vehicle.half_width,
+                        height=vehicle.height).as_dict()
+
+
+def ground_truth_row(seq: Sequence, config: GdmConfig) -> dict[str, Any]:
+    """The ground truth scored like a method (its own plausibility values; CD 0 and IoU 1 by definition), for
+    the row that every sequence's methods are read against."""
+    return {'sequence': seq.name, 'drive': seq.drive, 'method': 'ground_truth', 'mode': None,
+            'length_km': seq.length_km, 'points': int(len(seq.gt)), **score_plausibility(seq, seq.gt, config)}
 
 
 def load_cached_map(cache: Path, spec: RunSpec) -> np.ndarray:
