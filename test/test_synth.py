@@ -1,6 +1,8 @@
 """Synthetic street worlds: drives, scene, ray casting, the KITTI-360 layout writer, statistics, pictures."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import yaml
@@ -8,7 +10,8 @@ import yaml
 from gdm_ros.datasets.kitti360 import Kitti360Drive, read_cam0_to_world
 from gdm_ros.datasets.synth.lidar import LidarModel, PushbroomModel, cast
 from gdm_ros.datasets.synth.path_shapes import join_pieces, procedural_drive, real_shape
-from gdm_ros.datasets.synth.scene import BUILDING, SceneParams, build_scene
+from gdm_ros.datasets.synth.primitives import BUILDING, TRUNK, Primitives
+from gdm_ros.datasets.synth.scene import SceneParams, build_scene
 from gdm_ros.datasets.synth.stats import map_statistics
 from gdm_ros.datasets.synth.world import GROUND_OFFSET, T_POSE_CAM0, DriveRecipe, write_drive
 from gdm_ros.errors import PathError
@@ -72,6 +75,37 @@ def test_scene_keeps_roads_free():
     # same seed, same scene
     again = build_scene(poses[:, :3, 3], GROUND_OFFSET, SceneParams(seed=3))
     np.testing.assert_array_equal(again.boxes.center, boxes.center)
+
+
+def test_street_trees_shade_the_sidewalk_and_facades_line_the_street():
+    """What makes a synthetic street as tall as a real one: crowns over the sidewalk above car height, and a
+    facade seen from nearly every metre of an urban street (at 4 m height, nothing else in the way)."""
+    poses = procedural_drive(400.0, np.random.default_rng(4), ground_offset=GROUND_OFFSET)
+    params = SceneParams(seed=3, side_weights={'urban': 1.0})
+    scene = build_scene(poses[:, :3, 3], GROUND_OFFSET, params)
+    crowns = scene.ellipsoids
+    st = scene.stations
+    # every crown stands on a trunk; at the curb its radius reaches back over the sidewalk and out over the lane
+    edge_distance = np.array([abs(float((c[:2] - st.xy[i]) @ st.normal[i])) - st.width[i].max()
+                              for c, i in zip(crowns.center, st.tree.query(crowns.center[:, :2])[1])])
+    assert (scene.cylinders.label == TRUNK).sum() == len(crowns) > 40
+    assert np.median(edge_distance) < np.median(crowns.size[:, 0])
+    ground = scene.ground.height(crowns.center[:, :2])
+    assert np.percentile(crowns.zlo - ground, 10) > 2.0  # clear of parked cars and people
+    assert np.median(crowns.zhi - ground) > 8.0
+    facades = Primitives(*(getattr(scene.boxes, k)[scene.boxes.label == BUILDING]
+                           for k in ('center', 'size', 'yaw', 'label', 'porous', 'soft')), kind='box')
+    empty = Primitives(*(getattr(crowns, k)[:0] for k in ('center', 'size', 'yaw', 'label', 'porous', 'soft')),
+                       kind='ell')
+    only = dataclasses.replace(scene, boxes=facades, ellipsoids=empty,
+                               cylinders=dataclasses.replace(empty, kind='cyl'))
+    hits = []
+    for i in np.flatnonzero(np.abs(scene.driven_s - 200.0) < 150.0)[::3]:  # driven stations come first
+        for sign in (1.0, -1.0):
+            origin = np.array([*st.xy[i], st.z[i] + 4.0])
+            t, lab = cast(only, origin, np.array([[*(sign * st.normal[i]), 0.0]]), 40.0)
+            hits.append(lab[0] == BUILDING and t[0] < 30.0)
+    assert np.mean(hits) > 0.8
 
 
 def test_ray_hits_a_box_at_the_right_range():

@@ -28,6 +28,10 @@ from gdm_ros.datasets.synth.plots import top_view
 from gdm_ros.datasets.synth.stats import TARGETS, height_and_lateral, statistics_from_arrays
 
 HERE = Path(__file__).resolve().parent
+#: The realism figures of the worlds before issue 13 made the streets taller (STATS.md at commit 26c0d9e):
+#: sequence -> (share > 3 m above the road, share within 0.5 m of it, median lateral distance [m]).
+BEFORE_ISSUE_13 = {'00': (0.305, 0.354, 12.28), 'I': (0.304, 0.36, 11.61), 'II': (0.3, 0.378, 12.99),
+                   'III': (0.27, 0.308, 16.28)}
 
 
 def drive_statistics(folder: Path) -> tuple[dict, list]:
@@ -46,7 +50,8 @@ def drive_statistics(folder: Path) -> tuple[dict, list]:
     stats = statistics_from_arrays(np.concatenate(heights), np.concatenate(laterals), length, lab)
     stats['blocks'] = len(blocks)
     per_block = [float((h > 3.0).mean()) for h in heights]
-    stats['share_above_3m_per_block'] = {'min': round(min(per_block), 3), 'median': round(float(np.median(per_block)), 3),
+    stats['share_above_3m_per_block'] = {'min': round(min(per_block), 3),
+                                         'median': round(float(np.median(per_block)), 3),
                                          'max': round(max(per_block), 3)}
     return stats, blocks
 
@@ -146,7 +151,9 @@ def _write_markdown(path: Path, results: dict) -> None:
         for n in names:
             h = results['drives'][n]['stats']['density_per_m2']
             lines.append(f'| {n} | ' + ' | '.join(str(h[b]) for b in bins) + ' |')
-    lines += ['', '## Generation time', '', '| drive | km | scans | seconds | s/km | path shapes |', '|---|---|---|---|---|---|']
+    lines += _before_after(results)
+    lines += ['', '## Generation time', '', '| drive | km | scans | seconds | s/km | path shapes |',
+              '|---|---|---|---|---|---|']
     for n, d in results['drives'].items():
         lines.append(f'| {n} | {d["length_km"]} | {d["scans"]} | {d["generation_s"]} | {d["generation_s_per_km"]} | '
                      f'{"+".join(str(p[1]) for p in d["pieces"])} ({d["path_source"]}) |')
@@ -158,6 +165,29 @@ def _write_markdown(path: Path, results: dict) -> None:
                   'training drive), `scan.png` (one Velodyne scan in the world), coloured by height above the road.',
               '']
     path.write_text('\n'.join(lines))
+
+
+def _before_after(results: dict) -> list[str]:
+    """How the realism figures moved when issue 13 made the streets taller (before -> after, per split)."""
+    lines = ['', '## How the figures moved (issue 13: taller, more continuous streets)', '',
+             'Before: the worlds of commit 26c0d9e; after: these. What changed (gdm_ros/datasets/synth/placer.py): '
+             'facade rows with fewer gaps, 15-35 m tall on urban streets, shortened or made shallower where a full '
+             'box would touch a road instead of left out, and lining the side streets too (a look down a side '
+             'street used to end at open land behind the facades); street trees at the curb with crowns over the '
+             'sidewalk and the parked cars, trunks 3-5 m, crowns that let 35 % of the rays through to the facades '
+             '(the pushbroom scanner saw almost no upper facade behind them before); lamp posts every 18-28 m; '
+             'hedges on more property lines; smaller set-backs; fewer open and green sides, somewhat wider roads.',
+             '', '| seq | > 3 m above road | within 0.5 m of road | median lateral [m] |', '|---|---|---|---|']
+    for d in results['drives'].values():
+        before = BEFORE_ISSUE_13.get(str(d['sequence']))
+        if before is None:
+            continue
+        s = d['stats']
+        lines.append(f'| {d["sequence"]} | {before[0]} -> {s["share_above_3m"]} | {before[1]} -> '
+                     f'{s["share_within_0.5m"]} | {before[2]} -> {s["median_lateral_m"]} |')
+    lines.append(f'| target | {TARGETS["share_above_3m"]} | {TARGETS["share_within_0.5m"]} | '
+                 f'{TARGETS["median_lateral_m"]} |')
+    return lines
 
 
 if __name__ == '__main__':

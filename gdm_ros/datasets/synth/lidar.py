@@ -17,7 +17,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from gdm_ros.datasets.synth.ground import bilinear, nearest_label
-from gdm_ros.datasets.synth.scene import Primitives, Scene
+from gdm_ros.datasets.synth.primitives import Primitives
+from gdm_ros.datasets.synth.scene import Scene
 
 #: Samples of the ground march within the height window of a ray.
 MARCH_SAMPLES = 10
@@ -151,8 +152,9 @@ def _pairs(prims: Primitives, idx: np.ndarray, origin: np.ndarray, R: int, colum
 
     ``elevations`` are the beam elevations (decreasing), ``tilt`` the sensor's tilt from level [rad]: a
     primitive is paired only with the beams whose elevation (widened by the tilt) meets its vertical extent.
+    Without both ``columns`` and ``elevations`` every ray is paired with every primitive.
     """
-    if columns is None:
+    if columns is None or elevations is None:
         ray = np.tile(np.arange(R), len(idx))
         prim = np.repeat(idx, R)
         return ray, prim

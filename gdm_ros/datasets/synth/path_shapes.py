@@ -126,9 +126,9 @@ def procedural_drive(length: float, rng: np.random.Generator, *, ground_offset: 
             for k in range(4):
                 parts += [(first if k % 2 == 0 else block, 0.0), (radius * np.pi / 2, side / radius)]
             parts.append((first + 40.0, 0.0))
-        for piece_len, k in parts:
+        for piece_len, curvature in parts:
             n = max(1, int(round(piece_len / ds)))
-            curv.append(np.full(n, k))
+            curv.append(np.full(n, curvature))
             total += n * ds
     kappa = np.concatenate(curv)
     s = np.arange(len(kappa) + 1) * ds

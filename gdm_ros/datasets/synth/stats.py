@@ -8,9 +8,9 @@ road, a quarter within 0.5 m of it, and a median lateral distance of about 13 m.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from gdm_ros.datasets.synth.scene import LABEL_GROUPS, LABEL_NAMES
+from gdm_ros.datasets.synth.primitives import LABEL_GROUPS, LABEL_NAMES
+from gdm_ros.metrics import path_frame
 from gdm_ros.paths import resample_path
 
 HEIGHT_BINS = (-5.0, -0.5, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 40.0)
@@ -21,12 +21,14 @@ TARGETS = {'share_above_3m': 0.5, 'share_within_0.5m': 0.25, 'median_lateral_m':
 
 def height_and_lateral(points: np.ndarray, path_positions: np.ndarray,
                        ground_offset: float) -> tuple[np.ndarray, np.ndarray]:
-    """Height above the road and horizontal distance to the path of each point."""
-    path = resample_path(path_positions, spacing=1.0)
-    tree = cKDTree(path.points[:, :2])
-    dist, idx = tree.query(points[:, :2])
-    height = points[:, 2] - (path.points[idx, 2] - ground_offset)
-    return height, dist
+    """Height above the road and horizontal distance to the path of each point (:func:`gdm_ros.metrics.path_frame`).
+
+    Raises:
+        PointCloudError: ``points`` is empty or malformed.
+        PathError: the path is malformed or too short.
+    """
+    frame = path_frame(points, path_positions, ground_offset)
+    return frame.height, frame.distance
 
 
 def map_statistics(points: np.ndarray, path_positions: np.ndarray, ground_offset: float,
@@ -78,7 +80,3 @@ def statistics_from_arrays(height: np.ndarray, lateral: np.ndarray, path_length:
         out['labels'] = {name: round(float((labels == k).mean()), 3) for k, name in enumerate(LABEL_NAMES)}
     return out
 
-
-def realism_report(stats: dict) -> dict:
-    """The realism-check numbers next to their targets."""
-    return {k: {'value': stats[k], 'target': v} for k, v in TARGETS.items()}

@@ -34,7 +34,8 @@ from gdm_ros.datasets.kitti360 import (PoseTable, WORLD_FILE, drive_name, write_
                                        write_poses_txt, write_timestamps, write_velodyne_bin)
 from gdm_ros.datasets.synth.lidar import LidarModel, PushbroomModel, pushbroom_lines, spin_scan
 from gdm_ros.datasets.synth.path_shapes import (join_pieces, procedural_drive, real_shape, real_shapes_available)
-from gdm_ros.datasets.synth.scene import LABEL_NAMES, SceneParams, build_scene
+from gdm_ros.datasets.synth.primitives import LABEL_NAMES
+from gdm_ros.datasets.synth.scene import SceneParams, build_scene
 from gdm_ros.errors import PathError
 from gdm_ros.paths import arc_length
 
@@ -175,10 +176,15 @@ def _update_world_yaml(root: Path, drive: str, entry: dict, lidar: LidarModel,
         tmp.replace(path)
 
 
-def _write_atomic(path: Path, writer: Callable[[Path], None]) -> None:
+def _write_atomic(path: Path, writer: Callable[[Path, np.ndarray], None], data: np.ndarray) -> None:
+    """``writer(tmp, data)`` then a rename: an interrupted run never leaves a half-written scan behind."""
     tmp = path.with_name(path.name + '.tmp')
-    writer(tmp)
+    writer(tmp, data)
     tmp.replace(path)
+
+
+def _write_labels(path: Path, labels: np.ndarray) -> None:
+    labels.tofile(str(path))
 
 
 def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel = LidarModel(),
@@ -251,10 +257,10 @@ def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel = Li
                 lines = _line_poses(poses, s_poses, np.arange(s0, s1, 1.0 / pushbroom.lines_per_meter))
                 bp, bl = pushbroom_lines(scene, lines @ T_POSE_VELO, np.linalg.inv(T_wv), pushbroom, rng)
                 pb_dir = root / 'data_3d_raw' / name / 'pushbroom_points'
-                _write_atomic(pb_dir / 'labels' / f'{int(frame):010d}.bin', lambda p, a=bl: a.tofile(str(p)))
-                _write_atomic(pb_dir / 'data' / f'{int(frame):010d}.bin', lambda p, a=bp: write_velodyne_bin(p, a))
-            _write_atomic(velo_dir / 'labels' / f'{int(frame):010d}.bin', lambda p, a=lab: a.tofile(str(p)))
-            _write_atomic(out, lambda p, a=pts: write_velodyne_bin(p, a))
+                _write_atomic(pb_dir / 'labels' / f'{int(frame):010d}.bin', _write_labels, bl)
+                _write_atomic(pb_dir / 'data' / f'{int(frame):010d}.bin', write_velodyne_bin, bp)
+            _write_atomic(velo_dir / 'labels' / f'{int(frame):010d}.bin', _write_labels, lab)
+            _write_atomic(out, write_velodyne_bin, pts)
             points_total += len(pts)
         if bar is not None:
             bar.update(1)
