@@ -120,3 +120,12 @@ def test_node_table_states_each_goal(tmp_path):
     path.write_text(json.dumps(_node_result()))
     section = '\n'.join(node_section(path))
     assert section.startswith('## imagine_node') and 'bench_node.py --length 10000' in section
+
+
+def test_cross_section_picture(tmp_path):
+    from gdm_ros.evaluation.figures import cross_section
+
+    seq = _street()
+    png = cross_section(tmp_path / 'section.png', seq.gt, seq.gt[::3] + [0.0, 0.0, 1.0], seq.positions,
+                        seq.ground_offset, 'hand-made street')
+    assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and png.stat().st_size > 10_000
