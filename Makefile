@@ -36,7 +36,7 @@ lint: setup  ## the lint and type gate (ruff.toml, setup.cfg [mypy])
 	$(VENV)/bin/ruff check gdm_ros test benchmarks
 	$(VENV)/bin/mypy
 
-test: setup
+test: setup lint  ## the lint and type gate, then the whole pytest suite
 	$(PY) -m pytest -q $(PYTEST_ARGS) test
 
 # --- the longer jobs (not part of demo/test): data -> train -> benchmark ---
@@ -50,7 +50,7 @@ train: setup  ## reproduce the shipped checkpoint from the training blocks (1000
 
 benchmark: setup  ## benchmarks/RESULTS.md and its pictures (needs `make data`)
 	$(VENV)/bin/gdm_benchmark --root $(DATA)/kitti360_synth --blocks $(DATA)/blocks \
-		--methods gdm gdm_learned centroids extrusion
+		--methods gdm centroids extrusion
 
 benchmark-quick: setup
 	$(VENV)/bin/gdm_benchmark --quick
