@@ -84,7 +84,8 @@ class SamplingConfig:
                            doc='most points (plus grid-context halo) sent through the network at once')
     confidence_scale: float = _f(1.0, lo=1e-6, hi=1000.0,
                                  doc='[m] confidence = exp(-d / scale), d = last change of the x0 estimate')
-    clip_vertical: tuple[float, float] = _f((-1.0, 40.0), doc='[m] clip range of the x0 estimate above the road')
+    clip_vertical: tuple[float, float] = _f((-0.25, 40.0), doc='[m] clip range of the x0 estimate above the road '
+                                                              '(-0.25 m chosen on val/val2, README)')
     clip_heights: bool = _f(True, doc='clip the height of the x0 estimate to clip_vertical (gdm_ros/denoise.py: '
                                       'measured better on the validation drive)')
     free_driven_volume: bool = _f(True, doc='keep the volume the vehicle swept free: clean-point estimates inside it '

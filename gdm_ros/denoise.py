@@ -26,13 +26,15 @@ points in their group frames) replaces what it knows about the sample at the new
 replacement above is one. They run in :func:`_sample`, in the order :func:`denoise_groups` lists them.
 
 x0 clipping, like diffusers' ``clip_sample`` but with the bounds of a street: ``clip_heights`` (on by default) has
-the sampler keep the height of every clean-point estimate within ``clip_vertical`` of the road (default -1 m to
-40 m: less than 0.5 % of ground-truth points lie more than 1 m below the road under their station), and step with
+the sampler keep the height of every clean-point estimate within ``clip_vertical`` of the road (default -0.25 m to
+40 m: the ground truth of the validation drives has no point more than 0.5 m below the road), and step with
 the noise that the clipped estimate implies. Unclipped, a network unsure of a cell sends some of its points below
 the road, where nothing exists; measured on the validation drive (Mode 3, the eps network shipped before,
 ``benchmarks/model/tune_sampler.py``) clipping at -1 m lowered the share of points more than 1 m below the road
 from 9.4 % to 1.9 % and raised IoU at 2 m from 25.7 % to 26.4 % (Chamfer 1.88 -> 1.83 m). The preconditioned
-network shipped now hardly needs it (the same maps within 0.01 m with and without).
+network trained on the earlier streets hardly needed it. With the network trained on the taller streets, the
+lower bound -0.25 m instead of -1 m was better on both validation drives (Mode 3: val CD 1.79 vs 1.82 m, IoU 2 m
+29.0 vs 27.8 %, road share at the path 69 vs 58 %; val2 CD 1.74 vs 1.77 m, IoU 2 m 30.8 vs 29.5 %).
 
 The driven volume (``vehicle`` with ``sampling.free_driven_volume``, on by default): the sampler also projects
 clean-point estimates that fall inside the volume the vehicle swept onto the road (:mod:`gdm_ros.free_space`).
