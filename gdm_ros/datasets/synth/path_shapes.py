@@ -79,11 +79,10 @@ def procedural_drive(length: float, rng: np.random.Generator, *, ground_offset: 
                      rate: float = 10.0, stops: bool = True) -> np.ndarray:
     """A procedural drive of about ``length`` metres.
 
-    The centreline is a chain of straights (40-200 m), gentle curves (radius 40-300 m), junction turns
-    (radius 8-14 m, +-90 degrees), and occasional block loops (four turns around a block that bring the car
-    back over its own track, then on along the first street, as real drives revisit streets). The road climbs
-    and falls with grades of up to 6 %. Speed: 8-13 m/s cruise, limited to 2.5 m/s^2 lateral acceleration in
-    curves and 1.5 m/s^2 longitudinal; the car stops for 2-8 s before some junction turns.
+    The centreline chains straights (40-200 m), gentle curves (radius 40-300 m), junction turns (radius 8-14 m,
+    +-90 degrees) and occasional block loops (four turns around a block back over its own track, then on along
+    the first street, as real drives revisit streets); grades up to 6 %. Speed: 8-13 m/s cruise, at most 2.5 m/s^2
+    lateral and 1.5 m/s^2 longitudinal acceleration; the car stops for 2-8 s before some junction turns.
 
     Args:
         length: path length [m].

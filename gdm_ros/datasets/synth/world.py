@@ -187,6 +187,24 @@ def _write_labels(path: Path, labels: np.ndarray) -> None:
     labels.tofile(str(path))
 
 
+def _write_layout(root: Path, name: str, frames: np.ndarray, poses: np.ndarray, frames_total: int,
+                  pushbroom: bool) -> Path:
+    """Calibration, poses, cam0 poses and timestamps of a drive, and its scan folders; returns the Velodyne's."""
+    pose_dir = root / 'data_poses' / name
+    velo_dir = root / 'data_3d_raw' / name / 'velodyne_points'
+    folders = [pose_dir, velo_dir / 'data', velo_dir / 'labels']
+    if pushbroom:
+        folders += [root / 'data_3d_raw' / name / 'pushbroom_points' / sub for sub in ('data', 'labels')]
+    for d in folders:
+        d.mkdir(parents=True, exist_ok=True)
+    write_calibration(root / 'calibration', T_POSE_CAM0, T_VELO_CAM0)
+    table = PoseTable(frames, poses)
+    write_poses_txt(pose_dir / 'poses.txt', table)
+    write_cam0_to_world(pose_dir / 'cam0_to_world.txt', table.transformed(right=T_POSE_CAM0))
+    write_timestamps(velo_dir / 'timestamps.txt', np.arange(frames_total) / 10.0)
+    return velo_dir
+
+
 def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel = LidarModel(),
                 pushbroom: PushbroomModel | None = PushbroomModel(), real_dir: str | Path | None = None,
                 scene_params: SceneParams | None = None, max_length: float | None = None,
@@ -221,30 +239,14 @@ def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel = Li
     params = dataclasses.replace(scene_params or SceneParams(), seed=recipe.scene_seed)
     scene = build_scene(poses[:, :3, 3], GROUND_OFFSET, params)
     t_scene = time.perf_counter() - t_start
-
-    pose_dir = root / 'data_poses' / name
-    velo_dir = root / 'data_3d_raw' / name / 'velodyne_points'
-    for d in (pose_dir, velo_dir / 'data', velo_dir / 'labels'):
-        d.mkdir(parents=True, exist_ok=True)
-    write_calibration(root / 'calibration', T_POSE_CAM0, T_VELO_CAM0)
-    table = PoseTable(frames, poses)
-    write_poses_txt(pose_dir / 'poses.txt', table)
-    write_cam0_to_world(pose_dir / 'cam0_to_world.txt', table.transformed(right=T_POSE_CAM0))
-    write_timestamps(velo_dir / 'timestamps.txt', np.arange(len(poses10)) / 10.0)
-    if pushbroom is not None:
-        pb_dir = root / 'data_3d_raw' / name / 'pushbroom_points'
-        (pb_dir / 'data').mkdir(parents=True, exist_ok=True)
-        (pb_dir / 'labels').mkdir(parents=True, exist_ok=True)
-
+    velo_dir = _write_layout(root, name, frames, poses, len(poses10), pushbroom is not None)
     scan_frames = _scan_frames(frames, s, recipe.scan_spacing)
     row = {int(f): i for i, f in enumerate(frames)}
     dirs = lidar.directions()
-    s_poses = s
     bar = None
     if progress:
         from tqdm import tqdm
         bar = tqdm(total=len(scan_frames), desc=f'{name} scans', unit='scan')
-    points_total = 0
     for k, frame in enumerate(scan_frames):
         out = velo_dir / 'data' / f'{int(frame):010d}.bin'
         if not out.is_file():
@@ -252,16 +254,15 @@ def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel = Li
             T_wv = poses[row[int(frame)]] @ T_POSE_VELO
             pts, lab = spin_scan(scene, T_wv, lidar, rng, dirs)
             if pushbroom is not None:
-                s0 = s_poses[row[int(frame)]]
-                s1 = s_poses[row[int(scan_frames[k + 1])]] if k + 1 < len(scan_frames) else s0 + recipe.scan_spacing
-                lines = _line_poses(poses, s_poses, np.arange(s0, s1, 1.0 / pushbroom.lines_per_meter))
+                s0 = s[row[int(frame)]]
+                s1 = s[row[int(scan_frames[k + 1])]] if k + 1 < len(scan_frames) else s0 + recipe.scan_spacing
+                lines = _line_poses(poses, s, np.arange(s0, s1, 1.0 / pushbroom.lines_per_meter))
                 bp, bl = pushbroom_lines(scene, lines @ T_POSE_VELO, np.linalg.inv(T_wv), pushbroom, rng)
                 pb_dir = root / 'data_3d_raw' / name / 'pushbroom_points'
                 _write_atomic(pb_dir / 'labels' / f'{int(frame):010d}.bin', _write_labels, bl)
                 _write_atomic(pb_dir / 'data' / f'{int(frame):010d}.bin', write_velodyne_bin, bp)
             _write_atomic(velo_dir / 'labels' / f'{int(frame):010d}.bin', _write_labels, lab)
             _write_atomic(out, write_velodyne_bin, pts)
-            points_total += len(pts)
         if bar is not None:
             bar.update(1)
     if bar is not None:
