@@ -114,12 +114,13 @@ def test_node_table_states_each_goal(tmp_path):
     bad = node_table(_node_result(latency_s={'p50': 0.5, 'p95': 3.0, 'max': 9.0, 'n': 333}, merged=19000,
                                   rss_mib=1500.0, exit_s=5.0))
     assert bad.count('**not met**') == 4
-    assert node_section(tmp_path / 'missing.json') == []
-    path = tmp_path / 'results.json'
+    assert node_section(tmp_path) == []
     import json
-    path.write_text(json.dumps(_node_result()))
-    section = '\n'.join(node_section(path))
+    (tmp_path / 'results.json').write_text(json.dumps(_node_result()))
+    (tmp_path / 'results_20mps.json').write_text(json.dumps(_node_result(speed=20.0, command='bench 20 m/s')))
+    section = '\n'.join(node_section(tmp_path))
     assert section.startswith('## imagine_node') and 'bench_node.py --length 10000' in section
+    assert 'bench 20 m/s' in section and section.count('| measure | result | goal |') == 2
 
 
 def test_cross_section_picture(tmp_path):

@@ -166,17 +166,19 @@ def node_table(r: dict[str, Any]) -> str:
     ])
 
 
-def node_section(path: Path) -> list[str]:
-    """The imagine_node benchmark (issue 6) from the ``--json`` of benchmarks/node/bench_node.py, if it was run."""
-    if not path.is_file():
+def node_section(folder: Path) -> list[str]:
+    """The imagine_node benchmarks: every ``results*.json`` that benchmarks/node/bench_node.py wrote in ``folder``."""
+    files = sorted(folder.glob('results*.json'))
+    if not files:
         return []
-    result = json.loads(path.read_text())
-    return ['## imagine_node online on a simulated drive', '',
-            f"Made by `{result['command']}` (this section is copied from its `--json`, "
-            f"`benchmarks/node/{path.name}`); the load average says whether the machine was idle. The node's cost "
-            'depends on the size of its network, not on its weights: the checkpoint named is the file that ran, '
-            'which may be an earlier training of the same network than the one in the header.', '',
-            node_table(result), '']
+    lines = ['## imagine_node online on a simulated drive', '',
+             'Each table is copied from the `--json` of the command above it; the load average says whether the '
+             "machine was idle. The node's cost depends on the size of its network, not on its weights: the "
+             'checkpoint named is the file that ran.', '']
+    for path in files:
+        result = json.loads(path.read_text())
+        lines += [f"Made by `{result['command']}` (`benchmarks/node/{path.name}`):", '', node_table(result), '']
+    return lines
 
 
 def write_results(path: Path, results: list[dict[str, Any]], *, command: str, repo: Path, checkpoint: str,
@@ -200,7 +202,7 @@ def write_results(path: Path, results: list[dict[str, Any]], *, command: str, re
         'not comparable one to one; the layout is the same.', '', paper_table(), '',
     ]
     text.extend(extra_sections)
-    text.extend(node_section(repo / 'benchmarks' / 'node' / 'results.json'))
+    text.extend(node_section(repo / 'benchmarks' / 'node'))
     text += ['## Component benchmarks (each made by its own command, stated in its file)', '',
              '- `benchmarks/node/RESULTS.md`: earlier imagine_node runs and how to read them.',
              '- `benchmarks/model/README.md`: the denoiser candidates compared, sampler speed and quality.',
