@@ -187,6 +187,13 @@ def _before_after(results: dict) -> list[str]:
                      f'{s["share_within_0.5m"]} | {before[2]} -> {s["median_lateral_m"]} |')
     lines.append(f'| target | {TARGETS["share_above_3m"]} | {TARGETS["share_within_0.5m"]} | '
                  f'{TARGETS["median_lateral_m"]} |')
+    lines += ['', 'Still short of a real street: about 40 % of the points stand above 3 m (real: half) and 28-35 % '
+                  'lie on the road (real: a quarter); road and sidewalks alone are a quarter of the points, so more '
+                  'high structure, not less ground, has to close the rest. The median lateral distance fell by 1-2 m '
+                  'because the crowns over the sidewalk are near the path. Generation times below were measured '
+                  'with the test and training drives in two parallel processes on a machine at load 7-9, and the '
+                  'scene now holds about twice as many primitives: compare s/km with `--time-km` on an idle '
+                  'machine, not with older tables.']
     return lines
 
 
