@@ -20,7 +20,7 @@ def _trigger(h: Harness, service: str) -> Trigger.Response:
 
 def test_save_map_answers_an_absolute_path_for_a_relative_output_dir(ros_context, ros_executor, tmp_path,
                                                                      monkeypatch):
-    from gdm_ros.plyio import read_ply
+    from gdm_ros.io.ply import read_ply
 
     monkeypatch.chdir(tmp_path)
     h = Harness(ros_context, ros_executor, output_dir='maps')

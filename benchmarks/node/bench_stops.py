@@ -126,7 +126,7 @@ def _problems(p: _Process, seconds: float, saved_must_match: bool, limit: float)
     if seconds > limit:
         problems.append(f'took {seconds:.2f} s > {limit:g} s')
     if saved_must_match:
-        from gdm_ros.plyio import read_ply
+        from gdm_ros.io.ply import read_ply
 
         stopped = next((m for m in map(_STOPPED.search, p.lines) if m), None)
         saved = next((m for m in map(_SAVED.search, p.lines) if m), None)
