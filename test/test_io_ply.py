@@ -1,11 +1,15 @@
 """PLY writing and reading: round trip, other writers' variants, and malformed files."""
 from __future__ import annotations
 
+import signal
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
 from gdm_ros.errors import DataFormatError
-from gdm_ros.io.ply import read_ply, write_ply
+from gdm_ros.io.ply import PlyStreamWriter, read_ply, write_ply
 
 
 def test_round_trip_binary_little_endian(tmp_path):
@@ -80,3 +84,118 @@ def test_missing_file_and_bad_write_arguments(tmp_path):
         write_ply(tmp_path / 'w.ply', np.zeros((3, 2)))
     with pytest.raises(DataFormatError, match='field'):
         write_ply(tmp_path / 'w.ply', np.zeros((3, 3)), {'confidence': np.zeros(2)})
+
+
+def _plain_parse(raw: bytes) -> tuple[int, np.ndarray]:
+    """A reader that shares no code with gdm_ros: whitespace tokens, int() count, float32 rows."""
+    head, _, body = raw.partition(b'end_header\n')
+    count, props = None, []
+    for line in head.decode('ascii').splitlines():
+        tok = line.split()
+        if tok[:2] == ['element', 'vertex']:
+            count = int(tok[2])
+        elif tok[:2] == ['property', 'float']:
+            props.append(tok[2])
+    assert count is not None
+    return count, np.frombuffer(body, dtype=[(p, '<f4') for p in props], count=count)
+
+
+def _tiles(n_tiles=4, seed=1):
+    rng = np.random.default_rng(seed)
+    # sizes cross digit boundaries of the count (9 -> 10 -> 1000s) so the header padding changes width
+    sizes = [9, 1, 990, 7][:n_tiles]
+    return [(rng.uniform(-50, 50, (k, 3)), rng.uniform(0, 1, k).astype(np.float32)) for k in sizes]
+
+
+def test_stream_writer_leaves_a_valid_file_after_every_append(tmp_path):
+    f = tmp_path / 's.ply'
+    tiles = _tiles()
+    with PlyStreamWriter(f, ('confidence',)) as writer:
+        pts, fields = read_ply(f)
+        assert pts.shape == (0, 3) and fields['confidence'].shape == (0,)
+        header_size = len(f.read_bytes())
+        done = 0
+        for points, conf in tiles:
+            writer.append(points, {'confidence': conf})
+            done += len(points)
+            raw = f.read_bytes()
+            # the header keeps its size: only the count and the comment's padding change
+            assert raw.index(b'end_header\n') + len(b'end_header\n') == header_size
+            assert b'element vertex %d\n' % done in raw  # plain count: no leading zeros or spaces
+            back, fields = read_ply(f)
+            assert len(back) == done == writer.count
+            count, rows = _plain_parse(raw)
+            assert count == done and np.array_equal(rows['confidence'], fields['confidence'])
+    joined = np.concatenate([p for p, _ in tiles])
+    back, fields = read_ply(f)
+    np.testing.assert_array_equal(back, joined.astype(np.float32).astype(np.float64))
+    np.testing.assert_array_equal(fields['confidence'], np.concatenate([c for _, c in tiles]))
+
+
+@pytest.mark.parametrize('n_tiles', [0, 1, 4])
+def test_closed_stream_is_byte_identical_to_write_ply(tmp_path, n_tiles):
+    tiles = _tiles(n_tiles)
+    with PlyStreamWriter(tmp_path / 's.ply', ('confidence',)) as writer:
+        for points, conf in tiles:
+            writer.append(points, {'confidence': conf})
+    points = np.concatenate([p for p, _ in tiles]) if tiles else np.zeros((0, 3))
+    conf = np.concatenate([c for _, c in tiles]) if tiles else np.zeros(0, np.float32)
+    write_ply(tmp_path / 'w.ply', points, {'confidence': conf})
+    assert (tmp_path / 's.ply').read_bytes() == (tmp_path / 'w.ply').read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['s.ply', 'w.ply']  # no temporary left behind
+
+
+def test_stream_left_by_an_exception_stays_valid_and_uncompacted(tmp_path):
+    f = tmp_path / 's.ply'
+    points, conf = _tiles(1)[0]
+    with pytest.raises(KeyboardInterrupt):
+        with PlyStreamWriter(f, ('confidence',)) as writer:
+            writer.append(points, {'confidence': conf})
+            raise KeyboardInterrupt
+    assert b'comment written by gdm_ros ' in f.read_bytes()  # still the padded streaming header
+    assert len(read_ply(f)[0]) == len(points)
+
+
+def test_rows_past_the_count_are_ignored_and_not_compacted_in(tmp_path):
+    """A kill between an append's rows and its header leaves extra rows; readers and close() ignore them."""
+    f = tmp_path / 's.ply'
+    points, conf = _tiles(1)[0]
+    writer = PlyStreamWriter(f, ('confidence',))
+    writer.append(points, {'confidence': conf})
+    with open(f, 'ab') as fh:
+        fh.write(bytes(16 * 3 + 5))  # three rows and a torn one the header does not count yet
+    assert len(read_ply(f)[0]) == len(points) and _plain_parse(f.read_bytes())[0] == len(points)
+    writer.close()
+    write_ply(tmp_path / 'w.ply', points, {'confidence': conf})
+    assert f.read_bytes() == (tmp_path / 'w.ply').read_bytes()
+
+
+def test_stream_killed_with_sigkill_leaves_a_readable_file(tmp_path):
+    f = tmp_path / 'killed.ply'
+    script = (
+        'import os, signal, numpy as np\n'
+        'from gdm_ros.io.ply import PlyStreamWriter\n'
+        f'w = PlyStreamWriter({str(f)!r}, ("confidence",))\n'
+        'for k in range(5):\n'
+        '    w.append(np.full((1000, 3), float(k)), {"confidence": np.zeros(1000, np.float32)})\n'
+        'os.kill(os.getpid(), signal.SIGKILL)\n')
+    proc = subprocess.run([sys.executable, '-c', script], capture_output=True, timeout=60)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    pts, _ = read_ply(f)
+    assert len(pts) == 5000 and pts[-1, 0] == 4.0
+
+
+def test_stream_writer_rejects_bad_use(tmp_path):
+    with pytest.raises(DataFormatError, match='bad field name'):
+        PlyStreamWriter(tmp_path / 'a.ply', ('x',))
+    writer = PlyStreamWriter(tmp_path / 'b.ply', ('confidence',))
+    with pytest.raises(DataFormatError, match='needs the fields'):
+        writer.append(np.zeros((2, 3)), {'intensity': np.zeros(2)})
+    with pytest.raises(DataFormatError, match='shape'):
+        writer.append(np.zeros((2, 3)), {'confidence': np.zeros(3)})
+    writer.close()
+    writer.close()  # a second close is a no-op
+    with pytest.raises(DataFormatError, match='closed'):
+        writer.append(np.zeros((1, 3)), {'confidence': np.zeros(1)})
+    with pytest.raises(DataFormatError, match='cannot write'):
+        PlyStreamWriter(tmp_path / 'no' / 'such' / 'dir.ply')

@@ -8,8 +8,11 @@ with list properties before the vertex element is walked row by row. Anything ma
 """
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from pathlib import Path
+from types import TracebackType
+from typing import Any, BinaryIO
 
 import numpy as np
 
@@ -23,6 +26,9 @@ _TYPES = {
 }
 #: PLY format -> numpy byte order of its binary data ('' for ascii, which has none)
 _FORMATS = {'ascii': '', 'binary_little_endian': '<', 'binary_big_endian': '>'}
+#: digits reserved for the vertex count of a streamed file (its header keeps this size while the count grows)
+_COUNT_WIDTH = 19
+_COPY_CHUNK = 16 << 20
 
 
 @dataclass
@@ -41,28 +47,166 @@ def write_ply(path: str | Path, points: np.ndarray, fields: dict[str, np.ndarray
         DataFormatError: wrong shapes, a field name that is not a plain identifier, or the file cannot be written.
     """
     path = Path(path)
+    fields = dict(fields or {})
+    names = _field_names(path, fields)
+    data = _records(path, points, fields, names)
+    try:
+        with open(path, 'wb') as fh:
+            fh.write(_header(len(data), names))
+            fh.write(data.tobytes())
+    except OSError as exc:
+        raise DataFormatError(path, f'cannot write: {exc.strerror}') from exc
+
+
+class PlyStreamWriter:
+    """A binary little-endian PLY (x y z float32 plus float32 fields) that grows by :meth:`append`.
+
+    After every append the file on disk is a valid, complete-so-far PLY: the vertex data is written first, then
+    the header is rewritten in place with the new count, then both are flushed to the operating system, so a run
+    stopped by Ctrl-C or ``kill -9`` leaves a file every PLY reader opens (a kill between the two writes leaves
+    rows past the declared count, which readers ignore). The header keeps a fixed length while the count grows:
+    the count is written in its plain form (no leading zeros or spaces, which some readers would take for octal
+    or split badly) and the comment line before it is padded with trailing spaces to absorb the digits the count
+    does not use yet.
+
+    :meth:`close` after a complete run compacts the header (drops the padding), so the file is byte for byte the
+    one :func:`write_ply` writes for the same points. That copies the vertex data once into a sibling temporary
+    file which then replaces the original (the file stays valid throughout; the disk briefly holds two copies).
+    Leaving the ``with`` block by an exception closes without compacting: the file is valid as it is.
+    """
+
+    def __init__(self, path: str | Path, fields: tuple[str, ...] = ()) -> None:
+        """Create (truncate) ``path`` and write the header of an empty cloud.
+
+        Args:
+            path: the PLY to write.
+            fields: names of the float32 vertex properties after x y z, in file order.
+
+        Raises:
+            DataFormatError: a bad field name, or the file cannot be created.
+        """
+        self.path = Path(path)
+        self.names = _field_names(self.path, dict.fromkeys(fields))
+        self.count = 0
+        try:
+            self._fh: BinaryIO | None = open(self.path, 'wb')
+        except OSError as exc:
+            raise DataFormatError(self.path, f'cannot write: {exc.strerror}') from exc
+        self._write(self._padded_header(), data=b'')
+
+    def append(self, points: np.ndarray, fields: dict[str, np.ndarray] | None = None) -> None:
+        """Append vertices and leave a valid file with the new count.
+
+        Args:
+            points: (N, 3) coordinates (stored as float32).
+            fields: one (N,) array per field named at construction, no others.
+
+        Raises:
+            DataFormatError: wrong shapes or field names, a closed writer, or the file cannot be written.
+        """
+        fields = dict(fields or {})
+        if set(fields) != set(self.names[3:]):
+            raise DataFormatError(self.path, f'append needs the fields {list(self.names[3:])}, got {list(fields)}')
+        data = _records(self.path, points, fields, self.names)
+        if len(data) + self.count >= 10 ** _COUNT_WIDTH:
+            raise DataFormatError(self.path, f'more than {10 ** _COUNT_WIDTH - 1} vertices')
+        self.count += len(data)
+        self._write(self._padded_header(), data=data.tobytes())
+
+    def close(self, compact: bool = True) -> None:
+        """Finish the file; with ``compact`` its bytes equal :func:`write_ply`'s for the same points.
+
+        Closing twice is a no-op.
+
+        Raises:
+            DataFormatError: the file cannot be closed or compacted (a failed compaction leaves the valid padded
+                file in place and removes the temporary copy).
+        """
+        if self._fh is None:
+            return
+        fh, self._fh = self._fh, None
+        try:
+            fh.close()
+        except OSError as exc:
+            raise DataFormatError(self.path, f'cannot write: {exc.strerror}') from exc
+        if compact:
+            self._compact()
+
+    def __enter__(self) -> 'PlyStreamWriter':
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None,
+                 ) -> None:
+        self.close(compact=exc_type is None)
+
+    def _padded_header(self) -> bytes:
+        return _header(self.count, self.names, pad=_COUNT_WIDTH - len(str(self.count)))
+
+    def _write(self, header: bytes, data: bytes) -> None:
+        if self._fh is None:
+            raise DataFormatError(self.path, 'the writer is closed')
+        try:
+            self._fh.seek(0, os.SEEK_END)
+            self._fh.write(data)
+            self._fh.flush()  # the rows reach the OS before the header that counts them
+            self._fh.seek(0)
+            self._fh.write(header)  # same length every time: only the count and the padding change
+            self._fh.flush()
+        except OSError as exc:
+            raise DataFormatError(self.path, f'cannot write: {exc.strerror}') from exc
+
+    def _compact(self) -> None:
+        body = len(self._padded_header())
+        final = _header(self.count, self.names)
+        if len(final) == body:
+            return
+        tmp = self.path.with_name(f'.{self.path.name}.{os.getpid()}.tmp')
+        try:
+            with open(self.path, 'rb') as src, open(tmp, 'wb') as dst:
+                dst.write(final)
+                src.seek(body)
+                remaining = self.count * 4 * len(self.names)
+                while remaining > 0:  # only the declared rows: a killed append's tail is not copied
+                    chunk = src.read(min(remaining, _COPY_CHUNK))
+                    if not chunk:
+                        raise OSError(0, 'the file is shorter than its header says')
+                    dst.write(chunk)
+                    remaining -= len(chunk)
+            os.replace(tmp, self.path)
+        except OSError as exc:
+            tmp.unlink(missing_ok=True)
+            raise DataFormatError(self.path, f'complete, but its header could not be compacted: '
+                                             f'{exc.strerror}') from exc
+
+
+def _field_names(path: Path, fields: dict[str, Any]) -> list[str]:
+    """Property names of the file, x y z first; the extra names must be plain identifiers."""
+    for name in fields:
+        if not name.isidentifier() or name in ('x', 'y', 'z'):
+            raise DataFormatError(path, f'bad field name {name!r}')
+    return ['x', 'y', 'z', *fields]
+
+
+def _records(path: Path, points: np.ndarray, fields: dict[str, np.ndarray], names: list[str]) -> np.ndarray:
+    """The vertex rows as a little-endian float32 structured array in the order of ``names``."""
     pts = np.asarray(points)
     if pts.ndim != 2 or pts.shape[1] != 3:
         raise DataFormatError(path, f'points must be an (N, 3) array, got shape {pts.shape}')
-    fields = dict(fields or {})
-    names = ['x', 'y', 'z', *fields]
     for name, values in fields.items():
-        if not name.isidentifier() or name in ('x', 'y', 'z'):
-            raise DataFormatError(path, f'bad field name {name!r}')
         if np.shape(values) != (len(pts),):
             raise DataFormatError(path, f'field {name!r} has shape {np.shape(values)}, expected ({len(pts)},)')
     data = np.empty(len(pts), dtype=np.dtype([(n, '<f4') for n in names]))
     data['x'], data['y'], data['z'] = pts[:, 0], pts[:, 1], pts[:, 2]
-    for name, values in fields.items():
-        data[name] = values
-    header = ['ply', 'format binary_little_endian 1.0', 'comment written by gdm_ros',
-              f'element vertex {len(pts)}', *[f'property float {n}' for n in names], 'end_header']
-    try:
-        with open(path, 'wb') as fh:
-            fh.write(('\n'.join(header) + '\n').encode('ascii'))
-            fh.write(data.tobytes())
-    except OSError as exc:
-        raise DataFormatError(path, f'cannot write: {exc.strerror}') from exc
+    for name in names[3:]:
+        data[name] = fields[name]
+    return data
+
+
+def _header(count: int, names: list[str], pad: int = 0) -> bytes:
+    """The header :func:`write_ply` writes; ``pad`` trailing spaces on its comment line keep a streamed one's size."""
+    lines = ['ply', 'format binary_little_endian 1.0', 'comment written by gdm_ros' + ' ' * pad,
+             f'element vertex {count}', *[f'property float {n}' for n in names], 'end_header']
+    return ('\n'.join(lines) + '\n').encode('ascii')
 
 
 def read_ply(path: str | Path) -> tuple[np.ndarray, dict[str, np.ndarray]]:
