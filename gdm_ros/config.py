@@ -323,6 +323,9 @@ def validate(section: Any, prefix: str = '') -> Any:
         bounds = f.metadata.get('range')
         if bounds is not None:
             lo, hi = bounds
+            # NaN fails every comparison, so the bounds alone let it through; this test refuses NaN and +-inf.
+            if isinstance(value, float) and not abs(value) < float('inf'):
+                raise ConfigError(key, f'{value!r} is not a finite number')
             if (lo is not None and value < lo) or (hi is not None and value > hi):
                 raise ConfigError(key, f'{value!r} is outside [{lo}, {hi}]')
     _check_cross_field(section, prefix)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import sys
 from pathlib import Path
 
@@ -18,10 +19,28 @@ import numpy as np
 
 from gdm_ros.cli.common import console_main
 from gdm_ros.config import GdmConfig, load_config, validate
-from gdm_ros.errors import CheckpointError, DataFormatError, PathError, PointCloudError
+from gdm_ros.errors import CheckpointError, ConfigError, DataFormatError, PathError, PointCloudError
 
 FORMATS = ('auto', 'kitti360-poses', 'cam0-to-world', 'kitti-odometry', 'xyz')
 _COLUMNS = {12: 'kitti-odometry', 13: 'kitti360-poses', 17: 'cam0-to-world', 3: 'xyz'}
+
+#: peak memory of one tile per generated point [bytes]: stage 2's float32 sampler state (x, eps, two x0
+#: estimates, the clipping temporaries), the per-point index tensors of the network batches and their halos, and
+#: the float64 world transform at the end (frames 72 B, origins, local and world points). Measured: 520 B per point
+#: (gdm_imagine peak RSS at 333 and 3,333 points per metre on one 150 m tile, shipped model); rounded up.
+TILE_BYTES_PER_POINT = 600
+#: what one tile may take [bytes]: the density bound below keeps a tile's working set under it
+TILE_MEMORY_BUDGET = 2 << 30
+
+
+def max_points_per_meter(tile_length: float) -> float:
+    """The largest ``points_per_meter`` whose tile fits :data:`TILE_MEMORY_BUDGET`.
+
+    A tile holds ``points_per_meter * tile_length`` points whatever the corridor's width (density is per metre of
+    path: a wider street spreads the same points over more cells), each costing :data:`TILE_BYTES_PER_POINT`.
+    With the default 150 m tiles the bound is 23,860 points per metre (72x the paper's 333).
+    """
+    return TILE_MEMORY_BUDGET / (TILE_BYTES_PER_POINT * tile_length)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -44,7 +63,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--mode', type=int, choices=(1, 2, 3), default=None, help='stage-1 mode (default: config)')
     p.add_argument('--width', type=float, default=None, help='Mode 1 half-width / Mode 3 fallback [m]')
     p.add_argument('--ground-offset', type=float, default=None, help='pose frame height above the road [m]')
-    p.add_argument('--points-per-meter', type=float, default=None, help='output density (default: config)')
+    p.add_argument('--points-per-meter', type=float, default=None,
+                   help='output density (default: config); at most 2 GiB / (600 B x imagine.tile_length), i.e. '
+                        '23,860 with the default 150 m tiles, so that one tile fits in memory: shorten the tile '
+                        '(--config) for a denser map')
     p.add_argument('--seed', type=int, default=None, help='random seed (default: config)')
     p.add_argument('--sampler', choices=('ddpm', 'ddim', 'dpmsolver'), default=None, help='default: config')
     p.add_argument('--steps', type=int, default=None, help='sampler steps (default: config)')
@@ -167,12 +189,48 @@ def load_sparse(path: Path) -> np.ndarray:
     return points[finite]
 
 
+def check_options(args: argparse.Namespace) -> None:
+    """Refuse NaN and infinite numbers on the command line (argparse's ``float`` accepts 'nan' and 'inf').
+
+    Raises:
+        ConfigError: naming the option.
+    """
+    for name, value in vars(args).items():
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ConfigError(f'--{name.replace("_", "-")}', f'{value!r} is not a finite number')
+
+
+def check_device(spec: str, key: str) -> None:
+    """Refuse a torch device this machine does not have before any work is done.
+
+    Raises:
+        ConfigError: naming ``key``: not a device string, or CUDA/MPS asked for where torch has none.
+    """
+    import torch
+    try:
+        device = torch.device(spec)
+    except (RuntimeError, ValueError) as exc:
+        raise ConfigError(key, f'{spec!r} is not a torch device (e.g. cpu, cuda, cuda:1)') from exc
+    if device.type == 'cuda':
+        if not torch.cuda.is_available():
+            why = 'this torch build has no CUDA' if torch.version.cuda is None else 'no CUDA GPU is visible'
+            raise ConfigError(key, f'{spec!r}: {why} (torch {torch.__version__}); use --device cpu')
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise ConfigError(key, f'{spec!r}: only {torch.cuda.device_count()} CUDA device(s) are visible')
+    elif device.type == 'mps' and not torch.backends.mps.is_available():
+        raise ConfigError(key, f'{spec!r}: MPS is not available on this machine; use --device cpu')
+    elif device.type not in ('cpu', 'cuda', 'mps'):
+        raise ConfigError(key, f'{spec!r}: gdm_imagine runs on cpu, cuda or mps devices')
+
+
 def build_config(args: argparse.Namespace) -> GdmConfig:
     """The config file with the command-line overrides applied (validated).
 
     Raises:
-        ConfigError: an override is out of range.
+        ConfigError: an override is not finite or out of range, the density does not fit in memory with the
+            tile length (:func:`max_points_per_meter`), or the model's device is not available.
     """
+    check_options(args)
     cfg = load_config(args.config)
     corridor = {k: v for k, v in (('mode', args.mode), ('width', args.width),
                                   ('ground_offset', args.ground_offset)) if v is not None}
@@ -184,6 +242,15 @@ def build_config(args: argparse.Namespace) -> GdmConfig:
                       sampling=validate(dataclasses.replace(cfg.sampling, **sampling), 'sampling'),
                       imagine=validate(dataclasses.replace(cfg.imagine, **imagine), 'imagine'),
                       model=validate(dataclasses.replace(cfg.model, **model), 'model'))
+    bound = max_points_per_meter(cfg.imagine.tile_length)
+    if cfg.imagine.points_per_meter > bound:
+        key = '--points-per-meter' if args.points_per_meter is not None else 'imagine.points_per_meter'
+        need = cfg.imagine.points_per_meter * cfg.imagine.tile_length * TILE_BYTES_PER_POINT / 2 ** 30
+        raise ConfigError(key, f'{cfg.imagine.points_per_meter:g} points per metre would need about {need:.1f} GiB '
+                               f'per {cfg.imagine.tile_length:g} m tile; at most {math.floor(bound):,} fit in '
+                               f'{TILE_MEMORY_BUDGET / 2 ** 30:g} GiB (shorten imagine.tile_length for more)')
+    if not args.stage1_only:
+        check_device(cfg.model.device, '--device' if args.device else 'model.device')
     return cfg
 
 
