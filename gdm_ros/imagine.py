@@ -7,8 +7,12 @@ Tiling: the path is resampled once (global arc-length stations, tangents from th
 ``ImagineConfig.tile_length`` metres at multiples of that length in global arc length. Each tile's corridor is
 built over the tile plus a margin (Mode 3 width smoothing needs its neighbours) but emits only the tile's own
 stations, with the cells of the tiles before it as ``skip_keys``; tiles therefore join without seams and never map
-a cell twice, and the union of the tiles' centroids equals the corridor of the whole path built in one go. Memory
-is bounded by one tile's corridor and points (plus the output).
+a cell twice, and the union of the tiles' centroids equals the corridor of the whole path built in one go.
+
+Memory: :func:`imagine_tiles` yields each tile's points as soon as they are made, so a caller that writes them out
+(``gdm_imagine`` streams them into its PLY) holds one tile's working set, bounded by :func:`max_points_per_meter`,
+plus what grows with the path: the resampled path (about 100 bytes per metre) and the set of mapped cells, one bit
+per cell in 64 x 64-cell block bitmaps (:class:`CellSet`). :func:`imagine` joins the tiles into one map.
 
 Density: ``points_per_meter`` is preserved per metre of path (:func:`points_per_group`). A station's points are
 shared by the cells across its band, so a wide street spreads the same points over more cells, and cells dropped
@@ -94,6 +98,42 @@ class Tile:
     known: np.ndarray
 
 
+@dataclass(frozen=True)
+class TileResult:
+    """One generated tile as :func:`imagine_tiles` yields it.
+
+    Attributes:
+        tile: the stage-1 tile (its corridor holds the cells, centroids, widths and stations it maps).
+        points: (P, 3) float64 world points.
+        confidence: (P,) float32 in [0, 1] (see :class:`ImaginedMap`).
+        group: (P,) int64 index of each point's centroid in ``tile.corridor.centroids``.
+    """
+
+    tile: Tile
+    points: np.ndarray
+    confidence: np.ndarray
+    group: np.ndarray
+
+
+#: peak memory of stage 2 per generated point of a tile [bytes]: the float32 sampler state (x, eps, two x0
+#: estimates, the clipping temporaries), the per-point index tensors of the network batches and their halos, and
+#: the float64 world transform at the end (frames 72 B, origins, local and world points). Measured 520 B per point
+#: (gdm_imagine peak RSS at 333 and 3,333 points per metre on one 150 m tile, shipped model), rounded up.
+TILE_BYTES_PER_POINT = 600
+#: what one tile may take [bytes]; :func:`max_points_per_meter` keeps a tile's working set under it
+TILE_MEMORY_BUDGET = 2 << 30
+
+
+def max_points_per_meter(tile_length: float) -> float:
+    """The largest ``points_per_meter`` whose tile fits :data:`TILE_MEMORY_BUDGET`.
+
+    A tile holds ``points_per_meter * tile_length`` points whatever the corridor's width (density is per metre of
+    path: a wider street spreads the same points over more cells), each costing :data:`TILE_BYTES_PER_POINT`.
+    With the default 150 m tiles the bound is 23,860 points per metre (72x the paper's 333).
+    """
+    return TILE_MEMORY_BUDGET / (TILE_BYTES_PER_POINT * tile_length)
+
+
 def tile_margin(config: GdmConfig) -> float:
     """Path length built on each side of a tile for context [m]: enough for Mode 3 width smoothing."""
     c = config.corridor
@@ -129,7 +169,7 @@ def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConf
     reach = float(np.hypot(ccfg.sparse_window, 1.5 * ccfg.width_max)) + 2.0 * ccfg.spacing
     use_sparse = ccfg.mode == 3 and len(sparse) > 0
     widest = max(ccfg.width, ccfg.width_range[1], ccfg.width_max) + 2.0 * ccfg.spacing  # farthest centroid
-    done = _KeyIndex(ccfg.spacing)
+    done = CellSet()
     if skip_keys is not None and len(bounds):
         # A node passes its whole map's keys; only those near the stations generated now can matter.
         skip_keys = np.asarray(skip_keys, dtype=np.int64).reshape(-1)
@@ -145,7 +185,7 @@ def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConf
         near = _crop(sparse, sub, reach) if use_sparse else np.zeros((0, 3))
         lo_xy = sub.points[:, :2].min(axis=0) - widest
         hi_xy = sub.points[:, :2].max(axis=0) + widest
-        skip = done.near(lo_xy, hi_xy)
+        skip = done.near(lo_xy, hi_xy, ccfg.spacing)
         corridor = build_corridor(sub, ccfg, near, np.random.default_rng([seed, _STREAM_WIDTHS]),
                                   s_range=(a, b), skip_keys=skip)
         done.add(corridor.keys)
@@ -190,11 +230,55 @@ def points_per_group(corridor: Corridor, points_per_meter: float) -> np.ndarray:
     return np.diff(np.concatenate([[0.0], total])).astype(np.int64)
 
 
+def imagine_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, model: 'Denoiser | None', *,
+                  s_range: tuple[float, float] | None = None, skip_keys: np.ndarray | None = None,
+                  seed: int | None = None, should_stop: Callable[[], bool] | None = None,
+                  progress: bool = False) -> Iterator[TileResult]:
+    """Imagine the map around a path tile by tile, yielding each tile as soon as it is made.
+
+    Arguments, randomness and errors are those of :func:`imagine`, which is this generator joined; the errors are
+    raised when the generator is first advanced (the model's type) or at the tile concerned.
+
+    Yields:
+        One :class:`TileResult` per tile of the path, in path order (possibly with no points where every cell
+        was mapped before).
+    """
+    if model is not None:
+        from gdm_ros.denoise import denoise_groups  # torch is only needed for stage 2
+        from gdm_ros.denoiser import Denoiser
+        if not isinstance(model, Denoiser):
+            raise GdmError(f'model must be a gdm_ros.denoiser.Denoiser (e.g. load_checkpoint(...).model) or None, '
+                           f'got {type(model).__name__}')
+    known_on = config.corridor.mode == 3 and config.imagine.sparse_constraint
+    tiles = iter_tiles(positions, sparse, config, s_range=s_range, skip_keys=skip_keys, seed=seed)
+    total = count_tiles(positions, config, s_range)
+    with tqdm(total=total, desc='imagining', unit='tile', disable=not progress) as bar:
+        for tile in tiles:
+            if should_stop is not None and should_stop():
+                raise Cancelled('stopped between two tiles')
+            corridor = tile.corridor
+            if model is None:
+                points = corridor.centroids
+                conf = np.zeros(len(points), dtype=np.float32)
+                group = np.arange(len(points), dtype=np.int64)
+            elif len(corridor):
+                counts = points_per_group(corridor, config.imagine.points_per_meter)
+                known = tile.known if known_on and len(tile.known) else None
+                points, conf, group = denoise_groups(corridor, counts, model, config.sampling, tile.rng, known=known,
+                                                     vehicle=config.vehicle, should_stop=should_stop,
+                                                     progress=progress and total == 1)
+            else:
+                points, conf, group = np.zeros((0, 3)), np.zeros(0, np.float32), np.zeros(0, np.int64)
+            yield TileResult(tile=tile, points=points, confidence=conf, group=group)
+            bar.update(1)
+        bar.update(max(0, total - bar.n))
+
+
 def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, model: 'Denoiser | None', *,
             s_range: tuple[float, float] | None = None, skip_keys: np.ndarray | None = None,
             seed: int | None = None, should_stop: Callable[[], bool] | None = None,
             progress: bool = False) -> ImaginedMap:
-    """Imagine the map around a path.
+    """Imagine the map around a path: the tiles of :func:`imagine_tiles` joined into one map.
 
     Args:
         positions: (N, 3) float64 world positions of the path frame, z up, in driving order.
@@ -219,71 +303,86 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
         GdmError: a bad seed or ``s_range``, or a model that is not a Denoiser; errors of stage 2 propagate.
         Cancelled: ``should_stop`` returned True.
     """
-    t0 = time.perf_counter()
-    if model is not None:
-        from gdm_ros.denoise import denoise_groups  # torch is only needed for stage 2
-        from gdm_ros.denoiser import Denoiser
-        if not isinstance(model, Denoiser):
-            raise GdmError(f'model must be a gdm_ros.denoiser.Denoiser (e.g. load_checkpoint(...).model) or None, '
-                           f'got {type(model).__name__}')
-    ccfg = config.corridor
-    known_on = ccfg.mode == 3 and config.imagine.sparse_constraint
-    assembly = MapAssembly(started=t0)
-    tiles = iter_tiles(positions, sparse, config, s_range=s_range, skip_keys=skip_keys, seed=seed)
-    total = count_tiles(positions, config, s_range)
-    with tqdm(total=total, desc='imagining', unit='tile', disable=not progress) as bar:
-        for tile in tiles:
-            if should_stop is not None and should_stop():
-                raise Cancelled('stopped between two tiles')
-            corridor = tile.corridor
-            if model is None:
-                points = corridor.centroids
-                conf = np.zeros(len(points), dtype=np.float32)
-                group = np.arange(len(points), dtype=np.int64)
-            elif len(corridor):
-                counts = points_per_group(corridor, config.imagine.points_per_meter)
-                known = tile.known if known_on and len(tile.known) else None
-                points, conf, group = denoise_groups(corridor, counts, model, config.sampling, tile.rng, known=known,
-                                                     vehicle=config.vehicle, should_stop=should_stop,
-                                                     progress=progress and total == 1)
-            else:
-                points, conf, group = np.zeros((0, 3)), np.zeros(0, np.float32), np.zeros(0, np.int64)
-            assembly.add(corridor, points, conf, group)
-            bar.update(1)
-        bar.update(max(0, total - bar.n))
+    assembly = MapAssembly(started=time.perf_counter())
+    for made in imagine_tiles(positions, sparse, config, model, s_range=s_range, skip_keys=skip_keys, seed=seed,
+                              should_stop=should_stop, progress=progress):
+        assembly.add(made.tile.corridor, made.points, made.confidence, made.group)
     return assembly.build()
 
 
-class _KeyIndex:
-    """World cell keys already mapped, bucketed by coarse blocks so a tile only looks at keys near it.
+class CellSet:
+    """The world cells already mapped (:func:`gdm_ros.corridor.cell_keys` keys), one bit per cell.
 
-    A flat array would make every tile pay for the whole map (quadratic in path length).
+    Cells are grouped in blocks of 64 x 64; each block that holds a mapped cell has a 512-byte bitmap (a row of
+    one array that doubles when full) and a dict entry. A 41-cell-wide corridor fills a third to two thirds of
+    the blocks it crosses, so a road costs well under a byte per mapped cell (0.64 B on a straight 10 km one,
+    growth slack included) instead of the 8 bytes of an int64 key, and a tile only reads the blocks near it (a
+    flat key array would make every tile pay for the whole map). Membership is exact: it is a set of cells, so
+    "first made wins a cell" holds as it did with the key lists.
     """
 
-    _BLOCK = 64  # cells per block side
+    _SHIFT = 6                          # 64 cells per block side
+    _SIDE = 1 << _SHIFT
+    _ROW = _SIDE * _SIDE // 8           # bytes per block bitmap
 
-    def __init__(self, cell: float):
-        self.cell = cell
-        self.blocks: dict[tuple[int, int], list[np.ndarray]] = {}
+    def __init__(self) -> None:
+        self._rows: dict[tuple[int, int], int] = {}
+        self._bits = np.zeros((16, self._ROW), dtype=np.uint8)
+
+    def __len__(self) -> int:
+        """Number of cells in the set."""
+        used = self._bits[:len(self._rows)]
+        return int(np.unpackbits(used, axis=1).sum()) if len(used) else 0
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the bitmaps (the dict of block rows adds about 100 bytes per block)."""
+        return int(self._bits.nbytes)
 
     def add(self, keys: np.ndarray) -> None:
+        """Put the cells of ``keys`` (any order, repeats allowed) in the set."""
+        keys = np.asarray(keys, dtype=np.int64).reshape(-1)
         if len(keys) == 0:
             return
-        block = keys_to_cells(keys) // self._BLOCK
-        order = np.lexsort((block[:, 1], block[:, 0]))
-        keys, block = keys[order], block[order]
-        cut = np.flatnonzero(np.any(np.diff(block, axis=0) != 0, axis=1)) + 1
-        for part, b in zip(np.split(keys, cut), block[np.concatenate([[0], cut])]):
-            self.blocks.setdefault((int(b[0]), int(b[1])), []).append(part)
+        cells = keys_to_cells(keys)
+        blocks, inverse = np.unique(cells >> self._SHIFT, axis=0, return_inverse=True)
+        rows = np.array([self._row(int(bx), int(by)) for bx, by in blocks], dtype=np.int64)
+        local = cells & (self._SIDE - 1)
+        bit = local[:, 0] * self._SIDE + local[:, 1]
+        flat = self._bits.reshape(-1)
+        np.bitwise_or.at(flat, rows[inverse.reshape(-1)] * self._ROW + (bit >> 3),
+                         np.left_shift(1, bit & 7).astype(np.uint8))
 
-    def near(self, lo_xy: np.ndarray, hi_xy: np.ndarray) -> np.ndarray:
-        """Every stored key in blocks overlapping the x-y box ``[lo_xy, hi_xy]``."""
-        size = self.cell * self._BLOCK
-        b0 = np.floor(np.asarray(lo_xy) / size).astype(int)
-        b1 = np.floor(np.asarray(hi_xy) / size).astype(int)
-        parts = [p for bx in range(b0[0], b1[0] + 1) for by in range(b0[1], b1[1] + 1)
-                 for p in self.blocks.get((bx, by), ())]
-        return np.concatenate(parts) if parts else np.zeros(0, dtype=np.int64)
+    def near(self, lo_xy: np.ndarray, hi_xy: np.ndarray, cell: float) -> np.ndarray:
+        """int64 keys of every cell in the set within the blocks that overlap the x-y box ``[lo_xy, hi_xy]``.
+
+        Args:
+            lo_xy: (2,) lower corner of the box [m].
+            hi_xy: (2,) upper corner [m].
+            cell: side of a cell [m] (the corridor spacing the keys were made with).
+        """
+        size = cell * self._SIDE
+        b0 = np.floor(np.asarray(lo_xy) / size).astype(np.int64)
+        b1 = np.floor(np.asarray(hi_xy) / size).astype(np.int64)
+        found = [(b, self._rows[b]) for b in ((bx, by) for bx in range(b0[0], b1[0] + 1)
+                                              for by in range(b0[1], b1[1] + 1)) if b in self._rows]
+        if not found:
+            return np.zeros(0, dtype=np.int64)
+        origins = np.array([b for b, _ in found], dtype=np.int64) << self._SHIFT
+        bits = np.unpackbits(self._bits[[r for _, r in found]], axis=1, bitorder='little')
+        which, bit = np.nonzero(bits)
+        cells = origins[which] + np.stack([bit >> self._SHIFT, bit & (self._SIDE - 1)], axis=1)
+        # cell centres map back to exactly these cells: the keys are those cell_keys gave the corridor
+        return cell_keys((cells + 0.5) * cell, cell)
+
+    def _row(self, bx: int, by: int) -> int:
+        row = self._rows.get((bx, by))
+        if row is None:
+            row = len(self._rows)
+            if row == len(self._bits):
+                self._bits = np.concatenate([self._bits, np.zeros_like(self._bits)])
+            self._rows[(bx, by)] = row
+        return row
 
 
 def _crop(sparse: np.ndarray, path: ResampledPath, reach: float) -> np.ndarray:

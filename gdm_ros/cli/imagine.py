@@ -12,36 +12,26 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import math
+import signal
 import sys
+import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from gdm_ros.cli.common import console_main
+from gdm_ros.cli.top_view import TopViewSample, write_top_view
 from gdm_ros.config import GdmConfig, load_config, validate
 from gdm_ros.errors import CheckpointError, ConfigError, DataFormatError, PathError, PointCloudError
+from gdm_ros.imagine import TILE_BYTES_PER_POINT, TILE_MEMORY_BUDGET, max_points_per_meter
+
+if TYPE_CHECKING:  # pragma: no cover
+    from gdm_ros.imagine import TileResult
+    from gdm_ros.io.ply import PlyStreamWriter
 
 FORMATS = ('auto', 'kitti360-poses', 'cam0-to-world', 'kitti-odometry', 'xyz')
 _COLUMNS = {12: 'kitti-odometry', 13: 'kitti360-poses', 17: 'cam0-to-world', 3: 'xyz'}
-
-#: peak memory of one tile per generated point [bytes]: stage 2's float32 sampler state (x, eps, two x0
-#: estimates, the clipping temporaries), the per-point index tensors of the network batches and their halos, and
-#: the float64 world transform at the end (frames 72 B, origins, local and world points). Measured: 520 B per point
-#: (gdm_imagine peak RSS at 333 and 3,333 points per metre on one 150 m tile, shipped model); rounded up.
-TILE_BYTES_PER_POINT = 600
-#: what one tile may take [bytes]: the density bound below keeps a tile's working set under it
-TILE_MEMORY_BUDGET = 2 << 30
-
-
-def max_points_per_meter(tile_length: float) -> float:
-    """The largest ``points_per_meter`` whose tile fits :data:`TILE_MEMORY_BUDGET`.
-
-    A tile holds ``points_per_meter * tile_length`` points whatever the corridor's width (density is per metre of
-    path: a wider street spreads the same points over more cells), each costing :data:`TILE_BYTES_PER_POINT`.
-    With the default 150 m tiles the bound is 23,860 points per metre (72x the paper's 333).
-    """
-    return TILE_MEMORY_BUDGET / (TILE_BYTES_PER_POINT * tile_length)
-
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -71,6 +61,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--sampler', choices=('ddpm', 'ddim', 'dpmsolver'), default=None, help='default: config')
     p.add_argument('--steps', type=int, default=None, help='sampler steps (default: config)')
     p.add_argument('--checkpoint', type=Path, default=None, help='model checkpoint (default: the shipped one)')
+    p.add_argument('--vehicle-half-width', type=float, default=None,
+                   help='half width of the vehicle that drove the path: its swept volume is kept free [m] '
+                        '(default: config)')
+    p.add_argument('--vehicle-height', type=float, default=None,
+                   help='vehicle height above the road: top of the swept volume [m] (default: config)')
+    p.add_argument('--no-free-driven-volume', action='store_true',
+                   help='do not keep the driven volume free (the maps of gdm_ros before that constraint)')
     p.add_argument('--stage1-only', action='store_true', help='no model: write the stage-1 centroids')
     p.add_argument('--device', default=None, help="torch device, e.g. 'cpu' or 'cuda:0' (default: config)")
     p.add_argument('--quiet', action='store_true', help='no progress bar')
@@ -235,11 +232,16 @@ def build_config(args: argparse.Namespace) -> GdmConfig:
     corridor = {k: v for k, v in (('mode', args.mode), ('width', args.width),
                                   ('ground_offset', args.ground_offset)) if v is not None}
     sampling = {k: v for k, v in (('sampler', args.sampler), ('steps', args.steps)) if v is not None}
+    if args.no_free_driven_volume:
+        sampling['free_driven_volume'] = False
+    vehicle = {k: v for k, v in (('half_width', args.vehicle_half_width), ('height', args.vehicle_height))
+               if v is not None}
     imagine = {k: v for k, v in (('seed', args.seed), ('points_per_meter', args.points_per_meter))
                if v is not None}
     model = {'device': args.device} if args.device else {}
     cfg = cfg.replace(corridor=validate(dataclasses.replace(cfg.corridor, **corridor), 'corridor'),
                       sampling=validate(dataclasses.replace(cfg.sampling, **sampling), 'sampling'),
+                      vehicle=validate(dataclasses.replace(cfg.vehicle, **vehicle), 'vehicle'),
                       imagine=validate(dataclasses.replace(cfg.imagine, **imagine), 'imagine'),
                       model=validate(dataclasses.replace(cfg.model, **model), 'model'))
     bound = max_points_per_meter(cfg.imagine.tile_length)
@@ -254,40 +256,54 @@ def build_config(args: argparse.Namespace) -> GdmConfig:
     return cfg
 
 
-def write_top_view(path: Path, points: np.ndarray, road_path: np.ndarray, title: str,
-                   max_points: int = 400_000) -> None:
-    """A PNG top view of ``points`` coloured by height, with the path drawn over it.
+class StreamedMap:
+    """The PLY that the tiles go into as they are made, and the sample of them the top view is drawn from.
 
-    Raises:
-        DataFormatError: the PNG cannot be written.
+    The file is created with the first tile (an error found before any tile leaves an existing file alone) and is
+    a valid PLY of the tiles so far after each one (:class:`~gdm_ros.io.ply.PlyStreamWriter`).
     """
-    import matplotlib
-    matplotlib.use('Agg')
-    import matplotlib.pyplot as plt
 
-    if len(points) > max_points:  # plotting cost, not map content: a regular subsample looks the same
-        points = points[np.linspace(0, len(points) - 1, max_points).astype(np.int64)]
-    everything = np.concatenate([points[:, :2], road_path[:, :2]]) if len(points) else road_path[:, :2]
-    span = np.ptp(everything, axis=0) + 1.0
-    scale = 10.0 / max(span)
-    fig, ax = plt.subplots(figsize=(max(4.0, span[0] * scale + 2.0), max(4.0, span[1] * scale + 1.0)))
-    if len(points):
-        lo, hi = np.percentile(points[:, 2], [2, 98])
-        sc = ax.scatter(points[:, 0], points[:, 1], c=points[:, 2], s=0.2, cmap='viridis', vmin=lo, vmax=hi,
-                        linewidths=0, rasterized=True)
-        fig.colorbar(sc, ax=ax, label='height z [m]', shrink=0.8)
-    ax.plot(road_path[:, 0], road_path[:, 1], color='red', linewidth=0.8, label='path')
-    ax.set_aspect('equal')
-    ax.set_xlabel('x [m]')
-    ax.set_ylabel('y [m]')
-    ax.set_title(title)
-    ax.legend(loc='upper right', fontsize='small')
-    try:
-        fig.savefig(path, dpi=150, bbox_inches='tight')
-    except OSError as exc:
-        raise DataFormatError(path, f'cannot write: {exc.strerror}') from exc
-    finally:
-        plt.close(fig)
+    def __init__(self, path: Path, sample: TopViewSample | None) -> None:
+        """Nothing is written until the first :meth:`add`."""
+        self.path = path
+        self.sample = sample
+        self.points = 0
+        self.stations = 0
+        self._writer: PlyStreamWriter | None = None
+
+    def add(self, made: TileResult) -> None:
+        """Append one tile to the file and the sample.
+
+        Raises:
+            DataFormatError: the file cannot be written.
+        """
+        if self._writer is None:
+            self._writer = self._open()
+        self._writer.append(made.points, {'confidence': made.confidence})
+        if self.sample is not None:
+            self.sample.add(made.points)
+        self.points += len(made.points)
+        self.stations += len(made.tile.corridor.emitted_stations)
+
+    def close(self, complete: bool) -> bool:
+        """Finish the file (an empty map is an empty PLY); returns whether any tile had been written.
+
+        ``complete=False`` (an interrupted or failed run) leaves the valid file of the tiles so far as it is.
+
+        Raises:
+            DataFormatError: the file cannot be written.
+        """
+        started = self._writer is not None
+        if self._writer is None and complete:
+            self._writer = self._open()
+        if self._writer is not None:
+            self._writer.close(compact=complete)
+        return started
+
+    def _open(self) -> 'PlyStreamWriter':
+        from gdm_ros.io.ply import PlyStreamWriter
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        return PlyStreamWriter(self.path, ('confidence',))
 
 
 def run(args: argparse.Namespace) -> str:
@@ -295,6 +311,7 @@ def run(args: argparse.Namespace) -> str:
 
     Raises:
         GdmError: any user-caused problem, with a message naming the file concerned.
+        KeyboardInterrupt: the run was interrupted; its message says what the PLY holds.
     """
     cfg = build_config(args)
     positions = load_positions(args.path, args.format)
@@ -311,33 +328,49 @@ def run(args: argparse.Namespace) -> str:
         except CheckpointError as exc:
             raise CheckpointError(f'{exc} (or run with --stage1-only for the centroids alone)') from exc
 
-    from gdm_ros.imagine import imagine
+    from gdm_ros.imagine import imagine_tiles
+    t0 = time.perf_counter()
+    out = StreamedMap(args.output, None if args.no_png else TopViewSample())
     try:
-        result = imagine(positions, sparse, cfg, model, progress=not args.quiet)
+        for made in imagine_tiles(positions, sparse, cfg, model, progress=not args.quiet):
+            out.add(made)
+    except KeyboardInterrupt:
+        if not out.close(complete=False):
+            raise
+        raise KeyboardInterrupt(f'{args.output} holds the {out.points:,} points of the first '
+                                f'{out.stations * cfg.corridor.spacing / 1000.0:.3f} km (a valid PLY)') from None
     except PathError as exc:
+        out.close(complete=False)
         raise PathError(f'{args.path}: {exc}') from exc
     except PointCloudError as exc:
+        out.close(complete=False)
         raise PointCloudError(f'{args.sparse}: {exc}') from exc
-
-    from gdm_ros.io.ply import write_ply
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    write_ply(args.output, result.points, {'confidence': result.confidence})
+    except BaseException:
+        out.close(complete=False)  # the tiles so far stay a valid PLY
+        raise
+    out.close(complete=True)
+    seconds = time.perf_counter() - t0
     written = [str(args.output)]
-    if not args.no_png:
+    if out.sample is not None:
         png = args.png or args.output.with_suffix('.png')
         what = 'stage-1 centroids' if model is None else f'{cfg.sampling.sampler}, {cfg.sampling.steps} steps'
-        write_top_view(png, result.points, result.path,
-                       f'{args.path.name}: Mode {cfg.corridor.mode}, {what}, {len(result.points):,} points')
+        write_top_view(png, out.sample.points, positions,
+                       f'{args.path.name}: Mode {cfg.corridor.mode}, {what}, {out.points:,} points')
         written.append(str(png))
-    km = max(len(result.stations) * cfg.corridor.spacing, 1e-9) / 1000.0
-    return (f'{len(result.points):,} points over {km:.3f} km in {result.seconds:.1f} s '
-            f'({result.seconds / km:.1f} s/km) -> {", ".join(written)}')
+    km = max(out.stations * cfg.corridor.spacing, 1e-9) / 1000.0
+    return (f'{out.points:,} points over {km:.3f} km in {seconds:.1f} s '
+            f'({seconds / km:.1f} s/km) -> {", ".join(written)}')
 
 
 @console_main('gdm_imagine')
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of ``gdm_imagine``; returns the exit status (2 on a user error)."""
-    print(run(_parser().parse_args(argv)))
+    """Entry point of ``gdm_imagine``; returns the exit status (2 on a user error, 130 when interrupted)."""
+    args = _parser().parse_args(argv)
+    try:
+        print(run(args))
+    except KeyboardInterrupt as exc:
+        print(f'gdm_imagine: interrupted{f": {exc}" if str(exc) else ""}', file=sys.stderr)
+        return 128 + signal.SIGINT
     return 0
 
 
