@@ -1,6 +1,8 @@
 """gdm_imagine: pose formats, sparse returns, outputs, and one-line errors naming the file."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -148,3 +150,32 @@ def test_bad_sparse_checkpoint_and_options(tmp_path, capsys):
     with pytest.raises(SystemExit) as info:
         main(['--help'])
     assert info.value.code == 0
+
+
+def test_streamed_ply_is_byte_identical_to_writing_the_whole_map(tmp_path, capsys):
+    """The CLI writes tile by tile; a complete run gives the bytes write_ply gives for imagine()'s map."""
+    from gdm_ros.config import GdmConfig
+    from gdm_ros.imagine import imagine
+    pos = _positions(400)  # three 150 m tiles
+    np.save(tmp_path / 'p.npy', pos)
+    out = tmp_path / 'streamed.ply'
+    rc, stdout, err = _run(capsys, tmp_path / 'p.npy', '--stage1-only', '--mode', 2, '--seed', 4, '-o', out,
+                           '--quiet', '--ground-offset', 0)
+    assert rc == 0, err
+    cfg = GdmConfig()
+    cfg = cfg.replace(corridor=dataclasses.replace(cfg.corridor, mode=2, ground_offset=0.0),
+                      imagine=dataclasses.replace(cfg.imagine, seed=4))
+    whole = imagine(pos, None, cfg, None)
+    write_ply(tmp_path / 'whole.ply', whole.points, {'confidence': whole.confidence})
+    assert out.read_bytes() == (tmp_path / 'whole.ply').read_bytes()
+    assert f'{len(whole.points):,} points over' in stdout
+    assert out.with_suffix('.png').stat().st_size > 10_000  # drawn from the streamed sample
+
+
+def test_vehicle_options_reach_the_config(tmp_path):
+    from gdm_ros.cli.imagine import _parser, build_config
+    args = _parser().parse_args([str(tmp_path / 'p.npy'), '--vehicle-half-width', '1.1', '--vehicle-height', '3',
+                                 '--no-free-driven-volume', '--stage1-only'])
+    cfg = build_config(args)
+    assert (cfg.vehicle.half_width, cfg.vehicle.height, cfg.sampling.free_driven_volume) == (1.1, 3.0, False)
+    assert build_config(_parser().parse_args(['p.npy', '--stage1-only'])).sampling.free_driven_volume
