@@ -120,7 +120,7 @@ def paper_table() -> str:
 
 def speed_summary(results: list[dict[str, Any]]) -> str:
     """Fast sampler vs DDPM-1000 on every (sequence, mode) where both ran: s/km, speed-up, CD change."""
-    by = {(r['sequence'], r['mode'], r['method']): r for r in results}
+    by = {(r['sequence'], r['mode'], r['method']): r for r in results if r.get('mode') is not None}  # not GT rows
     lines = []
     for (seq, mode, method), r in sorted(by.items()):
         if method != 'gdm_ddpm' or (seq, mode, 'gdm') not in by:
