@@ -16,7 +16,8 @@ import typing
 import numpy as np
 import pytest
 
-from gdm_ros.cli.imagine import TILE_BYTES_PER_POINT, TILE_MEMORY_BUDGET, main, max_points_per_meter
+from gdm_ros.cli.imagine import main
+from gdm_ros.imagine import TILE_BYTES_PER_POINT, TILE_MEMORY_BUDGET, max_points_per_meter
 from gdm_ros.config import GdmConfig, config_from_dict, load_config
 from gdm_ros.errors import ConfigError
 
@@ -128,5 +129,6 @@ def test_yaml_nan_is_refused(tmp_path):
 def test_node_parameters_refuse_nan_at_start(param):
     """``-p width:=.nan`` and ``tile_length:=.nan`` once started the node and then killed its worker."""
     from gdm_ros.ros.params import build_config
-    with pytest.raises(ConfigError, match='not a finite number'):
+    with pytest.raises(ConfigError, match='finite') as info:
         build_config({param: math.nan})
+    assert info.value.key == param
