@@ -28,7 +28,7 @@ _TYPES = {
 _FORMATS = {'ascii': '', 'binary_little_endian': '<', 'binary_big_endian': '>'}
 #: digits reserved for the vertex count of a streamed file (its header keeps this size while the count grows)
 _COUNT_WIDTH = 19
-_COPY_CHUNK = 16 << 20
+_COPY_CHUNK = 1 << 20
 
 
 @dataclass
@@ -162,21 +162,31 @@ class PlyStreamWriter:
             return
         tmp = self.path.with_name(f'.{self.path.name}.{os.getpid()}.tmp')
         try:
-            with open(self.path, 'rb') as src, open(tmp, 'wb') as dst:
+            with open(self.path, 'rb', buffering=0) as src, open(tmp, 'wb', buffering=0) as dst:
                 dst.write(final)
                 src.seek(body)
                 remaining = self.count * 4 * len(self.names)
+                buf = memoryview(bytearray(_COPY_CHUNK))  # one small buffer: the copy must not cost a tile's memory
                 while remaining > 0:  # only the declared rows: a killed append's tail is not copied
-                    chunk = src.read(min(remaining, _COPY_CHUNK))
-                    if not chunk:
+                    n = src.readinto(buf[:min(remaining, _COPY_CHUNK)])
+                    if not n:
                         raise OSError(0, 'the file is shorter than its header says')
-                    dst.write(chunk)
-                    remaining -= len(chunk)
+                    _write_all(dst, buf[:n])
+                    remaining -= n
             os.replace(tmp, self.path)
         except OSError as exc:
             tmp.unlink(missing_ok=True)
             raise DataFormatError(self.path, f'complete, but its header could not be compacted: '
                                              f'{exc.strerror}') from exc
+
+
+def _write_all(fh: BinaryIO, data: memoryview) -> None:
+    """Write every byte of ``data`` to an unbuffered file (a raw write may write fewer)."""
+    while len(data):
+        written = fh.write(data)
+        if not written:
+            raise OSError(0, 'the disk accepted no more bytes')
+        data = data[written:]
 
 
 def _field_names(path: Path, fields: dict[str, Any]) -> list[str]:
