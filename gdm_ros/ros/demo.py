@@ -156,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog='gdm_demo', description=__doc__.split('\n')[0])
     p.add_argument('--demo', type=Path, default=None, help='demo folder with bag/ and ground_truth.npz')
     p.add_argument('--out', type=Path, default=Path('out') / 'demo', help='where the PLY and PNG go')
-    p.add_argument('--rate', type=float, default=4.0, help='replay speed factor (default 4)')
+    p.add_argument('--rate', type=float, default=2.0,
+                   help='replay speed factor (default 2: about 14 m/s, which the node keeps up with in Mode 3)')
     p.add_argument('--mode', type=int, default=3, choices=[1, 2, 3], help='imagination mode (default 3)')
     p.add_argument('--checkpoint', default='', help="denoiser checkpoint ('' = the shipped one)")
     p.add_argument('--timeout', type=float, default=300.0, help='give up after this many seconds')
