@@ -33,8 +33,9 @@ the road, where nothing exists; measured on the validation drive (Mode 3, the ep
 ``benchmarks/model/tune_sampler.py``) clipping at -1 m lowered the share of points more than 1 m below the road
 from 9.4 % to 1.9 % and raised IoU at 2 m from 25.7 % to 26.4 % (Chamfer 1.88 -> 1.83 m). The preconditioned
 network trained on the earlier streets hardly needed it. With the network trained on the taller streets, the
-lower bound -0.25 m instead of -1 m was better on both validation drives (Mode 3: val CD 1.79 vs 1.82 m, IoU 2 m
-29.0 vs 27.8 %, road share at the path 69 vs 58 %; val2 CD 1.74 vs 1.77 m, IoU 2 m 30.8 vs 29.5 %).
+lower bound -0.25 m instead of -1 m was better on both validation drives (Mode 3, ``tune_sampler.py --variant
+sampling.clip_vertical=-0.25:40``: val CD 1.79 vs 1.82 m, IoU 2 m 29.0 vs 27.8 %; val2 CD 1.74 vs 1.77 m, IoU 2 m
+30.8 vs 29.5 %).
 
 The driven volume (``vehicle`` with ``sampling.free_driven_volume``, on by default): the sampler also projects
 clean-point estimates that fall inside the volume the vehicle swept onto the road (:mod:`gdm_ros.free_space`).
