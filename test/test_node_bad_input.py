@@ -101,6 +101,7 @@ BAD_CLOUDS = {
     'missing z': (lambda: _cloud(fields=_cloud().fields[:2]), "no field 'z'"),
     'unknown datatype': (lambda: _cloud(fields=[*_cloud().fields[:2], _field('z', 8, 42)]), 'unknown datatype 42'),
     'unknown frame': (lambda: to_pointcloud2(np.ones((3, 3)), frame_id='camera'), "unknown frame 'camera'"),
+    'wrong is_bigendian': (lambda: _cloud(is_bigendian=True), 'publisher sets is_bigendian wrong'),
 }
 
 

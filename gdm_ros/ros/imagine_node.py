@@ -140,19 +140,22 @@ class ImagineNode(Node):
         if self._model is not None:
             try:
                 self.get_logger().info(f'model warmed up in {warm_up(self.session.config, self._model):.1f} s')
-            except GdmError as exc:
-                self.get_logger().warning(f'model warm-up failed: {exc}')
+            except Exception as exc:  # the first tile will tell whether the model really cannot run
+                self.get_logger().warning(f'model warm-up failed: {type(exc).__name__}: {exc}')
         while not self._stop.is_set():
             self._wake.wait(timeout=0.5)
             self._wake.clear()
-            while not self._stop.is_set() and (job := self.session.next_job()) is not None:
-                try:
-                    result = self.session.run(job, self._model)
-                except GdmError as exc:
-                    self.session.warn('imagine', f'{job.describe()} failed: {exc}; skipping it')
-                    self.session.skip(job)
-                    continue
-                self._send(job, result)
+            try:
+                self._imagine_due_tiles()
+            except Exception as exc:  # a bug between tiles must not end the worker either
+                self.get_logger().error(self.session.failed(None, exc))
+
+    def _imagine_due_tiles(self) -> None:
+        while not self._stop.is_set() and (job := self.session.next_job()) is not None:
+            try:
+                self._send(job, self.session.run(job, self._model))
+            except Exception as exc:  # any failure costs the tile, never the worker thread
+                self.get_logger().error(self.session.failed(job, exc))
 
     def _send(self, job: TileJob, result: ImaginedMap) -> None:
         """Pack a finished tile and the whole map here, off the executor, and hand them over for publishing."""
@@ -186,7 +189,7 @@ class ImagineNode(Node):
     def _on_finish(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         status = self.session.finish()
         self._wake.set()
-        response.success, response.message = True, f'imagining the track up to {status.target:.0f} m'
+        response.success, response.message = True, status.describe()
         return response
 
     def save_map(self, directory: str | Path | None = None) -> Path:
@@ -222,8 +225,10 @@ class ImagineNode(Node):
         """The end of the process (ROS still up): stop the worker, report, and save the map when asked to."""
         stopped = self.stop()
         track, session = self.session.track, self.session
+        failed, last = session.failures
         self.get_logger().info(f'stopped: track of {len(track)} poses over {track.length:.0f} m, '
-                               f'map of {session.map_points} points')
+                               f'map of {session.map_points} points, {failed} tile(s) failed'
+                               + (f' (last: {last})' if failed else ''))
         if session.config.node.save_on_shutdown and session.map_points:
             try:
                 self.get_logger().info(f'map saved to {self.save_map()}')
