@@ -182,6 +182,11 @@ class OnlineSession:
         with self._lock:
             return len(self._store)
 
+    def records(self) -> list[TileRecord]:
+        """The tiles of the map with their geometry, in the order first made."""
+        with self._lock:
+            return self._store.records
+
     def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
         """The whole map (points, confidence) as read-only views that later tiles do not change."""
         with self._lock:
@@ -239,6 +244,11 @@ class OnlineSession:
             self.warn('correction', f'{source}: {update.corrected} pose(s) of the track came back moved (from pose '
                                     f'{update.first_corrected} on): the map follows')
         return update.added + update.corrected
+
+    def history_moved(self, stamps: np.ndarray, positions: np.ndarray, quaternions: np.ndarray) -> bool:
+        """Whether a sample of re-sent poses shows a correction (so the caller converts the whole history)."""
+        with self._lock:
+            return self._track.moved(stamps, positions, quaternions)
 
     def add_sparse(self, frame: str, stamp: int, points: np.ndarray, source: str) -> None:
         """Take (K, 3) sparse returns in ``frame`` stamped ``stamp`` [ns] (see :mod:`sparse_buffer`)."""

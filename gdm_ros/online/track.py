@@ -219,6 +219,19 @@ class PathTrack:
             where[hit] = sl.start + at[hit]
         return where
 
+    def moved(self, stamps: np.ndarray, positions: np.ndarray, quaternions: np.ndarray) -> bool:
+        """Whether any of these poses is at a stamp the track holds and came back moved (nothing is changed)."""
+        from gdm_ros.online.corrections import moved_poses
+
+        where = self._find(np.asarray(stamps, dtype=np.int64))
+        known = where >= 0
+        if not known.any():
+            return False
+        moved, _ = moved_poses(self._positions[where[known]], self._quaternions[where[known]], positions[known],
+                               normalize_quaternions(quaternions[known]), self.limits.correction_tolerance,
+                               self.limits.correction_heading)
+        return bool(moved.any())
+
     def _merge_known(self, index: np.ndarray, positions: np.ndarray, quaternions: np.ndarray,
                      update: TrackUpdate) -> None:
         """Poses at stamps the track holds: duplicates, or a correction (taken whole or rejected whole)."""
@@ -257,6 +270,8 @@ class PathTrack:
             return False
         if self._n and stamps[0] <= self._stamps[self._n - 1]:
             return False
+        if len(self._segments) > 1 and (self._find(stamps) >= 0).any():  # after a clock reset: old stamps ahead
+            return False
         prev = self._positions[self._n - 1:self._n] if self._n else positions[:1]
         prev_t = self._stamps[self._n - 1:self._n] if self._n else stamps[:1]
         steps = np.linalg.norm(np.diff(np.concatenate([prev, positions]), axis=0), axis=1)
@@ -294,6 +309,7 @@ class PathTrack:
                 return
             self._candidate.offer(stamp, position, quaternion)
             if len(self._candidate) >= 2 and self._candidate.length >= self.limits.reanchor_distance:
+                update.rejected -= 1  # this pose is taken after all, with the run it completes
                 self._start_segment(update)
             return
         self._append(np.array([stamp]), position[None], normalize_quaternions(quaternion[None]), np.array([step]))

@@ -40,7 +40,7 @@ from gdm_ros.ros import params, qos, spin
 from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns, to_pointcloud2
 from gdm_ros.ros.poses import PoseSeries, from_odometry, from_path
 
-_Outgoing = tuple[PointCloud2, PointCloud2, str, TileSpan]  # tile, whole map, log line, span
+_Outgoing = tuple[PointCloud2, PointCloud2, str, TileSpan, bool]  # tile, whole map, log line, span, replaces
 
 
 class ImagineNode(Node):
@@ -75,6 +75,8 @@ class ImagineNode(Node):
             self.create_subscription(Range, topic, self._on_range, qos.SENSOR_DATA, callback_group=inputs)
         self._map_pub = self.create_publisher(PointCloud2, 'imagined_map', qos.LATCHED_MAP)
         self._tile_pub = self.create_publisher(PointCloud2, 'imagined_map/tile', qos.TILE)
+        self._replaced_pub = self.create_publisher(PointCloud2, 'imagined_map/tile_replaced', qos.TILE)
+        self._corrected: queue.SimpleQueue[tuple[list[PointCloud2], PointCloud2, str]] = queue.SimpleQueue()
         self.create_service(Trigger, '~/save_map', self._on_save_map, callback_group=outputs)
         self.create_service(Trigger, '~/finish', self._on_finish, callback_group=outputs)
         self._guard = self.create_guard_condition(self._publish_results, callback_group=outputs)
@@ -103,8 +105,24 @@ class ImagineNode(Node):
                                     'message, stamped with the header')
             self._add_poses(self._restamped(from_path(msg, newer_than=2 ** 62)), 'path')
             return
-        series = from_path(msg, newer_than=self.session.last_stamp)
+        series = from_path(msg, newer_than=None if self._history_moved(msg) else self.session.last_stamp)
         self._add_poses(self._restamped(series) if len(msg.poses) == 1 and series.stamps[0] == 0 else series, 'path')
+
+    def _history_moved(self, msg: PathMsg, probes: int = 32) -> bool:
+        """Whether the re-sent history of a full path moved (a loop closure), judged on a sample of its poses.
+
+        Converting a long history costs O(poses) per message; the sample (spread over the history, plus its
+        newest poses, where local smoothing acts) costs O(probes), and only a moved history is converted whole.
+        """
+        last = self.session.last_stamp
+        old = len(msg.poses)
+        while last is not None and old > 0 and stamp_to_ns(msg.poses[old - 1].header.stamp) > last:
+            old -= 1
+        if last is None or old == 0:
+            return False
+        picks = sorted({*np.linspace(0, old - 1, probes).astype(int).tolist(), *range(max(0, old - probes), old)})
+        sample = from_path(PathMsg(header=msg.header, poses=[msg.poses[i] for i in picks]))
+        return self.session.history_moved(sample.stamps, sample.positions, sample.quaternions)
 
     def _restamped(self, series: PoseSeries) -> PoseSeries:
         """The last pose of ``series`` stamped with the header stamp (or now, when the header has none)."""
@@ -151,11 +169,30 @@ class ImagineNode(Node):
                 self.get_logger().error(self.session.failed(None, exc))
 
     def _imagine_due_tiles(self) -> None:
+        self._follow_correction()
         while not self._stop.is_set() and (job := self.session.next_job()) is not None:
             try:
                 self._send(job, self.session.run(job, self._model))
             except Exception as exc:  # any failure costs the tile, never the worker thread
                 self.get_logger().error(self.session.failed(job, exc))
+            self._follow_correction()
+
+    def _follow_correction(self) -> None:
+        """After a correction of the track: move the map, republish the moved tiles as replacements and the map."""
+        t0 = time.perf_counter()
+        outcome = self.session.follow_correction()
+        if outcome is None:
+            return
+        followed, update = outcome
+        frame = self.session.frame
+        tiles = [to_pointcloud2(m.points, {'confidence': m.confidence}, frame, m.record.stamp) for m in followed.moved]
+        stamp = max((r.stamp for r in self.session.records()), default=0)
+        whole = to_pointcloud2(update.points, {'confidence': update.confidence}, frame, stamp)
+        self._corrected.put((tiles, whole, f'correction: {len(followed.moved)} tile(s) moved, '
+                                           f'{len(followed.removed)} to imagine again, {followed.dropped_points} '
+                                           f'point(s) of cells now mapped twice dropped, in '
+                                           f'{time.perf_counter() - t0:.2f} s'))
+        self._guard.trigger()
 
     def _send(self, job: TileJob, result: ImaginedMap) -> None:
         """Pack a finished tile and the whole map here, off the executor, and hand them over for publishing."""
@@ -166,13 +203,20 @@ class ImagineNode(Node):
         frame = self.session.frame
         tile_msg = to_pointcloud2(result.points, {'confidence': result.confidence}, frame, job.stamp)
         map_msg = to_pointcloud2(update.points, {'confidence': update.confidence}, frame, job.stamp)
-        self._outbox.put((tile_msg, map_msg, job.report(result, update, time.perf_counter() - t0), job.span))
+        line = job.report(result, update, time.perf_counter() - t0) + (' (replaces a tile)' if job.replaces else '')
+        self._outbox.put((tile_msg, map_msg, line, job.span, job.replaces))
         self._guard.trigger()
 
     def _publish_results(self) -> None:
+        while not self._corrected.empty():
+            replaced, whole, line = self._corrected.get()
+            for msg in replaced:
+                self._replaced_pub.publish(msg)
+            self._map_pub.publish(whole)
+            self.get_logger().info(line)
         while not self._outbox.empty():
-            tile_msg, map_msg, line, span = self._outbox.get()
-            self._tile_pub.publish(tile_msg)
+            tile_msg, map_msg, line, span, replaces = self._outbox.get()
+            (self._replaced_pub if replaces else self._tile_pub).publish(tile_msg)
             if self._outbox.empty():  # a backlog republishes only the newest whole map
                 self._map_pub.publish(map_msg)
             self.session.published(span)
