@@ -236,7 +236,7 @@ class OnlineSession:
             self.warn('frame', f'{source} message in frame {frame!r} dropped: the track is in {track_frame!r} '
                                f'(a frame change mid-drive is not followed)')
             return 0
-        for reason in update.reasons:
+        for reason in update.reasons if update.rejected else ():
             self.warn(reason.split(':')[0], f'{source}: {update.rejected} pose(s) rejected, {reason}')
         for event in update.events:
             self._on_warning(f'{source}: {event}')

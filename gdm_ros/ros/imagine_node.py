@@ -61,6 +61,7 @@ class ImagineNode(Node):
         self.session = OnlineSession(params.build_config(params.values(self), self._base), self.get_logger().warning)
         node_cfg = self.session.config.node
         self._wake, self._stop = threading.Event(), threading.Event()
+        self._last_path_stamp: int | None = None  # newest pose stamp of the previous path message
         self._outbox: queue.SimpleQueue[_Outgoing] = queue.SimpleQueue()
         self.tile_latencies: list[float] = []  # seconds from the completing input to publication
 
@@ -105,8 +106,21 @@ class ImagineNode(Node):
                                     'message, stamped with the header')
             self._add_poses(self._restamped(from_path(msg, newer_than=2 ** 62)), 'path')
             return
-        series = from_path(msg, newer_than=None if self._history_moved(msg) else self.session.last_stamp)
+        series = from_path(msg, newer_than=self._convert_after(msg))
         self._add_poses(self._restamped(series) if len(msg.poses) == 1 and series.stamps[0] == 0 else series, 'path')
+
+    def _convert_after(self, msg: PathMsg) -> int | None:
+        """Poses of a path message newer than this need converting (None: all of them).
+
+        Normally the poses after the previous message's newest: a full-history path then costs O(new poses). A
+        message whose newest pose is older than the previous one's (a clock reset, a replay) is converted whole
+        once, so that the track sees the new time line in full; a moved history (a correction) too.
+        """
+        newest = stamp_to_ns(msg.poses[-1].header.stamp) if msg.poses else None
+        previous, self._last_path_stamp = self._last_path_stamp, newest
+        if previous is None or newest is None or newest < previous or self._history_moved(msg):
+            return None
+        return previous
 
     def _history_moved(self, msg: PathMsg, probes: int = 32) -> bool:
         """Whether the re-sent history of a full path moved (a loop closure), judged on a sample of its poses.
