@@ -1,5 +1,5 @@
 """imagine_node under track faults, through a real rclpy executor: teleports, relocalisation, clock resets,
-corrections (a corrected path moves the published map), and a 100,000-pose path message."""
+corrections (a corrected path moves the published map)."""
 from __future__ import annotations
 
 import numpy as np
@@ -7,8 +7,7 @@ from sensor_msgs.msg import PointCloud2
 
 from conftest import wait_for
 from gdm_ros.ros import qos
-from gdm_ros.ros.poses import to_path
-from node_helpers import DT, Harness, T0, cloud_points, straight_track
+from node_helpers import DT, Harness, cloud_points, straight_track
 
 SEC = 1_000_000_000
 
@@ -85,16 +84,3 @@ def test_a_corrected_path_moves_the_published_map(ros_context, ros_executor):
     h.publish_path(more @ rot.T + [2.0, -1.5, 0.0], mq, ms)
     assert h.wait_tiles(4)
 
-
-def test_a_100000_pose_path_message(ros_context, ros_executor):
-    """One message with a 100,000-pose (50 km) history: merged in one vectorised step, tiles bounded per run."""
-    h = Harness(ros_context, ros_executor, max_tiles_per_run=2, tile_length=30.0)
-    n = 100_000
-    positions = np.stack([0.5 * np.arange(n), np.zeros(n), np.zeros(n)], axis=1)
-    stamps = T0 + DT * np.arange(n, dtype=np.int64)
-    h.path_pub.publish(to_path(positions, None, stamps, frame_id='map'))
-    assert h.wait_track(n, timeout=60.0)
-    assert h.wait_tiles(1, timeout=30.0)
-    # the worker claims at most max_tiles_per_run tiles at a time: the first message is 60 m, not 50 km
-    pts, _ = cloud_points(h.tiles[0])
-    assert pts[:, 0].max() < 65.0

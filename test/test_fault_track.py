@@ -149,3 +149,22 @@ def test_the_scheduler_releases_the_old_segment_and_never_claims_across_a_break(
     sched.published(tile)
     assert sched.nothing_left()
 
+
+
+def test_a_100000_pose_path_is_merged_in_one_step_and_claimed_in_bounded_spans():
+    """One 100,000-pose (50 km) history at once (the node's path callback hands it over whole): one vectorised
+    merge, then re-sent as full history it is all duplicates; the worker claims max_tiles_per_run tiles at a time."""
+    import dataclasses
+
+    from gdm_ros.config import GdmConfig
+    from gdm_ros.online.session import OnlineSession
+
+    base = GdmConfig()
+    session = OnlineSession(base.replace(node=dataclasses.replace(base.node, map_frame='map', max_tiles_per_run=2)))
+    n = 100_000
+    stamps = T0 + SEC // 20 * np.arange(n, dtype=np.int64)
+    positions = np.stack([0.5 * np.arange(n), np.zeros(n), np.zeros(n)], axis=1)
+    assert session.add_poses(stamps, positions, None, 'map', 'path') == n
+    assert session.add_poses(stamps, positions, None, 'map', 'path') == 0  # all duplicates, nothing moved
+    job = session.next_job()
+    assert (job.span.start, job.span.end) == (0.0, 60.0) and len(job.positions) < 200

@@ -52,7 +52,7 @@ def test_a_tile_whose_forward_raises_is_skipped_and_the_node_goes_on(ros_context
 
 def test_an_error_between_tiles_does_not_end_the_worker(ros_context, ros_executor, capfd):
     """A bug outside the generation (here: the claim itself, made to fail once) is logged and the loop goes on."""
-    h = Harness(ros_context, ros_executor)
+    h = Harness(ros_context, ros_executor, max_tiles_per_run=1)
     session = h.node.session
     real_claim, calls = session._claim, []
 
