@@ -75,7 +75,9 @@ def test_bad_paths(running, capfd, case):
 
 def test_duplicate_stamps_are_dropped_silently(running, capfd):
     positions, quats, stamps = running.full
-    moved = positions[:46] + [0.0, 3.0, 0.0]  # same stamps, other positions: the first pose received wins
+    # same stamps, positions within correction_tolerance (float noise of a re-sent path): duplicates, not a
+    # correction (a pose moved farther is a correction the map follows: test_fault_node.py)
+    moved = positions[:46] + [0.0, 0.01, 0.0]
     running.path_pub.publish(to_path(moved, quats[:46], stamps[:46], frame_id='map'))
     time.sleep(0.3)
     assert 'rejected' not in capfd.readouterr().err
