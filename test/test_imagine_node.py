@@ -95,7 +95,8 @@ def test_sensor_frame_cloud_is_placed_by_pose_and_mounting(ros_context, ros_exec
         assert wait_for(lambda: h.node.session.sparse_status()[0] == n + 1, 5.0)
     h.drive(positions, quats, stamps, every=10)
     assert h.wait_tiles(2)
-    assert h.node.session.sparse_status() == (0, 41 * 3)
+    # The worker places waiting returns when it next looks at the track, not synchronously with the last pose.
+    assert wait_for(lambda: h.node.session.sparse_status() == (0, 41 * 3), 5.0), h.node.session.sparse_status()
     left, right = _left_right(h.tiles)
     assert left == pytest.approx(20.0, abs=1.0)
     assert -9.0 <= right <= -6.0, right
@@ -119,7 +120,7 @@ def test_range_sensor_returns_set_the_width(ros_context, ros_executor):
         assert wait_for(lambda: h.node.session.sparse_status()[0] == sent, 5.0)
     h.drive(positions, quats, stamps, every=10)
     assert h.wait_tiles(2)
-    assert h.node.session.sparse_status()[1] == sent
+    assert wait_for(lambda: h.node.session.sparse_status()[1] == sent, 5.0), (h.node.session.sparse_status(), sent)
     left, right = _left_right(h.tiles)
     assert 6.0 <= left <= 9.0, left
     assert right == pytest.approx(-20.0, abs=1.0)
