@@ -139,22 +139,20 @@ class ImagineNode(Node):
             if self._model is not None:
                 seconds = warm_up(self.session.config, self._model, stopping)
                 self.get_logger().info(f'model warmed up in {seconds:.1f} s')
-        except GdmError as exc:
+        except Exception as exc:  # the first tile will tell whether the model really cannot run
             if not isinstance(exc, Cancelled):
-                self.get_logger().warning(f'model warm-up failed: {exc}')
+                self.get_logger().warning(f'model warm-up failed: {type(exc).__name__}: {exc}')
         while not stopping():
             self._wake.wait(timeout=0.5)
             self._wake.clear()
             while not stopping() and (job := self.session.next_job()) is not None:
                 try:
-                    result = self.session.run(job, self._model, stopping)
+                    self._send(job, self.session.run(job, self._model, stopping))
                 except Cancelled:
                     return
-                except GdmError as exc:
-                    self.session.warn('imagine', f'{job.describe()} failed: {exc}; skipping it')
+                except Exception as exc:  # any failure costs the tile, never the worker thread
+                    self.get_logger().error(f'{job.describe()} failed: {type(exc).__name__}: {exc}; skipping it')
                     self.session.skip(job)
-                    continue
-                self._send(job, result)
 
     def _send(self, job: TileJob, result: ImaginedMap) -> None:
         """Pack a finished tile and the whole map here, off the executor, and hand them over for publishing."""
