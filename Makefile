@@ -8,11 +8,14 @@ PYTEST_ARGS ?=
 DATA ?= data
 .PHONY: setup lint demo test data train benchmark benchmark-quick demo-bag clean-venv
 
-$(STAMP): requirements.txt setup.py setup.cfg package.xml
+$(STAMP): requirements.txt setup.py setup.cfg package.xml scripts/imagine_node
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --disable-pip-version-check -q -r requirements.txt
 	$(PY) -m pip install --disable-pip-version-check -q --no-deps --no-build-isolation -e .
 	@# setup.cfg sends console scripts to lib/gdm_ros (where `ros2 run` looks); link them onto the venv's PATH too.
+	@# imagine_node gets the fast launcher (scripts/imagine_node: signals held from its first line), run by this venv.
+	@{ echo '#!$(abspath $(PY)) -S'; tail -n +2 scripts/imagine_node; } > $(VENV)/lib/gdm_ros/imagine_node
+	@chmod +x $(VENV)/lib/gdm_ros/imagine_node
 	@for f in $(VENV)/lib/gdm_ros/*; do ln -sf "../lib/gdm_ros/$$(basename $$f)" $(VENV)/bin/; done
 	@touch $(STAMP)
 

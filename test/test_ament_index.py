@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from conftest import REPO
+
 PACKAGE = 'gdm_ros'
 
 
@@ -59,5 +61,8 @@ def test_every_console_script_is_an_executable_ros2_run_finds(venv_prefix):
     # The executable runs with the venv's interpreter (its shebang), as `ros2 run gdm_ros imagine_node` would.
     shebang = found['imagine_node'].read_text().splitlines()[0]
     assert Path(shebang[2:].split()[0]).resolve() == Path(sys.executable).resolve(), shebang
+    # ... and it is the fast launcher, which holds SIGINT/SIGTERM back from its first line (test_node_shutdown.py).
+    launcher = (REPO / 'scripts' / 'imagine_node').read_text().splitlines()[1:]
+    assert found['imagine_node'].read_text().splitlines()[1:] == launcher
     result = subprocess.run([str(found['gdm_imagine']), '--help'], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0 and 'usage' in result.stdout.lower(), result.stderr

@@ -3,8 +3,9 @@ Ctrl-C with save_on_shutdown. Each must end with status 0, no traceback, no roso
 double Ctrl-C) a complete PLY. The 2 s goal is the benchmark's (benchmarks/node/bench_stops.py, 50 stops); here a
 hang guard keeps a loaded CI machine from failing the suite, and the slowest stop is reported.
 
-Start-up stops begin 0.8 s after the process: before that the interpreter itself and setuptools' wrapper script
-run (the venv's .pth bootstrap, importlib.metadata), before any gdm_ros code can install a handler."""
+Start-up stops include signals 0.05 and 0.15 s after the process started, while scripts/imagine_node (the launcher
+`make setup` installs) holds the signals back during its imports; only the interpreter's own first ~30 ms are
+out of reach (a signal there ends the process by its default action)."""
 from __future__ import annotations
 
 import importlib.util
@@ -45,12 +46,13 @@ def publish(ros_context, ros_executor):
     return send
 
 
-def test_twelve_consecutive_stops_are_clean(publish, tmp_path, capsys):
+def test_fourteen_consecutive_stops_are_clean(publish, tmp_path, capsys):
     bench = _bench_stops()
     stops = [('idle', signal.SIGINT, 0.0), ('idle', signal.SIGTERM, 0.0), ('double', signal.SIGINT, 0.0),
-             ('startup', signal.SIGINT, 0.8), ('startup', signal.SIGTERM, 1.5), ('startup', signal.SIGINT, 2.5),
-             ('startup', signal.SIGTERM, 3.5), ('mid_tile', signal.SIGINT, 0.0), ('mid_tile', signal.SIGTERM, 0.0),
-             ('idle', signal.SIGTERM, 0.0), ('double', signal.SIGINT, 0.0), ('idle', signal.SIGINT, 0.0)]
+             ('startup', signal.SIGINT, 0.05), ('startup', signal.SIGTERM, 0.15), ('startup', signal.SIGINT, 0.8),
+             ('startup', signal.SIGTERM, 1.5), ('startup', signal.SIGINT, 2.5), ('startup', signal.SIGTERM, 3.5),
+             ('mid_tile', signal.SIGINT, 0.0), ('mid_tile', signal.SIGTERM, 0.0), ('idle', signal.SIGTERM, 0.0),
+             ('double', signal.SIGINT, 0.0), ('idle', signal.SIGINT, 0.0)]
     results = [bench.stop_once(scenario, sig, tmp_path / f'{k:02d}', publish, delay, limit=_HANG_GUARD_S)
                for k, (scenario, sig, delay) in enumerate(stops)]
     slowest = max(results, key=lambda r: r.seconds)

@@ -178,16 +178,16 @@ def stop_once(scenario: str, sig: signal.Signals, folder: Path,
 
 
 def plan(stops: int) -> list[tuple[str, signal.Signals, float]]:
-    """``stops`` stops cycling through the scenarios and both signals, start-up delays spread over 0.8-4 s.
+    """``stops`` stops cycling through the scenarios and both signals, start-up delays spread over 0.05-4 s.
 
-    Not earlier: for the first few tenths of a second the interpreter and setuptools' wrapper script run (the
-    venv's .pth bootstrap, importlib.metadata), before any gdm_ros code can install a signal handler.
+    Not earlier: in its first ~30 ms the interpreter itself starts, before the first line of scripts/imagine_node
+    can hold the signals back (a signal there ends the process by its default action).
     """
     out = []
     for k in range(stops):
         scenario = SCENARIOS[k % len(SCENARIOS)]
         sig = signal.SIGINT if (k // len(SCENARIOS)) % 2 == 0 or scenario == 'double' else signal.SIGTERM
-        out.append((scenario, sig, 0.8 + (k * 0.37) % 3.2))
+        out.append((scenario, sig, 0.05 + (k * 0.37) % 3.95))
     return out
 
 

@@ -6,10 +6,12 @@ publisher's context is invalid", and a second Ctrl-C raises KeyboardInterrupt wh
 instance half-way through writing a PLY file). Here a signal only *requests* the stop: the main thread runs the
 node's own shutdown while ROS is still up, and shuts ROS down last; signals arriving meanwhile are absorbed.
 
-Start-up (importing rclpy, scipy and torch, loading a checkpoint) takes seconds, so during it the first SIGINT or
-SIGTERM raises KeyboardInterrupt at once and the process exits quietly with status 0. That is why this module
-imports nothing heavy at the top: the console scripts enter here (:func:`imagine_node`) and install the handlers
-before the node's module is imported.
+Start-up (importing rclpy, scipy and torch, loading a checkpoint) takes seconds and makes nothing that a stop
+could lose, so a signal during it ends the process at once, quietly, with status 0 (``os._exit``). It does not
+raise KeyboardInterrupt: raised inside an import, C extensions turn it into other errors (numpy reports a failed
+import of its C core) and the process died with a traceback. This module imports nothing heavy at the top: the
+console scripts enter here (:func:`imagine_node`) and install the handlers before the node's module is imported,
+and ``scripts/imagine_node`` (what ``make setup`` installs) holds both signals back from its first line until then.
 """
 from __future__ import annotations
 
@@ -40,12 +42,14 @@ class StopRequest:
         self._starting = True
         for sig in _SIGNALS:
             signal.signal(sig, self._on_signal)
+        # scripts/imagine_node blocks both signals before its imports; one that arrived meanwhile is delivered
+        # to the handler now (a no-op when nothing blocked them).
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGNALS)
 
     def _on_signal(self, signum: int, frame: FrameType | None) -> None:
         self.requested.set()
         if self._starting:
-            self._starting = False  # a second signal while the start-up unwinds must not raise again
-            raise KeyboardInterrupt
+            _exit_now(0)
 
     def started(self) -> None:
         """From now on a signal only sets :attr:`requested` (the node is up and can stop in order)."""
@@ -90,29 +94,21 @@ def run_node(name: str, make: Callable[[], N], on_stop: Callable[[N], None], arg
         stop: the signal handlers, when the caller installed them already.
 
     Returns:
-        The exit status: 0 after a signal (also one during start-up), 1 when the start-up failed (one line on
-        stderr says why).
+        The exit status: 0 after a signal (one during start-up ends the process at once, also with 0), 1 when the
+        start-up failed (one line on stderr says why).
     """
     stop = stop or StopRequest()
-    try:
-        import rclpy
-        from rclpy.signals import SignalHandlerOptions
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
 
-        from gdm_ros.errors import ConfigError, GdmError
-    except KeyboardInterrupt:
-        return 0
+    from gdm_ros.errors import ConfigError, GdmError
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except KeyboardInterrupt:
-        return 0
     except Exception as exc:  # rclpy raises its C-level RCLError for malformed --ros-args
         print(f'error: {name}: cannot initialise ROS: {str(exc).splitlines()[0]}', file=sys.stderr)
         return 1
     try:
         node = make()
-    except KeyboardInterrupt:  # stopped during start-up (importing torch, loading a checkpoint)
-        rclpy.try_shutdown()
-        return 0
     except GdmError as exc:
         reason = f'parameter {exc.key!r}: {exc.reason}' if isinstance(exc, ConfigError) else str(exc)
         print(f'error: {name}: {reason}', file=sys.stderr)
@@ -130,13 +126,15 @@ def _console(module: str) -> NoReturn:
     would break the 2 s stop, and a worker thread still inside torch then aborts the process. By then the node
     is shut down, its files are written and closed, and ROS is shut down; only the output streams need a flush.
     """
-    stop = StopRequest()
-    try:
-        status = int(importlib.import_module(module).main(None, stop))
-    except KeyboardInterrupt:  # while importing the node's module
-        status = 0
+    stop = StopRequest()  # delivers a signal that scripts/imagine_node held back during its imports
+    status = int(importlib.import_module(module).main(None, stop))
     for sig in _SIGNALS:  # nothing is left to stop: later signals must not kill a process that is ending well
         signal.signal(sig, signal.SIG_IGN)
+    _exit_now(status)
+
+
+def _exit_now(status: int) -> NoReturn:
+    """End the process with ``status`` after flushing the output streams, without the interpreter's teardown."""
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(status)
