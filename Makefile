@@ -36,7 +36,7 @@ demo: setup
 	$(VENV)/bin/gdm_demo
 
 lint: setup  ## the lint and type gate (ruff.toml, setup.cfg [mypy])
-	$(VENV)/bin/ruff check gdm_ros test benchmarks
+	$(VENV)/bin/ruff check gdm_ros test benchmarks scripts/imagine_node
 	$(VENV)/bin/mypy
 
 test: setup lint  ## the lint and type gate, then the whole pytest suite
