@@ -55,7 +55,7 @@ from gdm_ros.config import SamplingConfig, VehicleConfig
 from gdm_ros.denoiser import Denoiser
 from gdm_ros.diffusion import ChainedRules, CleanSampleRule, SampleBounds, Sampler, make_sampler
 from gdm_ros.errors import Cancelled, GdmError
-from gdm_ros.free_space import DrivenVolume
+from gdm_ros.free_space import DrivenVolume, road_under
 from gdm_ros.grouping import assign_to_groups, corridor_features, corridor_origins, station_frames
 from gdm_ros.model import GroupBatch
 
@@ -120,7 +120,8 @@ def _chunks(cell: np.ndarray, counts: np.ndarray, batch_points: int, halo: int,
 
 def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: Denoiser, sampling: SamplingConfig,
                    rng: np.random.Generator, *, known: np.ndarray | None = None,
-                   vehicle: VehicleConfig | None = None, should_stop: Callable[[], bool] | None = None,
+                   vehicle: VehicleConfig | None = None, driven_road: np.ndarray | None = None,
+                   should_stop: Callable[[], bool] | None = None,
                    progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Generate the points of every corridor group by reverse diffusion (see the module docstring).
 
@@ -133,6 +134,8 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
         known: (K, 3) world points the map must pass through, or None.
         vehicle: the vehicle that drove the path; with ``sampling.free_driven_volume`` the volume it swept is kept
             free (:mod:`gdm_ros.free_space`). None: no such knowledge.
+        driven_road: (D, 3) world road points under every pass of the drive near these groups
+            (:func:`gdm_ros.free_space.road_under`); None: the road under the corridor's own stations.
         should_stop: asked before every sampler step; True stops the generation.
         progress: show a tqdm bar over the sampler steps.
 
@@ -160,7 +163,8 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
     device = model.device
     rules: list[CleanSampleRule] = [rule for rule in (_height_bounds(sampling, device),) if rule is not None]
     if vehicle is not None and sampling.free_driven_volume:
-        rules.append(DrivenVolume(np.asarray(corridor.lateral)[group], vehicle, device))
+        road = _own_road(corridor, origins) if driven_road is None else driven_road
+        rules.append(DrivenVolume(road, origins[group], frames[group], vehicle, device))
     sampler = make_sampler(model.schedule, sampling, rules[0] if len(rules) == 1 else ChainedRules(rules)
                            if rules else None)
     gen = torch.Generator(device=device)
@@ -188,6 +192,15 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
         # exactly the given coordinates, not their float32 round trip through the group frame
         points[slots] = np.asarray(known, dtype=np.float64).reshape(-1, 3)[source]
     return points, np.clip(conf, 0.0, 1.0), group
+
+
+def _own_road(corridor: 'Corridor', origins: np.ndarray) -> np.ndarray:
+    """The road under the corridor's own stations (those holding a group): (D, 3) world, densified."""
+    z = np.full(len(corridor.path.points), np.nan)
+    z[corridor.cell[:, 0]] = origins[:, 2]  # the band is flat along the normal: every cell of a station agrees
+    road = np.array(corridor.path.points, dtype=np.float64)
+    road[:, 2] = z
+    return road_under([road[np.isfinite(z)]], 0.0)
 
 
 def _height_bounds(sampling: SamplingConfig, device: torch.device) -> SampleBounds | None:

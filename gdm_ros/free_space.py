@@ -6,49 +6,153 @@ walked on is free and flat), yet an unconstrained network puts points there wher
 and what stands beside it (issue 13: 6.5 % of the imagined points on the demo drive; ground truth: none).
 
 The rule acts on the clean-sample estimate x0 of every sampler step, like the height clip (diffusers'
-``clip_sample``): an estimate that falls inside the volume is put on the road surface below it (height 0, its
-along/lateral position kept), and the sampler steps with the noise that the projected estimate implies. So the
-points that would have gone there are drawn to the road from the first step on, their neighbours in the group and
-on the grid see a road there, and the number of points is unchanged: nothing is deleted after sampling. With DDIM,
-DDPM and DPM-Solver the last step returns the estimate itself, so the final map holds no point inside the volume.
+``clip_sample``): an estimate that falls inside the volume is put on the road surface below it (its horizontal
+position kept), and the sampler steps with the noise that the projected estimate implies. So the points that
+would have gone there are drawn to the road from the first step on, their neighbours in the group and on the grid
+see a road there, and the number of points is unchanged: nothing is deleted after sampling. With DDIM, DDPM and
+DPM-Solver the last step returns the estimate itself, so the final map holds no point inside the volume.
 
-Coordinates: group frames (:mod:`gdm_ros.grouping`): the origin is the road point of the cell, the axes are the
-station's (along, left, up), so a point's height above the road is its local z and its lateral offset from the
-path is the cell's ``Corridor.lateral`` plus its local y.
+Which road: the one under the *nearest driven station* horizontally, from every pass of the drive near the tile,
+not only the station the point's group belongs to. Where a drive comes back along a parallel street, crosses
+itself or turns tightly, a group of one pass can reach the road of another; on a cross slope its points then hang
+in the other pass's swept volume (the stage-1 band is flat along the normal). Only the nearest station's road
+and height count, as in :func:`gdm_ros.metrics.path_frame`, which scores the rule.
+
+Coordinates: the estimates live in group frames (:mod:`gdm_ros.grouping`): the origin is the road point of the
+cell, the columns of the frame are the station's (along, left, up), and "up" is world z, so moving an estimate to
+a road height changes only its local z.
 """
 from __future__ import annotations
 
 import numpy as np
 import torch
+from scipy.spatial import cKDTree
 
 from gdm_ros.config import VehicleConfig
 
 #: The bottom of the swept volume above the road [m]: below it lie the road surface and curbs.
 FLOOR = 0.3
 
+#: Spacing of the road points the rule measures against [m]: a point is in the volume when its nearest road point
+#: is within the half width, so coarser points would miss the volume's edge between two stations.
+ROAD_STEP = 0.25
+
 
 class DrivenVolume:
     """Projects clean-point estimates inside the swept volume onto the road (see the module docstring).
 
     Args:
-        lateral: (P,) lateral offset [m] of each point's group anchor from the path (``Corridor.lateral[group]``).
+        road: (D, 3) world points of the road under the driven stations, ``ROAD_STEP`` apart along each pass
+            (:func:`road_under`).
+        origins: (P, 3) world origin of each point's group frame.
+        frames: (P, 3, 3) each point's group frame (world = origin + frame @ local), its third column world z.
         vehicle: the vehicle's half width and height.
         device: where the sample lives.
     """
 
-    def __init__(self, lateral: np.ndarray, vehicle: VehicleConfig, device: torch.device):
-        self.lateral = torch.from_numpy(np.asarray(lateral, dtype=np.float32)).to(device)
+    def __init__(self, road: np.ndarray, origins: np.ndarray, frames: np.ndarray, vehicle: VehicleConfig,
+                 device: torch.device):
+        road = np.asarray(road, dtype=np.float64).reshape(-1, 3)
         self.half_width = float(vehicle.half_width)
         self.top = float(vehicle.height)
+        self._tree = cKDTree(road[:, :2]) if len(road) else None
+        self._road_z = road[:, 2]
+        self._near_road = _NearRoad(road[:, :2], self.half_width)
+        self._origins = torch.from_numpy(np.asarray(origins, dtype=np.float32)).to(device)
+        self._frames = torch.from_numpy(np.asarray(frames, dtype=np.float32)).to(device)
+
+    def _lift(self, x0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(inside (P,) bool, height above the nearest road (P,))`` of the estimates ``x0`` (local frames)."""
+        world = self._origins + torch.bmm(self._frames, x0[:, :, None])[:, :, 0]
+        points = world.detach().double().cpu().numpy()
+        height = np.full(len(points), np.nan)
+        if self._tree is not None and len(points):
+            # most points lie far from every road: the tree is asked only about those the raster cannot rule out
+            ask = np.flatnonzero(self._near_road(points[:, :2]))
+            distance, index = self._tree.query(points[ask, :2], k=1, distance_upper_bound=self.half_width)
+            near = np.isfinite(distance)
+            height[ask[near]] = points[ask[near], 2] - self._road_z[index[near]]
+        h = torch.from_numpy(height).to(x0)
+        inside = (h > FLOOR) & (h < self.top)  # NaN (no road within the half width) compares False
+        return inside, h
 
     def inside(self, x0: torch.Tensor) -> torch.Tensor:
         """(P,) bool: which estimates lie inside the swept volume."""
-        z = x0[:, 2]
-        return ((self.lateral + x0[:, 1]).abs() < self.half_width) & (z > FLOOR) & (z < self.top)
+        return self._lift(x0)[0]
 
     def clip(self, x0: torch.Tensor) -> torch.Tensor:
-        """``x0`` with the estimates inside the volume put on the road (height 0)."""
-        return torch.where(self.inside(x0)[:, None], x0 * _FLATTEN.to(x0), x0)
+        """``x0`` with the estimates inside the volume put on the road under them."""
+        inside, height = self._lift(x0)
+        down = torch.zeros_like(x0)
+        down[:, 2] = torch.where(inside, height, torch.zeros_like(height))
+        return x0 - down
 
 
-_FLATTEN = torch.tensor([1.0, 1.0, 0.0])
+class _NearRoad:
+    """A raster of the cells within ``reach`` of some road point: a cheap test that rules most points out."""
+
+    def __init__(self, road_xy: np.ndarray, reach: float):
+        self.cell = max(reach / 2.0, 1e-3)
+        pad = int(np.ceil(reach / self.cell)) + 1  # every cell that holds a point within reach of a road point
+        if not len(road_xy):
+            self.lo, self.grid = np.zeros(2), np.zeros((1, 1), dtype=bool)
+            return
+        self.lo = road_xy.min(axis=0) - (pad + 1) * self.cell
+        ij = np.floor((road_xy - self.lo) / self.cell).astype(np.int64)
+        self.grid = np.zeros(tuple(ij.max(axis=0) + pad + 2), dtype=bool)
+        for di in range(-pad, pad + 1):
+            for dj in range(-pad, pad + 1):
+                self.grid[ij[:, 0] + di, ij[:, 1] + dj] = True
+
+    def __call__(self, xy: np.ndarray) -> np.ndarray:
+        """(N,) bool: may lie within reach of the road (True for all that do, and a few more)."""
+        ij = np.floor((xy - self.lo) / self.cell)
+        shape = np.array(self.grid.shape)
+        inside = np.all((ij >= 0) & (ij < shape), axis=1)
+        out = np.zeros(len(xy), dtype=bool)
+        k = ij[inside].astype(np.int64)
+        out[inside] = self.grid[k[:, 0], k[:, 1]]
+        return out
+
+
+def road_under(passes: list[np.ndarray], ground_offset: float, step: float = ROAD_STEP) -> np.ndarray:
+    """The road under one or more driven polylines, densified to ``step``: (D, 3) world points.
+
+    Args:
+        passes: each an (M, 3) stretch of consecutive pose-frame positions (a stretch of one point is kept as is).
+        ground_offset: height of the pose frame above the road [m].
+        step: the largest distance between consecutive road points [m].
+    """
+    out = []
+    for line in passes:
+        line = np.asarray(line, dtype=np.float64).reshape(-1, 3)
+        if len(line) < 2:
+            out.append(line)
+            continue
+        seg = np.diff(line, axis=0)
+        pieces = np.maximum(1, np.ceil(np.linalg.norm(seg[:, :2], axis=1) / step)).astype(np.int64)
+        start = np.repeat(np.arange(len(seg)), pieces)
+        frac = (np.arange(int(pieces.sum())) - np.repeat(np.cumsum(pieces) - pieces, pieces)) / pieces[start]
+        out.append(np.concatenate([line[start] + frac[:, None] * seg[start], line[-1:]]))
+    road = np.concatenate(out) if out else np.zeros((0, 3))
+    return road - np.array([0.0, 0.0, ground_offset])
+
+
+def passes_near(positions: np.ndarray, lo_xy: np.ndarray, hi_xy: np.ndarray, max_step: float) -> list[np.ndarray]:
+    """The stretches of a driven polyline inside an x-y box, as consecutive runs (one per pass through the box).
+
+    Args:
+        positions: (N, 3) pose-frame positions in driving order.
+        lo_xy: (2,) lower corner of the box.
+        hi_xy: (2,) upper corner.
+        max_step: a step longer than this between consecutive positions is not road (a relocalisation jump, a
+            gap in the input) and splits the run [m].
+    """
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    inside = np.all((positions[:, :2] >= lo_xy) & (positions[:, :2] <= hi_xy), axis=1)
+    index = np.flatnonzero(inside)
+    if not len(index):
+        return []
+    steps = np.linalg.norm(np.diff(positions[index, :2], axis=0), axis=1)
+    breaks = np.flatnonzero((np.diff(index) > 1) | (steps > max_step)) + 1
+    return [positions[run] for run in np.split(index, breaks)]

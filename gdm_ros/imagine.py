@@ -35,6 +35,7 @@ from gdm_ros.assembly import MapAssembly
 from gdm_ros.config import GdmConfig
 from gdm_ros.corridor import Corridor, build_corridor, cell_keys, check_sparse, keys_to_cells
 from gdm_ros.errors import Cancelled, GdmError
+from gdm_ros.free_space import passes_near, road_under
 from gdm_ros.paths import ResampledPath, check_positions, resample_path
 
 if TYPE_CHECKING:  # pragma: no cover - torch is only imported for stage 2
@@ -43,6 +44,8 @@ if TYPE_CHECKING:  # pragma: no cover - torch is only imported for stage 2
 _STREAM_WIDTHS = 0
 _STREAM_TILE = 1
 _OWNERSHIP_HALF_WINDOW = 3
+#: A step between consecutive driven positions longer than this is a jump, not road [m].
+_MAX_ROAD_STEP = 5.0
 
 
 @dataclass(frozen=True)
@@ -89,6 +92,8 @@ class Tile:
         corridor: its stage-1 corridor (stations indexed into the tile's path with margin).
         rng: the tile's random stream (for stage 2 or a baseline).
         known: (K, 3) sparse returns that fall in the tile's cells (Mode 3), else (0, 3).
+        driven: (D, 3) world road points under every pass of the drive near the tile (the driven volume's floor,
+            :func:`gdm_ros.free_space.road_under`).
     """
 
     index: int
@@ -96,6 +101,7 @@ class Tile:
     corridor: Corridor
     rng: np.random.Generator
     known: np.ndarray
+    driven: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -142,8 +148,11 @@ def tile_margin(config: GdmConfig) -> float:
 
 def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, *,
                s_range: tuple[float, float] | None = None, skip_keys: np.ndarray | None = None,
-               seed: int | None = None) -> Iterator[Tile]:
+               seed: int | None = None, driven: np.ndarray | None = None) -> Iterator[Tile]:
     """Stage 1 of a path, tile by tile (see the module docstring); shared by ``imagine`` and the baselines.
+
+    ``driven``: the whole drive's pose positions when ``positions`` is only a window of it (the node's track);
+    None: ``positions`` is the whole drive. Its passes near a tile bound the driven volume (:attr:`Tile.driven`).
 
     Raises:
         PathError: the path is malformed or shorter than one spacing.
@@ -169,6 +178,9 @@ def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConf
     reach = float(np.hypot(ccfg.sparse_window, 1.5 * ccfg.width_max)) + 2.0 * ccfg.spacing
     use_sparse = ccfg.mode == 3 and len(sparse) > 0
     widest = max(ccfg.width, ccfg.width_range[1], ccfg.width_max) + 2.0 * ccfg.spacing  # farthest centroid
+    drive = path.points if driven is None else check_positions(driven)
+    # a point's nearest driven station lies within the half width: farther passes cannot bound it
+    drive_reach = widest + float(config.vehicle.half_width) + 2.0 * ccfg.spacing
     done = CellSet()
     if skip_keys is not None and len(bounds):
         # A node passes its whole map's keys; only those near the stations generated now can matter.
@@ -192,7 +204,10 @@ def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConf
         known = near[np.isin(cell_keys(near, ccfg.spacing), corridor.keys)] if use_sparse else near
         station = int(round(a / ccfg.spacing))
         rng = np.random.default_rng([seed, _STREAM_TILE, station])
-        yield Tile(index=index, s_range=(a, b), corridor=corridor, rng=rng, known=known)
+        passes = passes_near(drive, sub.points[:, :2].min(axis=0) - drive_reach,
+                             sub.points[:, :2].max(axis=0) + drive_reach, _MAX_ROAD_STEP)
+        yield Tile(index=index, s_range=(a, b), corridor=corridor, rng=rng, known=known,
+                   driven=road_under(passes, ccfg.ground_offset))
 
 
 def count_tiles(positions: np.ndarray, config: GdmConfig, s_range: tuple[float, float] | None = None) -> int:
@@ -232,8 +247,8 @@ def points_per_group(corridor: Corridor, points_per_meter: float) -> np.ndarray:
 
 def imagine_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, model: 'Denoiser | None', *,
                   s_range: tuple[float, float] | None = None, skip_keys: np.ndarray | None = None,
-                  seed: int | None = None, should_stop: Callable[[], bool] | None = None,
-                  progress: bool = False) -> Iterator[TileResult]:
+                  seed: int | None = None, driven: np.ndarray | None = None,
+                  should_stop: Callable[[], bool] | None = None, progress: bool = False) -> Iterator[TileResult]:
     """Imagine the map around a path tile by tile, yielding each tile as soon as it is made.
 
     Arguments, randomness and errors are those of :func:`imagine`, which is this generator joined; the errors are
@@ -250,7 +265,7 @@ def imagine_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmC
             raise GdmError(f'model must be a gdm_ros.denoiser.Denoiser (e.g. load_checkpoint(...).model) or None, '
                            f'got {type(model).__name__}')
     known_on = config.corridor.mode == 3 and config.imagine.sparse_constraint
-    tiles = iter_tiles(positions, sparse, config, s_range=s_range, skip_keys=skip_keys, seed=seed)
+    tiles = iter_tiles(positions, sparse, config, s_range=s_range, skip_keys=skip_keys, seed=seed, driven=driven)
     total = count_tiles(positions, config, s_range)
     with tqdm(total=total, desc='imagining', unit='tile', disable=not progress) as bar:
         for tile in tiles:
@@ -265,8 +280,8 @@ def imagine_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmC
                 counts = points_per_group(corridor, config.imagine.points_per_meter)
                 known = tile.known if known_on and len(tile.known) else None
                 points, conf, group = denoise_groups(corridor, counts, model, config.sampling, tile.rng, known=known,
-                                                     vehicle=config.vehicle, should_stop=should_stop,
-                                                     progress=progress and total == 1)
+                                                     vehicle=config.vehicle, driven_road=tile.driven,
+                                                     should_stop=should_stop, progress=progress and total == 1)
             else:
                 points, conf, group = np.zeros((0, 3)), np.zeros(0, np.float32), np.zeros(0, np.int64)
             yield TileResult(tile=tile, points=points, confidence=conf, group=group)
@@ -276,8 +291,8 @@ def imagine_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmC
 
 def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, model: 'Denoiser | None', *,
             s_range: tuple[float, float] | None = None, skip_keys: np.ndarray | None = None,
-            seed: int | None = None, should_stop: Callable[[], bool] | None = None,
-            progress: bool = False) -> ImaginedMap:
+            seed: int | None = None, driven: np.ndarray | None = None,
+            should_stop: Callable[[], bool] | None = None, progress: bool = False) -> ImaginedMap:
     """Imagine the map around a path: the tiles of :func:`imagine_tiles` joined into one map.
 
     Args:
@@ -290,6 +305,8 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
         s_range: generate only stations with global arc length in ``[s0, s1)`` (the node's new tiles).
         skip_keys: world cell keys already mapped (:attr:`ImaginedMap.keys` of earlier calls); not generated again.
         seed: overrides ``config.imagine.seed``.
+        driven: (K, 3) the whole drive's positions when ``positions`` is a window of it (the node's track): every
+            pass near a tile bounds the volume kept free (``sampling.free_driven_volume``). None: ``positions``.
         should_stop: asked between tiles and before every sampler step; True raises Cancelled (a node shutting
             down).
         progress: show a tqdm progress bar over the tiles.
@@ -305,7 +322,7 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
     """
     assembly = MapAssembly(started=time.perf_counter())
     for made in imagine_tiles(positions, sparse, config, model, s_range=s_range, skip_keys=skip_keys, seed=seed,
-                              should_stop=should_stop, progress=progress):
+                              driven=driven, should_stop=should_stop, progress=progress):
         assembly.add(made.tile.corridor, made.points, made.confidence, made.group)
     return assembly.build()
 

@@ -9,14 +9,23 @@ import torch
 from gdm_ros.config import CorridorConfig, SamplingConfig, ScheduleConfig, VehicleConfig
 from gdm_ros.corridor import build_corridor
 from gdm_ros.denoise import denoise_groups
-from gdm_ros.free_space import FLOOR, DrivenVolume
+from gdm_ros.free_space import FLOOR, ROAD_STEP, DrivenVolume, passes_near, road_under
 from gdm_ros.model import GroupBatch
 from gdm_ros.paths import resample_path
 
 
+def _straight_road(length: float = 20.0, z: float = 0.0) -> np.ndarray:
+    x = np.arange(-length, length + 0.5, 1.0)
+    return road_under([np.stack([x, np.zeros_like(x), np.full_like(x, z)], axis=1)], 0.0)
+
+
 def test_estimates_inside_the_volume_go_to_the_road_and_the_others_stay():
+    # group frames: origins at the road at lateral offsets 0, 1, -1.2, 2, 0.5, 0; axes = world axes
     lateral = np.array([0.0, 1.0, -1.2, 2.0, 0.5, 0.0])
-    rule = DrivenVolume(lateral, VehicleConfig(half_width=1.5, height=2.5), torch.device('cpu'))
+    origins = np.stack([np.zeros(6), lateral, np.zeros(6)], axis=1)
+    frames = np.repeat(np.eye(3)[None], 6, axis=0)
+    rule = DrivenVolume(_straight_road(), origins, frames, VehicleConfig(half_width=1.5, height=2.5),
+                        torch.device('cpu'))
     x0 = torch.tensor([[0.2, 0.3, 1.0],     # inside: on the path, 1 m up
                        [0.0, 0.4, 2.4],     # inside: lateral 1.4 m, just under the roof
                        [0.1, -0.2, 0.5],    # inside on the right: lateral -1.4 m
@@ -26,9 +35,43 @@ def test_estimates_inside_the_volume_go_to_the_road_and_the_others_stay():
     out = rule.clip(x0.clone())
     inside = np.array([True, True, True, False, False, False])
     np.testing.assert_array_equal(rule.inside(x0).numpy(), inside)
-    np.testing.assert_allclose(out[inside, 2].numpy(), 0.0)
+    np.testing.assert_allclose(out[inside, 2].numpy(), 0.0, atol=1e-6)
     np.testing.assert_allclose(out[inside, :2].numpy(), x0[inside, :2].numpy())  # along/lateral kept
     np.testing.assert_allclose(out[~inside].numpy(), x0[~inside].numpy())
+
+
+def test_a_point_of_one_pass_over_another_pass_goes_to_that_pass_road():
+    """A return pass 8 m to the left and 1 m higher (a cross slope): its band reaches the first pass's road at
+    the height of its own road, 1 m above the first pass's, inside the first pass's swept volume."""
+    roads = np.concatenate([_straight_road(), _straight_road(z=1.0) + np.array([0.0, 8.0, 0.0])])
+    origins = np.array([[0.0, 8.0, 1.0], [0.0, 8.0, 1.0], [0.0, 8.0, 1.0]])  # groups of the second pass
+    frames = np.repeat(np.eye(3)[None], 3, axis=0)
+    rule = DrivenVolume(roads, origins, frames, VehicleConfig(), torch.device('cpu'))
+    x0 = torch.tensor([[0.0, -8.0, 0.0],    # on its own band, over the first road: 1 m above it -> down to it
+                       [0.0, -4.0, 0.0],    # half way: 4 m from both roads, outside both volumes
+                       [0.0, 0.0, 0.5]])    # on its own road, 0.5 m up: inside its own volume -> its road
+    out = rule.clip(x0.clone()).numpy()
+    np.testing.assert_allclose(out[0], [0.0, -8.0, -1.0], atol=1e-6)  # world z 0: the first road
+    np.testing.assert_allclose(out[1], [0.0, -4.0, 0.0])
+    np.testing.assert_allclose(out[2], [0.0, 0.0, 0.0], atol=1e-6)
+
+
+def test_passes_split_at_jumps_and_box_edges():
+    def street(x0: float, x1: float, y: float) -> np.ndarray:
+        x = np.arange(x0, x1, 1.0 if x1 > x0 else -1.0)
+        return np.stack([x, np.full_like(x, y), np.zeros_like(x)], axis=1)
+
+    drive = np.concatenate([street(0, 20, 0.0),     # first pass, in the box
+                            street(40, 46, 0.0),    # a 21 m jump inside the box: a new run, no road between
+                            street(300, 310, 0.0),  # out of the box
+                            street(19, -1, 3.0)])   # the same street driven back, 3 m to the left
+    passes = passes_near(drive, np.array([-1.0, -1.0]), np.array([50.0, 10.0]), max_step=5.0)
+    assert [len(p) for p in passes] == [20, 6, 20]
+    road = road_under(passes, ground_offset=1.7)
+    first = road_under(passes[:1], ground_offset=1.7)
+    assert len(first) == 77 and np.all(np.linalg.norm(np.diff(first[:, :2], axis=0), axis=1) <= ROAD_STEP + 1e-9)
+    assert not np.any((road[:, 0] > 19.5) & (road[:, 0] < 39.5) & (road[:, 1] == 0.0))  # no road across the jump
+    np.testing.assert_allclose(road[:, 2], -1.7)
 
 
 @dataclasses.dataclass
