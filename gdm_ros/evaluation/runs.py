@@ -33,6 +33,9 @@ from gdm_ros.metrics import evaluate, plausibility
 
 #: Bumped when a run's stored scores change (a cached result without them must be computed again).
 SCORES_VERSION = 2
+#: Bumped when the generation code makes other maps from the same inputs and settings (the fingerprint holds the
+#: settings, not the code): 2 = the driven volume measured against every pass of the drive.
+GENERATION_VERSION = 2
 
 
 @dataclass(frozen=True)
@@ -70,7 +73,7 @@ def fingerprint(spec: RunSpec, checkpoint_digest: str) -> str:
         'checkpoint': checkpoint_digest if spec.method.startswith('gdm') else None,
         'sparse': [spec.sparse_per_block, spec.sparse_seed] if spec.mode == 3 else None,
         'gt': hashlib.sha256(gt.tobytes()).hexdigest(), 'path': hashlib.sha256(seq.positions.tobytes()).hexdigest(),
-        'scores': [SCORES_VERSION, dataclasses.asdict(cfg.vehicle)],
+        'scores': [SCORES_VERSION, dataclasses.asdict(cfg.vehicle)], 'generation': GENERATION_VERSION,
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
