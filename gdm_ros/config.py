@@ -321,12 +321,15 @@ def validate(section: Any, prefix: str = '') -> Any:
         choices = f.metadata.get('choices')
         if choices is not None and value not in choices:
             raise ConfigError(key, f'{value!r} is not one of {list(choices)}')
+        # No setting means anything by NaN or +-inf, and NaN passes every range test (it fails every comparison):
+        # refuse them in every number, also those without a range and inside lists (e.g. sampling.clip_vertical).
+        for k, item in enumerate(value if isinstance(value, tuple) else (value,)):
+            if isinstance(item, float) and not abs(item) < float('inf'):
+                where = f'{key}[{k}]' if isinstance(value, tuple) else key
+                raise ConfigError(where, f'{item!r} is not a finite number')
         bounds = f.metadata.get('range')
         if bounds is not None:
             lo, hi = bounds
-            # NaN fails every comparison, so the bounds alone let it through; this test refuses NaN and +-inf.
-            if isinstance(value, float) and not abs(value) < float('inf'):
-                raise ConfigError(key, f'{value!r} is not a finite number')
             if (lo is not None and value < lo) or (hi is not None and value > hi):
                 raise ConfigError(key, f'{value!r} is outside [{lo}, {hi}]')
     _check_cross_field(section, prefix)

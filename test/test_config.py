@@ -81,6 +81,9 @@ def test_reg_weight_defaults_to_the_shipped_recipe():
     ({'schedule': {'steps': 10}}, 'schedule.steps'),
     ({'node': {'save_on_shutdown': 'yes'}}, 'node.save_on_shutdown'),
     ({'corridor': 5}, 'corridor'),
+    ({'corridor': {'width': float('nan')}}, 'corridor.width'),
+    ({'sampling': {'clip_vertical': [float('nan'), 40.0]}}, 'sampling.clip_vertical[0]'),  # a list without a range
+    ({'corridor': {'width_range': [15.0, float('inf')]}}, 'corridor.width_range[1]'),
 ])
 def test_bad_values_name_the_key(data, key):
     with pytest.raises(ConfigError) as info:
