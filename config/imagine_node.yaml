@@ -18,8 +18,15 @@
     #   sensor_frames: [velodyne, us_front_left]
     #   sensor_mountings: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0,   3.7, 0.8, 0.5, 0.0, 0.0, 0.785]
     #   range_topics: [ultrasonic/front_left]
-    max_jump: 20.0             # a pose farther than max_jump + max_speed * dt from the last accepted one is
-    max_speed: 40.0            #   rejected [m, m/s]: a pause in the input is driving, a jump at one stamp is not
+    max_jump: 20.0             # a pose farther than max_jump + max_speed * min(dt, max_gap) from the last accepted
+    max_speed: 40.0            #   one is rejected [m, m/s]: a pause in the input is driving, a jump at one stamp is not
+    max_gap: 5.0               # ... and a teleport after a long pause is a jump too [s]
+    reanchor_distance: 30.0    # rejected poses consistent over this distance start a new track segment [m]
+    correction_tolerance: 0.05 # a known pose re-sent moved farther (or turned farther) is a loop-closure
+    correction_heading: 0.01   #   correction the map follows [m, rad]
+    max_correction: 100.0      # a correction moving a pose farther is rejected [m]
+    correction_bend: 0.5       # a tile no rigid motion fits this closely after a correction is imagined again [m]
+    max_sparse_points: 50000   # sparse returns used per tile at most
     # --- stage 1: the corridor of group centroids ---
     mode: 1                    # 1 fixed width, 2 random width in width_range, 3 width from sparse returns
     width: 20.0                # half-width of Mode 1 and the Mode 3 fallback [m]

@@ -181,6 +181,22 @@ class NodeConfig:
     max_speed: float = _f(40.0, lo=0.0, hi=1000.0,
                           doc='poses dt seconds apart may also be max_speed * dt farther apart (dropped messages) '
                               '[m/s]')
+    max_gap: float = _f(5.0, lo=0.01, hi=3600.0,
+                        doc='the max_speed allowance stops growing after this pause, so a teleport is a jump [s]')
+    reanchor_distance: float = _f(30.0, lo=1.0, hi=100000.0,
+                                  doc='rejected poses consistent over this distance start a new track segment '
+                                      '(relocalisation, clock reset) [m]')
+    correction_tolerance: float = _f(0.05, lo=1e-6, hi=1000.0,
+                                     doc='a known pose that comes back moved farther is a correction [m]')
+    correction_heading: float = _f(0.01, lo=1e-6, hi=3.2,
+                                   doc='a known pose that comes back turned farther is a correction [rad]')
+    max_correction: float = _f(100.0, lo=0.01, hi=100000.0,
+                               doc='a correction moving a pose farther is rejected as implausible [m]')
+    correction_bend: float = _f(0.5, lo=0.001, hi=1000.0,
+                                doc='a tile that no rigid motion fits this closely after a correction is imagined '
+                                    'again [m]')
+    max_sparse_points: int = _f(50_000, lo=1, hi=10_000_000,
+                                doc='sparse returns used per tile at most (bounded work per tile)')
     max_map_points: int = _f(2_000_000, lo=1000, doc='above it the published map is voxel-downsampled')
     publish_voxel: float = _f(0.5, lo=0.01, hi=100.0, doc='voxel of the downsampled published map [m]')
     output_dir: str = _f('.', doc='folder of PLY files written by ~/save_map')

@@ -1,11 +1,15 @@
-"""Fault corpus: no exception of any type in a tile may kill the node's worker thread (real rclpy node)."""
+"""Fault corpus: any exception in a tile costs that tile, never the node's worker thread; failures are counted
+and reported (real rclpy nodes)."""
 from __future__ import annotations
 
 import dataclasses
+import threading
 
 import numpy as np
 import torch
+from std_srvs.srv import Trigger
 
+from conftest import wait_for
 from gdm_ros.config import ScheduleConfig
 from node_helpers import Harness, cloud_points, straight_track
 
@@ -37,3 +41,64 @@ def test_a_tile_that_raises_is_skipped_and_the_worker_goes_on(ros_context, ros_e
     x = np.concatenate([cloud_points(m)[0][:, 0] for m in h.tiles])
     assert x.min() >= 29.0 and x.max() >= 89.0  # the failed tile left a gap, the later ones were imagined
     assert h.node._worker.is_alive()
+
+
+def _tiny_checkpoint(tmp_path):
+    from gdm_ros.checkpoints import save_checkpoint
+    from gdm_ros.config import GdmConfig
+    from gdm_ros.model import build_model
+
+    cfg = GdmConfig()
+    cfg = cfg.replace(model=dataclasses.replace(cfg.model, hidden=8, grid_channels=4, grid_layers=1, time_embed=4))
+    return save_checkpoint(tmp_path / 'tiny.pt', build_model(cfg.model), cfg, {'note': 'untrained, test only'})
+
+
+def test_a_tile_whose_forward_raises_is_skipped_and_the_node_goes_on(ros_context, ros_executor, tmp_path, capfd):
+    h = Harness(ros_context, ros_executor, model='checkpoint', checkpoint=str(_tiny_checkpoint(tmp_path)),
+                points_per_meter=20.0, steps=2)
+    broken = threading.Event()
+    broken.set()
+
+    def forward_fails(module, inputs):
+        if broken.is_set():
+            raise RuntimeError('CUDA error: an illegal memory access was encountered (injected)')
+
+    h.node._model.network.register_forward_pre_hook(forward_fails)
+    positions, quats, stamps = straight_track(120.0, step=1.0)
+    h.publish_path(positions[:46], quats[:46], stamps[:46])
+    assert wait_for(lambda: h.node.session.failures[0] >= 1, 30.0), 'the failing tile was not counted'
+    err = capfd.readouterr().err
+    assert 'tile 0 (0-30 m) failed (RuntimeError: CUDA error' in err and 'skipped, the node goes on' in err
+    assert h.node._worker.is_alive() and h.node.session.map_points == 0 and not h.tiles
+
+    broken.clear()
+    h.publish_path(positions[:80], quats[:80], stamps[:80])
+    assert h.wait_tiles(1, timeout=30.0), 'no tile after the failure: the worker is gone'
+    assert h.node._worker.is_alive() and h.node.session.failures[0] == 1
+
+    answer = h.node._on_finish(Trigger.Request(), Trigger.Response())
+    assert answer.success and '1 tile(s) failed so far' in answer.message and 'RuntimeError' in answer.message
+    h.node.shut_down()
+    assert 'map of' in (err := capfd.readouterr().err) and '1 tile(s) failed (last: tile 0' in err
+
+
+def test_an_error_between_tiles_does_not_end_the_worker(ros_context, ros_executor, capfd):
+    """A bug outside the generation (here: the claim itself, made to fail once) is logged and the loop goes on."""
+    h = Harness(ros_context, ros_executor, max_tiles_per_run=1)
+    session = h.node.session
+    real_claim, calls = session._claim, []
+
+    def claim_fails_once():
+        calls.append(1)
+        if len(calls) == 1:
+            raise IndexError('index 7 is out of bounds for axis 0 with size 7 (injected)')
+        return real_claim()
+
+    session._claim = claim_fails_once
+    positions, quats, stamps = straight_track(90.0, step=1.0)
+    h.publish_path(positions[:46], quats[:46], stamps[:46])
+    assert wait_for(lambda: session.failures[0] == 1, 10.0)
+    assert 'the worker between tiles failed (IndexError' in capfd.readouterr().err
+    h.publish_path(positions, quats, stamps)
+    assert h.wait_tiles(2), 'the worker did not go on after the failure'
+    assert np.isfinite(session.snapshot()[0]).all()

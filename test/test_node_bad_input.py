@@ -75,7 +75,9 @@ def test_bad_paths(running, capfd, case):
 
 def test_duplicate_stamps_are_dropped_silently(running, capfd):
     positions, quats, stamps = running.full
-    moved = positions[:46] + [0.0, 3.0, 0.0]  # same stamps, other positions: the first pose received wins
+    # same stamps, positions within correction_tolerance (float noise of a re-sent path): duplicates, not a
+    # correction (a pose moved farther is a correction the map follows: test_fault_node.py)
+    moved = positions[:46] + [0.0, 0.01, 0.0]
     running.path_pub.publish(to_path(moved, quats[:46], stamps[:46], frame_id='map'))
     time.sleep(0.3)
     assert 'rejected' not in capfd.readouterr().err
@@ -101,6 +103,7 @@ BAD_CLOUDS = {
     'missing z': (lambda: _cloud(fields=_cloud().fields[:2]), "no field 'z'"),
     'unknown datatype': (lambda: _cloud(fields=[*_cloud().fields[:2], _field('z', 8, 42)]), 'unknown datatype 42'),
     'unknown frame': (lambda: to_pointcloud2(np.ones((3, 3)), frame_id='camera'), "unknown frame 'camera'"),
+    'wrong is_bigendian': (lambda: _cloud(is_bigendian=True), 'publisher sets is_bigendian wrong'),
 }
 
 

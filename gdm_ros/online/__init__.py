@@ -5,6 +5,8 @@
 - :mod:`~gdm_ros.online.sparse_buffer`: sparse returns waiting for poses, placed by pose and mounting, selected
   near a tile.
 - :mod:`~gdm_ros.online.map_store`: the growing map, its remembered cells and its bounded published view.
+- :mod:`~gdm_ros.online.reanchor`: rejected poses that agree with each other (relocalisation, clock reset).
+- :mod:`~gdm_ros.online.corrections`: moved poses told from duplicates, and the rigid fit a tile follows.
 - :mod:`~gdm_ros.online.transforms`: quaternions, roll-pitch-yaw and 4x4 transforms (no tf2 here).
 - :mod:`~gdm_ros.online.session`: the four composed into one thread-safe object the node feeds.
 """

@@ -6,6 +6,11 @@ due tiles from the *claimed end* on; a worker that fell behind finds several due
 of up to ``max_tiles_per_run`` tiles, so nothing queues without bound. A claimed span is *published* when its
 points are on the wire, or skipped after an error; either way the *published end* moves past it.
 
+A track in several segments (a relocalisation, a clock reset: :mod:`gdm_ros.online.track`) reports each break
+(:meth:`TileScheduler.new_segment`): the rest of the old segment is released without lookahead, like a finish, and
+claims then go on from the new segment's start, so no span reaches across a break. Tiles a correction bent too much
+are handed back (:meth:`TileScheduler.redo`) and claimed again, before any new tile, with their own index.
+
 *Finish* means "the drive has ended": the rest of the track is released without waiting for lookahead. After a
 finish request :meth:`TileScheduler.nothing_left` says whether everything up to the end is published.
 
@@ -16,7 +21,8 @@ serialises the calls.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+import collections
+from dataclasses import dataclass, replace
 
 _EPS = 1e-6
 
@@ -65,6 +71,25 @@ class TileScheduler:
         self._drive_end = 0.0  # set by finish(): imagine up to here without lookahead
         self._next_index = 0
         self._due_since: float | None = None
+        self._breaks: collections.deque[tuple[float, float]] = collections.deque()  # (old end, new start)
+        self._redo: collections.deque[TileSpan] = collections.deque()
+        self._outstanding = 0  # claimed, not yet published
+
+    def new_segment(self, old_end: float, new_start: float) -> None:
+        """The track broke at ``old_end`` and goes on at ``new_start`` (arc lengths [m])."""
+        end = math.floor(old_end / self.spacing) * self.spacing
+        self._breaks.append((end, max(float(new_start), end)))
+
+    def redo(self, spans: list[TileSpan]) -> None:
+        """Imagine these (already published) spans again, before any new tile."""
+        self._redo.extend(spans)
+
+    def _advance(self) -> None:
+        """Step over each break whose old segment has no rest worth a tile left."""
+        while self._breaks and self._breaks[0][0] - self._claimed_end < self.spacing:
+            self._claimed_end = max(self._claimed_end, self._breaks.popleft()[1])
+            if not self._outstanding:
+                self._published_end = max(self._published_end, self._claimed_end)
 
     @property
     def claimed_end(self) -> float:
@@ -82,7 +107,11 @@ class TileScheduler:
         return self._next_index
 
     def due_span(self, track_length: float) -> tuple[float, float] | None:
-        """The span the worker would claim now, or None when nothing is due."""
+        """The span the worker would claim now, or None when nothing is due (a redo is claimed first)."""
+        self._advance()
+        if self._breaks:  # the old segment is over: its rest needs no lookahead
+            limit = min(self._breaks[0][0], self._claimed_end + self.max_tiles_per_run * self.tile_length)
+            return self._claimed_end, limit
         ready = track_length - self.lookahead - self._claimed_end
         count = min(int(ready // self.tile_length), self.max_tiles_per_run)
         if count >= 1:
@@ -99,6 +128,9 @@ class TileScheduler:
 
     def claim(self, track_length: float, now: float) -> TileSpan | None:
         """Hand the due span to the worker (None when nothing is due)."""
+        if self._redo:
+            self._outstanding += 1
+            return replace(self._redo.popleft(), due_since=now)
         span = self.due_span(track_length)
         if span is None:
             return None
@@ -107,11 +139,13 @@ class TileScheduler:
         self._claimed_end = span[1]
         self._next_index += 1
         self._due_since = None
+        self._outstanding += 1
         return claimed
 
     def published(self, span: TileSpan) -> None:
         """``span`` is on the wire, or was skipped after an error: nobody waits for it any more."""
-        self._published_end = max(self._published_end, span.end)
+        self._outstanding = max(0, self._outstanding - 1)
+        self._published_end = max(self._published_end, self._claimed_end if not self._outstanding else span.end)
 
     def finish(self, track_length: float) -> float:
         """The drive has ended: release the rest of the track without lookahead.
@@ -130,4 +164,5 @@ class TileScheduler:
 
     def nothing_left(self) -> bool:
         """True when every claimed and released span is published (nothing more to imagine until the track grows)."""
-        return self._published_end >= self.target_end() - _EPS
+        self._advance()
+        return not (self._redo or self._outstanding or self._breaks) and self._published_end >= self.target_end() - _EPS

@@ -27,10 +27,10 @@ import numpy as np
 from gdm_ros.config import GdmConfig, NodeConfig
 from gdm_ros.errors import GdmError
 from gdm_ros.imagine import ImaginedMap, imagine
-from gdm_ros.online.map_store import MapStore
+from gdm_ros.online.map_store import Followed, MapStore, TileRecord
 from gdm_ros.online.scheduler import TileScheduler, TileSpan
 from gdm_ros.online.sparse_buffer import MAX_WAITING, Added, SparseBuffer, mountings
-from gdm_ros.online.track import PathTrack
+from gdm_ros.online.track import PathTrack, TrackLimits
 
 #: ``on_warning(message)``: receives the warnings, at most one of each kind per ``node.warn_period``
 Warn = Callable[[str], Any]
@@ -47,7 +47,10 @@ class TileJob:
         sparse: (K, 3) world sparse returns near the span, or None.
         skip_keys: cell keys already mapped (the whole map's; :func:`gdm_ros.imagine.iter_tiles` keeps those near).
         config: the configuration at claim time (run-time parameter changes apply from the next tile on).
-        stamp: stamp of the pose that completed the span [ns] (the tile message's stamp, whatever the timing).
+        stamp: stamp of the pose that completed the span [ns] (the tile message's stamp, whatever the timing),
+            unique per tile; a tile imagined again keeps the stamp of the tile it replaces.
+        revision: the track's correction count at claim time (a correction while it is imagined moves it).
+        replaces: it is imagined again after a correction bent it (published as a replacement).
     """
 
     span: TileSpan
@@ -57,6 +60,8 @@ class TileJob:
     skip_keys: np.ndarray
     config: GdmConfig
     stamp: int
+    revision: int = 0
+    replaces: bool = False
 
     @property
     def seed(self) -> int:
@@ -99,18 +104,27 @@ class FinishStatus:
         target: arc length the map reaches once everything released is published [m].
         nothing_left: everything up to ``target`` is already published (a second finish, or no track).
         poses: poses in the track.
+        failed: tiles (or worker rounds between tiles) that raised so far and were skipped.
+        last_failure: the last of them in words ('' when none).
     """
 
     target: float
     nothing_left: bool
     poses: int
+    failed: int = 0
+    last_failure: str = ''
 
     def describe(self) -> str:
+        """The answer of ``~/finish`` in words (with the failed tiles, when there were any)."""
         if self.poses == 0:
-            return 'nothing to imagine: no poses received yet'
-        if self.nothing_left:
-            return f'nothing left to imagine: the map already reaches {self.target:.0f} m, the end of the track'
-        return f'imagining the track up to {self.target:.0f} m'
+            line = 'nothing to imagine: no poses received yet'
+        elif self.nothing_left:
+            line = f'nothing left to imagine: the map already reaches {self.target:.0f} m, the end of the track'
+        else:
+            line = f'imagining the track up to {self.target:.0f} m'
+        if self.failed:
+            line += f'; {self.failed} tile(s) failed so far and were skipped (last: {self.last_failure})'
+        return line
 
 
 class OnlineSession:
@@ -132,12 +146,19 @@ class OnlineSession:
         self._on_warning = on_warning or (lambda message: None)
         self._last_warning: dict[str, float] = {}
         self._clock = clock
-        self._track = PathTrack(node.max_jump, node.max_speed)
+        self._track = PathTrack(limits=TrackLimits(
+            node.max_jump, node.max_speed, node.max_gap, node.reanchor_distance, node.correction_tolerance,
+            node.correction_heading, node.max_correction, segment_align=node.tile_length))
         self._scheduler = TileScheduler(node.tile_length, node.lookahead, node.max_tiles_per_run,
                                         config.corridor.spacing)
         self._sparse = SparseBuffer(mountings(node), node.sparse_voxel)
-        self._store = MapStore(node.max_map_points, node.publish_voxel)
+        self._store = MapStore(node.max_map_points, node.publish_voxel, config.corridor.spacing)
         self._closed = False
+        self._last_tile_stamp = -1
+        self._redo_stamps: dict[int, int] = {}  # index -> stamp of the tiles to imagine again
+        self._follow_revision = 0  # the track revision the map follows
+        self._failed = 0
+        self._last_failure = ''
 
     # ------------------------------------------------------------------ state, read by the node and by tests
     @property
@@ -176,6 +197,11 @@ class OnlineSession:
         with self._lock:
             return len(self._store)
 
+    def records(self) -> list[TileRecord]:
+        """The tiles of the map with their geometry, in the order first made."""
+        with self._lock:
+            return self._store.records
+
     def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
         """The whole map (points, confidence) as read-only views that later tiles do not change."""
         with self._lock:
@@ -204,8 +230,13 @@ class OnlineSession:
                   source: str) -> int:
         """Merge poses in ``frame`` into the track (the first message's frame is adopted when none is set).
 
+        A message in another frame than the track's is dropped whole with the reason: poses of two frames are
+        never mixed (there is no tf2 to relate them). A new track segment (relocalisation, clock reset) is warned
+        about once, unthrottled; a correction is taken here and followed by the map in the worker
+        (:meth:`follow_correction`).
+
         Returns:
-            The number of poses added (duplicates and rejected poses are not; the rejections are warned about).
+            The number of poses added or corrected (duplicates and rejected poses are not; rejections are warned).
         """
         with self._lock:
             if not self._frame:
@@ -213,13 +244,26 @@ class OnlineSession:
             track_frame = self._frame
             if frame == track_frame:
                 update = self._track.add(stamps, positions, quaternions)
+                for old_end, new_start in update.breaks:
+                    self._scheduler.new_segment(old_end, new_start)
                 self._scheduler.track_grew(self._track.length, self._clock())
         if frame != track_frame:
-            self.warn('frame', f'{source} message in frame {frame!r} dropped: the track is in {track_frame!r}')
+            self.warn('frame', f'{source} message in frame {frame!r} dropped: the track is in {track_frame!r} '
+                               f'(a frame change mid-drive is not followed)')
             return 0
-        for reason in update.reasons:
+        for reason in update.reasons if update.rejected else ():
             self.warn(reason.split(':')[0], f'{source}: {update.rejected} pose(s) rejected, {reason}')
-        return update.added
+        for event in update.events:
+            self._on_warning(f'{source}: {event}')
+        if update.corrected:
+            self.warn('correction', f'{source}: {update.corrected} pose(s) of the track came back moved (from pose '
+                                    f'{update.first_corrected} on): the map follows')
+        return update.added + update.corrected
+
+    def history_moved(self, stamps: np.ndarray, positions: np.ndarray, quaternions: np.ndarray) -> bool:
+        """Whether a sample of re-sent poses shows a correction (so the caller converts the whole history)."""
+        with self._lock:
+            return self._track.moved(stamps, positions, quaternions)
 
     def add_sparse(self, frame: str, stamp: int, points: np.ndarray, source: str) -> None:
         """Take (K, 3) sparse returns in ``frame`` stamped ``stamp`` [ns] (see :mod:`sparse_buffer`)."""
@@ -249,13 +293,23 @@ class OnlineSession:
         if span is None:
             return None
         spacing, lookahead = config.corridor.spacing, config.node.lookahead
-        start = max(0.0, math.floor((span.start - lookahead) / spacing) * spacing)
-        positions = self._track.window(start, span.end + lookahead)
+        lo, hi = self._track.segment_bounds(span.start)
+        start = max(lo, math.floor((span.start - lookahead) / spacing) * spacing)
+        positions = self._track.window(start, min(hi, span.end + lookahead))
         reach = config.corridor.width_max + config.corridor.sparse_window
         sparse = self._sparse.select(positions, span.start, reach, use=config.corridor.mode == 3)
-        done = int(np.searchsorted(self._track.s, span.end + lookahead - 1e-9))
-        stamp = int(self._track.stamps[min(done, len(self._track) - 1)])
-        return TileJob(span, positions, float(start), sparse, self._store.keys, config, stamp)
+        if sparse is not None and len(sparse) > config.node.max_sparse_points:
+            # bounded work per tile: an even thinning keeps the coverage of every part of the tile
+            sparse = sparse[np.linspace(0, len(sparse) - 1, config.node.max_sparse_points).astype(np.int64)]
+        replaces = span.index in self._redo_stamps
+        if replaces:
+            stamp = self._redo_stamps.pop(span.index)
+        else:
+            done = int(np.searchsorted(self._track.s, min(hi, span.end + lookahead) - 1e-9))
+            stamp = max(int(self._track.stamps[min(done, len(self._track) - 1)]), self._last_tile_stamp + 1)
+            self._last_tile_stamp = stamp
+        return TileJob(span, positions, float(start), sparse, self._store.keys, config, stamp,
+                       self._track.revision, replaces)
 
     def run(self, job: TileJob, model: Any, should_stop: Callable[[], bool] | None = None) -> ImaginedMap:
         """Imagine ``job`` (without the lock: this is the long part).
@@ -272,13 +326,62 @@ class OnlineSession:
         with self._lock:
             if self._closed:
                 return None
-            self._store.add_tile(result.points, result.confidence, result.keys)
+            record = TileRecord(job.span.index, job.stamp, job.span.start, job.span.end,
+                                job.window_start + np.asarray(result.stations, dtype=np.float64),
+                                np.asarray(result.path, dtype=np.float64), np.asarray(result.centroids),
+                                np.asarray(result.group, dtype=np.int32))
+            self._store.add_tile(result.points, result.confidence, result.keys, record)
+            if job.revision != self._track.revision:
+                self._follow_revision = -1  # made on the track before a correction: the next follow moves it
             points, confidence = self._store.view()
             return MapUpdate(points, confidence, len(self._store), self._store.voxel)
+
+    def follow_correction(self) -> tuple[Followed, MapUpdate] | None:
+        """Move the map after a correction of the track (worker thread: this costs O(map)); None if none is due.
+
+        Tiles the correction bends more than ``correction_bend`` are removed and claimed again (first of all),
+        keeping their index and stamp; the caller republishes the moved tiles and the whole map.
+        """
+        with self._lock:
+            if self._closed or self._track.revision == self._follow_revision:
+                return None
+            self._follow_revision = self._track.revision
+            followed = self._store.follow(self._track.positions_at_s, self._config.node.correction_bend)
+            for record in followed.removed:
+                self._redo_stamps[record.index] = record.stamp
+            self._scheduler.redo([TileSpan(r.index, r.start, r.end, 0.0) for r in followed.removed])
+            points, confidence = self._store.view()
+            update = MapUpdate(points, confidence, len(self._store), self._store.voxel)
+        return followed, update
 
     def skip(self, job: TileJob) -> None:
         """Give up on ``job`` (its generation failed): the map has a gap there, and nobody waits for it."""
         self.published(job.span)
+
+    def failed(self, job: TileJob | None, exc: BaseException) -> str:
+        """Count a failure (of ``job``, or of the worker between tiles), skip the tile, and say what happened.
+
+        Any exception counts, not only :class:`~gdm_ros.errors.GdmError`: a bug in one tile (a torch error, a
+        shape error) must cost that tile, not the worker thread.
+
+        Returns:
+            The one-line reason to log, naming the tile and the exception type.
+        """
+        where = job.describe() if job is not None else 'the worker between tiles'
+        reason = f'{type(exc).__name__}: {exc}'
+        with self._lock:
+            self._failed += 1
+            self._last_failure = f'{where}: {reason}'
+            count = self._failed
+        if job is not None:
+            self.skip(job)
+        return f'{where} failed ({reason}); skipped, the node goes on ({count} failure(s) so far)'
+
+    @property
+    def failures(self) -> tuple[int, str]:
+        """(tiles or worker rounds that failed, the last failure in words)."""
+        with self._lock:
+            return self._failed, self._last_failure
 
     def published(self, span: TileSpan) -> None:
         """``span`` is on the wire."""
@@ -290,7 +393,8 @@ class OnlineSession:
         """The drive has ended: imagine the rest of the track without waiting for lookahead."""
         with self._lock:
             target = self._scheduler.finish(self._track.length)
-            return FinishStatus(target, self._scheduler.nothing_left(), len(self._track))
+            return FinishStatus(target, self._scheduler.nothing_left(), len(self._track), self._failed,
+                                self._last_failure)
 
     def nothing_left(self) -> bool:
         """Everything claimed or released so far is published."""

@@ -1,21 +1,35 @@
 """The driven track: poses merged by stamp from full-history paths, sliding windows or odometry.
 
 Real pose streams repeat themselves (a full-history nav_msgs/Path re-sends every pose; a sliding window re-sends
-the last few), arrive out of order, and now and then carry garbage (NaN after a filter reset, a relocalisation
-jump). :class:`PathTrack` keeps one strictly time-ordered track: a pose whose stamp is already in the track is a
-duplicate and dropped silently; a pose that goes back in time, is not finite, or jumps farther from the last
-accepted pose than ``max_jump + max_speed * dt`` is rejected, and the update says why. The speed term matters: when
-messages are dropped (a stalled executor, a lossy link) the next pose may lie tens of metres ahead after a pause of
-seconds, which is driving, not a relocalisation jump; a fixed distance bound would reject every later pose for ever.
+the last few), arrive out of order, rewrite the past and now and then carry garbage. :class:`PathTrack` keeps a
+time-ordered track made of *segments*:
+
+* A pose whose stamp is already in the track is a duplicate (dropped silently), or a *correction* when it comes
+  back moved by more than ``correction_tolerance`` metres or ``correction_heading`` radians (a loop closure): the
+  track takes the moved poses, unless one of them moves by more than ``max_correction`` metres (a teleport of the
+  history, not a correction: rejected with the reason). Arc length ``s`` is assigned when a pose is first accepted
+  and corrections leave it as it is: it is the coordinate of the tile bookkeeping, which must not shift under
+  tiles already made.
+* A new pose that is not finite, goes back in time, or lies farther from the last accepted pose than
+  ``max_jump + max_speed * min(dt, max_gap)`` is rejected, and the update says why. The speed term covers dropped
+  messages (tens of metres after a pause of seconds is driving); it stops growing after ``max_gap`` seconds, so a
+  teleport after a long pause is a jump, never a phantom road.
+* Rejected poses that agree with each other for ``reanchor_distance`` metres (:mod:`gdm_ros.online.reanchor`) start
+  a new segment: a relocalisation (a jump) or a clock reset (stamps back in time). A new segment starts at an arc
+  length past the old one's end rounded up to ``segment_align`` metres, so no window of the track spans two
+  segments and the first tile of the new one starts on the tile grid.
+
 Pure numpy: no ROS here.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from gdm_ros.errors import PathError
+from gdm_ros.online.reanchor import Candidate, step_allowance
 from gdm_ros.online.transforms import normalize_quaternions, slerp
 
 _IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
@@ -26,50 +40,88 @@ class TrackUpdate:
     """What one :meth:`PathTrack.add` did.
 
     Attributes:
-        added: poses appended.
-        duplicates: poses whose stamp was already in the track (normal for full-history and windowed paths).
+        added: poses appended (those of a new segment included).
+        duplicates: poses whose stamp was already in the track, unmoved (normal for full-history and windowed paths).
+        corrected: poses already in the track that came back moved and were taken.
         rejected: poses rejected.
         reasons: one example message per kind of rejection, in order of first occurrence.
+        breaks: ``(end of the old segment, start of the new one)`` arc lengths of each segment started [m].
+        events: one message per segment started (a relocalisation or a clock reset).
+        first_corrected: index of the first corrected pose in the track, or None.
     """
 
     added: int = 0
     duplicates: int = 0
+    corrected: int = 0
     rejected: int = 0
     reasons: list[str] = field(default_factory=list)
+    breaks: list[tuple[float, float]] = field(default_factory=list)
+    events: list[str] = field(default_factory=list)
+    first_corrected: int | None = None
 
-    def _reject(self, kind: str, message: str) -> None:
-        self.rejected += 1
+    def _reject(self, kind: str, message: str, count: int = 1) -> None:
+        self.rejected += count
         if not any(r.startswith(kind) for r in self.reasons):
             self.reasons.append(f'{kind}: {message}')
 
 
+@dataclass(frozen=True)
+class TrackLimits:
+    """The plausibility rules of a :class:`PathTrack` (see the module docstring; node parameters of the same names).
+
+    Raises:
+        PathError: a limit is not positive (or negative, for those that may be 0), or not finite.
+    """
+
+    max_jump: float = 20.0
+    max_speed: float = 40.0
+    max_gap: float = 5.0
+    reanchor_distance: float = 30.0
+    correction_tolerance: float = 0.05
+    correction_heading: float = 0.01
+    max_correction: float = 100.0
+    segment_align: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ('max_jump', 'max_gap', 'reanchor_distance', 'correction_tolerance', 'correction_heading',
+                     'max_correction', 'segment_align'):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise PathError(f'{name} must be positive and finite, got {value}')
+        if not (math.isfinite(self.max_speed) and self.max_speed >= 0):
+            raise PathError(f'max_speed must not be negative, got {self.max_speed}')
+
+
 class PathTrack:
-    """A growing, time-ordered track of poses with arc length.
+    """A growing, time-ordered track of poses with arc length, in one or more segments.
 
     Args:
         max_jump: largest accepted distance between consecutive accepted poses at (almost) the same stamp [m].
         max_speed: fastest plausible motion [m/s]; poses ``dt`` seconds apart may be ``max_speed * dt`` farther.
+        limits: all rules at once (overrides ``max_jump`` and ``max_speed``); see :class:`TrackLimits`.
+
+    Raises:
+        PathError: a limit is invalid.
     """
 
-    def __init__(self, max_jump: float, max_speed: float = 40.0):
-        if not max_jump > 0:
-            raise PathError(f'max_jump must be positive, got {max_jump}')
-        if not max_speed >= 0:
-            raise PathError(f'max_speed must not be negative, got {max_speed}')
-        self.max_jump = float(max_jump)
-        self.max_speed = float(max_speed)
+    def __init__(self, max_jump: float = 20.0, max_speed: float = 40.0, limits: TrackLimits | None = None):
+        self.limits = limits or TrackLimits(max_jump=float(max_jump), max_speed=float(max_speed))
+        self.max_jump, self.max_speed = self.limits.max_jump, self.limits.max_speed
         self._n = 0
         self._stamps = np.empty(256, dtype=np.int64)
         self._positions = np.empty((256, 3))
         self._quaternions = np.empty((256, 4))
         self._s = np.empty(256)
+        self._segments = [0]  # index of the first pose of each segment
+        self._candidate = Candidate(self.max_jump, self.max_speed, self.limits.max_gap)
+        self.revision = 0  # counts corrections taken
 
     def __len__(self) -> int:
         return self._n
 
     @property
     def stamps(self) -> np.ndarray:
-        """(N,) int64 nanoseconds, strictly increasing (a read-only view)."""
+        """(N,) int64 nanoseconds, strictly increasing within each segment (a read-only view)."""
         return self._view(self._stamps)
 
     @property
@@ -84,25 +136,42 @@ class PathTrack:
 
     @property
     def s(self) -> np.ndarray:
-        """(N,) float64 arc length of each pose from the first [m] (a read-only view)."""
+        """(N,) float64 arc length of each pose, increasing (with a gap between segments) [m] (a read-only view)."""
         return self._view(self._s)
 
     @property
     def length(self) -> float:
-        """Arc length of the whole track [m]."""
+        """Arc length at the last pose [m]."""
         return float(self._s[self._n - 1]) if self._n else 0.0
 
     @property
     def last_stamp(self) -> int | None:
         return int(self._stamps[self._n - 1]) if self._n else None
 
+    @property
+    def segments(self) -> int:
+        """Number of segments (1 until a relocalisation or a clock reset)."""
+        return len(self._segments) if self._n else 0
+
     def _view(self, array: np.ndarray) -> np.ndarray:
         view = array[:self._n]
         view.flags.writeable = False
         return view
 
+    def _slices(self) -> list[slice]:
+        """Index ranges of the segments, newest first."""
+        ends = [*self._segments[1:], self._n]
+        return [slice(a, b) for a, b in zip(self._segments, ends)][::-1]
+
+    def segment_bounds(self, s: float) -> tuple[float, float]:
+        """Arc-length span ``(first, last)`` of the segment that holds (or last ended before) ``s`` [m]."""
+        for sl in self._slices():
+            if self._s[sl.start] <= s or sl.start == 0:
+                return float(self._s[sl.start]), float(self._s[sl.stop - 1])
+        return 0.0, 0.0
+
     def add(self, stamps: np.ndarray, positions: np.ndarray, quaternions: np.ndarray | None = None) -> TrackUpdate:
-        """Merge poses (in message order) into the track.
+        """Merge poses (in message order) into the track: corrections first, then the new poses.
 
         Args:
             stamps: (K,) int64 nanoseconds.
@@ -111,7 +180,7 @@ class PathTrack:
                 leave the orientation unset) is taken as the identity.
 
         Returns:
-            What was added, dropped as duplicate and rejected (with reasons).
+            What was added, dropped as duplicate, corrected and rejected (with reasons).
 
         Raises:
             PathError: the array shapes disagree (a programming error, not a data error).
@@ -130,9 +199,68 @@ class PathTrack:
             return update
         if self._fast_append(stamps, positions, quaternions, update):
             return update
-        for i in range(k):
+        where = self._find(stamps)
+        known = where >= 0
+        if known.any():
+            self._merge_known(where[known], positions[known], quaternions[known], update)
+        for i in np.flatnonzero(~known):
             self._add_one(int(stamps[i]), positions[i], quaternions[i], update)
         return update
+
+    def _find(self, stamps: np.ndarray) -> np.ndarray:
+        """Track index of each stamp already in the track (newest segment first), -1 for the others."""
+        where = np.full(len(stamps), -1, dtype=np.int64)
+        for sl in self._slices():
+            seg = self._stamps[sl]
+            if not len(seg):
+                continue
+            at = np.minimum(np.searchsorted(seg, stamps), len(seg) - 1)
+            hit = (where < 0) & (seg[at] == stamps)
+            where[hit] = sl.start + at[hit]
+        return where
+
+    def moved(self, stamps: np.ndarray, positions: np.ndarray, quaternions: np.ndarray) -> bool:
+        """Whether any of these poses is at a stamp the track holds and came back moved (nothing is changed)."""
+        from gdm_ros.online.corrections import moved_poses
+
+        where = self._find(np.asarray(stamps, dtype=np.int64))
+        known = where >= 0
+        if not known.any():
+            return False
+        moved, _ = moved_poses(self._positions[where[known]], self._quaternions[where[known]], positions[known],
+                               normalize_quaternions(quaternions[known]), self.limits.correction_tolerance,
+                               self.limits.correction_heading)
+        return bool(moved.any())
+
+    def _merge_known(self, index: np.ndarray, positions: np.ndarray, quaternions: np.ndarray,
+                     update: TrackUpdate) -> None:
+        """Poses at stamps the track holds: duplicates, or a correction (taken whole or rejected whole)."""
+        from gdm_ros.online.corrections import moved_poses  # a sibling; imported here to keep the cycle out
+
+        finite = np.isfinite(positions).all(axis=1) & np.isfinite(quaternions).all(axis=1)
+        if not finite.all():
+            bad = int(np.flatnonzero(~finite)[0])
+            update._reject('non-finite pose', f'a correction of pose {int(index[bad])} holds '
+                                              f'{positions[bad].tolist()}, {quaternions[bad].tolist()}',
+                           int((~finite).sum()))
+            index, positions, quaternions = index[finite], positions[finite], quaternions[finite]
+        quaternions = normalize_quaternions(quaternions)
+        moved, shift = moved_poses(self._positions[index], self._quaternions[index], positions, quaternions,
+                                   self.limits.correction_tolerance, self.limits.correction_heading)
+        update.duplicates += int((~moved).sum())
+        if not moved.any():
+            return
+        if shift > self.limits.max_correction:
+            update._reject('correction', f'{int(moved.sum())} pose(s) would move by up to {shift:.1f} m, more than '
+                                         f'max_correction {self.limits.max_correction:g} m: not a correction',
+                           int(moved.sum()))
+            return
+        self._positions[index[moved]] = positions[moved]
+        self._quaternions[index[moved]] = quaternions[moved]
+        update.corrected += int(moved.sum())
+        first = int(index[moved].min())
+        update.first_corrected = first if update.first_corrected is None else min(first, update.first_corrected)
+        self.revision += 1
 
     def _fast_append(self, stamps, positions, quaternions, update: TrackUpdate) -> bool:
         """The common case in one vectorised step: all new, finite, increasing and without jumps."""
@@ -142,40 +270,72 @@ class PathTrack:
             return False
         if self._n and stamps[0] <= self._stamps[self._n - 1]:
             return False
+        if len(self._segments) > 1 and (self._find(stamps) >= 0).any():  # after a clock reset: old stamps ahead
+            return False
         prev = self._positions[self._n - 1:self._n] if self._n else positions[:1]
         prev_t = self._stamps[self._n - 1:self._n] if self._n else stamps[:1]
         steps = np.linalg.norm(np.diff(np.concatenate([prev, positions]), axis=0), axis=1)
-        dt = np.diff(np.concatenate([prev_t, stamps])) * 1e-9
+        dt = np.minimum(np.diff(np.concatenate([prev_t, stamps])) * 1e-9, self.limits.max_gap)
         if (steps > self.max_jump + self.max_speed * dt).any():
             return False
         self._append(stamps, positions, normalize_quaternions(quaternions), steps)
         update.added += len(stamps)
+        self._candidate.clear()
         return True
 
     def _add_one(self, stamp: int, position: np.ndarray, quaternion: np.ndarray, update: TrackUpdate) -> None:
         if not (np.isfinite(position).all() and np.isfinite(quaternion).all()):
             update._reject('non-finite pose', f'position {position.tolist()}, orientation {quaternion.tolist()}')
             return
+        step = 0.0
         if self._n:
             last = int(self._stamps[self._n - 1])
-            if stamp <= last:
-                at = int(np.searchsorted(self._stamps[:self._n], stamp))
-                if at < self._n and self._stamps[at] == stamp:
-                    update.duplicates += 1
-                else:
-                    update._reject('stamp goes back in time',
-                                   f'{(last - stamp) * 1e-9:.3f} s before the last accepted pose')
-                return
             step = float(np.linalg.norm(position - self._positions[self._n - 1]))
             dt = (stamp - last) * 1e-9
-            if step > self.max_jump + self.max_speed * dt:
-                update._reject('jump', f'{step:.1f} m in {dt:.2f} s from the last accepted pose exceeds max_jump '
-                                       f'{self.max_jump:g} m + max_speed {self.max_speed:g} m/s')
+            if stamp <= last and self._find(np.array([stamp]))[0] >= 0:  # added earlier in this message
+                update.duplicates += 1
                 return
-        else:
-            step = 0.0
+            if stamp <= last:
+                update._reject('stamp goes back in time', f'{-dt:.3f} s before the last accepted pose')
+            elif step > step_allowance(self.max_jump, self.max_speed, self.limits.max_gap, dt):
+                update._reject('jump', f'{step:.1f} m in {dt:.2f} s from the last accepted pose exceeds max_jump '
+                                       f'{self.max_jump:g} m + max_speed {self.max_speed:g} m/s * '
+                                       f'min(dt, max_gap {self.limits.max_gap:g} s)')
+            else:
+                self._append(np.array([stamp]), position[None], normalize_quaternions(quaternion[None]),
+                             np.array([step]))
+                update.added += 1
+                self._candidate.clear()
+                return
+            self._candidate.offer(stamp, position, quaternion)
+            if len(self._candidate) >= 2 and self._candidate.length >= self.limits.reanchor_distance:
+                update.rejected -= 1  # this pose is taken after all, with the run it completes
+                self._start_segment(update)
+            return
         self._append(np.array([stamp]), position[None], normalize_quaternions(quaternion[None]), np.array([step]))
         update.added += 1
+
+    def _start_segment(self, update: TrackUpdate) -> None:
+        """The candidate becomes a new segment, starting on the ``segment_align`` grid past the old one's end."""
+        last_stamp, last_position = int(self._stamps[self._n - 1]), self._positions[self._n - 1].copy()
+        old_end = self.length
+        stamps, positions, quaternions = self._candidate.take()
+        align = self.limits.segment_align
+        new_start = math.floor(old_end / align + 1.0) * align
+        steps = np.linalg.norm(np.diff(positions, axis=0), axis=1)
+        self._segments.append(self._n)
+        self._append(stamps, positions, normalize_quaternions(quaternions), np.concatenate([[new_start - old_end],
+                                                                                             steps]))
+        update.added += len(stamps)
+        update.breaks.append((old_end, new_start))
+        if stamps[0] <= last_stamp:
+            what = f'clock reset: stamps went back by {(last_stamp - stamps[0]) * 1e-9:.3f} s and went on'
+        else:
+            what = (f'relocalised: the pose jumped {np.linalg.norm(positions[0] - last_position):.1f} m and stayed '
+                    f'consistent there')
+        update.events.append(f'{what} for {float(steps.sum()):.1f} m ({len(stamps)} poses): segment '
+                             f'{len(self._segments)} of the track starts at {new_start:.0f} m; the map made so far '
+                             f'stays')
 
     def _append(self, stamps: np.ndarray, positions: np.ndarray, quaternions: np.ndarray,
                 steps: np.ndarray) -> None:
@@ -195,44 +355,66 @@ class PathTrack:
         self._s[sl] = start + np.cumsum(steps)
         self._n = need
 
+    def _segment_of_stamp(self, stamp: int) -> slice | None:
+        """The newest segment whose time span holds ``stamp`` (after a clock reset, time spans may overlap)."""
+        for sl in self._slices():
+            if sl.stop > sl.start and self._stamps[sl.start] <= stamp <= self._stamps[sl.stop - 1]:
+                return sl
+        return None
+
     def pose_at(self, stamp: int) -> tuple[np.ndarray, np.ndarray] | None:
-        """Position and orientation interpolated at ``stamp`` [ns] (linear and slerp).
+        """Position and orientation interpolated at ``stamp`` [ns] (linear and slerp), within one segment.
 
         Returns:
-            ``(position (3,), quaternion (4,))``, or None when the stamp lies outside the track's time span.
+            ``(position (3,), quaternion (4,))``, or None when no segment's time span holds the stamp.
         """
-        if not self._n:
+        sl = self._segment_of_stamp(int(stamp))
+        if sl is None:
             return None
-        stamps = self._stamps[:self._n]
-        stamp = int(stamp)
-        if stamp < stamps[0] or stamp > stamps[-1]:
-            return None
-        j = int(np.searchsorted(stamps, stamp))
-        if stamps[j] == stamp:
+        stamps = self._stamps[sl]
+        j = sl.start + int(np.searchsorted(stamps, int(stamp)))
+        if self._stamps[j] == stamp:
             return self._positions[j].copy(), self._quaternions[j].copy()
-        t = (stamp - stamps[j - 1]) / float(stamps[j] - stamps[j - 1])
+        t = (stamp - self._stamps[j - 1]) / float(self._stamps[j] - self._stamps[j - 1])
         position = (1 - t) * self._positions[j - 1] + t * self._positions[j]
         return position, slerp(self._quaternions[j - 1], self._quaternions[j], t)
 
     def s_at(self, stamp: int) -> float | None:
-        """Arc length at ``stamp`` (None outside the time span)."""
-        if not self._n or not self._stamps[0] <= stamp <= self._stamps[self._n - 1]:
+        """Arc length at ``stamp`` (None when no segment's time span holds it)."""
+        sl = self._segment_of_stamp(int(stamp))
+        if sl is None:
             return None
-        return float(np.interp(float(stamp), self._stamps[:self._n].astype(np.float64), self._s[:self._n]))
+        return float(np.interp(float(stamp), self._stamps[sl].astype(np.float64), self._s[sl]))
+
+    def positions_at_s(self, s: np.ndarray) -> np.ndarray:
+        """(M, 3) positions interpolated at arc lengths ``s``, each within the segment that holds it (clipped)."""
+        s = np.asarray(s, dtype=np.float64)
+        out = np.zeros((len(s), 3))
+        left = np.ones(len(s), dtype=bool)
+        for sl in self._slices():  # newest first: each s belongs to the newest segment starting before it
+            mine = left & ((s >= self._s[sl.start]) | (sl.start == 0))
+            for k in range(3):
+                out[mine, k] = np.interp(s[mine], self._s[sl], self._positions[sl, k])
+            left &= ~mine
+        return out
 
     def window(self, s0: float, s1: float) -> np.ndarray:
-        """Positions covering arc length [s0, s1] (clipped to the track), with ends interpolated at s0 and s1.
+        """Positions covering arc length [s0, s1] within the segment of ``s0``, with ends interpolated.
 
         Exact ends make the samples of every window fall on the same global stations when ``s0`` is a multiple
-        of the resampling spacing, so pieces generated from different windows join without seams.
+        of the resampling spacing, so pieces generated from different windows join without seams. A window never
+        reaches into another segment: between segments lies no road.
 
         Returns:
             (M, 3) float64; empty when the window misses the track.
         """
-        s = self._s[:self._n]
-        s0, s1 = max(float(s0), 0.0), min(float(s1), self.length)
-        if self._n < 2 or s1 <= s0:
+        lo, hi = self.segment_bounds(float(s0))
+        s0, s1 = max(float(s0), lo), min(float(s1), hi)
+        first = int(np.searchsorted(self._s[:self._n], lo))
+        last = int(np.searchsorted(self._s[:self._n], hi, side='right'))
+        s, positions = self._s[first:last], self._positions[first:last]
+        if len(s) < 2 or s1 <= s0:
             return np.empty((0, 3))
         inside = (s > s0) & (s < s1)
-        ends = np.stack([np.interp([s0, s1], s, self._positions[:self._n, k]) for k in range(3)], axis=1)
-        return np.concatenate([ends[:1], self._positions[:self._n][inside], ends[1:]])
+        ends = np.stack([np.interp([s0, s1], s, positions[:, k]) for k in range(3)], axis=1)
+        return np.concatenate([ends[:1], positions[inside], ends[1:]])

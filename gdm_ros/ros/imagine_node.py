@@ -20,7 +20,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from nav_msgs.msg import Odometry
@@ -40,6 +40,9 @@ from gdm_ros.ros import params, qos, spin
 from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns, to_pointcloud2
 from gdm_ros.ros.poses import PoseSeries, from_odometry, from_path
 
+_Outgoing = tuple[PointCloud2, PointCloud2, str, TileSpan, bool]  # tile, whole map, log line, span, replaces
+
+
 class ImagineNode(Node):
     """The imagine_node ROS 2 node. It never spins itself: add it to an executor (see :func:`main`).
 
@@ -58,7 +61,8 @@ class ImagineNode(Node):
         self.session = OnlineSession(params.build_config(params.values(self), self._base), self.get_logger().warning)
         node_cfg = self.session.config.node
         self._wake, self._stop = threading.Event(), threading.Event()
-        self._outbox: queue.SimpleQueue[tuple[PointCloud2, PointCloud2, str, TileSpan]] = queue.SimpleQueue()
+        self._last_path_stamp: int | None = None  # newest pose stamp of the previous path message
+        self._outbox: queue.SimpleQueue[_Outgoing] = queue.SimpleQueue()
         self.tile_latencies: list[float] = []  # seconds from the completing input to publication
 
         inputs, outputs = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
@@ -72,6 +76,8 @@ class ImagineNode(Node):
             self.create_subscription(Range, topic, self._on_range, qos.SENSOR_DATA, callback_group=inputs)
         self._map_pub = self.create_publisher(PointCloud2, 'imagined_map', qos.LATCHED_MAP)
         self._tile_pub = self.create_publisher(PointCloud2, 'imagined_map/tile', qos.TILE)
+        self._replaced_pub = self.create_publisher(PointCloud2, 'imagined_map/tile_replaced', qos.TILE)
+        self._corrected: queue.SimpleQueue[tuple[list[PointCloud2], PointCloud2, str]] = queue.SimpleQueue()
         self.create_service(Trigger, '~/save_map', self._on_save_map, callback_group=outputs)
         self.create_service(Trigger, '~/finish', self._on_finish, callback_group=outputs)
         self._guard = self.create_guard_condition(self._publish_results, callback_group=outputs)
@@ -100,8 +106,37 @@ class ImagineNode(Node):
                                     'message, stamped with the header')
             self._add_poses(self._restamped(from_path(msg, newer_than=2 ** 62)), 'path')
             return
-        series = from_path(msg, newer_than=self.session.last_stamp)
+        series = from_path(msg, newer_than=self._convert_after(msg))
         self._add_poses(self._restamped(series) if len(msg.poses) == 1 and series.stamps[0] == 0 else series, 'path')
+
+    def _convert_after(self, msg: PathMsg) -> int | None:
+        """Poses of a path message newer than this need converting (None: all of them).
+
+        Normally the poses after the previous message's newest: a full-history path then costs O(new poses). A
+        message whose newest pose is older than the previous one's (a clock reset, a replay) is converted whole
+        once, so that the track sees the new time line in full; a moved history (a correction) too.
+        """
+        newest = stamp_to_ns(msg.poses[-1].header.stamp) if msg.poses else None
+        previous, self._last_path_stamp = self._last_path_stamp, newest
+        if previous is None or newest is None or newest < previous or self._history_moved(msg):
+            return None
+        return previous
+
+    def _history_moved(self, msg: PathMsg, probes: int = 32) -> bool:
+        """Whether the re-sent history of a full path moved (a loop closure), judged on a sample of its poses.
+
+        Converting a long history costs O(poses) per message; the sample (spread over the history, plus its
+        newest poses, where local smoothing acts) costs O(probes), and only a moved history is converted whole.
+        """
+        last = self.session.last_stamp
+        old = len(msg.poses)
+        while last is not None and old > 0 and stamp_to_ns(msg.poses[old - 1].header.stamp) > last:
+            old -= 1
+        if last is None or old == 0:
+            return False
+        picks = sorted({*np.linspace(0, old - 1, probes).astype(int).tolist(), *range(max(0, old - probes), old)})
+        sample = from_path(PathMsg(header=msg.header, poses=[msg.poses[i] for i in picks]))
+        return self.session.history_moved(sample.stamps, sample.positions, sample.quaternions)
 
     def _restamped(self, series: PoseSeries) -> PoseSeries:
         """The last pose of ``series`` stamped with the header stamp (or now, when the header has none)."""
@@ -145,14 +180,40 @@ class ImagineNode(Node):
         while not stopping():
             self._wake.wait(timeout=0.5)
             self._wake.clear()
-            while not stopping() and (job := self.session.next_job()) is not None:
-                try:
-                    self._send(job, self.session.run(job, self._model, stopping))
-                except Cancelled:
-                    return
-                except Exception as exc:  # any failure costs the tile, never the worker thread
-                    self.get_logger().error(f'{job.describe()} failed: {type(exc).__name__}: {exc}; skipping it')
-                    self.session.skip(job)
+            try:
+                self._imagine_due_tiles(stopping)
+            except Cancelled:
+                return
+            except Exception as exc:  # a bug between tiles must not end the worker either
+                self.get_logger().error(self.session.failed(None, exc))
+
+    def _imagine_due_tiles(self, stopping: Callable[[], bool]) -> None:
+        self._follow_correction()
+        while not stopping() and (job := self.session.next_job()) is not None:
+            try:
+                self._send(job, self.session.run(job, self._model, stopping))
+            except Cancelled:
+                raise
+            except Exception as exc:  # any failure costs the tile, never the worker thread
+                self.get_logger().error(self.session.failed(job, exc))
+            self._follow_correction()
+
+    def _follow_correction(self) -> None:
+        """After a correction of the track: move the map, republish the moved tiles as replacements and the map."""
+        t0 = time.perf_counter()
+        outcome = self.session.follow_correction()
+        if outcome is None:
+            return
+        followed, update = outcome
+        frame = self.session.frame
+        tiles = [to_pointcloud2(m.points, {'confidence': m.confidence}, frame, m.record.stamp) for m in followed.moved]
+        stamp = max((r.stamp for r in self.session.records()), default=0)
+        whole = to_pointcloud2(update.points, {'confidence': update.confidence}, frame, stamp)
+        self._corrected.put((tiles, whole, f'correction: {len(followed.moved)} tile(s) moved, '
+                                           f'{len(followed.removed)} to imagine again, {followed.dropped_points} '
+                                           f'point(s) of cells now mapped twice dropped, in '
+                                           f'{time.perf_counter() - t0:.2f} s'))
+        self._guard.trigger()
 
     def _send(self, job: TileJob, result: ImaginedMap) -> None:
         """Pack a finished tile and the whole map here, off the executor, and hand them over for publishing."""
@@ -163,13 +224,20 @@ class ImagineNode(Node):
         frame = self.session.frame
         tile_msg = to_pointcloud2(result.points, {'confidence': result.confidence}, frame, job.stamp)
         map_msg = to_pointcloud2(update.points, {'confidence': update.confidence}, frame, job.stamp)
-        self._outbox.put((tile_msg, map_msg, job.report(result, update, time.perf_counter() - t0), job.span))
+        line = job.report(result, update, time.perf_counter() - t0) + (' (replaces a tile)' if job.replaces else '')
+        self._outbox.put((tile_msg, map_msg, line, job.span, job.replaces))
         self._guard.trigger()
 
     def _publish_results(self) -> None:
+        while not self._corrected.empty():
+            replaced, whole, line = self._corrected.get()
+            for msg in replaced:
+                self._replaced_pub.publish(msg)
+            self._map_pub.publish(whole)
+            self.get_logger().info(line)
         while not self._outbox.empty():
-            tile_msg, map_msg, line, span = self._outbox.get()
-            self._tile_pub.publish(tile_msg)
+            tile_msg, map_msg, line, span, replaces = self._outbox.get()
+            (self._replaced_pub if replaces else self._tile_pub).publish(tile_msg)
             if self._outbox.empty():  # a backlog republishes only the newest whole map
                 self._map_pub.publish(map_msg)
             self.session.published(span)
@@ -222,8 +290,11 @@ class ImagineNode(Node):
         """The end of the process (ROS still up): stop the worker, report, and save the map when asked to."""
         stopped = self.stop()
         track, session = self.session.track, self.session
+        failed, last = session.failures
         self.get_logger().info(f'stopped: track of {len(track)} poses over {track.length:.0f} m, map of '
-                               f'{session.map_points} points' + ('' if stopped else '; a tile in progress abandoned'))
+                               f'{session.map_points} points, {failed} tile(s) failed'
+                               + (f' (last: {last})' if failed else '')
+                               + ('' if stopped else '; a tile in progress abandoned'))
         if session.config.node.save_on_shutdown and session.map_points:
             try:
                 self.get_logger().info(f'map saved to {self.save_map()}')

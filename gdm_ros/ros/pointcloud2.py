@@ -171,7 +171,8 @@ def from_pointcloud2(msg: PointCloud2, fields: Iterable[str] = ()) -> tuple[np.n
 
     Raises:
         PointCloudError: the layout is inconsistent (data length, row_step, point_step), a field has an unknown
-            datatype or overruns the point, x/y/z or a requested field is missing.
+            datatype or overruns the point, x/y/z or a requested field is missing, or the ``is_bigendian`` flag
+            is wrong (see :func:`_check_byte_order`).
     """
     wanted = list(fields)
     layout = _layout(msg)
@@ -196,6 +197,7 @@ def from_pointcloud2(msg: PointCloud2, fields: Iterable[str] = ()) -> tuple[np.n
     cloud = np.ndarray(shape=(height, width), dtype=dtype, buffer=buffer,
                        strides=(int(msg.row_step), int(msg.point_step)))
     xyz = [_first_element(cloud[name]).reshape(-1) for name in _XYZ]
+    _check_byte_order(msg, xyz)
     points = np.stack(xyz, axis=1).astype(np.float64)
     finite = np.isfinite(points).all(axis=1)
     keep = None if finite.all() else finite
@@ -207,6 +209,47 @@ def from_pointcloud2(msg: PointCloud2, fields: Iterable[str] = ()) -> tuple[np.n
         column = column.astype(column.dtype.newbyteorder('='))
         values[name] = column if keep is None else column[keep]
     return points, values
+
+
+#: coordinates whose magnitude lies outside this range (or that are not finite) are implausible in metres
+_PLAUSIBLE = (1e-15, 1e9)
+_BYTE_ORDER_SAMPLE = 1024
+
+
+def _implausible(values: np.ndarray) -> float:
+    """Fraction of coordinate values no sensor reports: non-finite, or non-zero but outside :data:`_PLAUSIBLE`."""
+    with np.errstate(invalid='ignore', over='ignore'):
+        magnitude = np.abs(values.astype(np.float64))
+        bad = ~np.isfinite(magnitude) | ((magnitude > 0) & ((magnitude < _PLAUSIBLE[0]) | (magnitude > _PLAUSIBLE[1])))
+    return float(bad.mean()) if values.size else 0.0
+
+
+def _check_byte_order(msg: PointCloud2, xyz: list[np.ndarray]) -> None:
+    """Refuse float coordinates that only make sense with the other byte order (a wrong ``is_bigendian``).
+
+    A float32 written little-endian and read big-endian turns 12.5 into about 1e-40 or into NaN: that is not an
+    error of the layout, and dropping the values as "no return" would hide a misconfigured driver. Checked on a
+    sample of at most :data:`_BYTE_ORDER_SAMPLE` points, so the cost does not grow with the cloud.
+
+    Args:
+        msg: the message (for its flag).
+        xyz: the x, y, z columns as read (views of the buffer in the flagged byte order).
+
+    Raises:
+        PointCloudError: most sampled coordinates are implausible as read, and plausible byte-swapped.
+    """
+    if not xyz[0].size or any(c.dtype.kind != 'f' for c in xyz):
+        return
+    step = max(1, xyz[0].size // _BYTE_ORDER_SAMPLE)
+    sample = [c[::step] for c in xyz]
+    if _implausible(np.concatenate(sample)) <= 0.5:
+        return
+    swapped = np.concatenate([c.view(c.dtype.newbyteorder()) for c in sample])
+    if _implausible(swapped) < 0.1:
+        flag = 'true' if msg.is_bigendian else 'false'
+        raise PointCloudError(f'PointCloud2 coordinates decode to values like 1e-40 or non-finite ones with '
+                              f'is_bigendian {flag}, and to plausible ones with the other byte order: the '
+                              f'publisher sets is_bigendian wrong; message dropped')
 
 
 def _first_element(column: np.ndarray) -> np.ndarray:

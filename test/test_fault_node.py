@@ -1,0 +1,86 @@
+"""imagine_node under track faults, through a real rclpy executor: teleports, relocalisation, clock resets,
+corrections (a corrected path moves the published map)."""
+from __future__ import annotations
+
+import numpy as np
+from sensor_msgs.msg import PointCloud2
+
+from conftest import wait_for
+from gdm_ros.ros import qos
+from node_helpers import DT, Harness, cloud_points, straight_track
+
+SEC = 1_000_000_000
+
+
+def _made_first_tile(h):
+    positions, quats, stamps = straight_track(100.0, step=1.0)
+    h.drive(positions[:46], quats[:46], stamps[:46], every=15)
+    assert h.wait_tiles(1) and len(h.tiles) == 1
+    return positions, quats, stamps
+
+
+def test_a_teleport_after_a_pause_is_rejected_then_the_new_place_is_imagined(ros_context, ros_executor, capfd):
+    h = Harness(ros_context, ros_executor, max_tiles_per_run=1)
+    positions, quats, stamps = _made_first_tile(h)
+    before = np.array(h.node.session.snapshot()[0])
+    # 26 s later, 1 km away: max_speed * dt alone would allow it; the max_gap cap does not
+    t1 = int(stamps[45]) + 26 * SEC
+    there = positions[:80] + [1000.0, 500.0, 0.0]
+    new_stamps = t1 + DT * np.arange(80, dtype=np.int64)
+    h.publish_path(there[:5], quats[:5], new_stamps[:5])
+    assert wait_for(lambda: 'max_gap 5 s' in capfd.readouterr().err, 5.0)
+    assert len(h.node.session.track) == 46
+    for end in range(10, 81, 10):  # the robot goes on at the new place: after reanchor_distance it is trusted
+        h.publish_path(there[:end], quats[:end], new_stamps[:end])
+        assert wait_for(lambda: len(h.node.session.track) >= 46 + end or h.node.session.track.segments < 2
+                        and end < 31, 5.0)
+    err = capfd.readouterr().err
+    assert err.count('relocalised: the pose jumped') == 1 and 'segment 2 of the track starts at' in err
+    assert h.node.session.track.segments == 2
+    assert h.wait_tiles(2), 'no tile at the new place'
+    np.testing.assert_array_equal(h.node.session.snapshot()[0][:len(before)], before)  # the old tile stays
+    new_points, _ = cloud_points(h.tiles[-1])
+    assert new_points[:, 0].min() > 990.0  # no phantom road between the two places
+
+
+def test_a_clock_reset_starts_a_new_segment_with_one_warning(ros_context, ros_executor, capfd):
+    h = Harness(ros_context, ros_executor, max_tiles_per_run=1, reanchor_distance=20.0)
+    positions, quats, stamps = _made_first_tile(h)
+    reset = SEC + DT * np.arange(100, dtype=np.int64)  # the pose source restarted: its clock begins at 1 s
+    for end in range(46, 101, 6):
+        h.publish_path(positions[46:end], quats[46:end], reset[46:end])
+        wait_for(lambda: h.node.session.track.last_stamp == reset[end - 1] or h.node.session.track.segments < 2,
+                 2.0)
+    assert wait_for(lambda: len(h.node.session.track) == 100, 5.0)
+    err = capfd.readouterr().err
+    assert err.count('clock reset: stamps went back by') == 1
+    assert h.wait_tiles(2), 'no tile after the clock reset'
+
+
+def test_a_corrected_path_moves_the_published_map(ros_context, ros_executor):
+    h = Harness(ros_context, ros_executor, max_tiles_per_run=1)
+    replaced: list[PointCloud2] = []
+    h.client.create_subscription(PointCloud2, 'imagined_map/tile_replaced', replaced.append, qos.TILE)
+    positions, quats, stamps = straight_track(100.0, step=1.0)
+    h.drive(positions, quats, stamps, every=20)
+    assert h.wait_tiles(3)
+    first_tiles = {(t.header.stamp.sec, t.header.stamp.nanosec) for t in h.tiles}
+    before = np.array(h.node.session.snapshot()[0])
+    c, s = np.cos(0.04), np.sin(0.04)
+    rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    corrected = positions @ rot.T + [2.0, -1.5, 0.0]
+    n_maps = len(h.maps)
+    h.publish_path(corrected, quats, stamps)  # the loop closure: same stamps, every pose moved
+    assert wait_for(lambda: len(replaced) >= 3 and len(h.maps) > n_maps, 10.0), 'no replaced tiles on the wire'
+    assert {(t.header.stamp.sec, t.header.stamp.nanosec) for t in replaced} == first_tiles
+    assert len(h.tiles) == 3  # replacements are not new tiles
+    map_points, _ = cloud_points(h.maps[-1])
+    expect = before @ rot.T + [2.0, -1.5, 0.0]
+    assert len(map_points) == len(expect)
+    np.testing.assert_allclose(np.sort(map_points[:, 0]), np.sort(expect[:, 0]), atol=1e-3)
+    np.testing.assert_allclose(np.sort(map_points[:, 1]), np.sort(expect[:, 1]), atol=1e-3)
+    # the drive goes on on the corrected track
+    more, mq, ms = straight_track(160.0, step=1.0)
+    h.publish_path(more @ rot.T + [2.0, -1.5, 0.0], mq, ms)
+    assert h.wait_tiles(4)
+
