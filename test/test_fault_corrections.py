@@ -60,13 +60,13 @@ def test_a_rigid_correction_moves_every_tile_by_its_fit():
     rot, shift = rotation_z(0.05), np.array([3.0, -1.0, 0.0])
     assert session.add_poses(stamps, positions @ rot.T + shift, None, 'map', 'path') > 0
     assert any('came back moved' in w for w in warnings)
-    outcome = session.follow_correction()
-    assert outcome is not None and session.follow_correction() is None  # once per correction
-    followed, update = outcome
+    followed = session.follow_correction()
+    assert followed is not None and session.follow_correction() is None  # once per correction
     assert len(followed.moved) == 3 and not followed.removed and followed.dropped_points == 0
     np.testing.assert_allclose(session.snapshot()[0], before @ rot.T + shift, atol=1e-6)
     assert [m.record.stamp for m in followed.moved] == [j.stamp for j in jobs]  # replacements keep their stamp
-    assert update.total == len(before)
+    assert followed.map.total == len(before) and followed.stamp == jobs[-1].stamp
+    assert followed.describe().startswith('correction: 3 tile(s) moved, 0 to imagine again')
     # the map goes on from the corrected track: new tiles join the moved ones
     more, ahead = straight(161)
     session.add_poses(more, ahead @ rot.T + shift, None, 'map', 'path')
@@ -81,7 +81,7 @@ def test_a_correction_that_bends_a_tile_imagines_it_again_with_its_index_and_sta
     bent = positions.copy()
     bent[40:, 1] = (bent[40:, 0] - 40.0) * 0.2  # a 11 degree turn in the middle of tile 1 (30-60 m)
     session.add_poses(stamps, bent, None, 'map', 'path')
-    followed, _ = session.follow_correction()
+    followed = session.follow_correction()
     assert [r.index for r in followed.removed] == [1]
     assert [m.record.index for m in followed.moved] == [2]  # tile 0 did not move, tile 2 moved rigidly
     redo = session.next_job()
@@ -111,9 +111,8 @@ def test_cells_a_corrected_loop_maps_twice_stay_with_the_first_tile():
     closed[60:, 1] = 0.0  # the loop closure: the way back was on the same road
     closed[60:, 2] = 0.0
     session.add_poses(stamps, closed, None, 'map', 'path')
-    outcome = session.follow_correction()
-    assert outcome is not None
-    followed, _ = outcome
+    followed = session.follow_correction()
+    assert followed is not None
     # the tiles of the way back were bent (a 40 m shift over a U-turn) or moved onto the road already mapped
     assert followed.dropped_points > 0 or followed.removed
     while (job := session.next_job()) is not None:

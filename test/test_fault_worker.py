@@ -28,13 +28,13 @@ class _Broken:
 
 def test_a_tile_that_raises_is_skipped_and_the_worker_goes_on(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor)
-    h.node._model = _Broken()  # the worker reads its model per tile; the broken one fails every tile
+    h.node._worker.model = _Broken()  # the worker reads its model per tile; the broken one fails every tile
     positions, quats, stamps = straight_track(130.0, step=1.0)
     h.publish_path(positions[:60], quats[:60], stamps[:60])  # tile 0 (0-30 m) becomes due
     assert h.wait_track(60)
     assert not h.wait_tiles(1, timeout=3.0)  # the tile failed: nothing published
     assert h.node._worker.is_alive()
-    h.node._model = None  # the stage-1 baseline: the same worker must imagine the next tiles
+    h.node._worker.model = None  # the stage-1 baseline: the same worker must imagine the next tiles
     h.publish_path(positions, quats, stamps)  # tiles 1-3 (30-120 m) become due; the worker may join them
     assert h.wait_track(len(positions))
     assert h.wait_tiles(1)
@@ -63,7 +63,7 @@ def test_a_tile_whose_forward_raises_is_skipped_and_the_node_goes_on(ros_context
         if broken.is_set():
             raise RuntimeError('CUDA error: an illegal memory access was encountered (injected)')
 
-    h.node._model.network.register_forward_pre_hook(forward_fails)
+    h.node._worker.model.network.register_forward_pre_hook(forward_fails)
     positions, quats, stamps = straight_track(120.0, step=1.0)
     h.publish_path(positions[:46], quats[:46], stamps[:46])
     assert wait_for(lambda: h.node.session.failures[0] >= 1, 30.0), 'the failing tile was not counted'

@@ -9,4 +9,6 @@
 - :mod:`~gdm_ros.online.corrections`: moved poses told from duplicates, and the rigid fit a tile follows.
 - :mod:`~gdm_ros.online.transforms`: quaternions, roll-pitch-yaw and 4x4 transforms (no tf2 here).
 - :mod:`~gdm_ros.online.session`: the four composed into one thread-safe object the node feeds.
+- :mod:`~gdm_ros.online.jobs`: what the session hands out (tile jobs, map updates, corrections followed).
+- :mod:`~gdm_ros.online.worker`: the thread that owns the model and imagines the due tiles of a session.
 """

@@ -18,7 +18,6 @@ import datetime
 import math
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -27,104 +26,14 @@ import numpy as np
 from gdm_ros.config import GdmConfig, NodeConfig
 from gdm_ros.errors import GdmError
 from gdm_ros.imagine import ImaginedMap, imagine
-from gdm_ros.online.map_store import Followed, MapStore, TileRecord
+from gdm_ros.online.jobs import Correction, FinishStatus, MapUpdate, TileJob
+from gdm_ros.online.map_store import MapStore, TileRecord
 from gdm_ros.online.scheduler import TileScheduler, TileSpan
 from gdm_ros.online.sparse_buffer import MAX_WAITING, Added, SparseBuffer, mountings
 from gdm_ros.online.track import PathTrack, TrackLimits
 
 #: ``on_warning(message)``: receives the warnings, at most one of each kind per ``node.warn_period``
 Warn = Callable[[str], Any]
-
-
-@dataclass(frozen=True)
-class TileJob:
-    """Everything the worker needs to imagine one claimed span, copied out of the session.
-
-    Attributes:
-        span: the claimed span (index, arc-length interval, due time).
-        positions: (M, 3) the track from a lookahead before the span to a lookahead past it.
-        window_start: arc length of ``positions[0]`` [m].
-        sparse: (K, 3) world sparse returns near the span, or None.
-        skip_keys: cell keys already mapped (the whole map's; :func:`gdm_ros.imagine.iter_tiles` keeps those near).
-        config: the configuration at claim time (run-time parameter changes apply from the next tile on).
-        stamp: stamp of the pose that completed the span [ns] (the tile message's stamp, whatever the timing),
-            unique per tile; a tile imagined again keeps the stamp of the tile it replaces.
-        revision: the track's correction count at claim time (a correction while it is imagined moves it).
-        replaces: it is imagined again after a correction bent it (published as a replacement).
-    """
-
-    span: TileSpan
-    positions: np.ndarray
-    window_start: float
-    sparse: np.ndarray | None
-    skip_keys: np.ndarray
-    config: GdmConfig
-    stamp: int
-    revision: int = 0
-    replaces: bool = False
-
-    @property
-    def seed(self) -> int:
-        """Tile ``k`` is imagined with ``config.imagine.seed + k``."""
-        return self.config.imagine.seed + self.span.index
-
-    @property
-    def s_range(self) -> tuple[float, float]:
-        """The span in the arc length of ``positions``."""
-        return self.span.start - self.window_start, self.span.end - self.window_start
-
-    def describe(self) -> str:
-        return f'tile {self.span.index} ({self.span.start:.0f}-{self.span.end:.0f} m)'
-
-    def report(self, result: ImaginedMap, update: MapUpdate, pack_seconds: float) -> str:
-        """The log line of the finished tile."""
-        span = self.span
-        line = (f'tile {span.index}: path {span.start:.0f}-{span.end:.0f} m, {len(result.points)} points in '
-                f'{result.seconds:.2f} s (+{pack_seconds:.2f} s to pack); map {update.total} points')
-        if len(update.points) < update.total:
-            line += f' (published {len(update.points)}, voxel {update.voxel:g} m)'
-        return line
-
-
-@dataclass(frozen=True)
-class MapUpdate:
-    """The map after a tile was added: what to publish (possibly voxel-downsampled) and the full size."""
-
-    points: np.ndarray
-    confidence: np.ndarray
-    total: int
-    voxel: float
-
-
-@dataclass(frozen=True)
-class FinishStatus:
-    """The answer to "the drive has ended": how far the map will reach and whether anything is left to do.
-
-    Attributes:
-        target: arc length the map reaches once everything released is published [m].
-        nothing_left: everything up to ``target`` is already published (a second finish, or no track).
-        poses: poses in the track.
-        failed: tiles (or worker rounds between tiles) that raised so far and were skipped.
-        last_failure: the last of them in words ('' when none).
-    """
-
-    target: float
-    nothing_left: bool
-    poses: int
-    failed: int = 0
-    last_failure: str = ''
-
-    def describe(self) -> str:
-        """The answer of ``~/finish`` in words (with the failed tiles, when there were any)."""
-        if self.poses == 0:
-            line = 'nothing to imagine: no poses received yet'
-        elif self.nothing_left:
-            line = f'nothing left to imagine: the map already reaches {self.target:.0f} m, the end of the track'
-        else:
-            line = f'imagining the track up to {self.target:.0f} m'
-        if self.failed:
-            line += f'; {self.failed} tile(s) failed so far and were skipped (last: {self.last_failure})'
-        return line
 
 
 class OnlineSession:
@@ -336,12 +245,19 @@ class OnlineSession:
             points, confidence = self._store.view()
             return MapUpdate(points, confidence, len(self._store), self._store.voxel)
 
-    def follow_correction(self) -> tuple[Followed, MapUpdate] | None:
-        """Move the map after a correction of the track (worker thread: this costs O(map)); None if none is due.
+    def follow_correction(self) -> Correction | None:
+        """Make the map follow the last correction of the track; None when the map already follows the track.
 
-        Tiles the correction bends more than ``correction_bend`` are removed and claimed again (first of all),
-        keeping their index and stamp; the caller republishes the moved tiles and the whole map.
+        Call it from the worker (it costs O(map)) after :meth:`add_poses` took a correction (its warning says
+        so; nothing is lost by calling it when none came). Each tile made so far moves by the rigid motion that best
+        maps its stations from the old track to the corrected one; tiles the correction bends more than
+        ``correction_bend`` leave the map and are claimed again first, keeping their index, seed and stamp. The
+        caller republishes the moved tiles (as replacements) and the whole map.
+
+        Returns:
+            What was done (see :class:`~gdm_ros.online.jobs.Correction`), or None.
         """
+        t0 = time.perf_counter()
         with self._lock:
             if self._closed or self._track.revision == self._follow_revision:
                 return None
@@ -352,7 +268,9 @@ class OnlineSession:
             self._scheduler.redo([TileSpan(r.index, r.start, r.end, 0.0) for r in followed.removed])
             points, confidence = self._store.view()
             update = MapUpdate(points, confidence, len(self._store), self._store.voxel)
-        return followed, update
+            stamp = max((r.stamp for r in self._store.records), default=0)
+        return Correction(followed.moved, followed.removed, followed.dropped_points, update, stamp,
+                          time.perf_counter() - t0)
 
     def skip(self, job: TileJob) -> None:
         """Give up on ``job`` (its generation failed): the map has a gap there, and nobody waits for it."""

@@ -2,14 +2,17 @@
 
 Inputs: ``path`` (nav_msgs/Path, full history or sliding window) or ``odom`` (nav_msgs/Odometry), optional
 ``sparse_points`` (sensor_msgs/PointCloud2) and sensor_msgs/Range topics. Outputs: ``imagined_map`` (the whole map,
-latched) and ``imagined_map/tile`` (each new tile once), both x y z + confidence in the path frame; the services
-``~/save_map`` (writes a PLY file) and ``~/finish`` (the drive has ended: imagine the rest), both std_srvs/Trigger.
+latched), ``imagined_map/tile`` (each new tile once) and ``imagined_map/tile_replaced`` (a tile moved or imagined
+again after a loop closure, stamped as the tile it replaces), all x y z + confidence in the path frame; the
+services ``~/save_map`` (writes a PLY file) and ``~/finish`` (the drive has ended: imagine the rest), both
+std_srvs/Trigger.
 
-The node only turns messages into numpy and back: the track, the tile schedule, the sparse-return buffer and the
-map live in :class:`gdm_ros.online.session.OnlineSession` (ROS-free, thread-safe). Threading: subscription
-callbacks convert and hand the data to the session, never blocking. One worker thread owns the model; it wakes on
-new data, claims the due tiles from the session and imagines them. Finished messages go back to the executor
-through a guard condition and are published there.
+The node only turns messages into numpy and back (path messages: :mod:`gdm_ros.ros.path_input`): the track, the
+tile schedule, the sparse-return buffer, the map and its corrections live in
+:class:`gdm_ros.online.session.OnlineSession` (ROS-free, thread-safe). Threading: subscription callbacks convert
+and hand the data to the session, never blocking. One worker thread (:class:`gdm_ros.online.worker.TileWorker`)
+owns the model; it wakes on new data, follows corrections, claims the due tiles and imagines them. Finished
+messages are packed in that thread, go back to the executor through a guard condition and are published there.
 """
 from __future__ import annotations
 
@@ -17,10 +20,9 @@ import math
 import os
 import queue
 import sys
-import threading
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 from nav_msgs.msg import Odometry
@@ -32,15 +34,20 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2, Range
 from std_srvs.srv import Trigger
 
-from gdm_ros.errors import Cancelled, ConfigError, GdmError, PointCloudError
+from gdm_ros.errors import ConfigError, GdmError, PointCloudError
 from gdm_ros.imagine import ImaginedMap
+from gdm_ros.online.jobs import Correction, MapUpdate, TileJob
 from gdm_ros.online.scheduler import TileSpan
-from gdm_ros.online.session import OnlineSession, TileJob, load_model, warm_up
+from gdm_ros.online.session import OnlineSession, load_model
+from gdm_ros.online.worker import TileWorker
 from gdm_ros.ros import params, qos, spin
+from gdm_ros.ros.path_input import PathInput
 from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns, to_pointcloud2
-from gdm_ros.ros.poses import PoseSeries, from_odometry, from_path
+from gdm_ros.ros.poses import PoseSeries, from_odometry
 
-_Outgoing = tuple[PointCloud2, PointCloud2, str, TileSpan, bool]  # tile, whole map, log line, span, replaces
+#: What the worker hands the executor: (tile messages, each with "replaces a tile"), the whole map, the log line,
+#: and the span the tile completes (None for a correction).
+_Outgoing = tuple[list[tuple[PointCloud2, bool]], PointCloud2, str, TileSpan | None]
 
 
 class ImagineNode(Node):
@@ -57,11 +64,10 @@ class ImagineNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('imagine_node', **kwargs)
         params.declare(self)
-        self._model, self._base, model_name = load_model(params.build_config(params.values(self)).node)
+        model, self._base, model_name = load_model(params.build_config(params.values(self)).node)
         self.session = OnlineSession(params.build_config(params.values(self), self._base), self.get_logger().warning)
         node_cfg = self.session.config.node
-        self._wake, self._stop = threading.Event(), threading.Event()
-        self._last_path_stamp: int | None = None  # newest pose stamp of the previous path message
+        self._path_input = PathInput(self.session, lambda: self.get_clock().now().nanoseconds)
         self._outbox: queue.SimpleQueue[_Outgoing] = queue.SimpleQueue()
         self.tile_latencies: list[float] = []  # seconds from the completing input to publication
 
@@ -77,12 +83,11 @@ class ImagineNode(Node):
         self._map_pub = self.create_publisher(PointCloud2, 'imagined_map', qos.LATCHED_MAP)
         self._tile_pub = self.create_publisher(PointCloud2, 'imagined_map/tile', qos.TILE)
         self._replaced_pub = self.create_publisher(PointCloud2, 'imagined_map/tile_replaced', qos.TILE)
-        self._corrected: queue.SimpleQueue[tuple[list[PointCloud2], PointCloud2, str]] = queue.SimpleQueue()
         self.create_service(Trigger, '~/save_map', self._on_save_map, callback_group=outputs)
         self.create_service(Trigger, '~/finish', self._on_finish, callback_group=outputs)
         self._guard = self.create_guard_condition(self._publish_results, callback_group=outputs)
         self.add_on_set_parameters_callback(self._on_set_parameters)
-        self._worker = threading.Thread(target=self._work, name='imagine_worker', daemon=True)
+        self._worker = TileWorker(self.session, model, self._send_tile, self._send_correction, self.get_logger())
         self._worker.start()
         self.get_logger().info(
             f'imagining with {model_name}, mode {self.session.config.corridor.mode}, tiles of '
@@ -100,49 +105,7 @@ class ImagineNode(Node):
 
     # ----------------------------------------------------------------------------------------- inputs
     def _on_path(self, msg: PathMsg) -> None:
-        if len(msg.poses) > 1 and stamp_to_ns(msg.poses[0].header.stamp) == stamp_to_ns(msg.poses[-1].header.stamp):
-            # Pose stamps left unset by the publisher: only the newest pose is usable, stamped by the header.
-            self.session.warn('unstamped', 'path poses carry no distinct stamps; using only the last pose of each '
-                                    'message, stamped with the header')
-            self._add_poses(self._restamped(from_path(msg, newer_than=2 ** 62)), 'path')
-            return
-        series = from_path(msg, newer_than=self._convert_after(msg))
-        self._add_poses(self._restamped(series) if len(msg.poses) == 1 and series.stamps[0] == 0 else series, 'path')
-
-    def _convert_after(self, msg: PathMsg) -> int | None:
-        """Poses of a path message newer than this need converting (None: all of them).
-
-        Normally the poses after the previous message's newest: a full-history path then costs O(new poses). A
-        message whose newest pose is older than the previous one's (a clock reset, a replay) is converted whole
-        once, so that the track sees the new time line in full; a moved history (a correction) too.
-        """
-        newest = stamp_to_ns(msg.poses[-1].header.stamp) if msg.poses else None
-        previous, self._last_path_stamp = self._last_path_stamp, newest
-        if previous is None or newest is None or newest < previous or self._history_moved(msg):
-            return None
-        return previous
-
-    def _history_moved(self, msg: PathMsg, probes: int = 32) -> bool:
-        """Whether the re-sent history of a full path moved (a loop closure), judged on a sample of its poses.
-
-        Converting a long history costs O(poses) per message; the sample (spread over the history, plus its
-        newest poses, where local smoothing acts) costs O(probes), and only a moved history is converted whole.
-        """
-        last = self.session.last_stamp
-        old = len(msg.poses)
-        while last is not None and old > 0 and stamp_to_ns(msg.poses[old - 1].header.stamp) > last:
-            old -= 1
-        if last is None or old == 0:
-            return False
-        picks = sorted({*np.linspace(0, old - 1, probes).astype(int).tolist(), *range(max(0, old - probes), old)})
-        sample = from_path(PathMsg(header=msg.header, poses=[msg.poses[i] for i in picks]))
-        return self.session.history_moved(sample.stamps, sample.positions, sample.quaternions)
-
-    def _restamped(self, series: PoseSeries) -> PoseSeries:
-        """The last pose of ``series`` stamped with the header stamp (or now, when the header has none)."""
-        stamp = series.header_stamp if series.header_stamp > 0 else self.get_clock().now().nanoseconds
-        return PoseSeries(series.positions[-1:], series.quaternions[-1:], np.array([stamp]), series.frame_id,
-                          series.header_stamp)
+        self._add_poses(self._path_input.convert(msg), 'path')
 
     def _on_odom(self, msg: Odometry) -> None:
         self._add_poses(from_odometry(msg), 'odom')
@@ -151,7 +114,7 @@ class ImagineNode(Node):
         if len(series) == 0:
             self.session.warn('empty', f'{source} message without poses ignored')
         elif self.session.add_poses(series.stamps, series.positions, series.quaternions, series.frame_id, source):
-            self._wake.set()
+            self._worker.wake()
 
     def _on_sparse(self, msg: PointCloud2) -> None:
         try:
@@ -167,79 +130,36 @@ class ImagineNode(Node):
             self.session.add_sparse(msg.header.frame_id, stamp_to_ns(msg.header.stamp), np.array([[r, 0.0, 0.0]]),
                                     'range')
 
-    # ----------------------------------------------------------------------------------------- worker
-    def _work(self) -> None:
-        stopping = self._stop.is_set  # asked between sampler steps: a stop never waits for a whole tile
-        try:
-            if self._model is not None:
-                seconds = warm_up(self.session.config, self._model, stopping)
-                self.get_logger().info(f'model warmed up in {seconds:.1f} s')
-        except Exception as exc:  # the first tile will tell whether the model really cannot run
-            if not isinstance(exc, Cancelled):
-                self.get_logger().warning(f'model warm-up failed: {type(exc).__name__}: {exc}')
-        while not stopping():
-            self._wake.wait(timeout=0.5)
-            self._wake.clear()
-            try:
-                self._imagine_due_tiles(stopping)
-            except Cancelled:
-                return
-            except Exception as exc:  # a bug between tiles must not end the worker either
-                self.get_logger().error(self.session.failed(None, exc))
+    # ------------------------------------------------------------------ results (packed in the worker thread)
+    def _cloud(self, points: np.ndarray, confidence: np.ndarray, stamp: int) -> PointCloud2:
+        return to_pointcloud2(points, {'confidence': confidence}, self.session.frame, stamp)
 
-    def _imagine_due_tiles(self, stopping: Callable[[], bool]) -> None:
-        self._follow_correction()
-        while not stopping() and (job := self.session.next_job()) is not None:
-            try:
-                self._send(job, self.session.run(job, self._model, stopping))
-            except Cancelled:
-                raise
-            except Exception as exc:  # any failure costs the tile, never the worker thread
-                self.get_logger().error(self.session.failed(job, exc))
-            self._follow_correction()
-
-    def _follow_correction(self) -> None:
-        """After a correction of the track: move the map, republish the moved tiles as replacements and the map."""
+    def _send_tile(self, job: TileJob, result: ImaginedMap, update: MapUpdate) -> None:
+        """Pack a finished tile and the whole map off the executor, and hand them over for publishing."""
         t0 = time.perf_counter()
-        outcome = self.session.follow_correction()
-        if outcome is None:
-            return
-        followed, update = outcome
-        frame = self.session.frame
-        tiles = [to_pointcloud2(m.points, {'confidence': m.confidence}, frame, m.record.stamp) for m in followed.moved]
-        stamp = max((r.stamp for r in self.session.records()), default=0)
-        whole = to_pointcloud2(update.points, {'confidence': update.confidence}, frame, stamp)
-        self._corrected.put((tiles, whole, f'correction: {len(followed.moved)} tile(s) moved, '
-                                           f'{len(followed.removed)} to imagine again, {followed.dropped_points} '
-                                           f'point(s) of cells now mapped twice dropped, in '
-                                           f'{time.perf_counter() - t0:.2f} s'))
+        tile_msg = self._cloud(result.points, result.confidence, job.stamp)
+        map_msg = self._cloud(update.points, update.confidence, job.stamp)
+        line = job.report(result, update, time.perf_counter() - t0) + (' (replaces a tile)' if job.replaces else '')
+        self._outbox.put(([(tile_msg, job.replaces)], map_msg, line, job.span))
         self._guard.trigger()
 
-    def _send(self, job: TileJob, result: ImaginedMap) -> None:
-        """Pack a finished tile and the whole map here, off the executor, and hand them over for publishing."""
-        t0 = time.perf_counter()
-        update = self.session.complete(job, result)
-        if update is None:
-            return
-        frame = self.session.frame
-        tile_msg = to_pointcloud2(result.points, {'confidence': result.confidence}, frame, job.stamp)
-        map_msg = to_pointcloud2(update.points, {'confidence': update.confidence}, frame, job.stamp)
-        line = job.report(result, update, time.perf_counter() - t0) + (' (replaces a tile)' if job.replaces else '')
-        self._outbox.put((tile_msg, map_msg, line, job.span, job.replaces))
+    def _send_correction(self, correction: Correction) -> None:
+        """The map followed a correction: the moved tiles go out as replacements, then the whole map."""
+        tiles = [(self._cloud(m.points, m.confidence, m.record.stamp), True) for m in correction.moved]
+        whole = self._cloud(correction.map.points, correction.map.confidence, correction.stamp)
+        self._outbox.put((tiles, whole, correction.describe(), None))
         self._guard.trigger()
 
     def _publish_results(self) -> None:
-        while not self._corrected.empty():
-            replaced, whole, line = self._corrected.get()
-            for msg in replaced:
-                self._replaced_pub.publish(msg)
-            self._map_pub.publish(whole)
-            self.get_logger().info(line)
         while not self._outbox.empty():
-            tile_msg, map_msg, line, span, replaces = self._outbox.get()
-            (self._replaced_pub if replaces else self._tile_pub).publish(tile_msg)
+            tiles, map_msg, line, span = self._outbox.get()
+            for msg, replaces in tiles:
+                (self._replaced_pub if replaces else self._tile_pub).publish(msg)
             if self._outbox.empty():  # a backlog republishes only the newest whole map
                 self._map_pub.publish(map_msg)
+            if span is None:
+                self.get_logger().info(line)
+                continue
             self.session.published(span)
             latency = time.monotonic() - span.due_since
             self.tile_latencies.append(latency)
@@ -253,7 +173,7 @@ class ImagineNode(Node):
 
     def _on_finish(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         status = self.session.finish()
-        self._wake.set()
+        self._worker.wake()
         response.success, response.message = True, status.describe()
         return response
 
@@ -280,11 +200,7 @@ class ImagineNode(Node):
     # ----------------------------------------------------------------------------------------- shutdown
     def stop(self, timeout: float = 1.5) -> bool:
         """Stop the worker (between two sampler steps) and join it; True when it has ended in time."""
-        self._stop.set()
-        self._wake.set()
-        self.session.close()
-        self._worker.join(timeout)
-        return not self._worker.is_alive()
+        return self._worker.stop(timeout)
 
     def shut_down(self) -> None:
         """The end of the process (ROS still up): stop the worker, report, and save the map when asked to."""
