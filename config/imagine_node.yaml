@@ -26,7 +26,7 @@
     correction_heading: 0.01   #   correction the map follows [m, rad]
     max_correction: 100.0      # a correction moving a pose farther is rejected [m]
     correction_bend: 0.5       # a tile no rigid motion fits this closely after a correction is imagined again [m]
-    max_sparse_points: 50000   # sparse returns used per tile at most
+    max_sparse_points: 50000   # sparse returns used per tile at most (evenly thinned; bounded work per tile)
     # --- stage 1: the corridor of group centroids ---
     mode: 1                    # 1 fixed width, 2 random width in width_range, 3 width from sparse returns
     width: 20.0                # half-width of Mode 1 and the Mode 3 fallback [m]
@@ -38,7 +38,8 @@
     model_threads: 1           # torch threads of the worker; 1 leaves a core to the executor (0: torch default)
     sampler: ddim              # ddpm | ddim | dpmsolver
     steps: 10                  # denoising steps of ddim/dpmsolver
-    points_per_meter: 333.3    # paper density: 50,000 points per 150 m
+    points_per_meter: 333.3    # paper density: 50,000 points per 150 m; at most 2 GiB / (600 B x
+                               #   min(max_tiles_per_run x tile_length, 150 m)): 29,826 with these values
     seed: 0                    # tile k uses seed + k
     # --- the vehicle: the volume it swept along the path is known to be free ---
     free_driven_volume: true   # the sampler keeps points out of that volume (they land on the road)
@@ -47,6 +48,7 @@
     # --- tiles and outputs ---
     tile_length: 30.0          # path length per tile [m]
     lookahead: 10.0            # track needed past a tile end before it is imagined [m]
+    max_tiles_per_run: 4       # a worker that fell behind joins up to this many due tiles into one generation
     max_map_points: 2000000    # above it, imagined_map is published voxel-downsampled (the full map is kept)
     publish_voxel: 0.5         # voxel of that downsampled view [m]
     output_dir: .              # ~/save_map writes imagined_map_<time>.ply here

@@ -195,7 +195,7 @@ class NodeConfig:
     correction_bend: float = _f(0.5, lo=0.001, hi=1000.0,
                                 doc='a tile that no rigid motion fits this closely after a correction is imagined '
                                     'again [m]')
-    max_sparse_points: int = _f(50_000, lo=1, hi=10_000_000,
+    max_sparse_points: int = _f(50_000, lo=1, hi=1_000_000,
                                 doc='sparse returns used per tile at most (bounded work per tile)')
     max_map_points: int = _f(2_000_000, lo=1000, doc='above it the published map is voxel-downsampled')
     publish_voxel: float = _f(0.5, lo=0.01, hi=100.0, doc='voxel of the downsampled published map [m]')

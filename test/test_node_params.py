@@ -131,3 +131,59 @@ def test_an_integer_given_at_start_up_for_a_double_is_that_double(ros_context):
         assert node.session.config.corridor.width_range == (10.0, 30.0)
     finally:
         node.destroy_node()
+
+
+#: issue 15's parameters (track faults, corrections, bounded work per tile) and their ranges in the config model
+FAULT_PARAMETERS = {
+    'max_gap': (0.01, 3600.0), 'reanchor_distance': (1.0, 100000.0), 'correction_tolerance': (1e-6, 1000.0),
+    'correction_heading': (1e-6, 3.2), 'max_correction': (0.01, 100000.0), 'correction_bend': (0.001, 1000.0),
+    'max_sparse_points': (1, 1_000_000),
+}
+
+
+def test_fault_parameters_are_typed_ranged_and_read_only(robot1):
+    node, client, _ = robot1
+    response = _call(client, DescribeParameters, '/robot1/imaginer/describe_parameters',
+                     DescribeParameters.Request(names=list(FAULT_PARAMETERS)))
+    for d in response.descriptors:
+        lo, hi = FAULT_PARAMETERS[d.name]
+        r = d.integer_range[0] if d.type == ParameterType.PARAMETER_INTEGER else d.floating_point_range[0]
+        assert (r.from_value, r.to_value) == (lo, hi) and d.read_only and d.description, d.name
+    # a run-time change of the track's rules would make the track judge its own past by other rules
+    result = _set(client, 'max_gap', ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=60.0))
+    assert not result.successful and 'read-only' in result.reason
+    assert node.session.config.node.max_gap == 5.0
+
+
+@pytest.mark.parametrize('name, value, message', [
+    ('max_gap', float('nan'), 'must be finite'),
+    ('reanchor_distance', float('inf'), 'must be finite'),
+    ('correction_tolerance', float('nan'), 'must be finite'),
+    ('correction_heading', 4.0, 'is outside [1e-06, 3.2]'),
+    ('max_correction', float('nan'), 'must be finite'),
+    ('correction_bend', 0.0, 'is outside'),
+    ('max_sparse_points', 0, 'is outside'),
+])
+def test_bad_fault_parameters_at_start_up_name_the_parameter(ros_context, name, value, message):
+    with pytest.raises(ConfigError) as info:
+        ImagineNode(context=ros_context, parameter_overrides=[Parameter('model', value='none'),
+                                                              Parameter(name, value=value)])
+    assert info.value.key == name and message in info.value.reason, info.value
+
+
+def test_a_density_that_does_not_fit_in_memory_is_refused_with_the_reason(ros_context, ros_executor):
+    # 4 joined tiles of 30 m: one generation of 120 m holds at most 29,826 points per metre in 2 GiB
+    with pytest.raises(ConfigError) as info:
+        ImagineNode(context=ros_context, parameter_overrides=[Parameter('model', value='none'),
+                                                              Parameter('points_per_meter', value=40000.0)])
+    assert info.value.key == 'points_per_meter' and 'at most 29,826 fit in 2 GiB' in info.value.reason
+    # fewer joined tiles: a 60 m generation takes that density
+    node = ImagineNode(context=ros_context, parameter_overrides=[
+        Parameter('model', value='none'), Parameter('points_per_meter', value=40000.0),
+        Parameter('max_tiles_per_run', value=2)])
+    ros_executor.add_node(node)
+    assert node.session.config.imagine.points_per_meter == 40000.0
+    # at run time the density is read-only: a change is refused with the reason, the density stays
+    result = node.set_parameters([Parameter('points_per_meter', value=90000.0)])[0]
+    assert not result.successful and 'read-only' in result.reason
+    assert node.session.config.imagine.points_per_meter == 40000.0

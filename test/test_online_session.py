@@ -228,3 +228,18 @@ def test_finish_status_messages():
     while (job := session.next_job()) is not None:
         session.published(job.span)
     assert session.finish().describe().startswith('nothing left to imagine: the map already reaches 45 m')
+
+
+def test_a_density_that_does_not_fit_in_memory_is_refused_at_start_and_at_run_time():
+    from gdm_ros.errors import ConfigError
+    from gdm_ros.online.session import density_bound
+
+    base = GdmConfig()
+    assert density_bound(base) == pytest.approx(2 ** 31 / (600 * 120.0))  # 4 joined 30 m tiles, 600 B a point
+    dense = base.replace(imagine=dataclasses.replace(base.imagine, points_per_meter=40000.0))
+    with pytest.raises(ConfigError, match='points_per_meter.*40000 points per metre would need about 2.7 GiB'):
+        OnlineSession(dense)
+    session = OnlineSession(base)
+    with pytest.raises(ConfigError, match='at most 29,826 fit'):
+        session.set_config(dense)
+    assert session.config.imagine.points_per_meter == base.imagine.points_per_meter  # the old config stays
