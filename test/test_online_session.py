@@ -232,7 +232,7 @@ def test_finish_status_messages():
 
 def test_a_density_that_does_not_fit_in_memory_is_refused_at_start_and_at_run_time():
     from gdm_ros.errors import ConfigError
-    from gdm_ros.online.session import density_bound
+    from gdm_ros.online.density import density_bound
 
     base = GdmConfig()
     assert density_bound(base) == pytest.approx(2 ** 31 / (600 * 120.0))  # 4 joined 30 m tiles, 600 B a point

@@ -10,5 +10,6 @@
 - :mod:`~gdm_ros.online.transforms`: quaternions, roll-pitch-yaw and 4x4 transforms (no tf2 here).
 - :mod:`~gdm_ros.online.session`: the four composed into one thread-safe object the node feeds.
 - :mod:`~gdm_ros.online.jobs`: what the session hands out (tile jobs, map updates, corrections followed).
+- :mod:`~gdm_ros.online.density`: the densest map whose generation fits in memory with the node's tiles.
 - :mod:`~gdm_ros.online.worker`: the thread that owns the model and imagines the due tiles of a session.
 """

@@ -1,10 +1,12 @@
 """One drive, imagined online: the track, the tile scheduler, the sparse buffer and the map store composed.
 
 :class:`OnlineSession` is what imagine_node runs, without ROS: the node converts messages to numpy and feeds
-them in (:meth:`~OnlineSession.add_poses`, :meth:`~OnlineSession.add_sparse`); its worker thread takes the next
-:class:`TileJob`, imagines it (:meth:`~OnlineSession.run`) and hands the result back
-(:meth:`~OnlineSession.complete`); once the tile is on the wire the node says so
-(:meth:`~OnlineSession.published`).
+them in (:meth:`~OnlineSession.add_poses`, :meth:`~OnlineSession.add_sparse`); its worker thread
+(:class:`gdm_ros.online.worker.TileWorker`) takes the next :class:`~gdm_ros.online.jobs.TileJob`, imagines it
+(:meth:`~OnlineSession.run`) and hands the result back (:meth:`~OnlineSession.complete`); once the tile is on the
+wire the node says so (:meth:`~OnlineSession.published`). Corrections: poses re-sent moved at known stamps (a loop
+closure) enter through :meth:`~OnlineSession.add_poses` like any others; :meth:`~OnlineSession.follow_correction`
+then moves the map (before the next job), and tiles it bent come back from :meth:`~OnlineSession.next_job` first.
 
 Thread-safety: the lock lives here, in the core. Every public method may be called from any thread (subscription
 callbacks, the worker, service callbacks); each takes the session's lock for the few microseconds it touches the
@@ -24,8 +26,9 @@ from typing import Any, Callable
 import numpy as np
 
 from gdm_ros.config import GdmConfig, NodeConfig
-from gdm_ros.errors import ConfigError, GdmError
-from gdm_ros.imagine import TILE_BYTES_PER_POINT, TILE_MEMORY_BUDGET, ImaginedMap, imagine, max_points_per_meter
+from gdm_ros.errors import GdmError
+from gdm_ros.imagine import ImaginedMap, imagine
+from gdm_ros.online.density import check_density
 from gdm_ros.online.jobs import Correction, FinishStatus, MapUpdate, TileJob
 from gdm_ros.online.map_store import MapStore, TileRecord
 from gdm_ros.online.scheduler import TileScheduler, TileSpan
@@ -45,7 +48,7 @@ class OnlineSession:
         clock: monotonic seconds, for the tile latencies and the throttling of warnings.
 
     Raises:
-        ConfigError: the density does not fit in memory with the node's tiles (:func:`check_density`).
+        ConfigError: the density does not fit in memory with the node's tiles (:mod:`~gdm_ros.online.density`).
     """
 
     def __init__(self, config: GdmConfig, on_warning: Warn | None = None,
@@ -83,7 +86,7 @@ class OnlineSession:
         """Use ``config`` from the next tile on (run-time parameters: mode, steps, width).
 
         Raises:
-            ConfigError: its density does not fit in memory (:func:`check_density`); the old config stays.
+            ConfigError: its density does not fit in memory (:mod:`~gdm_ros.online.density`); the old config stays.
         """
         check_density(config)
         with self._lock:
@@ -358,35 +361,6 @@ class OnlineSession:
         """Stop taking tiles into the map (at shutdown: a tile finishing late does not change a map being saved)."""
         with self._lock:
             self._closed = True
-
-
-def density_bound(config: GdmConfig) -> float:
-    """The largest ``points_per_meter`` whose generation fits in memory with the node's tiles.
-
-    One generation of the node covers at most ``max_tiles_per_run`` tiles of ``tile_length`` metres, which
-    :func:`gdm_ros.imagine.imagine` works on in pieces of at most ``imagine.tile_length``: the bound is
-    :func:`gdm_ros.imagine.max_points_per_meter` of the shorter of the two (29,826 points per metre with the
-    defaults: 120 m, 2 GiB at 600 B a point; ``gdm_imagine`` applies the same rule to its 150 m tiles).
-    """
-    node = config.node
-    return max_points_per_meter(min(config.imagine.tile_length, node.max_tiles_per_run * node.tile_length))
-
-
-def check_density(config: GdmConfig) -> None:
-    """Refuse a density whose generation would not fit in memory (see :func:`density_bound`).
-
-    Raises:
-        ConfigError: naming ``points_per_meter``, with the memory it would need and the bound.
-    """
-    bound, density = density_bound(config), config.imagine.points_per_meter
-    if density > bound:
-        node = config.node
-        stretch = min(config.imagine.tile_length, node.max_tiles_per_run * node.tile_length)
-        need = density * stretch * TILE_BYTES_PER_POINT / 2 ** 30
-        raise ConfigError('points_per_meter', f'{density:g} points per metre would need about {need:.1f} GiB for '
-                                              f'one generation of {stretch:g} m; at most {math.floor(bound):,} '
-                                              f'fit in {TILE_MEMORY_BUDGET / 2 ** 30:g} GiB (lower '
-                                              f'max_tiles_per_run or tile_length for more)')
 
 
 def warm_up(config: GdmConfig, model: Any, should_stop: Callable[[], bool] | None = None) -> float:
