@@ -43,6 +43,19 @@ def test_a_tile_that_raises_is_skipped_and_the_worker_goes_on(ros_context, ros_e
     assert h.node._worker.is_alive()
 
 
+def _logged(capfd, text: str, timeout: float = 10.0) -> str:
+    """stderr until ``text`` appears in it (the worker logs a failure just after counting it)."""
+    err = ''
+
+    def seen() -> bool:
+        nonlocal err
+        err += capfd.readouterr().err
+        return text in err
+
+    assert wait_for(seen, timeout), f'{text!r} not logged'
+    return err
+
+
 def _tiny_checkpoint(tmp_path):
     from gdm_ros.checkpoints import save_checkpoint
     from gdm_ros.config import GdmConfig
@@ -67,8 +80,8 @@ def test_a_tile_whose_forward_raises_is_skipped_and_the_node_goes_on(ros_context
     positions, quats, stamps = straight_track(120.0, step=1.0)
     h.publish_path(positions[:46], quats[:46], stamps[:46])
     assert wait_for(lambda: h.node.session.failures[0] >= 1, 30.0), 'the failing tile was not counted'
-    err = capfd.readouterr().err
-    assert 'tile 0 (0-30 m) failed (RuntimeError: CUDA error' in err and 'skipped, the node goes on' in err
+    err = _logged(capfd, 'tile 0 (0-30 m) failed (RuntimeError: CUDA error')  # logged just after it is counted
+    assert 'skipped, the node goes on' in err
     assert h.node._worker.is_alive() and h.node.session.map_points == 0 and not h.tiles
 
     broken.clear()
@@ -98,7 +111,7 @@ def test_an_error_between_tiles_does_not_end_the_worker(ros_context, ros_executo
     positions, quats, stamps = straight_track(90.0, step=1.0)
     h.publish_path(positions[:46], quats[:46], stamps[:46])
     assert wait_for(lambda: session.failures[0] == 1, 10.0)
-    assert 'the worker between tiles failed (IndexError' in capfd.readouterr().err
+    _logged(capfd, 'the worker between tiles failed (IndexError')
     h.publish_path(positions, quats, stamps)
     assert h.wait_tiles(2), 'the worker did not go on after the failure'
     assert np.isfinite(session.snapshot()[0]).all()
