@@ -1,10 +1,12 @@
 """One drive, imagined online: the track, the tile scheduler, the sparse buffer and the map store composed.
 
 :class:`OnlineSession` is what imagine_node runs, without ROS: the node converts messages to numpy and feeds
-them in (:meth:`~OnlineSession.add_poses`, :meth:`~OnlineSession.add_sparse`); its worker thread takes the next
-:class:`TileJob`, imagines it (:meth:`~OnlineSession.run`) and hands the result back
-(:meth:`~OnlineSession.complete`); once the tile is on the wire the node says so
-(:meth:`~OnlineSession.published`).
+them in (:meth:`~OnlineSession.add_poses`, :meth:`~OnlineSession.add_sparse`); its worker thread
+(:class:`gdm_ros.online.worker.TileWorker`) takes the next :class:`~gdm_ros.online.jobs.TileJob`, imagines it
+(:meth:`~OnlineSession.run`) and hands the result back (:meth:`~OnlineSession.complete`); once the tile is on the
+wire the node says so (:meth:`~OnlineSession.published`). Corrections: poses re-sent moved at known stamps (a loop
+closure) enter through :meth:`~OnlineSession.add_poses` like any others; :meth:`~OnlineSession.follow_correction`
+then moves the map (before the next job), and tiles it bent come back from :meth:`~OnlineSession.next_job` first.
 
 Thread-safety: the lock lives here, in the core. Every public method may be called from any thread (subscription
 callbacks, the worker, service callbacks); each takes the session's lock for the few microseconds it touches the
@@ -18,7 +20,6 @@ import datetime
 import math
 import threading
 import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
@@ -27,90 +28,15 @@ import numpy as np
 from gdm_ros.config import GdmConfig, NodeConfig
 from gdm_ros.errors import GdmError
 from gdm_ros.imagine import ImaginedMap, imagine
-from gdm_ros.online.map_store import MapStore
+from gdm_ros.online.density import check_density
+from gdm_ros.online.jobs import Correction, FinishStatus, MapUpdate, TileJob
+from gdm_ros.online.map_store import MapStore, TileRecord
 from gdm_ros.online.scheduler import TileScheduler, TileSpan
 from gdm_ros.online.sparse_buffer import MAX_WAITING, Added, SparseBuffer, mountings
-from gdm_ros.online.track import PathTrack
+from gdm_ros.online.track import PathTrack, TrackLimits
 
 #: ``on_warning(message)``: receives the warnings, at most one of each kind per ``node.warn_period``
 Warn = Callable[[str], Any]
-
-
-@dataclass(frozen=True)
-class TileJob:
-    """Everything the worker needs to imagine one claimed span, copied out of the session.
-
-    Attributes:
-        span: the claimed span (index, arc-length interval, due time).
-        positions: (M, 3) the track from a lookahead before the span to a lookahead past it.
-        window_start: arc length of ``positions[0]`` [m].
-        sparse: (K, 3) world sparse returns near the span, or None.
-        skip_keys: cell keys already mapped (the whole map's; :func:`gdm_ros.imagine.iter_tiles` keeps those near).
-        config: the configuration at claim time (run-time parameter changes apply from the next tile on).
-        stamp: stamp of the pose that completed the span [ns] (the tile message's stamp, whatever the timing).
-    """
-
-    span: TileSpan
-    positions: np.ndarray
-    window_start: float
-    sparse: np.ndarray | None
-    skip_keys: np.ndarray
-    config: GdmConfig
-    stamp: int
-
-    @property
-    def seed(self) -> int:
-        """Tile ``k`` is imagined with ``config.imagine.seed + k``."""
-        return self.config.imagine.seed + self.span.index
-
-    @property
-    def s_range(self) -> tuple[float, float]:
-        """The span in the arc length of ``positions``."""
-        return self.span.start - self.window_start, self.span.end - self.window_start
-
-    def describe(self) -> str:
-        return f'tile {self.span.index} ({self.span.start:.0f}-{self.span.end:.0f} m)'
-
-    def report(self, result: ImaginedMap, update: MapUpdate, pack_seconds: float) -> str:
-        """The log line of the finished tile."""
-        span = self.span
-        line = (f'tile {span.index}: path {span.start:.0f}-{span.end:.0f} m, {len(result.points)} points in '
-                f'{result.seconds:.2f} s (+{pack_seconds:.2f} s to pack); map {update.total} points')
-        if len(update.points) < update.total:
-            line += f' (published {len(update.points)}, voxel {update.voxel:g} m)'
-        return line
-
-
-@dataclass(frozen=True)
-class MapUpdate:
-    """The map after a tile was added: what to publish (possibly voxel-downsampled) and the full size."""
-
-    points: np.ndarray
-    confidence: np.ndarray
-    total: int
-    voxel: float
-
-
-@dataclass(frozen=True)
-class FinishStatus:
-    """The answer to "the drive has ended": how far the map will reach and whether anything is left to do.
-
-    Attributes:
-        target: arc length the map reaches once everything released is published [m].
-        nothing_left: everything up to ``target`` is already published (a second finish, or no track).
-        poses: poses in the track.
-    """
-
-    target: float
-    nothing_left: bool
-    poses: int
-
-    def describe(self) -> str:
-        if self.poses == 0:
-            return 'nothing to imagine: no poses received yet'
-        if self.nothing_left:
-            return f'nothing left to imagine: the map already reaches {self.target:.0f} m, the end of the track'
-        return f'imagining the track up to {self.target:.0f} m'
 
 
 class OnlineSession:
@@ -120,10 +46,14 @@ class OnlineSession:
         config: the validated configuration (``node`` section: track, tiles, sparse data, map store).
         on_warning: receives the warnings (throttled: see :meth:`warn`).
         clock: monotonic seconds, for the tile latencies and the throttling of warnings.
+
+    Raises:
+        ConfigError: the density does not fit in memory with the node's tiles (:mod:`~gdm_ros.online.density`).
     """
 
     def __init__(self, config: GdmConfig, on_warning: Warn | None = None,
                  clock: Callable[[], float] = time.monotonic):
+        check_density(config)
         node = config.node
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)  # notified when a span is published
@@ -132,12 +62,19 @@ class OnlineSession:
         self._on_warning = on_warning or (lambda message: None)
         self._last_warning: dict[str, float] = {}
         self._clock = clock
-        self._track = PathTrack(node.max_jump, node.max_speed)
+        self._track = PathTrack(limits=TrackLimits(
+            node.max_jump, node.max_speed, node.max_gap, node.reanchor_distance, node.correction_tolerance,
+            node.correction_heading, node.max_correction, segment_align=node.tile_length))
         self._scheduler = TileScheduler(node.tile_length, node.lookahead, node.max_tiles_per_run,
                                         config.corridor.spacing)
         self._sparse = SparseBuffer(mountings(node), node.sparse_voxel)
-        self._store = MapStore(node.max_map_points, node.publish_voxel)
+        self._store = MapStore(node.max_map_points, node.publish_voxel, config.corridor.spacing)
         self._closed = False
+        self._last_tile_stamp = -1
+        self._redo_stamps: dict[int, int] = {}  # index -> stamp of the tiles to imagine again
+        self._follow_revision = 0  # the track revision the map follows
+        self._failed = 0
+        self._last_failure = ''
 
     # ------------------------------------------------------------------ state, read by the node and by tests
     @property
@@ -146,7 +83,12 @@ class OnlineSession:
             return self._config
 
     def set_config(self, config: GdmConfig) -> None:
-        """Use ``config`` from the next tile on (run-time parameters: mode, steps, width)."""
+        """Use ``config`` from the next tile on (run-time parameters: mode, steps, width).
+
+        Raises:
+            ConfigError: its density does not fit in memory (:mod:`~gdm_ros.online.density`); the old config stays.
+        """
+        check_density(config)
         with self._lock:
             self._config = config
 
@@ -176,6 +118,11 @@ class OnlineSession:
         with self._lock:
             return len(self._store)
 
+    def records(self) -> list[TileRecord]:
+        """The tiles of the map with their geometry, in the order first made."""
+        with self._lock:
+            return self._store.records
+
     def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
         """The whole map (points, confidence) as read-only views that later tiles do not change."""
         with self._lock:
@@ -204,8 +151,13 @@ class OnlineSession:
                   source: str) -> int:
         """Merge poses in ``frame`` into the track (the first message's frame is adopted when none is set).
 
+        A message in another frame than the track's is dropped whole with the reason: poses of two frames are
+        never mixed (there is no tf2 to relate them). A new track segment (relocalisation, clock reset) is warned
+        about once, unthrottled; a correction is taken here and followed by the map in the worker
+        (:meth:`follow_correction`).
+
         Returns:
-            The number of poses added (duplicates and rejected poses are not; the rejections are warned about).
+            The number of poses added or corrected (duplicates and rejected poses are not; rejections are warned).
         """
         with self._lock:
             if not self._frame:
@@ -213,13 +165,26 @@ class OnlineSession:
             track_frame = self._frame
             if frame == track_frame:
                 update = self._track.add(stamps, positions, quaternions)
+                for old_end, new_start in update.breaks:
+                    self._scheduler.new_segment(old_end, new_start)
                 self._scheduler.track_grew(self._track.length, self._clock())
         if frame != track_frame:
-            self.warn('frame', f'{source} message in frame {frame!r} dropped: the track is in {track_frame!r}')
+            self.warn('frame', f'{source} message in frame {frame!r} dropped: the track is in {track_frame!r} '
+                               f'(a frame change mid-drive is not followed)')
             return 0
-        for reason in update.reasons:
+        for reason in update.reasons if update.rejected else ():
             self.warn(reason.split(':')[0], f'{source}: {update.rejected} pose(s) rejected, {reason}')
-        return update.added
+        for event in update.events:
+            self._on_warning(f'{source}: {event}')
+        if update.corrected:
+            self.warn('correction', f'{source}: {update.corrected} pose(s) of the track came back moved (from pose '
+                                    f'{update.first_corrected} on): the map follows')
+        return update.added + update.corrected
+
+    def history_moved(self, stamps: np.ndarray, positions: np.ndarray, quaternions: np.ndarray) -> bool:
+        """Whether a sample of re-sent poses shows a correction (so the caller converts the whole history)."""
+        with self._lock:
+            return self._track.moved(stamps, positions, quaternions)
 
     def add_sparse(self, frame: str, stamp: int, points: np.ndarray, source: str) -> None:
         """Take (K, 3) sparse returns in ``frame`` stamped ``stamp`` [ns] (see :mod:`sparse_buffer`)."""
@@ -249,13 +214,23 @@ class OnlineSession:
         if span is None:
             return None
         spacing, lookahead = config.corridor.spacing, config.node.lookahead
-        start = max(0.0, math.floor((span.start - lookahead) / spacing) * spacing)
-        positions = self._track.window(start, span.end + lookahead)
+        lo, hi = self._track.segment_bounds(span.start)
+        start = max(lo, math.floor((span.start - lookahead) / spacing) * spacing)
+        positions = self._track.window(start, min(hi, span.end + lookahead))
         reach = config.corridor.width_max + config.corridor.sparse_window
         sparse = self._sparse.select(positions, span.start, reach, use=config.corridor.mode == 3)
-        done = int(np.searchsorted(self._track.s, span.end + lookahead - 1e-9))
-        stamp = int(self._track.stamps[min(done, len(self._track) - 1)])
-        return TileJob(span, positions, float(start), sparse, self._store.keys, config, stamp)
+        if sparse is not None and len(sparse) > config.node.max_sparse_points:
+            # bounded work per tile: an even thinning keeps the coverage of every part of the tile
+            sparse = sparse[np.linspace(0, len(sparse) - 1, config.node.max_sparse_points).astype(np.int64)]
+        replaces = span.index in self._redo_stamps
+        if replaces:
+            stamp = self._redo_stamps.pop(span.index)
+        else:
+            done = int(np.searchsorted(self._track.s, min(hi, span.end + lookahead) - 1e-9))
+            stamp = max(int(self._track.stamps[min(done, len(self._track) - 1)]), self._last_tile_stamp + 1)
+            self._last_tile_stamp = stamp
+        return TileJob(span, positions, float(start), sparse, self._store.keys, config, stamp,
+                       self._track.revision, replaces)
 
     def run(self, job: TileJob, model: Any, should_stop: Callable[[], bool] | None = None) -> ImaginedMap:
         """Imagine ``job`` (without the lock: this is the long part).
@@ -272,13 +247,71 @@ class OnlineSession:
         with self._lock:
             if self._closed:
                 return None
-            self._store.add_tile(result.points, result.confidence, result.keys)
+            record = TileRecord(job.span.index, job.stamp, job.span.start, job.span.end,
+                                job.window_start + np.asarray(result.stations, dtype=np.float64),
+                                np.asarray(result.path, dtype=np.float64), np.asarray(result.centroids),
+                                np.asarray(result.group, dtype=np.int32))
+            self._store.add_tile(result.points, result.confidence, result.keys, record)
+            if job.revision != self._track.revision:
+                self._follow_revision = -1  # made on the track before a correction: the next follow moves it
             points, confidence = self._store.view()
             return MapUpdate(points, confidence, len(self._store), self._store.voxel)
+
+    def follow_correction(self) -> Correction | None:
+        """Make the map follow the last correction of the track; None when the map already follows the track.
+
+        Call it from the worker (it costs O(map)) after :meth:`add_poses` took a correction (its warning says
+        so; nothing is lost by calling it when none came). Each tile made so far moves by the rigid motion that best
+        maps its stations from the old track to the corrected one; tiles the correction bends more than
+        ``correction_bend`` leave the map and are claimed again first, keeping their index, seed and stamp. The
+        caller republishes the moved tiles (as replacements) and the whole map.
+
+        Returns:
+            What was done (see :class:`~gdm_ros.online.jobs.Correction`), or None.
+        """
+        t0 = time.perf_counter()
+        with self._lock:
+            if self._closed or self._track.revision == self._follow_revision:
+                return None
+            self._follow_revision = self._track.revision
+            followed = self._store.follow(self._track.positions_at_s, self._config.node.correction_bend)
+            for record in followed.removed:
+                self._redo_stamps[record.index] = record.stamp
+            self._scheduler.redo([TileSpan(r.index, r.start, r.end, 0.0) for r in followed.removed])
+            points, confidence = self._store.view()
+            update = MapUpdate(points, confidence, len(self._store), self._store.voxel)
+            stamp = max((r.stamp for r in self._store.records), default=0)
+        return Correction(followed.moved, followed.removed, followed.dropped_points, update, stamp,
+                          time.perf_counter() - t0)
 
     def skip(self, job: TileJob) -> None:
         """Give up on ``job`` (its generation failed): the map has a gap there, and nobody waits for it."""
         self.published(job.span)
+
+    def failed(self, job: TileJob | None, exc: BaseException) -> str:
+        """Count a failure (of ``job``, or of the worker between tiles), skip the tile, and say what happened.
+
+        Any exception counts, not only :class:`~gdm_ros.errors.GdmError`: a bug in one tile (a torch error, a
+        shape error) must cost that tile, not the worker thread.
+
+        Returns:
+            The one-line reason to log, naming the tile and the exception type.
+        """
+        where = job.describe() if job is not None else 'the worker between tiles'
+        reason = f'{type(exc).__name__}: {exc}'
+        with self._lock:
+            self._failed += 1
+            self._last_failure = f'{where}: {reason}'
+            count = self._failed
+        if job is not None:
+            self.skip(job)
+        return f'{where} failed ({reason}); skipped, the node goes on ({count} failure(s) so far)'
+
+    @property
+    def failures(self) -> tuple[int, str]:
+        """(tiles or worker rounds that failed, the last failure in words)."""
+        with self._lock:
+            return self._failed, self._last_failure
 
     def published(self, span: TileSpan) -> None:
         """``span`` is on the wire."""
@@ -290,7 +323,8 @@ class OnlineSession:
         """The drive has ended: imagine the rest of the track without waiting for lookahead."""
         with self._lock:
             target = self._scheduler.finish(self._track.length)
-            return FinishStatus(target, self._scheduler.nothing_left(), len(self._track))
+            return FinishStatus(target, self._scheduler.nothing_left(), len(self._track), self._failed,
+                                self._last_failure)
 
     def nothing_left(self) -> bool:
         """Everything claimed or released so far is published."""
