@@ -6,9 +6,10 @@ import dataclasses
 import numpy as np
 import torch
 
-from gdm_ros.config import CorridorConfig, SamplingConfig, ScheduleConfig, VehicleConfig
+from gdm_ros.config import CorridorConfig, GdmConfig, SamplingConfig, ScheduleConfig, VehicleConfig
 from gdm_ros.corridor import build_corridor
 from gdm_ros.denoise import denoise_groups
+from gdm_ros.imagine import imagine
 from gdm_ros.free_space import FLOOR, ROAD_STEP, DrivenVolume, passes_near, road_under
 from gdm_ros.model import GroupBatch
 from gdm_ros.paths import resample_path
@@ -113,3 +114,30 @@ def test_stage2_keeps_the_driven_volume_free_without_losing_points():
     assert results[False][1] > 0.1  # the hedging denoiser fills the volume when nothing stops it
     assert results[True][1] == 0.0
     assert results[True][2] < 1e-5  # the points it would have put there lie on the road
+
+
+def test_a_return_pass_keeps_the_first_pass_volume_free_when_it_knows_the_whole_drive():
+    """Out east on y = 0, a U-turn, back west on y = 8 one metre higher (a cross slope). The return pass's flat
+    band reaches over the first road at its own height; only the whole drive (``driven``) tells it that this is
+    swept volume."""
+    out_x = np.arange(0.0, 60.0, 0.5)
+    turn = np.linspace(-np.pi / 2, np.pi / 2, 26)[1:-1]
+    back_x = out_x[::-1]
+    drive = np.concatenate([np.stack([out_x, np.zeros_like(out_x), np.zeros_like(out_x)], axis=1),
+                            np.stack([60.0 + 4.0 * np.cos(turn), 4.0 + 4.0 * np.sin(turn), (turn + np.pi / 2) / np.pi],
+                                     axis=1),
+                            np.stack([back_x, np.full_like(back_x, 8.0), np.ones_like(back_x)], axis=1)])
+    window = drive[len(out_x) + len(turn):][20:100]  # the return pass from x = 50 to x = 10
+    cfg = GdmConfig().replace(corridor=CorridorConfig(mode=1, width=10.0, ground_offset=0.0),
+                              sampling=SamplingConfig(steps=5))
+    vehicle = cfg.vehicle
+
+    def in_first_volume(points: np.ndarray) -> int:
+        over = (np.abs(points[:, 1]) < vehicle.half_width) & (points[:, 0] > 12.0) & (points[:, 0] < 48.0)
+        return int(np.sum(over & (points[:, 2] > FLOOR) & (points[:, 2] < vehicle.height)))
+
+    alone = imagine(window, None, cfg, _Hedging())
+    knowing = imagine(window, None, cfg, _Hedging(), driven=drive)
+    assert len(alone.points) == len(knowing.points)
+    assert in_first_volume(alone.points) > 100  # the band's hedged points hang over the first road
+    assert in_first_volume(knowing.points) == 0

@@ -54,6 +54,8 @@ def test_a_job_carries_the_window_the_stamp_of_the_completing_pose_and_the_seed(
     assert job.positions[-1, 0] == pytest.approx(40.0)  # the window reaches lookahead past the tile end
     assert job.stamp == stamps[40]  # the pose at s = 40 m completed the tile
     assert job.s_range == (0.0, 30.0) and job.sparse is None and len(job.skip_keys) == 0
+    # the whole track so far bounds the driven volume (a pass from long ago may lie beside this tile)
+    assert job.driven is not None and np.array_equal(job.driven, positions)
     result = session.run(job, None)
     update = session.complete(job, result)
     assert update is not None and update.total == len(result.points) > 0

@@ -30,6 +30,8 @@ class TileJob:
             unique per tile; a tile imagined again keeps the stamp of the tile it replaces.
         revision: the track's correction count at claim time (a correction while it is imagined moves it).
         replaces: it is imagined again after a correction bent it (published as a replacement).
+        driven: (N, 3) the whole track at claim time (a copy): every pass near the tile bounds the volume kept
+            free (:func:`gdm_ros.imagine.imagine`'s ``driven``); None: the window alone.
     """
 
     span: TileSpan
@@ -41,6 +43,7 @@ class TileJob:
     stamp: int
     revision: int = 0
     replaces: bool = False
+    driven: np.ndarray | None = None
 
     @property
     def seed(self) -> int:

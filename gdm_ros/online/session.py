@@ -229,8 +229,9 @@ class OnlineSession:
             done = int(np.searchsorted(self._track.s, min(hi, span.end + lookahead) - 1e-9))
             stamp = max(int(self._track.stamps[min(done, len(self._track) - 1)]), self._last_tile_stamp + 1)
             self._last_tile_stamp = stamp
+        driven = np.array(self._track.positions) if config.sampling.free_driven_volume else None
         return TileJob(span, positions, float(start), sparse, self._store.keys, config, stamp,
-                       self._track.revision, replaces)
+                       self._track.revision, replaces, driven)
 
     def run(self, job: TileJob, model: Any, should_stop: Callable[[], bool] | None = None) -> ImaginedMap:
         """Imagine ``job`` (without the lock: this is the long part).
@@ -240,7 +241,7 @@ class OnlineSession:
             GdmError: the generation failed (the caller skips the span with :meth:`skip`).
         """
         return imagine(job.positions, job.sparse, job.config, model, s_range=job.s_range,
-                       skip_keys=job.skip_keys, seed=job.seed, should_stop=should_stop)
+                       skip_keys=job.skip_keys, seed=job.seed, driven=job.driven, should_stop=should_stop)
 
     def complete(self, job: TileJob, result: ImaginedMap) -> MapUpdate | None:
         """Add a finished tile to the map; None (and nothing added) once the session is closed."""
