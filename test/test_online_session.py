@@ -169,6 +169,22 @@ def test_sensor_returns_reach_the_job_in_mode_3_only():
     assert job is not None and job.span.start == 30.0 and job.sparse is None and job.config.corridor.mode == 1
 
 
+def test_sparse_returns_are_capped_per_tile_by_an_even_thinning():
+    cfg = config(mode=3, sensor_frames=('lidar',), sensor_mountings=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0),
+                 max_sparse_points=100)
+    session, _ = session_with(cfg)
+    stamps, positions = straight(60)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    along = np.linspace(-10.0, 10.0, 500)  # 500 returns per pose along 20 m, 8 m to the left: 30,000 in all
+    for k in range(60):
+        session.add_sparse('lidar', int(stamps[k]), np.stack([along, np.full(500, 8.0), np.zeros(500)], axis=1),
+                           'sparse_points')
+    job = session.next_job()
+    assert job is not None and job.sparse is not None and len(job.sparse) == 100
+    # an even thinning: the kept returns still cover the tile from end to end
+    assert job.sparse[:, 0].min() < 2.0 and job.sparse[:, 0].max() > 28.0
+
+
 def test_a_closed_session_takes_no_more_tiles():
     session, _ = session_with(config())
     stamps, positions = straight(41)
