@@ -47,3 +47,30 @@ def kitti_odometry_to_z_up(table: PoseTable) -> PoseTable:
     the direction of travel.
     """
     return table.transformed(left=CAM_TO_Z_UP, right=CAM_TO_Z_UP.T)
+
+
+def read_kitti_times(path: str | Path) -> np.ndarray:
+    """A KITTI ``times.txt`` (one time in seconds a line, from the first frame) -> (N,) int64 stamps [ns].
+
+    Raises:
+        DataFormatError: naming the file and line: not one number, non-finite, not later than the line before;
+            or a missing/empty file.
+    """
+    path = Path(path)
+    lines = read_lines(path)
+    if not lines:
+        raise DataFormatError(path, 'no times in file')
+    seconds = np.array([parse_floats(path, n, line.split(), 1)[0] for n, line in lines])
+    stamps = np.round(seconds * 1e9).astype(np.int64)
+    back = np.flatnonzero(np.diff(stamps) <= 0)
+    if len(back):
+        raise DataFormatError(path, f'time {seconds[back[0] + 1]} s is not later than the one before',
+                              lines[back[0] + 1][0])
+    return stamps
+
+
+def pose_quaternions(table: PoseTable) -> np.ndarray:
+    """(N, 4) unit quaternions x y z w (the ROS order) of the table's rotations."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(table.poses[:, :3, :3]).as_quat()
