@@ -7,8 +7,9 @@ different seeds lie to each other (Chamfer distance within 0.2 m), while the unc
 whole drive, both estimates, is ``benchmarks/drift/bench_drift.py``; the replay itself is
 ``benchmarks/drift/drift_replay.py`` (shared with the benchmark). Skipped when ``../shared`` is absent.
 
-The cut: the first :data:`CUT` frames (359 m of the drive, about 20 s of CPU per estimate in Mode 1), where the
-estimates drift by up to 7 m (mostly in height) from the ground truth.
+The cut: the first :data:`CUT` frames (519 m of the 3.72 km drive), where the estimates drift up to 10 m from the
+ground truth (mostly in height: a slow pitch error). Measured on the faults branch's core: seed to seed 0.57 m,
+uncorrected 2.1 m (ORB-SLAM) and 2.2 m (S-PTAM), corrected 0.60 m for both.
 """
 from __future__ import annotations
 
@@ -22,7 +23,7 @@ import pytest
 from gdm_ros.errors import DataFormatError
 
 REPO = Path(__file__).resolve().parents[1]
-CUT = slice(0, 500)
+CUT = slice(0, 750)
 #: the issue's acceptance margin over the seed-to-seed figure [m]
 MARGIN = 0.2
 #: "metres off": the uncorrected map is at least this much farther from the reference than seed to seed [m]

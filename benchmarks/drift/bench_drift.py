@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import datetime
 import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -93,13 +94,15 @@ def _top_view(path: Path, truth: dr.Drive, ref: np.ndarray,
         for ax, points, title in ((row[0], uncorrected, f'{name}: uncorrected'),
                                   (row[1], corrected, f'{name}: corrected by the ground truth')):
             p = thin(points)
-            sc = ax.scatter(p[:, 0], p[:, 1], c=nearest_distances(ref, p), s=0.05, cmap='inferno_r', vmin=0,
-                            vmax=5, linewidths=0, rasterized=True)
+            sc = ax.scatter(p[:, 0], p[:, 1], c=nearest_distances(ref, p), s=0.4, cmap='turbo', vmin=0, vmax=5,
+                            linewidths=0, rasterized=True)
             ax.plot(est.positions[:, 0], est.positions[:, 1], color='tab:blue', lw=0.5, label=f'{name} path')
             fig.colorbar(sc, ax=ax, shrink=0.7, label='distance to the ground-truth map [m]')
             ax.set_title(title, fontsize=10)
         p = thin(ref)
-        sc = row[2].scatter(p[:, 0], p[:, 1], c=p[:, 2], s=0.05, cmap='viridis', linewidths=0, rasterized=True)
+        lo, hi = np.percentile(p[:, 2], [2, 98])
+        sc = row[2].scatter(p[:, 0], p[:, 1], c=p[:, 2], s=0.4, cmap='viridis', vmin=lo, vmax=hi, linewidths=0,
+                            rasterized=True)
         fig.colorbar(sc, ax=row[2], shrink=0.7, label='height z [m]')
         row[2].set_title('imagined on the ground truth (reference)', fontsize=10)
         for ax in row:
@@ -113,8 +116,8 @@ def _top_view(path: Path, truth: dr.Drive, ref: np.ndarray,
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
-    command = '.venv/bin/python benchmarks/drift/bench_drift.py' + (f' {" ".join(argv or sys.argv[1:])}'
-                                                                    if (argv or sys.argv[1:]) else '')
+    command = shlex.join(['.venv/bin/python', 'benchmarks/drift/bench_drift.py',
+                          *(sys.argv[1:] if argv is None else argv)])
     if not args.data.is_dir():
         print(f'bench_drift: {args.data} is absent; nothing to do', file=sys.stderr)
         return 2
