@@ -8,8 +8,9 @@ whole drive, both estimates, is ``benchmarks/drift/bench_drift.py``; the replay 
 ``benchmarks/drift/drift_replay.py`` (shared with the benchmark). Skipped when ``../shared`` is absent.
 
 The cut: the first :data:`CUT` frames (519 m of the 3.72 km drive), where the estimates drift up to 10 m from the
-ground truth (mostly in height: a slow pitch error). Measured on the faults branch's core: seed to seed 0.57 m,
-uncorrected 2.1 m (ORB-SLAM) and 2.2 m (S-PTAM), corrected 0.60 m for both.
+ground truth (mostly in height: a slow pitch error). Measured (main at d766f3a): seed to seed 0.57 m,
+uncorrected 2.1 m (ORB-SLAM) and 2.2 m (S-PTAM), corrected 0.60 m for both; about 40 s of CPU for the
+whole file (the reference pair 18 s, each estimate 8-10 s), with torch on one thread.
 """
 from __future__ import annotations
 

@@ -230,8 +230,7 @@ def correct(session: OnlineSession, truth: Drive, model: Any) -> tuple[int, int]
     if not session.add_poses(truth.stamps, truth.positions, truth.quaternions, FRAME, 'path'):
         raise GdmError('the ground truth was not taken as a correction of the track')
     moved = reimagined = 0
-    while (outcome := session.follow_correction()) is not None:
-        followed, _ = outcome
+    while (followed := session.follow_correction()) is not None:
         moved += len(followed.moved)
         reimagined += len(followed.removed)
         imagine_due(session, model)
