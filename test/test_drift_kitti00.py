@@ -117,6 +117,7 @@ def test_files_that_do_not_match_one_to_one_are_refused(tmp_path):
     truth, est = dr.load_drive(tmp_path, 'ORB-SLAM')
     np.testing.assert_allclose(truth.positions[:, 0], np.arange(5.0), atol=1e-9)  # z forward -> x forward
     assert truth.stamps.tolist() == [0, 100_000_000, 200_000_000, 300_000_000, 400_000_000]
+    np.testing.assert_allclose(est.quaternions, np.tile([0.0, 0.0, 0.0, 1.0], (5, 1)), atol=1e-12)  # x y z w
 
 
 @pytest.mark.parametrize('estimate', list(dr.ESTIMATES))
