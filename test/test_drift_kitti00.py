@@ -5,7 +5,7 @@ truth arrives at the same stamps as a full-history path (a loop closure). The ac
 corrected map lies as close to the map imagined on the ground truth as two imaginings of the ground truth with
 different seeds lie to each other (Chamfer distance within 0.2 m), while the uncorrected map is metres off. The
 whole drive, both estimates, is ``benchmarks/drift/bench_drift.py``; the replay itself is
-``benchmarks/drift/drift_replay.py`` (shared with the benchmark). Skipped when ``../shared`` is absent.
+``gdm_ros/evaluation/drift.py`` (shared with benchmarks/drift/bench_drift.py). Skipped when ``../shared`` is absent.
 
 The cut: the first :data:`CUT` frames (519 m of the 3.72 km drive), where the estimates drift up to 10 m from the
 ground truth (mostly in height: a slow pitch error). Measured (main at d766f3a): seed to seed 0.57 m,
@@ -14,14 +14,13 @@ whole file (the reference pair 18 s, each estimate 8-10 s), with torch on one th
 """
 from __future__ import annotations
 
-import importlib.util
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 from gdm_ros.errors import DataFormatError
+from gdm_ros.evaluation import drift as dr
 
 REPO = Path(__file__).resolve().parents[1]
 CUT = slice(0, 750)
@@ -31,16 +30,6 @@ MARGIN = 0.2
 METRES_OFF = 1.0
 
 
-def _load_replay():
-    spec = importlib.util.spec_from_file_location('drift_replay', REPO / 'benchmarks' / 'drift' / 'drift_replay.py')
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.modules['drift_replay'] = module  # dataclasses look their module up by name
-    spec.loader.exec_module(module)
-    return module
-
-
-dr = _load_replay()
 DATA = REPO.parent / dr.DATA
 
 

@@ -6,7 +6,7 @@ Each estimate (ORB-SLAM, S-PTAM) is replayed as the online path into :class:`gdm
 as one full-history path (a loop closure) and the map follows it. Three Chamfer distances per estimate (Mode 1,
 the shipped checkpoint): two ground-truth imaginings with different seeds (the seed-to-seed figure), the
 uncorrected map and the corrected map, each against the ground-truth reference. The acceptance rule: corrected
-within 0.2 m of seed to seed. How the frames are aligned, and why the seeds differ: see :mod:`drift_replay`.
+within 0.2 m of seed to seed. How the frames are aligned, and why the seeds differ: see :mod:`gdm_ros.evaluation.drift`.
 
 Writes ``RESULTS.md`` and ``drift_top_view.png`` into ``--out`` (default: this folder). The committed ones come
 from the default command::
@@ -27,13 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import drift_replay as dr  # noqa: E402
-
-from gdm_ros.checkpoints import load_checkpoint  # noqa: E402
-from gdm_ros.evaluation.report import git_commit, machine  # noqa: E402
-from gdm_ros.metrics import nearest_distances  # noqa: E402
-from gdm_ros.paths import arc_length  # noqa: E402
+from gdm_ros.checkpoints import load_checkpoint
+from gdm_ros.evaluation import drift as dr
+from gdm_ros.evaluation.report import git_commit, machine
+from gdm_ros.metrics import nearest_distances
+from gdm_ros.paths import arc_length
 
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent
