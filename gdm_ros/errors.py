@@ -57,3 +57,17 @@ class BagError(GdmError):
 class Cancelled(GdmError):
     """A long computation stopped because its caller asked it to (e.g. a node shutting down between sampler
     steps); nothing it would have returned was produced."""
+
+
+class JournalError(BagError):
+    """A map journal cannot be opened, recovered or appended to; nothing it holds was overwritten.
+
+    Attributes:
+        path: the journal folder (or the file in it that is at fault).
+        reason: what is wrong, in one line.
+    """
+
+    def __init__(self, path: str | Path, reason: str):
+        self.path = Path(path)
+        self.reason = reason
+        super().__init__(f'{self.path}: {reason}')

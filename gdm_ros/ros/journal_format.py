@@ -1,0 +1,203 @@
+"""The file format of the map journal (:mod:`gdm_ros.ros.map_journal`): its names, and the reader that checks a
+journal file record by record and finds where a crash cut it.
+
+The reader frames the top-level mcap records itself (opcode, length, body) and parses each with the ``mcap``
+package's record classes, because it must tell apart the two ways a file can end early: inside a record (the file
+was cut: everything before that record is good) and with a complete record that is wrong (the file is damaged or
+not a journal: nothing is trusted). ``mcap``'s own stream reader does not: it returns short reads at the end of a
+file. What it accepts as the end of a cut file, and why, is in :meth:`JournalScan.tiles`.
+"""
+from __future__ import annotations
+
+import io
+import struct
+from collections.abc import Iterator
+from pathlib import Path
+from typing import IO, Final
+
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
+from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
+from mcap.stream_reader import breakup_chunk
+
+from gdm_ros.errors import JournalError
+
+TILE_TOPIC: Final = '/imagined_map/tile'
+REPLACED_TOPIC: Final = '/imagined_map/tile_replaced'
+CELLS_TOPIC: Final = '/imagined_map/tile_cells'
+TOPICS: Final = (TILE_TOPIC, REPLACED_TOPIC, CELLS_TOPIC)
+MSGTYPE: Final = 'sensor_msgs/msg/PointCloud2'
+RECORD: Final = 'gdm_ros.map_journal'  # the mcap Metadata record (and metadata.yaml custom_data prefix)
+VERSION: Final = '1'
+LIBRARY: Final = f'gdm_ros map journal {VERSION}'
+
+_MAGIC: Final = b'\x89MCAP0\r\n'
+_OP_HEADER, _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END = 0x01, 0x06, 0x07, 0x0C, 0x0F
+_MAX_RECORD: Final = 1 << 32  # larger length fields are damage, not a tile
+
+
+class CutOff(Exception):
+    """The file ends inside the record at ``offset``: a tile being written, or a torn write."""
+
+    def __init__(self, offset: int, detail: str):
+        self.offset = offset
+        self.detail = detail
+
+
+class JournalScan:
+    """Reads a journal file record by record: the complete tiles, in order, and where and why it ends.
+
+    Args:
+        path: the file (for the messages).
+        stream: it, opened for binary reading at its start.
+        size: its size in bytes.
+        cell: the cell side the journal must have been made with [m].
+    """
+
+    def __init__(self, path: Path, stream: IO[bytes], size: int, cell: float):
+        self.path, self._stream, self._size, self._cell = path, stream, size, cell
+        self._schemas: dict[int, Schema] = {}
+        self._topics: dict[int, str] = {}
+        self.closed = False  # the data section ended (DataEnd) and the file with the mcap magic
+        self.data_end = 0
+
+    def tiles(self) -> Iterator[tuple[int, int, str, bytes, bytes]]:
+        """``(log_time, index, tile topic, cells CDR, tile CDR)`` of every complete tile, in file order.
+
+        The file may end anywhere a crash can end it: inside any record (the bytes written so far of a tile, of
+        the summary a close was writing, or of the first records); in zeros (pages a power loss allocated but never
+        wrote); or with a last chunk whose CRC fails and after which no other tile follows (a torn write). All of
+        these raise :class:`CutOff` after the complete tiles before them. After a DataEnd record (a close had
+        begun) the tiles are complete and :attr:`closed` says whether the close finished.
+
+        Raises:
+            CutOff: the file ends early, at ``offset`` (every tile before it was yielded).
+            JournalError: a complete record is wrong (damaged, another profile, topic, schema or layout, not a
+                map journal, or one made with another cell side): nothing of the file is trusted.
+        """
+        self._header()
+        for offset, opcode, body in self._records():
+            if opcode == _OP_CHUNK:
+                yield self._tile(offset, body)
+            elif opcode == _OP_DATA_END:
+                self.data_end = offset + 9 + len(body)
+                self._stream.seek(self._size - len(_MAGIC))
+                self.closed = self._stream.read() == _MAGIC
+                return
+            elif opcode != _OP_MESSAGE_INDEX:
+                raise self._refuse(f'unexpected mcap record 0x{opcode:02x} at byte {offset}')
+        self.data_end = self._size
+
+    def _header(self) -> None:
+        head = self._stream.read(len(_MAGIC))
+        if head != _MAGIC[:len(head)] or not head:
+            raise self._refuse('not an mcap file (bad magic)')
+        if len(head) < len(_MAGIC):
+            raise CutOff(0, 'file ends inside the mcap magic')
+        records = self._records()
+        _, opcode, body = next(records, (0, -1, b''))
+        if opcode == -1:
+            raise CutOff(len(_MAGIC), 'file ends after the mcap magic')
+        if opcode != _OP_HEADER:
+            raise self._refuse('no mcap header after the magic')
+        header = Header.read(_stream(body))
+        if header.profile != 'ros2':
+            raise self._refuse(f'mcap profile is {header.profile!r}, not ros2')
+        offset, opcode, body = next(records, (0, -1, b''))
+        if opcode == -1 and header.library == LIBRARY:
+            raise CutOff(self._stream.tell(), 'file ends before its journal record')
+        record = Metadata.read(_stream(body)) if opcode == _OP_METADATA else None
+        if record is None or record.name != RECORD:
+            raise self._refuse(f'no {RECORD} record after the mcap header: not a map journal')
+        if record.metadata.get('version') != VERSION:
+            raise self._refuse(f'journal format version {record.metadata.get("version")!r}, expected {VERSION}')
+        if _number(record.metadata.get('cell', '')) != self._cell:
+            raise self._refuse(f'journal made with cells of {record.metadata.get("cell")} m, not {self._cell:g} m '
+                               f'(corridor.spacing); use another journal folder')
+
+    def _records(self) -> Iterator[tuple[int, int, bytes]]:
+        """``(offset, opcode, body)`` of every complete top-level record from the stream's position on."""
+        while True:
+            offset = self._stream.tell()
+            prefix = self._stream.read(9)
+            if not prefix:
+                return
+            if len(prefix) < 9 or self._zeros_from(offset):
+                raise CutOff(offset, 'file ends inside a record header' if len(prefix) < 9 else 'zero-filled tail')
+            opcode, length = struct.unpack('<BQ', prefix)
+            if opcode not in (_OP_HEADER, _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END) \
+                    or length > _MAX_RECORD:
+                raise self._refuse(f'unexpected mcap record 0x{opcode:02x} of {length} bytes at byte {offset}')
+            body = self._stream.read(length)
+            if len(body) < length:
+                raise CutOff(offset, f'file ends inside a record of {length} bytes')
+            yield offset, opcode, body
+
+    def _tile(self, offset: int, body: bytes) -> tuple[int, int, str, bytes, bytes]:
+        try:
+            records = breakup_chunk(Chunk.read(_stream(body)), validate_crc=True)
+        except (McapError, ValueError, struct.error, UnicodeDecodeError) as exc:
+            if self._only_tail_after():
+                raise CutOff(offset, f'last chunk is damaged ({exc}): a torn write') from None
+            raise self._refuse(f'damaged chunk at byte {offset} ({exc}) followed by more data') from None
+        messages = []
+        for record in records:
+            if isinstance(record, Schema):
+                self._schema(record)
+            elif isinstance(record, Channel):
+                self._channel(record)
+            elif isinstance(record, Message):
+                messages.append(record)
+        topics = [self._topics.get(m.channel_id) for m in messages]
+        if len(messages) != 2 or topics[0] != CELLS_TOPIC or topics[1] not in (TILE_TOPIC, REPLACED_TOPIC) \
+                or messages[0].sequence != messages[1].sequence:
+            raise self._refuse(f'chunk at byte {offset} holds {topics}, not a tile (its cells, then the tile)')
+        cells, tile = messages
+        return tile.log_time, tile.sequence, str(topics[1]), cells.data, tile.data
+
+    def _schema(self, schema: Schema) -> None:
+        if schema.name != MSGTYPE or schema.encoding != 'ros2msg':
+            raise self._refuse(f'schema {schema.name!r} ({schema.encoding}) is not {MSGTYPE} (ros2msg)')
+        self._schemas[schema.id] = schema
+
+    def _channel(self, channel: Channel) -> None:
+        if channel.topic not in TOPICS or channel.message_encoding != 'cdr' or channel.schema_id not in self._schemas:
+            raise self._refuse(f'channel {channel.topic!r} ({channel.message_encoding}) is not one of a map journal '
+                               f'({", ".join(TOPICS)}, cdr {MSGTYPE})')
+        self._topics[channel.id] = channel.topic
+
+    def _only_tail_after(self) -> bool:
+        """Whether no other tile follows (only its message indexes, zeros, a cut record): a torn last write."""
+        here = self._stream.tell()
+        try:
+            return all(opcode == _OP_MESSAGE_INDEX for _, opcode, _ in self._records())
+        except (CutOff, JournalError):
+            return True
+        finally:
+            self._stream.seek(here)
+
+    def _zeros_from(self, offset: int) -> bool:
+        """Whether the file holds only zero bytes from ``offset`` (what a power loss leaves of unsynced writes)."""
+        here = self._stream.tell()
+        self._stream.seek(offset)
+        try:
+            while block := self._stream.read(1 << 20):
+                if block.count(0) != len(block):
+                    return False
+            return True
+        finally:
+            self._stream.seek(here)
+
+    def _refuse(self, reason: str) -> JournalError:
+        return JournalError(self.path, f'{reason}; refusing to use it as a map journal (nothing was changed)')
+
+
+def _stream(body: bytes) -> ReadDataStream:
+    return ReadDataStream(io.BytesIO(body))
+
+
+def _number(text: str) -> float | None:
+    try:
+        return float(text)
+    except ValueError:
+        return None

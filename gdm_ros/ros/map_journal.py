@@ -1,0 +1,429 @@
+"""The map journal: every tile imagine_node publishes, appended to a rosbag2 (mcap) folder as it is published.
+
+A crash of the node (``kill -9``, an OOM kill, a power loss) loses at most the tile being written; the next start
+on the same folder gets every complete tile back (:attr:`MapJournal.recovered`) and goes on appending.
+
+Layout: ``<folder>/<folder name>_0.mcap`` + ``<folder>/metadata.yaml``, a rosbag2 bag (metadata version 9) with
+three topics, all ``sensor_msgs/msg/PointCloud2`` in CDR:
+
+- ``/imagined_map/tile``: a new tile, the message as published (x y z confidence, float32);
+- ``/imagined_map/tile_replaced``: a tile published again after a correction moved it; it replaces the tile of
+  the same index (the journal keeps both: replay them in order and the last of an index wins);
+- ``/imagined_map/tile_cells``: the world cells the tile that follows it covers, one float64 x y z stage-1
+  centroid per cell (the cell of a centroid is ``gdm_ros.corridor.cell_keys(centroid, cell)``, ``cell`` is in
+  the journal record below): what makes a restored tile count as made, so its cells are not imagined again.
+
+Rules: each tile is one mcap chunk (uncompressed, with its CRC) holding its cells message and then its tile
+message; both carry the tile index in the mcap ``sequence`` field and the same log time, the wall-clock time of
+the append made strictly increasing, so file order, log-time order and append order agree. The header stamp of
+both messages is the tile's stamp. An mcap Metadata record ``gdm_ros.map_journal`` right after the mcap header
+holds the format version and the cell side; ``metadata.yaml`` repeats them in ``custom_data``.
+
+Crash safety: :meth:`MapJournal.append` returns once the tile's chunk is flushed to the operating system and, by
+default, fsynced. A killed process loses nothing that is flushed (the page cache outlives it); the fsync makes it
+survive a power loss or kernel panic too, which on a robot is the likelier crash. It costs one disk sync per tile
+(tiles come every few seconds; see test_map_journal for the measured cost). Until :meth:`MapJournal.close` the mcap
+file has no summary and ``metadata.yaml`` the counts of the last open: bag tools read the journal after a clean
+close, or after :meth:`MapJournal.open` has repaired it.
+
+Opening reads the file record by record. A file cut at any byte (or ending in zeros, or in a chunk whose CRC fails,
+as a write torn by a power loss leaves it) is repaired: its complete tiles are copied into a fresh file that
+atomically replaces it, and the report (:attr:`MapJournal.recovery`) says what was cut. A file that is not a map
+journal (another profile, topic or schema, a damaged record followed by more data, garbage) is refused with a
+:class:`~gdm_ros.errors.JournalError`, and nothing in the folder is changed. The folder is locked while open.
+"""
+from __future__ import annotations
+
+import fcntl
+import os
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any, Final
+
+import numpy as np
+import yaml
+from mcap.writer import CompressionType, Writer
+from rclpy.serialization import deserialize_message, serialize_message
+from rosbags.rosbag2.metadata import dump_qos_v9
+from sensor_msgs.msg import PointCloud2, PointField
+
+from gdm_ros.corridor import cell_keys
+from gdm_ros.errors import JournalError
+from gdm_ros.ros.bagio import make_qos, typestore
+from gdm_ros.ros.journal_format import (CELLS_TOPIC, LIBRARY, MSGTYPE, RECORD, REPLACED_TOPIC, TILE_TOPIC, TOPICS,
+                                        VERSION, CutOff, JournalScan)
+from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns
+
+__all__ = ['CELLS_TOPIC', 'REPLACED_TOPIC', 'TILE_TOPIC', 'JournalTile', 'MapJournal', 'Recovery']
+
+_QOS: Final = [make_qos('reliable', 'volatile', 10)]  # gdm_ros.ros.qos.TILE, as recorded in the bag
+
+
+@dataclass(frozen=True)
+class JournalTile:
+    """One complete tile of a journal.
+
+    Attributes:
+        index: the tile index (the mcap ``sequence`` of its messages).
+        replaced: True for a tile published on ``imagined_map/tile_replaced`` (it replaces the earlier tile of
+            the same index).
+        tile: the tile message as published.
+        centroids: (G, 3) float64 stage-1 centroids, one per cell the tile covered.
+        keys: (G,) int64 cell keys of ``centroids`` (:func:`gdm_ros.corridor.cell_keys`).
+        log_time: when it was appended [ns, wall clock].
+    """
+
+    index: int
+    replaced: bool
+    tile: PointCloud2
+    centroids: np.ndarray
+    keys: np.ndarray
+    log_time: int
+
+    @property
+    def stamp_ns(self) -> int:
+        """Header stamp of the tile message [ns]."""
+        return stamp_to_ns(self.tile.header.stamp)
+
+    @property
+    def topic(self) -> str:
+        return REPLACED_TOPIC if self.replaced else TILE_TOPIC
+
+
+@dataclass(frozen=True)
+class Recovery:
+    """What :meth:`MapJournal.open` found.
+
+    Attributes:
+        tiles: complete tiles recovered.
+        clean: the file was closed cleanly (or did not exist).
+        dropped_bytes: bytes cut off the end (a tile being written, a torn write, an unfinished summary).
+        detail: one line on what was cut, '' when nothing was.
+    """
+
+    tiles: int
+    clean: bool
+    dropped_bytes: int = 0
+    detail: str = ''
+
+    def describe(self) -> str:
+        if self.clean:
+            return f'{self.tiles} tile(s), closed cleanly'
+        return f'{self.tiles} complete tile(s) recovered, {self.dropped_bytes} byte(s) cut: {self.detail}'
+
+
+@dataclass
+class _Counts:
+    """Per-topic message counts and the log-time range, for metadata.yaml."""
+
+    messages: dict[str, int]
+    first: int = 0
+    last: int = 0
+
+    def add(self, topic: str, log_time: int) -> None:
+        if not any(self.messages.values()):
+            self.first = log_time
+        self.messages[topic] += 1
+        self.last = log_time
+
+
+class MapJournal:
+    """An open map journal; use :meth:`open` (or ``with MapJournal.open(folder) as journal:``).
+
+    Not thread-safe: one thread appends (imagine_node's publishing callback).
+    """
+
+    def __init__(self, folder: Path, cell: float, sync: bool, lock_fd: int):
+        self.folder = folder
+        self.path = folder / f'{folder.name}_0.mcap'
+        self.cell = cell
+        self.sync = sync
+        self.recovered: list[JournalTile] = []
+        self.recovery = Recovery(0, True)
+        self._lock_fd: int | None = lock_fd
+        self._stream: IO[bytes] | None = None
+        self._writer: Writer | None = None
+        self._channels: dict[str, int] = {}
+        self._counts = _Counts(dict.fromkeys(TOPICS, 0))
+        self._last_log_time = 0
+
+    @classmethod
+    def open(cls, folder: str | Path, cell: float = 1.0, sync: bool = True) -> MapJournal:
+        """Open (or create) the journal in ``folder``, recovering what it holds.
+
+        Args:
+            folder: the journal folder; created (with its parents) when missing; an empty folder is fine.
+            cell: side of the cells of the tiles' keys (``corridor.spacing``) [m]; must match an existing journal.
+            sync: fsync every tile (survives a power loss) instead of only flushing it (survives a kill).
+
+        Returns:
+            The journal, ready to append; :attr:`recovered` holds its tiles in append order.
+
+        Raises:
+            JournalError: the folder holds something that is not a map journal, made with another ``cell``,
+                is locked by another process, or cannot be read or written.
+        """
+        folder = Path(folder).expanduser().absolute()
+        if not cell > 0 or not np.isfinite(cell):
+            raise JournalError(folder, f'cell must be a positive number of metres, got {cell!r}')
+        _check_folder(folder)
+        journal = cls(folder, float(cell), sync, _lock(folder))
+        try:
+            journal._start()
+        except BaseException:
+            journal._abandon()
+            raise
+        return journal
+
+    # ------------------------------------------------------------------------------------------ writing
+    def append(self, tile: PointCloud2, index: int, centroids: np.ndarray, replaced: bool = False) -> None:
+        """Append one tile; on return it is on disk (flushed, and fsynced when ``sync``).
+
+        Args:
+            tile: the tile message as published.
+            index: its tile index, 0 <= index < 2**32.
+            centroids: (G, 3) the stage-1 centroids of the cells it covered (one per cell).
+            replaced: it is published on ``imagined_map/tile_replaced`` (a correction moved it).
+
+        Raises:
+            JournalError: the journal is closed, the arguments are malformed, or the write failed (the journal
+                is then closed: what was appended before stays recoverable).
+        """
+        if self._writer is None:
+            raise JournalError(self.folder, 'the journal is closed')
+        centroids = np.asarray(centroids, dtype=np.float64)
+        if centroids.ndim != 2 or centroids.shape[1] != 3 or not np.isfinite(centroids).all():
+            raise JournalError(self.folder, f'centroids must be a finite (G, 3) array, got shape {centroids.shape}')
+        if not 0 <= int(index) < 1 << 32:
+            raise JournalError(self.folder, f'tile index must be in [0, 2**32), got {index}')
+        log_time = max(time.time_ns(), self._last_log_time + 1)
+        cells = serialize_message(_centroid_cloud(centroids, tile))
+        try:
+            self._write(int(index), log_time, cells, serialize_message(tile), replaced, self.sync)
+        except OSError as exc:
+            self._abandon()
+            raise JournalError(self.path, f'appending tile {index} failed ({exc}); the journal is closed') from exc
+
+    def _write(self, index: int, log_time: int, cells: bytes, tile: bytes, replaced: bool, sync: bool) -> None:
+        """One tile = one chunk: its cells message, then its tile message, flushed (and synced) together."""
+        assert self._writer is not None and self._stream is not None
+        topic = REPLACED_TOPIC if replaced else TILE_TOPIC
+        self._writer.add_message(self._channels[CELLS_TOPIC], log_time, cells, log_time, sequence=index)
+        self._writer.add_message(self._channels[topic], log_time, tile, log_time, sequence=index)
+        self._writer.flush()  # ends the chunk and flushes the stream to the OS
+        if sync:
+            os.fsync(self._stream.fileno())
+        self._counts.add(CELLS_TOPIC, log_time)
+        self._counts.add(topic, log_time)
+        self._last_log_time = log_time
+
+    @property
+    def tiles(self) -> int:
+        """Tiles in the journal (recovered and appended)."""
+        return self._counts.messages[CELLS_TOPIC]
+
+    def close(self) -> None:
+        """Finish the file (mcap summary and footer), write metadata.yaml and release the folder; idempotent.
+
+        Raises:
+            JournalError: finishing the file failed (its tiles stay recoverable by the next open).
+        """
+        writer, stream = self._writer, self._stream
+        if writer is None or stream is None:
+            self._release()
+            return
+        self._writer = self._stream = None
+        try:
+            writer.finish()
+            stream.flush()
+            os.fsync(stream.fileno())
+            _write_metadata(self.folder, self._metadata())
+        except OSError as exc:
+            raise JournalError(self.path, f'closing the journal failed: {exc}') from exc
+        finally:
+            stream.close()
+            self._release()
+
+    def __enter__(self) -> MapJournal:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def _abandon(self) -> None:
+        """Close the file as it is (no summary: the next open repairs it) and release the folder."""
+        stream, self._stream, self._writer = self._stream, None, None
+        if stream is not None:
+            try:
+                stream.close()
+            except OSError:
+                pass  # a failed flush of a dead journal: the next open recovers what is on disk
+        self._release()
+
+    def _release(self) -> None:
+        fd, self._lock_fd = self._lock_fd, None
+        if fd is not None:
+            os.close(fd)  # closing the descriptor drops its flock
+
+    # ------------------------------------------------------------------------------------------ opening
+    def _start(self) -> None:
+        """Copy the complete tiles of the existing file (if any) into a fresh file and put it in its place."""
+        fresh = self.folder / f'.{self.path.name}.rewrite'
+        self._stream = stream = open(fresh, 'wb')
+        try:
+            self._writer = self._begin(stream)
+            if self.path.exists():
+                self.recovery = self._copy()
+            stream.flush()
+            os.fsync(stream.fileno())
+            os.replace(fresh, self.path)  # atomic: the folder holds the old file or the whole new one
+            _sync_folder(self.folder)
+            _write_metadata(self.folder, self._metadata())
+        except BaseException:
+            self._stream = self._writer = None
+            stream.close()
+            fresh.unlink(missing_ok=True)
+            raise
+
+    def _begin(self, stream: IO[bytes]) -> Writer:
+        # One chunk per tile, never closed by size: append() ends it (Writer.flush). No compression: a few per
+        # cent on float clouds is not worth a tile's latency, and bag tools read plain chunks fastest.
+        writer = Writer(stream, chunk_size=sys.maxsize, compression=CompressionType.NONE)
+        writer.start(profile='ros2', library=LIBRARY)
+        writer.add_metadata(RECORD, {'version': VERSION, 'cell': repr(self.cell)})
+        msgdef, _ = typestore().generate_msgdef(MSGTYPE, ros_version=2)
+        schema = writer.register_schema(MSGTYPE, 'ros2msg', msgdef.encode())
+        qos = yaml.safe_dump(dump_qos_v9(_QOS), default_flow_style=False).strip()
+        for topic in TOPICS:
+            self._channels[topic] = writer.register_channel(topic, 'cdr', schema, {'offered_qos_profiles': qos})
+        return writer
+
+    def _copy(self) -> Recovery:
+        """Copy the complete tiles of the file in place into the fresh one (one fsync at the end, by the caller)."""
+        size = self.path.stat().st_size
+        with open(self.path, 'rb') as old:
+            scan = JournalScan(self.path, old, size, self.cell)
+            try:
+                for log_time, index, topic, cells, tile in scan.tiles():
+                    self._write(index, log_time, cells, tile, topic == REPLACED_TOPIC, sync=False)
+                    self.recovered.append(_decode(self.path, index, topic, cells, tile, log_time, self.cell))
+            except CutOff as cut:
+                return Recovery(self.tiles, False, size - cut.offset, f'{cut.detail} at byte {cut.offset}')
+        if not scan.closed:
+            return Recovery(self.tiles, False, size - scan.data_end, 'the file was not closed (no mcap summary)')
+        return Recovery(self.tiles, True)
+
+    def _metadata(self) -> dict[str, Any]:
+        """metadata.yaml, rosbag2 version 9 (what Jazzy writes and ``ros2 bag info`` reads)."""
+        counts, hash_ = self._counts, typestore().hash_rihs01(MSGTYPE)
+        total = sum(counts.messages.values())
+        start, duration = (counts.first, counts.last - counts.first) if total else (0, 0)
+        topics = [{'topic_metadata': {'name': topic, 'type': MSGTYPE, 'serialization_format': 'cdr',
+                                      'offered_qos_profiles': dump_qos_v9(_QOS), 'type_description_hash': hash_},
+                   'message_count': counts.messages[topic]} for topic in TOPICS]
+        return {'rosbag2_bagfile_information': {
+            'version': 9, 'storage_identifier': 'mcap', 'relative_file_paths': [self.path.name],
+            'duration': {'nanoseconds': duration}, 'starting_time': {'nanoseconds_since_epoch': start},
+            'message_count': total, 'topics_with_message_count': topics,
+            'compression_format': '', 'compression_mode': '',
+            'files': [{'path': self.path.name, 'starting_time': {'nanoseconds_since_epoch': start},
+                       'duration': {'nanoseconds': duration}, 'message_count': total}],
+            'custom_data': {f'{RECORD}.version': VERSION, f'{RECORD}.cell': repr(self.cell)},
+            'ros_distro': 'jazzy'}}
+
+
+def _decode(path: Path, index: int, topic: str, cells: bytes, tile: bytes, log_time: int,
+            cell: float) -> JournalTile:
+    try:
+        tile_msg = deserialize_message(tile, PointCloud2)
+        centroids, _ = from_pointcloud2(deserialize_message(cells, PointCloud2))
+    except Exception as exc:  # the CDR decoder and the cloud checks raise assorted errors on bad bytes
+        raise JournalError(path, f'tile {index} does not decode ({type(exc).__name__}: {exc})') from None
+    return JournalTile(index, topic == REPLACED_TOPIC, tile_msg, centroids, cell_keys(centroids, cell), log_time)
+
+
+def _centroid_cloud(centroids: np.ndarray, tile: PointCloud2) -> PointCloud2:
+    """The cells message of ``tile``: its centroids as float64 x y z (float32 could move one across a cell edge)."""
+    msg = PointCloud2()
+    msg.header = tile.header
+    msg.height, msg.width = 1, len(centroids)
+    msg.fields = [PointField(name=name, offset=8 * i, datatype=PointField.FLOAT64, count=1)
+                  for i, name in enumerate('xyz')]
+    msg.is_bigendian, msg.point_step, msg.row_step = False, 24, 24 * len(centroids)
+    msg.data = np.ascontiguousarray(centroids, dtype='<f8').tobytes()
+    msg.is_dense = True
+    return msg
+
+
+def _check_folder(folder: Path) -> None:
+    """Create a missing journal folder; refuse one that holds anything but a journal.
+
+    Raises:
+        JournalError: not a folder, foreign files in it, or a metadata.yaml that is not a journal's.
+    """
+    if not folder.exists():
+        try:
+            folder.mkdir(parents=True)
+        except OSError as exc:
+            raise JournalError(folder, f'cannot create the journal folder: {exc}') from exc
+        return
+    if not folder.is_dir():
+        raise JournalError(folder, 'exists and is not a folder; a map journal is a rosbag2 folder')
+    mcap_name = f'{folder.name}_0.mcap'
+    ours = {'metadata.yaml', mcap_name, f'.{mcap_name}.rewrite', '.metadata.yaml.tmp'}
+    foreign = sorted(set(os.listdir(folder)) - ours)
+    if foreign:
+        raise JournalError(folder, f'holds {", ".join(foreign[:5])}{" ..." if len(foreign) > 5 else ""}, which '
+                                   f'no map journal has; choose an empty or new folder (nothing was changed)')
+    meta_path = folder / 'metadata.yaml'
+    if not meta_path.exists():
+        return
+    try:
+        info = yaml.safe_load(meta_path.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
+        storage, files = info['storage_identifier'], list(info['relative_file_paths'])
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
+        raise JournalError(meta_path, f'unreadable rosbag2 metadata ({type(exc).__name__}: {exc}); '
+                                      f'not a map journal (nothing was changed)') from None
+    if storage != 'mcap' or files != [mcap_name]:
+        raise JournalError(meta_path, f'a {storage} bag of {files}, not a map journal (mcap, [{mcap_name}]); '
+                                      f'nothing was changed')
+    if not (folder / mcap_name).exists():
+        raise JournalError(folder, f'metadata.yaml names {mcap_name}, which is missing (nothing was changed)')
+
+
+def _lock(folder: Path) -> int:
+    """An exclusive flock on the folder (two nodes on one journal would interleave their tiles).
+
+    Raises:
+        JournalError: another process holds it.
+    """
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise JournalError(folder, 'the journal is open in another process') from None
+    return fd
+
+
+def _write_metadata(folder: Path, metadata: dict[str, Any]) -> None:
+    tmp = folder / '.metadata.yaml.tmp'
+    with open(tmp, 'w', encoding='utf-8') as out:
+        yaml.safe_dump(metadata, out, default_flow_style=False, sort_keys=False)
+        out.flush()
+        os.fsync(out.fileno())
+    os.replace(tmp, folder / 'metadata.yaml')
+    _sync_folder(folder)
+
+
+def _sync_folder(folder: Path) -> None:
+    """fsync the folder, so that a rename in it survives a power loss."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
