@@ -44,6 +44,10 @@ class CutOff(Exception):
         self.detail = detail
 
 
+class _NotATile(Exception):
+    """A chunk that parses but does not hold one tile."""
+
+
 class JournalScan:
     """Reads a journal file record by record: the complete tiles, in order, and where and why it ends.
 
@@ -90,10 +94,10 @@ class JournalScan:
 
     def _header(self) -> None:
         head = self._stream.read(len(_MAGIC))
-        if head != _MAGIC[:len(head)] or not head:
+        if head != _MAGIC[:len(head)]:
             raise self._refuse('not an mcap file (bad magic)')
         if len(head) < len(_MAGIC):
-            raise CutOff(0, 'file ends inside the mcap magic')
+            raise CutOff(0, 'file ends inside the mcap magic' if head else 'empty file')
         records = self._records()
         _, opcode, body = next(records, (0, -1, b''))
         if opcode == -1:
@@ -122,8 +126,10 @@ class JournalScan:
             prefix = self._stream.read(9)
             if not prefix:
                 return
-            if len(prefix) < 9 or self._zeros_from(offset):
-                raise CutOff(offset, 'file ends inside a record header' if len(prefix) < 9 else 'zero-filled tail')
+            if prefix[0] == 0 and self._zeros_from(offset):
+                raise CutOff(offset, 'zero-filled tail')
+            if len(prefix) < 9:
+                raise CutOff(offset, 'file ends inside a record header')
             opcode, length = struct.unpack('<BQ', prefix)
             if opcode not in (_OP_HEADER, _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END) \
                     or length > _MAX_RECORD:
@@ -135,11 +141,14 @@ class JournalScan:
 
     def _tile(self, offset: int, body: bytes) -> tuple[int, int, str, bytes, bytes]:
         try:
-            records = breakup_chunk(Chunk.read(_stream(body)), validate_crc=True)
-        except (McapError, ValueError, struct.error, UnicodeDecodeError) as exc:
+            return self._chunk_tile(offset, body)
+        except (McapError, ValueError, struct.error, UnicodeDecodeError, _NotATile) as exc:
             if self._only_tail_after():
                 raise CutOff(offset, f'last chunk is damaged ({exc}): a torn write') from None
-            raise self._refuse(f'damaged chunk at byte {offset} ({exc}) followed by more data') from None
+            raise self._refuse(f'damaged chunk at byte {offset} ({exc}), followed by more tiles') from None
+
+    def _chunk_tile(self, offset: int, body: bytes) -> tuple[int, int, str, bytes, bytes]:
+        records = breakup_chunk(Chunk.read(_stream(body)), validate_crc=True)
         messages = []
         for record in records:
             if isinstance(record, Schema):
@@ -151,7 +160,7 @@ class JournalScan:
         topics = [self._topics.get(m.channel_id) for m in messages]
         if len(messages) != 2 or topics[0] != CELLS_TOPIC or topics[1] not in (TILE_TOPIC, REPLACED_TOPIC) \
                 or messages[0].sequence != messages[1].sequence:
-            raise self._refuse(f'chunk at byte {offset} holds {topics}, not a tile (its cells, then the tile)')
+            raise _NotATile(f'it holds messages on {topics}, not a tile (its cells, then the tile)')
         cells, tile = messages
         return tile.log_time, tile.sequence, str(topics[1]), cells.data, tile.data
 

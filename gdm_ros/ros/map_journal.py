@@ -60,6 +60,9 @@ from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns
 __all__ = ['CELLS_TOPIC', 'REPLACED_TOPIC', 'TILE_TOPIC', 'JournalTile', 'MapJournal', 'Recovery']
 
 _QOS: Final = [make_qos('reliable', 'volatile', 10)]  # gdm_ros.ros.qos.TILE, as recorded in the bag
+# libyaml when PyYAML has it: the pure-Python emitter takes tens of milliseconds for one metadata.yaml
+_DUMPER: Final = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
+_LOADER: Final = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 
 @dataclass(frozen=True)
@@ -157,7 +160,8 @@ class MapJournal:
         Args:
             folder: the journal folder; created (with its parents) when missing; an empty folder is fine.
             cell: side of the cells of the tiles' keys (``corridor.spacing``) [m]; must match an existing journal.
-            sync: fsync every tile (survives a power loss) instead of only flushing it (survives a kill).
+            sync: fsync every tile, and the files and renames of open and close (survives a power loss), instead
+                of only flushing them to the operating system (survives a kill of the process).
 
         Returns:
             The journal, ready to append; :attr:`recovered` holds its tiles in append order.
@@ -239,8 +243,9 @@ class MapJournal:
         try:
             writer.finish()
             stream.flush()
-            os.fsync(stream.fileno())
-            _write_metadata(self.folder, self._metadata())
+            if self.sync:
+                os.fsync(stream.fileno())
+            _write_metadata(self.folder, self._metadata(), self.sync)
         except OSError as exc:
             raise JournalError(self.path, f'closing the journal failed: {exc}') from exc
         finally:
@@ -279,10 +284,12 @@ class MapJournal:
             if self.path.exists():
                 self.recovery = self._copy()
             stream.flush()
-            os.fsync(stream.fileno())
+            if self.sync:
+                os.fsync(stream.fileno())
             os.replace(fresh, self.path)  # atomic: the folder holds the old file or the whole new one
-            _sync_folder(self.folder)
-            _write_metadata(self.folder, self._metadata())
+            if self.sync:
+                _sync_folder(self.folder)
+            _write_metadata(self.folder, self._metadata(), self.sync)
         except BaseException:
             self._stream = self._writer = None
             stream.close()
@@ -297,7 +304,7 @@ class MapJournal:
         writer.add_metadata(RECORD, {'version': VERSION, 'cell': repr(self.cell)})
         msgdef, _ = typestore().generate_msgdef(MSGTYPE, ros_version=2)
         schema = writer.register_schema(MSGTYPE, 'ros2msg', msgdef.encode())
-        qos = yaml.safe_dump(dump_qos_v9(_QOS), default_flow_style=False).strip()
+        qos = yaml.dump(dump_qos_v9(_QOS), Dumper=_DUMPER, default_flow_style=False).strip()
         for topic in TOPICS:
             self._channels[topic] = writer.register_channel(topic, 'cdr', schema, {'offered_qos_profiles': qos})
         return writer
@@ -383,7 +390,7 @@ def _check_folder(folder: Path) -> None:
     if not meta_path.exists():
         return
     try:
-        info = yaml.safe_load(meta_path.read_text(encoding='utf-8'))['rosbag2_bagfile_information']
+        info = yaml.load(meta_path.read_text(encoding='utf-8'), Loader=_LOADER)['rosbag2_bagfile_information']
         storage, files = info['storage_identifier'], list(info['relative_file_paths'])
     except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
         raise JournalError(meta_path, f'unreadable rosbag2 metadata ({type(exc).__name__}: {exc}); '
@@ -410,14 +417,17 @@ def _lock(folder: Path) -> int:
     return fd
 
 
-def _write_metadata(folder: Path, metadata: dict[str, Any]) -> None:
+def _write_metadata(folder: Path, metadata: dict[str, Any], sync: bool) -> None:
+    """Replace metadata.yaml atomically (a reader sees the old or the new one, never half of one)."""
     tmp = folder / '.metadata.yaml.tmp'
     with open(tmp, 'w', encoding='utf-8') as out:
-        yaml.safe_dump(metadata, out, default_flow_style=False, sort_keys=False)
+        yaml.dump(metadata, out, Dumper=_DUMPER, default_flow_style=False, sort_keys=False)
         out.flush()
-        os.fsync(out.fileno())
+        if sync:
+            os.fsync(out.fileno())
     os.replace(tmp, folder / 'metadata.yaml')
-    _sync_folder(folder)
+    if sync:
+        _sync_folder(folder)
 
 
 def _sync_folder(folder: Path) -> None:
