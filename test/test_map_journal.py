@@ -334,8 +334,16 @@ def test_bad_appends_are_refused(tmp_path):
     with pytest.raises(JournalError, match='index'):
         journal.append(tile(0), -1, centroids(0))
     journal.append(tile(0), 0, centroids(0))
+    with pytest.raises(JournalError, match='already'):
+        journal.append(tile(0), 0, centroids(0))
+    journal.append(tile(0), 0, centroids(0), replaced=True)
+    assert journal.next_index == 1 and journal.tiles == 2
     journal.close()
     journal.close()
     with pytest.raises(JournalError, match='closed'):
         journal.append(tile(1), 1, centroids(1))
-    assert outside_readers(tmp_path / 'j') == [(TILE_TOPIC, 0)]
+    assert outside_readers(tmp_path / 'j') == [(TILE_TOPIC, 0), (REPLACED_TOPIC, 0)]
+    with MapJournal.open(tmp_path / 'j') as journal:
+        assert journal.next_index == 1
+        with pytest.raises(JournalError, match='already'):
+            journal.append(tile(0), 0, centroids(0))

@@ -1,5 +1,5 @@
-"""The file format of the map journal (:mod:`gdm_ros.ros.map_journal`): its names, and the reader that checks a
-journal file record by record and finds where a crash cut it.
+"""The on-disk format of the map journal (:mod:`gdm_ros.ros.map_journal`): its names, its metadata.yaml, what a
+journal folder may hold, and the reader that checks a journal file record by record and finds where a crash cut it.
 
 The reader frames the top-level mcap records itself (opcode, length, body) and parses each with the ``mcap``
 package's record classes, because it must tell apart the two ways a file can end early: inside a record (the file
@@ -9,18 +9,24 @@ file. What it accepts as the end of a cut file, and why, is in :meth:`JournalSca
 """
 from __future__ import annotations
 
+import fcntl
 import io
+import os
 import struct
 from collections.abc import Iterator
 from pathlib import Path
-from typing import IO, Final
+from typing import IO, Any, Final
+
+import yaml
 
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
+from rosbags.rosbag2.metadata import dump_qos_v9
 
 from gdm_ros.errors import JournalError
+from gdm_ros.ros.bagio import make_qos, typestore
 
 TILE_TOPIC: Final = '/imagined_map/tile'
 REPLACED_TOPIC: Final = '/imagined_map/tile_replaced'
@@ -34,6 +40,10 @@ LIBRARY: Final = f'gdm_ros map journal {VERSION}'
 _MAGIC: Final = b'\x89MCAP0\r\n'
 _OP_HEADER, _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END = 0x01, 0x06, 0x07, 0x0C, 0x0F
 _MAX_RECORD: Final = 1 << 32  # larger length fields are damage, not a tile
+QOS: Final = [make_qos('reliable', 'volatile', 10)]  # gdm_ros.ros.qos.TILE, as recorded in the bag
+# libyaml when PyYAML has it: the pure-Python emitter takes tens of milliseconds for one metadata.yaml
+DUMPER: Final = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
+_LOADER: Final = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 
 class CutOff(Exception):
@@ -210,3 +220,103 @@ def _number(text: str) -> float | None:
         return float(text)
     except ValueError:
         return None
+
+
+def bag_metadata(file_name: str, counts: dict[str, int], first: int, last: int, cell: float) -> dict[str, Any]:
+    """metadata.yaml of a journal, rosbag2 version 9 (what Jazzy writes and ``ros2 bag info`` reads).
+
+    Args:
+        file_name: the mcap file's name.
+        counts: messages per topic.
+        first: log time of the first message [ns].
+        last: log time of the last message [ns].
+        cell: the cell side of the journal [m].
+    """
+    total = sum(counts.values())
+    start, duration = (first, last - first) if total else (0, 0)
+    topics = [{'topic_metadata': {'name': topic, 'type': MSGTYPE, 'serialization_format': 'cdr',
+                                  'offered_qos_profiles': dump_qos_v9(QOS),
+                                  'type_description_hash': typestore().hash_rihs01(MSGTYPE)},
+               'message_count': counts.get(topic, 0)} for topic in TOPICS]
+    return {'rosbag2_bagfile_information': {
+        'version': 9, 'storage_identifier': 'mcap', 'relative_file_paths': [file_name],
+        'duration': {'nanoseconds': duration}, 'starting_time': {'nanoseconds_since_epoch': start},
+        'message_count': total, 'topics_with_message_count': topics,
+        'compression_format': '', 'compression_mode': '',
+        'files': [{'path': file_name, 'starting_time': {'nanoseconds_since_epoch': start},
+                   'duration': {'nanoseconds': duration}, 'message_count': total}],
+        'custom_data': {f'{RECORD}.version': VERSION, f'{RECORD}.cell': repr(cell)},
+        'ros_distro': 'jazzy'}}
+
+
+def check_folder(folder: Path) -> None:
+    """Create a missing journal folder; refuse one that holds anything but a journal.
+
+    Raises:
+        JournalError: not a folder, foreign files in it, or a metadata.yaml that is not a journal's.
+    """
+    if not folder.exists():
+        try:
+            folder.mkdir(parents=True)
+        except OSError as exc:
+            raise JournalError(folder, f'cannot create the journal folder: {exc}') from exc
+        return
+    if not folder.is_dir():
+        raise JournalError(folder, 'exists and is not a folder; a map journal is a rosbag2 folder')
+    mcap_name = f'{folder.name}_0.mcap'
+    ours = {'metadata.yaml', mcap_name, f'.{mcap_name}.rewrite', '.metadata.yaml.tmp'}
+    foreign = sorted(set(os.listdir(folder)) - ours)
+    if foreign:
+        raise JournalError(folder, f'holds {", ".join(foreign[:5])}{" ..." if len(foreign) > 5 else ""}, which '
+                                   f'no map journal has; choose an empty or new folder (nothing was changed)')
+    meta_path = folder / 'metadata.yaml'
+    if not meta_path.exists():
+        return
+    try:
+        info = yaml.load(meta_path.read_text(encoding='utf-8'), Loader=_LOADER)['rosbag2_bagfile_information']
+        storage, files = info['storage_identifier'], list(info['relative_file_paths'])
+    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
+        raise JournalError(meta_path, f'unreadable rosbag2 metadata ({type(exc).__name__}: {exc}); '
+                                      f'not a map journal (nothing was changed)') from None
+    if storage != 'mcap' or files != [mcap_name]:
+        raise JournalError(meta_path, f'a {storage} bag of {files}, not a map journal (mcap, [{mcap_name}]); '
+                                      f'nothing was changed')
+    if not (folder / mcap_name).exists():
+        raise JournalError(folder, f'metadata.yaml names {mcap_name}, which is missing (nothing was changed)')
+
+
+def lock_folder(folder: Path) -> int:
+    """An exclusive flock on the folder (two nodes on one journal would interleave their tiles).
+
+    Raises:
+        JournalError: another process holds it.
+    """
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        os.close(fd)
+        raise JournalError(folder, 'the journal is open in another process') from None
+    return fd
+
+
+def write_metadata(folder: Path, metadata: dict[str, Any], sync: bool) -> None:
+    """Replace metadata.yaml atomically (a reader sees the old or the new one, never half of one)."""
+    tmp = folder / '.metadata.yaml.tmp'
+    with open(tmp, 'w', encoding='utf-8') as out:
+        yaml.dump(metadata, out, Dumper=DUMPER, default_flow_style=False, sort_keys=False)
+        out.flush()
+        if sync:
+            os.fsync(out.fileno())
+    os.replace(tmp, folder / 'metadata.yaml')
+    if sync:
+        sync_folder(folder)
+
+
+def sync_folder(folder: Path) -> None:
+    """fsync the folder, so that a rename in it survives a power loss."""
+    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)

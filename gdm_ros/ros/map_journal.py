@@ -34,14 +34,13 @@ journal (another profile, topic or schema, a damaged record followed by more dat
 """
 from __future__ import annotations
 
-import fcntl
 import os
 import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Final
+from typing import IO, Any
 
 import numpy as np
 import yaml
@@ -52,17 +51,14 @@ from sensor_msgs.msg import PointCloud2, PointField
 
 from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import JournalError
-from gdm_ros.ros.bagio import make_qos, typestore
-from gdm_ros.ros.journal_format import (CELLS_TOPIC, LIBRARY, MSGTYPE, RECORD, REPLACED_TOPIC, TILE_TOPIC, TOPICS,
-                                        VERSION, CutOff, JournalScan)
+from gdm_ros.ros.bagio import typestore
+from gdm_ros.ros.journal_format import (CELLS_TOPIC, DUMPER, LIBRARY, MSGTYPE, QOS, RECORD, REPLACED_TOPIC,
+                                        TILE_TOPIC, TOPICS, VERSION, CutOff, JournalScan, bag_metadata,
+                                        check_folder, lock_folder, sync_folder, write_metadata)
 from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns
 
 __all__ = ['CELLS_TOPIC', 'REPLACED_TOPIC', 'TILE_TOPIC', 'JournalTile', 'MapJournal', 'Recovery']
 
-_QOS: Final = [make_qos('reliable', 'volatile', 10)]  # gdm_ros.ros.qos.TILE, as recorded in the bag
-# libyaml when PyYAML has it: the pure-Python emitter takes tens of milliseconds for one metadata.yaml
-_DUMPER: Final = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
-_LOADER: Final = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
 
 
 @dataclass(frozen=True)
@@ -152,6 +148,7 @@ class MapJournal:
         self._channels: dict[str, int] = {}
         self._counts = _Counts(dict.fromkeys(TOPICS, 0))
         self._last_log_time = 0
+        self._new: set[int] = set()  # indices of the new tiles (each is journaled once; replacements any number)
 
     @classmethod
     def open(cls, folder: str | Path, cell: float = 1.0, sync: bool = True) -> MapJournal:
@@ -173,8 +170,8 @@ class MapJournal:
         folder = Path(folder).expanduser().absolute()
         if not cell > 0 or not np.isfinite(cell):
             raise JournalError(folder, f'cell must be a positive number of metres, got {cell!r}')
-        _check_folder(folder)
-        journal = cls(folder, float(cell), sync, _lock(folder))
+        check_folder(folder)
+        journal = cls(folder, float(cell), sync, lock_folder(folder))
         try:
             journal._start()
         except BaseException:
@@ -193,8 +190,9 @@ class MapJournal:
             replaced: it is published on ``imagined_map/tile_replaced`` (a correction moved it).
 
         Raises:
-            JournalError: the journal is closed, the arguments are malformed, or the write failed (the journal
-                is then closed: what was appended before stays recoverable).
+            JournalError: the journal is closed, the arguments are malformed, a new tile's index is in the journal
+                already, or the write failed (the journal is then closed: what was appended before stays
+                recoverable).
         """
         if self._writer is None:
             raise JournalError(self.folder, 'the journal is closed')
@@ -203,6 +201,8 @@ class MapJournal:
             raise JournalError(self.folder, f'centroids must be a finite (G, 3) array, got shape {centroids.shape}')
         if not 0 <= int(index) < 1 << 32:
             raise JournalError(self.folder, f'tile index must be in [0, 2**32), got {index}')
+        if not replaced and int(index) in self._new:
+            raise JournalError(self.folder, f'tile {index} is in the journal already (a replacement is replaced=True)')
         log_time = max(time.time_ns(), self._last_log_time + 1)
         cells = serialize_message(_centroid_cloud(centroids, tile))
         try:
@@ -223,11 +223,18 @@ class MapJournal:
         self._counts.add(CELLS_TOPIC, log_time)
         self._counts.add(topic, log_time)
         self._last_log_time = log_time
+        if not replaced:
+            self._new.add(index)
 
     @property
     def tiles(self) -> int:
-        """Tiles in the journal (recovered and appended)."""
+        """Tiles in the journal (recovered and appended; a replacement counts as one)."""
         return self._counts.messages[CELLS_TOPIC]
+
+    @property
+    def next_index(self) -> int:
+        """One past the highest new tile index in the journal (0 when empty): where a restarted drive goes on."""
+        return max(self._new, default=-1) + 1
 
     def close(self) -> None:
         """Finish the file (mcap summary and footer), write metadata.yaml and release the folder; idempotent.
@@ -245,7 +252,7 @@ class MapJournal:
             stream.flush()
             if self.sync:
                 os.fsync(stream.fileno())
-            _write_metadata(self.folder, self._metadata(), self.sync)
+            write_metadata(self.folder, self._metadata(), self.sync)
         except OSError as exc:
             raise JournalError(self.path, f'closing the journal failed: {exc}') from exc
         finally:
@@ -288,8 +295,8 @@ class MapJournal:
                 os.fsync(stream.fileno())
             os.replace(fresh, self.path)  # atomic: the folder holds the old file or the whole new one
             if self.sync:
-                _sync_folder(self.folder)
-            _write_metadata(self.folder, self._metadata(), self.sync)
+                sync_folder(self.folder)
+            write_metadata(self.folder, self._metadata(), self.sync)
         except BaseException:
             self._stream = self._writer = None
             stream.close()
@@ -304,7 +311,7 @@ class MapJournal:
         writer.add_metadata(RECORD, {'version': VERSION, 'cell': repr(self.cell)})
         msgdef, _ = typestore().generate_msgdef(MSGTYPE, ros_version=2)
         schema = writer.register_schema(MSGTYPE, 'ros2msg', msgdef.encode())
-        qos = yaml.dump(dump_qos_v9(_QOS), Dumper=_DUMPER, default_flow_style=False).strip()
+        qos = yaml.dump(dump_qos_v9(QOS), Dumper=DUMPER, default_flow_style=False).strip()
         for topic in TOPICS:
             self._channels[topic] = writer.register_channel(topic, 'cdr', schema, {'offered_qos_profiles': qos})
         return writer
@@ -325,22 +332,8 @@ class MapJournal:
         return Recovery(self.tiles, True)
 
     def _metadata(self) -> dict[str, Any]:
-        """metadata.yaml, rosbag2 version 9 (what Jazzy writes and ``ros2 bag info`` reads)."""
-        counts, hash_ = self._counts, typestore().hash_rihs01(MSGTYPE)
-        total = sum(counts.messages.values())
-        start, duration = (counts.first, counts.last - counts.first) if total else (0, 0)
-        topics = [{'topic_metadata': {'name': topic, 'type': MSGTYPE, 'serialization_format': 'cdr',
-                                      'offered_qos_profiles': dump_qos_v9(_QOS), 'type_description_hash': hash_},
-                   'message_count': counts.messages[topic]} for topic in TOPICS]
-        return {'rosbag2_bagfile_information': {
-            'version': 9, 'storage_identifier': 'mcap', 'relative_file_paths': [self.path.name],
-            'duration': {'nanoseconds': duration}, 'starting_time': {'nanoseconds_since_epoch': start},
-            'message_count': total, 'topics_with_message_count': topics,
-            'compression_format': '', 'compression_mode': '',
-            'files': [{'path': self.path.name, 'starting_time': {'nanoseconds_since_epoch': start},
-                       'duration': {'nanoseconds': duration}, 'message_count': total}],
-            'custom_data': {f'{RECORD}.version': VERSION, f'{RECORD}.cell': repr(self.cell)},
-            'ros_distro': 'jazzy'}}
+        counts = self._counts
+        return bag_metadata(self.path.name, counts.messages, counts.first, counts.last, self.cell)
 
 
 def _decode(path: Path, index: int, topic: str, cells: bytes, tile: bytes, log_time: int,
@@ -364,76 +357,3 @@ def _centroid_cloud(centroids: np.ndarray, tile: PointCloud2) -> PointCloud2:
     msg.data = np.ascontiguousarray(centroids, dtype='<f8').tobytes()
     msg.is_dense = True
     return msg
-
-
-def _check_folder(folder: Path) -> None:
-    """Create a missing journal folder; refuse one that holds anything but a journal.
-
-    Raises:
-        JournalError: not a folder, foreign files in it, or a metadata.yaml that is not a journal's.
-    """
-    if not folder.exists():
-        try:
-            folder.mkdir(parents=True)
-        except OSError as exc:
-            raise JournalError(folder, f'cannot create the journal folder: {exc}') from exc
-        return
-    if not folder.is_dir():
-        raise JournalError(folder, 'exists and is not a folder; a map journal is a rosbag2 folder')
-    mcap_name = f'{folder.name}_0.mcap'
-    ours = {'metadata.yaml', mcap_name, f'.{mcap_name}.rewrite', '.metadata.yaml.tmp'}
-    foreign = sorted(set(os.listdir(folder)) - ours)
-    if foreign:
-        raise JournalError(folder, f'holds {", ".join(foreign[:5])}{" ..." if len(foreign) > 5 else ""}, which '
-                                   f'no map journal has; choose an empty or new folder (nothing was changed)')
-    meta_path = folder / 'metadata.yaml'
-    if not meta_path.exists():
-        return
-    try:
-        info = yaml.load(meta_path.read_text(encoding='utf-8'), Loader=_LOADER)['rosbag2_bagfile_information']
-        storage, files = info['storage_identifier'], list(info['relative_file_paths'])
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
-        raise JournalError(meta_path, f'unreadable rosbag2 metadata ({type(exc).__name__}: {exc}); '
-                                      f'not a map journal (nothing was changed)') from None
-    if storage != 'mcap' or files != [mcap_name]:
-        raise JournalError(meta_path, f'a {storage} bag of {files}, not a map journal (mcap, [{mcap_name}]); '
-                                      f'nothing was changed')
-    if not (folder / mcap_name).exists():
-        raise JournalError(folder, f'metadata.yaml names {mcap_name}, which is missing (nothing was changed)')
-
-
-def _lock(folder: Path) -> int:
-    """An exclusive flock on the folder (two nodes on one journal would interleave their tiles).
-
-    Raises:
-        JournalError: another process holds it.
-    """
-    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        os.close(fd)
-        raise JournalError(folder, 'the journal is open in another process') from None
-    return fd
-
-
-def _write_metadata(folder: Path, metadata: dict[str, Any], sync: bool) -> None:
-    """Replace metadata.yaml atomically (a reader sees the old or the new one, never half of one)."""
-    tmp = folder / '.metadata.yaml.tmp'
-    with open(tmp, 'w', encoding='utf-8') as out:
-        yaml.dump(metadata, out, Dumper=_DUMPER, default_flow_style=False, sort_keys=False)
-        out.flush()
-        if sync:
-            os.fsync(out.fileno())
-    os.replace(tmp, folder / 'metadata.yaml')
-    if sync:
-        _sync_folder(folder)
-
-
-def _sync_folder(folder: Path) -> None:
-    """fsync the folder, so that a rename in it survives a power loss."""
-    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
