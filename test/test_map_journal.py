@@ -25,7 +25,7 @@ from rclpy.serialization import serialize_message
 
 from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import JournalError
-from gdm_ros.ros.map_journal import CELLS_TOPIC, REPLACED_TOPIC, TILE_TOPIC, MapJournal
+from gdm_ros.ros.map_journal import CELLS_TOPIC, REPLACED_TOPIC, TILE_TOPIC, MapJournal, current_tiles
 from gdm_ros.ros.pointcloud2 import from_pointcloud2, to_pointcloud2
 
 T0 = 1_700_000_000 * 1_000_000_000
@@ -148,6 +148,8 @@ def test_round_trip_with_replaced_tiles(tmp_path):
             assert_same_tile(t, index, bool(replaced))
             assert t.topic == (REPLACED_TOPIC if replaced else TILE_TOPIC)
         assert [t.log_time for t in got] == sorted({t.log_time for t in got})  # strictly increasing
+        current = current_tiles(got)
+        assert [(t.index, t.replaced) for t in current] == [(0, False), (1, True), (2, False), (3, False), (4, False)]
 
 
 def test_empty_journal_and_new_folder(tmp_path):

@@ -57,7 +57,7 @@ from gdm_ros.ros.journal_format import (CELLS_TOPIC, DUMPER, LIBRARY, MSGTYPE, Q
                                         check_folder, lock_folder, sync_folder, write_metadata)
 from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns
 
-__all__ = ['CELLS_TOPIC', 'REPLACED_TOPIC', 'TILE_TOPIC', 'JournalTile', 'MapJournal', 'Recovery']
+__all__ = ['CELLS_TOPIC', 'REPLACED_TOPIC', 'TILE_TOPIC', 'JournalTile', 'MapJournal', 'Recovery', 'current_tiles']
 
 
 
@@ -334,6 +334,16 @@ class MapJournal:
     def _metadata(self) -> dict[str, Any]:
         counts = self._counts
         return bag_metadata(self.path.name, counts.messages, counts.first, counts.last, self.cell)
+
+
+def current_tiles(tiles: list[JournalTile]) -> list[JournalTile]:
+    """The map a journal describes: the last version of each tile index, in the order the indices first appear.
+
+    The order is the order the tiles were first made, which decides which of two tiles keeps a cell both cover
+    (the first); a replacement takes its tile's place in that order.
+    """
+    latest = {t.index: t for t in tiles}
+    return [latest[index] for index in dict.fromkeys(t.index for t in tiles)]
 
 
 def _decode(path: Path, index: int, topic: str, cells: bytes, tile: bytes, log_time: int,
