@@ -53,3 +53,4 @@
     publish_voxel: 0.5         # voxel of that downsampled view [m]
     output_dir: .              # ~/save_map writes imagined_map_<time>.ply here
     save_on_shutdown: false
+    journal: ''                # map journal folder (rosbag2, mcap): every tile appended, restored at start; '': none

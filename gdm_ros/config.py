@@ -201,6 +201,8 @@ class NodeConfig:
     publish_voxel: float = _f(0.5, lo=0.01, hi=100.0, doc='voxel of the downsampled published map [m]')
     output_dir: str = _f('.', doc='folder of PLY files written by ~/save_map')
     save_on_shutdown: bool = _f(False, doc='write the map PLY when the node shuts down')
+    journal: str = _f('', doc='folder of the map journal (a rosbag2 mcap bag): every tile appended as it is '
+                              'published, restored at start; empty: no journal')
     model: str = _f('checkpoint', choices=('checkpoint', 'none'),
                     doc='none: the stage-1 baseline (corridor centroids only, no network)')
     checkpoint: str = _f('', doc='empty: the shipped checkpoint')

@@ -26,6 +26,24 @@ from gdm_ros.voxels import point_voxel_keys
 
 
 @dataclass(frozen=True)
+class RestoredTile:
+    """A tile read back from a map journal: it counts as made and stays where it is (it has no record: the arc
+    lengths of its stations belong to the track before the restart, so no correction can fit it).
+
+    Attributes:
+        stamp: header stamp of its tile message [ns].
+        points: (P, 3) world points.
+        confidence: (P,) in [0, 1].
+        keys: the cell keys it covered.
+    """
+
+    stamp: int
+    points: np.ndarray
+    confidence: np.ndarray
+    keys: np.ndarray
+
+
+@dataclass(frozen=True)
 class TileRecord:
     """A tile of the map, with what a correction needs to move it.
 

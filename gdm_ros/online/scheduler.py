@@ -142,6 +142,15 @@ class TileScheduler:
         self._outstanding += 1
         return claimed
 
+    def resume(self, next_index: int, completed_at: float | None = None) -> None:
+        """Go on after a restart from a map journal: number claims from ``next_index`` on and, when the track holds
+        the pose that completed the last restored tile (at arc length ``completed_at``, a lookahead past its end),
+        claim from that tile's end instead of from the start of the track."""
+        self._next_index = max(self._next_index, int(next_index))
+        if completed_at is not None:
+            end = max(0.0, math.floor((completed_at - self.lookahead + _EPS) / self.tile_length) * self.tile_length)
+            self._claimed_end = self._published_end = max(self._claimed_end, end)
+
     def published(self, span: TileSpan) -> None:
         """``span`` is on the wire, or was skipped after an error: nobody waits for it any more."""
         self._outstanding = max(0, self._outstanding - 1)

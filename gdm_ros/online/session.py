@@ -30,7 +30,7 @@ from gdm_ros.errors import GdmError
 from gdm_ros.imagine import ImaginedMap, imagine
 from gdm_ros.online.density import check_density
 from gdm_ros.online.jobs import Correction, FinishStatus, MapUpdate, TileJob
-from gdm_ros.online.map_store import MapStore, TileRecord
+from gdm_ros.online.map_store import MapStore, RestoredTile, TileRecord
 from gdm_ros.online.scheduler import TileScheduler, TileSpan
 from gdm_ros.online.sparse_buffer import MAX_WAITING, Added, SparseBuffer, mountings
 from gdm_ros.online.track import PathTrack, TrackLimits
@@ -75,6 +75,7 @@ class OnlineSession:
         self._follow_revision = 0  # the track revision the map follows
         self._failed = 0
         self._last_failure = ''
+        self._resume_stamp: int | None = None  # stamp of the newest tile restored from a journal, until resumed
 
     # ------------------------------------------------------------------ state, read by the node and by tests
     @property
@@ -208,8 +209,29 @@ class OnlineSession:
             self.warn('early', 'sparse data stamped before the first pose dropped')
         return job
 
+    def restore(self, tiles: list[RestoredTile], next_index: int) -> MapUpdate:
+        """A restart: put a journal's tiles back (they count as made and keep their place) and return the map.
+
+        Claims are numbered from ``next_index``, new tiles stamped after the newest restored one. Once the track
+        holds that tile's stamp (a full-history path again) claims jump to its end; a track that starts after it
+        (odometry, a sliding window) is imagined from its start, its cells already mapped skipped.
+        """
+        with self._lock:
+            for tile in tiles:
+                self._store.add_tile(tile.points, tile.confidence, tile.keys)
+            self._scheduler.resume(next_index)
+            self._resume_stamp = max((t.stamp for t in tiles), default=None)
+            self._last_tile_stamp = max(self._last_tile_stamp, self._resume_stamp or -1)
+            points, confidence = self._store.view()
+            return MapUpdate(points, confidence, len(self._store), self._store.voxel)
+
     def _claim(self) -> TileJob | None:
         config = self._config
+        if self._resume_stamp is not None and len(self._track):
+            at = self._track.s_at(self._resume_stamp)  # None: the track does not reach that stamp (yet)
+            if at is not None or int(self._track.stamps[0]) > self._resume_stamp:
+                self._scheduler.resume(0, at)
+                self._resume_stamp = None
         span = self._scheduler.claim(self._track.length, self._clock())
         if span is None:
             return None

@@ -41,6 +41,7 @@ from gdm_ros.online.scheduler import TileSpan
 from gdm_ros.online.session import OnlineSession, load_model
 from gdm_ros.online.worker import TileWorker
 from gdm_ros.ros import params, qos, spin
+from gdm_ros.ros.node_journal import NodeJournal
 from gdm_ros.ros.path_input import PathInput
 from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns, to_pointcloud2
 from gdm_ros.ros.poses import PoseSeries, from_odometry
@@ -68,6 +69,7 @@ class ImagineNode(Node):
         self.session = OnlineSession(params.build_config(params.values(self), self._base), self.get_logger().warning)
         node_cfg = self.session.config.node
         self._path_input = PathInput(self.session, lambda: self.get_clock().now().nanoseconds)
+        self._journal, restored = NodeJournal.start(node_cfg.journal, self.session, self.get_logger())
         self._outbox: queue.SimpleQueue[_Outgoing] = queue.SimpleQueue()
         self.tile_latencies: list[float] = []  # seconds from the completing input to publication
 
@@ -87,6 +89,10 @@ class ImagineNode(Node):
         self.create_service(Trigger, '~/finish', self._on_finish, callback_group=outputs)
         self._guard = self.create_guard_condition(self._publish_results, callback_group=outputs)
         self.add_on_set_parameters_callback(self._on_set_parameters)
+        if restored is not None:  # the journal's map goes out first, latched
+            self._outbox.put(([], self._cloud(restored.map.points, restored.map.confidence, restored.stamp),
+                              restored.line, None))
+            self._guard.trigger()
         self._worker = TileWorker(self.session, model, self._send_tile, self._send_correction, self.get_logger())
         self._worker.start()
         self.get_logger().info(
@@ -140,12 +146,15 @@ class ImagineNode(Node):
         tile_msg = self._cloud(result.points, result.confidence, job.stamp)
         map_msg = self._cloud(update.points, update.confidence, job.stamp)
         line = job.report(result, update, time.perf_counter() - t0) + (' (replaces a tile)' if job.replaces else '')
+        self._journal.tile(tile_msg, job.span.index, result.centroids, job.replaces)  # on disk before on the wire
         self._outbox.put(([(tile_msg, job.replaces)], map_msg, line, job.span))
         self._guard.trigger()
 
     def _send_correction(self, correction: Correction) -> None:
         """The map followed a correction: the moved tiles go out as replacements, then the whole map."""
         tiles = [(self._cloud(m.points, m.confidence, m.record.stamp), True) for m in correction.moved]
+        for moved, (msg, _) in zip(correction.moved, tiles):
+            self._journal.tile(msg, moved.record.index, moved.record.centroids, True)
         whole = self._cloud(correction.map.points, correction.map.confidence, correction.stamp)
         self._outbox.put((tiles, whole, correction.describe(), None))
         self._guard.trigger()
@@ -205,6 +214,7 @@ class ImagineNode(Node):
     def shut_down(self) -> None:
         """The end of the process (ROS still up): stop the worker, report, and save the map when asked to."""
         stopped = self.stop()
+        self._journal.close()
         track, session = self.session.track, self.session
         failed, last = session.failures
         self.get_logger().info(f'stopped: track of {len(track)} poses over {track.length:.0f} m, map of '

@@ -1,0 +1,166 @@
+"""imagine_node with a map journal, as users run it: the console script killed with SIGKILL in the middle of a
+drive and started again on its journal publishes the same map and goes on without gaps or doubles."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import yaml
+from nav_msgs.msg import Path as PathMsg
+from sensor_msgs.msg import PointCloud2
+from std_srvs.srv import Trigger
+
+from conftest import wait_for
+from gdm_ros.corridor import keys_to_cells
+from gdm_ros.ros import qos
+from gdm_ros.ros.map_journal import MapJournal, current_tiles
+from gdm_ros.ros.pointcloud2 import from_pointcloud2
+from gdm_ros.ros.poses import to_path
+from node_helpers import straight_track
+
+
+def _script() -> Path:
+    for candidate in (Path(sys.executable).parent / 'imagine_node',
+                      Path(sys.prefix) / 'lib' / 'gdm_ros' / 'imagine_node'):
+        if candidate.exists():
+            return candidate
+    pytest.fail('the imagine_node console script is not installed next to the interpreter (run make setup)')
+
+
+def _params(tmp_path: Path, journal: Path) -> Path:
+    values = {'model': 'none', 'map_frame': 'map', 'tile_length': 20.0, 'lookahead': 5.0, 'width': 8.0,
+              'journal': str(journal)}
+    path = tmp_path / 'params.yaml'
+    path.write_text(yaml.safe_dump({'/**': {'ros__parameters': values}}))
+    return path
+
+
+def _start(params: Path) -> subprocess.Popen:
+    return subprocess.Popen([str(_script()), '--ros-args', '--params-file', str(params)], env=dict(os.environ),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+class _Client:
+    """Publishes the path, records the tiles and maps, calls ~/finish."""
+
+    def __init__(self, context, executor):
+        self.node = rclpy.create_node('journal_client', context=context)
+        self.tiles: list[PointCloud2] = []
+        self.maps: list[PointCloud2] = []
+        self._lock = threading.Lock()
+        self.node.create_subscription(PointCloud2, 'imagined_map/tile', self._keep(self.tiles), qos.TILE)
+        self.node.create_subscription(PointCloud2, 'imagined_map', self._keep(self.maps), qos.LATCHED_MAP)
+        self.path_pub = self.node.create_publisher(PathMsg, 'path', qos.PATH_INPUT)
+        self.finish = self.node.create_client(Trigger, '/imagine_node/finish')
+        executor.add_node(self.node)
+
+    def _keep(self, into: list):
+        def keep(msg):
+            with self._lock:
+                into.append(msg)
+        return keep
+
+    def connect(self, proc: subprocess.Popen) -> None:
+        assert wait_for(lambda: self.path_pub.get_subscription_count() > 0 or proc.poll() is not None, 30.0)
+        assert proc.poll() is None, proc.communicate()[1]
+
+    def drive(self, positions, quats, stamps, start: int, stop: int) -> None:
+        """Full-history path messages, growing 10 poses at a time, as a SLAM system sends them."""
+        for end in range(start + 10, stop + 1, 10):
+            self.path_pub.publish(to_path(positions[:end], quats[:end], stamps[:end], frame_id='map'))
+            time.sleep(0.05)
+
+
+def _points(msg: PointCloud2) -> np.ndarray:
+    return from_pointcloud2(msg)[0]
+
+
+def _stop(proc: subprocess.Popen, sig: int) -> str:
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        _, err = proc.communicate(timeout=15)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return err
+
+
+def test_killed_node_restarts_on_its_journal(ros_context, ros_executor, tmp_path):
+    journal = tmp_path / 'journal'
+    params = _params(tmp_path, journal)
+    positions, quats, stamps = straight_track(200.0, step=1.0)
+    client = _Client(ros_context, ros_executor)
+
+    first = _start(params)
+    try:
+        client.connect(first)
+        client.drive(positions, quats, stamps, 0, 100)
+        assert wait_for(lambda: len(client.tiles) >= 4, 20.0)  # (100 - 5) // 20 tiles are due
+        time.sleep(0.3)
+    finally:
+        err = _stop(first, signal.SIGKILL)
+    assert first.returncode == -signal.SIGKILL, err
+    before_tiles, before_map = list(client.tiles), client.maps[-1]
+    client.tiles.clear()
+    client.maps.clear()
+
+    second = _start(params)
+    try:
+        client.connect(second)
+        # The journal's map comes back on the latched topic before anything new: the map the first node published
+        # (and perhaps one tile more, journaled just before the kill and never published).
+        assert wait_for(lambda: len(client.maps) >= 1, 20.0)
+        restored = _points(client.maps[0])
+        assert len(restored) >= len(_points(before_map))
+        np.testing.assert_array_equal(restored[:len(_points(before_map))], _points(before_map))
+        published = np.concatenate([_points(t) for t in before_tiles])
+        np.testing.assert_array_equal(restored[:len(published)], published)  # every tile it published, in order
+        # A SLAM system sends its full path again: the drive so far, then growing.
+        client.path_pub.publish(to_path(positions[:100], quats[:100], stamps[:100], frame_id='map'))
+        client.drive(positions, quats, stamps, 100, 200)
+        assert client.finish.wait_for_service(timeout_sec=10.0)
+        future = client.finish.call_async(Trigger.Request())
+        assert wait_for(future.done, 10.0) and future.result().success
+        assert wait_for(lambda: any(_points(t)[:, 0].max(initial=0.0) > 195.0 for t in list(client.tiles)), 20.0)
+        time.sleep(0.5)
+    finally:
+        err = _stop(second, signal.SIGINT)
+    assert second.returncode == 0, err
+    assert 'map journal' in err and 'restored' in err, err
+
+    # The journal now holds the whole drive: no tile index twice, no cell in two tiles, no cell missing along it.
+    with MapJournal.open(journal) as reopened:
+        tiles = reopened.recovered
+        assert reopened.recovery.clean
+    new = [t.index for t in tiles if not t.replaced]
+    assert new == list(range(len(new))), new
+    keys = np.concatenate([t.keys for t in current_tiles(tiles)])
+    assert len(np.unique(keys)) == len(keys), 'a cell was imagined twice'
+    cells = keys_to_cells(np.unique(keys))
+    along = set(cells[cells[:, 1] == 0][:, 0].tolist())
+    assert set(range(0, 199)) <= along, sorted(set(range(0, 199)) - along)
+    # The second node went on where the first stopped: its first new tile starts past what was restored.
+    restored_end = _points(client.maps[0])[:, 0].max()
+    assert _points(client.tiles[0])[:, 0].min() > restored_end - 10.0
+
+
+def test_a_folder_that_is_not_a_journal_stops_the_start(tmp_path):
+    journal = tmp_path / 'journal'
+    journal.mkdir()
+    (journal / 'notes.txt').write_text('not a journal')
+    proc = _start(_params(tmp_path, journal))
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 1, (out, err)
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and lines[0].startswith('error: imagine_node: ') and 'notes.txt' in lines[0], err
+    assert sorted(p.name for p in journal.iterdir()) == ['notes.txt']

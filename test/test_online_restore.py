@@ -1,0 +1,100 @@
+"""A restart from a map journal in the ROS-free core: OnlineSession.restore and TileScheduler.resume, on the
+stage-1 baseline (no model). The journal file itself is test_map_journal's; the node process is test_node_journal's."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from gdm_ros.config import GdmConfig
+from gdm_ros.online.map_store import RestoredTile
+from gdm_ros.online.scheduler import TileScheduler
+from gdm_ros.online.session import OnlineSession
+
+T0 = 1_700_000_000 * 1_000_000_000
+DT = 50_000_000
+
+
+def config() -> GdmConfig:
+    base = GdmConfig()
+    return base.replace(node=dataclasses.replace(base.node, map_frame='map', tile_length=20.0, lookahead=5.0))
+
+
+def straight(n: int) -> tuple[np.ndarray, np.ndarray]:
+    return T0 + DT * np.arange(n, dtype=np.int64), np.stack([np.arange(n, dtype=float), np.zeros(n), np.zeros(n)], 1)
+
+
+def drive(session: OnlineSession, stamps, positions, finish: bool = False, first: int = 10) -> list:
+    """Feed a growing full-history path (``first`` poses, then 10 more at a time) and imagine each due tile as it
+    becomes due, as the node's worker keeps up; returns (job, result) of each tile."""
+    done = []
+    for end in [*range(first, len(stamps), 10), len(stamps)]:
+        session.add_poses(stamps[:end], positions[:end], None, 'map', 'path')
+        if finish and end == len(stamps):
+            session.finish()
+        while (job := session.next_job()) is not None:
+            result = session.run(job, None)
+            session.complete(job, result)
+            session.published(job.span)
+            done.append((job, result))
+    return done
+
+
+def as_restored(done) -> list[RestoredTile]:
+    return [RestoredTile(job.stamp, r.points, r.confidence, r.keys) for job, r in done]
+
+
+def test_a_restart_on_the_full_path_goes_on_after_the_restored_tiles_without_doubles_or_gaps():
+    stamps, positions = straight(200)
+    whole = drive(OnlineSession(config()), stamps, positions, finish=True)  # the drive without a crash
+    first = drive(OnlineSession(config()), stamps[:100], positions[:100])  # killed at 99 m: tiles 0-3 made
+    assert [j.span.index for j, _ in first] == [0, 1, 2, 3]
+
+    session = OnlineSession(config())
+    update = session.restore(as_restored(first), next_index=4)
+    assert update.total == sum(len(r.points) for _, r in first) == session.map_points
+    np.testing.assert_array_equal(update.points, np.concatenate([r.points for _, r in first]))
+    rest = drive(session, stamps, positions, finish=True, first=100)  # the full path again, then growing
+
+    assert [(j.span.index, j.span.start) for j, _ in rest][:1] == [(4, 80.0)]  # no tile over the restored stretch
+    assert min(j.stamp for j, _ in rest) > max(j.stamp for j, _ in first)
+    keys = np.concatenate([r.keys for _, r in first + rest])
+    assert len(np.unique(keys)) == len(keys)  # no cell twice
+    np.testing.assert_array_equal(np.unique(keys), np.unique(np.concatenate([r.keys for _, r in whole])))
+
+
+def test_a_track_after_the_restored_stamps_starts_at_its_own_start_and_skips_mapped_cells():
+    stamps, positions = straight(100)
+    first = drive(OnlineSession(config()), stamps, positions)
+    session = OnlineSession(config())
+    session.restore(as_restored(first), next_index=len(first))
+    # Odometry after the restart: new stamps only, the robot drives back over the first 60 m and on.
+    later = stamps[-1] + DT * np.arange(1, 121, dtype=np.int64)
+    back = np.stack([np.arange(120.0) - 40.0, np.zeros(120), np.zeros(120)], 1)
+    rest = drive(session, later, back, finish=True)
+    assert rest[0][0].span.index == len(first) and rest[0][0].span.start == 0.0
+    keys = np.concatenate([r.keys for _, r in first + rest])
+    assert len(np.unique(keys)) == len(keys)
+
+
+def test_a_replay_from_the_start_jumps_once_it_reaches_the_restored_stamp():
+    stamps, positions = straight(200)
+    first = drive(OnlineSession(config()), stamps[:100], positions[:100])
+    session = OnlineSession(config())
+    session.restore(as_restored(first), next_index=len(first))
+    early = drive(session, stamps[:60], positions[:60])  # the replay has not reached the journal's end yet
+    assert early and all(len(r.points) == 0 for _, r in early)  # what it claims is mapped already
+    rest = drive(session, stamps, positions, finish=True, first=60)
+    starts = [j.span.start for j, _ in rest]
+    assert 80.0 in starts and 60.0 not in starts, starts  # once the replay reached it, 60-80 m was jumped over
+    assert all(len(r.points) == 0 for j, r in early + rest if j.span.start < 80.0)
+
+
+def test_scheduler_resume_rounds_to_the_restored_tile_end():
+    scheduler = TileScheduler(20.0, 5.0, 4, 1.0)
+    scheduler.resume(7)
+    assert scheduler.next_index == 7 and scheduler.claimed_end == 0.0
+    scheduler.resume(0, completed_at=85.4)  # the pose a lookahead past the end of the tile 60-80 m
+    assert scheduler.next_index == 7 and scheduler.claimed_end == scheduler.published_end == 80.0
+    span = scheduler.claim(130.0, 0.0)
+    assert span is not None and (span.index, span.start) == (7, 80.0)
