@@ -83,6 +83,10 @@ def _points(msg: PointCloud2) -> np.ndarray:
     return from_pointcloud2(msg)[0]
 
 
+def _stamp(msg: PointCloud2) -> int:
+    return msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
+
+
 def _stop(proc: subprocess.Popen, sig: int) -> str:
     if proc.poll() is None:
         proc.send_signal(sig)
@@ -110,6 +114,7 @@ def test_killed_node_restarts_on_its_journal(ros_context, ros_executor, tmp_path
     finally:
         err = _stop(first, signal.SIGKILL)
     assert first.returncode == -signal.SIGKILL, err
+    time.sleep(1.0)  # what the first node sent before it died may still be on its way to the client
     before_tiles, before_map = list(client.tiles), client.maps[-1]
     client.tiles.clear()
     client.maps.clear()
@@ -151,6 +156,7 @@ def test_killed_node_restarts_on_its_journal(ros_context, ros_executor, tmp_path
     assert set(range(0, 199)) <= along, sorted(set(range(0, 199)) - along)
     # The second node went on where the first stopped: its first new tile starts past what was restored.
     restored_end = _points(client.maps[0])[:, 0].max()
+    assert _stamp(client.tiles[0]) > _stamp(client.maps[0]) >= max(_stamp(t) for t in before_tiles)
     assert _points(client.tiles[0])[:, 0].min() > restored_end - 10.0
 
 
@@ -164,3 +170,25 @@ def test_a_folder_that_is_not_a_journal_stops_the_start(tmp_path):
     lines = [line for line in err.splitlines() if line.strip()]
     assert len(lines) == 1 and lines[0].startswith('error: imagine_node: ') and 'notes.txt' in lines[0], err
     assert sorted(p.name for p in journal.iterdir()) == ['notes.txt']
+
+
+def test_a_node_in_process_journals_what_it_publishes_and_closes_the_journal_when_destroyed(
+        ros_context, ros_executor, tmp_path):
+    from rosbags.rosbag2 import Reader
+
+    from node_helpers import Harness
+
+    harness = Harness(ros_context, ros_executor, journal=str(tmp_path / 'journal'), tile_length=20.0,
+                      lookahead=5.0, width=8.0)
+    positions, quats, stamps = straight_track(70.0, step=1.0)
+    harness.drive(positions, quats, stamps)
+    assert len(harness.tiles) == 3
+    ros_executor.remove_node(harness.node)
+    harness.node.destroy_node()
+    with Reader(tmp_path / 'journal') as bag:  # closed cleanly: an ordinary bag
+        assert {t: c.msgcount for t, c in bag.topics.items()} == {
+            '/imagined_map/tile': 3, '/imagined_map/tile_cells': 3, '/imagined_map/tile_replaced': 0}
+    with MapJournal.open(tmp_path / 'journal') as journal:
+        for got, sent in zip(journal.recovered, harness.tiles):
+            np.testing.assert_array_equal(_points(got.tile), _points(sent))
+            assert got.stamp_ns == _stamp(sent)

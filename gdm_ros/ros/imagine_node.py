@@ -229,6 +229,7 @@ class ImagineNode(Node):
 
     def destroy_node(self) -> None:
         self.stop()
+        self._journal.close()
         super().destroy_node()
 
 
