@@ -69,8 +69,21 @@ class _Client:
         return keep
 
     def connect(self, proc: subprocess.Popen) -> None:
-        assert wait_for(lambda: self.path_pub.get_subscription_count() > 0 or proc.poll() is not None, 30.0)
+        # A hang guard, not a timing test: start-up on a loaded machine can take tens of seconds.
+        assert wait_for(lambda: self.path_pub.get_subscription_count() > 0 or proc.poll() is not None, 60.0)
         assert proc.poll() is None, proc.communicate()[1]
+
+    def finish_at(self, metres: int, timeout: float) -> bool:
+        """Call ~/finish until the node answers that the map will reach ``metres`` (it has the whole path)."""
+        if not self.finish.wait_for_service(timeout_sec=timeout):
+            return False
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            future = self.finish.call_async(Trigger.Request())
+            if wait_for(future.done, 5.0) and f'{metres} m' in future.result().message:
+                return True
+            time.sleep(0.2)
+        return False
 
     def drive(self, positions, quats, stamps, start: int, stop: int) -> None:
         """Full-history path messages, growing 10 poses at a time, as a SLAM system sends them."""
@@ -109,7 +122,7 @@ def test_killed_node_restarts_on_its_journal(ros_context, ros_executor, tmp_path
     try:
         client.connect(first)
         client.drive(positions, quats, stamps, 0, 100)
-        assert wait_for(lambda: len(client.tiles) >= 4, 20.0)  # (100 - 5) // 20 tiles are due
+        assert wait_for(lambda: len(client.tiles) >= 4, 60.0)  # (100 - 5) // 20 tiles are due
         time.sleep(0.3)
     finally:
         err = _stop(first, signal.SIGKILL)
@@ -124,7 +137,7 @@ def test_killed_node_restarts_on_its_journal(ros_context, ros_executor, tmp_path
         client.connect(second)
         # The journal's map comes back on the latched topic before anything new: the map the first node published
         # (and perhaps one tile more, journaled just before the kill and never published).
-        assert wait_for(lambda: len(client.maps) >= 1, 20.0)
+        assert wait_for(lambda: len(client.maps) >= 1, 60.0)
         restored = _points(client.maps[0])
         assert len(restored) >= len(_points(before_map))
         np.testing.assert_array_equal(restored[:len(_points(before_map))], _points(before_map))
@@ -133,10 +146,8 @@ def test_killed_node_restarts_on_its_journal(ros_context, ros_executor, tmp_path
         # A SLAM system sends its full path again: the drive so far, then growing.
         client.path_pub.publish(to_path(positions[:100], quats[:100], stamps[:100], frame_id='map'))
         client.drive(positions, quats, stamps, 100, 200)
-        assert client.finish.wait_for_service(timeout_sec=10.0)
-        future = client.finish.call_async(Trigger.Request())
-        assert wait_for(future.done, 10.0) and future.result().success
-        assert wait_for(lambda: any(_points(t)[:, 0].max(initial=0.0) > 195.0 for t in list(client.tiles)), 20.0)
+        assert client.finish_at(199, timeout=60.0)  # once the node has the whole path (a loaded machine lags)
+        assert wait_for(lambda: any(_points(t)[:, 0].max(initial=0.0) > 195.0 for t in list(client.tiles)), 60.0)
         time.sleep(0.5)
     finally:
         err = _stop(second, signal.SIGINT)
