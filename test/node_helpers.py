@@ -1,9 +1,12 @@
 """Helpers of the imagine_node tests: a node plus a client node on one private context and executor."""
 from __future__ import annotations
 
+import sys
 import threading
+import pathlib
 
 import numpy as np
+import pytest
 from nav_msgs.msg import Odometry, Path
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2, Range
@@ -16,6 +19,15 @@ from gdm_ros.ros.poses import to_odometry, to_path
 
 T0 = 1_700_000_000 * 1_000_000_000
 DT = 50_000_000  # 20 Hz
+
+
+def node_script() -> pathlib.Path:
+    """The installed imagine_node executable, next to this interpreter (what `ros2 run` and users start)."""
+    for candidate in (pathlib.Path(sys.executable).parent / 'imagine_node',
+                      pathlib.Path(sys.prefix) / 'lib' / 'gdm_ros' / 'imagine_node'):
+        if candidate.exists():
+            return candidate
+    pytest.fail('the imagine_node console script is not installed next to the interpreter (run make setup)')
 
 
 def straight_track(length: float, step: float = 0.5, heading: float = 0.0):

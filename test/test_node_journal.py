@@ -5,13 +5,11 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 import rclpy
 import yaml
 from nav_msgs.msg import Path as PathMsg
@@ -24,15 +22,7 @@ from gdm_ros.ros import qos
 from gdm_ros.ros.map_journal import MapJournal, current_tiles
 from gdm_ros.ros.pointcloud2 import from_pointcloud2
 from gdm_ros.ros.poses import to_path
-from node_helpers import straight_track
-
-
-def _script() -> Path:
-    for candidate in (Path(sys.executable).parent / 'imagine_node',
-                      Path(sys.prefix) / 'lib' / 'gdm_ros' / 'imagine_node'):
-        if candidate.exists():
-            return candidate
-    pytest.fail('the imagine_node console script is not installed next to the interpreter (run make setup)')
+from node_helpers import node_script, straight_track
 
 
 def _params(tmp_path: Path, journal: Path) -> Path:
@@ -44,7 +34,7 @@ def _params(tmp_path: Path, journal: Path) -> Path:
 
 
 def _start(params: Path) -> subprocess.Popen:
-    return subprocess.Popen([str(_script()), '--ros-args', '--params-file', str(params)], env=dict(os.environ),
+    return subprocess.Popen([str(node_script()), '--ros-args', '--params-file', str(params)], env=dict(os.environ),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -17,15 +16,7 @@ from sensor_msgs.msg import PointCloud2
 from conftest import wait_for
 from gdm_ros.ros import qos
 from gdm_ros.ros.poses import to_path
-from node_helpers import straight_track
-
-
-def _script() -> Path:
-    for candidate in (Path(sys.executable).parent / 'imagine_node',
-                      Path(sys.prefix) / 'lib' / 'gdm_ros' / 'imagine_node'):
-        if candidate.exists():
-            return candidate
-    pytest.fail('the imagine_node console script is not installed next to the interpreter (run make setup)')
+from node_helpers import node_script, straight_track
 
 
 def _params(tmp_path: Path, **extra) -> Path:
@@ -37,7 +28,7 @@ def _params(tmp_path: Path, **extra) -> Path:
 
 
 def _start(params: Path) -> subprocess.Popen:
-    return subprocess.Popen([str(_script()), '--ros-args', '--params-file', str(params)], env=dict(os.environ),
+    return subprocess.Popen([str(node_script()), '--ros-args', '--params-file', str(params)], env=dict(os.environ),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
