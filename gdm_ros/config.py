@@ -90,6 +90,11 @@ class SamplingConfig:
                                       'measured better on the validation drive)')
     free_driven_volume: bool = _f(True, doc='keep the volume the vehicle swept free: clean-point estimates inside it '
                                             'are put on the road at every step (gdm_ros/free_space.py)')
+    reallocate_points: bool = _f(True, doc='with a checkpoint that has a cell prior (model.height_bands): share each '
+                                           "station's points among its cells by the prior's rates instead of evenly "
+                                           '(gdm_ros/cell_prior.py)')
+    clip_bands: bool = _f(True, doc='with a cell prior: keep every clean-point estimate inside the height band its '
+                                    'point drew (gdm_ros/cell_prior.py)')
 
 
 @dataclass(frozen=True)
@@ -105,6 +110,15 @@ class ModelConfig:
                                   'input/skip/output scaling per axis from data_std (gdm_ros/model.py)')
     data_std: tuple[float, float, float] = _f((0.33, 0.33, 6.0),
                                               doc='[m] spread of clean group offsets (along, left, up), for edm')
+    height_bands: tuple[float, ...] = _f((), doc='[m above the road] edges of the height bands of the cell prior '
+                                                 '(gdm_ros/cell_prior.py): each point draws a band from its cell\'s '
+                                                 'predicted shares and is denoised inside it; (): no prior (the '
+                                                 'network of earlier releases)')
+    prior_channels: int = _f(32, lo=1, hi=4096, doc='channels of the cell prior\'s grid convolution')
+    prior_layers: int = _f(4, lo=0, hi=64, doc='residual dilated 3x3 blocks of the cell prior')
+    structure_latent: bool = _f(False, doc='the cell prior also decides per cell, drawn once, whether it holds any '
+                                           'structure (a point above the first band edge) or only road; the band '
+                                           'shares and point rate are then those of the drawn kind')
     device: str = _f('cpu', doc="torch device, e.g. 'cpu' or 'cuda:0'")
     num_threads: int = _f(0, lo=0, hi=1024, doc='torch intra-op threads; 0 keeps torch default')
 
@@ -138,6 +152,9 @@ class TrainConfig:
                               'weights')
     snapshot_every: int = _f(0, lo=0, doc='also keep a numbered copy OUT.itNNNNNN.pt every this many iterations '
                                          '(to judge snapshots on validation maps); 0: none')
+    prior_weight: float = _f(1.0, lo=0.0, hi=1000.0, doc='weight of the cell prior\'s loss (band cross-entropy + '
+                                                         'count Poisson NLL) beside the diffusion loss; used with '
+                                                         'model.height_bands')
 
 
 @dataclass(frozen=True)
@@ -365,6 +382,9 @@ def _check_cross_field(section: Any, prefix: str) -> None:
             raise ConfigError(key('width_range'), f'need 0 < low <= high, got {list(section.width_range)}')
         if section.width_min > section.width_max:
             raise ConfigError(key('width_min'), 'must not exceed width_max')
+    if isinstance(section, ModelConfig) and any(b <= a for a, b in zip(section.height_bands,
+                                                                       section.height_bands[1:])):
+        raise ConfigError(key('height_bands'), f'must increase strictly, got {list(section.height_bands)}')
     if isinstance(section, ScheduleConfig) and section.beta_start >= section.beta_end:
         raise ConfigError(key('beta_start'), 'must be smaller than beta_end')
     if isinstance(section, BlocksConfig) and section.min_range >= section.max_range:

@@ -40,6 +40,12 @@ sampling.clip_vertical=-0.25:40``: val CD 1.79 vs 1.82 m, IoU 2 m 29.0 vs 27.8 %
 The driven volume (``vehicle`` with ``sampling.free_driven_volume``, on by default): the sampler also projects
 clean-point estimates that fall inside the volume the vehicle swept onto the road (:mod:`gdm_ros.free_space`).
 
+Height bands (a network with a cell prior, ``model.height_bands``; :mod:`gdm_ros.cell_prior`): before the first
+step the prior sees every cell's features and the sparse returns in it, each station's points are shared among its
+cells by the prior's rates (``sampling.reallocate_points``), every point draws a band from its cell's band
+probabilities (a known point takes its own), the network is conditioned on the band and the clean estimate of every
+point is kept inside its band (``sampling.clip_bands``), after the height clip and before the driven volume.
+
 Stopping: ``should_stop`` is asked before every sampler step; when it returns True, :class:`~gdm_ros.errors.Cancelled`
 is raised, so a node that shuts down waits at most one step.
 """
@@ -51,8 +57,9 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from gdm_ros.cell_prior import PriorBatch, band_bounds, band_labels, draw_labels, reallocate_points, sparse_hints
 from gdm_ros.config import SamplingConfig, VehicleConfig
-from gdm_ros.denoiser import Denoiser
+from gdm_ros.denoiser import BandedDenoiser, Denoiser
 from gdm_ros.diffusion import ChainedRules, CleanSampleRule, SampleBounds, Sampler, make_sampler
 from gdm_ros.errors import Cancelled, GdmError
 from gdm_ros.free_space import DrivenVolume, road_under
@@ -70,7 +77,7 @@ class _Chunk:
     """Constant network inputs of one batch of groups: core groups plus their grid-context halo."""
 
     def __init__(self, groups: np.ndarray, core: np.ndarray, offsets: np.ndarray, cell: np.ndarray,
-                 features: np.ndarray, device: torch.device):
+                 features: np.ndarray, device: torch.device, bands: torch.Tensor | None = None):
         counts = offsets[groups + 1] - offsets[groups]
         starts = np.repeat(offsets[groups], counts)
         within = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
@@ -86,14 +93,16 @@ class _Chunk:
         self.index = torch.from_numpy(self.points).to(device)
         self.core_index = torch.from_numpy(self.points[self.core_points]).to(device)
         self.core_mask = torch.from_numpy(self.core_points).to(device)
+        self.bands = None if bands is None else bands[self.index]
 
     def batch(self, x: torch.Tensor, t: int) -> GroupBatch:
         return GroupBatch(x=x[self.index], group=self.group, features=self.features, cell=self.cell,
-                          sample=self.sample, t=torch.tensor([t], device=x.device), grid_size=self.grid_size)
+                          sample=self.sample, t=torch.tensor([t], device=x.device), grid_size=self.grid_size,
+                          band=self.bands)
 
 
 def _chunks(cell: np.ndarray, counts: np.ndarray, batch_points: int, halo: int,
-            features: np.ndarray, device: torch.device) -> list[_Chunk]:
+            features: np.ndarray, device: torch.device, bands: torch.Tensor | None = None) -> list[_Chunk]:
     """Split groups into runs of whole stations of at most ``batch_points`` points (at least one station each)."""
     offsets = np.concatenate([[0], np.cumsum(counts)])
     stations = cell[:, 0]
@@ -114,7 +123,7 @@ def _chunks(cell: np.ndarray, counts: np.ndarray, batch_points: int, halo: int,
         groups = np.flatnonzero(near & (counts > 0))
         if not core[groups].any():
             continue
-        chunks.append(_Chunk(groups, core[groups], offsets, cell, features, device))
+        chunks.append(_Chunk(groups, core[groups], offsets, cell, features, device, bands))
     return chunks
 
 
@@ -153,15 +162,24 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
         raise GdmError(f'points_per_group has {len(counts)} entries for {num_groups} corridor groups')
     if (counts < 0).any():
         raise GdmError('points_per_group must not be negative')
+    origins = corridor_origins(corridor)
+    banded = model if isinstance(model, BandedDenoiser) and model.height_bands else None
+    edges = banded.height_bands if banded is not None else ()
+    probs = None
+    if banded is not None and int(counts.sum()) > 0:
+        probs, counts = _cell_prior(banded, corridor, counts, known, origins, sampling, rng)
     group = np.repeat(np.arange(num_groups, dtype=np.int64), counts)
     total = int(counts.sum())
     if total == 0:
         return np.zeros((0, 3)), np.zeros(0, dtype=np.float32), group
 
-    origins = corridor_origins(corridor)
     frames = station_frames(corridor.path, corridor.cell[:, 0])
     device = model.device
+    slots, source, known_local = _known_slots(known, corridor, counts, origins, frames)
     rules: list[CleanSampleRule] = [rule for rule in (_height_bounds(sampling, device),) if rule is not None]
+    bands, band_rule = (None, None) if probs is None else \
+        _draw_bands(probs, counts, edges, slots, known_local, sampling, rng, device)
+    rules += [band_rule] if band_rule is not None else []
     if vehicle is not None and sampling.free_driven_volume:
         road = _own_road(corridor, origins) if driven_road is None else driven_road
         rules.append(DrivenVolume(road, origins[group], frames[group], vehicle, device))
@@ -170,10 +188,9 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
     gen = torch.Generator(device=device)
     gen.manual_seed(int(rng.integers(0, 2 ** 63 - 1)))
     chunks = _chunks(corridor.cell, counts, sampling.batch_points, int(model.receptive_field),
-                     corridor_features(corridor), device)
+                     corridor_features(corridor), device, bands)
     x = torch.randn((total, 3), generator=gen, dtype=torch.float32, device=device)
 
-    slots, source, known_local = _known_slots(known, corridor, counts, origins, frames)
     constraints: list[StepConstraint] = []
     if len(slots):
         constraints.append(KnownPoints(slots, known_local, sampler, gen))
@@ -201,6 +218,60 @@ def _own_road(corridor: 'Corridor', origins: np.ndarray) -> np.ndarray:
     road = np.array(corridor.path.points, dtype=np.float64)
     road[:, 2] = z
     return road_under([road[np.isfinite(z)]], 0.0)
+
+
+def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray, known: np.ndarray | None,
+                origins: np.ndarray, sampling: SamplingConfig,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The prior's (G, K) band probabilities of every cell and the points per cell (shared by its rates when
+    ``sampling.reallocate_points``), from the cells' features and the sparse returns in them (with a structure
+    latent, after each cell drew its kind)."""
+    edges = model.height_bands
+    cell = np.asarray(corridor.cell, dtype=np.int64)
+    num_groups = len(cell)
+    if known is None:
+        hints = np.zeros((num_groups, len(edges) + 1), dtype=np.float32)
+    else:
+        pts = np.asarray(known, dtype=np.float64).reshape(-1, 3)
+        owner = assign_to_groups(pts, corridor)
+        heights = pts[:, 2] - origins[np.maximum(owner, 0), 2]
+        hints = sparse_hints(owner, heights, num_groups, edges)
+    grid_cell = cell - cell.min(axis=0)
+    device = model.device
+    batch = PriorBatch(features=torch.from_numpy(corridor_features(corridor)).to(device),
+                       hints=torch.from_numpy(hints).to(device), cell=torch.from_numpy(grid_cell).to(device),
+                       sample=torch.zeros(num_groups, dtype=torch.int64, device=device), num_grids=1,
+                       grid_size=(int(grid_cell[:, 0].max()) + 1, int(grid_cell[:, 1].max()) + 1))
+    with torch.inference_mode():
+        estimate = model.cell_prior(batch)
+    probs, rates = estimate.decide(rng)
+    if sampling.reallocate_points:
+        counts = reallocate_points(counts, cell[:, 0], rates)
+    return probs, counts
+
+
+def _draw_bands(probs: np.ndarray, counts: np.ndarray, edges: tuple[float, ...], slots: np.ndarray,
+                known_local: np.ndarray, sampling: SamplingConfig, rng: np.random.Generator,
+                device: torch.device) -> tuple[torch.Tensor, SampleBounds | None]:
+    """Every point's band (drawn from its cell's probabilities; a known point's is its own) and, with
+    ``sampling.clip_bands``, the rule that keeps the point's clean estimate in it."""
+    labels = draw_labels(probs, counts, rng)
+    labels[slots] = band_labels(known_local[:, 2], edges)
+    rule = _band_rule(labels, edges, sampling, device) if sampling.clip_bands else None
+    return torch.from_numpy(labels).to(device), rule
+
+
+def _band_rule(labels: np.ndarray, edges: tuple[float, ...], sampling: SamplingConfig,
+               device: torch.device) -> SampleBounds:
+    """Per-point clip of the clean estimate's height into the point's band (within ``clip_vertical`` when the
+    height clip is on)."""
+    inf = float('inf')
+    low, high = sampling.clip_vertical if sampling.clip_heights else (-inf, inf)
+    lo, hi = band_bounds(labels, edges, low, high)
+    lo3 = np.full((len(labels), 3), -inf, dtype=np.float32)
+    hi3 = np.full((len(labels), 3), inf, dtype=np.float32)
+    lo3[:, 2], hi3[:, 2] = lo, hi
+    return SampleBounds(low=torch.from_numpy(lo3).to(device), high=torch.from_numpy(hi3).to(device))
 
 
 def _height_bounds(sampling: SamplingConfig, device: torch.device) -> SampleBounds | None:

@@ -6,6 +6,10 @@ whatever the run-time sampler settings are) and how far its grid context reaches
 halo, so the batching does not change the result). :class:`TrainedDenoiser` is the package's own: a
 :class:`~gdm_ros.model.GroupDenoiser` together with its schedule, what :func:`gdm_ros.checkpoints.load_checkpoint`
 opens a file to. Tests and experiments pass their own (closed-form oracles, mixtures of two networks).
+
+A network with a cell prior (``model.height_bands``, :mod:`gdm_ros.cell_prior`) is also a :class:`BandedDenoiser`:
+it says its band edges and predicts each cell's band shares and point rate; the sampler then conditions every
+point on a drawn band.
 """
 from __future__ import annotations
 
@@ -14,7 +18,9 @@ from typing import Protocol, runtime_checkable
 
 import torch
 
+from gdm_ros.cell_prior import CellEstimate, PriorBatch
 from gdm_ros.config import ScheduleConfig
+from gdm_ros.errors import GdmError
 from gdm_ros.model import GroupBatch, GroupDenoiser
 
 
@@ -39,6 +45,20 @@ class Denoiser(Protocol):
 
     def predict_noise(self, batch: GroupBatch) -> torch.Tensor:
         """eps_hat (N, 3) for the points of ``batch`` (called under ``torch.inference_mode``)."""
+        ...
+
+
+@runtime_checkable
+class BandedDenoiser(Denoiser, Protocol):
+    """A :class:`Denoiser` that may be conditioned on height bands and predicts them per cell."""
+
+    @property
+    def height_bands(self) -> tuple[float, ...]:
+        """Band edges above the road [m]; () when the network has no cell prior."""
+        ...
+
+    def cell_prior(self, batch: PriorBatch) -> CellEstimate:
+        """Band probabilities and expected point counts of every cell of ``batch``."""
         ...
 
 
@@ -72,3 +92,18 @@ class TrainedDenoiser:
     def predict_noise(self, batch: GroupBatch) -> torch.Tensor:
         """eps_hat (N, 3) float32 for the points of ``batch``."""
         return self.network(batch)
+
+    @property
+    def height_bands(self) -> tuple[float, ...]:
+        """The network's band edges (``model.height_bands``); () without a cell prior."""
+        return tuple(self.network.cfg.height_bands)
+
+    def cell_prior(self, batch: PriorBatch) -> CellEstimate:
+        """Band probabilities and expected point counts of every cell (:class:`gdm_ros.cell_prior.CellPrior`).
+
+        Raises:
+            GdmError: the network has no cell prior.
+        """
+        if self.network.prior is None:
+            raise GdmError('this network has no cell prior (model.height_bands is empty)')
+        return CellEstimate.from_output(self.network.prior(batch))

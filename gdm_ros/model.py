@@ -13,6 +13,12 @@ This network spends little per point and puts the context across groups on a sma
 4. per point again: the point features plus the group's grid context -> a 2-layer head -> eps_hat (3 values).
 
 ``grid_layers = 0`` leaves out step 3 (the group-only PointNet baseline of ``benchmarks/model/``).
+
+Height bands (``ModelConfig.height_bands``, off by default so earlier checkpoints keep their exact network): the
+per-point input also holds the one-hot height band of the point, and the module owns a :class:`~gdm_ros.
+cell_prior.CellPrior` that predicts every cell's band shares and point rate from its features and sparse returns
+(:mod:`gdm_ros.cell_prior`): the sampler draws each point's band from it and this network denoises the point
+within it.
 Nothing here assumes CUDA; the device comes from :class:`~gdm_ros.config.ModelConfig`.
 
 Preconditioning (``ModelConfig.preconditioning = 'edm'``, Karras et al. 2022, written for the VP process): group
@@ -41,6 +47,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
+from gdm_ros.cell_prior import CellPrior, PriorBatch, gather, scatter_mean
 from gdm_ros.config import ModelConfig, ScheduleConfig
 from gdm_ros.diffusion import NoiseSchedule
 from gdm_ros.errors import ConfigError, GdmError
@@ -59,6 +66,9 @@ class GroupBatch:
         sample: (G,) int64 grid of each group, in [0, B).
         t: (B,) int64 timestep of each grid.
         grid_size: (rows, cols) of every grid.
+        band: (N,) int64 height band of each point (:mod:`gdm_ros.cell_prior`), for a network with
+            ``model.height_bands``; None otherwise.
+        prior: training only: the cell-prior inputs and targets of the same crops (every cell, empty ones too).
     """
 
     x: torch.Tensor
@@ -68,11 +78,15 @@ class GroupBatch:
     sample: torch.Tensor
     t: torch.Tensor
     grid_size: tuple[int, int]
+    band: torch.Tensor | None = None
+    prior: PriorBatch | None = None
 
     def to(self, device: torch.device | str) -> 'GroupBatch':
         """The same batch on ``device``."""
         return GroupBatch(self.x.to(device), self.group.to(device), self.features.to(device),
-                          self.cell.to(device), self.sample.to(device), self.t.to(device), self.grid_size)
+                          self.cell.to(device), self.sample.to(device), self.t.to(device), self.grid_size,
+                          None if self.band is None else self.band.to(device),
+                          None if self.prior is None else self.prior.to(device))
 
 
 def timestep_embedding(t: torch.Tensor, dim: int, max_period: float = 10000.0) -> torch.Tensor:
@@ -120,8 +134,9 @@ class GroupDenoiser(nn.Module):
                                  persistent=False)
             self.register_buffer('data_std', torch.tensor(cfg.data_std, dtype=torch.float64), persistent=False)
         h, c, e = cfg.hidden, cfg.grid_channels, cfg.time_embed
+        self.num_bands = len(cfg.height_bands) + 1 if cfg.height_bands else 0
         self.time_mlp = nn.Sequential(nn.Linear(e, e), nn.SiLU(), nn.Linear(e, e))
-        self.point_in = nn.Linear(3, h)
+        self.point_in = nn.Linear(3 + self.num_bands, h)
         self.group_bias = nn.Linear(NUM_GROUP_FEATURES + e, h)
         self.point_hidden = nn.Linear(h, h)
         self.pool = nn.Linear(2 * h + NUM_GROUP_FEATURES, c)
@@ -130,6 +145,9 @@ class GroupDenoiser(nn.Module):
         self.context = nn.Linear(c, h)
         self.head = nn.Linear(h, h)
         self.out = nn.Linear(h, 3)
+        # registered last, so the parameters (and their initial values) of a network without it are unchanged
+        self.prior = CellPrior(NUM_GROUP_FEATURES, self.num_bands, cfg.prior_channels, cfg.prior_layers,
+                               cfg.structure_latent) if self.num_bands else None
 
     @property
     def receptive_field(self) -> int:
@@ -137,28 +155,32 @@ class GroupDenoiser(nn.Module):
         return int(sum(self.dilations))
 
     def forward(self, batch: GroupBatch) -> torch.Tensor:
-        """eps_hat (N, 3) float32 for the points of ``batch``."""
+        """eps_hat (N, 3) float32 for the points of ``batch``.
+
+        Raises:
+            GdmError: the network has height bands and the batch none.
+        """
         num_groups = batch.features.shape[0]
         temb = self.time_mlp(timestep_embedding(batch.t, self.cfg.time_embed))        # (B, e)
         gb = self.group_bias(torch.cat([batch.features, temb[batch.sample]], dim=1))  # (G, h)
         x, mix = batch.x, None
         if self.cfg.preconditioning == 'edm':
             x, mix = self._precondition(batch)
-        hpt = F.silu(self.point_in(x) + gb[batch.group])
+        inputs = x
+        if self.num_bands:
+            if batch.band is None:
+                raise GdmError('this network is conditioned on height bands (model.height_bands): the batch has none')
+            inputs = torch.cat([x, F.one_hot(batch.band, self.num_bands).to(x.dtype)], dim=1)
+        hpt = F.silu(self.point_in(inputs) + gb[batch.group])
         hpt = F.silu(self.point_hidden(hpt))                                          # (N, h)
         pooled = _pool(hpt, batch.group, num_groups)
         ctx = self.pool(torch.cat([pooled, batch.features], dim=1))                   # (G, c)
         if self.blocks:
-            rows, cols = batch.grid_size
-            nb = int(batch.t.shape[0])
-            flat = (batch.sample * rows + batch.cell[:, 0]) * cols + batch.cell[:, 1]
             # Stage 1 may put two centroids (a station ray and a fill ray) in one (i, j) cell: average them.
-            grid = ctx.new_zeros(nb * rows * cols, ctx.shape[1]).index_add_(0, flat, ctx)
-            hits = torch.bincount(flat, minlength=nb * rows * cols).clamp_min(1).to(ctx.dtype)
-            grid = (grid / hits[:, None]).view(nb, rows, cols, -1).permute(0, 3, 1, 2).contiguous()
+            grid, flat = scatter_mean(ctx, batch.cell, batch.sample, int(batch.t.shape[0]), batch.grid_size)
             for block in self.blocks:
                 grid = block(grid, temb)
-            ctx = grid.permute(0, 2, 3, 1).reshape(nb * rows * cols, -1)[flat]
+            ctx = gather(grid, flat)
         ctx = self.context(ctx)                                                       # (G, h)
         out = self.out(F.silu(self.head(hpt) + ctx[batch.group]))
         if mix is None:

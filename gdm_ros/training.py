@@ -5,7 +5,9 @@ Data: every block is split into the groups of its own stage-1 corridor (:mod:`gd
 returns of the block (as the benchmark samples them), plus one Mode 1 corridor. A training sample is a *crop* of
 ``train.crop_length`` stations of one corridor at one timestep; a step takes ``train.batch_blocks`` crops, draws
 t uniformly in [0, T) per crop and standard normal noise per point, noises the group-frame offsets with eq. 6 and
-regresses the noise with the loss of eq. 15 (:func:`gdm_ros.losses.diffusion_loss`; with
+regresses the noise with the loss of eq. 15 (:func:`gdm_ros.losses.diffusion_loss`; a network with
+``model.height_bands`` is also given every point's height band and its cell prior is trained on every cell of the
+same crops with :func:`gdm_ros.cell_prior.prior_loss`, weighted by ``train.prior_weight``; with
 ``train.loss_weighting = preconditioned`` weighted per value so that it is the MSE of the edm network's output,
 :meth:`gdm_ros.model.GroupDenoiser.loss_weight`). AdamW with a
 cosine decay from ``learning_rate`` to ``min_learning_rate`` and gradient clipping. With ``train.ema_decay`` > 0
@@ -39,6 +41,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
+from gdm_ros.cell_prior import PriorCells, band_labels, prior_crops, prior_cells, prior_loss
 from gdm_ros.checkpoints import load_checkpoint, save_checkpoint
 from gdm_ros.config import GdmConfig, SamplingConfig, validate
 from gdm_ros.corridor import build_corridor
@@ -90,27 +93,38 @@ class TrainingData:
         """
         self.cfg = cfg
         rng = np.random.default_rng([seed, 7919])
+        self.edges = tuple(cfg.model.height_bands)
         self.mode1: list[TrainingGroups] = []
         self.mode3: list[list[TrainingGroups]] = []
         self.names: list[str] = []
+        # with a cell prior: every cell of each corridor, keyed by id() of the corridor's groups
+        self.prior: dict[int, PriorCells] = {}
         for block in blocks:
             path = resample_path(block.path, spacing=cfg.corridor.spacing)
             ccfg = dataclasses.replace(cfg.corridor, ground_offset=float(block.ground_offset))
             corridor = build_corridor(path, dataclasses.replace(ccfg, mode=1), None, rng)
             m1 = self.groups(block.points, corridor, ccfg)
+            priors = [self._prior(m1, block.points, corridor, None)]
             variants = []
             for _ in range(cfg.train.width_variants):
                 k = min(cfg.train.sparse_per_block, len(block.points))
                 sparse = block.points[rng.choice(len(block.points), size=k, replace=False)]
                 corridor = build_corridor(path, dataclasses.replace(ccfg, mode=3), sparse, rng)
                 variants.append(self.groups(block.points, corridor, ccfg))
+                priors.append(self._prior(variants[-1], block.points, corridor, sparse))
             if len(m1) == 0 and all(len(v) == 0 for v in variants):
                 continue
+            self.prior.update(p for p in priors if p is not None)
             self.mode1.append(m1)
             self.mode3.append(variants)
             self.names.append(block.name)
         if not self.mode1:
             raise GdmError('no training block has points inside its corridor')
+
+    def _prior(self, groups: TrainingGroups, points: np.ndarray, corridor,
+               sparse: np.ndarray | None) -> tuple[int, PriorCells] | None:
+        """The cell-prior entry of one corridor (None without height bands)."""
+        return (id(groups), prior_cells(points, corridor, sparse, self.edges)) if self.edges else None
 
     def groups(self, points: np.ndarray, corridor, ccfg) -> TrainingGroups:
         """The training groups of one block on one corridor (subclasses change the grouping only)."""
@@ -157,9 +171,12 @@ class TrainingData:
         t = torch.from_numpy(rng.integers(0, schedule.num_train_timesteps, size=len(crops)).astype(np.int64))
         eps = torch.randn(x0.shape, generator=gen)
         xt = schedule.add_noise(x0, eps, t[sample[group]])
+        band = torch.from_numpy(band_labels(x0[:, 2], self.edges)) if self.edges else None
+        prior = prior_crops([(self.prior[id(g)], start) for g, _, start in crops], tc.crop_length) \
+            if self.edges else None
         batch = GroupBatch(x=xt, group=group, features=torch.from_numpy(np.concatenate(feats)),
                            cell=torch.from_numpy(np.concatenate(cells).astype(np.int64)), sample=sample, t=t,
-                           grid_size=(tc.crop_length, jmax - jmin + 1))
+                           grid_size=(tc.crop_length, jmax - jmin + 1), band=band, prior=prior)
         return batch, eps, x0
 
 
@@ -305,15 +322,19 @@ def _step(run: _Run, net: torch.nn.Module, data: TrainingData, schedule: NoiseSc
     eps_hat = net(batch)
     weight = run.model.loss_weight(batch) if tc.loss_weighting == 'preconditioned' else None
     parts = diffusion_loss(eps_hat, eps.to(device), tc.reg_weight, weight)
+    total = parts.total
+    prior = batch.prior
+    if prior is not None and prior.class_counts is not None and run.model.prior is not None:
+        total = total + tc.prior_weight * prior_loss(run.model.prior(prior), prior.class_counts)
     run.opt.zero_grad(set_to_none=True)
-    parts.total.backward()
+    total.backward()
     if tc.grad_clip > 0:
         torch.nn.utils.clip_grad_norm_(run.model.parameters(), tc.grad_clip)
     run.opt.step()
     if run.average is not None:
         run.average.update(run.model)
     run.iteration += 1
-    return float(parts.total.detach()), parts.mse
+    return float(total.detach()), parts.mse
 
 
 def _means(window: list[tuple[float, float]]) -> tuple[float, float]:

@@ -3,9 +3,11 @@
 For each variant (``section.key=value`` overrides of the config, several separated by commas; the section defaults
 to ``sampling``) it generates the Mode 3 map of each validation drive (``val``, ``val2``) with the shipped
 denoiser (or the ``--checkpoint`` files), and prints Chamfer
-distance, IoU at 6/4/2 m and how the points sit relative to the road (share more than 1 m below it, share within
-0.5 m of it), next to the stage-1 centroids, the corridor extrusion and the ground truth itself; then the mean of
-every row over the drives.
+distance, IoU at 6/4/2 m, how the points sit relative to the road (share more than 1 m below it, share within
+0.5 m of it) and the plausibility metrics of issue 13 (:func:`gdm_ros.metrics.plausibility`: share inside the
+driven volume, road share within 3 m of the path, share 3 m or more above the road, height Wasserstein distance to
+the ground truth), with the generation time in s/km, next to the stage-1 centroids, the corridor extrusion and the
+ground truth itself; then the mean of every row over the drives.
 
 Run (after ``make data``)::
 
@@ -26,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from gdm_ros.metrics import height_above_road
-from gdm_ros.evaluation.runs import RunSpec, generate
+from gdm_ros.evaluation.runs import RunSpec, generate, score_plausibility
 from gdm_ros.evaluation.sequences import VALIDATION_SEQUENCES, load_sequence
 from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
 from gdm_ros.config import GdmConfig, section_from_dict
@@ -59,13 +61,16 @@ def parse_variant(text: str) -> tuple[str, dict[str, dict]]:
     return text, overrides
 
 
-_MEASURES = ('cd', 'iou_6', 'iou_4', 'iou_2', 'below_1m', 'road_0.5m')
+_MEASURES = ('cd', 'iou_6', 'iou_4', 'iou_2', 'below_1m', 'road_0.5m', 'swept_volume', 'road_share', 'above_3m',
+             'height_w1', 's_per_km')
 
 
 def _print(r: dict) -> None:
+    w1 = r['height_w1']
     print(f'{r["variant"]:45s} CD {r["cd"]:.3f}  IoU6 {r["iou_6"] * 100:.1f} IoU4 {r["iou_4"] * 100:.1f} '
-          f'IoU2 {r["iou_2"] * 100:.1f}  below-1m {r["below_1m"] * 100:.1f} %  road {r["road_0.5m"] * 100:.1f} %',
-          flush=True)
+          f'IoU2 {r["iou_2"] * 100:.1f}  below-1m {r["below_1m"] * 100:.1f} %  road {r["road_0.5m"] * 100:.1f} %  '
+          f'swept {r["swept_volume"] * 100:.2f} %  road@path {r["road_share"] * 100:.1f} %  '
+          f'>3m {r["above_3m"] * 100:.1f} %  W1 {w1:.2f} m  {r["s_per_km"]:.1f} s/km', flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -111,10 +116,13 @@ def main(argv: list[str] | None = None) -> int:
         stations = resample_path(seq.positions, spacing=1.0).points  # the road under every metre of path
         print(f'--- {drive} ({seq.length_km:.2f} km)')
         for label, method, cfg, model in [('ground truth', None, base, None)] + runs:
-            points = seq.gt if method is None else generate(RunSpec(seq, method, 3, cfg), model).points
+            made = None if method is None else generate(RunSpec(seq, method, 3, cfg), model)
+            points = seq.gt if made is None else made.points
             h = height_above_road(points, stations, seq.ground_offset)
+            seconds = 0.0 if made is None else made.seconds
             rows.append({'sequence': drive, 'variant': label, **evaluate(seq.gt, points),
                          'below_1m': float(np.mean(h < -1.0)), 'road_0.5m': float(np.mean(np.abs(h) < 0.5)),
+                         **score_plausibility(seq, points, cfg), 's_per_km': seconds / seq.length_km,
                          'points': int(len(points))})
             _print(rows[-1])
     if len(args.sequence) > 1:

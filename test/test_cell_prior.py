@@ -1,0 +1,240 @@
+"""The cell prior (model.height_bands): closed-form checks of its parts, its training data and the sampler's use."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from gdm_ros.cell_prior import (CellEstimate, PriorBatch, PriorOutput, band_bounds, band_labels, draw_labels, gather,
+                                prior_loss, reallocate_points, scatter_mean, sparse_hints)
+from gdm_ros.checkpoints import load_checkpoint
+from gdm_ros.config import SamplingConfig, config_from_dict
+from gdm_ros.corridor import build_corridor
+from gdm_ros.denoise import denoise_groups
+from gdm_ros.denoiser import BandedDenoiser, TrainedDenoiser
+from gdm_ros.diffusion import NoiseSchedule
+from gdm_ros.errors import ConfigError, GdmError
+from gdm_ros.imagine import imagine
+from gdm_ros.model import GroupBatch, build_model
+from gdm_ros.paths import resample_path
+from gdm_ros.training import TrainingData, train
+
+from test_training import synth_block, tiny_config
+
+EDGES = (0.5, 3.0)
+
+
+@pytest.fixture
+def one_thread():
+    """One torch thread: spinning OpenMP threads make tiny steps 10x slower on a shared machine."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def test_band_labels_follow_the_edges_half_open():
+    h = np.array([-2.0, 0.0, 0.4999, 0.5, 2.9, 3.0, 35.0])
+    assert band_labels(h, EDGES).tolist() == [0, 0, 0, 1, 1, 2, 2]
+    assert band_labels(torch.tensor(h), EDGES).tolist() == [0, 0, 0, 1, 1, 2, 2]
+
+
+def test_sparse_hints_mark_the_band_of_each_return_in_its_cell():
+    hints = sparse_hints(np.array([2, 0, -1, 2]), np.array([0.1, 5.0, 9.0, 1.0]), 3, EDGES)
+    assert hints.shape == (3, 3)
+    expected = np.zeros((3, 3), dtype=np.float32)
+    expected[2, 0] = expected[0, 2] = expected[2, 1] = 1.0
+    np.testing.assert_array_equal(hints, expected)
+
+
+def test_scatter_mean_averages_shared_cells_and_gather_reads_them_back():
+    values = torch.tensor([[1.0], [3.0], [5.0]])
+    cell = torch.tensor([[0, 1], [0, 1], [1, 0]])
+    sample = torch.tensor([0, 0, 1])
+    grid, flat = scatter_mean(values, cell, sample, 2, (2, 2))
+    assert grid.shape == (2, 1, 2, 2)
+    assert grid[0, 0, 0, 1] == 2.0 and grid[1, 0, 1, 0] == 5.0 and float(grid.sum()) == 7.0
+    assert gather(grid, flat).flatten().tolist() == [2.0, 2.0, 5.0]
+
+
+def test_prior_loss_is_smallest_at_the_count_weighted_shares_and_the_mean_count():
+    # two identical cells (same logits and rate): counts per band (3, 1, 0) and (1, 1, 4)
+    counts = torch.tensor([[3.0, 1.0, 0.0], [1.0, 1.0, 4.0]])
+    best_shares = counts.sum(0) / counts.sum()           # (4, 2, 4) / 10
+    best_rate = counts.sum(1).mean()                     # (4 + 6) / 2 = 5
+
+    def loss(shares: torch.Tensor, rate: float) -> float:
+        logits = torch.log(shares).expand(2, 3)
+        return float(prior_loss(PriorOutput(logits, torch.full((2,), float(np.log(rate)))), counts))
+
+    best = loss(best_shares, float(best_rate))
+    assert best < loss(torch.tensor([0.5, 0.2, 0.3]), float(best_rate))
+    assert best < loss(best_shares, 4.5) and best < loss(best_shares, 5.5)
+    # closed form at the optimum: cross-entropy of the shares plus mean(5 - n log 5)
+    ce = -float((best_shares * torch.log(best_shares)).sum())
+    assert best == pytest.approx(ce + 5.0 - 5.0 * np.log(5.0), rel=1e-6)
+
+
+def test_structure_latent_loss_is_smallest_at_the_share_of_structure_cells_and_their_own_rates():
+    # three identical cells: one ground-only (2 points), two with structure (band counts (1, 3, 0) and (1, 1, 2))
+    counts = torch.tensor([[2.0, 0.0, 0.0], [1.0, 3.0, 0.0], [1.0, 1.0, 2.0]])
+    shares = torch.tensor([2.0, 4.0, 2.0]) / 8.0                       # bands of the structure cells' points
+
+    def loss(p_structure: float, rate_ground: float, rate_structure: float, band: torch.Tensor = shares) -> float:
+        out = PriorOutput(torch.log(band).expand(3, 3), torch.full((3,), float(np.log(rate_ground))),
+                          torch.full((3,), float(np.log(p_structure / (1 - p_structure)))),
+                          torch.full((3,), float(np.log(rate_structure))))
+        return float(prior_loss(out, counts))
+
+    best = loss(2 / 3, 2.0, 4.0)
+    for worse in (loss(0.5, 2.0, 4.0), loss(0.8, 2.0, 4.0), loss(2 / 3, 2.5, 4.0), loss(2 / 3, 2.0, 3.5),
+                  loss(2 / 3, 2.0, 4.0, torch.tensor([0.4, 0.4, 0.2]))):
+        assert best < worse
+    ce = -float((shares * torch.log(shares)).sum())
+    bce = -(2 / 3 * np.log(2 / 3) + 1 / 3 * np.log(1 / 3))
+    poisson = ((2 - 2 * np.log(2)) + 2 * (4 - 4 * np.log(4))) / 3
+    assert best == pytest.approx(ce + bce + poisson, rel=1e-6)
+
+
+def test_cell_kinds_are_drawn_once_per_cell():
+    estimate = CellEstimate(band_probs=np.tile([0.2, 0.3, 0.5], (4000, 1)), rate=np.full(4000, 2.0),
+                            structure=np.full(4000, 0.25), rate_structure=np.full(4000, 9.0))
+    probs, rates = estimate.decide(np.random.default_rng(0))
+    holds = rates == 9.0
+    assert holds.mean() == pytest.approx(0.25, abs=0.03)
+    np.testing.assert_array_equal(probs[~holds], np.tile([1.0, 0.0, 0.0], ((~holds).sum(), 1)))
+    np.testing.assert_array_equal(probs[holds], np.tile([0.2, 0.3, 0.5], (holds.sum(), 1)))
+    plain = CellEstimate(band_probs=estimate.band_probs, rate=estimate.rate)
+    rng = np.random.default_rng(0)
+    assert plain.decide(rng)[1] is plain.rate and rng.random() == np.random.default_rng(0).random()
+
+
+def test_reallocation_keeps_station_totals_and_follows_the_rates():
+    counts = np.array([4, 4, 4, 5, 5])
+    station = np.array([0, 0, 0, 1, 1])
+    out = reallocate_points(counts, station, np.array([1.0, 1.0, 2.0, 1.0, 9.0]))
+    assert out.tolist() == [3, 3, 6, 1, 9]
+    # stations in any order, totals kept exactly with fractions carried
+    rng = np.random.default_rng(3)
+    station = rng.integers(0, 20, 300)
+    counts = rng.integers(0, 12, 300)
+    out = reallocate_points(counts, station, rng.uniform(0.1, 30, 300))
+    np.testing.assert_array_equal(np.bincount(station, out, 20), np.bincount(station, counts, 20))
+    assert (out >= 0).all()
+
+
+def test_labels_are_drawn_with_the_cell_shares():
+    probs = np.array([[1.0, 0.0, 0.0], [0.2, 0.3, 0.5]])
+    labels = draw_labels(probs, np.array([50, 20000]), np.random.default_rng(0))
+    assert (labels[:50] == 0).all()
+    share = np.bincount(labels[50:], minlength=3) / 20000
+    np.testing.assert_allclose(share, [0.2, 0.3, 0.5], atol=0.015)
+    again = draw_labels(probs, np.array([50, 20000]), np.random.default_rng(0))
+    np.testing.assert_array_equal(labels, again)
+
+
+def test_band_bounds_stay_within_the_sampler_clip():
+    lo, hi = band_bounds(np.array([0, 1, 2]), EDGES, -0.25, 40.0)
+    assert lo.tolist() == [-0.25, 0.5, 3.0] and hi.tolist() == [0.5, 3.0, 40.0]
+
+
+def test_height_bands_must_increase():
+    with pytest.raises(ConfigError, match='height_bands'):
+        config_from_dict({'model': {'height_bands': [3.0, 0.5]}})
+
+
+def banded_config(**train):
+    cfg = tiny_config(**train)
+    return cfg.replace(model=dataclasses.replace(cfg.model, height_bands=EDGES, prior_channels=8, prior_layers=2))
+
+
+def test_network_without_bands_keeps_its_parameters_and_a_banded_one_needs_bands():
+    plain = build_model(tiny_config().model)
+    assert not any(k.startswith('prior.') for k in plain.state_dict())
+    assert plain.point_in.in_features == 3
+    banded = build_model(banded_config().model)
+    assert banded.point_in.in_features == 3 + len(EDGES) + 1
+    batch = GroupBatch(x=torch.zeros(2, 3), group=torch.tensor([0, 0]), features=torch.zeros(1, 3),
+                       cell=torch.zeros(1, 2, dtype=torch.int64), sample=torch.zeros(1, dtype=torch.int64),
+                       t=torch.tensor([5]), grid_size=(1, 1))
+    with pytest.raises(GdmError, match='height bands'):
+        banded(batch)
+    assert banded(dataclasses.replace(batch, band=torch.tensor([0, 2]))).shape == (2, 3)
+
+
+def test_training_data_labels_points_and_counts_every_cell():
+    data = TrainingData([synth_block(0)], banded_config())
+    batch, _, x0 = data.sample(np.random.default_rng(1), 2, NoiseSchedule(banded_config().schedule),
+                               torch.Generator().manual_seed(1))
+    assert batch.band is not None and batch.prior is not None and batch.prior.class_counts is not None
+    np.testing.assert_array_equal(batch.band.numpy(), band_labels(x0[:, 2], EDGES))
+    # the prior sees every cell of the crops, and its counts are the points of the denoiser's groups
+    assert len(batch.prior.cell) >= len(batch.features)
+    assert float(batch.prior.class_counts.sum()) == len(batch.x)
+    for k in range(3):
+        assert float(batch.prior.class_counts[:, k].sum()) == int((batch.band == k).sum())
+
+
+class _BandOracle:
+    """A banded denoiser that predicts zero noise, gives every cell the shares (0.5, 0, 0.5) and rates rising with
+    the lateral index: the band clip alone must then put every point in its band."""
+
+    def __init__(self, schedule):
+        self.schedule = schedule
+        self.receptive_field = 0
+        self.device = torch.device('cpu')
+        self.height_bands = EDGES
+
+    def predict_noise(self, batch: GroupBatch) -> torch.Tensor:
+        assert batch.band is not None
+        return torch.zeros_like(batch.x)
+
+    def cell_prior(self, batch: PriorBatch) -> CellEstimate:
+        g = len(batch.features)
+        return CellEstimate(band_probs=np.tile([0.5, 0.0, 0.5], (g, 1)), rate=1.0 + batch.cell[:, 1].double().numpy())
+
+
+def test_sampler_reallocates_points_and_keeps_each_in_its_band():
+    cfg = banded_config()
+    oracle = _BandOracle(cfg.schedule)
+    assert isinstance(oracle, BandedDenoiser)
+    path = resample_path(np.stack([np.arange(12.0), np.zeros(12), np.zeros(12)], 1), spacing=1.0)
+    corridor = build_corridor(path, dataclasses.replace(cfg.corridor, mode=1, width=3.0, ground_offset=0.0), None,
+                              np.random.default_rng(0))
+    counts = np.full(len(corridor.centroids), 6)
+    points, _, group = denoise_groups(corridor, counts, oracle, SamplingConfig(free_driven_volume=False),
+                                      np.random.default_rng(0))
+    per_group = np.bincount(group, minlength=len(counts))
+    stations = corridor.cell[:, 0]
+    np.testing.assert_array_equal(np.bincount(stations, per_group), np.bincount(stations, counts))
+    assert per_group[corridor.cell[:, 1] == corridor.cell[:, 1].max()].mean() > \
+        per_group[corridor.cell[:, 1] == corridor.cell[:, 1].min()].mean()
+    z = points[:, 2] - (np.asarray(corridor.centroids)[group, 2] - np.asarray(corridor.height)[group])
+    assert ((z <= 0.5 + 1e-5) | (z >= 3.0 - 1e-5)).all() and (z > 2.0).mean() == pytest.approx(0.5, abs=0.1)
+    even = denoise_groups(corridor, counts, oracle, SamplingConfig(free_driven_volume=False, reallocate_points=False),
+                          np.random.default_rng(0))[2]
+    np.testing.assert_array_equal(np.bincount(even, minlength=len(counts)), counts)
+
+
+@pytest.mark.parametrize('structure', [False, True])
+def test_banded_training_saves_a_checkpoint_whose_prior_samples(tmp_path, one_thread, structure):
+    cfg = banded_config(iterations=4, checkpoint_every=4)
+    cfg = cfg.replace(model=dataclasses.replace(cfg.model, structure_latent=structure))
+    data = TrainingData([synth_block(0)], cfg)
+    result = train(cfg, data, tmp_path / 'b.pt', progress=False, log=lambda _: None)
+    assert np.isfinite(result.loss)
+    loaded = load_checkpoint(tmp_path / 'b.pt')
+    assert isinstance(loaded.model, TrainedDenoiser) and loaded.model.height_bands == EDGES
+    g = 5
+    estimate = loaded.model.cell_prior(PriorBatch(features=torch.zeros(g, 3), hints=torch.zeros(g, 3),
+                                                  cell=torch.stack([torch.arange(g), torch.zeros(g).long()], 1),
+                                                  sample=torch.zeros(g, dtype=torch.int64), num_grids=1,
+                                                  grid_size=(g, 1)))
+    np.testing.assert_allclose(estimate.band_probs.sum(1), np.ones(g), rtol=1e-6)
+    assert (estimate.rate > 0).all() and (estimate.structure is not None) == structure
+    path = np.stack([np.arange(10.0), np.zeros(10), np.full(10, 1.7)], 1)
+    made = imagine(path, None, cfg.replace(corridor=dataclasses.replace(cfg.corridor, ground_offset=1.7)),
+                   loaded.model)
+    assert len(made.points) == pytest.approx(10 * cfg.imagine.points_per_meter, rel=0.02)
