@@ -156,12 +156,8 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
         GdmError: ``points_per_group`` does not match the corridor or is negative.
         Cancelled: ``should_stop`` returned True.
     """
-    counts = np.asarray(points_per_group, dtype=np.int64).reshape(-1)
     num_groups = len(corridor.centroids)
-    if len(counts) != num_groups:
-        raise GdmError(f'points_per_group has {len(counts)} entries for {num_groups} corridor groups')
-    if (counts < 0).any():
-        raise GdmError('points_per_group must not be negative')
+    counts = _checked_counts(points_per_group, num_groups)
     origins = corridor_origins(corridor)
     banded = model if isinstance(model, BandedDenoiser) and model.height_bands else None
     edges = banded.height_bands if banded is not None else ()
@@ -209,6 +205,20 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
         # exactly the given coordinates, not their float32 round trip through the group frame
         points[slots] = np.asarray(known, dtype=np.float64).reshape(-1, 3)[source]
     return points, np.clip(conf, 0.0, 1.0), group
+
+
+def _checked_counts(points_per_group: np.ndarray, num_groups: int) -> np.ndarray:
+    """(G,) int64 points per group.
+
+    Raises:
+        GdmError: the counts do not match the corridor or are negative.
+    """
+    counts = np.asarray(points_per_group, dtype=np.int64).reshape(-1)
+    if len(counts) != num_groups:
+        raise GdmError(f'points_per_group has {len(counts)} entries for {num_groups} corridor groups')
+    if (counts < 0).any():
+        raise GdmError('points_per_group must not be negative')
+    return counts
 
 
 def _own_road(corridor: 'Corridor', origins: np.ndarray) -> np.ndarray:
