@@ -90,9 +90,10 @@ class SamplingConfig:
                                       'measured better on the validation drive)')
     free_driven_volume: bool = _f(True, doc='keep the volume the vehicle swept free: clean-point estimates inside it '
                                             'are put on the road at every step (gdm_ros/free_space.py)')
-    reallocate_points: bool = _f(True, doc='with a checkpoint that has a cell prior (model.height_bands): share each '
-                                           "station's points among its cells by the prior's rates instead of evenly "
-                                           '(gdm_ros/cell_prior.py)')
+    rate_power: float = _f(0.75, lo=0.0, hi=4.0,
+                           doc="with a checkpoint that has a cell prior (model.height_bands): share each station's "
+                               "points among its cells in proportion to the prior's rates to this power; 0: evenly, "
+                               'as without a prior; 0.75 chosen on val/val2 (benchmarks/model/README.md)')
     clip_bands: bool = _f(True, doc='with a cell prior: keep every clean-point estimate inside the height band its '
                                     'point drew (gdm_ros/cell_prior.py)')
 

@@ -42,7 +42,7 @@ clean-point estimates that fall inside the volume the vehicle swept onto the roa
 
 Height bands (a network with a cell prior, ``model.height_bands``; :mod:`gdm_ros.cell_prior`): before the first
 step the prior sees every cell's features and the sparse returns in it, each station's points are shared among its
-cells by the prior's rates (``sampling.reallocate_points``), every point draws a band from its cell's band
+cells by the prior's rates (to the power ``sampling.rate_power``), every point draws a band from its cell's band
 probabilities (a known point takes its own), the network is conditioned on the band and the clean estimate of every
 point is kept inside its band (``sampling.clip_bands``), after the height clip and before the driven volume.
 
@@ -234,7 +234,7 @@ def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray,
                 origins: np.ndarray, sampling: SamplingConfig,
                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """The prior's (G, K) band probabilities of every cell and the points per cell (shared by its rates when
-    ``sampling.reallocate_points``), from the cells' features and the sparse returns in them (with a structure
+    ``sampling.rate_power`` > 0), from the cells' features and the sparse returns in them (with a structure
     latent, after each cell drew its kind)."""
     edges = model.height_bands
     cell = np.asarray(corridor.cell, dtype=np.int64)
@@ -255,8 +255,8 @@ def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray,
     with torch.inference_mode():
         estimate = model.cell_prior(batch)
     probs, rates = estimate.decide(rng)
-    if sampling.reallocate_points:
-        counts = reallocate_points(counts, cell[:, 0], rates)
+    if sampling.rate_power > 0:
+        counts = reallocate_points(counts, cell[:, 0], rates ** sampling.rate_power)
     return probs, counts
 
 

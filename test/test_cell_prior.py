@@ -9,7 +9,7 @@ import torch
 
 from gdm_ros.cell_prior import (CellEstimate, PriorBatch, PriorOutput, band_bounds, band_labels, draw_labels, gather,
                                 prior_loss, reallocate_points, scatter_mean, sparse_hints)
-from gdm_ros.checkpoints import load_checkpoint
+from gdm_ros.checkpoints import load_checkpoint, save_checkpoint
 from gdm_ros.config import SamplingConfig, config_from_dict
 from gdm_ros.corridor import build_corridor
 from gdm_ros.denoise import denoise_groups
@@ -213,7 +213,7 @@ def test_sampler_reallocates_points_and_keeps_each_in_its_band():
         per_group[corridor.cell[:, 1] == corridor.cell[:, 1].min()].mean()
     z = points[:, 2] - (np.asarray(corridor.centroids)[group, 2] - np.asarray(corridor.height)[group])
     assert ((z <= 0.5 + 1e-5) | (z >= 3.0 - 1e-5)).all() and (z > 2.0).mean() == pytest.approx(0.5, abs=0.1)
-    even = denoise_groups(corridor, counts, oracle, SamplingConfig(free_driven_volume=False, reallocate_points=False),
+    even = denoise_groups(corridor, counts, oracle, SamplingConfig(free_driven_volume=False, rate_power=0.0),
                           np.random.default_rng(0))[2]
     np.testing.assert_array_equal(np.bincount(even, minlength=len(counts)), counts)
 
@@ -238,3 +238,20 @@ def test_banded_training_saves_a_checkpoint_whose_prior_samples(tmp_path, one_th
     made = imagine(path, None, cfg.replace(corridor=dataclasses.replace(cfg.corridor, ground_offset=1.7)),
                    loaded.model)
     assert len(made.points) == pytest.approx(10 * cfg.imagine.points_per_meter, rel=0.02)
+
+
+def test_a_checkpoint_written_before_the_cell_prior_loads_without_one(tmp_path):
+    cfg = tiny_config()
+    model = build_model(cfg.model, cfg.schedule)
+    path = tmp_path / 'old.pt'
+    save_checkpoint(path, model, cfg, {})
+    payload = torch.load(path, weights_only=True)
+    for key in ('height_bands', 'prior_channels', 'prior_layers', 'structure_latent'):
+        del payload['config']['model'][key]      # the model section of earlier releases
+    for key in ('rate_power', 'clip_bands'):
+        del payload['config']['sampling'][key]
+    del payload['config']['train']['prior_weight']
+    torch.save(payload, path)
+    loaded = load_checkpoint(path)
+    assert loaded.model.height_bands == () and loaded.model.network.prior is None
+    assert not isinstance(loaded.model, BandedDenoiser) or not loaded.model.height_bands
