@@ -216,6 +216,15 @@ def test_sampler_reallocates_points_and_keeps_each_in_its_band():
     even = denoise_groups(corridor, counts, oracle, SamplingConfig(free_driven_volume=False, rate_power=0.0),
                           np.random.default_rng(0))[2]
     np.testing.assert_array_equal(np.bincount(even, minlength=len(counts)), counts)
+    # rate_power p shares by rate ** p: the outer/inner contrast grows with p
+    contrast = []
+    for power in (0.5, 1.0, 2.0):
+        made = denoise_groups(corridor, counts, oracle, SamplingConfig(free_driven_volume=False, rate_power=power),
+                              np.random.default_rng(0))[2]
+        per = np.bincount(made, minlength=len(counts))
+        col = corridor.cell[:, 1]
+        contrast.append(per[col == col.max()].sum() / max(per[col == col.min()].sum(), 1))
+    assert contrast[0] < contrast[1] < contrast[2]
 
 
 @pytest.mark.parametrize('structure', [False, True])
