@@ -104,9 +104,17 @@ class NodeRuns:
         self.proc.send_signal(signal.SIGKILL)
         self.proc.wait(timeout=10.0)
 
-    def stop(self) -> float:
-        """SIGINT (a clean stop); seconds until the process ended."""
-        seconds = BENCH._interrupt(self.proc)
+    def stop(self, limit: float = 60.0) -> float:
+        """SIGINT (a clean stop); seconds until the process ended (killed after ``limit``: bench_node's 10 s would
+        hide how long a slow stop takes)."""
+        t0 = time.monotonic()
+        self.proc.send_signal(signal.SIGINT)
+        try:
+            self.proc.wait(timeout=limit)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(timeout=10.0)
+        seconds = time.monotonic() - t0
         time.sleep(0.5)  # the reader thread drains the last lines
         self._collect()
         self._stop.set()

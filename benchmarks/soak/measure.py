@@ -143,6 +143,8 @@ def corrections(rec: Record) -> list[dict[str, Any]]:
                                  'replacements_received': len(arrivals), 'rejected': rejected[:2],
                                  'tiles_s': None, 'map_s': None,
                                  'dropped_points': sum(int(m.group(3)) for m in announced)}
+        entry['node_down'] = any(what == 'kill -9' and t <= closure.sent for t, _, what in rec.events) and not any(
+            what == 'full history republished' and t <= closure.sent for t, _, what in rec.events)
         if announced and len(arrivals) >= expected:
             done = arrivals[expected - 1] if expected else closure.sent
             entry['tiles_s'] = done - closure.sent
@@ -199,9 +201,13 @@ def journal_doubles(folder: Path) -> dict[str, Any]:
         journal.close()
     except Exception as exc:  # a benchmark reports what it could not read instead of losing the whole run
         return {'error': f'{type(exc).__name__}: {exc}'}
-    keys = np.concatenate([t.keys for t in tiles]) if tiles else np.zeros(0, np.int64)
+    # Two tiles holding one cell is a cell mapped twice. One tile holding two centroids in a cell is not: a tile
+    # moved by a rotation puts some of its path-aligned centroids two to a world cell (its points are not doubled).
+    per_tile = [np.unique(t.keys) for t in tiles]
+    keys = np.concatenate(per_tile) if tiles else np.zeros(0, np.int64)
     _, counts = np.unique(keys, return_counts=True)
     return {'tiles': len(tiles), 'cells': int(len(counts)), 'doubled': int((counts > 1).sum()),
+            'two_centroids_in_a_cell': int(sum(len(t.keys) - len(u) for t, u in zip(tiles, per_tile))),
             'stamps': sorted(t.stamp_ns for t in tiles)}
 
 

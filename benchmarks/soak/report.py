@@ -21,6 +21,7 @@ def goals(r: dict[str, Any]) -> list[tuple[str, str, str]]:
     exact = (r['doubled']['journal'] or {}).get('doubled')
     fixes = r['corrections']
     slowest = max((c['tiles_s'] for c in fixes if c['tiles_s'] is not None), default=None)
+    fixes = [c for c in fixes if not c['node_down']]
     unfollowed = sum(c['tiles_s'] is None for c in fixes)
     return [
         ('peak RSS <= 1.5 GiB at 100 km', f'{_f(peak, ".0f")} MiB over {km:g} km',
@@ -89,7 +90,8 @@ def _totals(r: dict[str, Any]) -> list[str]:
     j = dbl['journal']
     out.append('- cells mapped twice: ' + ('no journal in this run' if j is None else
                                           j.get('error') or f'{j["doubled"]} of {j["cells"]} cells in the journal\'s '
-                                          f'{j["tiles"]} current tiles')
+                                          f'{j["tiles"]} current tiles (and {j["two_centroids_in_a_cell"]} '
+                                          'cells where a moved tile holds two of its own centroids)')
                + f'; wire estimate {dbl["wire_estimate"]} (see measure.py)')
     out.append(f'- node exit after SIGINT: {r["exit_s"]:.2f} s, status {r["exit_code"]}; events: '
                + '; '.join(f'{e["what"]} at {e["km"]:.2f} km' for e in r['events']))
@@ -101,8 +103,10 @@ def _corrections(r: dict[str, Any]) -> list[str]:
            '| km | estimate moved up to [m] | tiles announced (moved + again) | replacements here | tiles on the '
            'wire after [s] | map after [s] |', '|---|---|---|---|---|---|']
     for c in r['corrections']:
-        out.append(f'| {c["km"]:.1f} | {c["moved_m"]:.1f} | {c["moved"]} + {c["again"]} ({c["announced"]} line(s)) | '
-                   f'{c["replacements_received"]} | {_f(c["tiles_s"])} | {_f(c["map_s"])} |'
+        down = ' (no node: killed)' if c['node_down'] else ''
+        out.append(f'| {c["km"]:.1f}{down} | {c["moved_m"]:.1f} | {c["moved"]} + {c["again"]} '
+                   f'({c["announced"]} line(s)) | {c["replacements_received"]} | {_f(c["tiles_s"])} | '
+                   f'{_f(c["map_s"])} |'
                    + (f' rejected: {c["rejected"][0]}' if c['rejected'] else ''))
     return out
 
