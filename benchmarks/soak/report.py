@@ -1,6 +1,13 @@
-"""RESULTS.md and the RSS / latency picture of a soak run (from :func:`measure.analyse`'s record)."""
+"""RESULTS.md and the RSS / latency picture of a soak run (from :func:`measure.analyse`'s record).
+
+Run as a script, it renders a run's ``--json`` again (after a change to this file, without driving again)::
+
+    .venv/bin/python benchmarks/soak/report.py benchmarks/soak/results_10km.json benchmarks/soak/RESULTS.md
+"""
 from __future__ import annotations
 
+import json
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -48,6 +55,10 @@ def markdown(r: dict[str, Any]) -> str:
         '',
         'Made by `benchmarks/soak/bench_soak.py` (see its docstring and `measure.py` for the definitions):',
         '', '```bash', r['command'], '```', '',
+        *([] if km >= 100 else ['The 100 km run (not run yet; 83 min of driving at 20 m/s):', '', '```bash',
+                                '.venv/bin/python benchmarks/soak/bench_soak.py --length 100000 '
+                                '--json benchmarks/soak/results_100km.json --markdown benchmarks/soak/RESULTS.md',
+                                '```', '']),
         f'Node: its console script in its own process, Mode {a["mode"]}, {r["checkpoint"]}, '
         f'{a["sparse_per_150m"]} sparse returns per 150 m, {a["tile_length"]:g} m tiles. Drive: {km:g} km at '
         f'{a["speed"]:g} m/s (real time), a {a["window"]}-pose sliding-window nav_msgs/Path at {a["rate"]:g} Hz of '
@@ -153,3 +164,18 @@ def plot(r: dict[str, Any], path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 2:
+        print('usage: report.py RESULTS.json RESULTS.md', file=sys.stderr)
+        return 2
+    result = json.loads(Path(argv[0]).read_text())
+    out = Path(argv[1])
+    out.write_text(markdown(result))
+    plot(result, out.with_name('soak.png'))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main(sys.argv[1:]))

@@ -7,10 +7,11 @@ The estimate a SLAM system publishes is ``truth + offset + drift``:
 - ``offset`` is piecewise constant: zero at the start, and at each relocalisation jump it changes by tens of
   metres and stays (a localiser that snapped to another place; its later loop closures keep that place, they do
   not undo the jump).
-- ``drift`` is a slow random walk in yaw and in x-y that starts from zero after every loop closure: the yaw part
-  turns the route driven since the last closure about the pose of that closure, so the error grows with the
-  distance driven, as odometry drift does. A loop closure removes it from every pose so far (the corrected
-  full-history path: ``truth + offset``, same stamps), as slam_toolbox or LIO-SAM publish after closing a loop.
+- ``drift`` is odometry drift: each pose is the previous believed pose plus the true step turned by a yaw error
+  that random-walks from zero after every loop closure, plus a small x-y random step. The position error thus grows
+  with the distance driven, while over a tile (30 m) the estimate stays nearly rigid, as with a real odometry. A
+  loop closure removes it from every pose so far (the corrected full-history path: ``truth + offset``, same
+  stamps), as slam_toolbox or LIO-SAM publish after closing a loop.
 
 Orientations are the heading of each pose from its predecessor (backward differences), so a pose keeps its
 quaternion when a later message re-sends it unmoved: a re-sent pose that is not a correction is an exact duplicate.
@@ -64,9 +65,7 @@ class Scenario:
         faults = rng.uniform(size=n)
         self.dropped = faults < drop
         self.reordered = (faults >= drop) & (faults < drop + reorder)
-        self._yaw = 0.0
-        self._xy = np.zeros(2)
-        self._anchor = 0  # pose index of the last closure: the drift turns the route about it
+        self._yaw = 0.0  # the yaw error accumulated since the last closure [rad]
         self._positions = np.zeros_like(self.truth)
         self._quaternions = np.zeros((n, 4))
         self.count = 0  # poses made so far
@@ -93,12 +92,15 @@ class Scenario:
         if i != self.count:
             raise ValueError(f'poses are appended in order: expected {self.count}, got {i}')
         self._yaw += self._yaw_steps[i]
-        self._xy += self._xy_steps[i]
-        c, s = np.cos(self._yaw), np.sin(self._yaw)
-        arm = self.truth[i, :2] - self.truth[self._anchor, :2]
-        turned = np.array([c * arm[0] - s * arm[1], s * arm[0] + c * arm[1]])
-        position = self.truth[i] + self.offset[i]
-        position[:2] += turned - arm + self._xy
+        if i == 0:
+            position = self.truth[0] + self.offset[0]
+        else:
+            # odometry: the true step, turned by the yaw error so far, on from the believed previous pose
+            c, s = np.cos(self._yaw), np.sin(self._yaw)
+            step = self.truth[i] - self.truth[i - 1]
+            position = self._positions[i - 1] + self.offset[i] - self.offset[i - 1]
+            position[:2] += np.array([c * step[0] - s * step[1], s * step[0] + c * step[1]]) + self._xy_steps[i]
+            position[2] += step[2]
         self._positions[i] = position
         before = self._positions[i - 1] if i else self.truth[0] - (self.truth[1] - self.truth[0])
         self._quaternions[i] = _heading(np.stack([before, position]))[-1]
@@ -116,7 +118,7 @@ class Scenario:
         moved = float(np.linalg.norm(corrected - self.positions, axis=1).max(initial=0.0))
         self._positions[:i + 1] = corrected
         self._quaternions[:i + 1] = _heading(corrected)
-        self._yaw, self._xy, self._anchor = 0.0, np.zeros(2), i
+        self._yaw = 0.0
         return moved
 
 
