@@ -15,6 +15,8 @@ Definitions (stated in RESULTS.md too):
   (on a clean 400 m drive, 0-1 per seam).
 - correction time: from the corrected path's publication to the arrival of the last replaced tile the node's
   ``correction:`` log line announced (moved + to imagine again), and to the first ``imagined_map`` after it.
+  Where fewer replacements arrive than were announced, there is no such time: the table gives the arrival of the
+  last one that came and the time of the node's log line (written once it has published the moved tiles).
 """
 from __future__ import annotations
 
@@ -145,6 +147,10 @@ def corrections(rec: Record) -> list[dict[str, Any]]:
                                  'dropped_points': sum(int(m.group(3)) for m in announced)}
         entry['node_down'] = any(what == 'kill -9' and t <= closure.sent for t, _, what in rec.events) and not any(
             what == 'full history republished' and t <= closure.sent for t, _, what in rec.events)
+        # the node logs the correction line once it has put the moved tiles on the wire (stamped here to 0.25 s)
+        line_at = [t for t, line in lines if _CORRECTION.search(line)]
+        entry['node_line_s'] = line_at[0] - closure.sent if line_at else None
+        entry['last_replacement_s'] = arrivals[-1] - closure.sent if arrivals else None
         if announced and len(arrivals) >= expected:
             done = arrivals[expected - 1] if expected else closure.sent
             entry['tiles_s'] = done - closure.sent

@@ -111,13 +111,14 @@ def _totals(r: dict[str, Any]) -> list[str]:
 
 def _corrections(r: dict[str, Any]) -> list[str]:
     out = ['', '## Loop closures', '',
-           '| km | estimate moved up to [m] | tiles announced (moved + again) | replacements here | tiles on the '
-           'wire after [s] | map after [s] |', '|---|---|---|---|---|---|']
+           '| km | estimate moved up to [m] | tiles announced (moved + again) | replacements here | all here after '
+           '[s] | map after [s] | node\'s log line after [s] | last replacement here after [s] |',
+           '|---|---|---|---|---|---|---|---|']
     for c in r['corrections']:
         down = ' (no node: killed)' if c['node_down'] else ''
         out.append(f'| {c["km"]:.1f}{down} | {c["moved_m"]:.1f} | {c["moved"]} + {c["again"]} '
                    f'({c["announced"]} line(s)) | {c["replacements_received"]} | {_f(c["tiles_s"])} | '
-                   f'{_f(c["map_s"])} |'
+                   f'{_f(c["map_s"])} | {_f(c.get("node_line_s"))} | {_f(c.get("last_replacement_s"))} |'
                    + (f' rejected: {c["rejected"][0]}' if c['rejected'] else ''))
     return out
 
