@@ -329,6 +329,18 @@ class Drive:
         threading.Thread(target=restart, daemon=True).start()
 
 
+def _commit() -> str:
+    """The checkout the run used (``git describe``-like: the commit, and whether files were changed)."""
+    try:
+        head = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=_HERE, capture_output=True, text=True,
+                              timeout=10.0).stdout.strip()
+        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'], cwd=_HERE,
+                               capture_output=True, text=True, timeout=10.0).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return 'unknown'
+    return head + (' with local changes' if dirty else '')
+
+
 def _journal_supported() -> bool:
     import dataclasses
 
@@ -405,7 +417,8 @@ def main(argv: list[str] | None = None) -> int:
         journal=tmp / 'journal' if args.kill_at > 0 else None))
     result.update(command=' '.join(['.venv/bin/python benchmarks/soak/bench_soak.py',
                                     *(argv if argv is not None else sys.argv[1:])]),
-                  checkpoint=BENCH._checkpoint_name(args), wall_s=wall, final_rss_mib=rss, final_hwm_mib=hwm,
+                  checkpoint=BENCH._checkpoint_name(args), commit=_commit(), wall_s=wall, final_rss_mib=rss,
+                  final_hwm_mib=hwm,
                   exit_s=exit_s, exit_code=runs.proc.returncode, load_before=load_before,
                   load_after=list(os.getloadavg()), cpus=os.cpu_count(), work_dir=str(tmp))
     if args.json:

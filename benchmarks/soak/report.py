@@ -41,9 +41,10 @@ def goals(r: dict[str, Any]) -> list[tuple[str, str, str]]:
         ('0 cells mapped twice', f'journal: {_f(exact, "d") if exact is not None else "not measured"}; wire '
          f'estimate {r["doubled"]["wire_estimate"]} of {r["doubled"]["wire_cells"]} cells',
          'not measured' if exact is None else ('met' if exact == 0 else 'not met')),
-        ('every correction on the wire within 5 s', f'{len(fixes)} closures, slowest {_f(slowest)} s, '
-         f'{unfollowed} not followed', 'met' if fixes and unfollowed == 0 and slowest is not None
-         and slowest <= 5.0 else ('no closures' if not fixes else 'not met')),
+        ('every correction on the wire within 5 s', f'{len(fixes)} closures, slowest complete one {_f(slowest)} s, '
+         f'{unfollowed} never complete here (replaced tiles missing or no correction line)',
+         'met' if fixes and unfollowed == 0 and slowest is not None and slowest <= 5.0
+         else ('no closures' if not fixes else 'not met')),
     ]
 
 
@@ -53,7 +54,8 @@ def markdown(r: dict[str, Any]) -> str:
     lines = [
         f'# imagine_node soak: a {km:g} km run' + ('' if km >= 100 else ' (the 100 km run: not run yet)'),
         '',
-        'Made by `benchmarks/soak/bench_soak.py` (see its docstring and `measure.py` for the definitions):',
+        'Made by `benchmarks/soak/bench_soak.py` (see its docstring and `measure.py` for the definitions; what the '
+        'runs showed, with the node\'s log lines: `README.md` here):',
         '', '```bash', r['command'], '```', '',
         *([] if km >= 100 else ['The 100 km run (not run yet; 83 min of driving at 20 m/s):', '', '```bash',
                                 '.venv/bin/python benchmarks/soak/bench_soak.py --length 100000 '
@@ -68,6 +70,7 @@ def markdown(r: dict[str, Any]) -> str:
         f'{r["poses"]} (the publishing loop fell behind its schedule by {r["driver_late_s"]:.2f} s at most); '
         f'{r["sent"]["node down"]} not sent while no node ran; kill -9 at '
         + (f'{a["kill_at"]:.0%} of the drive, restart on the journal.' if a['kill_at'] > 0 else 'none (--kill-at 0).'),
+        f'Code: {r.get("commit", "not recorded")}.',
         f'Machine: {r["cpus"]} CPUs, shared; load average before {", ".join(f"{x:.1f}" for x in r["load_before"])}'
         f', after {", ".join(f"{x:.1f}" for x in r["load_after"])}. Wall time {r["wall_s"]:.0f} s.',
         '', '## Goals (issue 15, item 4), judged on this run', '',
