@@ -84,3 +84,20 @@ def test_a_corrected_path_moves_the_published_map(ros_context, ros_executor):
     h.publish_path(more @ rot.T + [2.0, -1.5, 0.0], mq, ms)
     assert h.wait_tiles(4)
 
+
+
+def test_a_correction_that_moves_many_tiles_republishes_each_of_them(ros_context, ros_executor):
+    """Twenty tiles moved by one correction: each goes out once on tile_replaced, keyed by its stamp.
+
+    (The 10 km soak lost up to half of a closure's 100 replaced tiles of 160 kB each while the topic was
+    keep-last-10; these small stage-1 tiles do not overflow even that, so the QoS itself is argued in qos.py.)"""
+    h = Harness(ros_context, ros_executor, tile_length=8.0, lookahead=2.0, max_tiles_per_run=1)
+    replaced: list[PointCloud2] = []
+    h.client.create_subscription(PointCloud2, 'imagined_map/tile_replaced', replaced.append, qos.TILE_REPLACED)
+    positions, quats, stamps = straight_track(200.0, step=1.0)
+    h.drive(positions, quats, stamps, every=8)
+    assert h.wait_tiles(20)
+    made = {(t.header.stamp.sec, t.header.stamp.nanosec) for t in h.tiles}
+    h.publish_path(positions + [1.5, -2.0, 0.0], quats, stamps)  # every tile moves
+    assert wait_for(lambda: len(replaced) >= len(made), 20.0), f'{len(replaced)} of {len(made)} replacements'
+    assert {(t.header.stamp.sec, t.header.stamp.nanosec) for t in replaced} == made

@@ -84,7 +84,7 @@ class ImagineNode(Node):
             self.create_subscription(Range, topic, self._on_range, qos.SENSOR_DATA, callback_group=inputs)
         self._map_pub = self.create_publisher(PointCloud2, 'imagined_map', qos.LATCHED_MAP)
         self._tile_pub = self.create_publisher(PointCloud2, 'imagined_map/tile', qos.TILE)
-        self._replaced_pub = self.create_publisher(PointCloud2, 'imagined_map/tile_replaced', qos.TILE)
+        self._replaced_pub = self.create_publisher(PointCloud2, 'imagined_map/tile_replaced', qos.TILE_REPLACED)
         self.create_service(Trigger, '~/save_map', self._on_save_map, callback_group=outputs)
         self.create_service(Trigger, '~/finish', self._on_finish, callback_group=outputs)
         self._guard = self.create_guard_condition(self._publish_results, callback_group=outputs)

@@ -5,6 +5,10 @@
   subscription also matches reliable publishers.
 - the latched map: reliable + transient local, depth 1, so a subscriber that joins late (RViz) gets the last map.
 - tiles: reliable, keep last 10, volatile: each tile once to whoever listens.
+- replaced tiles: reliable, keep all, volatile: a loop closure republishes every tile it moved in one burst
+  (the 10 km soak moved 26-98 tiles at once; with keep last 10 up to half of them never arrived), so the publisher
+  keeps them all until each reliable subscriber has them. A subscriber should keep all too (or a depth above the
+  number of tiles a correction can move).
 """
 from __future__ import annotations
 
@@ -18,3 +22,5 @@ LATCHED_MAP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=R
                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TILE = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
                   durability=DurabilityPolicy.VOLATILE)
+TILE_REPLACED = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE,
+                           durability=DurabilityPolicy.VOLATILE)
