@@ -168,3 +168,16 @@ def test_a_100000_pose_path_is_merged_in_one_step_and_claimed_in_bounded_spans()
     assert session.add_poses(stamps, positions, None, 'map', 'path') == 0  # all duplicates, nothing moved
     job = session.next_job()
     assert (job.span.start, job.span.end) == (0.0, 60.0) and len(job.positions) < 200
+
+
+def test_history_the_track_never_took_is_ignored_when_a_closure_resends_it():
+    """The 10 km soak: a closure re-sent the poses lost in the gaps before it; they went back in time for
+    97 m and the clock-reset rule made a phantom segment of them."""
+    track = PathTrack(limits=TrackLimits(reanchor_distance=30.0))
+    stamps, positions = drive(120)
+    track.add(stamps[:40], positions[:40])
+    track.add(stamps[80:], positions[80:])  # 40 poses lost on the way (dropped messages): driving, not a jump
+    assert track.segments == 1 and len(track) == 80
+    u = track.add(stamps, positions + [0.0, 1.0, 0.0])  # the closure: the whole history, moved by 1 m
+    assert u.corrected == 80 and u.added == 0 and not u.breaks and track.segments == 1
+    assert u.rejected == 40 and any(r.startswith('stale history') for r in u.reasons)

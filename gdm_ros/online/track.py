@@ -201,9 +201,18 @@ class PathTrack:
             return update
         where = self._find(stamps)
         known = where >= 0
+        new = ~known
         if known.any():
             self._merge_known(where[known], positions[known], quaternions[known], update)
-        for i in np.flatnonzero(~known):
+            # A history message (a loop closure re-sends the whole path) also holds the poses the track never
+            # took: rejected when they first came, or lost with dropped messages. They are older than poses the
+            # track holds, so they are the past, not a clock reset (the 10 km soak made a phantom segment of them).
+            stale = new & (stamps < int(stamps[known].max()))
+            if stale.any():
+                update._reject('stale history', f'{int(stale.sum())} pose(s) of a re-sent history that the track '
+                                                f'never took, older than poses it holds: ignored', int(stale.sum()))
+                new &= ~stale
+        for i in np.flatnonzero(new):
             self._add_one(int(stamps[i]), positions[i], quaternions[i], update)
         return update
 
