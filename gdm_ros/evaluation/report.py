@@ -204,7 +204,9 @@ def write_results(path: Path, results: list[dict[str, Any]], *, command: str, re
     text.extend(extra_sections)
     text.extend(node_section(repo / 'benchmarks' / 'node'))
     text += ['## Component benchmarks (each made by its own command, stated in its file)', '',
-             '- `benchmarks/node/RESULTS.md`: earlier imagine_node runs and how to read them.',
+             '- `benchmarks/node/RESULTS.md`: earlier imagine_node runs, how to read them, and the 50-stop run.',
              '- `benchmarks/model/README.md`: the denoiser candidates compared, sampler speed and quality.',
-             '- `benchmarks/synth/STATS.md`: statistics and pictures of the synthetic street worlds.', '']
+             '- `benchmarks/synth/STATS.md`: statistics and pictures of the synthetic street worlds.',
+             '- `benchmarks/drift/RESULTS.md`: real KITTI 00 SLAM estimates replayed online, corrected by the truth.',
+             '- `benchmarks/soak/RESULTS.md`: the long drive with loop closures, relocalisations and a kill -9.', '']
     path.write_text('\n'.join(text) + '\n')
