@@ -24,6 +24,7 @@ not depend on which other tiles are generated in the same call.
 """
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Callable, Iterator
@@ -34,7 +35,7 @@ from tqdm import tqdm
 from gdm_ros.assembly import MapAssembly
 from gdm_ros.config import GdmConfig
 from gdm_ros.corridor import Corridor, build_corridor, cell_keys, check_sparse, keys_to_cells
-from gdm_ros.errors import Cancelled, GdmError
+from gdm_ros.errors import Cancelled, ConfigError, GdmError
 from gdm_ros.free_space import passes_near, road_under
 from gdm_ros.paths import ResampledPath, check_positions, resample_path
 
@@ -138,6 +139,27 @@ def max_points_per_meter(tile_length: float) -> float:
     With the default 150 m tiles the bound is 23,860 points per metre (72x the paper's 333).
     """
     return TILE_MEMORY_BUDGET / (TILE_BYTES_PER_POINT * tile_length)
+
+
+def check_points_per_meter(points_per_meter: float, length: float, key: str, piece: str, advice: str) -> None:
+    """Refuse a density whose working set over ``length`` metres of path would not fit :data:`TILE_MEMORY_BUDGET`.
+
+    Args:
+        points_per_meter: the density asked for.
+        length: the longest piece of path one generation works on [m].
+        key: the setting to name in the error (a config key or a command-line option).
+        piece: that piece in words, for the message (e.g. ``'per 150 m tile'``).
+        advice: what to change for more (e.g. ``'shorten imagine.tile_length for more'``).
+
+    Raises:
+        ConfigError: naming ``key``, with the memory it would need and the bound.
+    """
+    bound = max_points_per_meter(length)
+    if points_per_meter > bound:
+        need = points_per_meter * length * TILE_BYTES_PER_POINT / 2 ** 30
+        raise ConfigError(key, f'{points_per_meter:g} points per metre would need about {need:.1f} GiB {piece}; '
+                               f'at most {math.floor(bound):,} fit in {TILE_MEMORY_BUDGET / 2 ** 30:g} GiB '
+                               f'({advice})')
 
 
 def tile_margin(config: GdmConfig) -> float:

@@ -24,7 +24,7 @@ from gdm_ros.cli.common import console_main
 from gdm_ros.cli.top_view import TopViewSample, write_top_view
 from gdm_ros.config import GdmConfig, load_config, validate
 from gdm_ros.errors import CheckpointError, ConfigError, DataFormatError, PathError, PointCloudError
-from gdm_ros.imagine import TILE_BYTES_PER_POINT, TILE_MEMORY_BUDGET, max_points_per_meter
+from gdm_ros.imagine import check_points_per_meter
 
 if TYPE_CHECKING:  # pragma: no cover
     from gdm_ros.imagine import TileResult
@@ -225,7 +225,7 @@ def build_config(args: argparse.Namespace) -> GdmConfig:
 
     Raises:
         ConfigError: an override is not finite or out of range, the density does not fit in memory with the
-            tile length (:func:`max_points_per_meter`), or the model's device is not available.
+            tile length (:func:`gdm_ros.imagine.max_points_per_meter`), or the model's device is not available.
     """
     check_options(args)
     cfg = load_config(args.config)
@@ -244,13 +244,9 @@ def build_config(args: argparse.Namespace) -> GdmConfig:
                       vehicle=validate(dataclasses.replace(cfg.vehicle, **vehicle), 'vehicle'),
                       imagine=validate(dataclasses.replace(cfg.imagine, **imagine), 'imagine'),
                       model=validate(dataclasses.replace(cfg.model, **model), 'model'))
-    bound = max_points_per_meter(cfg.imagine.tile_length)
-    if cfg.imagine.points_per_meter > bound:
-        key = '--points-per-meter' if args.points_per_meter is not None else 'imagine.points_per_meter'
-        need = cfg.imagine.points_per_meter * cfg.imagine.tile_length * TILE_BYTES_PER_POINT / 2 ** 30
-        raise ConfigError(key, f'{cfg.imagine.points_per_meter:g} points per metre would need about {need:.1f} GiB '
-                               f'per {cfg.imagine.tile_length:g} m tile; at most {math.floor(bound):,} fit in '
-                               f'{TILE_MEMORY_BUDGET / 2 ** 30:g} GiB (shorten imagine.tile_length for more)')
+    check_points_per_meter(cfg.imagine.points_per_meter, cfg.imagine.tile_length,
+                           '--points-per-meter' if args.points_per_meter is not None else 'imagine.points_per_meter',
+                           f'per {cfg.imagine.tile_length:g} m tile', 'shorten imagine.tile_length for more')
     if not args.stage1_only:
         check_device(cfg.model.device, '--device' if args.device else 'model.device')
     return cfg

@@ -9,11 +9,8 @@ Pure Python: no ROS here.
 """
 from __future__ import annotations
 
-import math
-
 from gdm_ros.config import GdmConfig
-from gdm_ros.errors import ConfigError
-from gdm_ros.imagine import TILE_BYTES_PER_POINT, TILE_MEMORY_BUDGET, max_points_per_meter
+from gdm_ros.imagine import check_points_per_meter, max_points_per_meter
 
 
 def generation_length(config: GdmConfig) -> float:
@@ -37,11 +34,6 @@ def check_density(config: GdmConfig) -> None:
     Raises:
         ConfigError: naming ``points_per_meter``, with the memory it would need and the bound.
     """
-    bound, density = density_bound(config), config.imagine.points_per_meter
-    if density > bound:
-        stretch = generation_length(config)
-        need = density * stretch * TILE_BYTES_PER_POINT / 2 ** 30
-        raise ConfigError('points_per_meter', f'{density:g} points per metre would need about {need:.1f} GiB for '
-                                              f'one generation of {stretch:g} m; at most {math.floor(bound):,} '
-                                              f'fit in {TILE_MEMORY_BUDGET / 2 ** 30:g} GiB (lower '
-                                              f'max_tiles_per_run or tile_length for more)')
+    stretch = generation_length(config)
+    check_points_per_meter(config.imagine.points_per_meter, stretch, 'points_per_meter',
+                           f'for one generation of {stretch:g} m', 'lower max_tiles_per_run or tile_length for more')
