@@ -19,6 +19,7 @@ import yaml
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_ros2.decoder import DecoderFactory
+from rclpy.qos import HistoryPolicy
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from rclpy.serialization import serialize_message
@@ -27,6 +28,7 @@ from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import JournalError
 from gdm_ros.ros.map_journal import CELLS_TOPIC, REPLACED_TOPIC, TILE_TOPIC, MapJournal, current_tiles
 from gdm_ros.ros.pointcloud2 import from_pointcloud2, to_pointcloud2
+from gdm_ros.ros.replay import qos_from_bag
 
 T0 = 1_700_000_000 * 1_000_000_000
 CELL = 1.0
@@ -103,6 +105,10 @@ def outside_readers(folder: Path) -> list[tuple[str, int]]:
     store = get_typestore(Stores.ROS2_JAZZY)
     with Reader(folder) as bag:
         read = [(conn.topic, store.deserialize_cdr(data, conn.msgtype), stamp) for conn, stamp, data in bag.messages()]
+        # a player offers what the node offers: replacements come in bursts, so keep all of them
+        offered = {c.topic: qos_from_bag(c.ext.offered_qos_profiles) for c in bag.connections}
+        assert offered[REPLACED_TOPIC].history == HistoryPolicy.KEEP_ALL
+        assert offered[TILE_TOPIC].history == HistoryPolicy.KEEP_LAST and offered[TILE_TOPIC].depth == 10
         assert bag.message_count == len(read) == len(decoded) == meta['message_count']
         counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
         assert counts == {topic: sum(1 for t, _, _ in read if t == topic) for topic in (TILE_TOPIC, REPLACED_TOPIC,

@@ -54,13 +54,13 @@ def typestore():
     return get_typestore(Stores.ROS2_JAZZY)
 
 
-def make_qos(reliability: str = 'reliable', durability: str = 'volatile', depth: int = 10) -> Qos:
-    """A QoS profile to record as a topic's ``offered_qos_profiles`` (keep-last history).
+def make_qos(reliability: str = 'reliable', durability: str = 'volatile', depth: int | None = 10) -> Qos:
+    """A QoS profile to record as a topic's ``offered_qos_profiles``.
 
     Args:
         reliability: ``reliable`` or ``best_effort``.
         durability: ``volatile`` or ``transient_local``.
-        depth: history depth (>= 1).
+        depth: keep-last history depth (>= 1); None: keep all (recorded with depth 0, as rosbag2 does).
 
     Raises:
         BagError: unknown policy name or depth < 1.
@@ -70,11 +70,12 @@ def make_qos(reliability: str = 'reliable', durability: str = 'volatile', depth:
         dur = QosDurability[durability.upper()]
     except KeyError as exc:
         raise BagError(f'unknown QoS policy {exc.args[0]!r}') from None
-    if depth < 1:
+    if depth is not None and depth < 1:
         raise BagError(f'QoS depth must be >= 1, got {depth}')
     # Zero durations mean "not set" (rmw default, i.e. infinite), as rclpy's QoSProfile defaults.
     zero = QosTime(0, 0)
-    return Qos(QosHistory.KEEP_LAST, int(depth), rel, dur, zero, zero, QosLiveliness.AUTOMATIC, zero, False)
+    history = QosHistory.KEEP_ALL if depth is None else QosHistory.KEEP_LAST
+    return Qos(history, int(depth or 0), rel, dur, zero, zero, QosLiveliness.AUTOMATIC, zero, False)
 
 
 RELIABLE_QOS = make_qos('reliable', 'volatile', 10)

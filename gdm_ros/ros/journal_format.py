@@ -40,7 +40,11 @@ LIBRARY: Final = f'gdm_ros map journal {VERSION}'
 _MAGIC: Final = b'\x89MCAP0\r\n'
 _OP_HEADER, _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END = 0x01, 0x06, 0x07, 0x0C, 0x0F
 _MAX_RECORD: Final = 1 << 32  # larger length fields are damage, not a tile
-QOS: Final = [make_qos('reliable', 'volatile', 10)]  # gdm_ros.ros.qos.TILE, as recorded in the bag
+#: Each topic's QoS as the node publishes it (gdm_ros.ros.qos.TILE; tile_replaced: TILE_REPLACED, keep all), so
+#: that a player of the journal offers the same: a burst of replacements replayed on keep-last-10 loses tiles.
+QOS: Final = {TILE_TOPIC: [make_qos('reliable', 'volatile', 10)],
+              REPLACED_TOPIC: [make_qos('reliable', 'volatile', None)],
+              CELLS_TOPIC: [make_qos('reliable', 'volatile', 10)]}
 # libyaml when PyYAML has it: the pure-Python emitter takes tens of milliseconds for one metadata.yaml
 DUMPER: Final = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 _LOADER: Final = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
@@ -235,7 +239,7 @@ def bag_metadata(file_name: str, counts: dict[str, int], first: int, last: int, 
     total = sum(counts.values())
     start, duration = (first, last - first) if total else (0, 0)
     topics = [{'topic_metadata': {'name': topic, 'type': MSGTYPE, 'serialization_format': 'cdr',
-                                  'offered_qos_profiles': dump_qos_v9(QOS),
+                                  'offered_qos_profiles': dump_qos_v9(QOS[topic]),
                                   'type_description_hash': typestore().hash_rihs01(MSGTYPE)},
                'message_count': counts.get(topic, 0)} for topic in TOPICS]
     return {'rosbag2_bagfile_information': {

@@ -311,8 +311,8 @@ class MapJournal:
         writer.add_metadata(RECORD, {'version': VERSION, 'cell': repr(self.cell)})
         msgdef, _ = typestore().generate_msgdef(MSGTYPE, ros_version=2)
         schema = writer.register_schema(MSGTYPE, 'ros2msg', msgdef.encode())
-        qos = yaml.dump(dump_qos_v9(QOS), Dumper=DUMPER, default_flow_style=False).strip()
         for topic in TOPICS:
+            qos = yaml.dump(dump_qos_v9(QOS[topic]), Dumper=DUMPER, default_flow_style=False).strip()
             self._channels[topic] = writer.register_channel(topic, 'cdr', schema, {'offered_qos_profiles': qos})
         return writer
 
