@@ -7,6 +7,7 @@ import time
 import numpy as np
 import pytest
 from nav_msgs.msg import Path
+from rclpy.serialization import serialize_message
 from sensor_msgs.msg import PointCloud2, Range
 
 from conftest import wait_for
@@ -61,6 +62,10 @@ BAD_PATHS = {
     'stamps going back': (lambda h: _path(h, [([46.0, 0, 0], h.full[2][30] + 1)]), 'goes back in time'),
     '1 km jump': (lambda h: _path(h, [45, ([1045.0, 0, 0], h.full[2][46])]), 'exceeds max_jump'),
     'wrong frame': (lambda h: _path(h, [45, 46, 47], frame='odom'), "frame 'odom' dropped"),
+    # the node reads the serialized bytes itself (gdm_ros/ros/path_cdr.py): bytes a publisher cut short
+    'cut bytes': (lambda h: serialize_message(_path(h, [45, 46, 47]))[:-20], 'path message dropped: serialized'),
+    'unknown encapsulation': (lambda h: b'\x00\x0a' + serialize_message(_path(h, [45]))[2:],
+                              'path message dropped: serialized Path with encapsulation 0x000a'),
 }
 
 

@@ -175,6 +175,7 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--steps', type=int, default=None, help='sampler steps (default: the config default)')
     parser.add_argument('--points-per-meter', type=float, default=None)
     parser.add_argument('--tile-length', type=float, default=30.0)
+    parser.add_argument('--node-log', type=Path, default=None, help="write the node's log lines here")
     parser.add_argument('--json', type=Path, default=None,
                         help='write the result here (benchmarks/node/results.json feeds benchmarks/RESULTS.md)')
     return parser
@@ -256,6 +257,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1) + '\n')
+    if args.node_log:
+        args.node_log.write_text('\n'.join(log) + '\n')
     return 0
 
 

@@ -34,7 +34,7 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2, Range
 from std_srvs.srv import Trigger
 
-from gdm_ros.errors import ConfigError, GdmError, PointCloudError
+from gdm_ros.errors import ConfigError, GdmError, PathError, PointCloudError
 from gdm_ros.imagine import ImaginedMap
 from gdm_ros.online.jobs import Correction, MapUpdate, TileJob
 from gdm_ros.online.scheduler import TileSpan
@@ -42,7 +42,7 @@ from gdm_ros.online.session import OnlineSession, load_model
 from gdm_ros.online.worker import TileWorker
 from gdm_ros.ros import params, qos, spin
 from gdm_ros.ros.node_journal import NodeJournal
-from gdm_ros.ros.path_input import PathInput
+from gdm_ros.ros.path_input import PathInput, read_path
 from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns, to_pointcloud2
 from gdm_ros.ros.poses import PoseSeries, from_odometry
 
@@ -75,7 +75,8 @@ class ImagineNode(Node):
 
         inputs, outputs = MutuallyExclusiveCallbackGroup(), MutuallyExclusiveCallbackGroup()
         if node_cfg.path_source == 'path':
-            self.create_subscription(PathMsg, 'path', self._on_path, qos.PATH_INPUT, callback_group=inputs)
+            # raw: the poses are read from the bytes with numpy (gdm_ros/ros/path_cdr.py), not as Python objects
+            self.create_subscription(PathMsg, 'path', self._on_path, qos.PATH_INPUT, callback_group=inputs, raw=True)
         else:
             self.create_subscription(Odometry, 'odom', self._on_odom, qos.PATH_INPUT, callback_group=inputs)
         self.create_subscription(PointCloud2, 'sparse_points', self._on_sparse, qos.SENSOR_DATA,
@@ -110,8 +111,13 @@ class ImagineNode(Node):
         return SetParametersResult(successful=True)
 
     # ----------------------------------------------------------------------------------------- inputs
-    def _on_path(self, msg: PathMsg) -> None:
-        self._add_poses(self._path_input.convert(msg), 'path')
+    def _on_path(self, raw: bytes) -> None:
+        try:
+            path = read_path(raw)
+        except PathError as exc:
+            self.session.warn('malformed', f'path message dropped: {exc}')
+            return
+        self._add_poses(self._path_input.convert(path), 'path')
 
     def _on_odom(self, msg: Odometry) -> None:
         self._add_poses(from_odometry(msg), 'odom')
