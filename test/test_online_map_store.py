@@ -24,7 +24,8 @@ def test_tiles_accumulate_full_map_and_keys():
     store.add_tile(*b)
     pts, conf = store.full()
     assert len(store) == 6000 and store.tiles == 2 and pts.dtype == np.float64 and conf.dtype == np.float32
-    np.testing.assert_array_equal(pts, np.concatenate([a[0], b[0]]))
+    np.testing.assert_allclose(pts, np.concatenate([a[0], b[0]]), rtol=0, atol=1e-5)  # float32 offsets
+    np.testing.assert_allclose(conf, np.concatenate([a[1], b[1]]), rtol=2 ** -11, atol=0)  # float16
     np.testing.assert_array_equal(store.keys, np.union1d(a[2], b[2]))
     assert (np.diff(store.keys) > 0).all()
     view = store.view()
@@ -91,3 +92,134 @@ def test_map_arrays_are_read_only_views_that_survive_growth():
     np.testing.assert_array_equal(first, kept)
     np.testing.assert_array_equal(store.full()[0][:1000], kept)
     assert len(store) == 10_000 and store.tiles == 10
+
+
+def road_tile(index: int, x0: float, rng, length: float = 30.0, width: float = 40.0, per_meter: int = 333):
+    # stations at x0 .. x0 + length - 1: tiles share none, so a correction of one stretch moves one tile rigidly
+    """A tile as the session adds it: one centroid per 1 m cell of a straight road along x, points around them."""
+    from gdm_ros.corridor import cell_keys
+    from gdm_ros.online.map_store import TileRecord
+
+    gx, gy = np.meshgrid(np.arange(length) + x0 + 0.5, np.arange(width) - width / 2 + 0.5, indexing='ij')
+    centroids = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    n = int(per_meter * length)
+    group = np.sort(rng.integers(0, len(centroids), n)).astype(np.int32)
+    points = centroids[group] + rng.uniform(-0.5, 0.5, (n, 3)) * [1.0, 1.0, 4.0]
+    station_s = np.arange(x0, x0 + length)
+    stations = np.column_stack([station_s, np.zeros_like(station_s), np.zeros_like(station_s)])
+    record = TileRecord(index, 1000 + index, x0, x0 + length, station_s, stations, centroids, group)
+    return points, rng.uniform(0, 1, n).astype(np.float32), cell_keys(centroids, 1.0), record
+
+
+def test_a_tile_costs_at_most_16_bytes_a_point_plus_its_voxel_view_and_cells():
+    rng = np.random.default_rng(5)
+    store = MapStore(max_points=2_000_000, voxel=0.5)
+    tiles = [road_tile(i, 30.0 * i, rng) for i in range(8)]
+    for t in tiles:
+        store.add_tile(*t)
+    points = len(store)
+    coarse = sum(len(t.coarse) for t in store._stored)
+    cells = len(store.keys)
+    geometry = sum(r.station_s.nbytes + r.stations.nbytes + r.centroids.nbytes for r in store.records)
+    # 12 (float32 offsets) + 2 (float16 confidence) + 2 (uint16 group) a point; 2 (uint16 index) + 8 (int64 key) a
+    # voxel of the view; a cell's key twice (the map's and its tile's); the stations and centroids float64
+    assert {r.group.dtype for r in store.records} == {np.dtype(np.uint16)}
+    bound = 16 * points + 10 * coarse + 16 * cells + geometry + 24 * store.tiles
+    assert store.nbytes <= bound
+    assert store.nbytes / points <= 30.0  # the old float64 layout held >= 32 B a point before any slack or view
+
+
+def test_points_far_from_the_origin_come_back_within_a_micrometre():
+    rng = np.random.default_rng(6)
+    store = MapStore(max_points=10**6, voxel=0.5)
+    pts, conf, keys, record = road_tile(0, 0.0, rng)
+    far = pts + [48_000.0, -31_000.0, 250.0]  # float32 world coordinates would be ~4 mm apart out here
+    store.add_tile(far, conf, keys)
+    (back, conf_back), = list(store.chunks())
+    np.testing.assert_allclose(back, far, rtol=0, atol=1e-6)
+    assert back.dtype == np.float64 and conf_back.dtype == np.float32
+    np.testing.assert_allclose(conf_back, conf, rtol=2 ** -11, atol=0)
+
+
+def test_chunks_are_the_full_map_tile_by_tile_and_unchanged_by_later_tiles():
+    rng = np.random.default_rng(7)
+    store = MapStore(max_points=10**6, voxel=0.5)
+    for x0 in (0, 30):
+        store.add_tile(*tile(x0, 500, rng))
+    chunks = store.chunks()
+    store.add_tile(*tile(60, 500, rng))
+    parts = list(chunks)
+    assert [len(p) for p, _ in parts] == [500, 500]
+    np.testing.assert_array_equal(np.concatenate([p for p, _ in parts]), store.full()[0][:1000])
+    np.testing.assert_array_equal(np.concatenate([c for _, c in parts]), store.full()[1][:1000])
+
+
+def test_view_above_the_cap_picks_the_same_points_as_striding_the_whole_voxel_view():
+    rng = np.random.default_rng(8)
+    store = MapStore(max_points=3000, voxel=0.25)
+    for x0 in (0, 30, 60):
+        store.add_tile(*tile(x0, 4000, rng))
+    whole = np.concatenate([t.points(t.coarse) for t in store._stored])
+    assert len(whole) > 3000
+    pts, conf = store.view()
+    np.testing.assert_array_equal(pts, whole[np.linspace(0, len(whole) - 1, 3000).astype(np.int64)])
+    assert len(conf) == 3000 and conf.dtype == np.float32
+
+
+def turn(angle: float, shift) -> tuple[np.ndarray, np.ndarray]:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]), np.asarray(shift, dtype=float)
+
+
+def test_a_rigid_correction_moves_each_tile_as_the_float64_map_did():
+    rng = np.random.default_rng(9)
+    store = MapStore(max_points=10**6, voxel=0.5)
+    tiles = [road_tile(i, 30.0 * i, rng, width=6.0) for i in range(4)]
+    for t in tiles:
+        store.add_tile(*t)
+    rotation, shift = turn(np.pi / 2, [120.0, -40.0, 2.0])  # a quarter turn keeps cell centres apart
+
+    def corrected(s: np.ndarray) -> np.ndarray:
+        return np.column_stack([s, np.zeros_like(s), np.zeros_like(s)]) @ rotation.T + shift
+
+    followed = store.follow(corrected, bend=0.5)
+    assert not followed.removed and followed.dropped_points == 0
+    assert [m.record.index for m in followed.moved] == [0, 1, 2, 3]
+    expect = np.concatenate([t[0] for t in tiles]) @ rotation.T + shift  # what the float64 store computed
+    np.testing.assert_allclose(store.full()[0], expect, rtol=0, atol=1e-3)
+    np.testing.assert_allclose(np.concatenate([m.points for m in followed.moved]), expect, rtol=0, atol=1e-3)
+    assert np.abs(store.full()[0] - expect).max() < 1e-5  # and in fact far closer than a millimetre
+    np.testing.assert_array_equal(store.keys, np.unique(np.concatenate(
+        [cell_keys_of(t[3].centroids @ rotation.T + shift) for t in tiles])))
+
+
+def cell_keys_of(centroids: np.ndarray) -> np.ndarray:
+    from gdm_ros.corridor import cell_keys
+
+    return cell_keys(centroids, 1.0)
+
+
+def test_a_correction_that_lays_a_tile_over_an_earlier_one_drops_its_doubled_cells():
+    rng = np.random.default_rng(10)
+    store = MapStore(max_points=10**6, voxel=0.5)
+    first, second = road_tile(0, 0.0, rng, width=4.0), road_tile(1, 30.0, rng, width=4.0)
+    for t in (first, second):
+        store.add_tile(*t)
+
+    def corrected(s: np.ndarray) -> np.ndarray:  # the second tile's stretch comes back 20 m, onto the first
+        x = np.where(s >= 30.0, s - 20.0, s)
+        return np.column_stack([x, np.zeros_like(s), np.zeros_like(s)])
+
+    followed = store.follow(corrected, bend=0.01)
+    assert [m.record.index for m in followed.moved] == [1] and not followed.removed
+    moved = followed.moved[0]
+    # the second tile now covers x in [10, 40): its cells in [10, 30) stay with the first tile
+    lost = second[3].centroids[:, 0] < 50.0
+    assert followed.dropped_points == int(lost[second[3].group].sum()) > 0
+    assert len(moved.record.centroids) == int((~lost).sum()) and (moved.record.centroids[:, 0] > 30.0).all()
+    assert (moved.record.group < len(moved.record.centroids)).all() and moved.record.group.dtype == np.uint16
+    assert len(moved.points) == len(store) - len(first[0]) == int((~lost[second[3].group]).sum())
+    np.testing.assert_allclose(moved.points, second[0][~lost[second[3].group]] - [20.0, 0.0, 0.0], rtol=0,
+                               atol=1e-5)
+    assert len(store.keys) == 4 * 30 + 4 * 10  # every cell once
+    np.testing.assert_allclose(store.full()[0][:len(first[0])], first[0], rtol=0, atol=1e-5)  # the first stays

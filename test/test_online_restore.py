@@ -53,7 +53,7 @@ def test_a_restart_on_the_full_path_goes_on_after_the_restored_tiles_without_dou
     session = OnlineSession(config())
     update = session.restore(as_restored(first), next_index=4)
     assert update.total == sum(len(r.points) for _, r in first) == session.map_points
-    np.testing.assert_array_equal(update.points, np.concatenate([r.points for _, r in first]))
+    np.testing.assert_allclose(update.points, np.concatenate([r.points for _, r in first]), rtol=0, atol=1e-5)
     rest = drive(session, stamps, positions, finish=True, first=100)  # the full path again, then growing
 
     assert [(j.span.index, j.span.start) for j, _ in rest][:1] == [(4, 80.0)]  # no tile over the restored stretch

@@ -1,21 +1,32 @@
 """The growing imagined map of a drive: tiles appended, cells remembered, a bounded view for publishing.
 
-The full map is kept as generated (float64 world points + confidence). The 1 m cell keys every tile covered are
-kept too, so the next tile can skip them: when the robot comes back to a place, the map made there stays as it
-was. Publishing a multi-million-point map on every tile is wasteful, so above ``max_points`` the published view is
-a voxel-downsampled copy, maintained tile by tile (never recomputed over the whole map).
+The map is kept per tile, compactly, because a long drive holds tens of millions of points (100 km: ~33 M) in a
+node whose whole budget is 1.5 GiB: each tile's points as float32 offsets from a float64 tile origin (a tile spans
+tens of metres, so the offsets keep ~1e-5 m where float32 world coordinates would lose millimetres tens of km from
+the origin; the published PointCloud2 is float32 absolute anyway), confidence as float16 (its rounding, at most
+2**-11 relative, is far below what a confidence means, and it needs no scale to agree on; uint8 would save one more
+byte at a 1/255 step), and each point's centroid in the smallest unsigned type that holds the tile's centroids.
+Every array is sized exactly (no growth slack). The 1 m cell keys every tile covered are kept too, so the next tile
+can skip them: when the robot comes back to a place, the map made there stays as it was. Publishing a
+multi-million-point map on every tile is wasteful, so above ``max_points`` the published view is a voxel-downsampled
+one: each tile keeps the indices of its points that are the first in a voxel no earlier tile holds (maintained tile
+by tile, never recomputed over the whole map) and the view is gathered from them, strided to the cap tile by tile.
+
+Nothing but :meth:`MapStore.full` (for small maps and tests) copies the whole map at once: :meth:`MapStore.chunks`
+gives it tile by tile (to stream a PLY), :meth:`MapStore.view` is at most ``max_points``, and a correction rewrites
+one tile at a time.
 
 Corrections (:meth:`MapStore.follow`): every tile added with its geometry (:class:`TileRecord`: stations by arc
 length, centroids, the centroid of each point) follows a corrected track by the rigid fit of its stations
 (:mod:`gdm_ros.online.corrections`), or is removed to be imagined again where the correction bends it more than
 ``bend`` metres. The map is then rebuilt in the order the tiles were first made, and a cell that two tiles now
-cover stays with the first (its points in the later tile are dropped). A correction costs O(map); tiles cost
-O(tile). Pure numpy.
+cover stays with the first (its points in the later tile are dropped). A correction costs O(map) time but only a
+tile's memory beyond the map; tiles cost O(tile). Pure numpy.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Callable
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -55,7 +66,7 @@ class TileRecord:
         station_s: (M,) track arc length of its stations [m].
         stations: (M, 3) their positions, as the tile's points were made (or last moved) for.
         centroids: (G, 3) its stage-1 centroids; ``keys[g]`` is the cell of ``centroids[g]``.
-        group: (P,) int32 centroid of each point.
+        group: (P,) centroid of each point (int; the store keeps it as the smallest unsigned type that fits).
     """
 
     index: int
@@ -69,12 +80,61 @@ class TileRecord:
 
 
 @dataclass(frozen=True)
-class MovedTile:
-    """A tile a correction moved: the record after the move and its points now (doubled cells dropped)."""
+class _Stored:
+    """One tile as the store holds it (arrays read-only, never changed: a correction makes a new one).
 
-    record: TileRecord
-    points: np.ndarray
+    Attributes:
+        record: its geometry, or None (a restored tile).
+        origin: (3,) float64 world position its offsets are measured from.
+        offsets: (P, 3) float32 points minus ``origin``.
+        confidence: (P,) float16.
+        keys: int64 cell keys it covered.
+        coarse: sorted indices of its points in the voxel view (uint16 or uint32).
+    """
+
+    record: TileRecord | None
+    origin: np.ndarray
+    offsets: np.ndarray
     confidence: np.ndarray
+    keys: np.ndarray
+    coarse: np.ndarray
+
+    def points(self, pick: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """(P, 3) float64 world points (or those at ``pick``)."""
+        return self.origin + self.offsets[pick].astype(np.float64)
+
+    def confidence32(self, pick: np.ndarray | slice = slice(None)) -> np.ndarray:
+        return self.confidence[pick].astype(np.float32)
+
+    @property
+    def nbytes(self) -> int:
+        arrays = [self.origin, self.offsets, self.confidence, self.keys, self.coarse]
+        if self.record is not None:
+            r = self.record
+            arrays += [r.station_s, r.stations, r.centroids, r.group]
+        return sum(a.nbytes for a in arrays)
+
+
+class MovedTile:
+    """A tile a correction moved: the record after the move and its points now (doubled cells dropped).
+
+    Its points are decoded from the store on each access, so that a correction that moves every tile of a long map
+    does not hold a second, float64, copy of it.
+    """
+
+    def __init__(self, record: TileRecord, stored: _Stored) -> None:
+        self.record = record
+        self._stored = stored
+
+    @property
+    def points(self) -> np.ndarray:
+        """(P, 3) float64 world points."""
+        return self._stored.points()
+
+    @property
+    def confidence(self) -> np.ndarray:
+        """(P,) float32."""
+        return self._stored.confidence32()
 
 
 @dataclass(frozen=True)
@@ -102,29 +162,14 @@ def _sorted_insert(sorted_keys: np.ndarray, keys: np.ndarray) -> tuple[np.ndarra
     return merged, ~present
 
 
-class _Growing:
-    """An append-only array with amortised doubling, so the whole content is a view, not a concatenation."""
+def _index_dtype(count: int) -> type[np.unsignedinteger]:
+    """The smallest unsigned type (of uint16 and uint32) that indexes ``count`` items."""
+    return np.uint16 if count <= 1 << 16 else np.uint32
 
-    def __init__(self, shape: tuple[int, ...], dtype):
-        self._data = np.empty((1024, *shape), dtype=dtype)
-        self._n = 0
 
-    def append(self, values: np.ndarray) -> None:
-        need = self._n + len(values)
-        if need > len(self._data):
-            grown = np.empty((max(need, 2 * len(self._data)), *self._data.shape[1:]), dtype=self._data.dtype)
-            grown[:self._n] = self._data[:self._n]
-            self._data = grown
-        self._data[self._n:need] = values
-        self._n = need
-
-    def view(self) -> np.ndarray:
-        out = self._data[:self._n]
-        out.flags.writeable = False
-        return out
-
-    def __len__(self) -> int:
-        return self._n
+def _frozen(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
 
 
 class MapStore:
@@ -134,6 +179,9 @@ class MapStore:
         max_points: largest number of points published at once; above it the view is downsampled.
         voxel: voxel size of the downsampled view [m].
         cell: side of the cells of the tiles' keys (``corridor.spacing``) [m].
+
+    Raises:
+        GdmError: a bound is not positive.
     """
 
     def __init__(self, max_points: int, voxel: float, cell: float = 1.0):
@@ -146,22 +194,18 @@ class MapStore:
         self._reset()
 
     def _reset(self) -> None:
-        self._points = _Growing((3,), np.float64)
-        self._confidence = _Growing((), np.float32)
         self._keys = np.empty(0, dtype=np.int64)
-        self._coarse_points = _Growing((3,), np.float64)
-        self._coarse_confidence = _Growing((), np.float32)
         self._coarse_keys = np.empty(0, dtype=np.int64)
-        self._tiles = 0
-        # per tile, in the order first made: (record or None, first point, point count, its keys)
-        self._layout: list[tuple[TileRecord | None, int, int, np.ndarray]] = []
+        self._stored: list[_Stored] = []  # in the order first made
+        self._points = 0
+        self._coarse = 0
 
     def __len__(self) -> int:
-        return len(self._points)
+        return self._points
 
     @property
     def tiles(self) -> int:
-        return self._tiles
+        return len(self._stored)
 
     @property
     def keys(self) -> np.ndarray:
@@ -171,7 +215,12 @@ class MapStore:
     @property
     def records(self) -> list[TileRecord]:
         """The tiles added with a record, in the order first made."""
-        return [r for r, _, _, _ in self._layout if r is not None]
+        return [t.record for t in self._stored if t.record is not None]
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held in the store's arrays (points, confidence, records, cell and voxel keys)."""
+        return sum(t.nbytes for t in self._stored) + self._keys.nbytes + self._coarse_keys.nbytes
 
     def add_tile(self, points: np.ndarray, confidence: np.ndarray, keys: np.ndarray,
                  record: TileRecord | None = None) -> None:
@@ -187,27 +236,38 @@ class MapStore:
             GdmError: shapes disagree.
         """
         points = np.asarray(points, dtype=np.float64)
-        confidence = np.asarray(confidence, dtype=np.float32)
+        confidence = np.asarray(confidence)
         if points.ndim != 2 or points.shape[1] != 3 or confidence.shape != (len(points),):
             raise GdmError(f'tile shapes disagree: points {points.shape}, confidence {confidence.shape}')
         if record is not None and (len(record.group) != len(points) or len(record.centroids) != len(keys)):
             raise GdmError(f'tile record disagrees: {len(record.group)} groups for {len(points)} points, '
                            f'{len(record.centroids)} centroids for {len(keys)} keys')
-        self._layout.append((record, len(self._points), len(points), np.asarray(keys, dtype=np.int64)))
-        self._points.append(points)
-        self._confidence.append(confidence)
+        # a whole metre, so that the offsets of tiles that meet are rounded alike
+        origin = np.round(0.5 * (points.min(axis=0) + points.max(axis=0))) if len(points) else np.zeros(3)
+        self._append(record, origin, (points - origin).astype(np.float32), confidence.astype(np.float16),
+                     np.asarray(keys, dtype=np.int64))
+
+    def _append(self, record: TileRecord | None, origin: np.ndarray, offsets: np.ndarray, confidence: np.ndarray,
+                keys: np.ndarray) -> _Stored:
+        """Store a tile given as the store holds it: its cell keys join the map's, its first voxels the view."""
+        if record is not None:
+            record = replace(record, group=_frozen(np.asarray(record.group).astype(_index_dtype(len(keys)))))
+        stored = _Stored(record, _frozen(origin), _frozen(offsets), _frozen(confidence), _frozen(keys),
+                         _frozen(np.empty(0, dtype=np.uint16)))
         self._keys, _ = _sorted_insert(self._keys, keys)
-        self._tiles += 1
-        # One point per voxel, and only voxels the coarse view does not hold yet (tiles may touch at seams).
-        vk = point_voxel_keys(points, self.voxel)
+        # One point per voxel, and only voxels the view does not hold yet (tiles may touch at seams). The voxels are
+        # those of the points as stored, so that the view holds one point per voxel exactly.
+        vk = point_voxel_keys(stored.points(), self.voxel)
         _, first = np.unique(vk, return_index=True)
         self._coarse_keys, fresh = _sorted_insert(self._coarse_keys, vk[first])
-        first = np.sort(first[fresh])
-        self._coarse_points.append(points[first])
-        self._coarse_confidence.append(confidence[first])
+        stored = replace(stored, coarse=_frozen(np.sort(first[fresh]).astype(_index_dtype(len(offsets)))))
+        self._stored.append(stored)
+        self._points += len(offsets)
+        self._coarse += len(stored.coarse)
+        return stored
 
     def follow(self, positions_at_s: Callable[[np.ndarray], np.ndarray], bend: float) -> Followed:
-        """Make the map follow a corrected track (see the module docstring).
+        """Make the map follow a corrected track (see the module docstring), one tile at a time.
 
         Args:
             positions_at_s: the corrected track's positions at arc lengths (``PathTrack.positions_at_s``).
@@ -217,11 +277,14 @@ class MapStore:
         Returns:
             The tiles moved, those removed, and the points dropped because their cell is now mapped twice.
         """
-        points, confidence = self.full()
-        tiles: list[tuple[TileRecord | None, np.ndarray, np.ndarray, np.ndarray]] = []
-        moved_ids, removed = set(), []
-        for record, first, count, keys in self._layout:
-            pts, conf = points[first:first + count], confidence[first:first + count]
+        old = self._stored[::-1]
+        self._reset()
+        moved, removed = [], []
+        kept = 0
+        while old:
+            tile = old.pop()  # a moved tile's old arrays go as soon as it is rewritten, not after the loop
+            record, origin, offsets, keys = tile.record, tile.origin, tile.offsets, tile.keys
+            is_moved = False
             if record is not None:
                 new = positions_at_s(record.station_s)
                 fit = rigid_fit(record.stations, new)
@@ -229,20 +292,21 @@ class MapStore:
                     removed.append(record)
                     continue
                 if float(np.abs(new - record.stations).max(initial=0.0)) > 1e-9:
+                    # (origin + d) R' + t = (origin R' + t) + d R': the offsets turn, the origin moves
                     centroids = fit.apply(record.centroids)
                     record = replace(record, stations=new, centroids=centroids)
-                    pts, keys = fit.apply(pts), cell_keys(centroids, self.cell)
-                    moved_ids.add(record.index)
-            tiles.append((record, np.array(pts), np.array(conf), keys))
-        self._reset()
-        moved = []
-        for record, pts, conf, keys in tiles:
+                    origin = fit.apply(origin[None])[0]
+                    offsets = (offsets.astype(np.float64) @ fit.rotation.T).astype(np.float32)
+                    keys = cell_keys(centroids, self.cell)
+                    is_moved = True
+            kept += len(offsets)
+            confidence = tile.confidence
             if record is not None:
-                record, pts, conf, keys = self._drop_doubles(record, pts, conf, keys)
-            self.add_tile(pts, conf, keys, record)
-            if record is not None and record.index in moved_ids:
-                moved.append(MovedTile(record, pts, conf))
-        return Followed(moved, removed, sum(len(p) for _, p, _, _ in tiles) - len(self._points))
+                record, offsets, confidence, keys = self._drop_doubles(record, offsets, confidence, keys)
+            stored = self._append(record, origin, offsets, confidence, keys)
+            if is_moved and stored.record is not None:
+                moved.append(MovedTile(stored.record, stored))
+        return Followed(moved, removed, kept - self._points)
 
     def _drop_doubles(self, record: TileRecord, points: np.ndarray, confidence: np.ndarray,
                       keys: np.ndarray) -> tuple[TileRecord, np.ndarray, np.ndarray, np.ndarray]:
@@ -255,20 +319,48 @@ class MapStore:
             return record, points, confidence, keys
         remap = np.cumsum(~taken) - 1
         keep_points = ~taken[record.group]
-        record = replace(record, centroids=record.centroids[~taken],
-                         group=remap[record.group[keep_points]].astype(np.int32))
+        record = replace(record, centroids=record.centroids[~taken], group=remap[record.group[keep_points]])
         return record, points[keep_points], confidence[keep_points], keys[~taken]
 
+    def chunks(self) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """The whole map tile by tile, in the order first made: (P, 3) float64 points, (P,) float32 confidence.
+
+        The tiles are taken when this is called: later tiles or a correction do not change what it yields.
+        """
+        stored = tuple(self._stored)
+        return ((t.points(), t.confidence32()) for t in stored)
+
     def full(self) -> tuple[np.ndarray, np.ndarray]:
-        """The whole map: (P, 3) float64 points and (P,) float32 confidence (read-only views)."""
-        return self._points.view(), self._confidence.view()
+        """The whole map: (P, 3) float64 points and (P,) float32 confidence, a read-only copy.
+
+        It costs 28 bytes per point at once: for a long map, use :meth:`chunks`.
+        """
+        return self._gather([(t, slice(None)) for t in self._stored], self._points)
 
     def view(self) -> tuple[np.ndarray, np.ndarray]:
         """The map to publish: the full map up to ``max_points``, else the voxel view (strided to the cap)."""
-        if len(self._points) <= self.max_points:
+        if self._points <= self.max_points:
             return self.full()
-        pts, conf = self._coarse_points.view(), self._coarse_confidence.view()
-        if len(pts) > self.max_points:
-            pick = np.linspace(0, len(pts) - 1, self.max_points).astype(np.int64)
-            pts, conf = pts[pick], conf[pick]
-        return pts, conf
+        if self._coarse <= self.max_points:
+            return self._gather([(t, t.coarse) for t in self._stored], self._coarse)
+        # the same points as striding the whole voxel view, picked tile by tile
+        pick = np.linspace(0, self._coarse - 1, self.max_points).astype(np.int64)
+        parts, start = [], 0
+        for t in self._stored:
+            lo, hi = np.searchsorted(pick, [start, start + len(t.coarse)])
+            if hi > lo:
+                parts.append((t, t.coarse[pick[lo:hi] - start]))
+            start += len(t.coarse)
+        return self._gather(parts, self.max_points)
+
+    @staticmethod
+    def _gather(parts: Sequence[tuple[_Stored, np.ndarray | slice]], total: int) -> tuple[np.ndarray, np.ndarray]:
+        """The points at the given picks of the given tiles, into arrays sized once (no concatenation copy)."""
+        points, confidence = np.empty((total, 3), dtype=np.float64), np.empty(total, dtype=np.float32)
+        at = 0
+        for t, pick in parts:
+            n = len(t.offsets) if isinstance(pick, slice) else len(pick)
+            points[at:at + n] = t.points(pick)
+            confidence[at:at + n] = t.confidence[pick]
+            at += n
+        return _frozen(points), _frozen(confidence)

@@ -21,7 +21,7 @@ import math
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 import numpy as np
 
@@ -125,7 +125,7 @@ class OnlineSession:
             return self._store.records
 
     def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
-        """The whole map (points, confidence) as read-only views that later tiles do not change."""
+        """The whole map (points, confidence) as a read-only copy (28 B a point: :meth:`save_map` streams instead)."""
         with self._lock:
             return self._store.full()
 
@@ -209,18 +209,21 @@ class OnlineSession:
             self.warn('early', 'sparse data stamped before the first pose dropped')
         return job
 
-    def restore(self, tiles: list[RestoredTile], next_index: int) -> MapUpdate:
+    def restore(self, tiles: Iterable[RestoredTile], next_index: int) -> MapUpdate:
         """A restart: put a journal's tiles back (they count as made and keep their place) and return the map.
 
         Claims are numbered from ``next_index``, new tiles stamped after the newest restored one. Once the track
         holds that tile's stamp (a full-history path again) claims jump to its end; a track that starts after it
-        (odometry, a sliding window) is imagined from its start, its cells already mapped skipped.
+        (odometry, a sliding window) is imagined from its start, its cells already mapped skipped. ``tiles`` is read
+        once, so a generator keeps only one tile of the journal in memory at a time.
         """
         with self._lock:
+            newest: int | None = None
             for tile in tiles:
                 self._store.add_tile(tile.points, tile.confidence, tile.keys)
+                newest = tile.stamp if newest is None else max(newest, tile.stamp)
             self._scheduler.resume(next_index)
-            self._resume_stamp = max((t.stamp for t in tiles), default=None)
+            self._resume_stamp = newest
             self._last_tile_stamp = max(self._last_tile_stamp, self._resume_stamp or -1)
             points, confidence = self._store.view()
             return MapUpdate(points, confidence, len(self._store), self._store.voxel)
@@ -362,6 +365,9 @@ class OnlineSession:
     def save_map(self, folder: str | Path) -> Path:
         """Write the whole map as a binary little-endian PLY (x y z confidence) named by the time; returns its path.
 
+        The map is written tile by tile (:class:`~gdm_ros.io.ply.PlyStreamWriter`), so saving a long map costs a
+        tile's memory, not a copy of the map; the tiles are those of the map when it is called.
+
         Returns:
             The absolute path of the file.
 
@@ -369,15 +375,18 @@ class OnlineSession:
             GdmError: the map is empty (nothing imagined yet), or it cannot be encoded.
             OSError: the folder cannot be created or written.
         """
-        from gdm_ros.io.ply import write_ply
+        from gdm_ros.io.ply import PlyStreamWriter
 
-        points, confidence = self.snapshot()
-        if not len(points):
-            raise GdmError('the map is empty: no tile has been imagined yet')
+        with self._lock:
+            if not len(self._store):
+                raise GdmError('the map is empty: no tile has been imagined yet')
+            chunks = self._store.chunks()
         folder = Path(folder).expanduser().resolve()
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / f'imagined_map_{datetime.datetime.now().strftime("%Y%m%d_%H%M%S_%f")}.ply'
-        write_ply(path, points, {'confidence': confidence})
+        with PlyStreamWriter(path, ('confidence',)) as out:
+            for points, confidence in chunks:
+                out.append(points, {'confidence': confidence})
         return path
 
     def close(self) -> None:
