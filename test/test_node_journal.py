@@ -130,9 +130,10 @@ def test_killed_node_restarts_on_its_journal(ros_context, ros_executor, tmp_path
         assert wait_for(lambda: len(client.maps) >= 1, 60.0)
         restored = _points(client.maps[0])
         assert len(restored) >= len(_points(before_map))
-        np.testing.assert_array_equal(restored[:len(_points(before_map))], _points(before_map))
+        # to a few micrometres: the map store keeps float32 offsets, not the float64 points the tiles were sent from
+        np.testing.assert_allclose(restored[:len(_points(before_map))], _points(before_map), rtol=0, atol=1e-5)
         published = np.concatenate([_points(t) for t in before_tiles])
-        np.testing.assert_array_equal(restored[:len(published)], published)  # every tile it published, in order
+        np.testing.assert_allclose(restored[:len(published)], published, rtol=0, atol=1e-5)  # every tile, in order
         # A SLAM system sends its full path again: the drive so far, then growing.
         client.path_pub.publish(to_path(positions[:100], quats[:100], stamps[:100], frame_id='map'))
         client.drive(positions, quats, stamps, 100, 200)

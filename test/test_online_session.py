@@ -79,7 +79,8 @@ def test_tiles_match_one_imagine_call_over_the_whole_path():
         jobs.append(job)
     assert [(j.span.start, j.span.end) for j in jobs] == [(0.0, 90.0)]  # three due tiles joined (max 4)
     whole = imagine(positions, None, cfg, None, s_range=(0.0, 90.0))
-    np.testing.assert_array_equal(session.snapshot()[0], whole.points)
+    # the store keeps float32 offsets from a float64 tile origin: equal to a few micrometres, not bit for bit
+    np.testing.assert_allclose(session.snapshot()[0], whole.points, rtol=0, atol=1e-5)
 
 
 def test_finish_reports_the_target_and_then_nothing_left():
