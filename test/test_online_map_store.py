@@ -121,12 +121,13 @@ def test_a_tile_costs_at_most_16_bytes_a_point_plus_its_voxel_view_and_cells():
     coarse = sum(len(t.coarse) for t in store._stored)
     cells = len(store.keys)
     geometry = sum(r.station_s.nbytes + r.stations.nbytes + r.centroids.nbytes for r in store.records)
-    # 12 (float32 offsets) + 2 (float16 confidence) + 2 (uint16 group) a point; 2 (uint16 index) + 8 (int64 key) a
-    # voxel of the view; a cell's key twice (the map's and its tile's); the stations and centroids float64
+    # 12 (float32 offsets) + 2 (float16 confidence) + 2 (uint16 group) a point; a uint16 index a voxel of the view
+    # (no voxel keys kept); a cell's key twice (the map's and its tile's); the stations and centroids float64; the
+    # origin and the voxel box of each tile
     assert {r.group.dtype for r in store.records} == {np.dtype(np.uint16)}
-    bound = 16 * points + 10 * coarse + 16 * cells + geometry + 24 * store.tiles
-    assert store.nbytes <= bound
-    assert store.nbytes / points <= 30.0  # the old float64 layout held >= 32 B a point before any slack or view
+    assert {t.coarse.dtype for t in store._stored} == {np.dtype(np.uint16)}
+    assert store.nbytes <= 16 * points + 2 * coarse + 16 * cells + geometry + 72 * store.tiles
+    assert store.nbytes / points <= 24.0  # here 1 in 8 points has a centroid; the float64 layout held 36-72 B
 
 
 def test_points_far_from_the_origin_come_back_within_a_micrometre():

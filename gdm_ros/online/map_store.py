@@ -33,7 +33,7 @@ import numpy as np
 from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import GdmError
 from gdm_ros.online.corrections import rigid_fit
-from gdm_ros.voxels import point_voxel_keys
+from gdm_ros.voxels import BITS, point_voxel_keys
 
 
 @dataclass(frozen=True)
@@ -90,6 +90,7 @@ class _Stored:
         confidence: (P,) float16.
         keys: int64 cell keys it covered.
         coarse: sorted indices of its points in the voxel view (uint16 or uint32).
+        box: (2, 3) int64 lowest and highest voxel indices of its points (as packed by ``point_voxel_keys``).
     """
 
     record: TileRecord | None
@@ -98,6 +99,7 @@ class _Stored:
     confidence: np.ndarray
     keys: np.ndarray
     coarse: np.ndarray
+    box: np.ndarray
 
     def points(self, pick: np.ndarray | slice = slice(None)) -> np.ndarray:
         """(P, 3) float64 world points (or those at ``pick``)."""
@@ -108,7 +110,7 @@ class _Stored:
 
     @property
     def nbytes(self) -> int:
-        arrays = [self.origin, self.offsets, self.confidence, self.keys, self.coarse]
+        arrays = [self.origin, self.offsets, self.confidence, self.keys, self.coarse, self.box]
         if self.record is not None:
             r = self.record
             arrays += [r.station_s, r.stations, r.centroids, r.group]
@@ -167,6 +169,19 @@ def _index_dtype(count: int) -> type[np.unsignedinteger]:
     return np.uint16 if count <= 1 << 16 else np.uint32
 
 
+#: the box of a tile without points: it overlaps nothing
+_NO_BOX = np.array([[np.iinfo(np.int64).max] * 3, [-1] * 3], dtype=np.int64)
+
+
+def _voxel_box(voxel_keys: np.ndarray) -> np.ndarray:
+    """(2, 3) lowest and highest voxel indices of packed voxel keys."""
+    if not len(voxel_keys):
+        return _NO_BOX
+    mask = (1 << BITS) - 1
+    idx = np.stack([voxel_keys >> (2 * BITS), (voxel_keys >> BITS) & mask, voxel_keys & mask], axis=1)
+    return np.stack([idx.min(axis=0), idx.max(axis=0)])
+
+
 def _frozen(array: np.ndarray) -> np.ndarray:
     array.flags.writeable = False
     return array
@@ -195,7 +210,6 @@ class MapStore:
 
     def _reset(self) -> None:
         self._keys = np.empty(0, dtype=np.int64)
-        self._coarse_keys = np.empty(0, dtype=np.int64)
         self._stored: list[_Stored] = []  # in the order first made
         self._points = 0
         self._coarse = 0
@@ -219,8 +233,8 @@ class MapStore:
 
     @property
     def nbytes(self) -> int:
-        """Bytes held in the store's arrays (points, confidence, records, cell and voxel keys)."""
-        return sum(t.nbytes for t in self._stored) + self._keys.nbytes + self._coarse_keys.nbytes
+        """Bytes held in the store's arrays (points, confidence, records, cell keys, the voxel view's indices)."""
+        return sum(t.nbytes for t in self._stored) + self._keys.nbytes
 
     def add_tile(self, points: np.ndarray, confidence: np.ndarray, keys: np.ndarray,
                  record: TileRecord | None = None) -> None:
@@ -253,18 +267,35 @@ class MapStore:
         if record is not None:
             record = replace(record, group=_frozen(np.asarray(record.group).astype(_index_dtype(len(keys)))))
         stored = _Stored(record, _frozen(origin), _frozen(offsets), _frozen(confidence), _frozen(keys),
-                         _frozen(np.empty(0, dtype=np.uint16)))
+                         _frozen(np.empty(0, dtype=np.uint16)), _NO_BOX)
         self._keys, _ = _sorted_insert(self._keys, keys)
-        # One point per voxel, and only voxels the view does not hold yet (tiles may touch at seams). The voxels are
-        # those of the points as stored, so that the view holds one point per voxel exactly.
-        vk = point_voxel_keys(stored.points(), self.voxel)
-        _, first = np.unique(vk, return_index=True)
-        self._coarse_keys, fresh = _sorted_insert(self._coarse_keys, vk[first])
-        stored = replace(stored, coarse=_frozen(np.sort(first[fresh]).astype(_index_dtype(len(offsets)))))
+        coarse, box = self._first_in_voxels(stored.points())
+        stored = replace(stored, coarse=_frozen(coarse.astype(_index_dtype(len(offsets)))), box=_frozen(box))
         self._stored.append(stored)
         self._points += len(offsets)
         self._coarse += len(stored.coarse)
         return stored
+
+    def _first_in_voxels(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The view's share of a new tile: the first of its points in each voxel that no earlier tile holds (tiles
+        touch at seams and a loop comes back), as sorted indices, and the box of its voxels.
+
+        The voxels of earlier tiles are not kept (8 bytes each, most of a point's cost): those of the few tiles
+        whose box meets this one are recomputed from their view points, so a tile costs its neighbours' size, not
+        the map's. The voxels are those of the points as stored, so that the view holds one point per voxel exactly.
+        """
+        vk = point_voxel_keys(points, self.voxel)
+        keys, first = np.unique(vk, return_index=True)
+        box = _voxel_box(keys)
+        if self._stored and len(keys):
+            boxes = np.stack([t.box for t in self._stored])
+            meets = np.all((boxes[:, 0] <= box[1]) & (boxes[:, 1] >= box[0]), axis=1)
+            for i in np.flatnonzero(meets):
+                near = self._stored[int(i)]
+                held = point_voxel_keys(near.points(near.coarse), self.voxel)
+                fresh = ~np.isin(keys, held)
+                keys, first = keys[fresh], first[fresh]
+        return np.sort(first), box
 
     def follow(self, positions_at_s: Callable[[np.ndarray], np.ndarray], bend: float) -> Followed:
         """Make the map follow a corrected track (see the module docstring), one tile at a time.
