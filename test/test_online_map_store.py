@@ -224,3 +224,15 @@ def test_a_correction_that_lays_a_tile_over_an_earlier_one_drops_its_doubled_cel
                                atol=1e-5)
     assert len(store.keys) == 4 * 30 + 4 * 10  # every cell once
     np.testing.assert_allclose(store.full()[0][:len(first[0])], first[0], rtol=0, atol=1e-5)  # the first stays
+
+
+def test_the_view_holds_each_voxel_once_when_a_loop_comes_back_past_the_recent_tiles():
+    rng = np.random.default_rng(11)
+    store = MapStore(max_points=100, voxel=1.0)
+    for x0 in (0, 30, 60, 90, 120, 150, 5, 40):  # the last two lie over the first two, six tiles later
+        store.add_tile(*tile(x0, 2000, rng))
+    whole = np.concatenate([t.points(t.coarse) for t in store._stored])
+    vk = point_voxel_keys(whole, 1.0)
+    assert len(np.unique(vk)) == len(vk) == len(np.unique(point_voxel_keys(store.full()[0], 1.0)))
+    store.add_tile(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64))  # an empty tile meets nothing
+    assert store.tiles == 9 and len(store) == 16000

@@ -164,6 +164,10 @@ def _sorted_insert(sorted_keys: np.ndarray, keys: np.ndarray) -> tuple[np.ndarra
     return merged, ~present
 
 
+#: how many of the last tiles' view voxels are kept at hand
+_RECENT = 4
+
+
 def _index_dtype(count: int) -> type[np.unsignedinteger]:
     """The smallest unsigned type (of uint16 and uint32) that indexes ``count`` items."""
     return np.uint16 if count <= 1 << 16 else np.uint32
@@ -211,6 +215,9 @@ class MapStore:
     def _reset(self) -> None:
         self._keys = np.empty(0, dtype=np.int64)
         self._stored: list[_Stored] = []  # in the order first made
+        # the voxels the view took from the last few tiles (sorted keys) by their place in _stored: the next tile
+        # usually meets the one before it, and recomputing those is most of a tile's cost
+        self._recent: dict[int, np.ndarray] = {}
         self._points = 0
         self._coarse = 0
 
@@ -269,16 +276,19 @@ class MapStore:
         stored = _Stored(record, _frozen(origin), _frozen(offsets), _frozen(confidence), _frozen(keys),
                          _frozen(np.empty(0, dtype=np.uint16)), _NO_BOX)
         self._keys, _ = _sorted_insert(self._keys, keys)
-        coarse, box = self._first_in_voxels(stored.points())
+        coarse, taken, box = self._first_in_voxels(stored.points())
         stored = replace(stored, coarse=_frozen(coarse.astype(_index_dtype(len(offsets)))), box=_frozen(box))
+        self._recent[len(self._stored)] = taken
+        self._recent.pop(len(self._stored) - _RECENT, None)
         self._stored.append(stored)
         self._points += len(offsets)
         self._coarse += len(stored.coarse)
         return stored
 
-    def _first_in_voxels(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _first_in_voxels(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The view's share of a new tile: the first of its points in each voxel that no earlier tile holds (tiles
-        touch at seams and a loop comes back), as sorted indices, and the box of its voxels.
+        touch at seams and a loop comes back), as sorted indices, those voxels' sorted keys, and the box of all its
+        voxels.
 
         The voxels of earlier tiles are not kept (8 bytes each, most of a point's cost): those of the few tiles
         whose box meets this one are recomputed from their view points, so a tile costs its neighbours' size, not
@@ -290,12 +300,18 @@ class MapStore:
         if self._stored and len(keys):
             boxes = np.stack([t.box for t in self._stored])
             meets = np.all((boxes[:, 0] <= box[1]) & (boxes[:, 1] >= box[0]), axis=1)
-            for i in np.flatnonzero(meets):
-                near = self._stored[int(i)]
-                held = point_voxel_keys(near.points(near.coarse), self.voxel)
-                fresh = ~np.isin(keys, held)
+            for i in np.flatnonzero(meets).tolist():
+                if not len(keys):
+                    break
+                held = self._recent.get(i)
+                if held is None:
+                    near = self._stored[i]
+                    held = point_voxel_keys(near.points(near.coarse), self.voxel)
+                at = np.minimum(np.searchsorted(keys, held), max(len(keys) - 1, 0))
+                fresh = np.ones(len(keys), dtype=bool)
+                fresh[at[keys[at] == held]] = False
                 keys, first = keys[fresh], first[fresh]
-        return np.sort(first), box
+        return np.sort(first), keys, box
 
     def follow(self, positions_at_s: Callable[[np.ndarray], np.ndarray], bend: float) -> Followed:
         """Make the map follow a corrected track (see the module docstring), one tile at a time.
