@@ -98,3 +98,20 @@ def test_scheduler_resume_rounds_to_the_restored_tile_end():
     assert scheduler.next_index == 7 and scheduler.claimed_end == scheduler.published_end == 80.0
     span = scheduler.claim(130.0, 0.0)
     assert span is not None and (span.index, span.start) == (7, 80.0)
+
+
+def test_save_map_streams_a_restored_map_tile_by_tile_into_the_same_bytes_as_one_write(tmp_path):
+    from gdm_ros.io.ply import read_ply, write_ply
+
+    stamps, positions = straight(100)
+    first = drive(OnlineSession(config()), stamps, positions)
+    session = OnlineSession(config())
+    session.restore(iter(as_restored(first)), next_index=len(first))  # a generator: read once, a tile at a time
+    path = session.save_map(tmp_path / 'maps')
+    points, confidence = session.snapshot()
+    write_ply(tmp_path / 'one_write.ply', points, {'confidence': confidence})
+    assert len(first) > 1 and path.read_bytes() == (tmp_path / 'one_write.ply').read_bytes()
+    back, fields = read_ply(path)
+    np.testing.assert_allclose(back, np.concatenate([r.points for _, r in first]), rtol=0, atol=1e-5)
+    np.testing.assert_allclose(fields['confidence'], np.concatenate([r.confidence for _, r in first]), rtol=2 ** -11,
+                               atol=0)

@@ -106,10 +106,12 @@ class _Stored:
         return self.origin + self.offsets[pick].astype(np.float64)
 
     def confidence32(self, pick: np.ndarray | slice = slice(None)) -> np.ndarray:
+        """(P,) float32 confidence (or that at ``pick``)."""
         return self.confidence[pick].astype(np.float32)
 
     @property
     def nbytes(self) -> int:
+        """Bytes of its arrays, its record's included."""
         arrays = [self.origin, self.offsets, self.confidence, self.keys, self.coarse, self.box]
         if self.record is not None:
             r = self.record
@@ -175,6 +177,7 @@ def _index_dtype(count: int) -> type[np.unsignedinteger]:
 
 #: the box of a tile without points: it overlaps nothing
 _NO_BOX = np.array([[np.iinfo(np.int64).max] * 3, [-1] * 3], dtype=np.int64)
+_NO_BOX.flags.writeable = False
 
 
 def _voxel_box(voxel_keys: np.ndarray) -> np.ndarray:
@@ -263,10 +266,11 @@ class MapStore:
         if record is not None and (len(record.group) != len(points) or len(record.centroids) != len(keys)):
             raise GdmError(f'tile record disagrees: {len(record.group)} groups for {len(points)} points, '
                            f'{len(record.centroids)} centroids for {len(keys)} keys')
-        # a whole metre, so that the offsets of tiles that meet are rounded alike
-        origin = np.round(0.5 * (points.min(axis=0) + points.max(axis=0))) if len(points) else np.zeros(3)
+        # the middle of its box to a whole metre (its finite points: one NaN must not make the whole tile NaN)
+        finite = points[np.isfinite(points).all(axis=1)]
+        origin = np.round(0.5 * (finite.min(axis=0) + finite.max(axis=0))) if len(finite) else np.zeros(3)
         self._append(record, origin, (points - origin).astype(np.float32), confidence.astype(np.float16),
-                     np.asarray(keys, dtype=np.int64))
+                     np.array(keys, dtype=np.int64))  # a copy: the store makes its arrays read-only
 
     def _append(self, record: TileRecord | None, origin: np.ndarray, offsets: np.ndarray, confidence: np.ndarray,
                 keys: np.ndarray) -> _Stored:
