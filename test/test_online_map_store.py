@@ -126,7 +126,7 @@ def test_a_tile_costs_at_most_16_bytes_a_point_plus_its_voxel_view_and_cells():
     # origin and the voxel box of each tile
     assert {r.group.dtype for r in store.records} == {np.dtype(np.uint16)}
     assert {t.coarse.dtype for t in store._stored} == {np.dtype(np.uint16)}
-    assert store.nbytes <= 16 * points + 2 * coarse + 16 * cells + geometry + 72 * store.tiles
+    assert store.nbytes <= 16 * points + 2 * coarse + 16 * cells + geometry + 24 * store.tiles + store._boxes.nbytes
     assert store.nbytes / points <= 24.0  # here 1 in 8 points has a centroid; the float64 layout held 36-72 B
 
 

@@ -150,7 +150,7 @@ def run(km: float, sample: float) -> dict[str, Any]:
             store.add_tile(*shifted(tile, copy * sample, config.corridor.spacing, index))
             index += 1
         copy += 1
-        if int((copy * sample) // 1000) > len(rows):
+        if int((copy * sample) // 1000) > len(rows) or (copy + 1) * sample > km * 1000.0 + 1e-9:  # and the last
             store.view()  # what the node publishes after each tile: at most max_points
             rows.append({'km': round(copy * sample / 1000.0, 2), 'points': len(store),
                          'store_mib': round(store_bytes(store) / 2 ** 20, 1),

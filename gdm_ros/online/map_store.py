@@ -12,9 +12,8 @@ multi-million-point map on every tile is wasteful, so above ``max_points`` the p
 one: each tile keeps the indices of its points that are the first in a voxel no earlier tile holds (maintained tile
 by tile, never recomputed over the whole map) and the view is gathered from them, strided to the cap tile by tile.
 
-Nothing but :meth:`MapStore.full` (for small maps and tests) copies the whole map at once: :meth:`MapStore.chunks`
-gives it tile by tile (to stream a PLY), :meth:`MapStore.view` is at most ``max_points``, and a correction rewrites
-one tile at a time.
+Only :meth:`MapStore.full` (small maps, tests) copies the whole map: :meth:`MapStore.chunks` gives it tile by tile
+(to stream a PLY), :meth:`MapStore.view` is at most ``max_points``, a correction rewrites one tile at a time.
 
 Corrections (:meth:`MapStore.follow`): every tile added with its geometry (:class:`TileRecord`: stations by arc
 length, centroids, the centroid of each point) follows a corrected track by the rigid fit of its stations
@@ -90,7 +89,6 @@ class _Stored:
         confidence: (P,) float16.
         keys: int64 cell keys it covered.
         coarse: sorted indices of its points in the voxel view (uint16 or uint32).
-        box: (2, 3) int64 lowest and highest voxel indices of its points (as packed by ``point_voxel_keys``).
     """
 
     record: TileRecord | None
@@ -99,7 +97,6 @@ class _Stored:
     confidence: np.ndarray
     keys: np.ndarray
     coarse: np.ndarray
-    box: np.ndarray
 
     def points(self, pick: np.ndarray | slice = slice(None)) -> np.ndarray:
         """(P, 3) float64 world points (or those at ``pick``)."""
@@ -112,7 +109,7 @@ class _Stored:
     @property
     def nbytes(self) -> int:
         """Bytes of its arrays, its record's included."""
-        arrays = [self.origin, self.offsets, self.confidence, self.keys, self.coarse, self.box]
+        arrays = [self.origin, self.offsets, self.confidence, self.keys, self.coarse]
         if self.record is not None:
             r = self.record
             arrays += [r.station_s, r.stations, r.centroids, r.group]
@@ -122,8 +119,7 @@ class _Stored:
 class MovedTile:
     """A tile a correction moved: the record after the move and its points now (doubled cells dropped).
 
-    Its points are decoded from the store on each access, so that a correction that moves every tile of a long map
-    does not hold a second, float64, copy of it.
+    Its points are decoded on each access: a correction that moves every tile must not hold a float64 copy of all.
     """
 
     def __init__(self, record: TileRecord, stored: _Stored) -> None:
@@ -157,13 +153,49 @@ def _sorted_insert(sorted_keys: np.ndarray, keys: np.ndarray) -> tuple[np.ndarra
         ``(merged, new)``: the merged sorted array and a mask of the ``keys`` that were not in it yet.
     """
     keys = np.asarray(keys, dtype=np.int64)
+    present = _member(sorted_keys, keys)
+    fresh = np.unique(keys[~present])
+    merged = np.insert(sorted_keys, np.searchsorted(sorted_keys, fresh), fresh)
+    return merged, ~present
+
+
+def _member(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """(K,) bool: which of ``keys`` the sorted array holds."""
     at = np.searchsorted(sorted_keys, keys)
     present = np.zeros(len(keys), dtype=bool)
     inside = at < len(sorted_keys)
     present[inside] = sorted_keys[at[inside]] == keys[inside]
-    fresh = np.unique(keys[~present])
-    merged = np.insert(sorted_keys, np.searchsorted(sorted_keys, fresh), fresh)
-    return merged, ~present
+    return present
+
+
+class _CellKeys:
+    """Sorted unique int64 keys as a large sorted array and a small one that new keys join, folded into the large
+    one when :attr:`array` is read or the small one reaches 1/16 of it: a correction, which adds every tile again
+    without reading the keys, moves 1/16 of them a tile instead of all of them (100 km: ~4 M cells, 32 MB)."""
+
+    def __init__(self) -> None:
+        self._big = np.empty(0, dtype=np.int64)
+        self._small = np.empty(0, dtype=np.int64)
+
+    def holds(self, keys: np.ndarray) -> np.ndarray:
+        """(K,) bool: which of ``keys`` are in the set."""
+        return _member(self._big, keys) | _member(self._small, keys)
+
+    def add(self, keys: np.ndarray) -> None:
+        self._small, _ = _sorted_insert(self._small, keys)
+        if 16 * len(self._small) > len(self._big):
+            self._fold()
+
+    @property
+    def array(self) -> np.ndarray:
+        """All the keys, sorted (a new array after each change: a job may hold the last one)."""
+        self._fold()
+        return self._big
+
+    def _fold(self) -> None:
+        if len(self._small):
+            self._big, _ = _sorted_insert(self._big, self._small)
+            self._small = np.empty(0, dtype=np.int64)
 
 
 #: how many of the last tiles' view voxels are kept at hand
@@ -175,15 +207,13 @@ def _index_dtype(count: int) -> type[np.unsignedinteger]:
     return np.uint16 if count <= 1 << 16 else np.uint32
 
 
-#: the box of a tile without points: it overlaps nothing
 _NO_BOX = np.array([[np.iinfo(np.int64).max] * 3, [-1] * 3], dtype=np.int64)
-_NO_BOX.flags.writeable = False
 
 
 def _voxel_box(voxel_keys: np.ndarray) -> np.ndarray:
     """(2, 3) lowest and highest voxel indices of packed voxel keys."""
     if not len(voxel_keys):
-        return _NO_BOX
+        return _NO_BOX  # overlaps nothing
     mask = (1 << BITS) - 1
     idx = np.stack([voxel_keys >> (2 * BITS), (voxel_keys >> BITS) & mask, voxel_keys & mask], axis=1)
     return np.stack([idx.min(axis=0), idx.max(axis=0)])
@@ -216,7 +246,9 @@ class MapStore:
         self._reset()
 
     def _reset(self) -> None:
-        self._keys = np.empty(0, dtype=np.int64)
+        self._keys = _CellKeys()
+        # (T, 2, 3) lowest and highest voxel indices of each tile's points (as point_voxel_keys packs them)
+        self._boxes = np.empty((64, 2, 3), dtype=np.int64)  # grown by doubling
         self._stored: list[_Stored] = []  # in the order first made
         # the voxels the view took from the last few tiles (sorted keys) by their place in _stored: the next tile
         # usually meets the one before it, and recomputing those is most of a tile's cost
@@ -234,7 +266,7 @@ class MapStore:
     @property
     def keys(self) -> np.ndarray:
         """Sorted unique int64 1 m cell keys covered so far (pass as ``skip_keys`` to the next tile)."""
-        return self._keys
+        return self._keys.array
 
     @property
     def records(self) -> list[TileRecord]:
@@ -244,7 +276,7 @@ class MapStore:
     @property
     def nbytes(self) -> int:
         """Bytes held in the store's arrays (points, confidence, records, cell keys, the voxel view's indices)."""
-        return sum(t.nbytes for t in self._stored) + self._keys.nbytes
+        return sum(t.nbytes for t in self._stored) + self._keys.array.nbytes + self._boxes.nbytes
 
     def add_tile(self, points: np.ndarray, confidence: np.ndarray, keys: np.ndarray,
                  record: TileRecord | None = None) -> None:
@@ -278,12 +310,15 @@ class MapStore:
         if record is not None:
             record = replace(record, group=_frozen(np.asarray(record.group).astype(_index_dtype(len(keys)))))
         stored = _Stored(record, _frozen(origin), _frozen(offsets), _frozen(confidence), _frozen(keys),
-                         _frozen(np.empty(0, dtype=np.uint16)), _NO_BOX)
-        self._keys, _ = _sorted_insert(self._keys, keys)
+                         _frozen(np.empty(0, dtype=np.uint16)))
+        self._keys.add(keys)
         coarse, taken, box = self._first_in_voxels(stored.points())
-        stored = replace(stored, coarse=_frozen(coarse.astype(_index_dtype(len(offsets)))), box=_frozen(box))
+        stored = replace(stored, coarse=_frozen(coarse.astype(_index_dtype(len(offsets)))))
         self._recent[len(self._stored)] = taken
         self._recent.pop(len(self._stored) - _RECENT, None)
+        if len(self._stored) == len(self._boxes):
+            self._boxes = np.concatenate([self._boxes, np.empty_like(self._boxes)])
+        self._boxes[len(self._stored)] = box
         self._stored.append(stored)
         self._points += len(offsets)
         self._coarse += len(stored.coarse)
@@ -302,7 +337,7 @@ class MapStore:
         keys, first = np.unique(vk, return_index=True)
         box = _voxel_box(keys)
         if self._stored and len(keys):
-            boxes = np.stack([t.box for t in self._stored])
+            boxes = self._boxes[:len(self._stored)]
             meets = np.all((boxes[:, 0] <= box[1]) & (boxes[:, 1] >= box[0]), axis=1)
             for i in np.flatnonzero(meets).tolist():
                 if not len(keys):
@@ -362,10 +397,7 @@ class MapStore:
     def _drop_doubles(self, record: TileRecord, points: np.ndarray, confidence: np.ndarray,
                       keys: np.ndarray) -> tuple[TileRecord, np.ndarray, np.ndarray, np.ndarray]:
         """The tile without the centroids (and their points) whose cell an earlier tile covers: first made wins."""
-        at = np.searchsorted(self._keys, keys)
-        taken = np.zeros(len(keys), dtype=bool)
-        inside = at < len(self._keys)
-        taken[inside] = self._keys[at[inside]] == keys[inside]
+        taken = self._keys.holds(keys)
         if not taken.any():
             return record, points, confidence, keys
         remap = np.cumsum(~taken) - 1
