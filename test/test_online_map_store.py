@@ -236,3 +236,22 @@ def test_the_view_holds_each_voxel_once_when_a_loop_comes_back_past_the_recent_t
     assert len(np.unique(vk)) == len(vk) == len(np.unique(point_voxel_keys(store.full()[0], 1.0)))
     store.add_tile(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int64))  # an empty tile meets nothing
     assert store.tiles == 9 and len(store) == 16000
+
+
+def test_a_correction_that_fails_leaves_the_map_as_it_was():
+    rng = np.random.default_rng(12)
+    store = MapStore(max_points=10**6, voxel=0.5)
+    for i in range(3):
+        store.add_tile(*road_tile(i, 30.0 * i, rng, width=4.0))
+    before, keys = store.full()[0], store.keys
+
+    def broken(s: np.ndarray) -> np.ndarray:
+        if s[0] >= 60.0:  # the last tile's stations: the first two were fitted already
+            raise GdmError('no pose there')
+        return np.column_stack([s + 1.0, np.zeros_like(s), np.zeros_like(s)])
+
+    with pytest.raises(GdmError):
+        store.follow(broken, bend=1.0)
+    assert store.tiles == 3 and len(store.records) == 3
+    np.testing.assert_array_equal(store.full()[0], before)
+    np.testing.assert_array_equal(store.keys, keys)

@@ -31,7 +31,7 @@ import numpy as np
 
 from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import GdmError
-from gdm_ros.online.corrections import rigid_fit
+from gdm_ros.online.corrections import RigidFit, rigid_fit
 from gdm_ros.voxels import BITS, point_voxel_keys
 
 
@@ -80,16 +80,9 @@ class TileRecord:
 
 @dataclass(frozen=True)
 class _Stored:
-    """One tile as the store holds it (arrays read-only, never changed: a correction makes a new one).
-
-    Attributes:
-        record: its geometry, or None (a restored tile).
-        origin: (3,) float64 world position its offsets are measured from.
-        offsets: (P, 3) float32 points minus ``origin``.
-        confidence: (P,) float16.
-        keys: int64 cell keys it covered.
-        coarse: sorted indices of its points in the voxel view (uint16 or uint32).
-    """
+    """One tile as the store holds it (arrays read-only, never changed: a correction makes a new one): its record
+    (None: restored), a float64 ``origin``, (P, 3) float32 ``offsets`` (points minus it), (P,) float16
+    ``confidence``, its int64 cell ``keys`` and ``coarse``, the sorted indices of its points in the voxel view."""
 
     record: TileRecord | None
     origin: np.ndarray
@@ -363,17 +356,18 @@ class MapStore:
         Returns:
             The tiles moved, those removed, and the points dropped because their cell is now mapped twice.
         """
-        old = self._stored[::-1]
+        # the fits first (a tile's stations only): what can fail fails before the map is taken apart
+        fits = [None if t.record is None else self._fit(t.record, positions_at_s) for t in self._stored]
+        old, fits = self._stored[::-1], fits[::-1]
         self._reset()
         moved, removed = [], []
         kept = 0
         while old:
-            tile = old.pop()  # a moved tile's old arrays go as soon as it is rewritten, not after the loop
+            tile, fitted = old.pop(), fits.pop()  # a moved tile's old arrays go as soon as it is rewritten
             record, origin, offsets, keys = tile.record, tile.origin, tile.offsets, tile.keys
             is_moved = False
-            if record is not None:
-                new = positions_at_s(record.station_s)
-                fit = rigid_fit(record.stations, new)
+            if record is not None and fitted is not None:
+                fit, new = fitted
                 if fit.residual > bend:
                     removed.append(record)
                     continue
@@ -393,6 +387,12 @@ class MapStore:
             if is_moved and stored.record is not None:
                 moved.append(MovedTile(stored.record, stored))
         return Followed(moved, removed, kept - self._points)
+
+    @staticmethod
+    def _fit(record: TileRecord, positions_at_s: Callable[[np.ndarray], np.ndarray]) -> tuple[RigidFit, np.ndarray]:
+        """The rigid motion of a tile's stations onto the corrected track, and the corrected stations."""
+        new = positions_at_s(record.station_s)
+        return rigid_fit(record.stations, new), new
 
     def _drop_doubles(self, record: TileRecord, points: np.ndarray, confidence: np.ndarray,
                       keys: np.ndarray) -> tuple[TileRecord, np.ndarray, np.ndarray, np.ndarray]:
