@@ -70,12 +70,12 @@ def test_voxel_keys_distinguish_axes_and_negative_coordinates():
 
 
 def test_sorted_insert_merges_without_duplicates():
-    from gdm_ros.online.map_store import _sorted_insert
+    from gdm_ros.online.cell_keys import sorted_insert
 
-    merged, fresh = _sorted_insert(np.array([2, 5, 9], dtype=np.int64), np.array([9, 1, 5, 7, 7, 12]))
+    merged, fresh = sorted_insert(np.array([2, 5, 9], dtype=np.int64), np.array([9, 1, 5, 7, 7, 12]))
     assert merged.tolist() == [1, 2, 5, 7, 9, 12]
     assert fresh.tolist() == [False, True, False, True, True, True]
-    merged, fresh = _sorted_insert(np.empty(0, np.int64), np.array([3, 3]))
+    merged, fresh = sorted_insert(np.empty(0, np.int64), np.array([3, 3]))
     assert merged.tolist() == [3] and fresh.all()
 
 
@@ -255,3 +255,29 @@ def test_a_correction_that_fails_leaves_the_map_as_it_was():
     assert store.tiles == 3 and len(store.records) == 3
     np.testing.assert_array_equal(store.full()[0], before)
     np.testing.assert_array_equal(store.keys, keys)
+
+
+def test_a_correction_of_the_last_stretch_keeps_the_tiles_before_it_as_they_are():
+    """Only the tiles from the first one the correction changes are rebuilt; the result is that of a rebuild."""
+    rng = np.random.default_rng(13)
+    tiles = [road_tile(i, 30.0 * i, rng, width=4.0) for i in range(6)]
+    store, fresh = MapStore(max_points=10**6, voxel=0.5), MapStore(max_points=10**6, voxel=0.5)
+    for t in tiles:
+        store.add_tile(*t)
+    before = list(store._stored)
+
+    def corrected(s: np.ndarray) -> np.ndarray:  # the last two tiles (from 120 m on) come back 2 m to the side
+        return np.column_stack([s, np.where(s >= 120.0, 2.0, 0.0), np.zeros_like(s)])
+
+    followed = store.follow(corrected, bend=0.5)
+    assert [m.record.index for m in followed.moved] == [4, 5] and not followed.removed
+    assert all(a is b for a, b in zip(store._stored[:4], before[:4]))  # untouched, not rewritten
+    for points, confidence, keys, record in tiles[:4]:
+        fresh.add_tile(points, confidence, keys, record)
+    for m in followed.moved:
+        fresh.add_tile(m.points, m.confidence, cell_keys_of(m.record.centroids), m.record)
+    np.testing.assert_array_equal(store.full()[0], fresh.full()[0])
+    np.testing.assert_array_equal(store.view()[0], fresh.view()[0])
+    np.testing.assert_array_equal(store.keys, fresh.keys)
+    assert store.tiles == 6 and len(store) == len(fresh) and store._coarse == fresh._coarse
+    assert store.follow(corrected, bend=0.5).moved == []  # nothing moved since: nothing rebuilt

@@ -19,8 +19,9 @@ Corrections (:meth:`MapStore.follow`): every tile added with its geometry (:clas
 length, centroids, the centroid of each point) follows a corrected track by the rigid fit of its stations
 (:mod:`gdm_ros.online.corrections`), or is removed to be imagined again where the correction bends it more than
 ``bend`` metres. The map is then rebuilt in the order the tiles were first made, and a cell that two tiles now
-cover stays with the first (its points in the later tile are dropped). A correction costs O(map) time but only a
-tile's memory beyond the map; tiles cost O(tile). Pure numpy.
+cover stays with the first (its points in the later tile are dropped). The tiles before the first one the
+correction changes stay as they are; from that one on, the map is rebuilt: a correction costs the tiles it reaches
+back to (plus O(cells) for the cell keys) and only a tile's memory beyond the map; tiles cost O(tile). Pure numpy.
 """
 from __future__ import annotations
 
@@ -31,6 +32,7 @@ import numpy as np
 
 from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import GdmError
+from gdm_ros.online.cell_keys import CellKeys
 from gdm_ros.online.corrections import RigidFit, rigid_fit
 from gdm_ros.voxels import BITS, point_voxel_keys
 
@@ -139,58 +141,6 @@ class Followed:
     dropped_points: int
 
 
-def _sorted_insert(sorted_keys: np.ndarray, keys: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Merge ``keys`` into a sorted unique array in O(n log m + m) (one memmove, no re-sort of the whole set).
-
-    Returns:
-        ``(merged, new)``: the merged sorted array and a mask of the ``keys`` that were not in it yet.
-    """
-    keys = np.asarray(keys, dtype=np.int64)
-    present = _member(sorted_keys, keys)
-    fresh = np.unique(keys[~present])
-    merged = np.insert(sorted_keys, np.searchsorted(sorted_keys, fresh), fresh)
-    return merged, ~present
-
-
-def _member(sorted_keys: np.ndarray, keys: np.ndarray) -> np.ndarray:
-    """(K,) bool: which of ``keys`` the sorted array holds."""
-    at = np.searchsorted(sorted_keys, keys)
-    present = np.zeros(len(keys), dtype=bool)
-    inside = at < len(sorted_keys)
-    present[inside] = sorted_keys[at[inside]] == keys[inside]
-    return present
-
-
-class _CellKeys:
-    """Sorted unique int64 keys as a large sorted array and a small one that new keys join, folded into the large
-    one when :attr:`array` is read or the small one reaches 1/16 of it: a correction, which adds every tile again
-    without reading the keys, moves 1/16 of them a tile instead of all of them (100 km: ~4 M cells, 32 MB)."""
-
-    def __init__(self) -> None:
-        self._big = np.empty(0, dtype=np.int64)
-        self._small = np.empty(0, dtype=np.int64)
-
-    def holds(self, keys: np.ndarray) -> np.ndarray:
-        """(K,) bool: which of ``keys`` are in the set."""
-        return _member(self._big, keys) | _member(self._small, keys)
-
-    def add(self, keys: np.ndarray) -> None:
-        self._small, _ = _sorted_insert(self._small, keys)
-        if 16 * len(self._small) > len(self._big):
-            self._fold()
-
-    @property
-    def array(self) -> np.ndarray:
-        """All the keys, sorted (a new array after each change: a job may hold the last one)."""
-        self._fold()
-        return self._big
-
-    def _fold(self) -> None:
-        if len(self._small):
-            self._big, _ = _sorted_insert(self._big, self._small)
-            self._small = np.empty(0, dtype=np.int64)
-
-
 #: how many of the last tiles' view voxels are kept at hand
 _RECENT = 4
 
@@ -210,6 +160,11 @@ def _voxel_box(voxel_keys: np.ndarray) -> np.ndarray:
     mask = (1 << BITS) - 1
     idx = np.stack([voxel_keys >> (2 * BITS), (voxel_keys >> BITS) & mask, voxel_keys & mask], axis=1)
     return np.stack([idx.min(axis=0), idx.max(axis=0)])
+
+
+def _changes(record: TileRecord, fit: RigidFit, new: np.ndarray, bend: float) -> bool:
+    """Whether a correction moves the tile (its stations moved) or removes it (bent more than ``bend``)."""
+    return fit.residual > bend or float(np.abs(new - record.stations).max(initial=0.0)) > 1e-9
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -239,7 +194,7 @@ class MapStore:
         self._reset()
 
     def _reset(self) -> None:
-        self._keys = _CellKeys()
+        self._keys = CellKeys()
         # (T, 2, 3) lowest and highest voxel indices of each tile's points (as point_voxel_keys packs them)
         self._boxes = np.empty((64, 2, 3), dtype=np.int64)  # grown by doubling
         self._stored: list[_Stored] = []  # in the order first made
@@ -358,8 +313,15 @@ class MapStore:
         """
         # the fits first (a tile's stations only): what can fail fails before the map is taken apart
         fits = [None if t.record is None else self._fit(t.record, positions_at_s) for t in self._stored]
-        old, fits = self._stored[::-1], fits[::-1]
-        self._reset()
+        first = next((i for i, (tile, fitted) in enumerate(zip(self._stored, fits))
+                      if tile.record is not None and fitted is not None and _changes(tile.record, *fitted, bend)), None)
+        if first is None:
+            return Followed([], [], 0)
+        # the tiles before the first one that changes keep their place, cells and view voxels: a loop closure
+        # usually corrects the last stretch only, and rebuilding the whole map for it cost 7 ms a tile (100 km: 24 s)
+        old, fits = self._stored[first:][::-1], fits[first:][::-1]
+        self._truncate(first)
+        kept_before = self._points
         moved, removed = [], []
         kept = 0
         while old:
@@ -386,7 +348,18 @@ class MapStore:
             stored = self._append(record, origin, offsets, confidence, keys)
             if is_moved and stored.record is not None:
                 moved.append(MovedTile(stored.record, stored))
-        return Followed(moved, removed, kept - self._points)
+        return Followed(moved, removed, kept - (self._points - kept_before))
+
+    def _truncate(self, count: int) -> None:
+        """Keep the first ``count`` tiles only (their cells rebuilt from their own keys: O(cells), no tile work)."""
+        kept = self._stored[:count]
+        self._keys = CellKeys()
+        if kept:
+            self._keys.add(np.concatenate([t.keys for t in kept]))
+        self._stored = kept
+        self._recent = {i: taken for i, taken in self._recent.items() if i < count}
+        self._points = sum(len(t.offsets) for t in kept)
+        self._coarse = sum(len(t.coarse) for t in kept)
 
     @staticmethod
     def _fit(record: TileRecord, positions_at_s: Callable[[np.ndarray], np.ndarray]) -> tuple[RigidFit, np.ndarray]:
