@@ -12,17 +12,15 @@ tile schedule, the sparse-return buffer, the map and its corrections live in
 :class:`gdm_ros.online.session.OnlineSession` (ROS-free, thread-safe). Threading: subscription callbacks convert
 and hand the data to the session, never blocking. One worker thread (:class:`gdm_ros.online.worker.TileWorker`)
 owns the model; it wakes on new data, follows corrections, claims the due tiles and imagines them. Finished
-messages are packed in that thread (a tile before the whole map, so that it need not wait for it), go back to the
-executor through a guard condition and are published there.
+messages are packed in that thread (:mod:`gdm_ros.ros.node_outbox`: a tile before the whole map, so that it need
+not wait for it), go back to the executor through a guard condition and are published there.
 """
 from __future__ import annotations
 
 import math
 import os
-import queue
 import sys
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,36 +35,14 @@ from sensor_msgs.msg import PointCloud2, Range
 from std_srvs.srv import Trigger
 
 from gdm_ros.errors import ConfigError, GdmError, PathError, PointCloudError
-from gdm_ros.imagine import ImaginedMap
-from gdm_ros.online.jobs import Correction, MapUpdate, TileJob
-from gdm_ros.online.scheduler import TileSpan
 from gdm_ros.online.session import OnlineSession, load_model
 from gdm_ros.online.worker import TileWorker
 from gdm_ros.ros import params, qos, spin
 from gdm_ros.ros.node_journal import NodeJournal
 from gdm_ros.ros.path_input import PathInput, read_path
-from gdm_ros.ros.pointcloud2 import from_pointcloud2, pack_cloud, stamp_to_ns, to_pointcloud2
-from gdm_ros.ros.pointcloud2_cdr import serialize_cloud
+from gdm_ros.ros.node_outbox import Outbox
+from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns
 from gdm_ros.ros.poses import PoseSeries, from_odometry
-
-@dataclass(frozen=True)
-class _Outgoing:
-    """What the worker hands the executor to publish.
-
-    Attributes:
-        tiles: tile messages, each with "replaces a tile".
-        whole_map: the serialized whole map, or None (a tile goes out before the map is packed).
-        line: the log line ('' for none).
-        latency_of: the span the tile completes: its latency is logged when the tile is on the wire.
-        completes: the span that counts as published once this whole map is on the wire.
-    """
-
-    tiles: list[tuple[PointCloud2, bool]] = field(default_factory=list)
-    whole_map: bytes | None = None
-    line: str = ''
-    latency_of: TileSpan | None = None
-    completes: TileSpan | None = None
-
 
 class ImagineNode(Node):
     """The imagine_node ROS 2 node. It never spins itself: add it to an executor (see :func:`main`).
@@ -87,7 +63,7 @@ class ImagineNode(Node):
         node_cfg = self.session.config.node
         self._path_input = PathInput(self.session, lambda: self.get_clock().now().nanoseconds)
         self._journal, restored = NodeJournal.start(node_cfg.journal, self.session, self.get_logger())
-        self._outbox: queue.SimpleQueue[_Outgoing] = queue.SimpleQueue()
+        self._outbox = Outbox(lambda: self.session.frame, self._journal, lambda: self._guard.trigger())
         self.tile_latencies: list[float] = []  # seconds from the completing input to publication
         self._destroying = False
 
@@ -109,9 +85,8 @@ class ImagineNode(Node):
         self._guard = self.create_guard_condition(self._publish_results, callback_group=outputs)
         self.add_on_set_parameters_callback(self._on_set_parameters)
         if restored is not None:  # the journal's map goes out first, latched
-            self._hand_over(_Outgoing(whole_map=self._whole_map(restored.map.points, restored.map.confidence,
-                                                                restored.stamp), line=restored.line))
-        self._worker = TileWorker(self.session, model, self._send_tile, self._send_correction, self.get_logger())
+            self._outbox.whole_map(restored.map.points, restored.map.confidence, restored.stamp, restored.line)
+        self._worker = TileWorker(self.session, model, self._outbox.tile, self._outbox.correction, self.get_logger())
         self._worker.start()
         self.get_logger().info(
             f'imagining with {model_name}, mode {self.session.config.corridor.mode}, tiles of '
@@ -160,35 +135,6 @@ class ImagineNode(Node):
                                     'range')
 
     # ------------------------------------------------------------------ results (packed in the worker thread)
-    def _cloud(self, points: np.ndarray, confidence: np.ndarray, stamp: int) -> PointCloud2:
-        return to_pointcloud2(points, {'confidence': confidence}, self.session.frame, stamp)
-
-    def _whole_map(self, points: np.ndarray, confidence: np.ndarray, stamp: int) -> bytes:
-        """Serialized directly (up to max_map_points points: a rclpy message would cost two more copies)."""
-        return serialize_cloud(pack_cloud(points, {'confidence': confidence}), self.session.frame, stamp)
-
-    def _hand_over(self, item: _Outgoing) -> None:
-        self._outbox.put(item)
-        self._guard.trigger()
-
-    def _send_tile(self, job: TileJob, result: ImaginedMap, update: MapUpdate) -> None:
-        """Pack a finished tile off the executor and hand it over; then the whole map (the tile need not wait)."""
-        t0 = time.perf_counter()
-        tile_msg = self._cloud(result.points, result.confidence, job.stamp)
-        line = job.report(result, update, time.perf_counter() - t0) + (' (replaces a tile)' if job.replaces else '')
-        self._journal.tile(tile_msg, job.span.index, result.centroids, job.replaces)  # on disk before on the wire
-        self._hand_over(_Outgoing(tiles=[(tile_msg, job.replaces)], line=line, latency_of=job.span))
-        self._hand_over(_Outgoing(whole_map=self._whole_map(update.points, update.confidence, job.stamp),
-                                  completes=job.span))
-
-    def _send_correction(self, correction: Correction) -> None:
-        """The map followed a correction: the moved tiles go out as replacements, then the whole map."""
-        tiles = [(self._cloud(m.points, m.confidence, m.record.stamp), True) for m in correction.moved]
-        for moved, (msg, _) in zip(correction.moved, tiles):
-            self._journal.tile(msg, moved.record.index, moved.record.centroids, True)
-        whole = self._whole_map(correction.map.points, correction.map.confidence, correction.stamp)
-        self._hand_over(_Outgoing(tiles=tiles, whole_map=whole, line=correction.describe()))
-
     def _publish_results(self) -> None:
         try:
             self._publish_waiting()
@@ -197,25 +143,19 @@ class ImagineNode(Node):
                 raise
 
     def _publish_waiting(self) -> None:
-        """Publish what the worker handed over, in order; of several whole maps waiting, only the newest."""
-        whole_map, completed = None, []
-        while not self._outbox.empty():
-            item = self._outbox.get()
-            for msg, replaces in item.tiles:
-                (self._replaced_pub if replaces else self._tile_pub).publish(msg)
-            if item.whole_map is not None:
-                whole_map = item.whole_map
-            if item.completes is not None:
-                completed.append(item.completes)
-            if item.latency_of is not None:
-                latency = time.monotonic() - item.latency_of.due_since
-                self.tile_latencies.append(latency)
-                self.get_logger().info(f'{item.line}; on the wire {latency:.2f} s after the track completed it')
-            elif item.line:
-                self.get_logger().info(item.line)
-        if whole_map is not None:
-            self._map_pub.publish(whole_map)
-        for span in completed:  # after the map that holds them: ~/finish returns once the whole map is out
+        waiting = self._outbox.drain()
+        for msg, replaces in waiting.tiles:
+            (self._replaced_pub if replaces else self._tile_pub).publish(msg)
+        for line, span in waiting.lines:
+            if span is None:
+                self.get_logger().info(line)
+                continue
+            latency = time.monotonic() - span.due_since
+            self.tile_latencies.append(latency)
+            self.get_logger().info(f'{line}; on the wire {latency:.2f} s after the track completed it')
+        if waiting.whole_map is not None:
+            self._map_pub.publish(waiting.whole_map)
+        for span in waiting.completed:  # after the map that holds them: ~/finish returns once the whole map is out
             self.session.published(span)
 
     # ----------------------------------------------------------------------------------------- services
