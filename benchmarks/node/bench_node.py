@@ -22,13 +22,14 @@ In Mode 3 (``--mode 3``) the driver also publishes sparse returns on ``sparse_po
 default 50 as in the paper), each in ``base_link`` stamped like the pose it comes with (see
 :func:`sparse_returns`); the node places them by the pose at that stamp, as it would a real sensor's.
 
-Examples (the first is the command behind the imagine_node section of benchmarks/RESULTS.md, which
-``make benchmark`` copies from the ``--json`` file; the others are the Mode 3 runs at 10 and 20 m/s)::
+The commands behind the imagine_node section of benchmarks/RESULTS.md (``make benchmark`` copies every
+``benchmarks/node/results*.json`` there)::
 
-    .venv/bin/python benchmarks/node/bench_node.py --length 10000 --speed 10 --rate 20 \\
-        --json benchmarks/node/results.json
-    .venv/bin/python benchmarks/node/bench_node.py --mode 3 --length 10000 --speed 10 --json /tmp/mode3_10.json
-    .venv/bin/python benchmarks/node/bench_node.py --mode 3 --length 10000 --speed 20 --json /tmp/mode3_20.json
+    .venv/bin/python benchmarks/node/bench_node.py --mode 3 --length 2000 --speed 10 --json benchmarks/node/results.json
+    .venv/bin/python benchmarks/node/bench_node.py --mode 3 --length 2000 --speed 15 \\
+        --json benchmarks/node/results_15mps.json
+    .venv/bin/python benchmarks/node/bench_node.py --mode 3 --length 2000 --speed 20 \\
+        --json benchmarks/node/results_20mps.json
 """
 from __future__ import annotations
 
