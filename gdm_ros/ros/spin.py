@@ -56,18 +56,24 @@ class StopRequest:
         self._starting = False
 
 
-def spin_until_stopped(node: Node, stop: StopRequest, on_stop: Callable[[], None], num_threads: int = 2) -> None:
-    """Spin ``node`` in a multi-threaded executor until ``stop`` is requested, then shut everything down.
+def spin_until_stopped(node: Node, stop: StopRequest, on_stop: Callable[[], None]) -> None:
+    """Spin ``node`` in a single-threaded executor until ``stop`` is requested, then shut everything down.
 
     ``on_stop()`` runs in the main thread while the executor still spins and the context is valid, so it may log,
     publish and answer services. Then the executor, the node and rclpy are shut down, in that order. A callback
     that raises ends the spinning too (its traceback is printed by rclpy).
+
+    Single-threaded because rclpy's executors rebuild their wait set in Python on every wake-up, holding the GIL
+    that imagine_node's model thread needs between two torch calls, and the multi-threaded one adds a thread pool,
+    its futures and more wake-ups to that: on a 41 s drive with a 25 Hz path (stage-1 baseline, so the executor is
+    most of the work) the node's process used 8.4 s of CPU instead of 11.3 s (benchmarks/node/RESULTS.md). Every
+    callback of the node is short; a ``~/save_map`` of a long map holds the inputs back while it writes.
     """
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
 
     stop.started()
-    executor = MultiThreadedExecutor(num_threads=num_threads)
+    executor = SingleThreadedExecutor()
     executor.add_node(node)
     spinner = threading.Thread(target=executor.spin, name='executor', daemon=True)
     spinner.start()
