@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import struct
 
+import numpy as np
+
 from gdm_ros.ros.pointcloud2 import PackedCloud
 
 _CDR_LE = b'\x00\x01\x00\x00'
@@ -62,4 +64,5 @@ def serialize_cloud(packed: PackedCloud, frame_id: str, stamp_ns: int) -> bytes:
     out.uint8(0)  # is_bigendian: pack_cloud writes little-endian
     out.uint32(packed.point_step, packed.row_step, packed.data.nbytes)
     tail = b'\x01' if packed.is_dense else b'\x00'
-    return b''.join((_CDR_LE, bytes(out.body), packed.data.tobytes(), tail))
+    # join reads the points through the buffer protocol: one copy of them (a tobytes() first would be two)
+    return b''.join((_CDR_LE, out.body, np.ascontiguousarray(packed.data), tail))
