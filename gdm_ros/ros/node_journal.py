@@ -25,6 +25,7 @@ from gdm_ros.online.map_store import RestoredTile
 from gdm_ros.online.session import OnlineSession
 from gdm_ros.ros.map_journal import MapJournal, current_tiles
 from gdm_ros.ros.pointcloud2 import from_pointcloud2
+from gdm_ros.ros.process_memory import release_freed_memory
 
 
 class Log(Protocol):
@@ -76,6 +77,7 @@ class NodeJournal:
             journal.close()
             raise
         journal.recovered.clear()  # the messages are in the map store now; do not keep them twice
+        release_freed_memory()  # they lay between the restored map's arrays: give their pages back
         log.info(f'map journal {journal.folder}: {journal.recovery.describe()}')
         if update is None:
             return cls(journal, log), None

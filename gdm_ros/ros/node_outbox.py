@@ -21,6 +21,7 @@ from gdm_ros.online.scheduler import TileSpan
 from gdm_ros.ros.node_journal import NodeJournal
 from gdm_ros.ros.pointcloud2 import pack_cloud, to_pointcloud2
 from gdm_ros.ros.pointcloud2_cdr import serialize_cloud
+from gdm_ros.ros.process_memory import release_freed_memory
 
 
 @dataclass(frozen=True)
@@ -81,6 +82,7 @@ class Outbox:
         self._put(Outgoing(tiles=[(msg, job.replaces)], line=line, latency_of=job.span))
         self._put(Outgoing(whole_map=self._serialized(update.points, update.confidence, job.stamp),
                            completes=job.span))
+        release_freed_memory()  # hours of tile-sized blocks fragment glibc's heaps (process_memory.py)
 
     def correction(self, correction: Correction) -> None:
         """The map followed a correction (the worker's ``on_correction``): the moved tiles as replacements, then
@@ -90,6 +92,7 @@ class Outbox:
             self._journal.tile(msg, moved.record.index, moved.record.centroids, True)
         whole = self._serialized(correction.map.points, correction.map.confidence, correction.stamp)
         self._put(Outgoing(tiles=tiles, whole_map=whole, line=correction.describe()))
+        release_freed_memory()
 
     def drain(self) -> Drained:
         """Everything handed over so far (called in the executor)."""

@@ -65,4 +65,4 @@ def serialize_cloud(packed: PackedCloud, frame_id: str, stamp_ns: int) -> bytes:
     out.uint32(packed.point_step, packed.row_step, packed.data.nbytes)
     tail = b'\x01' if packed.is_dense else b'\x00'
     # join reads the points through the buffer protocol: one copy of them (a tobytes() first would be two)
-    return b''.join((_CDR_LE, out.body, np.ascontiguousarray(packed.data), tail))
+    return b''.join((_CDR_LE, out.body, np.ascontiguousarray(packed.data).data, tail))
