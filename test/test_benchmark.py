@@ -123,6 +123,23 @@ def test_node_table_states_each_goal(tmp_path):
     assert 'bench 20 m/s' in section and section.count('| measure | result | goal |') == 2
 
 
+def test_soak_section_copies_the_goals_and_rows_of_the_soak_results(tmp_path):
+    from gdm_ros.evaluation.report import soak_section
+
+    assert soak_section(tmp_path) == []
+    (tmp_path / 'RESULTS.md').write_text('\n'.join([
+        '# imagine_node soak: a 100 km run', '', '```bash',
+        '.venv/bin/python benchmarks/soak/bench_soak.py --length 100000', '```', '', 'Node: ...', '',
+        '## Goals (issue 15, item 4), judged on this run', '', '| goal | measured | verdict |', '|---|---|---|',
+        '| 0 tiles lost | 0 | met |', '', '## Per 10 km', '', '| km | VmRSS |', '|---|---|', '| 0-10 | 500 |', '',
+        '## Totals', '', '- tiles: 3300', '']))
+    section = '\n'.join(soak_section(tmp_path))
+    assert section.startswith('## imagine_node soak: a 100 km run (issue 15)')
+    assert '`.venv/bin/python benchmarks/soak/bench_soak.py --length 100000`' in section
+    assert '### Goals' in section and '| 0 tiles lost | 0 | met |' in section and '| 0-10 | 500 |' in section
+    assert 'Totals' not in section and 'tiles: 3300' not in section
+
+
 def test_cross_section_picture(tmp_path):
     from gdm_ros.evaluation.figures import cross_section
 

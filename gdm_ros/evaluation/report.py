@@ -181,6 +181,32 @@ def node_section(folder: Path) -> list[str]:
     return lines
 
 
+def soak_section(folder: Path) -> list[str]:
+    """The soak's goal verdicts and per-distance rows, copied from ``RESULTS.md`` in ``folder`` (which
+    benchmarks/soak/bench_soak.py writes, with the command that made it): one source for both files."""
+    path = folder / 'RESULTS.md'
+    if not path.exists():
+        return []
+    lines = path.read_text().splitlines()
+    title = next((line.lstrip('# ') for line in lines if line.startswith('# ')), 'imagine_node soak')
+    command = next((line for line in lines if line.startswith('.venv/bin/python benchmarks/soak/')), '')
+    out = [f'## {title} (issue 15)', '',
+           f'Copied from `benchmarks/soak/RESULTS.md` (made by `{command}`), where the corrections, the node\'s '
+           'own account and the run\'s conditions follow.', '']
+    keep = False
+    for line in lines:
+        if line.startswith('## '):
+            keep = line.startswith('## Goals') or line.startswith('## Per ')
+            if keep:
+                out += [f'#{line}', '']
+            continue
+        if keep and line:
+            out.append(line)
+        elif keep and out[-1]:
+            out.append('')
+    return out + ([''] if out[-1] else [])
+
+
 def write_results(path: Path, results: list[dict[str, Any]], *, command: str, repo: Path, checkpoint: str,
                   data_note: str, legend: str = '', extra_sections: Iterable[str] = ()) -> None:
     """Write RESULTS.md (``legend``: a paragraph under the main table, e.g. :func:`plausibility_legend`)."""
@@ -203,6 +229,7 @@ def write_results(path: Path, results: list[dict[str, Any]], *, command: str, re
     ]
     text.extend(extra_sections)
     text.extend(node_section(repo / 'benchmarks' / 'node'))
+    text.extend(soak_section(repo / 'benchmarks' / 'soak'))
     text += ['## Component benchmarks (each made by its own command, stated in its file)', '',
              '- `benchmarks/node/RESULTS.md`: earlier imagine_node runs, how to read them, and the 50-stop run.',
              '- `benchmarks/model/README.md`: the denoiser candidates compared, sampler speed and quality.',
