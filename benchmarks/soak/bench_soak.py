@@ -371,6 +371,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.kill_at > 0 and not _journal_supported():
         raise SystemExit('--kill-at needs the node parameter `journal` (not in this checkout): pass --kill-at 0')
     load_before = list(os.getloadavg())
+    commit = _commit()  # at the start: the checkout may move on during a long run
     os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     import rclpy
@@ -417,7 +418,7 @@ def main(argv: list[str] | None = None) -> int:
         journal=tmp / 'journal' if args.kill_at > 0 else None))
     result.update(command=' '.join(['.venv/bin/python benchmarks/soak/bench_soak.py',
                                     *(argv if argv is not None else sys.argv[1:])]),
-                  checkpoint=BENCH._checkpoint_name(args), commit=_commit(), wall_s=wall, final_rss_mib=rss,
+                  checkpoint=BENCH._checkpoint_name(args), commit=commit, wall_s=wall, final_rss_mib=rss,
                   final_hwm_mib=hwm,
                   exit_s=exit_s, exit_code=runs.proc.returncode, load_before=load_before,
                   load_after=list(os.getloadavg()), cpus=os.cpu_count(), work_dir=str(tmp))
