@@ -55,14 +55,14 @@ def test_shape_errors(args):
         to_path(*args)
 
 
-def test_from_path_tail_only():
+def test_tail_of_a_series():
     stamps = np.arange(1, 11, dtype=np.int64) * 100
     msg = to_path(np.arange(30.0).reshape(10, 3), stamps=stamps)
-    tail = from_path(msg, newer_than=700)
+    tail = from_path(msg).tail(700)
     assert tail.stamps.tolist() == [700, 800, 900, 1000]
     np.testing.assert_array_equal(tail.positions, msg_positions(msg)[6:])
-    assert from_path(msg, newer_than=5000).stamps.tolist() == [1000]
-    assert from_path(msg, newer_than=0).stamps.tolist() == stamps.tolist()
+    assert from_path(msg).tail(5000).stamps.tolist() == [1000]
+    assert from_path(msg).tail(0).stamps.tolist() == stamps.tolist()
 
 
 def msg_positions(msg):

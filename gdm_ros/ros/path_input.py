@@ -22,7 +22,7 @@ import numpy as np
 from gdm_ros.errors import PathError
 from gdm_ros.online.session import OnlineSession
 from gdm_ros.ros.path_cdr import UnsupportedEncoding, parse_path
-from gdm_ros.ros.poses import PoseSeries, from_path
+from gdm_ros.ros.poses import PoseSeries, from_path, trailing_newer
 
 #: Poses of the re-sent history compared for a correction (spread over it, and as many of its newest).
 HISTORY_PROBES = 32
@@ -69,13 +69,7 @@ class PathInput:
         if len(path) == 1 and stamps[0] == 0:
             return self._restamped(path)
         after = self._convert_after(path)
-        if after is None:
-            return path
-        start = len(stamps)
-        newer = stamps > after
-        while start > 0 and newer[start - 1]:
-            start -= 1
-        return _slice(path, max(start - 1, 0), len(path))
+        return path if after is None else path.tail(after)
 
     def _convert_after(self, path: PoseSeries) -> int | None:
         """Poses newer than this need converting (None: all of them)."""
@@ -90,9 +84,7 @@ class PathInput:
         last = self._session.last_stamp
         if last is None:
             return False
-        old = len(path)
-        while old > 0 and path.stamps[old - 1] > last:
-            old -= 1
+        old = trailing_newer(path.stamps, last)  # the poses before the new ones
         if old == 0:
             return False
         spread = np.linspace(0, old - 1, HISTORY_PROBES).astype(int).tolist()
@@ -104,8 +96,3 @@ class PathInput:
         stamp = series.header_stamp if series.header_stamp > 0 else self._now_ns()
         return PoseSeries(series.positions[-1:], series.quaternions[-1:], np.array([stamp]), series.frame_id,
                           series.header_stamp)
-
-
-def _slice(path: PoseSeries, start: int, stop: int) -> PoseSeries:
-    return PoseSeries(path.positions[start:stop], path.quaternions[start:stop], path.stamps[start:stop],
-                      path.frame_id, path.header_stamp)

@@ -37,34 +37,36 @@ class PoseSeries:
     def __len__(self) -> int:
         return len(self.positions)
 
+    def tail(self, newer_than: int) -> PoseSeries:
+        """The poses stamped after ``newer_than`` that end the series, plus the pose just before them (so a caller
+        still sees a path that went back in time)."""
+        start = max(trailing_newer(self.stamps, newer_than) - 1, 0)
+        return PoseSeries(self.positions[start:], self.quaternions[start:], self.stamps[start:], self.frame_id,
+                          self.header_stamp)
+
+
+def trailing_newer(stamps: np.ndarray, than: int) -> int:
+    """Where the run of stamps after ``than`` that ends ``stamps`` starts (``len(stamps)``: there is none)."""
+    older = np.flatnonzero(np.asarray(stamps) <= than)
+    return int(older[-1]) + 1 if len(older) else 0
+
 
 def _pose_arrays(pose: Pose) -> tuple[list[float], list[float]]:
     p, q = pose.position, pose.orientation
     return [p.x, p.y, p.z], [q.x, q.y, q.z, q.w]
 
 
-def from_path(msg: Path, newer_than: int | None = None) -> PoseSeries:
+def from_path(msg: Path) -> PoseSeries:
     """Arrays of a nav_msgs/Path (each pose is taken to be in the path's frame, as nav2 does).
 
-    Args:
-        msg: the path.
-        newer_than: if given, only the tail of poses stamped after it is converted, plus the pose just before
-            that tail (so a caller still sees a path that went back in time). A full-history path of a long
-            drive then costs O(new poses), not O(all poses), per message.
+    imagine_node reads its path messages from their bytes instead (:mod:`gdm_ros.ros.path_cdr`); this serves the
+    messages rclpy has already deserialized.
     """
-    poses = msg.poses
-    start = 0
-    if newer_than is not None:
-        start = len(poses)
-        while start > 0 and stamp_to_ns(poses[start - 1].header.stamp) > newer_than:
-            start -= 1
-        start = max(start - 1, 0)
-    n = len(poses) - start
+    n = len(msg.poses)
     positions = np.empty((n, 3))
     quaternions = np.empty((n, 4))
     stamps = np.empty(n, dtype=np.int64)
-    for i in range(n):
-        ps = poses[start + i]
+    for i, ps in enumerate(msg.poses):
         positions[i], quaternions[i] = _pose_arrays(ps.pose)
         stamps[i] = stamp_to_ns(ps.header.stamp)
     return PoseSeries(positions, quaternions, stamps, msg.header.frame_id, stamp_to_ns(msg.header.stamp))
