@@ -162,9 +162,14 @@ def _voxel_box(voxel_keys: np.ndarray) -> np.ndarray:
     return np.stack([idx.min(axis=0), idx.max(axis=0)])
 
 
+def _stations_moved(record: TileRecord, new: np.ndarray) -> bool:
+    """Whether a correction moved the tile's stations (beyond float noise) to ``new``."""
+    return float(np.abs(new - record.stations).max(initial=0.0)) > 1e-9
+
+
 def _changes(record: TileRecord, fit: RigidFit, new: np.ndarray, bend: float) -> bool:
     """Whether a correction moves the tile (its stations moved) or removes it (bent more than ``bend``)."""
-    return fit.residual > bend or float(np.abs(new - record.stations).max(initial=0.0)) > 1e-9
+    return fit.residual > bend or _stations_moved(record, new)
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -333,7 +338,7 @@ class MapStore:
                 if fit.residual > bend:
                     removed.append(record)
                     continue
-                if float(np.abs(new - record.stations).max(initial=0.0)) > 1e-9:
+                if _stations_moved(record, new):
                     # (origin + d) R' + t = (origin R' + t) + d R': the offsets turn, the origin moves
                     centroids = fit.apply(record.centroids)
                     record = replace(record, stations=new, centroids=centroids)

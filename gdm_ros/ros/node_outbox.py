@@ -66,7 +66,7 @@ class Outbox:
         self._frame, self._journal, self._wake = frame, journal, wake
         self._queue: queue.SimpleQueue[Outgoing] = queue.SimpleQueue()
 
-    def cloud(self, points: np.ndarray, confidence: np.ndarray, stamp: int) -> PointCloud2:
+    def _cloud(self, points: np.ndarray, confidence: np.ndarray, stamp: int) -> PointCloud2:
         return to_pointcloud2(points, {'confidence': confidence}, self._frame(), stamp)
 
     def whole_map(self, points: np.ndarray, confidence: np.ndarray, stamp: int, line: str = '') -> None:
@@ -76,7 +76,7 @@ class Outbox:
     def tile(self, job: TileJob, result: ImaginedMap, update: MapUpdate) -> None:
         """A finished tile (the worker's ``on_tile``): the tile first, then the whole map."""
         t0 = time.perf_counter()
-        msg = self.cloud(result.points, result.confidence, job.stamp)
+        msg = self._cloud(result.points, result.confidence, job.stamp)
         line = job.report(result, update, time.perf_counter() - t0) + (' (replaces a tile)' if job.replaces else '')
         self._journal.tile(msg, job.span.index, result.centroids, job.replaces)  # on disk before on the wire
         self._put(Outgoing(tiles=[(msg, job.replaces)], line=line, latency_of=job.span))
@@ -87,7 +87,7 @@ class Outbox:
     def correction(self, correction: Correction) -> None:
         """The map followed a correction (the worker's ``on_correction``): the moved tiles as replacements, then
         the whole map."""
-        tiles = [(self.cloud(m.points, m.confidence, m.record.stamp), True) for m in correction.moved]
+        tiles = [(self._cloud(m.points, m.confidence, m.record.stamp), True) for m in correction.moved]
         for moved, (msg, _) in zip(correction.moved, tiles):
             self._journal.tile(msg, moved.record.index, moved.record.centroids, True)
         whole = self._serialized(correction.map.points, correction.map.confidence, correction.stamp)
