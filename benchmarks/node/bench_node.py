@@ -160,22 +160,27 @@ def _parameters(args, tmp: Path) -> dict[str, Any]:
     return params
 
 
+def node_options(parser: argparse.ArgumentParser, mode: int) -> None:
+    """The options :func:`_parameters` turns into the node's parameters (benchmarks/soak/bench_soak.py too)."""
+    parser.add_argument('--model', choices=('checkpoint', 'untrained', 'none'), default='checkpoint',
+                        help='checkpoint: --checkpoint or the shipped one; untrained: a fresh network of the '
+                             'default architecture (same cost as a trained one); none: the stage-1 baseline')
+    parser.add_argument('--checkpoint', default='', help='checkpoint file (default: the shipped one)')
+    parser.add_argument('--mode', type=int, default=mode, choices=(1, 2, 3))
+    parser.add_argument('--sparse-per-150m', type=int, default=50,
+                        help='Mode 3: sparse returns published on sparse_points per 150 m of travel (paper: 50)')
+    parser.add_argument('--steps', type=int, default=None, help='sampler steps (default: the config default)')
+    parser.add_argument('--points-per-meter', type=float, default=None)
+    parser.add_argument('--tile-length', type=float, default=30.0)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument('--length', type=float, default=10000.0, help='drive length [m]')
     parser.add_argument('--speed', type=float, default=10.0, help='vehicle speed [m/s]')
     parser.add_argument('--rate', type=float, default=20.0, help='path messages per second')
     parser.add_argument('--window', type=int, default=100, help='poses per path message (sliding window)')
-    parser.add_argument('--model', choices=('checkpoint', 'untrained', 'none'), default='checkpoint',
-                        help='checkpoint: --checkpoint or the shipped one; untrained: a fresh network of the '
-                             'default architecture (same cost as a trained one); none: the stage-1 baseline')
-    parser.add_argument('--checkpoint', default='', help='checkpoint file (default: the shipped one)')
-    parser.add_argument('--mode', type=int, default=1, choices=(1, 2, 3))
-    parser.add_argument('--sparse-per-150m', type=int, default=50,
-                        help='Mode 3: sparse returns published on sparse_points per 150 m of travel (paper: 50)')
-    parser.add_argument('--steps', type=int, default=None, help='sampler steps (default: the config default)')
-    parser.add_argument('--points-per-meter', type=float, default=None)
-    parser.add_argument('--tile-length', type=float, default=30.0)
+    node_options(parser, mode=1)
     parser.add_argument('--node-log', type=Path, default=None, help="write the node's log lines here")
     parser.add_argument('--json', type=Path, default=None,
                         help='write the result here (benchmarks/node/results.json feeds benchmarks/RESULTS.md)')
