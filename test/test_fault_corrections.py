@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import threading
 
 import numpy as np
 import pytest
@@ -136,3 +137,45 @@ def test_an_implausible_correction_leaves_the_map_as_it_was(bad):
     assert session.follow_correction() is None
     np.testing.assert_array_equal(session.snapshot()[0], before)
     assert any(('non-finite' if bad == 'nan' else 'max_correction') in w for w in warnings)
+
+
+def test_poses_are_taken_while_the_map_follows_a_correction():
+    """A loop closure at 100 km took seconds to follow; poses arriving meanwhile must not wait for it.
+
+    When they did (one lock for track and map), the executor stalled, queued path messages overflowed and the
+    hole in the track read as a relocalisation. A second correction that arrives during the follow is followed
+    next, onto the track as it is then.
+    """
+    session = OnlineSession(config())
+    stamps, positions = straight(101)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    run_all(session)
+    inside, release = threading.Event(), threading.Event()
+    follow = session._store.follow
+
+    def slow_follow(*args):  # the store is busy for as long as the test says
+        inside.set()
+        assert release.wait(10.0)
+        return follow(*args)
+
+    session._store.follow = slow_follow
+    shift = np.array([2.0, 0.0, 0.0])
+    session.add_poses(stamps, positions + shift, None, 'map', 'path')
+    worker = threading.Thread(target=session.follow_correction)
+    worker.start()
+    try:
+        assert inside.wait(10.0)
+        more, ahead = straight(131)
+        taker = threading.Thread(target=session.add_poses, args=(more[101:], ahead[101:] + shift, None, 'map', 'p'))
+        taker.start()
+        taker.join(5.0)
+        assert not taker.is_alive(), 'add_poses waited for the map to follow'
+        assert len(session.track) == 131
+        session.add_poses(stamps, positions + 2 * shift, None, 'map', 'path')  # a second correction meanwhile
+    finally:
+        release.set()
+        worker.join(10.0)
+    session._store.follow = follow
+    second = session.follow_correction()
+    assert second is not None  # the track changed during the first follow: the map follows it again
+    np.testing.assert_allclose(np.min(session.snapshot()[0][:, 0]), np.min(positions[:, 0]) + 4.0, atol=1.0)

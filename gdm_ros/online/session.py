@@ -8,11 +8,14 @@ wire the node says so (:meth:`~OnlineSession.published`). Corrections: poses re-
 closure) enter through :meth:`~OnlineSession.add_poses` like any others; :meth:`~OnlineSession.follow_correction`
 then moves the map (before the next job), and tiles it bent come back from :meth:`~OnlineSession.next_job` first.
 
-Thread-safety: the lock lives here, in the core. Every public method may be called from any thread (subscription
-callbacks, the worker, service callbacks); each takes the session's lock for the few microseconds it touches the
-state, and none holds it during a generation (:meth:`~OnlineSession.run`) or while calling ``on_warning``. The
-parts it composes (:mod:`track`, :mod:`scheduler`, :mod:`sparse_buffer`, :mod:`map_store`) are plain
-single-threaded objects.
+Thread-safety: the locks live here, in the core. Every public method may be called from any thread (subscription
+callbacks, the worker, service callbacks). Two locks: one for the inputs (track, scheduler, sparse buffer,
+config), held for the microseconds a message takes, and one for the map store, held while the worker adds a tile
+or moves the map after a correction (a second at 100 km). The pose callbacks never wait for the map: when they
+did, a loop closure at 96 km held them for 9.6 s, the queued path messages overflowed, and the 11 s hole read as a
+relocalisation. The input lock may be held while taking the map lock, never the other way round. Neither is held
+during a generation (:meth:`~OnlineSession.run`) or while calling ``on_warning``. The parts it composes
+(:mod:`track`, :mod:`scheduler`, :mod:`sparse_buffer`, :mod:`map_store`) are plain single-threaded objects.
 """
 from __future__ import annotations
 
@@ -57,6 +60,7 @@ class OnlineSession:
         node = config.node
         self._lock = threading.Lock()
         self._changed = threading.Condition(self._lock)  # notified when a span is published
+        self._map_lock = threading.Lock()  # the store (and _closed, written under both)
         self._config = config
         self._frame = node.map_frame
         self._on_warning = on_warning or (lambda message: None)
@@ -116,17 +120,17 @@ class OnlineSession:
 
     @property
     def map_points(self) -> int:
-        with self._lock:
+        with self._map_lock:
             return len(self._store)
 
     def records(self) -> list[TileRecord]:
         """The tiles of the map with their geometry, in the order first made."""
-        with self._lock:
+        with self._map_lock:
             return self._store.records
 
     def snapshot(self) -> tuple[np.ndarray, np.ndarray]:
         """The whole map (points, confidence) as a read-only copy (28 B a point: :meth:`save_map` streams instead)."""
-        with self._lock:
+        with self._map_lock:
             return self._store.full()
 
     def sparse_status(self) -> tuple[int, int]:
@@ -217,7 +221,7 @@ class OnlineSession:
         (odometry, a sliding window) is imagined from its start, its cells already mapped skipped. ``tiles`` is read
         once, so a generator keeps only one tile of the journal in memory at a time.
         """
-        with self._lock:
+        with self._lock, self._map_lock:
             newest: int | None = None
             for tile in tiles:
                 self._store.add_tile(tile.points, tile.confidence, tile.keys)
@@ -225,8 +229,7 @@ class OnlineSession:
             self._scheduler.resume(next_index)
             self._resume_stamp = newest
             self._last_tile_stamp = max(self._last_tile_stamp, self._resume_stamp or -1)
-            points, confidence = self._store.view()
-            return MapUpdate(points, confidence, len(self._store), self._store.voxel)
+            return self._map_update()
 
     def _claim(self) -> TileJob | None:
         config = self._config
@@ -255,7 +258,9 @@ class OnlineSession:
             stamp = max(int(self._track.stamps[min(done, len(self._track) - 1)]), self._last_tile_stamp + 1)
             self._last_tile_stamp = stamp
         driven = np.array(self._track.positions) if config.sampling.free_driven_volume else None
-        return TileJob(span, positions, float(start), sparse, self._store.keys, config, stamp,
+        with self._map_lock:
+            skip_keys = self._store.keys
+        return TileJob(span, positions, float(start), sparse, skip_keys, config, stamp,
                        self._track.revision, replaces, driven)
 
     def run(self, job: TileJob, model: Any, should_stop: Callable[[], bool] | None = None) -> ImaginedMap:
@@ -270,18 +275,24 @@ class OnlineSession:
 
     def complete(self, job: TileJob, result: ImaginedMap) -> MapUpdate | None:
         """Add a finished tile to the map; None (and nothing added) once the session is closed."""
-        with self._lock:
+        record = TileRecord(job.span.index, job.stamp, job.span.start, job.span.end,
+                            job.window_start + np.asarray(result.stations, dtype=np.float64),
+                            np.asarray(result.path, dtype=np.float64), np.asarray(result.centroids),
+                            np.asarray(result.group, dtype=np.int32))
+        with self._map_lock:
             if self._closed:
                 return None
-            record = TileRecord(job.span.index, job.stamp, job.span.start, job.span.end,
-                                job.window_start + np.asarray(result.stations, dtype=np.float64),
-                                np.asarray(result.path, dtype=np.float64), np.asarray(result.centroids),
-                                np.asarray(result.group, dtype=np.int32))
             self._store.add_tile(result.points, result.confidence, result.keys, record)
+            update = self._map_update()
+        with self._lock:
             if job.revision != self._track.revision:
                 self._follow_revision = -1  # made on the track before a correction: the next follow moves it
-            points, confidence = self._store.view()
-            return MapUpdate(points, confidence, len(self._store), self._store.voxel)
+        return update
+
+    def _map_update(self) -> MapUpdate:
+        """The map to publish (call with the map lock held)."""
+        points, confidence = self._store.view()
+        return MapUpdate(points, confidence, len(self._store), self._store.voxel)
 
     def follow_correction(self) -> Correction | None:
         """Make the map follow the last correction of the track; None when the map already follows the track.
@@ -296,17 +307,21 @@ class OnlineSession:
             What was done (see :class:`~gdm_ros.online.jobs.Correction`), or None.
         """
         t0 = time.perf_counter()
-        with self._lock:
+        with self._lock:  # the track as it is now; poses arriving meanwhile wait for the next follow
             if self._closed or self._track.revision == self._follow_revision:
                 return None
             self._follow_revision = self._track.revision
-            followed = self._store.follow(self._track.positions_at_s, self._config.node.correction_bend)
+            shape, bend = self._track.shape(), self._config.node.correction_bend
+        with self._map_lock:
+            if self._closed:
+                return None
+            followed = self._store.follow(shape, bend)
+            update = self._map_update()
+            stamp = max((r.stamp for r in self._store.records), default=0)
+        with self._lock:  # only the worker claims, so no claim came between the follow and this
             for record in followed.removed:
                 self._redo_stamps[record.index] = record.stamp
             self._scheduler.redo([TileSpan(r.index, r.start, r.end, 0.0) for r in followed.removed])
-            points, confidence = self._store.view()
-            update = MapUpdate(points, confidence, len(self._store), self._store.voxel)
-            stamp = max((r.stamp for r in self._store.records), default=0)
         return Correction(followed.moved, followed.removed, followed.dropped_points, update, stamp,
                           time.perf_counter() - t0)
 
@@ -377,7 +392,7 @@ class OnlineSession:
         """
         from gdm_ros.io.ply import PlyStreamWriter
 
-        with self._lock:
+        with self._map_lock:
             if not len(self._store):
                 raise GdmError('the map is empty: no tile has been imagined yet')
             chunks = self._store.chunks()
@@ -391,7 +406,7 @@ class OnlineSession:
 
     def close(self) -> None:
         """Stop taking tiles into the map (at shutdown: a tile finishing late does not change a map being saved)."""
-        with self._lock:
+        with self._lock, self._map_lock:
             self._closed = True
 
 

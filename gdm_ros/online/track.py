@@ -23,8 +23,10 @@ Pure numpy: no ROS here.
 """
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
@@ -397,15 +399,15 @@ class PathTrack:
 
     def positions_at_s(self, s: np.ndarray) -> np.ndarray:
         """(M, 3) positions interpolated at arc lengths ``s``, each within the segment that holds it (clipped)."""
-        s = np.asarray(s, dtype=np.float64)
-        out = np.zeros((len(s), 3))
-        left = np.ones(len(s), dtype=bool)
-        for sl in self._slices():  # newest first: each s belongs to the newest segment starting before it
-            mine = left & ((s >= self._s[sl.start]) | (sl.start == 0))
-            for k in range(3):
-                out[mine, k] = np.interp(s[mine], self._s[sl], self._positions[sl, k])
-            left &= ~mine
-        return out
+        return _positions_at_s(s, self._s, self._positions, self._slices())
+
+    def shape(self) -> Callable[[np.ndarray], np.ndarray]:
+        """:meth:`positions_at_s` of the track as it is now, on copies: later poses and corrections leave it be.
+
+        The worker moves the map onto this without the session's lock, while new poses go on arriving.
+        """
+        s, positions = self._s[:self._n].copy(), self._positions[:self._n].copy()
+        return functools.partial(_positions_at_s, s=s, positions=positions, slices=self._slices())
 
     def window(self, s0: float, s1: float) -> np.ndarray:
         """Positions covering arc length [s0, s1] within the segment of ``s0``, with ends interpolated.
@@ -427,3 +429,16 @@ class PathTrack:
         inside = (s > s0) & (s < s1)
         ends = np.stack([np.interp([s0, s1], s, positions[:, k]) for k in range(3)], axis=1)
         return np.concatenate([ends[:1], positions[inside], ends[1:]])
+
+
+def _positions_at_s(at: np.ndarray, s: np.ndarray, positions: np.ndarray, slices: list[slice]) -> np.ndarray:
+    """Positions at arc lengths ``at``, interpolated within the segments ``slices`` (newest first) of a track."""
+    at = np.asarray(at, dtype=np.float64)
+    out = np.zeros((len(at), 3))
+    left = np.ones(len(at), dtype=bool)
+    for sl in slices:  # each arc length belongs to the newest segment starting before it
+        mine = left & ((at >= s[sl.start]) | (sl.start == 0))
+        for k in range(3):
+            out[mine, k] = np.interp(at[mine], s[sl], positions[sl, k])
+        left &= ~mine
+    return out
