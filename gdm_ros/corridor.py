@@ -32,6 +32,22 @@ Real paths:
       turns and the same density (one centroid per cell) at every heading.
     * Stops (many poses at one place) and slopes are handled by the arc-length resampling
       (:func:`gdm_ros.paths.resample_path`); centroids follow the local path height.
+    * Another pass nearby (a parallel street driven later or earlier, a crossing, a loop, the inner side of a
+      tight turn): the band is flat along each normal and a cell goes to the first station that reaches it, so a
+      cell on or beside the road of another pass sat at the first pass's height, off that road by the height
+      difference of the two streets, and carried the features of a cell far out at the first pass's edge (on the
+      real KITTI 06 path, whose streets lie 15-20 m apart at 0.6-0.9 m different heights, 44 % of the centroids
+      within 3 m of the path lay more than 0.5 m off the road under them, and the network put facades on the
+      road). Given the road under every pass near the path (``road``, from the drive as far as it is known), a
+      candidate whose nearest road point horizontally is nearer than its own station (by more than the
+      road points' spacing)
+      belongs to the pass there: within the narrowest width any station has (``width``, the low end of
+      ``width_range``, ``width_min`` for Modes 1, 2, 3) that pass's own rays reach it, so this station leaves it
+      to them; farther out it stays, at the height of that nearer road. Heights are those under the nearest
+      driven station, the rule by which :func:`gdm_ros.metrics.path_frame` scores maps and
+      :mod:`gdm_ros.free_space` keeps the driven volume free. Where no other pass is near, the corridor is
+      exactly the flat band. A pass not known yet (the node's future) cannot be left anything: there the first
+      made wins, as before.
 
 Tiling: ``s_range`` keeps stations with ``s0 <= s < s1`` (global arc length). Candidates of a station never depend
 on ``s_range``, and the fill rays between ``i - 1`` and ``i`` belong to station ``i``, so a corridor split into
@@ -56,6 +72,9 @@ _MODE2_FEATURES = 64
 _MODE3_LATERAL_REACH = 1.5
 #: Mode 3: sparse returns are matched to stations in chunks of this many, to bound memory
 _MODE3_CHUNK = 20000
+#: Another pass takes a cell when its road is nearer than the own station by more than this [m]: the spacing of
+#: the road points (``free_space.ROAD_STEP``); a smaller difference is within their discretisation (a crossing)
+_NEARER_BY = 0.25
 _KEY_OFFSET = np.int64(1 << 31)
 _LOW32 = np.uint64(0xFFFFFFFF)
 
@@ -155,7 +174,7 @@ def check_sparse(sparse: np.ndarray | None) -> np.ndarray:
 
 def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray | None,
                    rng: np.random.Generator, s_range: tuple[float, float] | None = None,
-                   skip_keys: np.ndarray | None = None) -> Corridor:
+                   skip_keys: np.ndarray | None = None, road: np.ndarray | None = None) -> Corridor:
     """Place the stage-1 centroids around a resampled path.
 
     Args:
@@ -167,6 +186,9 @@ def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray 
         s_range: emit only stations with ``s0 <= s < s1`` (global arc length); widths are still computed over the
             whole ``path`` so that context outside the range is used.
         skip_keys: world cell keys already mapped; their cells get no centroid.
+        road: (R, 3) world road points under every pass of the drive near the path, densely spaced
+            (:func:`gdm_ros.free_space.road_under`); cells nearer to another pass than to their own station are
+            left to it or take its height (see the module docstring). None: the flat band, first come first served.
 
     Returns:
         The corridor; it may be empty (G = 0) when every cell is skipped or ``s_range`` holds no station.
@@ -190,19 +212,45 @@ def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray 
     stations = np.flatnonzero(emitted)
 
     cand = _candidates(path, width_left, width_right, stations, cfg)
+    own_z = cand['z'] - cfg.ground_offset
+    order = np.arange(len(own_z))
+    if road is not None and len(road):
+        own_z, leave = _other_pass(cand['xy'], np.abs(cand['lat']), own_z, road, cfg)
+        order = order[~leave]
     keys = cell_keys(cand['xy'], cfg.spacing)
-    order = np.arange(len(keys))
     if skip_keys is not None and len(skip_keys):
-        order = order[~np.isin(keys, np.asarray(skip_keys, dtype=np.int64))]
+        order = order[~np.isin(keys[order], np.asarray(skip_keys, dtype=np.int64))]
     _, first = np.unique(keys[order], return_index=True)
     keep = order[np.sort(first)]  # first come (in path order) wins its cell
 
-    z = cand['z'][keep] - cfg.ground_offset
+    z = own_z[keep]
     centroids = np.concatenate([cand['xy'][keep], z[:, None]], axis=1)
     cell = _grid_cells(cand['station'][keep], cand['lat'][keep] / cfg.spacing, cand['fill'][keep], m)
     return Corridor(centroids=centroids, cell=cell, lateral=cand['lat'][keep],
                     height=np.zeros(len(keep)), width_left=width_left, width_right=width_right, path=path,
                     keys=keys[keep], station=cand['station'][keep], emitted=emitted, spacing=cfg.spacing)
+
+
+def narrowest_width(cfg: CorridorConfig) -> float:
+    """The half-width that every station of ``cfg.mode`` reaches on both sides [m]."""
+    return {1: cfg.width, 2: cfg.width_range[0]}.get(cfg.mode, cfg.width_min)
+
+
+def _other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.ndarray,
+                cfg: CorridorConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Candidates clearly nearer to another pass (see the module docstring): ``(heights, left to that pass)``.
+
+    Args:
+        xy: (C, 2) candidate positions; ``lateral``: (C,) their distance from their own station [m].
+        own_z: (C,) road height at their own station; ``road``: (R, 3) road points under every pass near the path.
+    """
+    road = np.asarray(road, dtype=np.float64).reshape(-1, 3)
+    if not len(xy):
+        return own_z, np.zeros(0, dtype=bool)
+    distance, index = cKDTree(road[:, :2]).query(xy, k=1, distance_upper_bound=float(lateral.max()))
+    nearer = distance < lateral - _NEARER_BY  # inf (no road within reach) compares False
+    leave = nearer & (distance <= narrowest_width(cfg) - 0.5 * cfg.spacing)
+    return np.where(nearer, road[np.minimum(index, len(road) - 1), 2], own_z), leave
 
 
 def station_widths(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray | None,

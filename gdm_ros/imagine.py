@@ -174,7 +174,8 @@ def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConf
     """Stage 1 of a path, tile by tile (see the module docstring); shared by ``imagine`` and the baselines.
 
     ``driven``: the whole drive's pose positions when ``positions`` is only a window of it (the node's track);
-    None: ``positions`` is the whole drive. Its passes near a tile bound the driven volume (:attr:`Tile.driven`).
+    None: ``positions`` is the whole drive. Its passes near a tile give stage 1 the road heights of other passes
+    (:func:`~gdm_ros.corridor.build_corridor`'s ``road``) and bound the driven volume (:attr:`Tile.driven`).
 
     Raises:
         PathError: the path is malformed or shorter than one spacing.
@@ -201,8 +202,9 @@ def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConf
     use_sparse = ccfg.mode == 3 and len(sparse) > 0
     widest = max(ccfg.width, ccfg.width_range[1], ccfg.width_max) + 2.0 * ccfg.spacing  # farthest centroid
     drive = path.points if driven is None else check_positions(driven)
-    # a point's nearest driven station lies within the half width: farther passes cannot bound it
-    drive_reach = widest + float(config.vehicle.half_width) + 2.0 * ccfg.spacing
+    # a centroid lies within `widest` of its station and takes the height of a pass nearer than that (stage 1), and
+    # a point's nearest driven station lies within the half width: farther passes matter to neither
+    drive_reach = 2.0 * widest + float(config.vehicle.half_width) + 2.0 * ccfg.spacing
     done = CellSet()
     if skip_keys is not None and len(bounds):
         # A node passes its whole map's keys; only those near the stations generated now can matter.
@@ -220,16 +222,16 @@ def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConf
         lo_xy = sub.points[:, :2].min(axis=0) - widest
         hi_xy = sub.points[:, :2].max(axis=0) + widest
         skip = done.near(lo_xy, hi_xy, ccfg.spacing)
+        passes = passes_near(drive, sub.points[:, :2].min(axis=0) - drive_reach,
+                             sub.points[:, :2].max(axis=0) + drive_reach, _MAX_ROAD_STEP)
+        road = road_under(passes, ccfg.ground_offset)
         corridor = build_corridor(sub, ccfg, near, np.random.default_rng([seed, _STREAM_WIDTHS]),
-                                  s_range=(a, b), skip_keys=skip)
+                                  s_range=(a, b), skip_keys=skip, road=road)
         done.add(corridor.keys)
         known = near[np.isin(cell_keys(near, ccfg.spacing), corridor.keys)] if use_sparse else near
         station = int(round(a / ccfg.spacing))
         rng = np.random.default_rng([seed, _STREAM_TILE, station])
-        passes = passes_near(drive, sub.points[:, :2].min(axis=0) - drive_reach,
-                             sub.points[:, :2].max(axis=0) + drive_reach, _MAX_ROAD_STEP)
-        yield Tile(index=index, s_range=(a, b), corridor=corridor, rng=rng, known=known,
-                   driven=road_under(passes, ccfg.ground_offset))
+        yield Tile(index=index, s_range=(a, b), corridor=corridor, rng=rng, known=known, driven=road)
 
 
 def count_tiles(positions: np.ndarray, config: GdmConfig, s_range: tuple[float, float] | None = None) -> int:
@@ -328,7 +330,8 @@ def imagine(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
         skip_keys: world cell keys already mapped (:attr:`ImaginedMap.keys` of earlier calls); not generated again.
         seed: overrides ``config.imagine.seed``.
         driven: (K, 3) the whole drive's positions when ``positions`` is a window of it (the node's track): every
-            pass near a tile bounds the volume kept free (``sampling.free_driven_volume``). None: ``positions``.
+            pass near a tile gives stage 1 the road height of cells nearer to it than to their own station, and
+            bounds the volume kept free (``sampling.free_driven_volume``). None: ``positions``.
         should_stop: asked between tiles and before every sampler step; True raises Cancelled (a node shutting
             down).
         progress: show a tqdm progress bar over the tiles.

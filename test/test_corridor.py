@@ -10,6 +10,7 @@ from scipy.spatial import cKDTree
 from gdm_ros.config import CorridorConfig
 from gdm_ros.corridor import build_corridor, cell_keys, keys_to_cells, station_widths
 from gdm_ros.errors import PathError, PointCloudError
+from gdm_ros.free_space import road_under
 from gdm_ros.paths import resample_path
 
 CFG = CorridorConfig()  # Mode 1, w = 20 m, ground offset 1.73 m
@@ -289,3 +290,46 @@ def test_real_kitti360_cam0_to_world_sample(real_data):
     assert 0.9 * 150 * 41 < len(c) < 1.1 * 151 * 41
     station_z = np.interp(c.station_position, np.arange(len(c.path)), c.path.points[:, 2])
     assert np.allclose(c.centroids[:, 2], station_z - CFG.ground_offset)
+
+
+def _parallel_street(gap=8.0, rise=1.0):
+    """Two parallel passes ``gap`` metres apart, the second ``rise`` metres higher: (pass A, pass B, road)."""
+    a = _line(100.0)
+    b = a + np.array([0.0, gap, rise])
+    return a, b, road_under([a, b], CFG.ground_offset)
+
+
+def test_without_another_pass_the_road_changes_nothing():
+    a = _line(100.0)
+    flat = _corridor(a)
+    own = _corridor(a, road=road_under([a], CFG.ground_offset))
+    np.testing.assert_array_equal(own.keys, flat.keys)
+    np.testing.assert_array_equal(own.centroids, flat.centroids)
+
+
+def test_cells_nearer_to_another_pass_are_left_to_it_within_the_narrowest_width():
+    a, b, road = _parallel_street(gap=8.0, rise=1.0)
+    c = _corridor(a, road=road)  # Mode 1: every station of B reaches 20 m, so B covers all it is nearest to
+    lateral = c.centroids[:, 1] - 0.11
+    assert lateral.max() < 4.0 + 0.25 + 1e-9  # beyond the midline (plus the margin) the cells are B's
+    assert lateral.max() > 3.0 and lateral.min() == pytest.approx(-20.0)
+    np.testing.assert_allclose(c.centroids[:, 2], -1.73)  # what it keeps is nearest to its own road
+    # B, built after A with A's cells skipped, covers the rest of the street: no hole between the passes
+    other = _corridor(b, road=road, skip_keys=c.keys)
+    both = np.concatenate([c.keys, other.keys])
+    assert len(np.unique(both)) == len(both)
+    centres = _cell_centres((5.0, -15.0), (95.0, 25.0))
+    assert np.isin(cell_keys(centres), both).all()
+    np.testing.assert_allclose(other.centroids[:, 2], -0.73)
+
+
+def test_cells_nearer_to_another_pass_beyond_the_narrowest_width_take_its_road_height():
+    mode3 = dataclasses.replace(CFG, mode=3)  # no returns: the 20 m fallback, but only width_min (3 m) is sure
+    a, b, road = _parallel_street(gap=12.0, rise=1.0)
+    c = _corridor(a, cfg=mode3, road=road)
+    lateral = c.centroids[:, 1] - 0.11
+    mine, theirs = lateral < 6.0 - 0.25, lateral > 6.0 + 0.25
+    np.testing.assert_allclose(c.centroids[mine, 2], -1.73)
+    np.testing.assert_allclose(c.centroids[theirs, 2], -0.73)  # B's road height: the road under them
+    assert np.all(np.abs(lateral - 12.0) > 2.5 - 1e-9)  # within width_min less half a cell of B, B's rays decide
+    assert theirs.any() and lateral.max() == pytest.approx(20.0)  # past B the band goes on, on B's road

@@ -7,7 +7,7 @@ import numpy as np
 import torch
 
 from gdm_ros.config import CorridorConfig, GdmConfig, SamplingConfig, ScheduleConfig, VehicleConfig
-from gdm_ros.corridor import build_corridor
+from gdm_ros.corridor import build_corridor, keys_to_cells
 from gdm_ros.denoise import denoise_groups
 from gdm_ros.imagine import imagine
 from gdm_ros.free_space import FLOOR, ROAD_STEP, DrivenVolume, passes_near, road_under
@@ -119,7 +119,7 @@ def test_stage2_keeps_the_driven_volume_free_without_losing_points():
 def test_a_return_pass_keeps_the_first_pass_volume_free_when_it_knows_the_whole_drive():
     """Out east on y = 0, a U-turn, back west on y = 8 one metre higher (a cross slope). The return pass's flat
     band reaches over the first road at its own height; only the whole drive (``driven``) tells it that this is
-    swept volume."""
+    the first pass's road and swept volume: stage 1 leaves the cells nearer to the first road to that pass."""
     out_x = np.arange(0.0, 60.0, 0.5)
     turn = np.linspace(-np.pi / 2, np.pi / 2, 26)[1:-1]
     back_x = out_x[::-1]
@@ -138,6 +138,9 @@ def test_a_return_pass_keeps_the_first_pass_volume_free_when_it_knows_the_whole_
 
     alone = imagine(window, None, cfg, _Hedging())
     knowing = imagine(window, None, cfg, _Hedging(), driven=drive)
-    assert len(alone.points) == len(knowing.points)
     assert in_first_volume(alone.points) > 100  # the band's hedged points hang over the first road
     assert in_first_volume(knowing.points) == 0
+    # what it keeps is the cells nearer to its own road (y = 8) than to the first one (y = 0)
+    kept = np.isin(alone.keys, knowing.keys)
+    y = keys_to_cells(alone.keys)[:, 1] + 0.5
+    assert kept[y > 4.5].all() and not kept[y < 3.5].any() and np.isin(knowing.keys, alone.keys).all()

@@ -257,7 +257,7 @@ class OnlineSession:
             done = int(np.searchsorted(self._track.s, min(hi, span.end + lookahead) - 1e-9))
             stamp = max(int(self._track.stamps[min(done, len(self._track) - 1)]), self._last_tile_stamp + 1)
             self._last_tile_stamp = stamp
-        driven = np.array(self._track.positions) if config.sampling.free_driven_volume else None
+        driven = np.array(self._track.positions)  # every pass: stage 1's road heights and the driven volume
         with self._map_lock:
             skip_keys = self._store.keys
         return TileJob(span, positions, float(start), sparse, skip_keys, config, stamp,
