@@ -74,7 +74,9 @@ _MODE3_LATERAL_REACH = 1.5
 _MODE3_CHUNK = 20000
 #: Another pass takes a cell when its road is nearer than the own station by more than this [m]: the spacing of
 #: the road points (``free_space.ROAD_STEP``); a smaller difference is within their discretisation (a crossing)
-_NEARER_BY = 0.25
+NEARER_BY = 0.25
+#: The spacing of the road points of :func:`gdm_ros.free_space.road_under` [m] (kept here: stage 1 needs no torch)
+ROAD_STEP = 0.25
 _KEY_OFFSET = np.int64(1 << 31)
 _LOW32 = np.uint64(0xFFFFFFFF)
 
@@ -231,6 +233,24 @@ def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray 
                     keys=keys[keep], station=cand['station'][keep], emitted=emitted, spacing=cfg.spacing)
 
 
+def road_interior(road: np.ndarray, index: np.ndarray, step: float = ROAD_STEP) -> np.ndarray:
+    """(K,) bool: whether each road point ``index`` lies inside its pass, not at an end of it.
+
+    A cell whose nearest road point is the end of a pass (the drive's start or end, a jump) lies beyond that pass,
+    on none of its rays: leaving the cell to it would leave a hole. ``road`` holds the passes one after another,
+    each densified to ``step`` (:func:`gdm_ros.free_space.road_under`), so a point is inside when the points
+    before and after it in the array are that close; ``index`` may be ``len(road)`` (no point found): False.
+    """
+    n = len(road)
+    index = np.asarray(index, dtype=np.int64)
+    inside = (index > 0) & (index < n - 1)
+    at = np.clip(index, 1, max(n - 2, 1))
+    for other in (at - 1, at + 1):
+        gap = np.linalg.norm(road[np.clip(at, 0, n - 1), :2] - road[np.clip(other, 0, n - 1), :2], axis=1)
+        inside &= gap <= 2.0 * step
+    return inside
+
+
 def narrowest_width(cfg: CorridorConfig) -> float:
     """The half-width that every station of ``cfg.mode`` reaches on both sides [m]."""
     return {1: cfg.width, 2: cfg.width_range[0]}.get(cfg.mode, cfg.width_min)
@@ -248,8 +268,8 @@ def _other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np
     if not len(xy):
         return own_z, np.zeros(0, dtype=bool)
     distance, index = cKDTree(road[:, :2]).query(xy, k=1, distance_upper_bound=float(lateral.max()))
-    nearer = distance < lateral - _NEARER_BY  # inf (no road within reach) compares False
-    leave = nearer & (distance <= narrowest_width(cfg) - 0.5 * cfg.spacing)
+    nearer = distance < lateral - NEARER_BY  # inf (no road within reach) compares False
+    leave = nearer & (distance <= narrowest_width(cfg) - 0.5 * cfg.spacing) & road_interior(road, index)
     return np.where(nearer, road[np.minimum(index, len(road) - 1), 2], own_z), leave
 
 

@@ -29,13 +29,13 @@ import torch
 from scipy.spatial import cKDTree
 
 from gdm_ros.config import VehicleConfig
+from gdm_ros.corridor import ROAD_STEP
 
 #: The bottom of the swept volume above the road [m]: below it lie the road surface and curbs.
 FLOOR = 0.3
 
-#: Spacing of the road points the rule measures against [m]: a point is in the volume when its nearest road point
-#: is within the half width, so coarser points would miss the volume's edge between two stations.
-ROAD_STEP = 0.25
+# ROAD_STEP (from stage 1, which measures against the same road points) is their spacing [m]: a point is in the
+# volume when its nearest road point is within the half width, so coarser points would miss the volume's edge.
 
 
 class DrivenVolume:

@@ -311,9 +311,10 @@ def test_cells_nearer_to_another_pass_are_left_to_it_within_the_narrowest_width(
     a, b, road = _parallel_street(gap=8.0, rise=1.0)
     c = _corridor(a, road=road)  # Mode 1: every station of B reaches 20 m, so B covers all it is nearest to
     lateral = c.centroids[:, 1] - 0.11
-    assert lateral.max() < 4.0 + 0.25 + 1e-9  # beyond the midline (plus the margin) the cells are B's
+    inner = (c.centroids[:, 0] > 2.0) & (c.centroids[:, 0] < 98.0)  # at B's ends A keeps them (no hole past B)
+    assert lateral[inner].max() < 4.0 + 0.25 + 1e-9  # beyond the midline (plus the margin) the cells are B's
     assert lateral.max() > 3.0 and lateral.min() == pytest.approx(-20.0)
-    np.testing.assert_allclose(c.centroids[:, 2], -1.73)  # what it keeps is nearest to its own road
+    np.testing.assert_allclose(c.centroids[inner, 2], -1.73)  # what it keeps is nearest to its own road
     # B, built after A with A's cells skipped, covers the rest of the street: no hole between the passes
     other = _corridor(b, road=road, skip_keys=c.keys)
     both = np.concatenate([c.keys, other.keys])
@@ -331,5 +332,6 @@ def test_cells_nearer_to_another_pass_beyond_the_narrowest_width_take_its_road_h
     mine, theirs = lateral < 6.0 - 0.25, lateral > 6.0 + 0.25
     np.testing.assert_allclose(c.centroids[mine, 2], -1.73)
     np.testing.assert_allclose(c.centroids[theirs, 2], -0.73)  # B's road height: the road under them
-    assert np.all(np.abs(lateral - 12.0) > 2.5 - 1e-9)  # within width_min less half a cell of B, B's rays decide
+    inner = (c.centroids[:, 0] > 2.0) & (c.centroids[:, 0] < 98.0)
+    assert np.all(np.abs(lateral[inner] - 12.0) > 2.5 - 1e-9)  # within width_min less half a cell of B: B's
     assert theirs.any() and lateral.max() == pytest.approx(20.0)  # past B the band goes on, on B's road

@@ -49,6 +49,11 @@ class CellKeys:
         if 16 * len(self._small) > len(self._big):
             self._fold()
 
+    def remove(self, keys: np.ndarray) -> None:
+        """Take ``keys`` out of the set (a revisit freed their cells): O(set), rare."""
+        self._fold()
+        self._big = self._big[~member(np.unique(np.asarray(keys, dtype=np.int64)), self._big)]
+
     @property
     def array(self) -> np.ndarray:
         """All the keys, sorted (a new array after each change: a job may hold the last one)."""

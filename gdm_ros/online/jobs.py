@@ -124,6 +124,8 @@ class Correction:
         map: the whole map after the move, to republish.
         stamp: stamp for the whole-map message: the newest tile's [ns] (0 for an empty map).
         seconds: wall time of the move [s].
+        revisit: what a revisit did instead of a correction (:meth:`OnlineSession.give_way`): ``(cells freed for
+            the tile about to be imagined, centroids moved onto its road)``; None for a correction.
     """
 
     moved: list[MovedTile]
@@ -132,8 +134,13 @@ class Correction:
     map: MapUpdate
     stamp: int
     seconds: float
+    revisit: tuple[int, int] | None = None
 
     def describe(self) -> str:
         """The log line."""
+        if self.revisit is not None:
+            freed, lifted = self.revisit
+            return (f'revisit: {len(self.moved)} earlier tile(s) gave {freed} cell(s) to the road driven now and '
+                    f'moved {lifted} onto its height, in {self.seconds:.2f} s')
         return (f'correction: {len(self.moved)} tile(s) moved, {len(self.removed)} to imagine again, '
                 f'{self.dropped_points} point(s) of cells now mapped twice dropped, in {self.seconds:.2f} s')

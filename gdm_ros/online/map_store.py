@@ -21,7 +21,11 @@ length, centroids, the centroid of each point) follows a corrected track by the 
 ``bend`` metres. The map is then rebuilt in the order the tiles were first made, and a cell that two tiles now
 cover stays with the first (its points in the later tile are dropped). The tiles before the first one the
 correction changes stay as they are; from that one on, the map is rebuilt: a correction costs the tiles it reaches
-back to (plus O(cells) for the cell keys) and only a tile's memory beyond the map; tiles cost O(tile). Pure numpy.
+back to (plus O(cells) for the cell keys) and only a tile's memory beyond the map; tiles cost O(tile).
+
+Revisits (:meth:`MapStore.give_way`, :mod:`gdm_ros.online.revisits`): before a tile is imagined, the earlier
+tiles' centroids that lie nearer to its road than to their own stations free their cells or move onto its road's
+height; those tiles are rewritten in place (their order and the rest of the map stay). Pure numpy.
 """
 from __future__ import annotations
 
@@ -34,6 +38,7 @@ from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import GdmError
 from gdm_ros.online.cell_keys import CellKeys
 from gdm_ros.online.corrections import RigidFit, rigid_fit
+from gdm_ros.online.revisits import GiveWay, NewRoad
 from gdm_ros.voxels import BITS, point_voxel_keys
 
 
@@ -133,6 +138,15 @@ class MovedTile:
 
 
 @dataclass(frozen=True)
+class GaveWay:
+    """What :meth:`MapStore.give_way` did: the tiles rewritten (to republish), the cells freed and moved."""
+
+    moved: list[MovedTile]
+    freed: int
+    lifted: int
+
+
+@dataclass(frozen=True)
 class Followed:
     """What :meth:`MapStore.follow` did: the tiles moved (to republish) and those removed (to imagine again)."""
 
@@ -202,6 +216,7 @@ class MapStore:
         self._keys = CellKeys()
         # (T, 2, 3) lowest and highest voxel indices of each tile's points (as point_voxel_keys packs them)
         self._boxes = np.empty((64, 2, 3), dtype=np.int64)  # grown by doubling
+        self._extents = np.empty((64, 2, 2))  # the x-y box of each tile's centroids (a revisit's first test)
         self._stored: list[_Stored] = []  # in the order first made
         # the voxels the view took from the last few tiles (sorted keys) by their place in _stored: the next tile
         # usually meets the one before it, and recomputing those is most of a tile's cost
@@ -271,7 +286,10 @@ class MapStore:
         self._recent.pop(len(self._stored) - _RECENT, None)
         if len(self._stored) == len(self._boxes):
             self._boxes = np.concatenate([self._boxes, np.empty_like(self._boxes)])
+            self._extents = np.concatenate([self._extents, np.empty_like(self._extents)])
         self._boxes[len(self._stored)] = box
+        xy = record.centroids[:, :2] if record is not None and len(record.centroids) else np.zeros((0, 2))
+        self._extents[len(self._stored)] = (xy.min(axis=0), xy.max(axis=0)) if len(xy) else (np.inf, -np.inf)
         self._stored.append(stored)
         self._points += len(offsets)
         self._coarse += len(stored.coarse)
@@ -354,6 +372,58 @@ class MapStore:
             if is_moved and stored.record is not None:
                 moved.append(MovedTile(stored.record, stored))
         return Followed(moved, removed, kept - (self._points - kept_before))
+
+    def give_way(self, road: NewRoad, widest: float) -> GaveWay:
+        """Let the earlier tiles give way to the tile about to be imagined on ``road`` (see the module docstring).
+
+        Args:
+            road: the new tile's road, with the reach within which cells are freed for it.
+            widest: the farthest a centroid lies from its station [m] (only tiles that near the road are asked).
+
+        Returns:
+            The tiles rewritten, in the order first made, and how many centroids were freed and moved.
+        """
+        count = len(self._stored)
+        if not count or not len(road.road):
+            return GaveWay([], 0, 0)
+        extents = self._extents[:count]
+        meets = np.all((extents[:, 0] <= road.hi + widest) & (extents[:, 1] >= road.lo - widest), axis=1)
+        moved, freed, lifted = [], [], 0
+        for i in np.flatnonzero(meets).tolist():
+            tile, record = self._stored[i], self._stored[i].record
+            way = None if record is None else road.give_way(record.centroids, record.stations)
+            if record is None or way is None:
+                continue
+            freed.append(tile.keys[~way.keep])
+            lifted += int(np.count_nonzero(way.lift))
+            record, self._stored[i] = self._rewritten(i, tile, record, way)
+            moved.append(MovedTile(record, self._stored[i]))
+        if freed:
+            self._keys.remove(np.concatenate(freed))
+        return GaveWay(moved, sum(len(f) for f in freed), lifted)
+
+    def _rewritten(self, i: int, tile: _Stored, record: TileRecord, way: GiveWay) -> tuple[TileRecord, _Stored]:
+        """Tile ``i`` (of ``record``) without its freed centroids and their points, its moved groups lifted; the
+        view keeps the tile's view points that stay."""
+        group = record.group.astype(np.int64)
+        keep_points = way.keep[group]
+        lift = way.lift[group[keep_points]].astype(np.float32)
+        offsets = tile.offsets[keep_points].copy()
+        offsets[:, 2] += lift
+        centroids = record.centroids[way.keep].copy()
+        centroids[:, 2] += way.lift[way.keep]
+        remap = np.cumsum(way.keep) - 1
+        record = replace(record, centroids=centroids,
+                         group=remap[group[keep_points]].astype(_index_dtype(int(way.keep.sum()))))
+        renumber = np.cumsum(keep_points) - 1
+        coarse = renumber[tile.coarse[keep_points[tile.coarse]]]
+        stored = _Stored(record, tile.origin, _frozen(offsets), _frozen(tile.confidence[keep_points]),
+                         _frozen(tile.keys[way.keep]), _frozen(coarse.astype(_index_dtype(len(offsets)))))
+        self._points -= len(tile.offsets) - len(offsets)
+        self._coarse -= len(tile.coarse) - len(coarse)
+        self._recent.pop(i, None)  # its view voxels are recomputed from its points when a tile next meets it
+        self._boxes[i] = _voxel_box(point_voxel_keys(stored.points(), self.voxel))
+        return record, stored
 
     def _truncate(self, count: int) -> None:
         """Keep the first ``count`` tiles only (their cells rebuilt from their own keys: O(cells), no tile work)."""

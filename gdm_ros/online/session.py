@@ -19,6 +19,7 @@ during a generation (:meth:`~OnlineSession.run`) or while calling ``on_warning``
 """
 from __future__ import annotations
 
+import dataclasses
 import datetime
 import math
 import threading
@@ -29,14 +30,18 @@ from typing import Any, Callable, Iterable
 import numpy as np
 
 from gdm_ros.config import GdmConfig, NodeConfig
+from gdm_ros.corridor import NEARER_BY, narrowest_width
 from gdm_ros.errors import GdmError
+from gdm_ros.free_space import road_under
 from gdm_ros.imagine import ImaginedMap, imagine
 from gdm_ros.online.density import check_density
 from gdm_ros.online.jobs import Correction, FinishStatus, MapUpdate, TileJob
 from gdm_ros.online.map_store import MapStore, RestoredTile, TileRecord
+from gdm_ros.online.revisits import NewRoad
 from gdm_ros.online.scheduler import TileScheduler, TileSpan
 from gdm_ros.online.sparse_buffer import MAX_WAITING, Added, SparseBuffer, mountings
 from gdm_ros.online.track import PathTrack, TrackLimits
+from gdm_ros.paths import resample_path
 
 #: ``on_warning(message)``: receives the warnings, at most one of each kind per ``node.warn_period``
 Warn = Callable[[str], Any]
@@ -324,6 +329,36 @@ class OnlineSession:
             self._scheduler.redo([TileSpan(r.index, r.start, r.end, 0.0) for r in followed.removed])
         return Correction(followed.moved, followed.removed, followed.dropped_points, update, stamp,
                           time.perf_counter() - t0)
+
+    def give_way(self, job: TileJob) -> tuple[TileJob, Correction | None]:
+        """Before imagining ``job``: the earlier tiles give way to its road (:mod:`~gdm_ros.online.revisits`).
+
+        Call it from the worker after :meth:`next_job`. Where the tile's road runs beside or over streets imagined
+        before, their cells nearer to it are freed for the job (its ``skip_keys`` no longer hold them) or moved
+        onto its height; the caller republishes the rewritten tiles (as replacements) and the whole map.
+
+        Returns:
+            The job to imagine, and what the map did (None when nothing gave way).
+        """
+        t0 = time.perf_counter()
+        ccfg = job.config.corridor
+        path = resample_path(job.positions, spacing=ccfg.spacing, tangent_window=ccfg.tangent_window)
+        lo, hi = job.s_range
+        own = path.points[(path.s >= lo) & (path.s < hi)]
+        road = NewRoad(road_under([own], ccfg.ground_offset), narrowest_width(ccfg) - 0.5 * ccfg.spacing,
+                       NEARER_BY)
+        widest = max(ccfg.width, ccfg.width_range[1], ccfg.width_max) + 2.0 * ccfg.spacing
+        with self._map_lock:
+            if self._closed:
+                return job, None
+            gave = self._store.give_way(road, widest)
+            if not gave.moved:
+                return job, None
+            job = dataclasses.replace(job, skip_keys=self._store.keys)
+            update = self._map_update()
+            stamp = max((r.stamp for r in self._store.records), default=0)
+        return job, Correction(gave.moved, [], 0, update, stamp, time.perf_counter() - t0,
+                               revisit=(gave.freed, gave.lifted))
 
     def skip(self, job: TileJob) -> None:
         """Give up on ``job`` (its generation failed): the map has a gap there, and nobody waits for it."""

@@ -97,6 +97,9 @@ class TileWorker:
         self._follow_correction()
         while not stopping() and (job := self.session.next_job()) is not None:
             try:
+                job, revisit = self.session.give_way(job)
+                if revisit is not None:
+                    self._on_correction(revisit)
                 result = self.session.run(job, self.model, stopping)
                 update = self.session.complete(job, result)
                 if update is not None:

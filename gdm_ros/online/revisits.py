@@ -1,0 +1,72 @@
+"""A street driven again: the tiles made before give way to the pass driven now.
+
+Stage 1 gives a cell to the pass whose road is nearest (:func:`gdm_ros.corridor.build_corridor`'s ``road``), but
+online it knows only the drive so far: a street imagined from a parallel one, or from the other side of a loop,
+holds cells on or beside the road driven later, at the first street's height and with the features of a cell far
+out at its edge (on the real KITTI 06 path, online stage 1 put 3 % of its points inside the volume the car swept
+later, and 41 % of those within 3 m of the path off the road). When the pass that is nearer arrives, each earlier
+tile's centroid that lies nearer to the new tile's road than to its own stations (by more than ``nearer_by``)
+gives way as stage 1 would have placed it, knowing the new pass:
+
+* within ``reach`` of the new road (the narrowest width any station has, less half a cell: the new tile's own
+  rays surely reach it), beside it rather than beyond one of its ends, the cell is freed and its points dropped,
+  so the new tile imagines it as its own;
+* farther out it keeps its points, moved up or down by the height difference onto the new road (a group is
+  imagined in the frame of its road point, so this is where it would stand had stage 1 known).
+
+The earlier tiles that changed are published again as replacements, as after a loop closure. Pure numpy.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from gdm_ros.corridor import road_interior
+
+
+@dataclass(frozen=True)
+class GiveWay:
+    """What one earlier tile gives up: which centroids it keeps, and how far each kept one moves up [m]."""
+
+    keep: np.ndarray
+    lift: np.ndarray
+
+
+class NewRoad:
+    """The road under the stations of the tile about to be imagined: (R, 3) points, densely spaced.
+
+    Args:
+        road: the road points (:func:`gdm_ros.free_space.road_under` of the tile's stations).
+        reach: cells nearer than this to it are freed for it [m].
+        nearer_by: a centroid gives way only when the new road is nearer than its own stations by this much [m].
+    """
+
+    def __init__(self, road: np.ndarray, reach: float, nearer_by: float) -> None:
+        self.road = np.asarray(road, dtype=np.float64).reshape(-1, 3)
+        self.reach, self.nearer_by = float(reach), float(nearer_by)
+        self._tree = cKDTree(self.road[:, :2]) if len(self.road) else None
+        self.lo = self.road[:, :2].min(axis=0) if len(self.road) else np.full(2, np.inf)
+        self.hi = self.road[:, :2].max(axis=0) if len(self.road) else np.full(2, -np.inf)
+
+    def give_way(self, centroids: np.ndarray, stations: np.ndarray) -> GiveWay | None:
+        """What a tile with these centroids, made for these stations, gives up; None: nothing.
+
+        Args:
+            centroids: (G, 3) the tile's stage-1 centroids.
+            stations: (M, 3) the stations it was made (or last moved) for.
+        """
+        if self._tree is None or not len(centroids) or not len(stations):
+            return None
+        own = cKDTree(stations[:, :2]).query(centroids[:, :2], k=1)[0]
+        distance, index = self._tree.query(centroids[:, :2], k=1, distance_upper_bound=float(own.max()))
+        nearer = distance < own - self.nearer_by  # inf (no road within reach) compares False
+        if not nearer.any():
+            return None
+        freed = nearer & (distance <= self.reach) & road_interior(self.road, index)
+        road_z = self.road[np.minimum(index, len(self.road) - 1), 2]
+        lift = np.where(nearer & ~freed, road_z - centroids[:, 2], 0.0)
+        if not freed.any() and float(np.abs(lift).max()) < 1e-6:
+            return None
+        return GiveWay(~freed, lift)
