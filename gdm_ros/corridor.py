@@ -233,22 +233,27 @@ def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray 
                     keys=keys[keep], station=cand['station'][keep], emitted=emitted, spacing=cfg.spacing)
 
 
-def road_interior(road: np.ndarray, index: np.ndarray, step: float = ROAD_STEP) -> np.ndarray:
-    """(K,) bool: whether each road point ``index`` lies inside its pass, not at an end of it.
+def road_beside(road: np.ndarray, index: np.ndarray, xy: np.ndarray, beyond: float,
+                step: float = ROAD_STEP) -> np.ndarray:
+    """(K,) bool: whether each position ``xy`` lies beside the pass of its nearest road point ``index``.
 
-    A cell whose nearest road point is the end of a pass (the drive's start or end, a jump) lies beyond that pass,
-    on none of its rays: leaving the cell to it would leave a hole. ``road`` holds the passes one after another,
-    each densified to ``step`` (:func:`gdm_ros.free_space.road_under`), so a point is inside when the points
-    before and after it in the array are that close; ``index`` may be ``len(road)`` (no point found): False.
+    A cell past the end of a pass (the drive's start or end, a jump) by more than ``beyond`` metres lies on none of
+    that pass's rays: leaving it to that pass would leave a hole. ``road`` holds the passes one after another,
+    each densified to ``step`` (:func:`gdm_ros.free_space.road_under`), so a road point is inside its pass when the
+    points before and after it in the array are that close; at an end, the position is beside when it lies no more
+    than ``beyond`` past it along the last step. ``index`` may be ``len(road)`` (no point found): False.
     """
     n = len(road)
     index = np.asarray(index, dtype=np.int64)
-    inside = (index > 0) & (index < n - 1)
-    at = np.clip(index, 1, max(n - 2, 1))
-    for other in (at - 1, at + 1):
-        gap = np.linalg.norm(road[np.clip(at, 0, n - 1), :2] - road[np.clip(other, 0, n - 1), :2], axis=1)
-        inside &= gap <= 2.0 * step
-    return inside
+    found, at = index < n, np.clip(index, 0, max(n - 1, 0))
+    before, after = np.clip(at - 1, 0, n - 1), np.clip(at + 1, 0, n - 1)
+    has_before = (at > 0) & (np.linalg.norm(road[at, :2] - road[before, :2], axis=1) <= 2.0 * step)
+    has_after = (at < n - 1) & (np.linalg.norm(road[at, :2] - road[after, :2], axis=1) <= 2.0 * step)
+    outward = road[at, :2] - road[np.where(has_before, before, after), :2]  # out of the pass at an end
+    length = np.maximum(np.linalg.norm(outward, axis=1), 1e-12)
+    past = np.einsum('ij,ij->i', np.asarray(xy, dtype=np.float64)[:, :2] - road[at, :2], outward) / length
+    at_end = has_before ^ has_after
+    return found & ((has_before & has_after) | (at_end & (past <= beyond)))
 
 
 def narrowest_width(cfg: CorridorConfig) -> float:
@@ -269,7 +274,8 @@ def _other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np
         return own_z, np.zeros(0, dtype=bool)
     distance, index = cKDTree(road[:, :2]).query(xy, k=1, distance_upper_bound=float(lateral.max()))
     nearer = distance < lateral - NEARER_BY  # inf (no road within reach) compares False
-    leave = nearer & (distance <= narrowest_width(cfg) - 0.5 * cfg.spacing) & road_interior(road, index)
+    leave = nearer & (distance <= narrowest_width(cfg) - 0.5 * cfg.spacing)
+    leave &= road_beside(road, index, xy, 0.5 * cfg.spacing)
     return np.where(nearer, road[np.minimum(index, len(road) - 1), 2], own_z), leave
 
 

@@ -101,3 +101,29 @@ def test_a_correction_that_moves_many_tiles_republishes_each_of_them(ros_context
     h.publish_path(positions + [1.5, -2.0, 0.0], quats, stamps)  # every tile moves
     assert wait_for(lambda: len(replaced) >= len(made), 20.0), f'{len(replaced)} of {len(made)} replacements'
     assert {(t.header.stamp.sec, t.header.stamp.nanosec) for t in replaced} == made
+
+
+def test_a_street_driven_back_beside_itself_republishes_the_tiles_that_gave_way(ros_context, ros_executor):
+    """Out east, a U-turn, back west 8 m aside and 1 m higher: the first street's tiles held the return road's
+    cells at their own height; when the return pass is imagined they give way and go out on tile_replaced."""
+    from test_online_revisits import out_and_back
+
+    h = Harness(ros_context, ros_executor, max_tiles_per_run=1)
+    replaced: list[PointCloud2] = []
+    h.client.create_subscription(PointCloud2, 'imagined_map/tile_replaced', replaced.append, qos.TILE_REPLACED)
+    positions = out_and_back()
+    n = len(positions)
+    yaw = np.arctan2(np.gradient(positions[:, 1]), np.gradient(positions[:, 0]))
+    quats = np.stack([np.zeros(n), np.zeros(n), np.sin(yaw / 2), np.cos(yaw / 2)], axis=1)
+    stamps = 1_700_000_000 * SEC + np.arange(n, dtype=np.int64) * DT
+    h.drive(positions, quats, stamps, every=20)
+    assert wait_for(lambda: len(replaced) > 0, 10.0), 'no tile gave way'
+    made = {(t.header.stamp.sec, t.header.stamp.nanosec) for t in h.tiles}
+    assert {(t.header.stamp.sec, t.header.stamp.nanosec) for t in replaced} <= made  # replacements, not new tiles
+    assert h.node.finish(timeout=10.0)  # the end of the drive too (its last tiles wait for lookahead otherwise)
+    points = np.asarray(h.node.session.snapshot()[0])
+    beside_return = (np.abs(points[:, 1] - 8.0) < 3.0) & (points[:, 0] > 1.0) & (points[:, 0] < 80.0)
+    assert beside_return.sum() > 100
+    # stage 1 (model none): the points there are on the return road (z = 1 - ground offset), not the first one's
+    np.testing.assert_allclose(points[beside_return, 2], 1.0 - h.node.session.config.corridor.ground_offset,
+                               atol=0.05)

@@ -90,9 +90,10 @@ def test_online_the_map_of_a_street_driven_beside_another_matches_the_offline_on
     offline_cells = set(np.unique(cell_keys(np.asarray(offline.points), cfg.corridor.spacing)))
     assert online_cells <= offline_cells and len(offline_cells - online_cells) < 0.01 * len(offline_cells)
     # every centroid (stage 1: the points) stands on the road under its nearest driven station (but inside the
-    # rising U-turn, where the stations around a cell stand at every height of the turn)
+    # rising U-turn, where the stations around a cell stand at every height of the turn, and in the last metre of
+    # the drive, past the last whole metre that online tiles reach)
     frame = path_frame(points, path, cfg.corridor.ground_offset)
-    assert np.abs(frame.height[points[:, 0] < 85.0]).max() < 0.05
+    assert np.abs(frame.height[(points[:, 0] > 1.0) & (points[:, 0] < 85.0)]).max() < 0.05
     # the replacements carry the stamps of the tiles they replace, and the cells they keep
     made = {r.stamp for r in session.records()}
     assert all(m.record.stamp in made for r in revisits for m in r.moved)

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gdm_ros.corridor import road_interior
+from gdm_ros.corridor import road_beside
 
 
 @dataclass(frozen=True)
@@ -35,17 +35,23 @@ class GiveWay:
 
 
 class NewRoad:
-    """The road under the stations of the tile about to be imagined: (R, 3) points, densely spaced.
+    """The road under the tile about to be imagined: (R, 3) points, densely spaced, and which are its own.
 
     Args:
-        road: the road points (:func:`gdm_ros.free_space.road_under` of the tile's stations).
+        road: the road points (:func:`gdm_ros.free_space.road_under` of the tile's window of the track).
         reach: cells nearer than this to it are freed for it [m].
         nearer_by: a centroid gives way only when the new road is nearer than its own stations by this much [m].
+        own: (R,) bool, the points under the tile's own stations (default: all). The window reaches past the tile
+            so that a cell at its seam finds its nearest road point inside the road, not at an end of it; only a
+            cell nearest to the tile's own part gives way to it (the next tile takes the rest).
+        beyond: a cell past an end of the road by more than this is on none of its rays: it is not freed [m].
     """
 
-    def __init__(self, road: np.ndarray, reach: float, nearer_by: float) -> None:
+    def __init__(self, road: np.ndarray, reach: float, nearer_by: float, own: np.ndarray | None = None,
+                 beyond: float = 0.5) -> None:
         self.road = np.asarray(road, dtype=np.float64).reshape(-1, 3)
-        self.reach, self.nearer_by = float(reach), float(nearer_by)
+        self.own = np.ones(len(self.road), dtype=bool) if own is None else np.asarray(own, dtype=bool)
+        self.reach, self.nearer_by, self.beyond = float(reach), float(nearer_by), float(beyond)
         self._tree = cKDTree(self.road[:, :2]) if len(self.road) else None
         self.lo = self.road[:, :2].min(axis=0) if len(self.road) else np.full(2, np.inf)
         self.hi = self.road[:, :2].max(axis=0) if len(self.road) else np.full(2, -np.inf)
@@ -61,11 +67,12 @@ class NewRoad:
             return None
         own = cKDTree(stations[:, :2]).query(centroids[:, :2], k=1)[0]
         distance, index = self._tree.query(centroids[:, :2], k=1, distance_upper_bound=float(own.max()))
-        nearer = distance < own - self.nearer_by  # inf (no road within reach) compares False
+        found = np.minimum(index, len(self.road) - 1)
+        nearer = (distance < own - self.nearer_by) & self.own[found]  # inf (no road within reach) compares False
         if not nearer.any():
             return None
-        freed = nearer & (distance <= self.reach) & road_interior(self.road, index)
-        road_z = self.road[np.minimum(index, len(self.road) - 1), 2]
+        freed = nearer & (distance <= self.reach) & road_beside(self.road, index, centroids, self.beyond)
+        road_z = self.road[found, 2]
         lift = np.where(nearer & ~freed, road_z - centroids[:, 2], 0.0)
         if not freed.any() and float(np.abs(lift).max()) < 1e-6:
             return None

@@ -41,7 +41,7 @@ from gdm_ros.online.revisits import NewRoad
 from gdm_ros.online.scheduler import TileScheduler, TileSpan
 from gdm_ros.online.sparse_buffer import MAX_WAITING, Added, SparseBuffer, mountings
 from gdm_ros.online.track import PathTrack, TrackLimits
-from gdm_ros.paths import resample_path
+from gdm_ros.paths import arc_length
 
 #: ``on_warning(message)``: receives the warnings, at most one of each kind per ``node.warn_period``
 Warn = Callable[[str], Any]
@@ -342,11 +342,11 @@ class OnlineSession:
         """
         t0 = time.perf_counter()
         ccfg = job.config.corridor
-        path = resample_path(job.positions, spacing=ccfg.spacing, tangent_window=ccfg.tangent_window)
+        points = road_under([job.positions], ccfg.ground_offset)
+        s = arc_length(points)  # the window's arc length, as job.s_range counts it (road points lie on it)
         lo, hi = job.s_range
-        own = path.points[(path.s >= lo) & (path.s < hi)]
-        road = NewRoad(road_under([own], ccfg.ground_offset), narrowest_width(ccfg) - 0.5 * ccfg.spacing,
-                       NEARER_BY)
+        road = NewRoad(points, narrowest_width(ccfg) - 0.5 * ccfg.spacing, NEARER_BY, own=(s >= lo) & (s <= hi),
+                       beyond=0.5 * ccfg.spacing)
         widest = max(ccfg.width, ccfg.width_range[1], ccfg.width_max) + 2.0 * ccfg.spacing
         with self._map_lock:
             if self._closed:
