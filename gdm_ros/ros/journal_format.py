@@ -215,6 +215,29 @@ class JournalScan:
         return JournalError(self.path, f'{reason}; refusing to use it as a map journal (nothing was changed)')
 
 
+def read_tile_chunk(path: Path, offset: int) -> tuple[bytes, bytes]:
+    """``(cells CDR, tile CDR)`` of the tile whose chunk record starts at ``offset`` of a journal file that
+    :class:`JournalScan` has read through (so its layout is known good).
+
+    Raises:
+        JournalError: the file changed under the journal (the bytes there are not a tile's chunk).
+    """
+    try:
+        with open(path, 'rb') as stream:
+            stream.seek(offset)
+            opcode, length = struct.unpack('<BQ', stream.read(9))
+            body = stream.read(length)
+            if opcode != _OP_CHUNK or len(body) != length:
+                raise ValueError(f'no chunk record at byte {offset}')
+            messages = [r for r in breakup_chunk(Chunk.read(_stream(body)), validate_crc=True)
+                        if isinstance(r, Message)]
+        if len(messages) != 2:
+            raise ValueError(f'the chunk at byte {offset} holds {len(messages)} messages, not a tile')
+    except (OSError, McapError, ValueError, struct.error) as exc:
+        raise JournalError(path, f'reading the tile at byte {offset} failed ({exc}): was the file changed?') from None
+    return messages[0].data, messages[1].data
+
+
 def _stream(body: bytes) -> ReadDataStream:
     return ReadDataStream(io.BytesIO(body))
 

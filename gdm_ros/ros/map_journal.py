@@ -54,7 +54,7 @@ from gdm_ros.errors import JournalError
 from gdm_ros.ros.bagio import typestore
 from gdm_ros.ros.journal_format import (CELLS_TOPIC, DUMPER, LIBRARY, MSGTYPE, QOS, RECORD, REPLACED_TOPIC,
                                         TILE_TOPIC, TOPICS, VERSION, CutOff, JournalScan, bag_metadata,
-                                        check_folder, lock_folder, sync_folder, write_metadata)
+                                        check_folder, lock_folder, read_tile_chunk, sync_folder, write_metadata)
 from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns
 
 __all__ = ['CELLS_TOPIC', 'REPLACED_TOPIC', 'TILE_TOPIC', 'JournalTile', 'MapJournal', 'Recovery', 'current_tiles']
@@ -63,29 +63,52 @@ __all__ = ['CELLS_TOPIC', 'REPLACED_TOPIC', 'TILE_TOPIC', 'JournalTile', 'MapJou
 
 @dataclass(frozen=True)
 class JournalTile:
-    """One complete tile of a journal.
+    """One complete tile of a journal: where it lies in the file; its messages are read when asked for.
+
+    A restart reads a journal of hundreds of megabytes (every tile and every replacement): holding them all
+    decoded while the map store is rebuilt from them doubled the restarted node's peak memory, so a recovered tile
+    keeps only its place in the file and is decoded from there, one tile at a time.
 
     Attributes:
         index: the tile index (the mcap ``sequence`` of its messages).
         replaced: True for a tile published on ``imagined_map/tile_replaced`` (it replaces the earlier tile of
             the same index).
-        tile: the tile message as published.
-        centroids: (G, 3) float64 stage-1 centroids, one per cell the tile covered.
-        keys: (G,) int64 cell keys of ``centroids`` (:func:`gdm_ros.corridor.cell_keys`).
         log_time: when it was appended [ns, wall clock].
+        stamp_ns: header stamp of the tile message [ns].
+        path: the journal file.
+        offset: where its chunk record starts in it.
+        cell: the journal's cell side [m] (for :attr:`keys`).
     """
 
     index: int
     replaced: bool
-    tile: PointCloud2
-    centroids: np.ndarray
-    keys: np.ndarray
     log_time: int
+    stamp_ns: int
+    path: Path
+    offset: int
+    cell: float
+
+    def _messages(self) -> tuple[bytes, bytes]:
+        return read_tile_chunk(self.path, self.offset)
 
     @property
-    def stamp_ns(self) -> int:
-        """Header stamp of the tile message [ns]."""
-        return stamp_to_ns(self.tile.header.stamp)
+    def tile(self) -> PointCloud2:
+        """The tile message as published (read from the file).
+
+        Raises:
+            JournalError: the file changed since it was opened.
+        """
+        return _decode_message(self.path, self.index, self._messages()[1])
+
+    @property
+    def centroids(self) -> np.ndarray:
+        """(G, 3) float64 stage-1 centroids, one per cell the tile covered (read from the file)."""
+        return _decode_cells(self.path, self.index, self._messages()[0])
+
+    @property
+    def keys(self) -> np.ndarray:
+        """(G,) int64 cell keys of :attr:`centroids` (:func:`gdm_ros.corridor.cell_keys`), with the journal's cell."""
+        return cell_keys(self.centroids, self.cell)
 
     @property
     def topic(self) -> str:
@@ -323,8 +346,12 @@ class MapJournal:
             scan = JournalScan(self.path, old, size, self.cell)
             try:
                 for log_time, index, topic, cells, tile in scan.tiles():
+                    assert self._stream is not None
+                    offset = self._stream.tell()  # where this tile's chunk starts in the fresh file
                     self._write(index, log_time, cells, tile, topic == REPLACED_TOPIC, sync=False)
-                    self.recovered.append(_decode(self.path, index, topic, cells, tile, log_time, self.cell))
+                    self.recovered.append(JournalTile(index, topic == REPLACED_TOPIC, log_time,
+                                                      _checked(self.path, index, cells, tile), self.path, offset,
+                                                      self.cell))
             except CutOff as cut:
                 return Recovery(self.tiles, False, size - cut.offset, f'{cut.detail} at byte {cut.offset}')
         if not scan.closed:
@@ -346,14 +373,27 @@ def current_tiles(tiles: list[JournalTile]) -> list[JournalTile]:
     return [latest[index] for index in dict.fromkeys(t.index for t in tiles)]
 
 
-def _decode(path: Path, index: int, topic: str, cells: bytes, tile: bytes, log_time: int,
-            cell: float) -> JournalTile:
+def _decode_message(path: Path, index: int, data: bytes) -> PointCloud2:
     try:
-        tile_msg = deserialize_message(tile, PointCloud2)
-        centroids, _ = from_pointcloud2(deserialize_message(cells, PointCloud2))
-    except Exception as exc:  # the CDR decoder and the cloud checks raise assorted errors on bad bytes
+        return deserialize_message(data, PointCloud2)
+    except Exception as exc:  # the CDR decoder raises assorted errors on bad bytes
         raise JournalError(path, f'tile {index} does not decode ({type(exc).__name__}: {exc})') from None
-    return JournalTile(index, topic == REPLACED_TOPIC, tile_msg, centroids, cell_keys(centroids, cell), log_time)
+
+
+def _decode_cells(path: Path, index: int, data: bytes) -> np.ndarray:
+    try:
+        centroids, _ = from_pointcloud2(_decode_message(path, index, data))
+    except JournalError:
+        raise
+    except Exception as exc:  # the cloud checks
+        raise JournalError(path, f'tile {index} has malformed cells ({type(exc).__name__}: {exc})') from None
+    return centroids
+
+
+def _checked(path: Path, index: int, cells: bytes, tile: bytes) -> int:
+    """The tile's stamp, once both its messages decode (a journal that does not is refused whole, at open)."""
+    _decode_cells(path, index, cells)
+    return stamp_to_ns(_decode_message(path, index, tile).header.stamp)
 
 
 def _centroid_cloud(centroids: np.ndarray, tile: PointCloud2) -> PointCloud2:
