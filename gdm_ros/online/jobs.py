@@ -121,7 +121,8 @@ class Correction:
         removed: the tiles the correction bent more than ``correction_bend``: they are out of the map and come
             back from :meth:`OnlineSession.next_job` first, as jobs with ``replaces`` set (same index, seed, stamp).
         dropped_points: points dropped because a corrected loop now maps their cell twice (the first tile keeps it).
-        map: the whole map after the move, to republish.
+        map: the whole map after the move, to republish; None after a revisit (the tile it makes way for follows
+            at once, with the whole map).
         stamp: stamp for the whole-map message: the newest tile's [ns] (0 for an empty map).
         seconds: wall time of the move [s].
         revisit: what a revisit did instead of a correction (:meth:`OnlineSession.give_way`): ``(cells freed for
@@ -131,7 +132,7 @@ class Correction:
     moved: list[MovedTile]
     removed: list[TileRecord]
     dropped_points: int
-    map: MapUpdate
+    map: MapUpdate | None
     stamp: int
     seconds: float
     revisit: tuple[int, int] | None = None

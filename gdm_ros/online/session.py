@@ -335,7 +335,8 @@ class OnlineSession:
 
         Call it from the worker after :meth:`next_job`. Where the tile's road runs beside or over streets imagined
         before, their cells nearer to it are freed for the job (its ``skip_keys`` no longer hold them) or moved
-        onto its height; the caller republishes the rewritten tiles (as replacements) and the whole map.
+        onto its height; the caller republishes the rewritten tiles (as replacements); the whole map goes out with
+        the job's tile.
 
         Returns:
             The job to imagine, and what the map did (None when nothing gave way).
@@ -355,10 +356,9 @@ class OnlineSession:
             if not gave.moved:
                 return job, None
             job = dataclasses.replace(job, skip_keys=self._store.keys)
-            update = self._map_update()
-            stamp = max((r.stamp for r in self._store.records), default=0)
-        return job, Correction(gave.moved, [], 0, update, stamp, time.perf_counter() - t0,
-                               revisit=(gave.freed, gave.lifted))
+        # no whole map here: the tile about to be imagined republishes it (a second 2 M-point view would cost
+        # tens of milliseconds of that tile's latency)
+        return job, Correction(gave.moved, [], 0, None, 0, time.perf_counter() - t0, revisit=(gave.freed, gave.lifted))
 
     def skip(self, job: TileJob) -> None:
         """Give up on ``job`` (its generation failed): the map has a gap there, and nobody waits for it."""

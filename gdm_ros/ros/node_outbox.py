@@ -85,12 +85,13 @@ class Outbox:
         release_freed_memory()  # hours of tile-sized blocks fragment glibc's heaps (process_memory.py)
 
     def correction(self, correction: Correction) -> None:
-        """The map followed a correction (the worker's ``on_correction``): the moved tiles as replacements, then
-        the whole map."""
+        """The map followed a correction or made way for a revisit (the worker's ``on_correction``): the moved
+        tiles as replacements, then the whole map (a revisit's goes out with the tile that follows it)."""
         tiles = [(self._cloud(m.points, m.confidence, m.record.stamp), True) for m in correction.moved]
         for moved, (msg, _) in zip(correction.moved, tiles):
             self._journal.tile(msg, moved.record.index, moved.record.centroids, True)
-        whole = self._serialized(correction.map.points, correction.map.confidence, correction.stamp)
+        whole = None if correction.map is None else \
+            self._serialized(correction.map.points, correction.map.confidence, correction.stamp)
         self._put(Outgoing(tiles=tiles, whole_map=whole, line=correction.describe()))
         release_freed_memory()
 
