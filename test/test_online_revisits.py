@@ -14,7 +14,7 @@ from gdm_ros.imagine import imagine
 from gdm_ros.metrics import path_frame
 from gdm_ros.online.revisits import NewRoad
 from gdm_ros.online.session import OnlineSession
-from gdm_ros.online.worker import TileWorker
+from gdm_ros.online.worker import TileWorker, imagine_due
 from test_online_worker import Sink
 
 T0 = 1_700_000_000 * 1_000_000_000
@@ -43,20 +43,11 @@ def config(mode: int = 1) -> GdmConfig:
 def drive_online(session: OnlineSession, path: np.ndarray, revisits: list) -> None:
     """Feed ``path`` 20 poses at a time and imagine every due tile (stage 1), as the worker does."""
     stamps = T0 + DT * np.arange(len(path), dtype=np.int64)
-
-    def drain() -> None:
-        while (job := session.next_job()) is not None:
-            job, revisit = session.give_way(job)
-            if revisit is not None:
-                revisits.append(revisit)
-            session.complete(job, session.run(job, None))
-            session.published(job.span)
-
     for k in range(0, len(path), 20):
         session.add_poses(stamps[k:k + 20], path[k:k + 20], None, 'map', 'path')
-        drain()
+        imagine_due(session, None, revisits.append)
     session.finish()
-    drain()
+    imagine_due(session, None, revisits.append)
 
 
 def test_a_new_road_frees_the_cells_within_reach_and_lifts_those_beyond():

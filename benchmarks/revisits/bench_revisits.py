@@ -38,6 +38,7 @@ from gdm_ros.evaluation.report import git_commit, machine
 from gdm_ros.imagine import imagine
 from gdm_ros.metrics import plausibility
 from gdm_ros.online.session import OnlineSession
+from gdm_ros.online.worker import imagine_due
 
 HERE = Path(__file__).resolve().parent
 _T0 = 1_700_000_000 * 1_000_000_000
@@ -49,23 +50,13 @@ def online_points(path: np.ndarray, config: GdmConfig, revisits: bool) -> tuple[
     node = dataclasses.replace(config.node, map_frame='map', max_tiles_per_run=1)
     session = OnlineSession(config.replace(node=node))
     stamps = _T0 + _DT * np.arange(len(path), dtype=np.int64)
-    count = 0
-
-    def drain() -> None:
-        nonlocal count
-        while (job := session.next_job()) is not None:
-            if revisits:
-                job, gave = session.give_way(job)
-                count += gave is not None
-            session.complete(job, session.run(job, None))
-            session.published(job.span)
-
+    made: list = []
     for k in range(0, len(path), 20):
         session.add_poses(stamps[k:k + 20], path[k:k + 20], None, 'map', 'path')
-        drain()
+        imagine_due(session, None, made.append, revisits)
     session.finish()
-    drain()
-    return np.asarray(session.snapshot()[0]), count
+    imagine_due(session, None, made.append, revisits)
+    return np.asarray(session.snapshot()[0]), len(made)
 
 
 def _cells(points: np.ndarray, config: GdmConfig) -> set[int]:

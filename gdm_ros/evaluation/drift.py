@@ -45,6 +45,7 @@ from gdm_ros.datasets.kitti_odometry import (KITTI_CAMERA_HEIGHT, kitti_odometry
 from gdm_ros.errors import DataFormatError, GdmError
 from gdm_ros.metrics import chamfer_distance
 from gdm_ros.online.session import OnlineSession
+from gdm_ros.online.worker import imagine_due
 
 #: The folder of the estimates, relative to the repository's parent (``../shared``).
 DATA = Path('shared') / 'data' / 'real' / 'kitti00_slam_estimates'
@@ -132,16 +133,6 @@ def replay_config(config: GdmConfig, seed: int) -> GdmConfig:
         corridor=dataclasses.replace(config.corridor, mode=1, ground_offset=KITTI_CAMERA_HEIGHT),
         imagine=dataclasses.replace(config.imagine, seed=seed),
         node=dataclasses.replace(config.node, map_frame=FRAME, max_tiles_per_run=1))
-
-
-def imagine_due(session: OnlineSession, model: Any) -> int:
-    """Imagine every due tile, as the node's worker does between two messages; returns how many."""
-    count = 0
-    while (job := session.next_job()) is not None:
-        session.complete(job, session.run(job, model))
-        session.published(job.span)
-        count += 1
-    return count
 
 
 def replay(drive: Drive, config: GdmConfig, model: Any, warnings: list[str] | None = None) -> OnlineSession:

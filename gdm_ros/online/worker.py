@@ -37,6 +37,26 @@ OnTile = Callable[[TileJob, ImaginedMap, MapUpdate], None]
 OnCorrection = Callable[[Correction], None]
 
 
+def imagine_due(session: OnlineSession, model: Any, on_revisit: OnCorrection | None = None,
+                revisits: bool = True) -> int:
+    """Imagine every due tile in the calling thread, as the worker does between two messages (for a benchmark or
+    a test that replays a drive without threads); returns how many. ``revisits=False`` lets no earlier tile give
+    way (the node before :meth:`~OnlineSession.give_way`, for comparison).
+
+    Raises:
+        GdmError: a tile cannot be imagined (the worker would skip it; a replay wants to know).
+    """
+    count = 0
+    while (job := session.next_job()) is not None:
+        job, revisit = session.give_way(job) if revisits else (job, None)
+        if revisit is not None and on_revisit is not None:
+            on_revisit(revisit)
+        session.complete(job, session.run(job, model))
+        session.published(job.span)
+        count += 1
+    return count
+
+
 class TileWorker:
     """Imagines the due tiles of ``session`` in its own thread (see the module docstring).
 
