@@ -63,6 +63,7 @@ from scipy.spatial import cKDTree
 from scipy.special import ndtr
 
 from gdm_ros.config import CorridorConfig
+from gdm_ros.driven_road import other_pass
 from gdm_ros.errors import PathError, PointCloudError
 from gdm_ros.paths import ResampledPath
 
@@ -72,11 +73,6 @@ _MODE2_FEATURES = 64
 _MODE3_LATERAL_REACH = 1.5
 #: Mode 3: sparse returns are matched to stations in chunks of this many, to bound memory
 _MODE3_CHUNK = 20000
-#: Another pass takes a cell when its road is nearer than the own station by more than this [m]: the spacing of
-#: the road points (``free_space.ROAD_STEP``); a smaller difference is within their discretisation (a crossing)
-NEARER_BY = 0.25
-#: The spacing of the road points of :func:`gdm_ros.free_space.road_under` [m] (kept here: stage 1 needs no torch)
-ROAD_STEP = 0.25
 _KEY_OFFSET = np.int64(1 << 31)
 _LOW32 = np.uint64(0xFFFFFFFF)
 
@@ -189,7 +185,7 @@ def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray 
             whole ``path`` so that context outside the range is used.
         skip_keys: world cell keys already mapped; their cells get no centroid.
         road: (R, 3) world road points under every pass of the drive near the path, densely spaced
-            (:func:`gdm_ros.free_space.road_under`); cells nearer to another pass than to their own station are
+            (:func:`gdm_ros.driven_road.road_under`); cells nearer to another pass than to their own station are
             left to it or take its height (see the module docstring). None: the flat band, first come first served.
 
     Returns:
@@ -217,7 +213,7 @@ def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray 
     own_z = cand['z'] - cfg.ground_offset
     order = np.arange(len(own_z))
     if road is not None and len(road):
-        own_z, leave = _other_pass(cand['xy'], np.abs(cand['lat']), own_z, road, cfg)
+        own_z, leave = other_pass(cand['xy'], np.abs(cand['lat']), own_z, road, cfg)
         order = order[~leave]
     keys = cell_keys(cand['xy'], cfg.spacing)
     if skip_keys is not None and len(skip_keys):
@@ -231,52 +227,6 @@ def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray 
     return Corridor(centroids=centroids, cell=cell, lateral=cand['lat'][keep],
                     height=np.zeros(len(keep)), width_left=width_left, width_right=width_right, path=path,
                     keys=keys[keep], station=cand['station'][keep], emitted=emitted, spacing=cfg.spacing)
-
-
-def road_beside(road: np.ndarray, index: np.ndarray, xy: np.ndarray, beyond: float,
-                step: float = ROAD_STEP) -> np.ndarray:
-    """(K,) bool: whether each position ``xy`` lies beside the pass of its nearest road point ``index``.
-
-    A cell past the end of a pass (the drive's start or end, a jump) by more than ``beyond`` metres lies on none of
-    that pass's rays: leaving it to that pass would leave a hole. ``road`` holds the passes one after another,
-    each densified to ``step`` (:func:`gdm_ros.free_space.road_under`), so a road point is inside its pass when the
-    points before and after it in the array are that close; at an end, the position is beside when it lies no more
-    than ``beyond`` past it along the last step. ``index`` may be ``len(road)`` (no point found): False.
-    """
-    n = len(road)
-    index = np.asarray(index, dtype=np.int64)
-    found, at = index < n, np.clip(index, 0, max(n - 1, 0))
-    before, after = np.clip(at - 1, 0, n - 1), np.clip(at + 1, 0, n - 1)
-    has_before = (at > 0) & (np.linalg.norm(road[at, :2] - road[before, :2], axis=1) <= 2.0 * step)
-    has_after = (at < n - 1) & (np.linalg.norm(road[at, :2] - road[after, :2], axis=1) <= 2.0 * step)
-    outward = road[at, :2] - road[np.where(has_before, before, after), :2]  # out of the pass at an end
-    length = np.maximum(np.linalg.norm(outward, axis=1), 1e-12)
-    past = np.einsum('ij,ij->i', np.asarray(xy, dtype=np.float64)[:, :2] - road[at, :2], outward) / length
-    at_end = has_before ^ has_after
-    return found & ((has_before & has_after) | (at_end & (past <= beyond)))
-
-
-def narrowest_width(cfg: CorridorConfig) -> float:
-    """The half-width that every station of ``cfg.mode`` reaches on both sides [m]."""
-    return {1: cfg.width, 2: cfg.width_range[0]}.get(cfg.mode, cfg.width_min)
-
-
-def _other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.ndarray,
-                cfg: CorridorConfig) -> tuple[np.ndarray, np.ndarray]:
-    """Candidates clearly nearer to another pass (see the module docstring): ``(heights, left to that pass)``.
-
-    Args:
-        xy: (C, 2) candidate positions; ``lateral``: (C,) their distance from their own station [m].
-        own_z: (C,) road height at their own station; ``road``: (R, 3) road points under every pass near the path.
-    """
-    road = np.asarray(road, dtype=np.float64).reshape(-1, 3)
-    if not len(xy):
-        return own_z, np.zeros(0, dtype=bool)
-    distance, index = cKDTree(road[:, :2]).query(xy, k=1, distance_upper_bound=float(lateral.max()))
-    nearer = distance < lateral - NEARER_BY  # inf (no road within reach) compares False
-    leave = nearer & (distance <= narrowest_width(cfg) - 0.5 * cfg.spacing)
-    leave &= road_beside(road, index, xy, 0.5 * cfg.spacing)
-    return np.where(nearer, road[np.minimum(index, len(road) - 1), 2], own_z), leave
 
 
 def station_widths(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray | None,

@@ -62,7 +62,8 @@ from gdm_ros.config import SamplingConfig, VehicleConfig
 from gdm_ros.denoiser import BandedDenoiser, Denoiser
 from gdm_ros.diffusion import ChainedRules, CleanSampleRule, SampleBounds, Sampler, make_sampler
 from gdm_ros.errors import Cancelled, GdmError
-from gdm_ros.free_space import DrivenVolume, road_under
+from gdm_ros.driven_road import road_under
+from gdm_ros.free_space import DrivenVolume
 from gdm_ros.grouping import assign_to_groups, corridor_features, corridor_origins, station_frames
 from gdm_ros.model import GroupBatch
 
@@ -144,7 +145,7 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
         vehicle: the vehicle that drove the path; with ``sampling.free_driven_volume`` the volume it swept is kept
             free (:mod:`gdm_ros.free_space`). None: no such knowledge.
         driven_road: (D, 3) world road points under every pass of the drive near these groups
-            (:func:`gdm_ros.free_space.road_under`); None: the road under the corridor's own stations.
+            (:func:`gdm_ros.driven_road.road_under`); None: the road under the corridor's own stations.
         should_stop: asked before every sampler step; True stops the generation.
         progress: show a tqdm bar over the sampler steps.
 

@@ -29,21 +29,18 @@ import torch
 from scipy.spatial import cKDTree
 
 from gdm_ros.config import VehicleConfig
-from gdm_ros.corridor import ROAD_STEP
 
 #: The bottom of the swept volume above the road [m]: below it lie the road surface and curbs.
 FLOOR = 0.3
 
-# ROAD_STEP (from stage 1, which measures against the same road points) is their spacing [m]: a point is in the
-# volume when its nearest road point is within the half width, so coarser points would miss the volume's edge.
 
 
 class DrivenVolume:
     """Projects clean-point estimates inside the swept volume onto the road (see the module docstring).
 
     Args:
-        road: (D, 3) world points of the road under the driven stations, ``ROAD_STEP`` apart along each pass
-            (:func:`road_under`).
+        road: (D, 3) world points of the road under the driven stations, densely spaced along each pass
+            (:func:`gdm_ros.driven_road.road_under`).
         origins: (P, 3) world origin of each point's group frame.
         frames: (P, 3, 3) each point's group frame (world = origin + frame @ local), its third column world z.
         vehicle: the vehicle's half width and height.
@@ -113,46 +110,3 @@ class _NearRoad:
         k = ij[inside].astype(np.int64)
         out[inside] = self.grid[k[:, 0], k[:, 1]]
         return out
-
-
-def road_under(passes: list[np.ndarray], ground_offset: float, step: float = ROAD_STEP) -> np.ndarray:
-    """The road under one or more driven polylines, densified to ``step``: (D, 3) world points.
-
-    Args:
-        passes: each an (M, 3) stretch of consecutive pose-frame positions (a stretch of one point is kept as is).
-        ground_offset: height of the pose frame above the road [m].
-        step: the largest distance between consecutive road points [m].
-    """
-    out = []
-    for line in passes:
-        line = np.asarray(line, dtype=np.float64).reshape(-1, 3)
-        if len(line) < 2:
-            out.append(line)
-            continue
-        seg = np.diff(line, axis=0)
-        pieces = np.maximum(1, np.ceil(np.linalg.norm(seg[:, :2], axis=1) / step)).astype(np.int64)
-        start = np.repeat(np.arange(len(seg)), pieces)
-        frac = (np.arange(int(pieces.sum())) - np.repeat(np.cumsum(pieces) - pieces, pieces)) / pieces[start]
-        out.append(np.concatenate([line[start] + frac[:, None] * seg[start], line[-1:]]))
-    road = np.concatenate(out) if out else np.zeros((0, 3))
-    return road - np.array([0.0, 0.0, ground_offset])
-
-
-def passes_near(positions: np.ndarray, lo_xy: np.ndarray, hi_xy: np.ndarray, max_step: float) -> list[np.ndarray]:
-    """The stretches of a driven polyline inside an x-y box, as consecutive runs (one per pass through the box).
-
-    Args:
-        positions: (N, 3) pose-frame positions in driving order.
-        lo_xy: (2,) lower corner of the box.
-        hi_xy: (2,) upper corner.
-        max_step: a step longer than this between consecutive positions is not road (a relocalisation jump, a
-            gap in the input) and splits the run [m].
-    """
-    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
-    inside = np.all((positions[:, :2] >= lo_xy) & (positions[:, :2] <= hi_xy), axis=1)
-    index = np.flatnonzero(inside)
-    if not len(index):
-        return []
-    steps = np.linalg.norm(np.diff(positions[index, :2], axis=0), axis=1)
-    breaks = np.flatnonzero((np.diff(index) > 1) | (steps > max_step)) + 1
-    return [positions[run] for run in np.split(index, breaks)]

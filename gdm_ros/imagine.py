@@ -36,7 +36,7 @@ from gdm_ros.assembly import MapAssembly
 from gdm_ros.config import GdmConfig
 from gdm_ros.corridor import Corridor, build_corridor, cell_keys, check_sparse, keys_to_cells
 from gdm_ros.errors import Cancelled, ConfigError, GdmError
-from gdm_ros.free_space import passes_near, road_under
+from gdm_ros.driven_road import passes_near, road_under
 from gdm_ros.paths import ResampledPath, check_positions, resample_path
 
 if TYPE_CHECKING:  # pragma: no cover - torch is only imported for stage 2
@@ -94,7 +94,7 @@ class Tile:
         rng: the tile's random stream (for stage 2 or a baseline).
         known: (K, 3) sparse returns that fall in the tile's cells (Mode 3), else (0, 3).
         driven: (D, 3) world road points under every pass of the drive near the tile (the driven volume's floor,
-            :func:`gdm_ros.free_space.road_under`).
+            :func:`gdm_ros.driven_road.road_under`).
     """
 
     index: int

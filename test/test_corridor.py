@@ -10,7 +10,7 @@ from scipy.spatial import cKDTree
 from gdm_ros.config import CorridorConfig
 from gdm_ros.corridor import build_corridor, cell_keys, keys_to_cells, station_widths
 from gdm_ros.errors import PathError, PointCloudError
-from gdm_ros.free_space import road_under
+from gdm_ros.driven_road import road_under
 from gdm_ros.paths import resample_path
 
 CFG = CorridorConfig()  # Mode 1, w = 20 m, ground offset 1.73 m

@@ -28,7 +28,8 @@ def test_a_teleport_after_a_pause_is_rejected_then_the_new_place_is_imagined(ros
     there = positions[:80] + [1000.0, 500.0, 0.0]
     new_stamps = t1 + DT * np.arange(80, dtype=np.int64)
     h.publish_path(there[:5], quats[:5], new_stamps[:5])
-    assert wait_for(lambda: 'max_gap 5 s' in capfd.readouterr().err, 5.0)
+    seen: list[str] = []  # readouterr() takes what came so far: keep it all (a line may come in two reads)
+    assert wait_for(lambda: seen.append(capfd.readouterr().err) or 'max_gap 5 s' in ''.join(seen), 10.0)
     assert len(h.node.session.track) == 46
     for end in range(10, 81, 10):  # the robot goes on at the new place: after reanchor_distance it is trusted
         h.publish_path(there[:end], quats[:end], new_stamps[:end])

@@ -10,7 +10,8 @@ from gdm_ros.config import CorridorConfig, GdmConfig, SamplingConfig, ScheduleCo
 from gdm_ros.corridor import build_corridor, keys_to_cells
 from gdm_ros.denoise import denoise_groups
 from gdm_ros.imagine import imagine
-from gdm_ros.free_space import FLOOR, ROAD_STEP, DrivenVolume, passes_near, road_under
+from gdm_ros.driven_road import ROAD_STEP, passes_near, road_under
+from gdm_ros.free_space import FLOOR, DrivenVolume
 from gdm_ros.model import GroupBatch
 from gdm_ros.paths import resample_path
 

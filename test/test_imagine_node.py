@@ -14,6 +14,7 @@ from sensor_msgs.msg import PointCloud2, Range
 from std_srvs.srv import Trigger
 
 from conftest import wait_for
+from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import CheckpointError, ConfigError
 from gdm_ros.ros import qos
 from gdm_ros.ros.pointcloud2 import stamp_from_ns, to_pointcloud2
@@ -276,8 +277,10 @@ def test_shipped_params_file_is_valid(ros_context):
         node.destroy_node()
 
 
-def test_revisited_place_keeps_the_existing_map(ros_context, ros_executor):
-    """Out 60 m, U-turn, back 4 m to the left: the way back only adds the cells the way out did not cover."""
+def test_revisited_place_keeps_the_existing_map_but_the_cells_nearer_to_the_way_back(ros_context, ros_executor):
+    """Out 60 m, U-turn, back 4 m to the left: the way out keeps the cells nearer to it, the way back takes those
+    nearer to itself (the earlier tiles give way: revisits) and adds what the way out did not cover; no cell is
+    mapped twice."""
     out = np.stack([np.arange(61.0), np.zeros(61), np.zeros(61)], axis=1)
     a = np.linspace(-np.pi / 2, np.pi / 2, 8)[1:-1]
     turn = np.stack([60 + 2 * np.cos(a), 2 + 2 * np.sin(a), np.zeros(len(a))], axis=1)
@@ -292,13 +295,22 @@ def test_revisited_place_keeps_the_existing_map(ros_context, ros_executor):
     h.drive(positions, quats, stamps, every=10)
     assert h.wait_tiles(4)
     full, _ = h.node.session.snapshot()
-    np.testing.assert_array_equal(full[:len(first)], first)  # the map made on the way out is kept as it was
-    cells = [set(map(tuple, np.floor(cloud_points(m)[0][:, :2]).astype(int).tolist())) for m in h.tiles]
-    for i in range(len(cells)):
-        for j in range(i):
-            assert not (cells[i] & cells[j]), (i, j)
-    last, _ = cloud_points(h.tiles[3])  # the way back, x from 36 to 6: only the strip beyond y = 20 is new
-    assert len(last) > 0 and last[:, 1].min() > 19.0
+    keys = cell_keys(np.concatenate([r.centroids for r in h.node.session.records()]), 1.0)
+    assert len(np.unique(keys)) == len(keys)  # no cell mapped twice
+    along = (first[:, 0] > 8.0) & (first[:, 0] < 28.0)  # the first tile, where the way back (tile 3) came by
+    out_side = first[along & (first[:, 1] < 1.5)]
+    assert len(out_side) and np.isin(_row_keys(out_side), _row_keys(full)).all()  # nearer to the way out: kept
+    back_side = first[along & (first[:, 1] > 2.5)]
+    gone = ~np.isin(_row_keys(back_side), _row_keys(full))
+    assert gone.all()  # the way out's points beside the way back gave way (its own points hold those cells now)
+    back, _ = cloud_points(h.tiles[3])  # the way back, x from 36 to 6: its side of the street, and beyond y = 20
+    assert len(back) > 0 and back[:, 1].min() > 2.0
+
+
+def _row_keys(points: np.ndarray) -> np.ndarray:
+    """One int64 per point of its (x, y, z) to the millimetre (to find points in another cloud)."""
+    q = np.round(np.asarray(points, dtype=np.float64) * 1000).astype(np.int64)
+    return (q[:, 0] * 1_000_003 + q[:, 1]) * 1_000_033 + q[:, 2]
 
 
 def test_old_sparse_returns_are_forgotten_but_a_prior_spanning_the_route_is_kept(ros_context, ros_executor):

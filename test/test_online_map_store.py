@@ -98,7 +98,7 @@ def road_tile(index: int, x0: float, rng, length: float = 30.0, width: float = 4
     # stations at x0 .. x0 + length - 1: tiles share none, so a correction of one stretch moves one tile rigidly
     """A tile as the session adds it: one centroid per 1 m cell of a straight road along x, points around them."""
     from gdm_ros.corridor import cell_keys
-    from gdm_ros.online.map_store import TileRecord
+    from gdm_ros.online.tile_records import TileRecord
 
     gx, gy = np.meshgrid(np.arange(length) + x0 + 0.5, np.arange(width) - width / 2 + 0.5, indexing='ij')
     centroids = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])

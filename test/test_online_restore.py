@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 
 from gdm_ros.config import GdmConfig
-from gdm_ros.online.map_store import RestoredTile
+from gdm_ros.online.tile_records import RestoredTile
 from gdm_ros.online.scheduler import TileScheduler
 from gdm_ros.online.session import OnlineSession
 

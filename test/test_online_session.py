@@ -10,7 +10,8 @@ import pytest
 
 from gdm_ros.config import CorridorConfig, GdmConfig, NodeConfig
 from gdm_ros.imagine import imagine
-from gdm_ros.online.session import OnlineSession, warm_up
+from gdm_ros.online.session import OnlineSession
+from gdm_ros.online.startup import warm_up
 
 T0 = 1_700_000_000 * 1_000_000_000
 DT = 50_000_000

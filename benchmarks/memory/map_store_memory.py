@@ -32,8 +32,10 @@ import numpy as np
 import gdm_ros
 from gdm_ros.config import GdmConfig
 from gdm_ros.corridor import cell_keys
-from gdm_ros.online.map_store import MapStore, TileRecord
-from gdm_ros.online.session import OnlineSession, load_model
+from gdm_ros.online.map_store import MapStore
+from gdm_ros.online.tile_records import TileRecord
+from gdm_ros.online.session import OnlineSession
+from gdm_ros.online.startup import load_model
 
 T0 = 1_700_000_000 * 1_000_000_000
 DT = 50_000_000  # 20 m/s at a pose a metre

@@ -11,7 +11,7 @@ import numpy as np
 
 from gdm_ros.config import GdmConfig
 from gdm_ros.imagine import ImaginedMap
-from gdm_ros.online.map_store import MovedTile, TileRecord
+from gdm_ros.online.tile_records import MovedTile, TileRecord
 from gdm_ros.online.scheduler import TileSpan
 
 

@@ -7,7 +7,8 @@ the origin; the published PointCloud2 is float32 absolute anyway), confidence as
 2**-11 relative, is far below what a confidence means, and it needs no scale to agree on; uint8 would save one more
 byte at a 1/255 step), and each point's centroid in the smallest unsigned type that holds the tile's centroids.
 Every array is sized exactly (no growth slack). The 1 m cell keys every tile covered are kept too, so the next tile
-can skip them: when the robot comes back to a place, the map made there stays as it was. Publishing a
+can skip them: when the robot comes back to a place, the map made there stays (but for the cells nearer to the
+new pass, which give way to it: revisits, below). Publishing a
 multi-million-point map on every tile is wasteful, so above ``max_points`` the published view is a voxel-downsampled
 one: each tile keeps the indices of its points that are the first in a voxel no earlier tile holds (maintained tile
 by tile, never recomputed over the whole map) and the view is gathered from them, strided to the cap tile by tile.
@@ -29,7 +30,7 @@ height; those tiles are rewritten in place (their order and the rest of the map 
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Callable, Iterator, Sequence
 
 import numpy as np
@@ -39,120 +40,8 @@ from gdm_ros.errors import GdmError
 from gdm_ros.online.cell_keys import CellKeys
 from gdm_ros.online.corrections import RigidFit, rigid_fit
 from gdm_ros.online.revisits import GiveWay, NewRoad
+from gdm_ros.online.tile_records import Followed, GaveWay, MovedTile, StoredTile, TileRecord
 from gdm_ros.voxels import BITS, point_voxel_keys
-
-
-@dataclass(frozen=True)
-class RestoredTile:
-    """A tile read back from a map journal: it counts as made and stays where it is (it has no record: the arc
-    lengths of its stations belong to the track before the restart, so no correction can fit it).
-
-    Attributes:
-        stamp: header stamp of its tile message [ns].
-        points: (P, 3) world points.
-        confidence: (P,) in [0, 1].
-        keys: the cell keys it covered.
-    """
-
-    stamp: int
-    points: np.ndarray
-    confidence: np.ndarray
-    keys: np.ndarray
-
-
-@dataclass(frozen=True)
-class TileRecord:
-    """A tile of the map, with what a correction needs to move it.
-
-    Attributes:
-        index: the claim index (its seed is ``seed + index``); a re-imagined tile keeps it.
-        stamp: header stamp of its tile message [ns], unique per tile: a consumer's key for replacing it.
-        start: arc length where it starts [m].
-        end: arc length where it ends [m].
-        station_s: (M,) track arc length of its stations [m].
-        stations: (M, 3) their positions, as the tile's points were made (or last moved) for.
-        centroids: (G, 3) its stage-1 centroids; ``keys[g]`` is the cell of ``centroids[g]``.
-        group: (P,) centroid of each point (int; the store keeps it as the smallest unsigned type that fits).
-    """
-
-    index: int
-    stamp: int
-    start: float
-    end: float
-    station_s: np.ndarray
-    stations: np.ndarray
-    centroids: np.ndarray
-    group: np.ndarray
-
-
-@dataclass(frozen=True)
-class _Stored:
-    """One tile as the store holds it (arrays read-only, never changed: a correction makes a new one): its record
-    (None: restored), a float64 ``origin``, (P, 3) float32 ``offsets`` (points minus it), (P,) float16
-    ``confidence``, its int64 cell ``keys`` and ``coarse``, the sorted indices of its points in the voxel view."""
-
-    record: TileRecord | None
-    origin: np.ndarray
-    offsets: np.ndarray
-    confidence: np.ndarray
-    keys: np.ndarray
-    coarse: np.ndarray
-
-    def points(self, pick: np.ndarray | slice = slice(None)) -> np.ndarray:
-        """(P, 3) float64 world points (or those at ``pick``)."""
-        return self.origin + self.offsets[pick].astype(np.float64)
-
-    def confidence32(self, pick: np.ndarray | slice = slice(None)) -> np.ndarray:
-        """(P,) float32 confidence (or that at ``pick``)."""
-        return self.confidence[pick].astype(np.float32)
-
-    @property
-    def nbytes(self) -> int:
-        """Bytes of its arrays, its record's included."""
-        arrays = [self.origin, self.offsets, self.confidence, self.keys, self.coarse]
-        if self.record is not None:
-            r = self.record
-            arrays += [r.station_s, r.stations, r.centroids, r.group]
-        return sum(a.nbytes for a in arrays)
-
-
-class MovedTile:
-    """A tile a correction moved: the record after the move and its points now (doubled cells dropped).
-
-    Its points are decoded on each access: a correction that moves every tile must not hold a float64 copy of all.
-    """
-
-    def __init__(self, record: TileRecord, stored: _Stored) -> None:
-        self.record = record
-        self._stored = stored
-
-    @property
-    def points(self) -> np.ndarray:
-        """(P, 3) float64 world points."""
-        return self._stored.points()
-
-    @property
-    def confidence(self) -> np.ndarray:
-        """(P,) float32."""
-        return self._stored.confidence32()
-
-
-@dataclass(frozen=True)
-class GaveWay:
-    """What :meth:`MapStore.give_way` did: the tiles rewritten (to republish), the cells freed and moved."""
-
-    moved: list[MovedTile]
-    freed: int
-    lifted: int
-
-
-@dataclass(frozen=True)
-class Followed:
-    """What :meth:`MapStore.follow` did: the tiles moved (to republish) and those removed (to imagine again)."""
-
-    moved: list[MovedTile]
-    removed: list[TileRecord]
-    dropped_points: int
 
 
 #: how many of the last tiles' view voxels are kept at hand
@@ -217,7 +106,7 @@ class MapStore:
         # (T, 2, 3) lowest and highest voxel indices of each tile's points (as point_voxel_keys packs them)
         self._boxes = np.empty((64, 2, 3), dtype=np.int64)  # grown by doubling
         self._extents = np.empty((64, 2, 2))  # the x-y box of each tile's centroids (a revisit's first test)
-        self._stored: list[_Stored] = []  # in the order first made
+        self._stored: list[StoredTile] = []  # in the order first made
         # the voxels the view took from the last few tiles (sorted keys) by their place in _stored: the next tile
         # usually meets the one before it, and recomputing those is most of a tile's cost
         self._recent: dict[int, np.ndarray] = {}
@@ -273,11 +162,11 @@ class MapStore:
                      np.array(keys, dtype=np.int64))  # a copy: the store makes its arrays read-only
 
     def _append(self, record: TileRecord | None, origin: np.ndarray, offsets: np.ndarray, confidence: np.ndarray,
-                keys: np.ndarray) -> _Stored:
+                keys: np.ndarray) -> StoredTile:
         """Store a tile given as the store holds it: its cell keys join the map's, its first voxels the view."""
         if record is not None:
             record = replace(record, group=_frozen(np.asarray(record.group).astype(_index_dtype(len(keys)))))
-        stored = _Stored(record, _frozen(origin), _frozen(offsets), _frozen(confidence), _frozen(keys),
+        stored = StoredTile(record, _frozen(origin), _frozen(offsets), _frozen(confidence), _frozen(keys),
                          _frozen(np.empty(0, dtype=np.uint16)))
         self._keys.add(keys)
         coarse, taken, box = self._first_in_voxels(stored.points())
@@ -402,7 +291,7 @@ class MapStore:
             self._keys.remove(np.concatenate(freed))
         return GaveWay(moved, sum(len(f) for f in freed), lifted)
 
-    def _rewritten(self, i: int, tile: _Stored, record: TileRecord, way: GiveWay) -> tuple[TileRecord, _Stored]:
+    def _rewritten(self, i: int, tile: StoredTile, record: TileRecord, way: GiveWay) -> tuple[TileRecord, StoredTile]:
         """Tile ``i`` (of ``record``) without its freed centroids and their points, its moved groups lifted; the
         view keeps the tile's view points that stay."""
         group = record.group.astype(np.int64)
@@ -417,7 +306,7 @@ class MapStore:
                          group=remap[group[keep_points]].astype(_index_dtype(int(way.keep.sum()))))
         renumber = np.cumsum(keep_points) - 1
         coarse = renumber[tile.coarse[keep_points[tile.coarse]]]
-        stored = _Stored(record, tile.origin, _frozen(offsets), _frozen(tile.confidence[keep_points]),
+        stored = StoredTile(record, tile.origin, _frozen(offsets), _frozen(tile.confidence[keep_points]),
                          _frozen(tile.keys[way.keep]), _frozen(coarse.astype(_index_dtype(len(offsets)))))
         self._points -= len(tile.offsets) - len(offsets)
         self._coarse -= len(tile.coarse) - len(coarse)
@@ -485,7 +374,7 @@ class MapStore:
         return self._gather(parts, self.max_points)
 
     @staticmethod
-    def _gather(parts: Sequence[tuple[_Stored, np.ndarray | slice]], total: int) -> tuple[np.ndarray, np.ndarray]:
+    def _gather(parts: Sequence[tuple[StoredTile, np.ndarray | slice]], total: int) -> tuple[np.ndarray, np.ndarray]:
         """The points at the given picks of the given tiles, into arrays sized once (no concatenation copy)."""
         points, confidence = np.empty((total, 3), dtype=np.float64), np.empty(total, dtype=np.float32)
         at = 0

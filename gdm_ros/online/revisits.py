@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gdm_ros.corridor import road_beside
+from gdm_ros.driven_road import road_beside
 
 
 @dataclass(frozen=True)
@@ -38,7 +38,7 @@ class NewRoad:
     """The road under the tile about to be imagined: (R, 3) points, densely spaced, and which are its own.
 
     Args:
-        road: the road points (:func:`gdm_ros.free_space.road_under` of the tile's window of the track).
+        road: the road points (:func:`gdm_ros.driven_road.road_under` of the tile's window of the track).
         reach: cells nearer than this to it are freed for it [m].
         nearer_by: a centroid gives way only when the new road is nearer than its own stations by this much [m].
         own: (R,) bool, the points under the tile's own stations (default: all). The window reaches past the tile

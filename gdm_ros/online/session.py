@@ -29,15 +29,15 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from gdm_ros.config import GdmConfig, NodeConfig
-from gdm_ros.corridor import NEARER_BY, narrowest_width
+from gdm_ros.config import GdmConfig
 from gdm_ros.errors import GdmError
-from gdm_ros.free_space import road_under
+from gdm_ros.driven_road import NEARER_BY, narrowest_width, road_under
 from gdm_ros.imagine import ImaginedMap, imagine
 from gdm_ros.online.density import check_density
 from gdm_ros.online.jobs import Correction, FinishStatus, MapUpdate, TileJob
-from gdm_ros.online.map_store import MapStore, RestoredTile, TileRecord
+from gdm_ros.online.map_store import MapStore
 from gdm_ros.online.revisits import NewRoad
+from gdm_ros.online.tile_records import RestoredTile, TileRecord
 from gdm_ros.online.scheduler import TileScheduler, TileSpan
 from gdm_ros.online.sparse_buffer import MAX_WAITING, Added, SparseBuffer, mountings
 from gdm_ros.online.track import PathTrack, TrackLimits
@@ -443,36 +443,3 @@ class OnlineSession:
         """Stop taking tiles into the map (at shutdown: a tile finishing late does not change a map being saved)."""
         with self._lock, self._map_lock:
             self._closed = True
-
-
-def warm_up(config: GdmConfig, model: Any, should_stop: Callable[[], bool] | None = None) -> float:
-    """One tiny generation, so that torch's first call (allocations, kernels: seconds) is not a tile's latency.
-
-    Returns:
-        Its wall time [s].
-
-    Raises:
-        Cancelled: ``should_stop`` returned True.
-        GdmError: the model cannot run.
-    """
-    t0 = time.perf_counter()
-    positions = np.stack([np.arange(12.0), np.zeros(12), np.zeros(12)], axis=1)
-    imagine(positions, None, config, model, s_range=(4.0, 6.0), seed=0, should_stop=should_stop)
-    return time.perf_counter() - t0
-
-
-def load_model(node: NodeConfig) -> tuple[Any, GdmConfig | None, str]:
-    """The denoiser the node runs: ``(model, the configuration it was trained with, a name for the log)``.
-
-    ``model: none`` gives ``(None, None, ...)``: the stage-1 baseline. torch is imported only when a model is used.
-
-    Raises:
-        CheckpointError: the checkpoint is missing, corrupt or does not match.
-    """
-    if node.model == 'none':
-        return None, None, 'stage-1 baseline (model: none)'
-    from gdm_ros.checkpoints import load_checkpoint
-
-    # torch threads are process-wide; the node's worker is their only user
-    loaded = load_checkpoint(node.checkpoint or None, num_threads=node.model_threads)
-    return loaded.model, loaded.config, f'checkpoint {node.checkpoint or "(shipped default)"}'

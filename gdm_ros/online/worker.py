@@ -18,7 +18,8 @@ from typing import Any, Callable, Protocol
 from gdm_ros.errors import Cancelled
 from gdm_ros.imagine import ImaginedMap
 from gdm_ros.online.jobs import Correction, MapUpdate, TileJob
-from gdm_ros.online.session import OnlineSession, warm_up
+from gdm_ros.online.session import OnlineSession
+from gdm_ros.online.startup import warm_up
 
 
 class Log(Protocol):

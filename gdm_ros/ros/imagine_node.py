@@ -35,7 +35,8 @@ from sensor_msgs.msg import PointCloud2, Range
 from std_srvs.srv import Trigger
 
 from gdm_ros.errors import ConfigError, GdmError, PathError, PointCloudError
-from gdm_ros.online.session import OnlineSession, load_model
+from gdm_ros.online.session import OnlineSession
+from gdm_ros.online.startup import load_model
 from gdm_ros.online.worker import TileWorker
 from gdm_ros.ros import params, qos, spin
 from gdm_ros.ros.node_journal import NodeJournal

@@ -21,7 +21,7 @@ from sensor_msgs.msg import PointCloud2
 
 from gdm_ros.errors import JournalError
 from gdm_ros.online.jobs import MapUpdate
-from gdm_ros.online.map_store import RestoredTile
+from gdm_ros.online.tile_records import RestoredTile
 from gdm_ros.online.session import OnlineSession
 from gdm_ros.ros.map_journal import MapJournal, current_tiles
 from gdm_ros.ros.pointcloud2 import from_pointcloud2

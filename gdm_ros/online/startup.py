@@ -1,0 +1,46 @@
+"""What a drive needs before its first tile: the denoiser loaded, and warmed up so that the first tile is not slow.
+
+Kept apart from the session (the state of a drive) because they touch torch and the checkpoint, not the drive.
+"""
+from __future__ import annotations
+
+import time
+from typing import Any, Callable
+
+import numpy as np
+
+from gdm_ros.config import GdmConfig, NodeConfig
+from gdm_ros.imagine import imagine
+
+
+def warm_up(config: GdmConfig, model: Any, should_stop: Callable[[], bool] | None = None) -> float:
+    """One tiny generation, so that torch's first call (allocations, kernels: seconds) is not a tile's latency.
+
+    Returns:
+        Its wall time [s].
+
+    Raises:
+        Cancelled: ``should_stop`` returned True.
+        GdmError: the model cannot run.
+    """
+    t0 = time.perf_counter()
+    positions = np.stack([np.arange(12.0), np.zeros(12), np.zeros(12)], axis=1)
+    imagine(positions, None, config, model, s_range=(4.0, 6.0), seed=0, should_stop=should_stop)
+    return time.perf_counter() - t0
+
+
+def load_model(node: NodeConfig) -> tuple[Any, GdmConfig | None, str]:
+    """The denoiser the node runs: ``(model, the configuration it was trained with, a name for the log)``.
+
+    ``model: none`` gives ``(None, None, ...)``: the stage-1 baseline. torch is imported only when a model is used.
+
+    Raises:
+        CheckpointError: the checkpoint is missing, corrupt or does not match.
+    """
+    if node.model == 'none':
+        return None, None, 'stage-1 baseline (model: none)'
+    from gdm_ros.checkpoints import load_checkpoint
+
+    # torch threads are process-wide; the node's worker is their only user
+    loaded = load_checkpoint(node.checkpoint or None, num_threads=node.model_threads)
+    return loaded.model, loaded.config, f'checkpoint {node.checkpoint or "(shipped default)"}'
