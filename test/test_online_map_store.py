@@ -246,7 +246,7 @@ def test_a_correction_that_fails_leaves_the_map_as_it_was():
     before, keys = store.full()[0], store.keys
 
     def broken(s: np.ndarray) -> np.ndarray:
-        if s[0] >= 60.0:  # the last tile's stations: the first two were fitted already
+        if (s >= 60.0).any():  # the last tile's stations (the store asks for every tile's at once)
             raise GdmError('no pose there')
         return np.column_stack([s + 1.0, np.zeros_like(s), np.zeros_like(s)])
 

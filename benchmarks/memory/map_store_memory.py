@@ -141,7 +141,26 @@ def save(store: MapStore, folder: str) -> None:
         ply.write_ply(path, points, {'confidence': confidence})
 
 
-def run(km: float, sample: float) -> dict[str, Any]:
+def closure(store: MapStore, length: float, last: float, bend: float) -> dict[str, Any]:
+    """Time a loop closure of the last ``last`` metres (the estimate there 2 m aside, a 100 m ramp in), followed
+    through a real :class:`~gdm_ros.online.track.PathTrack` of the whole road (one pose a metre), as the node does."""
+    from gdm_ros.online.track import PathTrack
+
+    n = int(length) + 1
+    positions = np.stack([np.arange(n, dtype=np.float64), np.zeros(n), np.zeros(n)], axis=1)
+    stamps = 1_700_000_000 * 10 ** 9 + 50_000_000 * np.arange(n, dtype=np.int64)
+    track = PathTrack()
+    track.add(stamps, positions)
+    moved = positions.copy()
+    moved[:, 1] += 2.0 * np.clip((positions[:, 0] - (length - last)) / 100.0, 0.0, 1.0)
+    update = track.add(stamps, moved)
+    t0 = time.perf_counter()
+    done = store.follow(track.positions_at_s, bend)
+    return {'last_km': last / 1000.0, 'poses_corrected': update.corrected, 'moved': len(done.moved),
+            'removed': len(done.removed), 'seconds': round(time.perf_counter() - t0, 2)}
+
+
+def run(km: float, sample: float, closure_km: float = 0.0) -> dict[str, Any]:
     tiles, config, imagine_s = sample_tiles(sample)
     node = config.node
     store = MapStore(node.max_map_points, node.publish_voxel, config.corridor.spacing)
@@ -159,6 +178,8 @@ def run(km: float, sample: float) -> dict[str, Any]:
                          'rss_mib': round(status_kib('VmRSS') / 1024.0, 1),
                          'seconds': round(time.perf_counter() - t0, 1)})
             print(json.dumps(rows[-1]), flush=True)
+    # a loop closure of the last stretch first (what a SLAM system sends): its cost is the whole map's overhead
+    last_stretch = closure(store, copy * sample, closure_km * 1000.0, node.correction_bend) if closure_km else None
     angle, shift = np.deg2rad(0.5), np.array([2.0, -1.0, 0.0])
     c, s = np.cos(angle), np.sin(angle)
     rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
@@ -180,6 +201,7 @@ def run(km: float, sample: float) -> dict[str, Any]:
             'sample_tiles': len(tiles), 'sample_points_per_m': round(sum(len(t[0]) for t in tiles) / sample, 1),
             'sample_imagine_s': round(imagine_s, 1), 'rss_before_map_mib': round(rss0 / 1024.0, 1), 'rows': rows,
             'bytes_per_point': round(last['store_mib'] * 2 ** 20 / max(last['points'], 1), 2),
+            'closure_of_last_stretch': last_stretch,
             'correction': {**followed, 'seconds': round(follow_s, 2), 'peak_above_rss_mib': round(follow_mib, 1)},
             'save_map': {'seconds': round(save_s, 2), 'peak_above_rss_mib': round(save_mib, 1)},
             'peak_reset_works': reset_peak(), 'final_rss_mib': round(status_kib('VmRSS') / 1024.0, 1)}
@@ -189,10 +211,12 @@ def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument('--km', type=float, default=10.0, help='length of the map [km]')
     p.add_argument('--sample', type=float, default=300.0, help='metres imagined with the model, then replicated')
+    p.add_argument('--closure-km', type=float, default=0.0,
+                   help='also time a loop closure of the last this many km before the whole-map correction')
     p.add_argument('--label', default='branch', help='key of this run in the results file')
     p.add_argument('--out', type=Path, default=Path(__file__).with_name('results.json'))
     args = p.parse_args()
-    result = run(args.km, args.sample)
+    result = run(args.km, args.sample, args.closure_km)
     print(json.dumps({k: v for k, v in result.items() if k != 'rows'}), flush=True)
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
     results[args.label] = result

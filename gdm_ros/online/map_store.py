@@ -37,8 +37,8 @@ import numpy as np
 
 from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import GdmError
-from gdm_ros.online.cell_keys import CellKeys
-from gdm_ros.online.corrections import RigidFit, rigid_fit
+from gdm_ros.online.cell_keys import CellKeys, member
+from gdm_ros.online.corrections import rigid_fit
 from gdm_ros.online.revisits import GiveWay, NewRoad
 from gdm_ros.online.tile_records import Followed, GaveWay, MovedTile, StoredTile, TileRecord
 from gdm_ros.voxels import BITS, point_voxel_keys
@@ -68,11 +68,6 @@ def _voxel_box(voxel_keys: np.ndarray) -> np.ndarray:
 def _stations_moved(record: TileRecord, new: np.ndarray) -> bool:
     """Whether a correction moved the tile's stations (beyond float noise) to ``new``."""
     return float(np.abs(new - record.stations).max(initial=0.0)) > 1e-9
-
-
-def _changes(record: TileRecord, fit: RigidFit, new: np.ndarray, bend: float) -> bool:
-    """Whether a correction moves the tile (its stations moved) or removes it (bent more than ``bend``)."""
-    return fit.residual > bend or _stations_moved(record, new)
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -223,15 +218,17 @@ class MapStore:
         Returns:
             The tiles moved, those removed, and the points dropped because their cell is now mapped twice.
         """
-        # the fits first (a tile's stations only): what can fail fails before the map is taken apart
-        fits = [None if t.record is None else self._fit(t.record, positions_at_s) for t in self._stored]
-        first = next((i for i, (tile, fitted) in enumerate(zip(self._stored, fits))
-                      if tile.record is not None and fitted is not None and _changes(tile.record, *fitted, bend)), None)
+        news = self._corrected_stations(positions_at_s)
+        first = next((i for i, new in enumerate(news) if new is not None and _stations_moved(self._record(i), new)),
+                     None)
         if first is None:
             return Followed([], [], 0)
+        # the fits first (a tile's stations only): what can fail fails before the map is taken apart
+        fits = [None if new is None else (rigid_fit(self._record(first + k).stations, new), new)
+                for k, new in enumerate(news[first:])]
         # the tiles before the first one that changes keep their place, cells and view voxels: a loop closure
         # usually corrects the last stretch only, and rebuilding the whole map for it cost 7 ms a tile (100 km: 24 s)
-        old, fits = self._stored[first:][::-1], fits[first:][::-1]
+        old, fits = self._stored[first:][::-1], fits[::-1]
         self._truncate(first)
         kept_before = self._points
         moved, removed = [], []
@@ -315,21 +312,32 @@ class MapStore:
         return record, stored
 
     def _truncate(self, count: int) -> None:
-        """Keep the first ``count`` tiles only (their cells rebuilt from their own keys: O(cells), no tile work)."""
-        kept = self._stored[:count]
-        self._keys = CellKeys()
-        if kept:
-            self._keys.add(np.concatenate([t.keys for t in kept]))
+        """Keep the first ``count`` tiles only (the cells of the others leave the set: O(cells), no tile work)."""
+        kept, dropped = self._stored[:count], self._stored[count:]
+        if dropped:
+            gone = np.unique(np.concatenate([t.keys for t in dropped]))
+            self._keys.remove(gone)
+            if kept:  # a cell that a kept tile holds too (restored tiles are not deduplicated) stays held
+                held = np.concatenate([t.keys for t in kept])
+                self._keys.add(held[member(gone, held)])
         self._stored = kept
         self._recent = {i: taken for i, taken in self._recent.items() if i < count}
         self._points = sum(len(t.offsets) for t in kept)
         self._coarse = sum(len(t.coarse) for t in kept)
 
-    @staticmethod
-    def _fit(record: TileRecord, positions_at_s: Callable[[np.ndarray], np.ndarray]) -> tuple[RigidFit, np.ndarray]:
-        """The rigid motion of a tile's stations onto the corrected track, and the corrected stations."""
-        new = positions_at_s(record.station_s)
-        return rigid_fit(record.stations, new), new
+    def _corrected_stations(self, positions_at_s: Callable[[np.ndarray], np.ndarray]) -> list[np.ndarray | None]:
+        """Every tile's stations on the corrected track (None: a restored tile), from one call: interpolating the
+        track once per tile copied it each time (100 km: ~3000 tiles, most of a correction's 3-7 s)."""
+        with_record = [t.record.station_s for t in self._stored if t.record is not None]
+        if not with_record:
+            return [None] * len(self._stored)
+        parts = iter(np.split(positions_at_s(np.concatenate(with_record)), np.cumsum([len(s) for s in with_record])))
+        return [None if t.record is None else next(parts) for t in self._stored]
+
+    def _record(self, i: int) -> TileRecord:
+        record = self._stored[i].record
+        assert record is not None
+        return record
 
     def _drop_doubles(self, record: TileRecord, points: np.ndarray, confidence: np.ndarray,
                       keys: np.ndarray) -> tuple[TileRecord, np.ndarray, np.ndarray, np.ndarray]:
