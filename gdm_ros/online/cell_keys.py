@@ -52,7 +52,7 @@ class CellKeys:
     def remove(self, keys: np.ndarray) -> None:
         """Take ``keys`` out of the set (a revisit freed their cells): O(set), rare."""
         self._fold()
-        self._big = self._big[~member(np.unique(np.asarray(keys, dtype=np.int64)), self._big)]
+        self._big = self._big[~member(np.sort(np.asarray(keys, dtype=np.int64)), self._big)]
 
     @property
     def array(self) -> np.ndarray:

@@ -314,12 +314,13 @@ class MapStore:
     def _truncate(self, count: int) -> None:
         """Keep the first ``count`` tiles only (the cells of the others leave the set: O(cells), no tile work)."""
         kept, dropped = self._stored[:count], self._stored[count:]
-        if dropped:
-            gone = np.unique(np.concatenate([t.keys for t in dropped]))
+        if not kept:
+            self._keys = CellKeys()
+        elif dropped:
+            gone = np.sort(np.concatenate([t.keys for t in dropped]))  # (np.unique hashes: 10x slower here)
             self._keys.remove(gone)
-            if kept:  # a cell that a kept tile holds too (restored tiles are not deduplicated) stays held
-                held = np.concatenate([t.keys for t in kept])
-                self._keys.add(held[member(gone, held)])
+            held = np.concatenate([t.keys for t in kept])  # a cell a kept tile holds too stays held (restored
+            self._keys.add(held[member(gone, held)])  # tiles are not deduplicated)
         self._stored = kept
         self._recent = {i: taken for i, taken in self._recent.items() if i < count}
         self._points = sum(len(t.offsets) for t in kept)
