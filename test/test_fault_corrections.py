@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.config import GdmConfig
+from gdm_ros.corridor import cell_keys
 from gdm_ros.online.corrections import rigid_fit
 from gdm_ros.online.session import OnlineSession
 
@@ -179,3 +180,24 @@ def test_poses_are_taken_while_the_map_follows_a_correction():
     second = session.follow_correction()
     assert second is not None  # the track changed during the first follow: the map follows it again
     np.testing.assert_allclose(np.min(session.snapshot()[0][:, 0]), np.min(positions[:, 0]) + 4.0, atol=1.0)
+
+
+def test_a_tile_that_loses_cells_to_a_moved_one_is_republished_though_it_did_not_move():
+    """A correction that moves only the middle of the drive onto the road of a later tile: that tile stays where it
+    is, but the cells the moved one now holds leave it, so it must go out again (else the wire keeps them twice)."""
+    session = OnlineSession(config())
+    stamps, positions = straight(121)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    session.finish()
+    run_all(session)
+    corrected = positions.copy()
+    corrected[30:60, 0] += 20.0  # tile 1 (30-60 m) is moved 20 m on, over tile 2; tile 2's stations stay put
+    session.add_poses(stamps, corrected, None, 'map', 'path')
+    followed = session.follow_correction()
+    assert followed is not None
+    republished = {m.record.index for m in followed.moved}
+    records = {r.index: r for r in session.records()}
+    assert 2 in records and np.allclose(records[2].stations[:, 0], np.arange(60.0, 90.0), atol=1.0)  # not moved
+    assert 1 in republished and 2 in republished  # tile 2 lost cells to tile 1, so it goes out again
+    keys = np.concatenate([cell_keys(r.centroids, 1.0) for r in records.values()])
+    assert len(np.unique(keys)) == len(keys)

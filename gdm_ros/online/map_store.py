@@ -251,11 +251,12 @@ class MapStore:
                     keys = cell_keys(centroids, self.cell)
                     is_moved = True
             kept += len(offsets)
-            confidence = tile.confidence
+            confidence, cells = tile.confidence, len(keys)
             if record is not None:
                 record, offsets, confidence, keys = self._drop_doubles(record, offsets, confidence, keys)
             stored = self._append(record, origin, offsets, confidence, keys)
-            if is_moved and stored.record is not None:
+            # a tile that lost cells to a moved one is republished too, or the wire and the journal keep them twice
+            if (is_moved or len(keys) < cells) and stored.record is not None:
                 moved.append(MovedTile(stored.record, stored))
         return Followed(moved, removed, kept - (self._points - kept_before))
 
