@@ -26,6 +26,12 @@ from scipy.spatial import cKDTree
 from gdm_ros.driven_road import road_beside
 
 
+#: A group is moved onto the new road's height only when that is this far from its own [m]: on the inner side of
+#: a turn the nearer station of the same pass differs by its grade times a few metres, which is not worth a tile
+#: republished
+MIN_LIFT = 0.05
+
+
 @dataclass(frozen=True)
 class GiveWay:
     """What one earlier tile gives up: which centroids it keeps, and how far each kept one moves up [m]."""
@@ -72,8 +78,8 @@ class NewRoad:
         if not nearer.any():
             return None
         freed = nearer & (distance <= self.reach) & road_beside(self.road, index, centroids, self.beyond)
-        road_z = self.road[found, 2]
-        lift = np.where(nearer & ~freed, road_z - centroids[:, 2], 0.0)
-        if not freed.any() and float(np.abs(lift).max()) < 1e-6:
+        lift = self.road[found, 2] - centroids[:, 2]
+        lift = np.where(nearer & ~freed & (np.abs(lift) >= MIN_LIFT), lift, 0.0)
+        if not freed.any() and not lift.any():
             return None
         return GiveWay(~freed, lift)
