@@ -129,7 +129,7 @@ def test_soak_section_copies_the_goals_and_rows_of_the_soak_results(tmp_path):
     assert soak_section(tmp_path) == []
     (tmp_path / 'RESULTS.md').write_text('\n'.join([
         '# imagine_node soak: a 100 km run', '', '```bash',
-        '.venv/bin/python benchmarks/soak/bench_soak.py --length 100000', '```', '', 'Node: ...', '',
+        '.venv/bin/python benchmarks/soak/bench_soak.py --length 100000', '```', '', 'Node: ...', 'Code: abc1234.', '',
         '## Goals (issue 15, item 4), judged on this run', '', '| goal | measured | verdict |', '|---|---|---|',
         '| 0 tiles lost | 0 | met |', '', '## Per 10 km', '', '| km | VmRSS |', '|---|---|', '| 0-10 | 500 |', '',
         '## Totals', '', '- tiles: 3300', '']))
@@ -138,6 +138,7 @@ def test_soak_section_copies_the_goals_and_rows_of_the_soak_results(tmp_path):
     assert '`.venv/bin/python benchmarks/soak/bench_soak.py --length 100000`' in section
     assert '### Goals' in section and '| 0 tiles lost | 0 | met |' in section and '| 0-10 | 500 |' in section
     assert 'Totals' not in section and 'tiles: 3300' not in section
+    assert 'Code: abc1234.' in section  # the node code the soak ran, which may be older than the report
 
 
 def test_cross_section_picture(tmp_path):

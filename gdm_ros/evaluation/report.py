@@ -190,9 +190,10 @@ def soak_section(folder: Path) -> list[str]:
     lines = path.read_text().splitlines()
     title = next((line.lstrip('# ') for line in lines if line.startswith('# ')), 'imagine_node soak')
     command = next((line for line in lines if line.startswith('.venv/bin/python benchmarks/soak/')), '')
+    code = next((line for line in lines if line.startswith('Code: ')), '')  # the node code it ran, not this file's
     out = [f'## {title} (issue 15)', '',
            f'Copied from `benchmarks/soak/RESULTS.md` (made by `{command}`), where the corrections, the node\'s '
-           'own account and the run\'s conditions follow.', '']
+           'own account and the run\'s conditions follow.' + (f' {code}' if code else ''), '']
     keep = False
     for line in lines:
         if line.startswith('## '):
