@@ -110,6 +110,16 @@ class JournalTile:
         """(G,) int64 cell keys of :attr:`centroids` (:func:`gdm_ros.corridor.cell_keys`), with the journal's cell."""
         return cell_keys(self.centroids, self.cell)
 
+    def read(self) -> tuple[PointCloud2, np.ndarray]:
+        """``(tile message, cell keys)`` from one read of the file (what a restore needs of it).
+
+        Raises:
+            JournalError: the file changed since it was opened.
+        """
+        cells, tile = self._messages()
+        return _decode_message(self.path, self.index, tile), cell_keys(_decode_cells(self.path, self.index, cells),
+                                                                        self.cell)
+
     @property
     def topic(self) -> str:
         return REPLACED_TOPIC if self.replaced else TILE_TOPIC

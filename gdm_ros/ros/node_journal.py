@@ -71,7 +71,7 @@ class NodeJournal:
         try:
             tiles = current_tiles(journal.recovered)
             # decoded one at a time into the store (a list of them all would cost 28 B a point more at a restart)
-            restored = (_restored(t.stamp_ns, t.tile, t.keys) for t in tiles)
+            restored = (_restored(t.stamp_ns, *t.read()) for t in tiles)
             update = session.restore(restored, journal.next_index) if tiles else None
         except BaseException:
             journal.close()
