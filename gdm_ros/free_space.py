@@ -34,7 +34,6 @@ from gdm_ros.config import VehicleConfig
 FLOOR = 0.3
 
 
-
 class DrivenVolume:
     """Projects clean-point estimates inside the swept volume onto the road (see the module docstring).
 

@@ -162,7 +162,7 @@ class MapStore:
         if record is not None:
             record = replace(record, group=_frozen(np.asarray(record.group).astype(_index_dtype(len(keys)))))
         stored = StoredTile(record, _frozen(origin), _frozen(offsets), _frozen(confidence), _frozen(keys),
-                         _frozen(np.empty(0, dtype=np.uint16)))
+                            _frozen(np.empty(0, dtype=np.uint16)))
         self._keys.add(keys)
         coarse, taken, box = self._first_in_voxels(stored.points())
         stored = replace(stored, coarse=_frozen(coarse.astype(_index_dtype(len(offsets)))))
@@ -305,7 +305,7 @@ class MapStore:
         renumber = np.cumsum(keep_points) - 1
         coarse = renumber[tile.coarse[keep_points[tile.coarse]]]
         stored = StoredTile(record, tile.origin, _frozen(offsets), _frozen(tile.confidence[keep_points]),
-                         _frozen(tile.keys[way.keep]), _frozen(coarse.astype(_index_dtype(len(offsets)))))
+                            _frozen(tile.keys[way.keep]), _frozen(coarse.astype(_index_dtype(len(offsets)))))
         self._points -= len(tile.offsets) - len(offsets)
         self._coarse -= len(tile.coarse) - len(coarse)
         self._recent.pop(i, None)  # its view voxels are recomputed from its points when a tile next meets it
