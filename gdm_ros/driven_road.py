@@ -91,6 +91,11 @@ def narrowest_width(cfg: CorridorConfig) -> float:
     return {1: cfg.width, 2: cfg.width_range[0]}.get(cfg.mode, cfg.width_min)
 
 
+def farthest_centroid(cfg: CorridorConfig) -> float:
+    """The farthest a centroid can lie from its station in any mode, fill rays included [m]."""
+    return max(cfg.width, cfg.width_range[1], cfg.width_max) + 2.0 * cfg.spacing
+
+
 def other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.ndarray,
                 cfg: CorridorConfig) -> tuple[np.ndarray, np.ndarray]:
     """Stage 1's candidates nearer to another pass (:mod:`gdm_ros.corridor`): ``(heights, left to that pass)``.
@@ -102,8 +107,28 @@ def other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.
     road = np.asarray(road, dtype=np.float64).reshape(-1, 3)
     if not len(xy):
         return own_z, np.zeros(0, dtype=bool)
-    distance, index = cKDTree(road[:, :2]).query(xy, k=1, distance_upper_bound=float(lateral.max()))
-    nearer = distance < lateral - NEARER_BY  # inf (no road within reach) compares False
-    leave = nearer & (distance <= narrowest_width(cfg) - 0.5 * cfg.spacing)
-    leave &= road_beside(road, index, xy, 0.5 * cfg.spacing)
-    return np.where(nearer, road[np.minimum(index, len(road) - 1), 2], own_z), leave
+    nearer, leave, road_z, _ = nearer_road(cKDTree(road[:, :2]), road, xy, lateral,
+                                           narrowest_width(cfg) - 0.5 * cfg.spacing, 0.5 * cfg.spacing)
+    return np.where(nearer, road_z, own_z), leave
+
+
+def nearer_road(tree: cKDTree, road: np.ndarray, xy: np.ndarray, own: np.ndarray, reach: float,
+                beyond: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The rule stage 1 and revisits share: which places belong to another pass than their own.
+
+    Args:
+        tree: a KD-tree of ``road[:, :2]``; ``road``: (R, 3) road points under the passes (:func:`road_under`).
+        xy: (K, 2+) places; ``own``: (K,) their distance from their own station [m].
+        reach: a place nearer to the other pass than this is left to it (its rays reach it) [m].
+        beyond: ... when beside that pass, not more than this past one of its ends (:func:`road_beside`) [m].
+
+    Returns:
+        ``(nearer, leave, road_z, index)``: whose nearest road point is nearer than their own station by more than
+        :data:`NEARER_BY`; which of those are left to that pass; the height of that road point; its index
+        (``len(road)`` where none lies within ``own``).
+    """
+    xy = np.asarray(xy, dtype=np.float64)[:, :2]
+    distance, index = tree.query(xy, k=1, distance_upper_bound=float(np.max(own)))
+    nearer = distance < own - NEARER_BY  # inf (no road within reach) compares False
+    leave = nearer & (distance <= reach) & road_beside(road, index, xy, beyond)
+    return nearer, leave, road[np.minimum(index, len(road) - 1), 2], index

@@ -36,7 +36,7 @@ from gdm_ros.assembly import MapAssembly
 from gdm_ros.config import GdmConfig
 from gdm_ros.corridor import Corridor, build_corridor, cell_keys, check_sparse, keys_to_cells
 from gdm_ros.errors import Cancelled, ConfigError, GdmError
-from gdm_ros.driven_road import passes_near, road_under
+from gdm_ros.driven_road import farthest_centroid, passes_near, road_under
 from gdm_ros.paths import ResampledPath, check_positions, resample_path
 
 if TYPE_CHECKING:  # pragma: no cover - torch is only imported for stage 2
@@ -200,7 +200,7 @@ def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConf
     bounds = [(a, b) for a, b in bounds if b > a and np.any((path.s >= a) & (path.s < b))] if hi > lo else []
     reach = float(np.hypot(ccfg.sparse_window, 1.5 * ccfg.width_max)) + 2.0 * ccfg.spacing
     use_sparse = ccfg.mode == 3 and len(sparse) > 0
-    widest = max(ccfg.width, ccfg.width_range[1], ccfg.width_max) + 2.0 * ccfg.spacing  # farthest centroid
+    widest = farthest_centroid(ccfg)
     drive = path.points if driven is None else check_positions(driven)
     # a centroid lies within `widest` of its station and takes the height of a pass nearer than that (stage 1), and
     # a point's nearest driven station lies within the half width: farther passes matter to neither

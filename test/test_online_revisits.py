@@ -55,14 +55,14 @@ def test_a_new_road_frees_the_cells_within_reach_and_lifts_those_beyond():
     stations = np.stack([np.arange(20.0), np.zeros(20), np.zeros(20)], axis=1)  # the tile's own, y = 0, z = 0
     y = np.arange(0.0, 21.0)
     centroids = np.stack([np.full_like(y, 10.0), y, np.zeros_like(y)], axis=1)
-    way = NewRoad(road, reach=2.5, nearer_by=0.25).give_way(centroids, stations)
+    way = NewRoad(road, reach=2.5).give_way(centroids, stations)
     assert way is not None
     np.testing.assert_array_equal(way.keep, (y < 7.5) | (y > 12.5))  # within 2.5 m of the new road: freed
     nearer_beyond = ((y > 5.125) & (y < 7.5)) | (y > 12.5)  # nearer to it by 0.25 m, beyond the reach
     np.testing.assert_allclose(way.lift, np.where(nearer_beyond, 1.0, 0.0))  # onto its height
     past_the_end = centroids + [15.0, 0.0, 0.0]  # x = 25: nearest to the road's end, on none of its rays
-    assert not (~NewRoad(road, 2.5, 0.25).give_way(past_the_end, stations + [15.0, 0.0, 0.0]).keep).any()
-    assert NewRoad(road + [0.0, 30.0, 0.0], 2.5, 0.25).give_way(centroids, stations) is None  # too far away
+    assert not (~NewRoad(road, 2.5).give_way(past_the_end, stations + [15.0, 0.0, 0.0]).keep).any()
+    assert NewRoad(road + [0.0, 30.0, 0.0], 2.5).give_way(centroids, stations) is None  # too far away
 
 
 @pytest.mark.parametrize('mode', [1, 3])

@@ -5,7 +5,8 @@ online it knows only the drive so far: a street imagined from a parallel one, or
 holds cells on or beside the road driven later, at the first street's height and with the features of a cell far
 out at its edge (on the real KITTI 06 path, online stage 1 put 3 % of its points inside the volume the car swept
 later, and 41 % of those within 3 m of the path off the road). When the pass that is nearer arrives, each earlier
-tile's centroid that lies nearer to the new tile's road than to its own stations (by more than ``nearer_by``)
+tile's centroid that lies nearer to the new tile's road than to its own stations (by more than
+:data:`~gdm_ros.driven_road.NEARER_BY`)
 gives way as stage 1 would have placed it, knowing the new pass:
 
 * within ``reach`` of the new road (the narrowest width any station has, less half a cell: the new tile's own
@@ -23,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gdm_ros.driven_road import road_beside
+from gdm_ros.driven_road import nearer_road
 
 
 #: A group is moved onto the new road's height only when that is this far from its own [m]: on the inner side of
@@ -46,18 +47,16 @@ class NewRoad:
     Args:
         road: the road points (:func:`gdm_ros.driven_road.road_under` of the tile's window of the track).
         reach: cells nearer than this to it are freed for it [m].
-        nearer_by: a centroid gives way only when the new road is nearer than its own stations by this much [m].
         own: (R,) bool, the points under the tile's own stations (default: all). The window reaches past the tile
             so that a cell at its seam finds its nearest road point inside the road, not at an end of it; only a
             cell nearest to the tile's own part gives way to it (the next tile takes the rest).
         beyond: a cell past an end of the road by more than this is on none of its rays: it is not freed [m].
     """
 
-    def __init__(self, road: np.ndarray, reach: float, nearer_by: float, own: np.ndarray | None = None,
-                 beyond: float = 0.5) -> None:
+    def __init__(self, road: np.ndarray, reach: float, own: np.ndarray | None = None, beyond: float = 0.5) -> None:
         self.road = np.asarray(road, dtype=np.float64).reshape(-1, 3)
         self.own = np.ones(len(self.road), dtype=bool) if own is None else np.asarray(own, dtype=bool)
-        self.reach, self.nearer_by, self.beyond = float(reach), float(nearer_by), float(beyond)
+        self.reach, self.beyond = float(reach), float(beyond)
         self._tree = cKDTree(self.road[:, :2]) if len(self.road) else None
         self.lo = self.road[:, :2].min(axis=0) if len(self.road) else np.full(2, np.inf)
         self.hi = self.road[:, :2].max(axis=0) if len(self.road) else np.full(2, -np.inf)
@@ -72,13 +71,12 @@ class NewRoad:
         if self._tree is None or not len(centroids) or not len(stations):
             return None
         own = cKDTree(stations[:, :2]).query(centroids[:, :2], k=1)[0]
-        distance, index = self._tree.query(centroids[:, :2], k=1, distance_upper_bound=float(own.max()))
-        found = np.minimum(index, len(self.road) - 1)
-        nearer = (distance < own - self.nearer_by) & self.own[found]  # inf (no road within reach) compares False
+        nearer, freed, road_z, index = nearer_road(self._tree, self.road, centroids, own, self.reach, self.beyond)
+        mine = self.own[np.minimum(index, len(self.road) - 1)]  # the rest is the next tile's to take
+        nearer, freed = nearer & mine, freed & mine
         if not nearer.any():
             return None
-        freed = nearer & (distance <= self.reach) & road_beside(self.road, index, centroids, self.beyond)
-        lift = self.road[found, 2] - centroids[:, 2]
+        lift = road_z - centroids[:, 2]
         lift = np.where(nearer & ~freed & (np.abs(lift) >= MIN_LIFT), lift, 0.0)
         if not freed.any() and not lift.any():
             return None

@@ -31,7 +31,7 @@ import numpy as np
 
 from gdm_ros.config import GdmConfig
 from gdm_ros.errors import GdmError
-from gdm_ros.driven_road import NEARER_BY, narrowest_width, road_under
+from gdm_ros.driven_road import farthest_centroid, narrowest_width, road_under
 from gdm_ros.imagine import ImaginedMap, imagine
 from gdm_ros.online.density import check_density
 from gdm_ros.online.jobs import Correction, FinishStatus, MapUpdate, TileJob
@@ -346,13 +346,12 @@ class OnlineSession:
         points = road_under([job.positions], ccfg.ground_offset)
         s = arc_length(points)  # the window's arc length, as job.s_range counts it (road points lie on it)
         lo, hi = job.s_range
-        road = NewRoad(points, narrowest_width(ccfg) - 0.5 * ccfg.spacing, NEARER_BY, own=(s >= lo) & (s <= hi),
+        road = NewRoad(points, narrowest_width(ccfg) - 0.5 * ccfg.spacing, own=(s >= lo) & (s <= hi),
                        beyond=0.5 * ccfg.spacing)
-        widest = max(ccfg.width, ccfg.width_range[1], ccfg.width_max) + 2.0 * ccfg.spacing
         with self._map_lock:
             if self._closed:
                 return job, None
-            gave = self._store.give_way(road, widest)
+            gave = self._store.give_way(road, farthest_centroid(ccfg))
             if not gave.moved:
                 return job, None
             job = dataclasses.replace(job, skip_keys=self._store.keys)
