@@ -26,7 +26,9 @@ from rclpy.serialization import serialize_message
 
 from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import JournalError
-from gdm_ros.ros.map_journal import CELLS_TOPIC, REPLACED_TOPIC, TILE_TOPIC, MapJournal, current_tiles
+from gdm_ros.ros.journal_cells import cells_message, stations_message
+from gdm_ros.ros.map_journal import (CELLS_TOPIC, REPLACED_TOPIC, STATIONS_TOPIC, TILE_TOPIC, MapJournal,
+                                     current_tiles)
 from gdm_ros.ros.pointcloud2 import from_pointcloud2, to_pointcloud2
 from gdm_ros.ros.replay import qos_from_bag
 
@@ -97,8 +99,10 @@ def outside_readers(folder: Path) -> list[tuple[str, int]]:
         decoded = [(c.topic, m.sequence, m.log_time, ros.width)
                    for _, c, m, ros in reader.iter_decoded_messages(log_time_order=True)]
     cells = [(s, t) for topic, s, t, _ in decoded if topic == CELLS_TOPIC]
-    tiles = [(topic, s, t, w) for topic, s, t, w in decoded if topic != CELLS_TOPIC]
-    assert [(s, t) for _, s, t, _ in tiles] == cells  # every tile with its cells, same index and log time
+    stations = [(s, t) for topic, s, t, _ in decoded if topic == STATIONS_TOPIC]
+    tiles = [(topic, s, t, w) for topic, s, t, w in decoded if topic not in (CELLS_TOPIC, STATIONS_TOPIC)]
+    # every tile with its cells and its stations, same index and log time
+    assert [(s, t) for _, s, t, _ in tiles] == cells == stations
     assert all(w == tile(s).width for _, s, _, w in tiles)
 
     meta = yaml.load((folder / 'metadata.yaml').read_text(), Loader=yaml.CSafeLoader)['rosbag2_bagfile_information']
@@ -112,11 +116,11 @@ def outside_readers(folder: Path) -> list[tuple[str, int]]:
         assert bag.message_count == len(read) == len(decoded) == meta['message_count']
         counts = {t['topic_metadata']['name']: t['message_count'] for t in meta['topics_with_message_count']}
         assert counts == {topic: sum(1 for t, _, _ in read if t == topic) for topic in (TILE_TOPIC, REPLACED_TOPIC,
-                                                                                       CELLS_TOPIC)}
+                                                                                       CELLS_TOPIC, STATIONS_TOPIC)}
         if read:
             assert meta['starting_time']['nanoseconds_since_epoch'] == bag.start_time == read[0][2]
             assert meta['duration']['nanoseconds'] == read[-1][2] - read[0][2] == bag.duration - 1
-    assert [(t, int(m.header.stamp.sec)) for t, m, _ in read if t != CELLS_TOPIC] == \
+    assert [(t, int(m.header.stamp.sec)) for t, m, _ in read if t not in (CELLS_TOPIC, STATIONS_TOPIC)] == \
         [(t, T0 // 10 ** 9 + s) for t, s, _, _ in tiles]
     return [(topic, s) for topic, s, _, _ in tiles]
 
@@ -177,9 +181,10 @@ def test_bytes_per_tile(tmp_path):
             before = journal.path.stat().st_size
             msg = tile(i, n=20_000)
             journal.append(msg, i, centroids(i))
-            payload = len(serialize_message(msg)) + 6 * 24 + 200  # the cells message: 6 float64 centroids
+            payload = sum(len(serialize_message(m)) for m in (msg, cells_message(centroids(i), None, msg),
+                                                              stations_message(None, None, msg)))
             sizes.append(journal.path.stat().st_size - before - payload)
-    # The first chunk also carries the schema (~1.5 kB of message definition) and the three channels.
+    # The first chunk also carries the schema (~1.5 kB of message definition) and the four channels.
     assert max(sizes[1:]) < 250, sizes
 
 

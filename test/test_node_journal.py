@@ -44,9 +44,12 @@ class _Client:
     def __init__(self, context, executor):
         self.node = rclpy.create_node('journal_client', context=context)
         self.tiles: list[PointCloud2] = []
+        self.replaced: list[PointCloud2] = []
         self.maps: list[PointCloud2] = []
         self._lock = threading.Lock()
         self.node.create_subscription(PointCloud2, 'imagined_map/tile', self._keep(self.tiles), qos.TILE)
+        self.node.create_subscription(PointCloud2, 'imagined_map/tile_replaced', self._keep(self.replaced),
+                                      qos.TILE_REPLACED)
         self.node.create_subscription(PointCloud2, 'imagined_map', self._keep(self.maps), qos.LATCHED_MAP)
         self.path_pub = self.node.create_publisher(PathMsg, 'path', qos.PATH_INPUT)
         self.finish = self.node.create_client(Trigger, '/imagine_node/finish')
@@ -162,6 +165,43 @@ def test_killed_node_restarts_on_its_journal(ros_context, ros_executor, tmp_path
     assert _points(client.tiles[0])[:, 0].min() > restored_end - 10.0
 
 
+def test_tiles_restored_from_the_journal_follow_a_later_loop_closure(ros_context, ros_executor, tmp_path):
+    journal = tmp_path / 'journal'
+    params = _params(tmp_path, journal)
+    positions, quats, stamps = straight_track(120.0, step=1.0)
+    client = _Client(ros_context, ros_executor)
+    first = _start(params)
+    try:
+        client.connect(first)
+        client.drive(positions, quats, stamps, 0, 80)
+        assert wait_for(lambda: len(client.tiles) >= 3, 60.0)
+        time.sleep(0.3)
+    finally:
+        _stop(first, signal.SIGKILL)
+    time.sleep(1.0)
+    before = {_stamp(t): _points(t) for t in client.tiles}
+
+    second = _start(params)
+    try:
+        client.connect(second)
+        assert wait_for(lambda: len(client.maps) >= 1, 60.0)
+        # the full history again (until the new node has it: the dead one's subscription may still count)
+        deadline = time.monotonic() + 60.0
+        while not client.finish_at(120, timeout=2.0) and time.monotonic() < deadline:
+            client.path_pub.publish(to_path(positions, quats, stamps, frame_id='map'))
+        assert time.monotonic() < deadline
+        # a loop closure: the SLAM system moves its whole path 1.5 m to the left
+        shifted = positions + np.array([0.0, 1.5, 0.0])
+        client.path_pub.publish(to_path(shifted, quats, stamps, frame_id='map'))
+        assert wait_for(lambda: set(before) <= {_stamp(t) for t in list(client.replaced)}, 60.0)
+    finally:
+        err = _stop(second, signal.SIGINT)
+    assert second.returncode == 0, err
+    replaced = {_stamp(t): _points(t) for t in client.replaced}
+    for stamp, points in before.items():  # each tile of the first run, republished where the closure put it
+        np.testing.assert_allclose(replaced[stamp], points + [0.0, 1.5, 0.0], rtol=0, atol=1e-4)
+
+
 def test_a_folder_that_is_not_a_journal_stops_the_start(tmp_path):
     journal = tmp_path / 'journal'
     journal.mkdir()
@@ -189,7 +229,8 @@ def test_a_node_in_process_journals_what_it_publishes_and_closes_the_journal_whe
     harness.node.destroy_node()
     with Reader(tmp_path / 'journal') as bag:  # closed cleanly: an ordinary bag
         assert {t: c.msgcount for t, c in bag.topics.items()} == {
-            '/imagined_map/tile': 3, '/imagined_map/tile_cells': 3, '/imagined_map/tile_replaced': 0}
+            '/imagined_map/tile': 3, '/imagined_map/tile_cells': 3, '/imagined_map/tile_replaced': 0,
+            '/imagined_map/tile_stations': 3}
     with MapJournal.open(tmp_path / 'journal') as journal:
         for got, sent in zip(journal.recovered, harness.tiles):
             np.testing.assert_array_equal(_points(got.tile), _points(sent))

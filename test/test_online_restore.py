@@ -7,7 +7,7 @@ import dataclasses
 import numpy as np
 
 from gdm_ros.config import GdmConfig
-from gdm_ros.online.tile_records import RestoredTile
+from gdm_ros.online.tile_records import RestoredTile, TileAnchor
 from gdm_ros.online.scheduler import TileScheduler
 from gdm_ros.online.session import OnlineSession
 
@@ -61,6 +61,71 @@ def test_a_restart_on_the_full_path_goes_on_after_the_restored_tiles_without_dou
     keys = np.concatenate([r.keys for _, r in first + rest])
     assert len(np.unique(keys)) == len(keys)  # no cell twice
     np.testing.assert_array_equal(np.unique(keys), np.unique(np.concatenate([r.keys for _, r in whole])))
+
+
+def anchored(session: OnlineSession, done) -> list[RestoredTile]:
+    """The tiles as a journal of format 2 gives them back: with the anchors of their records."""
+    records = {r.index: r for r in session.records()}
+    return [RestoredTile(job.stamp, r.points, r.confidence, r.keys, TileAnchor.of(records[job.span.index]))
+            for job, r in done]
+
+
+def turned(positions: np.ndarray, yaw: float) -> np.ndarray:
+    c, s = np.cos(yaw), np.sin(yaw)
+    return positions @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
+
+
+def test_restored_tiles_follow_a_loop_closure_once_the_track_holds_their_stamps_again():
+    stamps, positions = straight(200)
+    before = OnlineSession(config())
+    first = drive(before, stamps[:100], positions[:100])  # killed at 99 m: tiles 0-3 made
+    restored = anchored(before, first)
+    assert all(t.anchor is not None and len(t.anchor.station_stamps) for t in restored)
+
+    session = OnlineSession(config())
+    session.restore(restored, next_index=len(first))
+    drive(session, stamps[:150], positions[:150], first=100)  # the full history again, then on to 149 m
+    # a loop closure shifts the whole drive by 1.1 m and turns it by 1 degree (every pose moves, by up to 3.7 m)
+    shift = np.array([0.5, 1.0, 0.0])
+    moved = turned(positions[:150], np.radians(1.0)) + shift
+    session.add_poses(stamps[:150], moved, None, 'map', 'path')
+    correction = session.follow_correction()
+    assert correction is not None
+    assert {m.record.index for m in correction.moved} >= {j.span.index for j, _ in first}
+    points, _ = session.snapshot()
+    want = np.concatenate([turned(r.points, np.radians(1.0)) + shift for _, r in first])
+    np.testing.assert_allclose(points[:len(want)], want, rtol=0, atol=1e-4)  # the restored tiles, turned
+
+
+def test_restored_tiles_follow_a_loop_closed_while_the_node_was_down():
+    stamps, positions = straight(100)
+    before = OnlineSession(config())
+    first = drive(before, stamps, positions)
+    session = OnlineSession(config())
+    session.restore(anchored(before, first), next_index=len(first))
+    shift = np.array([0.0, -2.0, 0.0])
+    session.add_poses(stamps, positions + shift, None, 'map', 'path')  # the first path after the restart: corrected
+    correction = session.follow_correction()  # no correction of this run's track: the restored tiles' own
+    assert correction is not None and {m.record.index for m in correction.moved} == {j.span.index for j, _ in first}
+    points, _ = session.snapshot()
+    np.testing.assert_allclose(points, np.concatenate([r.points for _, r in first]) + shift, rtol=0, atol=1e-4)
+
+
+def test_restored_tiles_without_their_stamps_in_the_track_stay_where_they_are():
+    stamps, positions = straight(100)
+    before = OnlineSession(config())
+    first = drive(before, stamps, positions)
+    session = OnlineSession(config())
+    session.restore(anchored(before, first), next_index=len(first))
+    later = stamps[-1] + DT * np.arange(1, 61, dtype=np.int64)  # odometry after the restart: new stamps only
+    ahead = np.stack([100.0 + np.arange(60.0), np.zeros(60), np.zeros(60)], 1)
+    drive(session, later, ahead)
+    session.add_poses(later, ahead + [0.0, 1.0, 0.0], None, 'map', 'path')  # its own stretch corrected
+    session.follow_correction()
+    points, _ = session.snapshot()
+    want = np.concatenate([r.points for _, r in first])
+    np.testing.assert_allclose(points[:len(want)], want, rtol=0, atol=1e-5)
+    assert session.records()[0].index == len(first)  # the restored tiles have no record yet
 
 
 def test_a_track_after_the_restored_stamps_starts_at_its_own_start_and_skips_mapped_cells():

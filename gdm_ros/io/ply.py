@@ -12,7 +12,7 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any, BinaryIO
+from typing import Any, BinaryIO, Iterable
 
 import numpy as np
 
@@ -178,6 +178,22 @@ class PlyStreamWriter:
             tmp.unlink(missing_ok=True)
             raise DataFormatError(self.path, f'complete, but its header could not be compacted: '
                                              f'{exc.strerror}') from exc
+
+
+def write_ply_chunks(path: Path, chunks: Iterable[tuple[np.ndarray, np.ndarray]]) -> Path:
+    """Stream ``(points, confidence)`` chunks into a new PLY (x y z confidence), creating its folder.
+
+    Returns:
+        ``path``.
+
+    Raises:
+        OSError: the folder cannot be created or the file written.
+    """
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with PlyStreamWriter(path, ('confidence',)) as out:
+        for points, confidence in chunks:
+            out.append(points, {'confidence': confidence})
+    return path
 
 
 def _write_all(fh: BinaryIO, data: memoryview) -> None:

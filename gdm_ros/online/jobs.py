@@ -70,12 +70,14 @@ class TileJob:
 
 @dataclass(frozen=True)
 class MapUpdate:
-    """The map after a tile was added: what to publish (possibly voxel-downsampled) and the full size."""
+    """The map after a tile was added: what to publish (possibly voxel-downsampled), the full size, and the
+    record of the tile just added (None for other changes): what the journal keeps of it."""
 
     points: np.ndarray
     confidence: np.ndarray
     total: int
     voxel: float
+    record: TileRecord | None = None
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,7 @@ from gdm_ros.errors import GdmError
 from gdm_ros.online.cell_keys import CellKeys, member
 from gdm_ros.online.corrections import rigid_fit
 from gdm_ros.online.revisits import GiveWay, NewRoad
-from gdm_ros.online.tile_records import Followed, GaveWay, MovedTile, StoredTile, TileRecord
+from gdm_ros.online.tile_records import Followed, GaveWay, MovedTile, StoredTile, TileAnchor, TileRecord
 from gdm_ros.voxels import BITS, point_voxel_keys
 
 
@@ -54,6 +54,12 @@ def _index_dtype(count: int) -> type[np.unsignedinteger]:
 
 
 _NO_BOX = np.array([[np.iinfo(np.int64).max] * 3, [-1] * 3], dtype=np.int64)
+
+
+def _extent(record: TileRecord | None) -> tuple[np.ndarray, np.ndarray] | tuple[float, float]:
+    """The x-y box of a tile's centroids (lowest, highest), empty for none."""
+    xy = record.centroids[:, :2] if record is not None and len(record.centroids) else np.zeros((0, 2))
+    return (xy.min(axis=0), xy.max(axis=0)) if len(xy) else (np.inf, -np.inf)
 
 
 def _voxel_box(voxel_keys: np.ndarray) -> np.ndarray:
@@ -107,6 +113,7 @@ class MapStore:
         self._recent: dict[int, np.ndarray] = {}
         self._points = 0
         self._coarse = 0
+        self.waiting = 0  # restored tiles with an anchor and no record yet
 
     def __len__(self) -> int:
         return self._points
@@ -131,14 +138,16 @@ class MapStore:
         return sum(t.nbytes for t in self._stored) + self._keys.array.nbytes + self._boxes.nbytes
 
     def add_tile(self, points: np.ndarray, confidence: np.ndarray, keys: np.ndarray,
-                 record: TileRecord | None = None) -> None:
+                 record: TileRecord | None = None, anchor: TileAnchor | None = None) -> None:
         """Append one tile. Cost grows with the tile, not with the map (no re-sort of the whole map).
 
         Args:
             points: (P, 3) world points.
             confidence: (P,) in [0, 1].
             keys: the cell keys the tile covered (with a record: one per centroid, in the centroids' order).
-            record: its geometry, so that corrections can move it; None: it stays where it is.
+            record: its geometry, so that corrections can move it; None: it stays where it is (until
+                :meth:`anchor` gives it one from ``anchor``).
+            anchor: without a record, a journal tile's stations by stamp and its points per centroid.
 
         Raises:
             GdmError: shapes disagree.
@@ -150,19 +159,48 @@ class MapStore:
         if record is not None and (len(record.group) != len(points) or len(record.centroids) != len(keys)):
             raise GdmError(f'tile record disagrees: {len(record.group)} groups for {len(points)} points, '
                            f'{len(record.centroids)} centroids for {len(keys)} keys')
+        if anchor is not None and (int(anchor.counts.sum()) != len(points) or len(anchor.centroids) != len(keys)):
+            raise GdmError(f'tile anchor disagrees: {int(anchor.counts.sum())} grouped points for {len(points)}, '
+                           f'{len(anchor.centroids)} centroids for {len(keys)} keys')
         # the middle of its box to a whole metre (its finite points: one NaN must not make the whole tile NaN)
         finite = points[np.isfinite(points).all(axis=1)]
         origin = np.round(0.5 * (finite.min(axis=0) + finite.max(axis=0))) if len(finite) else np.zeros(3)
         self._append(record, origin, (points - origin).astype(np.float32), confidence.astype(np.float16),
-                     np.array(keys, dtype=np.int64))  # a copy: the store makes its arrays read-only
+                     np.array(keys, dtype=np.int64), None if record is not None else anchor)  # a copy: made read-only
+
+    def anchor(self, arc_lengths: Callable[[np.ndarray], np.ndarray | None]) -> int:
+        """Give the restored tiles whose station stamps the track holds again their record, so that corrections
+        move them from now on (see :class:`~gdm_ros.online.tile_records.RestoredTile`).
+
+        Args:
+            arc_lengths: the track's arc lengths at stamps, None where it does not hold them all
+                (``PathTrack.arc_lengths``).
+
+        Returns:
+            How many tiles were anchored.
+        """
+        count = 0
+        for i, tile in enumerate(self._stored):
+            if tile.anchor is None:
+                continue
+            station_s = arc_lengths(tile.anchor.station_stamps)
+            if station_s is None:
+                continue
+            record = tile.anchor.record(station_s)
+            record = replace(record, group=_frozen(record.group.astype(_index_dtype(len(tile.keys)))))
+            self._stored[i] = replace(tile, record=record, anchor=None)
+            self._extents[i] = _extent(record)
+            count += 1
+        self.waiting -= count
+        return count
 
     def _append(self, record: TileRecord | None, origin: np.ndarray, offsets: np.ndarray, confidence: np.ndarray,
-                keys: np.ndarray) -> StoredTile:
+                keys: np.ndarray, anchor: TileAnchor | None = None) -> StoredTile:
         """Store a tile given as the store holds it: its cell keys join the map's, its first voxels the view."""
         if record is not None:
             record = replace(record, group=_frozen(np.asarray(record.group).astype(_index_dtype(len(keys)))))
         stored = StoredTile(record, _frozen(origin), _frozen(offsets), _frozen(confidence), _frozen(keys),
-                            _frozen(np.empty(0, dtype=np.uint16)))
+                            _frozen(np.empty(0, dtype=np.uint16)), anchor)
         self._keys.add(keys)
         coarse, taken, box = self._first_in_voxels(stored.points())
         stored = replace(stored, coarse=_frozen(coarse.astype(_index_dtype(len(offsets)))))
@@ -172,9 +210,9 @@ class MapStore:
             self._boxes = np.concatenate([self._boxes, np.empty_like(self._boxes)])
             self._extents = np.concatenate([self._extents, np.empty_like(self._extents)])
         self._boxes[len(self._stored)] = box
-        xy = record.centroids[:, :2] if record is not None and len(record.centroids) else np.zeros((0, 2))
-        self._extents[len(self._stored)] = (xy.min(axis=0), xy.max(axis=0)) if len(xy) else (np.inf, -np.inf)
+        self._extents[len(self._stored)] = _extent(record)
         self._stored.append(stored)
+        self.waiting += anchor is not None
         self._points += len(offsets)
         self._coarse += len(stored.coarse)
         return stored
@@ -254,7 +292,7 @@ class MapStore:
             confidence, cells = tile.confidence, len(keys)
             if record is not None:
                 record, offsets, confidence, keys = self._drop_doubles(record, offsets, confidence, keys)
-            stored = self._append(record, origin, offsets, confidence, keys)
+            stored = self._append(record, origin, offsets, confidence, keys, tile.anchor)
             # a tile that lost cells to a moved one is republished too, or the wire and the journal keep them twice
             if (is_moved or len(keys) < cells) and stored.record is not None:
                 moved.append(MovedTile(stored.record, stored))
@@ -325,6 +363,7 @@ class MapStore:
         self._stored = kept
         self._recent = {i: taken for i, taken in self._recent.items() if i < count}
         self._points = sum(len(t.offsets) for t in kept)
+        self.waiting = sum(t.anchor is not None for t in kept)
         self._coarse = sum(len(t.coarse) for t in kept)
 
     def _corrected_stations(self, positions_at_s: Callable[[np.ndarray], np.ndarray]) -> list[np.ndarray | None]:

@@ -8,14 +8,13 @@ wire the node says so (:meth:`~OnlineSession.published`). Corrections: poses re-
 closure) enter through :meth:`~OnlineSession.add_poses` like any others; :meth:`~OnlineSession.follow_correction`
 then moves the map (before the next job), and tiles it bent come back from :meth:`~OnlineSession.next_job` first.
 
-Thread-safety: the locks live here, in the core. Every public method may be called from any thread (subscription
-callbacks, the worker, service callbacks). Two locks: one for the inputs (track, scheduler, sparse buffer,
-config), held for the microseconds a message takes, and one for the map store, held while the worker adds a tile
-or moves the map after a correction (a second at 100 km). The pose callbacks never wait for the map: when they
-did, a loop closure at 96 km held them for 9.6 s, the queued path messages overflowed, and the 11 s hole read as a
-relocalisation. The input lock may be held while taking the map lock, never the other way round. Neither is held
-during a generation (:meth:`~OnlineSession.run`) or while calling ``on_warning``. The parts it composes
-(:mod:`track`, :mod:`scheduler`, :mod:`sparse_buffer`, :mod:`map_store`) are plain single-threaded objects.
+Thread-safety: the locks live here, in the core; every public method may be called from any thread. The input
+lock (track, scheduler, sparse buffer, config) is held for the microseconds a message takes, the map lock while
+the worker adds a tile or moves the map (a second at 100 km): pose callbacks never wait for the map (when they did,
+a 9.6 s loop closure overflowed the path queue and the hole read as a relocalisation). The input lock may be held
+while taking the map lock, never the other way round; neither is held during :meth:`~OnlineSession.run` or while
+calling ``on_warning``. The parts composed (:mod:`track`, :mod:`scheduler`, :mod:`sparse_buffer`,
+:mod:`map_store`) are plain single-threaded objects.
 """
 from __future__ import annotations
 
@@ -219,22 +218,36 @@ class OnlineSession:
         return job
 
     def restore(self, tiles: Iterable[RestoredTile], next_index: int) -> MapUpdate:
-        """A restart: put a journal's tiles back (they count as made and keep their place) and return the map.
+        """A restart: put a journal's tiles back (they count as made) and return the map.
 
         Claims are numbered from ``next_index``, new tiles stamped after the newest restored one. Once the track
-        holds that tile's stamp (a full-history path again) claims jump to its end; a track that starts after it
-        (odometry, a sliding window) is imagined from its start, its cells already mapped skipped. ``tiles`` is read
-        once, so a generator keeps only one tile of the journal in memory at a time.
+        holds that tile's stamp (a full-history path again) claims jump to its end, and every restored tile whose
+        stations' stamps it holds follows corrections and revisits like any tile (:class:`~gdm_ros.online.
+        tile_records.TileAnchor`); a track that starts after it (odometry, a sliding window) is imagined from its
+        start, its cells already mapped skipped. ``tiles`` is read once (a generator: one journal tile at a time).
         """
         with self._lock, self._map_lock:
             newest: int | None = None
             for tile in tiles:
-                self._store.add_tile(tile.points, tile.confidence, tile.keys)
+                self._store.add_tile(tile.points, tile.confidence, tile.keys, anchor=tile.anchor)
                 newest = tile.stamp if newest is None else max(newest, tile.stamp)
             self._scheduler.resume(next_index)
             self._resume_stamp = newest
             self._last_tile_stamp = max(self._last_tile_stamp, self._resume_stamp or -1)
             return self._map_update()
+
+    def _anchor_restored(self) -> int:
+        """Restored tiles whose station stamps the track holds again get their record; returns how many."""
+        if not self._store.waiting:
+            return 0
+        with self._lock:
+            arcs = self._track.arc_lengths()  # on copies: the tiles are looked up without the input lock
+        with self._map_lock:
+            count = self._store.anchor(arcs)
+        if count:
+            with self._lock:
+                self._follow_revision = -1  # (the track may differ from the journal's stations: follow it)
+        return count
 
     def _claim(self) -> TileJob | None:
         config = self._config
@@ -280,15 +293,17 @@ class OnlineSession:
 
     def complete(self, job: TileJob, result: ImaginedMap) -> MapUpdate | None:
         """Add a finished tile to the map; None (and nothing added) once the session is closed."""
-        record = TileRecord(job.span.index, job.stamp, job.span.start, job.span.end,
-                            job.window_start + np.asarray(result.stations, dtype=np.float64),
+        station_s = job.window_start + np.asarray(result.stations, dtype=np.float64)
+        with self._lock:  # the stamps of the stations: what a journal finds them by after a restart
+            station_stamps = self._track.stamps_at_s(station_s)
+        record = TileRecord(job.span.index, job.stamp, job.span.start, job.span.end, station_s,
                             np.asarray(result.path, dtype=np.float64), np.asarray(result.centroids),
-                            np.asarray(result.group, dtype=np.int32))
+                            np.asarray(result.group, dtype=np.int32), station_stamps)
         with self._map_lock:
             if self._closed:
                 return None
             self._store.add_tile(result.points, result.confidence, result.keys, record)
-            update = self._map_update()
+            update = dataclasses.replace(self._map_update(), record=record)
         with self._lock:
             if job.revision != self._track.revision:
                 self._follow_revision = -1  # made on the track before a correction: the next follow moves it
@@ -302,16 +317,16 @@ class OnlineSession:
     def follow_correction(self) -> Correction | None:
         """Make the map follow the last correction of the track; None when the map already follows the track.
 
-        Call it from the worker (it costs O(map)) after :meth:`add_poses` took a correction (its warning says
-        so; nothing is lost by calling it when none came). Each tile made so far moves by the rigid motion that best
-        maps its stations from the old track to the corrected one; tiles the correction bends more than
-        ``correction_bend`` leave the map and are claimed again first, keeping their index, seed and stamp. The
-        caller republishes the moved tiles (as replacements) and the whole map.
+        Call it from the worker (it costs O(map)) before each job; it returns at once when no correction came. Each
+        tile moves by the rigid motion that best maps its stations from the old track to the corrected one; tiles
+        the correction bends more than ``correction_bend`` leave the map and are claimed again first, keeping their
+        index, seed and stamp. The caller republishes the moved tiles (as replacements) and the whole map.
 
         Returns:
             What was done (see :class:`~gdm_ros.online.jobs.Correction`), or None.
         """
         t0 = time.perf_counter()
+        self._anchor_restored()
         with self._lock:  # the track as it is now; poses arriving meanwhile wait for the next follow
             if self._closed or self._track.revision == self._follow_revision:
                 return None
@@ -324,8 +339,7 @@ class OnlineSession:
             update = self._map_update()
             stamp = max((r.stamp for r in self._store.records), default=0)
         with self._lock:  # only the worker claims, so no claim came between the follow and this
-            for record in followed.removed:
-                self._redo_stamps[record.index] = record.stamp
+            self._redo_stamps.update({record.index: record.stamp for record in followed.removed})
             self._scheduler.redo([TileSpan(r.index, r.start, r.end, 0.0) for r in followed.removed])
         return Correction(followed.moved, followed.removed, followed.dropped_points, update, stamp,
                           time.perf_counter() - t0)
@@ -348,6 +362,7 @@ class OnlineSession:
         lo, hi = job.s_range
         road = NewRoad(points, narrowest_width(ccfg) - 0.5 * ccfg.spacing, own=(s >= lo) & (s <= hi),
                        beyond=0.5 * ccfg.spacing)
+        self._anchor_restored()  # restored tiles give way too, once the track holds their stamps
         with self._map_lock:
             if self._closed:
                 return job, None
@@ -412,31 +427,22 @@ class OnlineSession:
             return self._changed.wait_for(self._scheduler.nothing_left, timeout)
 
     def save_map(self, folder: str | Path) -> Path:
-        """Write the whole map as a binary little-endian PLY (x y z confidence) named by the time; returns its path.
-
-        The map is written tile by tile (:class:`~gdm_ros.io.ply.PlyStreamWriter`), so saving a long map costs a
-        tile's memory, not a copy of the map; the tiles are those of the map when it is called.
-
-        Returns:
-            The absolute path of the file.
+        """Write the whole map as a binary little-endian PLY (x y z confidence) named by the time, tile by tile
+        (:func:`~gdm_ros.io.ply.write_ply_chunks`: a tile's memory, not a copy of the map); returns its path.
 
         Raises:
             GdmError: the map is empty (nothing imagined yet), or it cannot be encoded.
             OSError: the folder cannot be created or written.
         """
-        from gdm_ros.io.ply import PlyStreamWriter
+        from gdm_ros.io.ply import write_ply_chunks
 
         with self._map_lock:
             if not len(self._store):
                 raise GdmError('the map is empty: no tile has been imagined yet')
-            chunks = self._store.chunks()
+            chunks = self._store.chunks()  # the tiles of the map now: later tiles do not change the file
         folder = Path(folder).expanduser().resolve()
-        folder.mkdir(parents=True, exist_ok=True)
-        path = folder / f'imagined_map_{datetime.datetime.now().strftime("%Y%m%d_%H%M%S_%f")}.ply'
-        with PlyStreamWriter(path, ('confidence',)) as out:
-            for points, confidence in chunks:
-                out.append(points, {'confidence': confidence})
-        return path
+        return write_ply_chunks(folder / f'imagined_map_{datetime.datetime.now().strftime("%Y%m%d_%H%M%S_%f")}.ply',
+                                chunks)
 
     def close(self) -> None:
         """Stop taking tiles into the map (at shutdown: a tile finishing late does not change a map being saved)."""

@@ -31,6 +31,7 @@ from typing import Callable
 import numpy as np
 
 from gdm_ros.errors import PathError
+from gdm_ros.online import track_lookup as lookup
 from gdm_ros.online.reanchor import Candidate, step_allowance
 from gdm_ros.online.transforms import normalize_quaternions, slerp
 
@@ -397,9 +398,20 @@ class PathTrack:
             return None
         return float(np.interp(float(stamp), self._stamps[sl].astype(np.float64), self._s[sl]))
 
+    def stamps_at_s(self, s: np.ndarray) -> np.ndarray:
+        """(M,) int64 stamps interpolated at arc lengths ``s``, each within the segment that holds it (clipped)."""
+        return lookup.stamps_at_s(s, self._stamps[:self._n], self._s[:self._n], self._slices())
+
+    def arc_lengths(self) -> Callable[[np.ndarray], np.ndarray | None]:
+        """A function of the track as it is now (on copies) that gives the arc lengths at increasing stamps [ns]
+        when one segment's time span holds them all, else None: where a journal tile's stations lie after a
+        restart."""
+        stamps, s = self._stamps[:self._n].copy(), self._s[:self._n].copy()
+        return functools.partial(lookup.arc_lengths, stamps=stamps, s=s, slices=self._slices())
+
     def positions_at_s(self, s: np.ndarray) -> np.ndarray:
         """(M, 3) positions interpolated at arc lengths ``s``, each within the segment that holds it (clipped)."""
-        return _positions_at_s(s, self._s, self._positions, self._slices())
+        return lookup.positions_at_s(s, self._s, self._positions, self._slices())
 
     def shape(self) -> Callable[[np.ndarray], np.ndarray]:
         """:meth:`positions_at_s` of the track as it is now, on copies: later poses and corrections leave it be.
@@ -407,7 +419,7 @@ class PathTrack:
         The worker moves the map onto this without the session's lock, while new poses go on arriving.
         """
         s, positions = self._s[:self._n].copy(), self._positions[:self._n].copy()
-        return functools.partial(_positions_at_s, s=s, positions=positions, slices=self._slices())
+        return functools.partial(lookup.positions_at_s, s=s, positions=positions, slices=self._slices())
 
     def window(self, s0: float, s1: float) -> np.ndarray:
         """Positions covering arc length [s0, s1] within the segment of ``s0``, with ends interpolated.
@@ -430,15 +442,3 @@ class PathTrack:
         ends = np.stack([np.interp([s0, s1], s, positions[:, k]) for k in range(3)], axis=1)
         return np.concatenate([ends[:1], positions[inside], ends[1:]])
 
-
-def _positions_at_s(at: np.ndarray, s: np.ndarray, positions: np.ndarray, slices: list[slice]) -> np.ndarray:
-    """Positions at arc lengths ``at``, interpolated within the segments ``slices`` (newest first) of a track."""
-    at = np.asarray(at, dtype=np.float64)
-    out = np.zeros((len(at), 3))
-    left = np.ones(len(at), dtype=bool)
-    for sl in slices:  # each arc length belongs to the newest segment starting before it
-        mine = left & ((at >= s[sl.start]) | (sl.start == 0))
-        for k in range(3):
-            out[mine, k] = np.interp(at[mine], s[sl], positions[sl, k])
-        left &= ~mine
-    return out

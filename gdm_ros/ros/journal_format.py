@@ -31,10 +31,12 @@ from gdm_ros.ros.bagio import make_qos, typestore
 TILE_TOPIC: Final = '/imagined_map/tile'
 REPLACED_TOPIC: Final = '/imagined_map/tile_replaced'
 CELLS_TOPIC: Final = '/imagined_map/tile_cells'
-TOPICS: Final = (TILE_TOPIC, REPLACED_TOPIC, CELLS_TOPIC)
+STATIONS_TOPIC: Final = '/imagined_map/tile_stations'
+TOPICS: Final = (TILE_TOPIC, REPLACED_TOPIC, CELLS_TOPIC, STATIONS_TOPIC)
 MSGTYPE: Final = 'sensor_msgs/msg/PointCloud2'
 RECORD: Final = 'gdm_ros.map_journal'  # the mcap Metadata record (and metadata.yaml custom_data prefix)
-VERSION: Final = '1'
+VERSION: Final = '2'  # 2: a stations message in each tile's chunk, points per centroid in its cells message
+READABLE: Final = ('1', '2')  # a journal of format 1 is read (its tiles never follow corrections) and rewritten
 LIBRARY: Final = f'gdm_ros map journal {VERSION}'
 
 _MAGIC: Final = b'\x89MCAP0\r\n'
@@ -44,7 +46,8 @@ _MAX_RECORD: Final = 1 << 32  # larger length fields are damage, not a tile
 #: that a player of the journal offers the same: a burst of replacements replayed on keep-last-10 loses tiles.
 QOS: Final = {TILE_TOPIC: [make_qos('reliable', 'volatile', 10)],
               REPLACED_TOPIC: [make_qos('reliable', 'volatile', None)],
-              CELLS_TOPIC: [make_qos('reliable', 'volatile', 10)]}
+              CELLS_TOPIC: [make_qos('reliable', 'volatile', 10)],
+              STATIONS_TOPIC: [make_qos('reliable', 'volatile', 10)]}
 # libyaml when PyYAML has it: the pure-Python emitter takes tens of milliseconds for one metadata.yaml
 DUMPER: Final = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 _LOADER: Final = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
@@ -79,8 +82,9 @@ class JournalScan:
         self.closed = False  # the data section ended (DataEnd) and the file with the mcap magic
         self.data_end = 0
 
-    def tiles(self) -> Iterator[tuple[int, int, str, bytes, bytes]]:
-        """``(log_time, index, tile topic, cells CDR, tile CDR)`` of every complete tile, in file order.
+    def tiles(self) -> Iterator[tuple[int, int, str, bytes, bytes | None, bytes]]:
+        """``(log_time, index, tile topic, cells CDR, stations CDR or None (format 1), tile CDR)`` of every
+        complete tile, in file order.
 
         The file may end anywhere a crash can end it: inside any record (the bytes written so far of a tile, of
         the summary a close was writing, or of the first records); in zeros (pages a power loss allocated but never
@@ -127,8 +131,9 @@ class JournalScan:
         record = Metadata.read(_stream(body)) if opcode == _OP_METADATA else None
         if record is None or record.name != RECORD:
             raise self._refuse(f'no {RECORD} record after the mcap header: not a map journal')
-        if record.metadata.get('version') != VERSION:
-            raise self._refuse(f'journal format version {record.metadata.get("version")!r}, expected {VERSION}')
+        if record.metadata.get('version') not in READABLE:
+            raise self._refuse(f'journal format version {record.metadata.get("version")!r}, expected one of '
+                               f'{", ".join(READABLE)}')
         if _number(record.metadata.get('cell', '')) != self._cell:
             raise self._refuse(f'journal made with cells of {record.metadata.get("cell")} m, not {self._cell:g} m '
                                f'(corridor.spacing); use another journal folder')
@@ -153,7 +158,7 @@ class JournalScan:
                 raise CutOff(offset, f'file ends inside a record of {length} bytes')
             yield offset, opcode, body
 
-    def _tile(self, offset: int, body: bytes) -> tuple[int, int, str, bytes, bytes]:
+    def _tile(self, offset: int, body: bytes) -> tuple[int, int, str, bytes, bytes | None, bytes]:
         try:
             return self._chunk_tile(offset, body)
         except (McapError, ValueError, struct.error, UnicodeDecodeError, _NotATile) as exc:
@@ -161,7 +166,7 @@ class JournalScan:
                 raise CutOff(offset, f'last chunk is damaged ({exc}): a torn write') from None
             raise self._refuse(f'damaged chunk at byte {offset} ({exc}), followed by more tiles') from None
 
-    def _chunk_tile(self, offset: int, body: bytes) -> tuple[int, int, str, bytes, bytes]:
+    def _chunk_tile(self, offset: int, body: bytes) -> tuple[int, int, str, bytes, bytes | None, bytes]:
         records = breakup_chunk(Chunk.read(_stream(body)), validate_crc=True)
         messages = []
         for record in records:
@@ -172,11 +177,11 @@ class JournalScan:
             elif isinstance(record, Message):
                 messages.append(record)
         topics = [self._topics.get(m.channel_id) for m in messages]
-        if len(messages) != 2 or topics[0] != CELLS_TOPIC or topics[1] not in (TILE_TOPIC, REPLACED_TOPIC) \
-                or messages[0].sequence != messages[1].sequence:
-            raise _NotATile(f'it holds messages on {topics}, not a tile (its cells, then the tile)')
-        cells, tile = messages
-        return tile.log_time, tile.sequence, str(topics[1]), cells.data, tile.data
+        if not _is_tile(topics) or len({m.sequence for m in messages}) != 1:
+            raise _NotATile(f'it holds messages on {topics}, not a tile (its cells, its stations, then the tile)')
+        stations = messages[1].data if len(messages) == 3 else None
+        return messages[-1].log_time, messages[-1].sequence, str(topics[-1]), messages[0].data, stations, \
+            messages[-1].data
 
     def _schema(self, schema: Schema) -> None:
         if schema.name != MSGTYPE or schema.encoding != 'ros2msg':
@@ -215,9 +220,16 @@ class JournalScan:
         return JournalError(self.path, f'{reason}; refusing to use it as a map journal (nothing was changed)')
 
 
-def read_tile_chunk(path: Path, offset: int) -> tuple[bytes, bytes]:
-    """``(cells CDR, tile CDR)`` of the tile whose chunk record starts at ``offset`` of a journal file that
-    :class:`JournalScan` has read through (so its layout is known good).
+def _is_tile(topics: list[str | None]) -> bool:
+    """Whether a chunk's message topics are a tile's: cells, stations (format 2), then the tile."""
+    middle = [STATIONS_TOPIC] if len(topics) == 3 else []
+    return len(topics) in (2, 3) and topics[:-1] == [CELLS_TOPIC, *middle] and topics[-1] in (TILE_TOPIC,
+                                                                                             REPLACED_TOPIC)
+
+
+def read_tile_chunk(path: Path, offset: int) -> tuple[bytes, bytes | None, bytes]:
+    """``(cells CDR, stations CDR or None, tile CDR)`` of the tile whose chunk record starts at ``offset`` of a
+    journal file that :class:`JournalScan` has read through (so its layout is known good).
 
     Raises:
         JournalError: the file changed under the journal (the bytes there are not a tile's chunk).
@@ -231,11 +243,11 @@ def read_tile_chunk(path: Path, offset: int) -> tuple[bytes, bytes]:
                 raise ValueError(f'no chunk record at byte {offset}')
             messages = [r for r in breakup_chunk(Chunk.read(_stream(body)), validate_crc=True)
                         if isinstance(r, Message)]
-        if len(messages) != 2:
+        if len(messages) not in (2, 3):
             raise ValueError(f'the chunk at byte {offset} holds {len(messages)} messages, not a tile')
     except (OSError, McapError, ValueError, struct.error) as exc:
         raise JournalError(path, f'reading the tile at byte {offset} failed ({exc}): was the file changed?') from None
-    return messages[0].data, messages[1].data
+    return messages[0].data, messages[1].data if len(messages) == 3 else None, messages[-1].data
 
 
 def _stream(body: bytes) -> ReadDataStream:

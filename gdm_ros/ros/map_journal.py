@@ -4,20 +4,24 @@ A crash of the node (``kill -9``, an OOM kill, a power loss) loses at most the t
 on the same folder gets every complete tile back (:attr:`MapJournal.recovered`) and goes on appending.
 
 Layout: ``<folder>/<folder name>_0.mcap`` + ``<folder>/metadata.yaml``, a rosbag2 bag (metadata version 9) with
-three topics, all ``sensor_msgs/msg/PointCloud2`` in CDR:
+four topics, all ``sensor_msgs/msg/PointCloud2`` in CDR:
 
 - ``/imagined_map/tile``: a new tile, the message as published (x y z confidence, float32);
 - ``/imagined_map/tile_replaced``: a tile published again after a correction moved it; it replaces the tile of
   the same index (the journal keeps both: replay them in order and the last of an index wins);
 - ``/imagined_map/tile_cells``: the world cells the tile that follows it covers, one float64 x y z stage-1
   centroid per cell (the cell of a centroid is ``gdm_ros.corridor.cell_keys(centroid, cell)``, ``cell`` is in
-  the journal record below): what makes a restored tile count as made, so its cells are not imagined again.
+  the journal record below) and the tile's points per centroid: what makes a restored tile count as made, so its
+  cells are not imagined again;
+- ``/imagined_map/tile_stations``: the tile's stations with their stamps, which let a restored tile follow later
+  corrections (:mod:`gdm_ros.ros.journal_cells` has both layouts).
 
-Rules: each tile is one mcap chunk (uncompressed, with its CRC) holding its cells message and then its tile
-message; both carry the tile index in the mcap ``sequence`` field and the same log time, the wall-clock time of
-the append made strictly increasing, so file order, log-time order and append order agree. The header stamp of
-both messages is the tile's stamp. An mcap Metadata record ``gdm_ros.map_journal`` right after the mcap header
-holds the format version and the cell side; ``metadata.yaml`` repeats them in ``custom_data``.
+Rules: each tile is one mcap chunk (uncompressed, with its CRC) holding its cells message, its stations message
+and then its tile message (format 1 had no stations message; such a journal is read and rewritten in format 2);
+all carry the tile index in the mcap ``sequence`` field and the same log time, the wall-clock time of the append
+made strictly increasing, so file order, log-time order and append order agree. Their header is the tile's. An
+mcap Metadata record ``gdm_ros.map_journal`` right after the mcap header holds the format version and the cell
+side; ``metadata.yaml`` repeats them in ``custom_data``.
 
 Crash safety: :meth:`MapJournal.append` returns once the tile's chunk is flushed to the operating system and, by
 default, fsynced. A killed process loses nothing that is flushed (the page cache outlives it); the fsync makes it
@@ -45,19 +49,24 @@ from typing import IO, Any
 import numpy as np
 import yaml
 from mcap.writer import CompressionType, Writer
-from rclpy.serialization import deserialize_message, serialize_message
+from rclpy.serialization import serialize_message
 from rosbags.rosbag2.metadata import dump_qos_v9
-from sensor_msgs.msg import PointCloud2, PointField
+from sensor_msgs.msg import PointCloud2
 
 from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import JournalError
+from gdm_ros.online.tile_records import TileAnchor
 from gdm_ros.ros.bagio import typestore
+from gdm_ros.ros.journal_cells import (anchor_of, cells_message, decode_cells, decode_message, decode_stations,
+                                       stations_message)
 from gdm_ros.ros.journal_format import (CELLS_TOPIC, DUMPER, LIBRARY, MSGTYPE, QOS, RECORD, REPLACED_TOPIC,
-                                        TILE_TOPIC, TOPICS, VERSION, CutOff, JournalScan, bag_metadata,
-                                        check_folder, lock_folder, read_tile_chunk, sync_folder, write_metadata)
-from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns
+                                        STATIONS_TOPIC, TILE_TOPIC, TOPICS, VERSION, CutOff, JournalScan,
+                                        bag_metadata, check_folder, lock_folder, read_tile_chunk, sync_folder,
+                                        write_metadata)
+from gdm_ros.ros.pointcloud2 import stamp_to_ns
 
-__all__ = ['CELLS_TOPIC', 'REPLACED_TOPIC', 'TILE_TOPIC', 'JournalTile', 'MapJournal', 'Recovery', 'current_tiles']
+__all__ = ['CELLS_TOPIC', 'REPLACED_TOPIC', 'STATIONS_TOPIC', 'TILE_TOPIC', 'JournalTile', 'MapJournal', 'Recovery',
+           'current_tiles']
 
 
 
@@ -88,7 +97,7 @@ class JournalTile:
     offset: int
     cell: float
 
-    def _messages(self) -> tuple[bytes, bytes]:
+    def _messages(self) -> tuple[bytes, bytes | None, bytes]:
         return read_tile_chunk(self.path, self.offset)
 
     @property
@@ -98,27 +107,30 @@ class JournalTile:
         Raises:
             JournalError: the file changed since it was opened.
         """
-        return _decode_message(self.path, self.index, self._messages()[1])
+        return decode_message(self.path, self.index, self._messages()[2])
 
     @property
     def centroids(self) -> np.ndarray:
         """(G, 3) float64 stage-1 centroids, one per cell the tile covered (read from the file)."""
-        return _decode_cells(self.path, self.index, self._messages()[0])
+        return decode_cells(self.path, self.index, self._messages()[0])[0]
 
     @property
     def keys(self) -> np.ndarray:
         """(G,) int64 cell keys of :attr:`centroids` (:func:`gdm_ros.corridor.cell_keys`), with the journal's cell."""
         return cell_keys(self.centroids, self.cell)
 
-    def read(self) -> tuple[PointCloud2, np.ndarray]:
-        """``(tile message, cell keys)`` from one read of the file (what a restore needs of it).
+    def read(self) -> tuple[PointCloud2, np.ndarray, TileAnchor | None]:
+        """``(tile message, cell keys, anchor or None)`` from one read of the file (what a restore needs of it).
 
         Raises:
             JournalError: the file changed since it was opened.
         """
-        cells, tile = self._messages()
-        return _decode_message(self.path, self.index, tile), cell_keys(_decode_cells(self.path, self.index, cells),
-                                                                        self.cell)
+        cells, stations, tile = self._messages()
+        msg = decode_message(self.path, self.index, tile)
+        centroids = decode_cells(self.path, self.index, cells)
+        anchor = anchor_of(self.index, self.stamp_ns, centroids, decode_stations(self.path, self.index, stations),
+                           int(msg.width) * int(msg.height))
+        return msg, cell_keys(centroids[0], self.cell), anchor
 
     @property
     def topic(self) -> str:
@@ -213,7 +225,8 @@ class MapJournal:
         return journal
 
     # ------------------------------------------------------------------------------------------ writing
-    def append(self, tile: PointCloud2, index: int, centroids: np.ndarray, replaced: bool = False) -> None:
+    def append(self, tile: PointCloud2, index: int, centroids: np.ndarray, replaced: bool = False,
+               anchor: TileAnchor | None = None) -> None:
         """Append one tile; on return it is on disk (flushed, and fsynced when ``sync``).
 
         Args:
@@ -221,6 +234,7 @@ class MapJournal:
             index: its tile index, 0 <= index < 2**32.
             centroids: (G, 3) the stage-1 centroids of the cells it covered (one per cell).
             replaced: it is published on ``imagined_map/tile_replaced`` (a correction moved it).
+            anchor: its stations by stamp and its points per centroid (None: a restart keeps it where it is).
 
         Raises:
             JournalError: the journal is closed, the arguments are malformed, a new tile's index is in the journal
@@ -236,25 +250,31 @@ class MapJournal:
             raise JournalError(self.folder, f'tile index must be in [0, 2**32), got {index}')
         if not replaced and int(index) in self._new:
             raise JournalError(self.folder, f'tile {index} is in the journal already (a replacement is replaced=True)')
+        if anchor is not None and len(anchor.counts) != len(centroids):
+            raise JournalError(self.folder, f'tile {index}: {len(anchor.counts)} point counts for {len(centroids)} '
+                                            f'centroids')
         log_time = max(time.time_ns(), self._last_log_time + 1)
-        cells = serialize_message(_centroid_cloud(centroids, tile))
+        cells = serialize_message(cells_message(centroids, None if anchor is None else anchor.counts, tile))
+        stations = serialize_message(stations_message(None if anchor is None else anchor.station_stamps,
+                                                      None if anchor is None else anchor.stations, tile))
         try:
-            self._write(int(index), log_time, cells, serialize_message(tile), replaced, self.sync)
+            self._write(int(index), log_time, (cells, stations, serialize_message(tile)), replaced, self.sync)
         except OSError as exc:
             self._abandon()
             raise JournalError(self.path, f'appending tile {index} failed ({exc}); the journal is closed') from exc
 
-    def _write(self, index: int, log_time: int, cells: bytes, tile: bytes, replaced: bool, sync: bool) -> None:
-        """One tile = one chunk: its cells message, then its tile message, flushed (and synced) together."""
+    def _write(self, index: int, log_time: int, messages: tuple[bytes, bytes, bytes], replaced: bool,
+               sync: bool) -> None:
+        """One tile = one chunk: its cells, stations and tile messages, flushed (and synced) together."""
         assert self._writer is not None and self._stream is not None
-        topic = REPLACED_TOPIC if replaced else TILE_TOPIC
-        self._writer.add_message(self._channels[CELLS_TOPIC], log_time, cells, log_time, sequence=index)
-        self._writer.add_message(self._channels[topic], log_time, tile, log_time, sequence=index)
+        topics = (CELLS_TOPIC, STATIONS_TOPIC, REPLACED_TOPIC if replaced else TILE_TOPIC)
+        for topic, data in zip(topics, messages):
+            self._writer.add_message(self._channels[topic], log_time, data, log_time, sequence=index)
         self._writer.flush()  # ends the chunk and flushes the stream to the OS
         if sync:
             os.fsync(self._stream.fileno())
-        self._counts.add(CELLS_TOPIC, log_time)
-        self._counts.add(topic, log_time)
+        for topic in topics:
+            self._counts.add(topic, log_time)
         self._last_log_time = log_time
         if not replaced:
             self._new.add(index)
@@ -355,13 +375,13 @@ class MapJournal:
         with open(self.path, 'rb') as old:
             scan = JournalScan(self.path, old, size, self.cell)
             try:
-                for log_time, index, topic, cells, tile in scan.tiles():
+                for log_time, index, topic, cells, stations, tile in scan.tiles():
                     assert self._stream is not None
                     offset = self._stream.tell()  # where this tile's chunk starts in the fresh file
-                    self._write(index, log_time, cells, tile, topic == REPLACED_TOPIC, sync=False)
-                    self.recovered.append(JournalTile(index, topic == REPLACED_TOPIC, log_time,
-                                                      _checked(self.path, index, cells, tile), self.path, offset,
-                                                      self.cell))
+                    stamp, stations = _checked(self.path, index, cells, stations, tile)
+                    self._write(index, log_time, (cells, stations, tile), topic == REPLACED_TOPIC, sync=False)
+                    self.recovered.append(JournalTile(index, topic == REPLACED_TOPIC, log_time, stamp, self.path,
+                                                      offset, self.cell))
             except CutOff as cut:
                 return Recovery(self.tiles, False, size - cut.offset, f'{cut.detail} at byte {cut.offset}')
         if not scan.closed:
@@ -383,37 +403,12 @@ def current_tiles(tiles: list[JournalTile]) -> list[JournalTile]:
     return [latest[index] for index in dict.fromkeys(t.index for t in tiles)]
 
 
-def _decode_message(path: Path, index: int, data: bytes) -> PointCloud2:
-    try:
-        return deserialize_message(data, PointCloud2)
-    except Exception as exc:  # the CDR decoder raises assorted errors on bad bytes
-        raise JournalError(path, f'tile {index} does not decode ({type(exc).__name__}: {exc})') from None
-
-
-def _decode_cells(path: Path, index: int, data: bytes) -> np.ndarray:
-    try:
-        centroids, _ = from_pointcloud2(_decode_message(path, index, data))
-    except JournalError:
-        raise
-    except Exception as exc:  # the cloud checks
-        raise JournalError(path, f'tile {index} has malformed cells ({type(exc).__name__}: {exc})') from None
-    return centroids
-
-
-def _checked(path: Path, index: int, cells: bytes, tile: bytes) -> int:
-    """The tile's stamp, once both its messages decode (a journal that does not is refused whole, at open)."""
-    _decode_cells(path, index, cells)
-    return stamp_to_ns(_decode_message(path, index, tile).header.stamp)
-
-
-def _centroid_cloud(centroids: np.ndarray, tile: PointCloud2) -> PointCloud2:
-    """The cells message of ``tile``: its centroids as float64 x y z (float32 could move one across a cell edge)."""
-    msg = PointCloud2()
-    msg.header = tile.header
-    msg.height, msg.width = 1, len(centroids)
-    msg.fields = [PointField(name=name, offset=8 * i, datatype=PointField.FLOAT64, count=1)
-                  for i, name in enumerate('xyz')]
-    msg.is_bigendian, msg.point_step, msg.row_step = False, 24, 24 * len(centroids)
-    msg.data = np.ascontiguousarray(centroids, dtype='<f8').tobytes()
-    msg.is_dense = True
-    return msg
+def _checked(path: Path, index: int, cells: bytes, stations: bytes | None, tile: bytes) -> tuple[int, bytes]:
+    """The tile's stamp and its stations message (an empty one for a format-1 tile), once all its messages decode
+    (a journal that does not is refused whole, at open)."""
+    decode_cells(path, index, cells)
+    decode_stations(path, index, stations)
+    msg = decode_message(path, index, tile)
+    if stations is None:
+        stations = serialize_message(stations_message(None, None, msg))
+    return stamp_to_ns(msg.header.stamp), stations

@@ -21,7 +21,7 @@ from sensor_msgs.msg import PointCloud2
 
 from gdm_ros.errors import JournalError
 from gdm_ros.online.jobs import MapUpdate
-from gdm_ros.online.tile_records import RestoredTile
+from gdm_ros.online.tile_records import RestoredTile, TileAnchor, TileRecord
 from gdm_ros.online.session import OnlineSession
 from gdm_ros.ros.map_journal import MapJournal, current_tiles
 from gdm_ros.ros.pointcloud2 import from_pointcloud2
@@ -89,14 +89,14 @@ class NodeJournal:
     def active(self) -> bool:
         return self._journal is not None
 
-    def tile(self, msg: PointCloud2, index: int, centroids: np.ndarray, replaced: bool) -> None:
-        """Append a tile about to be published (called in the worker thread)."""
+    def tile(self, msg: PointCloud2, record: TileRecord, replaced: bool) -> None:
+        """Append a tile about to be published, with its record's anchor (called in the worker thread)."""
         with self._lock:
             journal = self._journal
             if journal is None:
                 return
             try:
-                journal.append(msg, index, centroids, replaced)
+                journal.append(msg, record.index, record.centroids, replaced, TileAnchor.of(record))
                 return
             except JournalError as exc:
                 self._journal, failure = None, exc
@@ -119,6 +119,8 @@ class NodeJournal:
             self._log.error(f'could not close the map journal (the next start repairs it): {exc}')
 
 
-def _restored(stamp: int, msg: PointCloud2, keys: np.ndarray) -> RestoredTile:
+def _restored(stamp: int, msg: PointCloud2, keys: np.ndarray, anchor: TileAnchor | None) -> RestoredTile:
     points, fields = from_pointcloud2(msg, ['confidence'])
-    return RestoredTile(stamp, points, fields['confidence'].astype(np.float32), keys)
+    if anchor is not None and int(anchor.counts.sum()) != len(points):
+        anchor = None  # a point with a non-finite coordinate was dropped: the counts no longer say which is whose
+    return RestoredTile(stamp, points, fields['confidence'].astype(np.float32), keys, anchor)

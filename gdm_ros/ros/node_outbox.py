@@ -78,7 +78,8 @@ class Outbox:
         t0 = time.perf_counter()
         msg = self._cloud(result.points, result.confidence, job.stamp)
         line = job.report(result, update, time.perf_counter() - t0) + (' (replaces a tile)' if job.replaces else '')
-        self._journal.tile(msg, job.span.index, result.centroids, job.replaces)  # on disk before on the wire
+        if update.record is not None:
+            self._journal.tile(msg, update.record, job.replaces)  # on disk before on the wire
         self._put(Outgoing(tiles=[(msg, job.replaces)], line=line, latency_of=job.span))
         self._put(Outgoing(whole_map=self._serialized(update.points, update.confidence, job.stamp),
                            completes=job.span))
@@ -89,7 +90,7 @@ class Outbox:
         tiles as replacements, then the whole map (a revisit's goes out with the tile that follows it)."""
         tiles = [(self._cloud(m.points, m.confidence, m.record.stamp), True) for m in correction.moved]
         for moved, (msg, _) in zip(correction.moved, tiles):
-            self._journal.tile(msg, moved.record.index, moved.record.centroids, True)
+            self._journal.tile(msg, moved.record, True)
         whole = None if correction.map is None else \
             self._serialized(correction.map.points, correction.map.confidence, correction.stamp)
         self._put(Outgoing(tiles=tiles, whole_map=whole, line=correction.describe()))
