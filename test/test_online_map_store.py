@@ -281,3 +281,46 @@ def test_a_correction_of_the_last_stretch_keeps_the_tiles_before_it_as_they_are(
     np.testing.assert_array_equal(store.keys, fresh.keys)
     assert store.tiles == 6 and len(store) == len(fresh) and store._coarse == fresh._coarse
     assert store.follow(corrected, bend=0.5).moved == []  # nothing moved since: nothing rebuilt
+
+
+def test_a_street_driven_twice_that_a_correction_pulls_apart_is_imagined_again_where_its_lane_went_bare():
+    """The second pass skipped the cells the first held; when a correction moves the two differently, the ground
+    between them is nobody's: the second pass is removed to be imagined again, and nothing else."""
+    rng = np.random.default_rng(14)
+    store = MapStore(max_points=10**6, voxel=0.5)
+    first = road_tile(0, 0.0, rng, width=8.0)
+    back = road_tile(1, 30.0, rng, width=12.0)  # the same street again (arc length 30 .. 59, x 0 .. 29) ...
+    record = back[3]
+    keep = np.abs(record.centroids[:, 1]) > 4.0  # ... without the cells the first pass holds
+    group = np.searchsorted(np.flatnonzero(keep), record.group)
+    points = keep[record.group]
+    stations = record.stations - [30.0, 0.0, 0.0]
+    from gdm_ros.online.tile_records import TileRecord
+    second = TileRecord(1, record.stamp, 30.0, 60.0, record.station_s, stations, record.centroids[keep],
+                        group[points].astype(np.int32))
+    store.add_tile(*first)
+    store.add_tile(back[0][points], back[1][points], back[2][keep], second)
+    assert len(store.keys) == 30 * 12  # the street mapped once, by both passes together
+
+    def corrected(s: np.ndarray) -> np.ndarray:  # the first pass was 3 m off to one side, the second 2 m the other
+        x = np.where(s >= 30.0, s - 30.0, s)
+        return np.column_stack([x, np.where(s >= 30.0, 2.0, -3.0), np.zeros_like(s)])
+
+    followed = store.follow(corrected, bend=0.5, half_lane=1.5)
+    assert [r.index for r in followed.removed] == [1] and [m.record.index for m in followed.moved] == [0]
+    assert store.tiles == 1 and len(store) == len(first[0])
+    np.testing.assert_allclose(store.full()[0], first[0] + [0.0, -3.0, 0.0], rtol=0, atol=1e-5)
+    assert store.follow(corrected, bend=0.5, half_lane=1.5).removed == []  # one removal, not one a follow
+
+
+def test_a_correction_that_moves_both_passes_alike_leaves_their_lanes_mapped_and_removes_nothing():
+    rng = np.random.default_rng(15)
+    store = MapStore(max_points=10**6, voxel=0.5)
+    for i in range(3):
+        store.add_tile(*road_tile(i, 30.0 * i, rng, width=4.0))
+
+    def corrected(s: np.ndarray) -> np.ndarray:
+        return np.column_stack([s, np.full_like(s, 2.3), np.zeros_like(s)])
+
+    followed = store.follow(corrected, bend=0.5, half_lane=1.5)
+    assert not followed.removed and len(followed.moved) == 3

@@ -8,13 +8,21 @@ scale, least squares over the stations). Where the correction bends the tile's s
 fits: when the worst station stays farther than a bound from where the motion puts it, the tile is imagined again
 on the corrected track instead (:class:`gdm_ros.online.map_store.MapStore` decides, with this module's fit).
 
+Two passes of one street (a loop, a street driven back) share its cells: the one made first holds them, the other
+skipped them. A correction moves the two by different motions, and the skipped cells no longer lie under the
+first pass: the ground between them is nobody's. After a follow, a tile whose lane has such a hole
+(:func:`lane_points`, :func:`unmapped`) is imagined again too, on the corrected track, where it takes the free cells.
+
 Pure numpy: no ROS here.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
+
+from gdm_ros.corridor import cell_keys
 
 
 def moved_poses(old_positions: np.ndarray, old_quaternions: np.ndarray, new_positions: np.ndarray,
@@ -89,3 +97,29 @@ def rigid_fit(old: np.ndarray, new: np.ndarray) -> RigidFit:
     translation = cb - rotation @ ca
     residual = float(np.linalg.norm(old @ rotation.T + translation - new, axis=1).max())
     return RigidFit(rotation, translation, residual)
+
+
+def lane_points(stations: np.ndarray, half_lane: float) -> np.ndarray:
+    """(3M, 2) x-y points of the lane along a tile's stations: each station and ``half_lane`` either side of it."""
+    xy = np.asarray(stations, dtype=np.float64)[:, :2]
+    if len(xy) < 2:
+        return xy
+    tangent = np.gradient(xy, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+    normal = np.stack([-tangent[:, 1], tangent[:, 0]], axis=1)
+    return np.concatenate([xy, xy + half_lane * normal, xy - half_lane * normal])
+
+
+def unmapped(points: np.ndarray, holds: Callable[[np.ndarray], np.ndarray], cell: float) -> np.ndarray:
+    """(N,) bool: the x-y ``points`` with no mapped cell in the 3 x 3 cells around theirs.
+
+    A tile's centroids lie on a path-aligned grid of ``cell`` spacing, so a world cell on its lane may hold none
+    where the grid is turned; within one cell of any point of a mapped lane there always is one. What is left is a
+    hole of more than a cell: the ground a correction uncovered between two passes that moved apart.
+    """
+    centre = (np.floor(np.asarray(points, dtype=np.float64)[:, :2] / cell) + 0.5) * cell
+    found = np.zeros(len(centre), dtype=bool)
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            found |= holds(cell_keys(centre + cell * np.array([di, dj]), cell))
+    return ~found

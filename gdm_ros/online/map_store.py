@@ -19,10 +19,9 @@ Only :meth:`MapStore.full` (small maps, tests) copies the whole map: :meth:`MapS
 Corrections (:meth:`MapStore.follow`): every tile added with its geometry (:class:`TileRecord`: stations by arc
 length, centroids, the centroid of each point) follows a corrected track by the rigid fit of its stations
 (:mod:`gdm_ros.online.corrections`), or is removed to be imagined again where the correction bends it more than
-``bend`` metres. The map is then rebuilt in the order the tiles were first made, and a cell that two tiles now
-cover stays with the first (its points in the later tile are dropped). The tiles before the first one the
-correction changes stay as they are; from that one on, the map is rebuilt: a correction costs the tiles it reaches
-back to (plus O(cells) for the cell keys) and only a tile's memory beyond the map; tiles cost O(tile).
+``bend`` metres or leaves a hole in its lane. The map is rebuilt in the order the tiles were first made from the
+first tile the correction changes on (the tiles before it stay as they are), and a cell that two tiles now cover
+stays with the first: a correction costs the tiles it reaches back to (plus O(cells) for the cell keys).
 
 Revisits (:meth:`MapStore.give_way`, :mod:`gdm_ros.online.revisits`): before a tile is imagined, the earlier
 tiles' centroids that lie nearer to its road than to their own stations free their cells or move onto its road's
@@ -38,7 +37,7 @@ import numpy as np
 from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import GdmError
 from gdm_ros.online.cell_keys import CellKeys, member
-from gdm_ros.online.corrections import rigid_fit
+from gdm_ros.online.corrections import lane_points, rigid_fit, unmapped
 from gdm_ros.online.revisits import GiveWay, NewRoad
 from gdm_ros.online.tile_records import Followed, GaveWay, MovedTile, StoredTile, TileAnchor, TileRecord
 from gdm_ros.voxels import BITS, point_voxel_keys
@@ -169,15 +168,11 @@ class MapStore:
                      np.array(keys, dtype=np.int64), None if record is not None else anchor)  # a copy: made read-only
 
     def anchor(self, arc_lengths: Callable[[np.ndarray], np.ndarray | None]) -> int:
-        """Give the restored tiles whose station stamps the track holds again their record, so that corrections
-        move them from now on (see :class:`~gdm_ros.online.tile_records.RestoredTile`).
+        """Give the restored tiles whose station stamps the track holds again their record (corrections move them
+        from now on: :class:`~gdm_ros.online.tile_records.RestoredTile`); returns how many.
 
         Args:
-            arc_lengths: the track's arc lengths at stamps, None where it does not hold them all
-                (``PathTrack.arc_lengths``).
-
-        Returns:
-            How many tiles were anchored.
+            arc_lengths: the track's arc lengths at stamps, None where it lacks any (``PathTrack.arc_lengths``).
         """
         count = 0
         for i, tile in enumerate(self._stored):
@@ -245,13 +240,16 @@ class MapStore:
                 keys, first = keys[fresh], first[fresh]
         return np.sort(first), keys, box
 
-    def follow(self, positions_at_s: Callable[[np.ndarray], np.ndarray], bend: float) -> Followed:
+    def follow(self, positions_at_s: Callable[[np.ndarray], np.ndarray], bend: float,
+               half_lane: float = 1.5) -> Followed:
         """Make the map follow a corrected track (see the module docstring), one tile at a time.
 
         Args:
             positions_at_s: the corrected track's positions at arc lengths (``PathTrack.positions_at_s``).
             bend: a tile whose stations the best rigid motion leaves farther than this from the corrected ones is
                 removed, to be imagined again [m].
+            half_lane: a tile (from the first one changed on) whose lane, its stations and this far either side,
+                has ground no tile maps is removed too, to be imagined again (:func:`~.corrections.unmapped`) [m].
 
         Returns:
             The tiles moved, those removed, and the points dropped because their cell is now mapped twice.
@@ -264,6 +262,22 @@ class MapStore:
         # the fits first (a tile's stations only): what can fail fails before the map is taken apart
         fits = [None if new is None else (rigid_fit(self._record(first + k).stations, new), new)
                 for k, new in enumerate(news[first:])]
+        moved, removed, dropped = self._rebuild(first, fits, bend)
+        # a tile that stayed can be holed too: the earlier pass that held its cells moved away
+        holed = {i: t.record.index for i, t in enumerate(self._stored[first:], first) if t.record is not None
+                 and unmapped(lane_points(t.record.stations, half_lane), self._keys.holds, self.cell).any()}
+        if holed:
+            at, indices = min(holed), set(holed.values())
+            _, gone, more = self._rebuild(at, [None] * (len(self._stored) - at), bend, indices)
+            moved = [m for m in moved if m.record.index not in indices]
+            removed, dropped = removed + gone, dropped + more
+        return Followed(moved, removed, dropped)
+
+    def _rebuild(self, first: int, fits: list, bend: float,
+                 remove: frozenset[int] | set[int] = frozenset()) -> tuple[list[MovedTile], list[TileRecord], int]:
+        """Put the tiles from ``first`` on back, each moved by its fit (None: where it is), without those the fit
+        bends more than ``bend`` or whose index is in ``remove``; returns the tiles to republish, the records
+        removed and the points dropped as doubles."""
         # the tiles before the first one that changes keep their place, cells and view voxels: a loop closure
         # usually corrects the last stretch only, and rebuilding the whole map for it cost 7 ms a tile (100 km: 24 s)
         old, fits = self._stored[first:][::-1], fits[::-1]
@@ -275,11 +289,11 @@ class MapStore:
             tile, fitted = old.pop(), fits.pop()  # a moved tile's old arrays go as soon as it is rewritten
             record, origin, offsets, keys = tile.record, tile.origin, tile.offsets, tile.keys
             is_moved = False
+            if record is not None and (record.index in remove or (fitted is not None and fitted[0].residual > bend)):
+                removed.append(record)
+                continue
             if record is not None and fitted is not None:
                 fit, new = fitted
-                if fit.residual > bend:
-                    removed.append(record)
-                    continue
                 if _stations_moved(record, new):
                     # (origin + d) R' + t = (origin R' + t) + d R': the offsets turn, the origin moves
                     centroids = fit.apply(record.centroids)
@@ -296,7 +310,7 @@ class MapStore:
             # a tile that lost cells to a moved one is republished too, or the wire and the journal keep them twice
             if (is_moved or len(keys) < cells) and stored.record is not None:
                 moved.append(MovedTile(stored.record, stored))
-        return Followed(moved, removed, kept - (self._points - kept_before))
+        return moved, removed, kept - (self._points - kept_before)
 
     def give_way(self, road: NewRoad, widest: float) -> GaveWay:
         """Let the earlier tiles give way to the tile about to be imagined on ``road`` (see the module docstring).

@@ -13,8 +13,7 @@ lock (track, scheduler, sparse buffer, config) is held for the microseconds a me
 the worker adds a tile or moves the map (a second at 100 km): pose callbacks never wait for the map (when they did,
 a 9.6 s loop closure overflowed the path queue and the hole read as a relocalisation). The input lock may be held
 while taking the map lock, never the other way round; neither is held during :meth:`~OnlineSession.run` or while
-calling ``on_warning``. The parts composed (:mod:`track`, :mod:`scheduler`, :mod:`sparse_buffer`,
-:mod:`map_store`) are plain single-threaded objects.
+calling ``on_warning``. The parts composed (track, scheduler, sparse_buffer, map_store) are single-threaded.
 """
 from __future__ import annotations
 
@@ -331,11 +330,12 @@ class OnlineSession:
             if self._closed or self._track.revision == self._follow_revision:
                 return None
             self._follow_revision = self._track.revision
-            shape, bend = self._track.shape(), self._config.node.correction_bend
+            shape, bend = self._track.shape(), self._config.node.correction_bend  # the lane: what every tile maps
+            lane = min(self._config.vehicle.half_width, narrowest_width(self._config.corridor))
         with self._map_lock:
             if self._closed:
                 return None
-            followed = self._store.follow(shape, bend)
+            followed = self._store.follow(shape, bend, lane)
             update = self._map_update()
             stamp = max((r.stamp for r in self._store.records), default=0)
         with self._lock:  # only the worker claims, so no claim came between the follow and this
