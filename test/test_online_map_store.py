@@ -324,3 +324,27 @@ def test_a_correction_that_moves_both_passes_alike_leaves_their_lanes_mapped_and
 
     followed = store.follow(corrected, bend=0.5, half_lane=1.5)
     assert not followed.removed and len(followed.moved) == 3
+
+
+def test_a_cell_stays_held_while_a_tile_keeps_a_centroid_in_it_after_giving_one_away():
+    """A tile a correction turned holds some world cells with two centroids; giving one of them to a new road must
+    not free the cell, or the new tile maps it too (the 10 km soak: 40 cells in two tiles of the journal)."""
+    from gdm_ros.corridor import cell_keys
+    from gdm_ros.online.revisits import NewRoad
+    from gdm_ros.online.tile_records import TileRecord
+
+    rng = np.random.default_rng(16)
+    points, confidence, keys, record = road_tile(0, 0.0, rng, width=6.0)
+    pair = np.array([[10.5, 3.2, 0.0], [10.5, 3.8, 0.0]])  # two centroids in the cell (10, 3)
+    centroids = np.concatenate([record.centroids, pair])
+    group = np.concatenate([record.group, [len(centroids) - 2, len(centroids) - 1]]).astype(np.int32)
+    record = TileRecord(0, record.stamp, record.start, record.end, record.station_s, record.stations, centroids,
+                        group)
+    store = MapStore(max_points=10**6, voxel=0.5)
+    store.add_tile(np.concatenate([points, pair]), np.concatenate([confidence, [0.5, 0.5]]),
+                   cell_keys(centroids, 1.0), record)
+    road = np.column_stack([np.arange(0.0, 30.0, 0.25), np.full(120, 6.0), np.zeros(120)])  # a street 6 m over
+    gave = store.give_way(NewRoad(road, reach=2.5), widest=10.0)
+    assert gave.freed == 1 and len(gave.moved[0].record.centroids) == len(centroids) - 1  # the far one stays
+    (cell,) = cell_keys(pair[:1], 1.0)
+    assert cell in store.keys and cell in cell_keys(store._stored[0].record.centroids, 1.0)

@@ -180,3 +180,18 @@ def test_save_map_streams_a_restored_map_tile_by_tile_into_the_same_bytes_as_one
     np.testing.assert_allclose(back, np.concatenate([r.points for _, r in first]), rtol=0, atol=1e-5)
     np.testing.assert_allclose(fields['confidence'], np.concatenate([r.confidence for _, r in first]), rtol=2 ** -11,
                                atol=0)
+
+
+def test_restored_tiles_on_the_same_track_again_are_not_republished_as_moved():
+    """A journal's stations come back through nanosecond stamps, a few nanometres off the track: that is no
+    correction (the 10 km soak republished all 166 restored tiles on the restart, as moved)."""
+    stamps, positions = straight(300)
+    positions = positions * 0.7  # poses 0.7 m apart: the stations fall between them, at rounded stamps
+    before = OnlineSession(config())
+    first = drive(before, stamps[:150], positions[:150])
+    session = OnlineSession(config())
+    session.restore(anchored(before, first), next_index=len(first))
+    drive(session, stamps[:200], positions[:200], first=150)
+    correction = session.follow_correction()
+    assert session._store.waiting == 0  # every restored tile anchored, on the track it was made on
+    assert correction is None or (not correction.moved and not correction.removed)

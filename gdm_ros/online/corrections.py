@@ -99,6 +99,12 @@ def rigid_fit(old: np.ndarray, new: np.ndarray) -> RigidFit:
     return RigidFit(rotation, translation, residual)
 
 
+def stations_moved(old: np.ndarray, new: np.ndarray) -> bool:
+    """Whether a correction moved a tile's stations from ``old`` to ``new`` by more than a micrometre: a journal's
+    tiles come back through nanosecond station stamps (20 nm at 20 m/s), and moving each for that republished all."""
+    return float(np.abs(new - old).max(initial=0.0)) > 1e-6
+
+
 def lane_points(stations: np.ndarray, half_lane: float) -> np.ndarray:
     """(3M, 2) x-y points of the lane along a tile's stations: each station and ``half_lane`` either side of it."""
     xy = np.asarray(stations, dtype=np.float64)[:, :2]

@@ -8,10 +8,10 @@ the origin; the published PointCloud2 is float32 absolute anyway), confidence as
 byte at a 1/255 step), and each point's centroid in the smallest unsigned type that holds the tile's centroids.
 Every array is sized exactly (no growth slack). The 1 m cell keys every tile covered are kept too, so the next tile
 can skip them: when the robot comes back to a place, the map made there stays (but for the cells nearer to the
-new pass, which give way to it: revisits, below). Publishing a
-multi-million-point map on every tile is wasteful, so above ``max_points`` the published view is a voxel-downsampled
-one: each tile keeps the indices of its points that are the first in a voxel no earlier tile holds (maintained tile
-by tile, never recomputed over the whole map) and the view is gathered from them, strided to the cap tile by tile.
+new pass, which give way to it: revisits, below). Publishing a multi-million-point map on every tile is wasteful,
+so above ``max_points`` the published view is a voxel-downsampled one: each tile keeps the indices of its points
+that are the first in a voxel no earlier tile holds (maintained tile by tile, never recomputed over the whole map)
+and the view is gathered from them, strided to the cap tile by tile.
 
 Only :meth:`MapStore.full` (small maps, tests) copies the whole map: :meth:`MapStore.chunks` gives it tile by tile
 (to stream a PLY), :meth:`MapStore.view` is at most ``max_points``, a correction rewrites one tile at a time.
@@ -37,7 +37,7 @@ import numpy as np
 from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import GdmError
 from gdm_ros.online.cell_keys import CellKeys, member
-from gdm_ros.online.corrections import lane_points, rigid_fit, unmapped
+from gdm_ros.online.corrections import lane_points, rigid_fit, stations_moved, unmapped
 from gdm_ros.online.revisits import GiveWay, NewRoad
 from gdm_ros.online.tile_records import Followed, GaveWay, MovedTile, StoredTile, TileAnchor, TileRecord
 from gdm_ros.voxels import BITS, point_voxel_keys
@@ -68,11 +68,6 @@ def _voxel_box(voxel_keys: np.ndarray) -> np.ndarray:
     mask = (1 << BITS) - 1
     idx = np.stack([voxel_keys >> (2 * BITS), (voxel_keys >> BITS) & mask, voxel_keys & mask], axis=1)
     return np.stack([idx.min(axis=0), idx.max(axis=0)])
-
-
-def _stations_moved(record: TileRecord, new: np.ndarray) -> bool:
-    """Whether a correction moved the tile's stations (beyond float noise) to ``new``."""
-    return float(np.abs(new - record.stations).max(initial=0.0)) > 1e-9
 
 
 def _frozen(array: np.ndarray) -> np.ndarray:
@@ -255,8 +250,8 @@ class MapStore:
             The tiles moved, those removed, and the points dropped because their cell is now mapped twice.
         """
         news = self._corrected_stations(positions_at_s)
-        first = next((i for i, new in enumerate(news) if new is not None and _stations_moved(self._record(i), new)),
-                     None)
+        first = next((i for i, new in enumerate(news)
+                      if new is not None and stations_moved(self._record(i).stations, new)), None)
         if first is None:
             return Followed([], [], 0)
         # the fits first (a tile's stations only): what can fail fails before the map is taken apart
@@ -294,7 +289,7 @@ class MapStore:
                 continue
             if record is not None and fitted is not None:
                 fit, new = fitted
-                if _stations_moved(record, new):
+                if stations_moved(record.stations, new):
                     # (origin + d) R' + t = (origin R' + t) + d R': the offsets turn, the origin moves
                     centroids = fit.apply(record.centroids)
                     record = replace(record, stations=new, centroids=centroids)
@@ -338,7 +333,10 @@ class MapStore:
             record, self._stored[i] = self._rewritten(i, tile, record, way)
             moved.append(MovedTile(record, self._stored[i]))
         if freed:
-            self._keys.remove(np.concatenate(freed))
+            # a cell stays held while a centroid is left in it: a tile a correction turned holds some cells twice
+            gone = np.unique(np.concatenate(freed))
+            held = np.sort(np.concatenate([self._stored[i].keys for i in np.flatnonzero(meets).tolist()]))
+            self._keys.remove(gone[~member(held, gone)])
         return GaveWay(moved, sum(len(f) for f in freed), lifted)
 
     def _rewritten(self, i: int, tile: StoredTile, record: TileRecord, way: GiveWay) -> tuple[TileRecord, StoredTile]:
