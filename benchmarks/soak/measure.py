@@ -14,7 +14,8 @@ Definitions (stated in RESULTS.md too):
   estimate: 1 m cells in which two current tiles have a point within the cell's inner 0.4 m x 0.4 m square
   (on a clean 400 m drive, 0-1 per seam).
 - correction time: from the corrected path's publication to the arrival of the last replaced tile the node's
-  ``correction:`` log line announced (moved + to imagine again), and to the first ``imagined_map`` after it.
+  ``correction:`` log line announced (moved + to imagine again), and to the first ``imagined_map`` after it; a
+  closure's window ends at the next closure or at a kill -9 (the restarted node's own follow is not the closure's).
   Where fewer replacements arrive than were announced, there is no such time: the table gives the arrival of the
   last one that came and the time of the node's log line (written once it has published the moved tiles).
 """
@@ -132,7 +133,11 @@ def corrections(rec: Record) -> list[dict[str, Any]]:
     """Per loop closure: what the node announced, and when its replaced tiles and map were here."""
     out = []
     for k, closure in enumerate(rec.closures):
-        until = rec.closures[k + 1].sent if k + 1 < len(rec.closures) else np.inf
+        # a closure's window ends at the next closure or at a kill -9: what the restarted node follows then (its
+        # restored tiles onto the history republished to it) is the restart's doing, not this closure's
+        ends = [rec.closures[k + 1].sent] if k + 1 < len(rec.closures) else []
+        ends += [t for t, _, what in rec.events if what == 'kill -9' and t > closure.sent]
+        until = min(ends, default=np.inf)
         lines = [(t, line) for t, _, line in rec.log if closure.sent <= t < until]
         announced = [m for m in (_CORRECTION.search(line) for _, line in lines) if m]
         rejected = [line for _, line in lines if 'correction' in line and 'reject' in line]
