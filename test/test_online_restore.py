@@ -97,12 +97,20 @@ def test_restored_tiles_follow_a_loop_closure_once_the_track_holds_their_stamps_
     np.testing.assert_allclose(points[:len(want)], want, rtol=0, atol=1e-4)  # the restored tiles, turned
 
 
-def test_restored_tiles_follow_a_loop_closed_while_the_node_was_down():
-    stamps, positions = straight(100)
+def restarted(n: int, killed_at: int | None = None, step: float = 1.0):
+    """A straight drive of ``n`` poses ``step`` apart whose node was killed after ``killed_at`` (default: all) and
+    restarted on its journal (format 2: anchored tiles): the stamps, positions, tiles made and the new session."""
+    stamps, positions = straight(n)
+    positions = positions * step
     before = OnlineSession(config())
-    first = drive(before, stamps, positions)
+    first = drive(before, stamps[:killed_at], positions[:killed_at])
     session = OnlineSession(config())
     session.restore(anchored(before, first), next_index=len(first))
+    return stamps, positions, first, session
+
+
+def test_restored_tiles_follow_a_loop_closed_while_the_node_was_down():
+    stamps, positions, first, session = restarted(100)
     shift = np.array([0.0, -2.0, 0.0])
     session.add_poses(stamps, positions + shift, None, 'map', 'path')  # the first path after the restart: corrected
     correction = session.follow_correction()  # no correction of this run's track: the restored tiles' own
@@ -112,11 +120,7 @@ def test_restored_tiles_follow_a_loop_closed_while_the_node_was_down():
 
 
 def test_restored_tiles_without_their_stamps_in_the_track_stay_where_they_are():
-    stamps, positions = straight(100)
-    before = OnlineSession(config())
-    first = drive(before, stamps, positions)
-    session = OnlineSession(config())
-    session.restore(anchored(before, first), next_index=len(first))
+    stamps, positions, first, session = restarted(100)
     later = stamps[-1] + DT * np.arange(1, 61, dtype=np.int64)  # odometry after the restart: new stamps only
     ahead = np.stack([100.0 + np.arange(60.0), np.zeros(60), np.zeros(60)], 1)
     drive(session, later, ahead)
@@ -185,12 +189,7 @@ def test_save_map_streams_a_restored_map_tile_by_tile_into_the_same_bytes_as_one
 def test_restored_tiles_on_the_same_track_again_are_not_republished_as_moved():
     """A journal's stations come back through nanosecond stamps, a few nanometres off the track: that is no
     correction (the 10 km soak republished all 166 restored tiles on the restart, as moved)."""
-    stamps, positions = straight(300)
-    positions = positions * 0.7  # poses 0.7 m apart: the stations fall between them, at rounded stamps
-    before = OnlineSession(config())
-    first = drive(before, stamps[:150], positions[:150])
-    session = OnlineSession(config())
-    session.restore(anchored(before, first), next_index=len(first))
+    stamps, positions, _, session = restarted(300, 150, step=0.7)  # the stations fall between poses: rounded stamps
     drive(session, stamps[:200], positions[:200], first=150)
     correction = session.follow_correction()
     assert session._store.waiting == 0  # every restored tile anchored, on the track it was made on
