@@ -129,3 +129,14 @@ def unmapped(points: np.ndarray, holds: Callable[[np.ndarray], np.ndarray], cell
         for dj in (-1, 0, 1):
             found |= holds(cell_keys(centre + cell * np.array([di, dj]), cell))
     return ~found
+
+
+def bare_lanes(stations: list[np.ndarray], half_lane: float, holds: Callable[[np.ndarray], np.ndarray],
+               cell: float) -> np.ndarray:
+    """(T,) bool: which tiles' lanes (of their ``stations``, :func:`lane_points`) have a hole (:func:`unmapped`);
+    the lanes of all the tiles a correction rebuilt are looked up at once."""
+    lanes = [lane_points(s, half_lane) for s in stations]
+    if not lanes:
+        return np.zeros(0, dtype=bool)
+    bare = unmapped(np.concatenate(lanes), holds, cell)
+    return np.array([b.any() for b in np.split(bare, np.cumsum([len(p) for p in lanes])[:-1])], dtype=bool)

@@ -37,7 +37,7 @@ import numpy as np
 from gdm_ros.corridor import cell_keys
 from gdm_ros.errors import GdmError
 from gdm_ros.online.cell_keys import CellKeys, member
-from gdm_ros.online.corrections import lane_points, rigid_fit, stations_moved, unmapped
+from gdm_ros.online.corrections import bare_lanes, rigid_fit, stations_moved
 from gdm_ros.online.revisits import GiveWay, NewRoad
 from gdm_ros.online.tile_records import Followed, GaveWay, MovedTile, StoredTile, TileAnchor, TileRecord
 from gdm_ros.voxels import BITS, point_voxel_keys
@@ -259,8 +259,9 @@ class MapStore:
                 for k, new in enumerate(news[first:])]
         moved, removed, dropped = self._rebuild(first, fits, bend)
         # a tile that stayed can be holed too: the earlier pass that held its cells moved away
-        holed = {i: t.record.index for i, t in enumerate(self._stored[first:], first) if t.record is not None
-                 and unmapped(lane_points(t.record.stations, half_lane), self._keys.holds, self.cell).any()}
+        rebuilt = [(i, t.record) for i, t in enumerate(self._stored[first:], first) if t.record is not None]
+        bare = bare_lanes([r.stations for _, r in rebuilt], half_lane, self._keys.holds, self.cell)
+        holed = {i: r.index for (i, r), b in zip(rebuilt, bare) if b}
         if holed:
             at, indices = min(holed), set(holed.values())
             _, gone, more = self._rebuild(at, [None] * (len(self._stored) - at), bend, indices)
