@@ -348,3 +348,22 @@ def test_a_cell_stays_held_while_a_tile_keeps_a_centroid_in_it_after_giving_one_
     assert gave.freed == 1 and len(gave.moved[0].record.centroids) == len(centroids) - 1  # the far one stays
     (cell,) = cell_keys(pair[:1], 1.0)
     assert cell in store.keys and cell in cell_keys(store._stored[0].record.centroids, 1.0)
+
+
+def test_the_keys_near_a_box_hold_every_mapped_cell_in_it_restored_tiles_included():
+    """A tile skips the cells near it only: keys_near gives those without the whole map's keys, and misses none."""
+    from gdm_ros.corridor import keys_to_cells
+
+    rng = np.random.default_rng(17)
+    store = MapStore(max_points=10**6, voxel=0.5)
+    for i in range(6):
+        store.add_tile(*road_tile(i, 30.0 * i, rng, width=8.0))
+    points, confidence, keys = tile(200.0, 500, rng)  # a restored tile: keys, no record
+    store.add_tile(points, confidence, keys)
+    for lo, hi in (([40.0, -2.0], [70.0, 2.0]), ([195.0, -30.0], [240.0, 30.0]), ([500.0, 0.0], [510.0, 1.0])):
+        near = store.keys_near(np.array([[*lo, 0.0], [*hi, 0.0]]), reach=3.0)
+        cells = keys_to_cells(store.keys)
+        inside = np.all((cells >= np.floor(np.array(lo) - 3.0)) & (cells <= np.floor(np.array(hi) + 3.0)), axis=1)
+        assert set(store.keys[inside].tolist()) <= set(near.tolist())
+        assert len(near) < len(store.keys) and np.all(np.diff(near) > 0)
+    assert len(store.keys_near(np.zeros((0, 3)), 3.0)) == 0

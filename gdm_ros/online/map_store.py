@@ -39,40 +39,13 @@ from gdm_ros.errors import GdmError
 from gdm_ros.online.cell_keys import CellKeys, member
 from gdm_ros.online.corrections import bare_lanes, rigid_fit, stations_moved
 from gdm_ros.online.revisits import GiveWay, NewRoad
+from gdm_ros.online.store_boxes import cell_box, centroid_extent, frozen, index_dtype, voxel_box
 from gdm_ros.online.tile_records import Followed, GaveWay, MovedTile, StoredTile, TileAnchor, TileRecord
-from gdm_ros.voxels import BITS, point_voxel_keys
+from gdm_ros.voxels import point_voxel_keys
 
 
 #: how many of the last tiles' view voxels are kept at hand
 _RECENT = 4
-
-
-def _index_dtype(count: int) -> type[np.unsignedinteger]:
-    """The smallest unsigned type (of uint16 and uint32) that indexes ``count`` items."""
-    return np.uint16 if count <= 1 << 16 else np.uint32
-
-
-_NO_BOX = np.array([[np.iinfo(np.int64).max] * 3, [-1] * 3], dtype=np.int64)
-
-
-def _extent(record: TileRecord | None) -> tuple[np.ndarray, np.ndarray] | tuple[float, float]:
-    """The x-y box of a tile's centroids (lowest, highest), empty for none."""
-    xy = record.centroids[:, :2] if record is not None and len(record.centroids) else np.zeros((0, 2))
-    return (xy.min(axis=0), xy.max(axis=0)) if len(xy) else (np.inf, -np.inf)
-
-
-def _voxel_box(voxel_keys: np.ndarray) -> np.ndarray:
-    """(2, 3) lowest and highest voxel indices of packed voxel keys."""
-    if not len(voxel_keys):
-        return _NO_BOX  # overlaps nothing
-    mask = (1 << BITS) - 1
-    idx = np.stack([voxel_keys >> (2 * BITS), (voxel_keys >> BITS) & mask, voxel_keys & mask], axis=1)
-    return np.stack([idx.min(axis=0), idx.max(axis=0)])
-
-
-def _frozen(array: np.ndarray) -> np.ndarray:
-    array.flags.writeable = False
-    return array
 
 
 class MapStore:
@@ -101,6 +74,7 @@ class MapStore:
         # (T, 2, 3) lowest and highest voxel indices of each tile's points (as point_voxel_keys packs them)
         self._boxes = np.empty((64, 2, 3), dtype=np.int64)  # grown by doubling
         self._extents = np.empty((64, 2, 2))  # the x-y box of each tile's centroids (a revisit's first test)
+        self._cell_boxes = np.empty((64, 2, 2), dtype=np.int64)  # ... and of its cells (restored tiles too)
         self._stored: list[StoredTile] = []  # in the order first made
         # the voxels the view took from the last few tiles (sorted keys) by their place in _stored: the next tile
         # usually meets the one before it, and recomputing those is most of a tile's cost
@@ -162,6 +136,19 @@ class MapStore:
         self._append(record, origin, (points - origin).astype(np.float32), confidence.astype(np.float16),
                      np.array(keys, dtype=np.int64), None if record is not None else anchor)  # a copy: made read-only
 
+    def keys_near(self, points: np.ndarray, reach: float) -> np.ndarray:
+        """Sorted unique cell keys of the tiles whose cells reach into the x-y box of ``points`` grown by ``reach``
+        [m]: every mapped cell in it (and some around it). What a tile there skips, without the whole map's keys
+        (100 km: 1.8 M decoded and box-tested for every tile, the largest part of a tile's growth with the map)."""
+        xy = np.asarray(points, dtype=np.float64).reshape(-1, 3)[:, :2]
+        if not len(xy):
+            return np.zeros(0, np.int64)
+        lo = np.floor((xy.min(axis=0) - reach) / self.cell).astype(np.int64) - 1
+        hi = np.floor((xy.max(axis=0) + reach) / self.cell).astype(np.int64) + 1
+        boxes = self._cell_boxes[:len(self._stored)]
+        meets = np.flatnonzero(np.all((boxes[:, 0] <= hi) & (boxes[:, 1] >= lo), axis=1)).tolist()
+        return np.unique(np.concatenate([self._stored[i].keys for i in meets])) if meets else np.zeros(0, np.int64)
+
     def anchor(self, arc_lengths: Callable[[np.ndarray], np.ndarray | None]) -> int:
         """Give the restored tiles whose station stamps the track holds again their record (corrections move them
         from now on: :class:`~gdm_ros.online.tile_records.RestoredTile`); returns how many.
@@ -177,9 +164,9 @@ class MapStore:
             if station_s is None:
                 continue
             record = tile.anchor.record(station_s)
-            record = replace(record, group=_frozen(record.group.astype(_index_dtype(len(tile.keys)))))
+            record = replace(record, group=frozen(record.group.astype(index_dtype(len(tile.keys)))))
             self._stored[i] = replace(tile, record=record, anchor=None)
-            self._extents[i] = _extent(record)
+            self._extents[i] = centroid_extent(record)
             count += 1
         self.waiting -= count
         return count
@@ -188,19 +175,21 @@ class MapStore:
                 keys: np.ndarray, anchor: TileAnchor | None = None) -> StoredTile:
         """Store a tile given as the store holds it: its cell keys join the map's, its first voxels the view."""
         if record is not None:
-            record = replace(record, group=_frozen(np.asarray(record.group).astype(_index_dtype(len(keys)))))
-        stored = StoredTile(record, _frozen(origin), _frozen(offsets), _frozen(confidence), _frozen(keys),
-                            _frozen(np.empty(0, dtype=np.uint16)), anchor)
+            record = replace(record, group=frozen(np.asarray(record.group).astype(index_dtype(len(keys)))))
+        stored = StoredTile(record, frozen(origin), frozen(offsets), frozen(confidence), frozen(keys),
+                            frozen(np.empty(0, dtype=np.uint16)), anchor)
         self._keys.add(keys)
         coarse, taken, box = self._first_in_voxels(stored.points())
-        stored = replace(stored, coarse=_frozen(coarse.astype(_index_dtype(len(offsets)))))
+        stored = replace(stored, coarse=frozen(coarse.astype(index_dtype(len(offsets)))))
         self._recent[len(self._stored)] = taken
         self._recent.pop(len(self._stored) - _RECENT, None)
         if len(self._stored) == len(self._boxes):
             self._boxes = np.concatenate([self._boxes, np.empty_like(self._boxes)])
             self._extents = np.concatenate([self._extents, np.empty_like(self._extents)])
+            self._cell_boxes = np.concatenate([self._cell_boxes, np.empty_like(self._cell_boxes)])
         self._boxes[len(self._stored)] = box
-        self._extents[len(self._stored)] = _extent(record)
+        self._extents[len(self._stored)] = centroid_extent(record)
+        self._cell_boxes[len(self._stored)] = cell_box(keys)
         self._stored.append(stored)
         self.waiting += anchor is not None
         self._points += len(offsets)
@@ -218,7 +207,7 @@ class MapStore:
         """
         vk = point_voxel_keys(points, self.voxel)
         keys, first = np.unique(vk, return_index=True)
-        box = _voxel_box(keys)
+        box = voxel_box(keys)
         if self._stored and len(keys):
             boxes = self._boxes[:len(self._stored)]
             meets = np.all((boxes[:, 0] <= box[1]) & (boxes[:, 1] >= box[0]), axis=1)
@@ -352,15 +341,15 @@ class MapStore:
         centroids[:, 2] += way.lift[way.keep]
         remap = np.cumsum(way.keep) - 1
         record = replace(record, centroids=centroids,
-                         group=remap[group[keep_points]].astype(_index_dtype(int(way.keep.sum()))))
+                         group=remap[group[keep_points]].astype(index_dtype(int(way.keep.sum()))))
         renumber = np.cumsum(keep_points) - 1
         coarse = renumber[tile.coarse[keep_points[tile.coarse]]]
-        stored = StoredTile(record, tile.origin, _frozen(offsets), _frozen(tile.confidence[keep_points]),
-                            _frozen(tile.keys[way.keep]), _frozen(coarse.astype(_index_dtype(len(offsets)))))
+        stored = StoredTile(record, tile.origin, frozen(offsets), frozen(tile.confidence[keep_points]),
+                            frozen(tile.keys[way.keep]), frozen(coarse.astype(index_dtype(len(offsets)))))
         self._points -= len(tile.offsets) - len(offsets)
         self._coarse -= len(tile.coarse) - len(coarse)
         self._recent.pop(i, None)  # its view voxels are recomputed from its points when a tile next meets it
-        self._boxes[i] = _voxel_box(point_voxel_keys(stored.points(), self.voxel))
+        self._boxes[i] = voxel_box(point_voxel_keys(stored.points(), self.voxel))
         return record, stored
 
     def _truncate(self, count: int) -> None:
@@ -445,4 +434,4 @@ class MapStore:
             points[at:at + n] = t.points(pick)
             confidence[at:at + n] = t.confidence[pick]
             at += n
-        return _frozen(points), _frozen(confidence)
+        return frozen(points), frozen(confidence)

@@ -275,8 +275,9 @@ class OnlineSession:
             stamp = max(int(self._track.stamps[min(done, len(self._track) - 1)]), self._last_tile_stamp + 1)
             self._last_tile_stamp = stamp
         driven = np.array(self._track.positions)  # every pass: stage 1's road heights and the driven volume
+        near = farthest_centroid(config.corridor) + 2 * config.corridor.spacing  # the cells iter_tiles keeps
         with self._map_lock:
-            skip_keys = self._store.keys
+            skip_keys = self._store.keys_near(positions, near)
         return TileJob(span, positions, float(start), sparse, skip_keys, config, stamp,
                        self._track.revision, replaces, driven)
 
@@ -349,8 +350,7 @@ class OnlineSession:
 
         Call it from the worker after :meth:`next_job`. Where the tile's road runs beside or over streets imagined
         before, their cells nearer to it are freed for the job (its ``skip_keys`` no longer hold them) or moved
-        onto its height; the caller republishes the rewritten tiles (as replacements); the whole map goes out with
-        the job's tile.
+        onto its height; the caller republishes the rewritten tiles; the whole map goes out with the job's tile.
 
         Returns:
             The job to imagine, and what the map did (None when nothing gave way).
@@ -369,7 +369,8 @@ class OnlineSession:
             gave = self._store.give_way(road, farthest_centroid(ccfg))
             if not gave.moved:
                 return job, None
-            job = dataclasses.replace(job, skip_keys=self._store.keys)
+            skip_keys = self._store.keys_near(job.positions, farthest_centroid(ccfg) + 2 * ccfg.spacing)
+            job = dataclasses.replace(job, skip_keys=skip_keys)
         # no whole map here: the tile about to be imagined republishes it (a second 2 M-point view would cost
         # tens of milliseconds of that tile's latency)
         return job, Correction(gave.moved, [], 0, None, 0, time.perf_counter() - t0, revisit=(gave.freed, gave.lifted))
@@ -381,8 +382,7 @@ class OnlineSession:
     def failed(self, job: TileJob | None, exc: BaseException) -> str:
         """Count a failure (of ``job``, or of the worker between tiles), skip the tile, and say what happened.
 
-        Any exception counts, not only :class:`~gdm_ros.errors.GdmError`: a bug in one tile (a torch error, a
-        shape error) must cost that tile, not the worker thread.
+        Any exception counts, not only :class:`~gdm_ros.errors.GdmError`: a bug in one tile must cost that tile.
 
         Returns:
             The one-line reason to log, naming the tile and the exception type.
