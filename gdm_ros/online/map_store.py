@@ -92,7 +92,7 @@ class MapStore:
 
     @property
     def keys(self) -> np.ndarray:
-        """Sorted unique int64 1 m cell keys covered so far (pass as ``skip_keys`` to the next tile)."""
+        """Sorted unique int64 1 m cell keys covered so far (the whole map's; a tile skips :meth:`keys_near`)."""
         return self._keys.array
 
     @property
@@ -145,8 +145,12 @@ class MapStore:
             return np.zeros(0, np.int64)
         lo = np.floor((xy.min(axis=0) - reach) / self.cell).astype(np.int64) - 1
         hi = np.floor((xy.max(axis=0) + reach) / self.cell).astype(np.int64) + 1
+        return self._keys_meeting(np.stack([lo, hi]))
+
+    def _keys_meeting(self, box: np.ndarray) -> np.ndarray:
+        """Sorted unique cell keys of the tiles whose cells reach into ``box`` ((2, 2) lowest, highest cell)."""
         boxes = self._cell_boxes[:len(self._stored)]
-        meets = np.flatnonzero(np.all((boxes[:, 0] <= hi) & (boxes[:, 1] >= lo), axis=1)).tolist()
+        meets = np.flatnonzero(np.all((boxes[:, 0] <= box[1]) & (boxes[:, 1] >= box[0]), axis=1)).tolist()
         return np.unique(np.concatenate([self._stored[i].keys for i in meets])) if meets else np.zeros(0, np.int64)
 
     def anchor(self, arc_lengths: Callable[[np.ndarray], np.ndarray | None]) -> int:
@@ -323,10 +327,10 @@ class MapStore:
             record, self._stored[i] = self._rewritten(i, tile, record, way)
             moved.append(MovedTile(record, self._stored[i]))
         if freed:
-            # a cell stays held while a centroid is left in it: a tile a correction turned holds some cells twice
+            # a cell stays held while a centroid is left in it (a tile a correction turned holds some cells twice,
+            # restored tiles are not deduplicated): only the cells no tile holds any more leave the set
             gone = np.unique(np.concatenate(freed))
-            held = np.sort(np.concatenate([self._stored[i].keys for i in np.flatnonzero(meets).tolist()]))
-            self._keys.remove(gone[~member(held, gone)])
+            self._keys.remove(gone[~member(self._keys_meeting(cell_box(gone)), gone)])
         return GaveWay(moved, sum(len(f) for f in freed), lifted)
 
     def _rewritten(self, i: int, tile: StoredTile, record: TileRecord, way: GiveWay) -> tuple[TileRecord, StoredTile]:
