@@ -51,6 +51,7 @@
     max_tiles_per_run: 4       # a worker that fell behind joins up to this many due tiles into one generation
     max_map_points: 2000000    # above it, imagined_map is published voxel-downsampled (the full map is kept)
     publish_voxel: 0.5         # voxel of that downsampled view [m]
+    map_period: 2.0            # imagined_map at most this often (tiles never wait) [s]; 0: after every tile
     output_dir: .              # ~/save_map writes imagined_map_<time>.ply here
     save_on_shutdown: false
     journal: ''                # map journal folder (rosbag2, mcap): every tile appended, restored at start; '': none

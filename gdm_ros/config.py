@@ -217,6 +217,9 @@ class NodeConfig:
                                 doc='sparse returns used per tile at most (bounded work per tile)')
     max_map_points: int = _f(2_000_000, lo=1000, doc='above it the published map is voxel-downsampled')
     publish_voxel: float = _f(0.5, lo=0.01, hi=100.0, doc='voxel of the downsampled published map [m]')
+    map_period: float = _f(2.0, lo=0.0, hi=3600.0,
+                           doc='imagined_map (the whole map) goes out at most this often; tiles, corrections and '
+                               '~/finish go out at once [s]; 0: after every tile')
     output_dir: str = _f('.', doc='folder of PLY files written by ~/save_map')
     save_on_shutdown: bool = _f(False, doc='write the map PLY when the node shuts down')
     journal: str = _f('', doc='folder of the map journal (a rosbag2 mcap bag): every tile appended as it is '

@@ -45,7 +45,7 @@ class Harness:
     """An ImagineNode and a client that publishes inputs and records outputs."""
 
     def __init__(self, context, executor, **params):
-        defaults = {'model': 'none', 'map_frame': 'map', 'warn_period': 0.0}
+        defaults = {'model': 'none', 'map_frame': 'map', 'warn_period': 0.0, 'map_period': 0.0}
         defaults.update(params)
         self.node = ImagineNode(context=context,
                                 parameter_overrides=[Parameter(k, value=v) for k, v in defaults.items()])

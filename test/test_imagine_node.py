@@ -182,6 +182,18 @@ def test_late_subscriber_gets_latched_map_and_view_is_downsampled(ros_context, r
     assert pts[:, 0].max() > 55  # the view spans both tiles
 
 
+def test_whole_map_waits_for_map_period_but_finish_sends_every_tile(ros_context, ros_executor):
+    h = Harness(ros_context, ros_executor, map_period=60.0)
+    positions, quats, stamps = straight_track(75.0, step=1.0)
+    h.drive(positions, quats, stamps, every=10)
+    assert h.wait_tiles(2)
+    assert wait_for(lambda: len(h.maps) >= 1, 5.0)
+    assert not wait_for(lambda: len(h.maps) >= 2, 1.0)  # the second tile is on the wire, its whole map held back
+    assert h.maps[0].width == h.tiles[0].width
+    assert h.node.finish(timeout=10.0)  # the drive ended: the held map goes out without waiting a minute
+    assert wait_for(lambda: h.maps[-1].width == sum(m.width for m in h.tiles), 5.0) and len(h.tiles) == 3
+
+
 def test_save_map_service_writes_a_ply_that_reads_back(ros_context, ros_executor, tmp_path):
     from gdm_ros.io.ply import read_ply
 

@@ -58,8 +58,10 @@ def test_a_job_carries_the_window_the_stamp_of_the_completing_pose_and_the_seed(
     # the whole track so far bounds the driven volume (a pass from long ago may lie beside this tile)
     assert job.driven is not None and np.array_equal(job.driven, positions)
     result = session.run(job, None)
-    update = session.complete(job, result)
-    assert update is not None and update.total == len(result.points) > 0
+    record = session.complete(job, result)
+    assert record is not None and (record.index, record.stamp, record.start, record.end) == (0, stamps[40], 0.0, 30.0)
+    view = session.map_view()
+    assert view.total == len(view.points) == len(result.points) > 0
     session.published(job.span)
     assert session.published_end == 30.0 and session.map_points == len(result.points)
     later = session.next_job()

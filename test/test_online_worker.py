@@ -9,7 +9,7 @@ import numpy as np
 
 from conftest import wait_for
 from gdm_ros.config import GdmConfig
-from gdm_ros.online.jobs import Correction, MapUpdate, TileJob
+from gdm_ros.online.jobs import Correction, TileJob
 from gdm_ros.online.session import OnlineSession
 from gdm_ros.online.worker import TileWorker
 
@@ -26,7 +26,7 @@ class Sink:
         self.corrections: list[Correction] = []
         self.lock = threading.Lock()
 
-    def tile(self, job: TileJob, result, update: MapUpdate) -> None:
+    def tile(self, job: TileJob, result, record) -> None:
         with self.lock:
             self.tiles.append(job)
         self.session.published(job.span)

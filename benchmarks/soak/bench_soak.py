@@ -180,12 +180,14 @@ class Wire:
         self.node = rclpy.create_node('soak_driver')
         self.path = self.node.create_publisher(PathMsg, 'path', qos.PATH_INPUT)
         self.sparse = self.node.create_publisher(PointCloud2, 'sparse_points', qos.SENSOR_DATA)
-        # A deeper queue than the node's keep-last-10: bursts of replaced tiles must not be lost on this side,
-        # so a loss seen here is the publisher's (its history of 10).
+        # Deeper queues than the node's publishers, so a loss seen here is the node's. Replaced tiles come in bursts
+        # of hundreds (the 100 km soak's 42 km closure: 493, more than a keep-last-200 queue here kept): keep all,
+        # as the README tells every consumer of tile_replaced.
         deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=ReliabilityPolicy.RELIABLE)
+        every = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
         self.node.create_subscription(PointCloud2, 'imagined_map/tile', lambda m: self._tile(m, self.tiles), deep)
         self.node.create_subscription(PointCloud2, 'imagined_map/tile_replaced', lambda m: self._tile(m, self.replaced),
-                                      deep)
+                                      every)
         self.node.create_subscription(PointCloud2, 'imagined_map',
                                       lambda raw: self.maps.append((time.monotonic(), _header_stamp_ns(raw))),
                                       qos.LATCHED_MAP, raw=True)

@@ -58,26 +58,21 @@ class TileJob:
     def describe(self) -> str:
         return f'tile {self.span.index} ({self.span.start:.0f}-{self.span.end:.0f} m)'
 
-    def report(self, result: ImaginedMap, update: MapUpdate, pack_seconds: float) -> str:
-        """The log line of the finished tile."""
+    def report(self, result: ImaginedMap, map_points: int, pack_seconds: float) -> str:
+        """The log line of the finished tile (``map_points``: the whole map's size with it)."""
         span = self.span
-        line = (f'tile {span.index}: path {span.start:.0f}-{span.end:.0f} m, {len(result.points)} points in '
-                f'{result.seconds:.2f} s (+{pack_seconds:.2f} s to pack); map {update.total} points')
-        if len(update.points) < update.total:
-            line += f' (published {len(update.points)}, voxel {update.voxel:g} m)'
-        return line
+        return (f'tile {span.index}: path {span.start:.0f}-{span.end:.0f} m, {len(result.points)} points in '
+                f'{result.seconds:.2f} s (+{pack_seconds:.2f} s to pack); map {map_points} points')
 
 
 @dataclass(frozen=True)
 class MapUpdate:
-    """The map after a tile was added: what to publish (possibly voxel-downsampled), the full size, and the
-    record of the tile just added (None for other changes): what the journal keeps of it."""
+    """The whole map to publish (voxel-downsampled above ``max_map_points``), its full size and that voxel."""
 
     points: np.ndarray
     confidence: np.ndarray
     total: int
     voxel: float
-    record: TileRecord | None = None
 
 
 @dataclass(frozen=True)

@@ -3,10 +3,10 @@
 :class:`OnlineSession` is what imagine_node runs, without ROS: the node converts messages to numpy and feeds
 them in (:meth:`~OnlineSession.add_poses`, :meth:`~OnlineSession.add_sparse`); its worker thread
 (:class:`gdm_ros.online.worker.TileWorker`) takes the next :class:`~gdm_ros.online.jobs.TileJob`, imagines it
-(:meth:`~OnlineSession.run`) and hands the result back (:meth:`~OnlineSession.complete`); once the tile is on the
-wire the node says so (:meth:`~OnlineSession.published`). Corrections: poses re-sent moved at known stamps (a loop
-closure) enter through :meth:`~OnlineSession.add_poses` like any others; :meth:`~OnlineSession.follow_correction`
-then moves the map (before the next job), and tiles it bent come back from :meth:`~OnlineSession.next_job` first.
+(:meth:`~OnlineSession.run`) and hands the result back (:meth:`~OnlineSession.complete`); the whole map to publish
+is :meth:`~OnlineSession.map_view`; once the tile is on the wire the node says so (:meth:`~OnlineSession.published`).
+Corrections: poses re-sent moved at known stamps (a loop closure) enter through :meth:`~OnlineSession.add_poses`;
+:meth:`~OnlineSession.follow_correction` moves the map, and tiles it bent come back from ``next_job`` first.
 
 Thread-safety: the locks live here, in the core; every public method may be called from any thread. The input
 lock (track, scheduler, sparse buffer, config) is held for the microseconds a message takes, the map lock while
@@ -125,6 +125,11 @@ class OnlineSession:
     def map_points(self) -> int:
         with self._map_lock:
             return len(self._store)
+
+    def map_view(self) -> MapUpdate:
+        """The whole map to publish now (voxel-downsampled above ``max_map_points``); it costs O(map)."""
+        with self._map_lock:
+            return self._map_update()
 
     def records(self) -> list[TileRecord]:
         """The tiles of the map with their geometry, in the order first made."""
@@ -291,8 +296,8 @@ class OnlineSession:
         return imagine(job.positions, job.sparse, job.config, model, s_range=job.s_range,
                        skip_keys=job.skip_keys, seed=job.seed, driven=job.driven, should_stop=should_stop)
 
-    def complete(self, job: TileJob, result: ImaginedMap) -> MapUpdate | None:
-        """Add a finished tile to the map; None (and nothing added) once the session is closed."""
+    def complete(self, job: TileJob, result: ImaginedMap) -> TileRecord | None:
+        """Add a finished tile to the map; its record (what a journal keeps), or None once the session is closed."""
         station_s = job.window_start + np.asarray(result.stations, dtype=np.float64)
         with self._lock:  # the stamps of the stations: what a journal finds them by after a restart
             station_stamps = self._track.stamps_at_s(station_s)
@@ -303,16 +308,13 @@ class OnlineSession:
             if self._closed:
                 return None
             self._store.add_tile(result.points, result.confidence, result.keys, record)
-            update = dataclasses.replace(self._map_update(), record=record)
         with self._lock:
             if job.revision != self._track.revision:
                 self._follow_revision = -1  # made on the track before a correction: the next follow moves it
-        return update
+        return record
 
-    def _map_update(self) -> MapUpdate:
-        """The map to publish (call with the map lock held)."""
-        points, confidence = self._store.view()
-        return MapUpdate(points, confidence, len(self._store), self._store.voxel)
+    def _map_update(self) -> MapUpdate:  # with the map lock held
+        return MapUpdate(*self._store.view(), len(self._store), self._store.voxel)
 
     def follow_correction(self) -> Correction | None:
         """Make the map follow the last correction of the track; None when the map already follows the track.
@@ -350,7 +352,7 @@ class OnlineSession:
 
         Call it from the worker after :meth:`next_job`. Where the tile's road runs beside or over streets imagined
         before, their cells nearer to it are freed for the job (its ``skip_keys`` no longer hold them) or moved
-        onto its height; the caller republishes the rewritten tiles; the whole map goes out with the job's tile.
+        onto its height; the caller republishes the rewritten tiles; a later whole map holds them.
 
         Returns:
             The job to imagine, and what the map did (None when nothing gave way).
@@ -371,8 +373,7 @@ class OnlineSession:
                 return job, None
             skip_keys = self._store.keys_near(job.positions, farthest_centroid(ccfg) + 2 * ccfg.spacing)
             job = dataclasses.replace(job, skip_keys=skip_keys)
-        # no whole map here: the tile about to be imagined republishes it (a second 2 M-point view would cost
-        # tens of milliseconds of that tile's latency)
+        # no whole map here (tens of ms of the next tile's latency at 2 M points): the next one out holds this
         return job, Correction(gave.moved, [], 0, None, 0, time.perf_counter() - t0, revisit=(gave.freed, gave.lifted))
 
     def skip(self, job: TileJob) -> None:
@@ -440,9 +441,8 @@ class OnlineSession:
             if not len(self._store):
                 raise GdmError('the map is empty: no tile has been imagined yet')
             chunks = self._store.chunks()  # the tiles of the map now: later tiles do not change the file
-        folder = Path(folder).expanduser().resolve()
-        return write_ply_chunks(folder / f'imagined_map_{datetime.datetime.now().strftime("%Y%m%d_%H%M%S_%f")}.ply',
-                                chunks)
+        name = f'imagined_map_{datetime.datetime.now().strftime("%Y%m%d_%H%M%S_%f")}.ply'
+        return write_ply_chunks(Path(folder).expanduser().resolve() / name, chunks)
 
     def close(self) -> None:
         """Stop taking tiles into the map (at shutdown: a tile finishing late does not change a map being saved)."""

@@ -4,7 +4,8 @@
 ROS: the node (or a test, or a benchmark) wakes it when the track grew (:meth:`TileWorker.wake`) and receives
 each finished tile and each correction through callbacks, called in the worker thread, where it packs and hands
 them over for publishing; the tile counts as published once the caller says so
-(:meth:`~gdm_ros.online.session.OnlineSession.published`).
+(:meth:`~gdm_ros.online.session.OnlineSession.published`). Whenever nothing is due (after the last due tile, and
+at each half-second poll) it calls ``on_idle``: where the node sends a whole map it held back.
 
 Faults: any exception in a tile costs that tile (logged with the tile and the exception type, counted in the
 session), and any exception between tiles costs that round; neither ends the thread. Stopping: ``stop`` is asked
@@ -17,9 +18,10 @@ from typing import Any, Callable, Protocol
 
 from gdm_ros.errors import Cancelled
 from gdm_ros.imagine import ImaginedMap
-from gdm_ros.online.jobs import Correction, MapUpdate, TileJob
+from gdm_ros.online.jobs import Correction, TileJob
 from gdm_ros.online.session import OnlineSession
 from gdm_ros.online.startup import warm_up
+from gdm_ros.online.tile_records import TileRecord
 
 
 class Log(Protocol):
@@ -32,8 +34,8 @@ class Log(Protocol):
     def error(self, message: str) -> Any: ...
 
 
-#: ``on_tile(job, result, update)``: a finished tile is in the map (the worker thread calls it).
-OnTile = Callable[[TileJob, ImaginedMap, MapUpdate], None]
+#: ``on_tile(job, result, record)``: a finished tile is in the map (the worker thread calls it).
+OnTile = Callable[[TileJob, ImaginedMap, TileRecord], None]
 #: ``on_correction(correction)``: the map followed a correction of the track (the worker thread calls it).
 OnCorrection = Callable[[Correction], None]
 
@@ -67,13 +69,15 @@ class TileWorker:
         on_tile: receives each finished tile.
         on_correction: receives each correction the map followed.
         log: receives the warm-up line and the failures.
+        on_idle: called whenever nothing is due (in the worker thread).
     """
 
     def __init__(self, session: OnlineSession, model: Any, on_tile: OnTile, on_correction: OnCorrection,
-                 log: Log) -> None:
+                 log: Log, on_idle: Callable[[], None] | None = None) -> None:
         self.session = session
         self.model = model
         self._on_tile, self._on_correction, self._log = on_tile, on_correction, log
+        self._on_idle = on_idle or (lambda: None)
         self._wake, self._stop = threading.Event(), threading.Event()
         self._thread = threading.Thread(target=self._work, name='imagine_worker', daemon=True)
 
@@ -109,6 +113,8 @@ class TileWorker:
             self._wake.clear()
             try:
                 self._imagine_due_tiles(stopping)
+                if not stopping():
+                    self._on_idle()
             except Cancelled:
                 return
             except Exception as exc:  # a bug between tiles must not end the worker either
@@ -122,9 +128,9 @@ class TileWorker:
                 if revisit is not None:
                     self._on_correction(revisit)
                 result = self.session.run(job, self.model, stopping)
-                update = self.session.complete(job, result)
-                if update is not None:
-                    self._on_tile(job, result, update)
+                record = self.session.complete(job, result)
+                if record is not None:
+                    self._on_tile(job, result, record)
             except Cancelled:
                 raise
             except Exception as exc:  # any failure costs the tile, never the worker thread

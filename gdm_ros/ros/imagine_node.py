@@ -64,7 +64,7 @@ class ImagineNode(Node):
         node_cfg = self.session.config.node
         self._path_input = PathInput(self.session, lambda: self.get_clock().now().nanoseconds)
         self._journal, restored = NodeJournal.start(node_cfg.journal, self.session, self.get_logger())
-        self._outbox = Outbox(lambda: self.session.frame, self._journal, lambda: self._guard.trigger())
+        self._outbox = Outbox(self.session, self._journal, lambda: self._guard.trigger(), node_cfg.map_period)
         self.tile_latencies: list[float] = []  # seconds from the completing input to publication
         self._destroying = False
 
@@ -87,7 +87,8 @@ class ImagineNode(Node):
         self.add_on_set_parameters_callback(self._on_set_parameters)
         if restored is not None:  # the journal's map goes out first, latched
             self._outbox.whole_map(restored.map.points, restored.map.confidence, restored.stamp, restored.line)
-        self._worker = TileWorker(self.session, model, self._outbox.tile, self._outbox.correction, self.get_logger())
+        self._worker = TileWorker(self.session, model, self._outbox.tile, self._outbox.correction, self.get_logger(),
+                                  self._outbox.idle)
         self._worker.start()
         self.get_logger().info(
             f'imagining with {model_name}, mode {self.session.config.corridor.mode}, tiles of '
@@ -167,6 +168,7 @@ class ImagineNode(Node):
 
     def _on_finish(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
         status = self.session.finish()
+        self._outbox.drive_ended()
         self._worker.wake()
         response.success, response.message = True, status.describe()
         return response

@@ -1,6 +1,10 @@
 """QoS profiles of gdm_ros, named by what they carry.
 
-- path/odometry input: reliable, keep last 10, volatile (poses must not be lost silently; 10 absorbs bursts).
+- path/odometry input: reliable, keep last 100, volatile. Poses must not be lost silently, and the subscriber's
+  depth is what counts: while the executor is busy (publishing a map), a 20 Hz sliding window overwrites a
+  keep-last-10 queue in half a second, and the full-history message of a loop closure among them is lost. A probe
+  (20 Hz windows, a 50 k-pose history every 2 s, the callback stalled 0.7 s every 25 messages) lost 3 of 10
+  histories at depth 10 and none at 100, whatever the publisher's depth; the 100 km soak lost 5 of 33.
 - sensor data (sparse PointCloud2, Range): best effort, keep last 5 (rclpy's sensor-data profile); a best-effort
   subscription also matches reliable publishers.
 - the latched map: reliable + transient local, depth 1, so a subscriber that joins late (RViz) gets the last map.
@@ -15,7 +19,7 @@ from __future__ import annotations
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 
-PATH_INPUT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10, reliability=ReliabilityPolicy.RELIABLE,
+PATH_INPUT = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
 SENSOR_DATA = qos_profile_sensor_data
 LATCHED_MAP = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1, reliability=ReliabilityPolicy.RELIABLE,
