@@ -1,10 +1,11 @@
 """QoS profiles of gdm_ros, named by what they carry.
 
-- path/odometry input: reliable, keep last 100, volatile. Poses must not be lost silently, and the subscriber's
-  depth is what counts: while the executor is busy (publishing a map), a 20 Hz sliding window overwrites a
-  keep-last-10 queue in half a second, and the full-history message of a loop closure among them is lost. A probe
-  (20 Hz windows, a 50 k-pose history every 2 s, the callback stalled 0.7 s every 25 messages) lost 3 of 10
-  histories at depth 10 and none at 100, whatever the publisher's depth; the 100 km soak lost 5 of 33.
+- path/odometry input: reliable, keep last 100, volatile. Poses must not be lost silently, and a loop closure's
+  full history among 20 Hz sliding windows survives a busy executor only where both queues keep enough: the
+  subscriber's (20 Hz x a 0.7 s stall = 14 windows, more than 10) and the publisher's, which holds the multi-MB
+  sample until every reader has it. benchmarks/soak/probe_path_depth.py (50 k-pose histories, the callback stalled
+  0.7 s every 25 messages) got 5-6 of 10 histories through at 10/10, 100/10 and 10/100 (publisher/subscriber
+  depth) and 10 of 10 at 100/100; the 100 km soak lost 5 of 33 at 10/10 and none at 100/100.
 - sensor data (sparse PointCloud2, Range): best effort, keep last 5 (rclpy's sensor-data profile); a best-effort
   subscription also matches reliable publishers.
 - the latched map: reliable + transient local, depth 1, so a subscriber that joins late (RViz) gets the last map.
