@@ -120,6 +120,10 @@ class ModelConfig:
     structure_latent: bool = _f(False, doc='the cell prior also decides per cell, drawn once, whether it holds any '
                                            'structure (a point above the first band edge) or only road; the band '
                                            'shares and point rate are then those of the drawn kind')
+    prior_reach: int = _f(0, lo=0, hi=10_000, doc='[stations] the cell prior also sees, per band, the sparse '
+                                                 'returns within 2 m of the path this many stations each way '
+                                                 '(gdm_ros/cell_prior.py path_strip_hints); 0: only those in '
+                                                 'the cell')
     device: str = _f('cpu', doc="torch device, e.g. 'cpu' or 'cuda:0'")
     num_threads: int = _f(0, lo=0, hi=1024, doc='torch intra-op threads; 0 keeps torch default')
 

@@ -94,6 +94,7 @@ class TrainingData:
         self.cfg = cfg
         rng = np.random.default_rng([seed, 7919])
         self.edges = tuple(cfg.model.height_bands)
+        self.reach = cfg.model.prior_reach
         self.mode1: list[TrainingGroups] = []
         self.mode3: list[list[TrainingGroups]] = []
         self.names: list[str] = []
@@ -124,7 +125,7 @@ class TrainingData:
     def _prior(self, groups: TrainingGroups, points: np.ndarray, corridor,
                sparse: np.ndarray | None) -> tuple[int, PriorCells] | None:
         """The cell-prior entry of one corridor (None without height bands)."""
-        return (id(groups), prior_cells(points, corridor, sparse, self.edges)) if self.edges else None
+        return (id(groups), prior_cells(points, corridor, sparse, self.edges, self.reach)) if self.edges else None
 
     def groups(self, points: np.ndarray, corridor, ccfg) -> TrainingGroups:
         """The training groups of one block on one corridor (subclasses change the grouping only)."""
