@@ -141,6 +141,28 @@ def test_soak_section_copies_the_goals_and_rows_of_the_soak_results(tmp_path):
     assert 'Code: abc1234.' in section  # the node code the soak ran, which may be older than the report
 
 
+def test_long_path_section_states_the_peak_rss_ratio_of_each_results_file(tmp_path):
+    import json
+
+    from gdm_ros.evaluation.report import long_path_section
+
+    assert long_path_section(tmp_path) == []
+
+    def result(cmd: str, peaks: tuple[float, float]) -> str:
+        runs = [{'km': km, 'command': cmd, 'peak_rss_mb': peak, 's_per_km': 3.0} for km, peak in zip((20, 200), peaks)]
+        return json.dumps({'runs': runs, 'peak_rss_ratio': {'short_km': 20, 'long_km': 200,
+                                                            'ratio': round(peaks[1] / peaks[0], 3)}})
+
+    (tmp_path / 'results.json').write_text(result('-m gdm_ros.cli.imagine p.npy --stage1-only', (70.0, 95.0)))
+    (tmp_path / 'results_model.json').write_text(result('-m gdm_ros.cli.imagine p.npy', (390.0, 400.0)))
+    (tmp_path / 'results_big.json').write_text(result('-m gdm_ros.cli.imagine p.npy', (300.0, 400.0)))
+    section = '\n'.join(long_path_section(tmp_path))
+    assert section.startswith('## gdm_imagine on long paths (issue 15)')
+    assert 'stage 1 only' in section and '1.36 (no goal: a stress case' in section
+    assert 'the shipped model' in section and '1.03 (goal <= 1.2: met)' in section
+    assert '| 200 km | 400.0 MB | 3.00 s/km |' in section and '1.33 (goal <= 1.2: **not met**)' in section
+
+
 def test_cross_section_picture(tmp_path):
     from gdm_ros.evaluation.figures import cross_section
 

@@ -208,6 +208,34 @@ def soak_section(folder: Path) -> list[str]:
     return out + ([''] if out[-1] else [])
 
 
+#: The long-path memory goal of issue 15: peak RSS on 200 km within this factor of the peak on 20 km.
+LONG_PATH_RSS_RATIO = 1.2
+
+
+def long_path_section(folder: Path) -> list[str]:
+    """``gdm_imagine`` on long paths (issue 15): peak RSS per path length and the ratio, from every ``results*.json``
+    that benchmarks/imagine/long_path.py wrote in ``folder``, judged against :data:`LONG_PATH_RSS_RATIO`."""
+    lines: list[str] = []
+    for path in sorted(folder.glob('results*.json')):
+        result = json.loads(path.read_text())
+        runs, ratio = result.get('runs', []), result.get('peak_rss_ratio') or {}
+        if not runs or 'ratio' not in ratio:
+            continue
+        first = runs[0]['command']
+        stage1 = '--stage1-only' in first
+        what = 'stage 1 only' if stage1 else 'the shipped model'
+        # the goal is about gdm_imagine as users run it; stage 1 alone (a small fixed part) is the stress case
+        met = 'met' if ratio['ratio'] <= LONG_PATH_RSS_RATIO else '**not met**'
+        verdict = ('no goal: a stress case, the goal is judged with the model' if stage1 else
+                   f'goal <= {LONG_PATH_RSS_RATIO:g}: {met}')
+        lines += [f'`benchmarks/imagine/{path.name}` ({what}; command in benchmarks/imagine/RESULTS.md):', '',
+                  '| path | peak RSS | generation |', '|---|---|---|']
+        lines += [f"| {r['km']:g} km | {r['peak_rss_mb']:.1f} MB | {r['s_per_km']:.2f} s/km |" for r in runs]
+        lines += ['', f"Peak RSS {ratio['long_km']:g} km / {ratio['short_km']:g} km: {ratio['ratio']:.2f} "
+                      f'({verdict}).', '']
+    return ['## gdm_imagine on long paths (issue 15)', '', *lines] if lines else []
+
+
 def write_results(path: Path, results: list[dict[str, Any]], *, command: str, repo: Path, checkpoint: str,
                   data_note: str, legend: str = '', extra_sections: Iterable[str] = ()) -> None:
     """Write RESULTS.md (``legend``: a paragraph under the main table, e.g. :func:`plausibility_legend`)."""
@@ -231,6 +259,7 @@ def write_results(path: Path, results: list[dict[str, Any]], *, command: str, re
     text.extend(extra_sections)
     text.extend(node_section(repo / 'benchmarks' / 'node'))
     text.extend(soak_section(repo / 'benchmarks' / 'soak'))
+    text.extend(long_path_section(repo / 'benchmarks' / 'imagine'))
     text += ['## Component benchmarks (each made by its own command, stated in its file)', '',
              '- `benchmarks/node/RESULTS.md`: earlier imagine_node runs, how to read them, and the 50-stop run.',
              '- `benchmarks/model/README.md`: the denoiser candidates compared, sampler speed and quality.',
