@@ -100,6 +100,11 @@ def path_strip_hints(hints: np.ndarray, cell: np.ndarray, lateral: np.ndarray, r
     return out
 
 
+def hint_columns(num_bands: int, reach: int) -> int:
+    """Columns of :func:`cell_hints`: K, and 2K with the path strip (``reach`` > 0)."""
+    return num_bands * (2 if reach > 0 else 1)
+
+
 def cell_hints(group: np.ndarray, heights: np.ndarray, corridor: 'Corridor', edges: Sequence[float],
                reach: int) -> np.ndarray:
     """What the prior sees of the sparse returns: (G, K) :func:`sparse_hints`, and with ``reach`` > 0 the (G, K)
@@ -204,7 +209,7 @@ def prior_cells(points: np.ndarray, corridor: 'Corridor', sparse: np.ndarray | N
     if inside.any():
         heights = np.asarray(points)[inside, 2] - origins[owner[inside], 2]
         np.add.at(counts, (owner[inside], band_labels(heights, edges)), 1.0)
-    hints = np.zeros((num_cells, num_bands * (2 if reach > 0 else 1)), dtype=np.float32)
+    hints = np.zeros((num_cells, hint_columns(num_bands, reach)), dtype=np.float32)
     if sparse is not None and len(sparse):
         known = assign_to_groups(sparse, corridor)
         hints = cell_hints(known, np.asarray(sparse)[:, 2] - origins[np.maximum(known, 0), 2], corridor, edges,
@@ -294,15 +299,15 @@ class CellPrior(nn.Module):
         channels: width of the grid convolution.
         layers: residual blocks, dilations 1, 2, 4, 8, ... (4 blocks reach 15 cells each way).
         structure: also predict the ground/structure latent of each cell and the rate of a structure cell.
-        strip: the hints also hold :func:`path_strip_hints` (``model.prior_reach`` > 0), 2K columns.
+        reach: ``model.prior_reach``: above 0 the hints also hold :func:`path_strip_hints` (:func:`hint_columns`).
     """
 
     def __init__(self, num_features: int, num_bands: int, channels: int, layers: int, structure: bool = False,
-                 strip: bool = False):
+                 reach: int = 0):
         super().__init__()
         self.structure = structure
         self.num_bands = num_bands
-        self.embed = nn.Linear(num_features + num_bands * (2 if strip else 1), channels)
+        self.embed = nn.Linear(num_features + hint_columns(num_bands, reach), channels)
         self.blocks = nn.ModuleList(_Block(channels, 2 ** (k % 4)) for k in range(layers))
         self.out = nn.Linear(channels, num_bands + (3 if structure else 1))
 

@@ -57,7 +57,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from gdm_ros.cell_prior import PriorBatch, band_bounds, band_labels, cell_hints, draw_labels, reallocate_points
+from gdm_ros.cell_prior import (PriorBatch, band_bounds, band_labels, cell_hints, draw_labels, hint_columns,
+                                reallocate_points)
 from gdm_ros.config import SamplingConfig, VehicleConfig
 from gdm_ros.denoiser import BandedDenoiser, Denoiser
 from gdm_ros.diffusion import ChainedRules, CleanSampleRule, SampleBounds, Sampler, make_sampler
@@ -242,7 +243,7 @@ def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray,
     num_groups = len(cell)
     reach = model.prior_reach
     if known is None:
-        hints = np.zeros((num_groups, (len(edges) + 1) * (2 if reach > 0 else 1)), dtype=np.float32)
+        hints = np.zeros((num_groups, hint_columns(len(edges) + 1, reach)), dtype=np.float32)
     else:
         pts = np.asarray(known, dtype=np.float64).reshape(-1, 3)
         owner = assign_to_groups(pts, corridor)

@@ -147,7 +147,7 @@ class GroupDenoiser(nn.Module):
         self.out = nn.Linear(h, 3)
         # registered last, so the parameters (and their initial values) of a network without it are unchanged
         self.prior = CellPrior(NUM_GROUP_FEATURES, self.num_bands, cfg.prior_channels, cfg.prior_layers,
-                               cfg.structure_latent, cfg.prior_reach > 0) if self.num_bands else None
+                               cfg.structure_latent, cfg.prior_reach) if self.num_bands else None
 
     @property
     def receptive_field(self) -> int:

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from gdm_ros.cell_prior import CellEstimate, PriorBatch
+from gdm_ros.cell_prior import CellEstimate, prior_crops
 from gdm_ros.checkpoints import load_checkpoint
 from gdm_ros.cli.train import load_training_blocks
 from gdm_ros.training import TrainingData
@@ -43,13 +43,11 @@ def main() -> None:
     for cells in data.prior.values():
         if not cells.hints.any():
             continue  # a Mode 1 corridor
-        grid = cells.cell - cells.cell.min(axis=0)
-        batch = PriorBatch(torch.from_numpy(cells.features), torch.from_numpy(cells.hints), torch.from_numpy(grid),
-                           torch.zeros(len(grid), dtype=torch.int64), 1,
-                           (int(grid[:, 0].max()) + 1, int(grid[:, 1].max()) + 1))
+        first, last = int(cells.cell[:, 0].min()), int(cells.cell[:, 0].max())
+        batch = prior_crops([(cells, first)], last - first + 1)  # the whole corridor as one grid, cells in order
         with torch.inference_mode():
             est = CellEstimate.from_output(prior(batch))
-        structure = est.structure if est.structure is not None else np.ones(len(grid))
+        structure = est.structure if est.structure is not None else np.ones(len(cells.cell))
         rate_s = est.rate_structure if est.rate_structure is not None else est.rate
         expected = (structure * rate_s)[:, None] * est.band_probs
         expected[:, 0] += (1.0 - structure) * est.rate * (est.structure is not None)
