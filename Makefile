@@ -59,7 +59,7 @@ benchmark-quick: setup
 	$(VENV)/bin/gdm_benchmark --quick
 
 demo-bag: setup  ## regenerate bags/demo (bag + compact ground truth)
-	$(PY) -m gdm_ros.ros.demo_bag
+	$(PY) -m gdm_ros.ros.bags.demo_bag
 
 clean-venv:
 	rm -rf $(VENV)

@@ -42,9 +42,9 @@ setup(
     entry_points={
         'console_scripts': [
             # gdm_ros/ros/: need ROS
-            'imagine_node = gdm_ros.ros.spin:imagine_node',  # signal handlers before the heavy imports
-            'replay = gdm_ros.ros.replay:main',
-            'kitti360_to_bag = gdm_ros.ros.kitti360_to_bag:main',
+            'imagine_node = gdm_ros.ros.node.spin:imagine_node',  # signal handlers before the heavy imports
+            'replay = gdm_ros.ros.bags.replay:main',
+            'kitti360_to_bag = gdm_ros.ros.bags.kitti360_to_bag:main',
             'gdm_demo = gdm_ros.ros.demo:main',
             # gdm_ros/cli/: no ROS
             'gdm_imagine = gdm_ros.cli.imagine:main',

@@ -86,16 +86,16 @@ class SamplingConfig:
                                  doc='[m] confidence = exp(-d / scale), d = last change of the x0 estimate')
     clip_vertical: tuple[float, float] = _f((-0.25, 40.0), doc='[m] clip range of the x0 estimate above the road '
                                                               '(-0.25 m chosen on val/val2, README)')
-    clip_heights: bool = _f(True, doc='clip the height of the x0 estimate to clip_vertical (gdm_ros/denoise.py: '
-                                      'measured better on the validation drive)')
+    clip_heights: bool = _f(True, doc='clip the height of the x0 estimate to clip_vertical '
+                                      '(gdm_ros/stage2/denoising.py: measured better on the validation drive)')
     free_driven_volume: bool = _f(True, doc='keep the volume the vehicle swept free: clean-point estimates inside it '
-                                            'are put on the road at every step (gdm_ros/free_space.py)')
+                                            'are put on the road at every step (gdm_ros/stage1/free_space.py)')
     rate_power: float = _f(0.75, lo=0.0, hi=4.0,
                            doc="with a checkpoint that has a cell prior (model.height_bands): share each station's "
                                "points among its cells in proportion to the prior's rates to this power; 0: evenly, "
                                'as without a prior; 0.75 chosen on val/val2 (benchmarks/model/README.md)')
     clip_bands: bool = _f(True, doc='with a cell prior: keep every clean-point estimate inside the height band its '
-                                    'point drew (gdm_ros/cell_prior.py)')
+                                    'point drew (gdm_ros/stage2/cell_prior.py)')
 
 
 @dataclass(frozen=True)
@@ -108,13 +108,13 @@ class ModelConfig:
     time_embed: int = _f(32, lo=2, hi=4096)
     preconditioning: str = _f('none', choices=('none', 'edm'),
                               doc="none: the network sees x_t and predicts eps (paper); edm: Karras et al.'s "
-                                  'input/skip/output scaling per axis from data_std (gdm_ros/model.py)')
+                                  'input/skip/output scaling per axis from data_std (gdm_ros/stage2/network.py)')
     data_std: tuple[float, float, float] = _f((0.33, 0.33, 6.0),
                                               doc='[m] spread of clean group offsets (along, left, up), for edm')
     height_bands: tuple[float, ...] = _f((), doc='[m above the road] edges of the height bands of the cell prior '
-                                                 '(gdm_ros/cell_prior.py): each point draws a band from its cell\'s '
-                                                 'predicted shares and is denoised inside it; (): no prior (the '
-                                                 'network of earlier releases)')
+                                                 '(gdm_ros/stage2/cell_prior.py): each point draws a band from its '
+                                                 'cell\'s predicted shares and is denoised inside it; (): no '
+                                                 'prior (the network of earlier releases)')
     prior_channels: int = _f(32, lo=1, hi=4096, doc='channels of the cell prior\'s grid convolution')
     prior_layers: int = _f(4, lo=0, hi=64, doc='residual dilated 3x3 blocks of the cell prior')
     structure_latent: bool = _f(False, doc='the cell prior also decides per cell, drawn once, whether it holds any '
@@ -122,7 +122,7 @@ class ModelConfig:
                                            'shares and point rate are then those of the drawn kind')
     prior_reach: int = _f(0, lo=0, hi=10_000, doc='[stations] the cell prior also sees, per band, the sparse '
                                                  'returns within 2 m of the path this many stations each way '
-                                                 '(gdm_ros/cell_prior.py path_strip_hints); 0: only those in '
+                                                 '(gdm_ros/stage2/cell_prior.py path_strip_hints); 0: only those in '
                                                  'the cell')
     device: str = _f('cpu', doc="torch device, e.g. 'cpu' or 'cuda:0'")
     num_threads: int = _f(0, lo=0, hi=1024, doc='torch intra-op threads; 0 keeps torch default')
@@ -143,7 +143,7 @@ class TrainConfig:
                                'recipe: r = 5 ruined sampling here (config/train.yaml)')
     loss_weighting: str = _f('uniform', choices=('uniform', 'preconditioned'),
                              doc='uniform: the noise MSE of the paper; preconditioned: the MSE of the edm network '
-                                 'output (needs model.preconditioning = edm; gdm_ros/model.py loss_weight)')
+                                 'output (needs model.preconditioning = edm; gdm_ros/stage2/network.py loss_weight)')
     sparse_per_block: int = _f(50, lo=1, hi=1_000_000, doc='Mode 3 returns sampled per block for the widths')
     width_variants: int = _f(4, lo=1, hi=1000, doc='Mode 3 corridors (sparse draws) prepared per block')
     mode1_fraction: float = _f(0.2, lo=0.0, hi=1.0, doc='share of crops on the fixed Mode 1 corridor')

@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree
 from scipy.stats import wasserstein_distance
 
 from gdm_ros.errors import PointCloudError
-from gdm_ros.paths import resample_path
+from gdm_ros.stage1.paths import resample_path
 from gdm_ros.voxels import occupied_keys, voxel_indices, voxel_rows
 
 #: voxel sizes of the paper's IoU columns [m]
@@ -130,7 +130,7 @@ def path_frame(points: np.ndarray, path: np.ndarray, ground_offset: float,
                spacing: float = STATION_SPACING) -> PathFrame:
     """Height above the road and horizontal position of each point relative to the path.
 
-    The path is resampled every ``spacing`` metres (:func:`gdm_ros.paths.resample_path`) and each point is
+    The path is resampled every ``spacing`` metres (:func:`gdm_ros.stage1.paths.resample_path`) and each point is
     measured at its nearest station (horizontally, by :class:`scipy.spatial.cKDTree`), so that hilly drives use
     the road under the point, not the road at the start.
 

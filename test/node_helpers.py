@@ -12,10 +12,10 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import PointCloud2, Range
 
 from conftest import wait_for
-from gdm_ros.ros import qos
-from gdm_ros.ros.imagine_node import ImagineNode
-from gdm_ros.ros.pointcloud2 import from_pointcloud2
-from gdm_ros.ros.poses import to_odometry, to_path
+from gdm_ros.ros.node import qos
+from gdm_ros.ros.node.imagine_node import ImagineNode
+from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2
+from gdm_ros.ros.messages.poses import to_odometry, to_path
 
 T0 = 1_700_000_000 * 1_000_000_000
 DT = 50_000_000  # 20 Hz

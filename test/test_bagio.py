@@ -1,4 +1,4 @@
-"""rosbag2 writing/reading with gdm_ros.ros.bagio: round trips through rosbags and the independent mcap readers."""
+"""rosbag2 writing/reading with gdm_ros.ros.bags.bagio: round trips through rosbags and the independent mcap readers."""
 from __future__ import annotations
 
 import os
@@ -9,7 +9,7 @@ import pytest
 import yaml
 
 from gdm_ros.errors import BagError
-from gdm_ros.ros import bag_messages, bagio
+from gdm_ros.ros.bags import bag_messages, bagio
 
 
 def _fields(obj):
@@ -152,7 +152,7 @@ def test_pointcloud2_layout():
 def test_bag_cloud_and_node_cloud_share_one_layout():
     # The bag's PointCloud2 (rosbags typestore) and the node's (rclpy) come from one packer: same fields, same
     # bytes; and the node's general reader reads the bag's message after a CDR round trip.
-    from gdm_ros.ros.pointcloud2 import from_pointcloud2, to_pointcloud2
+    from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2, to_pointcloud2
 
     pts = np.random.default_rng(4).normal(size=(7, 3)) * 30
     bag_msg = bag_messages.pointcloud2_msg(pts, 5, 'map')

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gdm_ros.baselines import extrude
+from gdm_ros.evaluation.baselines import extrude
 from gdm_ros.config import CorridorConfig, GdmConfig, ImagineConfig
 
 
@@ -48,9 +48,9 @@ def test_loop_adds_no_second_band_or_wall():
 
 
 def test_baseline_and_stage1_maps_share_one_assembly():
-    # imagine(model=None) and extrude() are joined by gdm_ros.assembly: same per-tile bookkeeping, group rules
+    # imagine(model=None) and extrude() are joined by gdm_ros.pipeline.assembly: same per-tile bookkeeping, group rules
     # of their own (stage-1 points index the joined centroids; extrusion points belong to none).
-    from gdm_ros.imagine import imagine
+    from gdm_ros.pipeline.imagine import imagine
 
     t = np.linspace(0.0, 2.0 * np.pi, 400)
     pos = np.stack([60.0 * np.cos(t), 40.0 * np.sin(t), np.zeros_like(t)], axis=1)  # several tiles, one loop

@@ -77,7 +77,7 @@ def test_ground_truth_row_holds_its_own_plausibility_and_heads_the_table():
 
 
 def test_quick_benchmark_end_to_end(tmp_path, capsys):
-    from gdm_ros.checkpoints import default_checkpoint_path
+    from gdm_ros.training.checkpoints import default_checkpoint_path
     from gdm_ros.cli.benchmark import main
 
     if not default_checkpoint_path().is_file():

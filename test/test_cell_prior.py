@@ -7,20 +7,20 @@ import numpy as np
 import pytest
 import torch
 
-from gdm_ros.cell_prior import (STRIP_HALF_WIDTH, CellEstimate, PriorBatch, PriorOutput, band_bounds, band_labels,
-                                draw_labels, gather, path_strip_hints, prior_loss, reallocate_points, scatter_mean,
-                                sparse_hints)
-from gdm_ros.checkpoints import load_checkpoint, save_checkpoint
+from gdm_ros.stage2.cell_prior import (STRIP_HALF_WIDTH, CellEstimate, PriorBatch, PriorOutput, band_bounds,
+                                       band_labels, draw_labels, gather, path_strip_hints, prior_loss,
+                                       reallocate_points, scatter_mean, sparse_hints)
+from gdm_ros.training.checkpoints import load_checkpoint, save_checkpoint
 from gdm_ros.config import SamplingConfig, config_from_dict
-from gdm_ros.corridor import build_corridor
-from gdm_ros.denoise import denoise_groups
-from gdm_ros.denoiser import BandedDenoiser, TrainedDenoiser
-from gdm_ros.diffusion import NoiseSchedule
+from gdm_ros.stage1.corridor import build_corridor
+from gdm_ros.stage2.denoising import denoise_groups
+from gdm_ros.stage2.denoiser import BandedDenoiser, TrainedDenoiser
+from gdm_ros.stage2.schedulers import NoiseSchedule
 from gdm_ros.errors import ConfigError, GdmError
-from gdm_ros.imagine import imagine
-from gdm_ros.model import GroupBatch, build_model
-from gdm_ros.paths import resample_path
-from gdm_ros.training import TrainingData, train
+from gdm_ros.pipeline.imagine import imagine
+from gdm_ros.stage2.network import GroupBatch, build_model
+from gdm_ros.stage1.paths import resample_path
+from gdm_ros.training.loop import TrainingData, train
 
 from test_training import synth_block, tiny_config
 

@@ -102,9 +102,9 @@ def test_mode3_with_sparse_pcd_and_ply(tmp_path, capsys):
 
 def test_with_a_checkpoint(tmp_path, capsys):
     torch = pytest.importorskip('torch')
-    from gdm_ros.checkpoints import save_checkpoint
+    from gdm_ros.training.checkpoints import save_checkpoint
     from gdm_ros.config import GdmConfig, ModelConfig
-    from gdm_ros.model import build_model
+    from gdm_ros.stage2.network import build_model
     torch.manual_seed(0)
     cfg = GdmConfig(model=ModelConfig(hidden=8, grid_channels=4, grid_layers=1, time_embed=8))
     ckpt = tmp_path / 'tiny.pt'
@@ -155,7 +155,7 @@ def test_bad_sparse_checkpoint_and_options(tmp_path, capsys):
 def test_streamed_ply_is_byte_identical_to_writing_the_whole_map(tmp_path, capsys):
     """The CLI writes tile by tile; a complete run gives the bytes write_ply gives for imagine()'s map."""
     from gdm_ros.config import GdmConfig
-    from gdm_ros.imagine import imagine
+    from gdm_ros.pipeline.imagine import imagine
     pos = _positions(400)  # three 150 m tiles
     np.save(tmp_path / 'p.npy', pos)
     out = tmp_path / 'streamed.ply'

@@ -36,7 +36,7 @@ def test_the_old_diffusion_section_is_split_into_schedule_and_sampling():
 def test_the_shipped_checkpoint_config_loads_in_the_old_layout():
     import torch
 
-    from gdm_ros.checkpoints import default_checkpoint_path
+    from gdm_ros.training.checkpoints import default_checkpoint_path
     stored = torch.load(default_checkpoint_path(), map_location='cpu', weights_only=True)['config']
     cfg = config_from_dict(stored)  # the file of session 3 holds a diffusion section and model.pooling
     assert cfg.schedule == ScheduleConfig() and cfg.sampling.sampler == 'ddim'

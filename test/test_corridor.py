@@ -8,10 +8,10 @@ import pytest
 from scipy.spatial import cKDTree
 
 from gdm_ros.config import CorridorConfig
-from gdm_ros.corridor import build_corridor, cell_keys, keys_to_cells, station_widths
+from gdm_ros.stage1.corridor import build_corridor, cell_keys, keys_to_cells, station_widths
 from gdm_ros.errors import PathError, PointCloudError
-from gdm_ros.driven_road import road_under
-from gdm_ros.paths import resample_path
+from gdm_ros.stage1.driven_road import road_under
+from gdm_ros.stage1.paths import resample_path
 
 CFG = CorridorConfig()  # Mode 1, w = 20 m, ground offset 1.73 m
 

@@ -9,14 +9,14 @@ import pytest
 import torch
 
 from gdm_ros.config import CorridorConfig, ModelConfig, SamplingConfig, ScheduleConfig
-from gdm_ros.corridor import build_corridor
-from gdm_ros.denoise import denoise_groups
-from gdm_ros.denoiser import Denoiser, TrainedDenoiser
-from gdm_ros.diffusion import (DDIMSampler, DDPMSampler, DPMSolverSampler, NoiseSchedule, SampleBounds,
+from gdm_ros.stage1.corridor import build_corridor
+from gdm_ros.stage2.denoising import denoise_groups
+from gdm_ros.stage2.denoiser import Denoiser, TrainedDenoiser
+from gdm_ros.stage2.schedulers import (DDIMSampler, DDPMSampler, DPMSolverSampler, NoiseSchedule, SampleBounds,
                                make_betas, make_sampler)
 from gdm_ros.errors import Cancelled, ConfigError, GdmError
-from gdm_ros.model import build_model
-from gdm_ros.paths import resample_path
+from gdm_ros.stage2.network import build_model
+from gdm_ros.stage1.paths import resample_path
 
 
 def oracle_eps(sampler, x0: torch.Tensor, t: int, x_t: torch.Tensor) -> torch.Tensor:

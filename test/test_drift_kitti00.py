@@ -43,7 +43,7 @@ def drives() -> dict:
 
 @pytest.fixture(scope='module')
 def model():
-    from gdm_ros.checkpoints import load_checkpoint
+    from gdm_ros.training.checkpoints import load_checkpoint
 
     # one thread, as the node's model_threads: two OpenMP threads on a loaded 2-core machine run ten times slower
     return load_checkpoint(None, num_threads=1)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.cli.imagine import main
-from gdm_ros.imagine import TILE_BYTES_PER_POINT, TILE_MEMORY_BUDGET, max_points_per_meter
+from gdm_ros.pipeline.tiles import TILE_BYTES_PER_POINT, TILE_MEMORY_BUDGET, max_points_per_meter
 from gdm_ros.config import GdmConfig, config_from_dict, load_config
 from gdm_ros.errors import ConfigError
 
@@ -128,7 +128,7 @@ def test_yaml_nan_is_refused(tmp_path):
 @pytest.mark.parametrize('param', ['width', 'tile_length', 'points_per_meter', 'ground_offset'])
 def test_node_parameters_refuse_nan_at_start(param):
     """``-p width:=.nan`` and ``tile_length:=.nan`` once started the node and then killed its worker."""
-    from gdm_ros.ros.params import build_config
+    from gdm_ros.ros.node.params import build_config
     with pytest.raises(ConfigError, match='finite') as info:
         build_config({param: math.nan})
     assert info.value.key == param

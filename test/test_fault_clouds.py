@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.errors import PointCloudError
-from gdm_ros.ros.pointcloud2 import from_pointcloud2, to_pointcloud2
+from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2, to_pointcloud2
 
 
 def _points(n: int = 500) -> np.ndarray:

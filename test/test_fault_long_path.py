@@ -17,8 +17,9 @@ import pytest
 
 from gdm_ros.cli.top_view import TopViewSample
 from gdm_ros.config import GdmConfig
-from gdm_ros.corridor import cell_keys, keys_to_cells
-from gdm_ros.imagine import CellSet, imagine, imagine_tiles
+from gdm_ros.stage1.corridor import cell_keys, keys_to_cells
+from gdm_ros.pipeline.tiles import CellSet
+from gdm_ros.pipeline.imagine import imagine, imagine_tiles
 from gdm_ros.io.ply import read_ply
 
 

@@ -6,7 +6,7 @@ import numpy as np
 from sensor_msgs.msg import PointCloud2
 
 from conftest import wait_for
-from gdm_ros.ros import qos
+from gdm_ros.ros.node import qos
 from node_helpers import DT, Harness, cloud_points, straight_track
 
 SEC = 1_000_000_000

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from gdm_ros.config import CorridorConfig
-from gdm_ros.corridor import build_corridor
-from gdm_ros.paths import resample_path
+from gdm_ros.stage1.corridor import build_corridor
+from gdm_ros.stage1.paths import resample_path
 
 
 def _doubled_back(turn_at: float, step: float = 1.0) -> np.ndarray:

@@ -57,9 +57,9 @@ def _logged(capfd, text: str, timeout: float = 10.0) -> str:
 
 
 def _tiny_checkpoint(tmp_path):
-    from gdm_ros.checkpoints import save_checkpoint
+    from gdm_ros.training.checkpoints import save_checkpoint
     from gdm_ros.config import GdmConfig
-    from gdm_ros.model import build_model
+    from gdm_ros.stage2.network import build_model
 
     cfg = GdmConfig()
     cfg = cfg.replace(model=dataclasses.replace(cfg.model, hidden=8, grid_channels=4, grid_layers=1, time_embed=4))

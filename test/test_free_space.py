@@ -7,13 +7,13 @@ import numpy as np
 import torch
 
 from gdm_ros.config import CorridorConfig, GdmConfig, SamplingConfig, ScheduleConfig, VehicleConfig
-from gdm_ros.corridor import build_corridor, keys_to_cells
-from gdm_ros.denoise import denoise_groups
-from gdm_ros.imagine import imagine
-from gdm_ros.driven_road import ROAD_STEP, passes_near, road_under
-from gdm_ros.free_space import FLOOR, DrivenVolume
-from gdm_ros.model import GroupBatch
-from gdm_ros.paths import resample_path
+from gdm_ros.stage1.corridor import build_corridor, keys_to_cells
+from gdm_ros.stage2.denoising import denoise_groups
+from gdm_ros.pipeline.imagine import imagine
+from gdm_ros.stage1.driven_road import ROAD_STEP, passes_near, road_under
+from gdm_ros.stage1.free_space import FLOOR, DrivenVolume
+from gdm_ros.stage2.network import GroupBatch
+from gdm_ros.stage1.paths import resample_path
 
 
 def _straight_road(length: float = 20.0, z: float = 0.0) -> np.ndarray:

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 
 from gdm_ros.config import CorridorConfig
-from gdm_ros.corridor import build_corridor
-from gdm_ros.grouping import (NUM_GROUP_FEATURES, assign_to_groups, corridor_features, group_block,
+from gdm_ros.stage1.corridor import build_corridor
+from gdm_ros.stage1.grouping import (NUM_GROUP_FEATURES, assign_to_groups, corridor_features, group_block,
                               mean_frame_oracle_shift, path_coordinates, station_frames)
-from gdm_ros.paths import resample_path
+from gdm_ros.stage1.paths import resample_path
 
 
 def make_path(heading_deg: float, length: float = 40.0, bend: float = 0.0, slope: float = 0.02) -> np.ndarray:

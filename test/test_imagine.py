@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from gdm_ros.config import CorridorConfig, GdmConfig, ImagineConfig, ModelConfig, SamplingConfig, ScheduleConfig
-from gdm_ros.corridor import build_corridor
+from gdm_ros.stage1.corridor import build_corridor
 from gdm_ros.errors import Cancelled, GdmError, PathError, PointCloudError
-from gdm_ros.imagine import imagine, iter_tiles, points_per_group
-from gdm_ros.paths import resample_path
+from gdm_ros.pipeline.imagine import imagine, points_per_group
+from gdm_ros.pipeline.tiles import iter_tiles
+from gdm_ros.stage1.paths import resample_path
 
 
 def _s_curve(length=400.0):
@@ -75,7 +76,7 @@ def test_tiles_pass_each_sparse_return_in_their_cells_exactly_once():
     tiles = list(iter_tiles(pos, sparse, _cfg(3), seed=0))
     known = np.concatenate([t.known for t in tiles])
     keys = np.concatenate([t.corridor.keys for t in tiles])
-    from gdm_ros.corridor import cell_keys
+    from gdm_ros.stage1.corridor import cell_keys
     inside = np.isin(cell_keys(sparse), keys)
     assert 0 < inside.sum() < len(sparse)
     assert len(known) == inside.sum() == len(np.unique(known, axis=0))
@@ -104,10 +105,10 @@ def test_bad_sparse_and_seed_raise_clear_errors():
 
 
 def _tiny_model():
-    """A real (untrained, tiny) GroupDenoiser from gdm_ros.model with the default schedule."""
+    """A real (untrained, tiny) GroupDenoiser from gdm_ros.stage2.network with the default schedule."""
     torch = pytest.importorskip('torch')
-    from gdm_ros.denoiser import TrainedDenoiser
-    from gdm_ros.model import build_model
+    from gdm_ros.stage2.denoiser import TrainedDenoiser
+    from gdm_ros.stage2.network import build_model
     torch.manual_seed(0)
     return TrainedDenoiser(build_model(ModelConfig(hidden=8, grid_channels=4, grid_layers=1, time_embed=8)),
                            ScheduleConfig())
@@ -158,7 +159,7 @@ def test_stage2_mode3_passes_known_returns_through():
     cfg = _cfg(3, tile=60.0, ppm=30.0)
     m = imagine(pos, sparse, cfg, model, seed=0)
     hit = np.isin(m.points.view([('', m.points.dtype)] * 3).ravel(), sparse.view([('', sparse.dtype)] * 3).ravel())
-    from gdm_ros.corridor import cell_keys
+    from gdm_ros.stage1.corridor import cell_keys
     inside = np.isin(cell_keys(sparse), m.keys)   # returns beyond the estimated widths lie in no group
     assert inside.sum() >= 5 and hit.sum() == inside.sum()
     assert np.all(m.confidence[hit] == 1.0)

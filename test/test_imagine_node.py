@@ -14,10 +14,10 @@ from sensor_msgs.msg import PointCloud2, Range
 from std_srvs.srv import Trigger
 
 from conftest import wait_for
-from gdm_ros.corridor import cell_keys
+from gdm_ros.stage1.corridor import cell_keys
 from gdm_ros.errors import CheckpointError, ConfigError
-from gdm_ros.ros import qos
-from gdm_ros.ros.pointcloud2 import stamp_from_ns, to_pointcloud2
+from gdm_ros.ros.node import qos
+from gdm_ros.ros.messages.pointcloud2 import stamp_from_ns, to_pointcloud2
 from node_helpers import Harness, cloud_points, straight_track
 
 
@@ -233,7 +233,7 @@ def test_runtime_parameters_validated_by_the_config_model(ros_context, ros_execu
 
 
 def test_invalid_startup_parameters_and_checkpoints_raise(ros_context, tmp_path):
-    from gdm_ros.ros.imagine_node import ImagineNode
+    from gdm_ros.ros.node.imagine_node import ImagineNode
 
     with pytest.raises(ConfigError, match="'width_range'"):
         ImagineNode(context=ros_context, parameter_overrides=[Parameter('model', value='none'),
@@ -252,9 +252,9 @@ def test_invalid_startup_parameters_and_checkpoints_raise(ros_context, tmp_path)
 def test_real_checkpoint_through_the_node(ros_context, ros_executor, tmp_path):
     import dataclasses
 
-    from gdm_ros.checkpoints import save_checkpoint
+    from gdm_ros.training.checkpoints import save_checkpoint
     from gdm_ros.config import GdmConfig
-    from gdm_ros.model import build_model
+    from gdm_ros.stage2.network import build_model
 
     cfg = GdmConfig()
     cfg = cfg.replace(model=dataclasses.replace(cfg.model, hidden=8, grid_channels=4, grid_layers=1, time_embed=4))
@@ -275,7 +275,7 @@ def test_shipped_params_file_is_valid(ros_context):
 
     import yaml
 
-    from gdm_ros.ros.imagine_node import ImagineNode
+    from gdm_ros.ros.node.imagine_node import ImagineNode
 
     path = Path(__file__).resolve().parents[1] / 'config' / 'imagine_node.yaml'
     given = yaml.safe_load(path.read_text())['/**']['ros__parameters']

@@ -11,10 +11,10 @@ from rclpy.serialization import serialize_message
 
 from gdm_ros.errors import JournalError
 from gdm_ros.online.tile_records import TileAnchor
-from gdm_ros.ros.bagio import typestore
-from gdm_ros.ros.journal_cells import cells_message
-from gdm_ros.ros.journal_format import LIBRARY, MSGTYPE, RECORD
-from gdm_ros.ros.map_journal import CELLS_TOPIC, REPLACED_TOPIC, TILE_TOPIC, MapJournal, current_tiles
+from gdm_ros.ros.bags.bagio import typestore
+from gdm_ros.ros.journal.journal_cells import cells_message
+from gdm_ros.ros.journal.journal_format import LIBRARY, MSGTYPE, RECORD
+from gdm_ros.ros.journal.map_journal import CELLS_TOPIC, REPLACED_TOPIC, TILE_TOPIC, MapJournal, current_tiles
 from test_map_journal import CELL, T0, centroids, mcap_file, outside_readers, tile
 
 

@@ -18,8 +18,8 @@ from gdm_ros.datasets.kitti360 import (
     write_velodyne_bin,
 )
 from gdm_ros.datasets.kitti_odometry import CAM_TO_Z_UP, kitti_odometry_to_z_up, read_kitti_odometry
-from gdm_ros.ros import bag_messages, bagio
-from gdm_ros.ros.kitti360_to_bag import main
+from gdm_ros.ros.bags import bag_messages, bagio
+from gdm_ros.ros.bags.kitti360_to_bag import main
 
 DRIVE = '2013_05_28_drive_0003_sync'
 N_FRAMES = 40

@@ -24,13 +24,13 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 from rclpy.serialization import serialize_message
 
-from gdm_ros.corridor import cell_keys
+from gdm_ros.stage1.corridor import cell_keys
 from gdm_ros.errors import JournalError
-from gdm_ros.ros.journal_cells import cells_message, stations_message
-from gdm_ros.ros.map_journal import (CELLS_TOPIC, REPLACED_TOPIC, STATIONS_TOPIC, TILE_TOPIC, MapJournal,
+from gdm_ros.ros.journal.journal_cells import cells_message, stations_message
+from gdm_ros.ros.journal.map_journal import (CELLS_TOPIC, REPLACED_TOPIC, STATIONS_TOPIC, TILE_TOPIC, MapJournal,
                                      current_tiles)
-from gdm_ros.ros.pointcloud2 import from_pointcloud2, to_pointcloud2
-from gdm_ros.ros.replay import qos_from_bag
+from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2, to_pointcloud2
+from gdm_ros.ros.bags.replay import qos_from_bag
 
 T0 = 1_700_000_000 * 1_000_000_000
 CELL = 1.0
@@ -41,7 +41,7 @@ import sys
 from pathlib import Path
 sys.path.insert(0, {test_dir!r})
 from test_map_journal import centroids, tile
-from gdm_ros.ros.map_journal import MapJournal
+from gdm_ros.ros.journal.map_journal import MapJournal
 journal = MapJournal.open(Path({folder!r}))
 print('recovered', len(journal.recovered), flush=True)
 index = len(journal.recovered)

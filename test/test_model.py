@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from gdm_ros.config import ModelConfig
-from gdm_ros.model import GroupBatch, build_model, count_parameters, timestep_embedding
+from gdm_ros.stage2.network import GroupBatch, build_model, count_parameters, timestep_embedding
 
 
 def grid_batch(rows: int = 30, cols: int = 7, per_group: int = 4, seed: int = 0, t: int = 500) -> GroupBatch:
@@ -104,7 +104,7 @@ def test_output_does_not_depend_on_how_many_points_a_group_has():
 def test_edm_preconditioning_gives_unit_scale_inputs_and_targets():
     """The network input and the F that reproduces the true noise have unit spread at every t (per axis)."""
     from gdm_ros.config import ScheduleConfig
-    from gdm_ros.diffusion import NoiseSchedule
+    from gdm_ros.stage2.schedulers import NoiseSchedule
 
     cfg = ModelConfig(hidden=8, grid_channels=8, grid_layers=1, preconditioning='edm', data_std=(0.3, 0.3, 5.0))
     model = build_model(cfg, ScheduleConfig())

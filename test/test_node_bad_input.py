@@ -11,8 +11,8 @@ from rclpy.serialization import serialize_message
 from sensor_msgs.msg import PointCloud2, Range
 
 from conftest import wait_for
-from gdm_ros.ros.pointcloud2 import stamp_from_ns, to_pointcloud2
-from gdm_ros.ros.poses import to_path
+from gdm_ros.ros.messages.pointcloud2 import stamp_from_ns, to_pointcloud2
+from gdm_ros.ros.messages.poses import to_path
 from node_helpers import Harness, straight_track
 
 SEC = 1_000_000_000
@@ -62,7 +62,7 @@ BAD_PATHS = {
     'stamps going back': (lambda h: _path(h, [([46.0, 0, 0], h.full[2][30] + 1)]), 'goes back in time'),
     '1 km jump': (lambda h: _path(h, [45, ([1045.0, 0, 0], h.full[2][46])]), 'exceeds max_jump'),
     'wrong frame': (lambda h: _path(h, [45, 46, 47], frame='odom'), "frame 'odom' dropped"),
-    # the node reads the serialized bytes itself (gdm_ros/ros/path_cdr.py): bytes a publisher cut short
+    # the node reads the serialized bytes itself (gdm_ros/ros/messages/path_cdr.py): bytes a publisher cut short
     'cut bytes': (lambda h: serialize_message(_path(h, [45, 46, 47]))[:-20], 'path message dropped: serialized'),
     'unknown encapsulation': (lambda h: b'\x00\x0a' + serialize_message(_path(h, [45]))[2:],
                               'path message dropped: serialized Path with encapsulation 0x000a'),

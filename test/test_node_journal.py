@@ -17,11 +17,11 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from conftest import wait_for
-from gdm_ros.corridor import keys_to_cells
-from gdm_ros.ros import qos
-from gdm_ros.ros.map_journal import MapJournal, current_tiles
-from gdm_ros.ros.pointcloud2 import from_pointcloud2
-from gdm_ros.ros.poses import to_path
+from gdm_ros.stage1.corridor import keys_to_cells
+from gdm_ros.ros.node import qos
+from gdm_ros.ros.journal.map_journal import MapJournal, current_tiles
+from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2
+from gdm_ros.ros.messages.poses import to_path
 from node_helpers import node_script, straight_track
 
 

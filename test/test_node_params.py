@@ -15,8 +15,8 @@ from rclpy.parameter import Parameter
 
 from conftest import wait_for
 from gdm_ros.errors import ConfigError
-from gdm_ros.ros import params
-from gdm_ros.ros.imagine_node import ImagineNode
+from gdm_ros.ros.node import params
+from gdm_ros.ros.node.imagine_node import ImagineNode
 
 PARAMS_FILE = Path(__file__).resolve().parents[1] / 'config' / 'imagine_node.yaml'
 

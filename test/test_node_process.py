@@ -14,8 +14,8 @@ from nav_msgs.msg import Path as PathMsg
 from sensor_msgs.msg import PointCloud2
 
 from conftest import wait_for
-from gdm_ros.ros import qos
-from gdm_ros.ros.poses import to_path
+from gdm_ros.ros.node import qos
+from gdm_ros.ros.messages.poses import to_path
 from node_helpers import node_script, straight_track
 
 

@@ -18,8 +18,8 @@ import rclpy
 from nav_msgs.msg import Path as PathMsg
 
 from conftest import REPO, wait_for
-from gdm_ros.ros import qos
-from gdm_ros.ros.poses import to_path
+from gdm_ros.ros.node import qos
+from gdm_ros.ros.messages.poses import to_path
 
 _HANG_GUARD_S = 6.0
 

@@ -97,7 +97,7 @@ def test_map_arrays_are_read_only_views_that_survive_growth():
 def road_tile(index: int, x0: float, rng, length: float = 30.0, width: float = 40.0, per_meter: int = 333):
     # stations at x0 .. x0 + length - 1: tiles share none, so a correction of one stretch moves one tile rigidly
     """A tile as the session adds it: one centroid per 1 m cell of a straight road along x, points around them."""
-    from gdm_ros.corridor import cell_keys
+    from gdm_ros.stage1.corridor import cell_keys
     from gdm_ros.online.tile_records import TileRecord
 
     gx, gy = np.meshgrid(np.arange(length) + x0 + 0.5, np.arange(width) - width / 2 + 0.5, indexing='ij')
@@ -195,7 +195,7 @@ def test_a_rigid_correction_moves_each_tile_as_the_float64_map_did():
 
 
 def cell_keys_of(centroids: np.ndarray) -> np.ndarray:
-    from gdm_ros.corridor import cell_keys
+    from gdm_ros.stage1.corridor import cell_keys
 
     return cell_keys(centroids, 1.0)
 
@@ -329,7 +329,7 @@ def test_a_correction_that_moves_both_passes_alike_leaves_their_lanes_mapped_and
 def test_a_cell_stays_held_while_a_tile_keeps_a_centroid_in_it_after_giving_one_away():
     """A tile a correction turned holds some world cells with two centroids; giving one of them to a new road must
     not free the cell, or the new tile maps it too (the 10 km soak: 40 cells in two tiles of the journal)."""
-    from gdm_ros.corridor import cell_keys
+    from gdm_ros.stage1.corridor import cell_keys
     from gdm_ros.online.revisits import NewRoad
     from gdm_ros.online.tile_records import TileRecord
 
@@ -352,7 +352,7 @@ def test_a_cell_stays_held_while_a_tile_keeps_a_centroid_in_it_after_giving_one_
 
 def test_the_keys_near_a_box_hold_every_mapped_cell_in_it_restored_tiles_included():
     """A tile skips the cells near it only: keys_near gives those without the whole map's keys, and misses none."""
-    from gdm_ros.corridor import keys_to_cells
+    from gdm_ros.stage1.corridor import keys_to_cells
 
     rng = np.random.default_rng(17)
     store = MapStore(max_points=10**6, voxel=0.5)

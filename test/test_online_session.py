@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.config import CorridorConfig, GdmConfig, NodeConfig
-from gdm_ros.imagine import imagine
+from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.online.session import OnlineSession
 from gdm_ros.online.startup import warm_up
 

@@ -73,8 +73,8 @@ def test_entry_points_follow_the_placement_rule():
     assert 'gdm_benchmark' in scripts and 'imagine_node' in scripts
     for name, target in scripts.items():
         module, function = target.split(':')
-        # imagine_node enters through gdm_ros.ros.spin, which installs its signal handlers before the heavy imports
-        assert function == 'main' or module == 'gdm_ros.ros.spin', name
+        # imagine_node enters through gdm_ros.ros.node.spin, which installs its signal handlers before the heavy imports
+        assert function == 'main' or module == 'gdm_ros.ros.node.spin', name
         package = module.split('.')[1]
         assert package in ('ros', 'cli'), f'{name}: {module} is neither in gdm_ros/ros/ nor gdm_ros/cli/'
         imported = _module_names(REPO / (module.replace('.', '/') + '.py'))

@@ -9,9 +9,9 @@ from nav_msgs.msg import Path
 from rclpy.serialization import deserialize_message, serialize_message
 
 from gdm_ros.errors import PathError
-from gdm_ros.ros.path_cdr import UnsupportedEncoding, parse_path
-from gdm_ros.ros.path_input import read_path
-from gdm_ros.ros.poses import from_path, to_path
+from gdm_ros.ros.messages.path_cdr import UnsupportedEncoding, parse_path
+from gdm_ros.ros.node.path_input import read_path
+from gdm_ros.ros.messages.poses import from_path, to_path
 
 
 def _random_path(n: int, seed: int = 0, frame: str = 'odom') -> Path:

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.errors import PathError
-from gdm_ros.paths import arc_length, check_positions, resample_path
+from gdm_ros.stage1.paths import arc_length, check_positions, resample_path
 
 
 def _line(n=101, step=1.0, heading=0.0):

@@ -6,8 +6,8 @@ import pytest
 from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import PointCloud2
 
-from gdm_ros.ros.pointcloud2 import from_pointcloud2, pack_cloud, to_pointcloud2
-from gdm_ros.ros.pointcloud2_cdr import serialize_cloud
+from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2, pack_cloud, to_pointcloud2
+from gdm_ros.ros.messages.pointcloud2_cdr import serialize_cloud
 
 
 @pytest.mark.parametrize('n', [0, 1, 7, 10_000])

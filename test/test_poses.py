@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.errors import PathError
-from gdm_ros.ros.poses import from_odometry, from_path, to_odometry, to_path
+from gdm_ros.ros.messages.poses import from_odometry, from_path, to_odometry, to_path
 from gdm_ros.online.transforms import heading_quaternions
 
 

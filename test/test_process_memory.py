@@ -6,7 +6,7 @@ import sys
 import numpy as np
 import pytest
 
-from gdm_ros.ros.process_memory import release_freed_memory
+from gdm_ros.online.process_memory import release_freed_memory
 
 
 def _rss_mib() -> float:

@@ -15,8 +15,8 @@ from conftest import wait_for
 from rosbags.interfaces import QosDurability, QosReliability
 
 from gdm_ros.errors import BagError
-from gdm_ros.ros import bag_messages, bagio
-from gdm_ros.ros.replay import FALLBACK_QOS, Replayer, ReplayOptions, message_class, qos_from_bag
+from gdm_ros.ros.bags import bag_messages, bagio
+from gdm_ros.ros.bags.replay import FALLBACK_QOS, Replayer, ReplayOptions, message_class, qos_from_bag
 from test_bagio import assert_msg_equal
 
 REPO = Path(__file__).resolve().parents[1]
@@ -200,7 +200,7 @@ def test_replay_cli(tmp_path, ros_context, ros_executor):
     bag = tmp_path / 'bag'
     msgs = _make_bag(bag, seconds=0.5)
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(REPO), os.environ.get('PYTHONPATH', '')]))
-    cmd = [sys.executable, '-m', 'gdm_ros.ros.replay']
+    cmd = [sys.executable, '-m', 'gdm_ros.ros.bags.replay']
 
     bad = subprocess.run([*cmd, str(tmp_path / 'missing')], env=env, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and bad.stderr.strip().splitlines()[-1].startswith('error: replay: ')
@@ -240,7 +240,7 @@ def test_converted_kitti360_bag_replayed_into_imagine_node(tmp_path, ros_context
     from node_helpers import Harness, cloud_points
     from test_kitti360_to_bag import make_kitti_root
 
-    from gdm_ros.ros.kitti360_to_bag import main as convert_main
+    from gdm_ros.ros.bags.kitti360_to_bag import main as convert_main
 
     root = make_kitti_root(tmp_path / 'kitti360')
     bag = tmp_path / 'bag'

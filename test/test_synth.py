@@ -15,7 +15,7 @@ from gdm_ros.datasets.synth.scene import SceneParams, build_scene
 from gdm_ros.datasets.synth.stats import map_statistics
 from gdm_ros.datasets.synth.world import GROUND_OFFSET, T_POSE_CAM0, DriveRecipe, write_drive
 from gdm_ros.errors import PathError
-from gdm_ros.paths import arc_length
+from gdm_ros.stage1.paths import arc_length
 
 SMALL_LIDAR = LidarModel(beams=24, azimuth_step_deg=1.5)
 SMALL_PUSHBROOM = PushbroomModel(angle_step_deg=3.0, lines_per_meter=1.0)

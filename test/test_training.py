@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 import torch
 
-from gdm_ros.checkpoints import FORMAT, FORMAT_VERSION, load_checkpoint, save_checkpoint
+from gdm_ros.training.checkpoints import FORMAT, FORMAT_VERSION, load_checkpoint, save_checkpoint
 from gdm_ros.config import GdmConfig, config_from_dict
-from gdm_ros.diffusion import NoiseSchedule
+from gdm_ros.stage2.schedulers import NoiseSchedule
 from gdm_ros.errors import CheckpointError
-from gdm_ros.losses import diffusion_loss
-from gdm_ros.model import build_model
-from gdm_ros.training import BlockArrays, TrainingData, WeightAverage, snapshot_path, train
+from gdm_ros.stage2.losses import diffusion_loss
+from gdm_ros.stage2.network import build_model
+from gdm_ros.training.loop import BlockArrays, TrainingData, WeightAverage, snapshot_path, train
 
 
 def synth_block(seed: int, length: float = 30.0, n: int = 6000) -> BlockArrays:

@@ -27,11 +27,11 @@ from pathlib import Path
 
 import numpy as np
 
-from gdm_ros.checkpoints import load_checkpoint
+from gdm_ros.training.checkpoints import load_checkpoint
 from gdm_ros.evaluation import drift as dr
 from gdm_ros.evaluation.report import git_commit, machine
 from gdm_ros.metrics import nearest_distances
-from gdm_ros.paths import arc_length
+from gdm_ros.stage1.paths import arc_length
 
 REPO = Path(__file__).resolve().parents[2]
 HERE = Path(__file__).resolve().parent

@@ -31,7 +31,7 @@ import numpy as np
 
 import gdm_ros
 from gdm_ros.config import GdmConfig
-from gdm_ros.corridor import cell_keys
+from gdm_ros.stage1.corridor import cell_keys
 from gdm_ros.online.map_store import MapStore
 from gdm_ros.online.tile_records import TileRecord
 from gdm_ros.online.session import OnlineSession

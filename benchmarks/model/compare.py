@@ -21,13 +21,13 @@ import torch
 from scipy.spatial import cKDTree
 
 from gdm_ros.config import GdmConfig, ModelConfig, config_from_dict
-from gdm_ros.corridor import build_corridor
-from gdm_ros.denoise import denoise_groups
-from gdm_ros.diffusion import NoiseSchedule
-from gdm_ros.losses import diffusion_loss
-from gdm_ros.model import GroupBatch, build_model, count_parameters
-from gdm_ros.paths import resample_path
-from gdm_ros.training import BlockArrays, TrainingData, train
+from gdm_ros.stage1.corridor import build_corridor
+from gdm_ros.stage2.denoising import denoise_groups
+from gdm_ros.stage2.schedulers import NoiseSchedule
+from gdm_ros.stage2.losses import diffusion_loss
+from gdm_ros.stage2.network import GroupBatch, build_model, count_parameters
+from gdm_ros.stage1.paths import resample_path
+from gdm_ros.training.loop import BlockArrays, TrainingData, train
 
 # The table in README.md was run with max pooling (removed since: it learned the point count) and the paper's
 # r = 5; the script now trains with the shipped choices (mean + mean-square pooling, r = 0), so its numbers differ
@@ -161,7 +161,7 @@ def main() -> None:
         sps = seconds_per_step(mcfg)
         ckpt = args.out / (name.split()[0] + '.pt')
         res = train(cfg, data, ckpt, progress=False, log=lambda line: None)
-        from gdm_ros.checkpoints import load_checkpoint
+        from gdm_ros.training.checkpoints import load_checkpoint
         model = load_checkpoint(ckpt).model
         row = {'candidate': name, 'params': count_parameters(model.network), 's_per_step_333k': round(sps, 3),
                'iterations': res.iterations, 'train_s': round(res.seconds), 'train_loss': round(res.loss, 4),

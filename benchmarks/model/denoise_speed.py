@@ -15,13 +15,13 @@ import time
 import numpy as np
 import torch
 
-from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
+from gdm_ros.training.checkpoints import default_checkpoint_path, load_checkpoint
 from gdm_ros.config import GdmConfig
-from gdm_ros.corridor import build_corridor
-from gdm_ros.denoise import denoise_groups
-from gdm_ros.denoiser import TrainedDenoiser
-from gdm_ros.model import build_model
-from gdm_ros.paths import resample_path
+from gdm_ros.stage1.corridor import build_corridor
+from gdm_ros.stage2.denoising import denoise_groups
+from gdm_ros.stage2.denoiser import TrainedDenoiser
+from gdm_ros.stage2.network import build_model
+from gdm_ros.stage1.paths import resample_path
 
 
 def corridor(length: float, cfg: GdmConfig):

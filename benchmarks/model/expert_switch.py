@@ -22,12 +22,12 @@ import torch
 from gdm_ros.metrics import height_above_road
 from gdm_ros.evaluation.runs import RunSpec, generate
 from gdm_ros.evaluation.sequences import VALIDATION_SEQUENCES, load_sequence
-from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
+from gdm_ros.training.checkpoints import default_checkpoint_path, load_checkpoint
 from gdm_ros.config import GdmConfig
-from gdm_ros.denoiser import Denoiser
+from gdm_ros.stage2.denoiser import Denoiser
 from gdm_ros.metrics import evaluate
-from gdm_ros.model import GroupBatch
-from gdm_ros.paths import resample_path
+from gdm_ros.stage2.network import GroupBatch
+from gdm_ros.stage1.paths import resample_path
 
 
 class ExpertSwitch:

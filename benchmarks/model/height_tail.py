@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from gdm_ros.checkpoints import load_checkpoint
+from gdm_ros.training.checkpoints import load_checkpoint
 from gdm_ros.config import GdmConfig
 from gdm_ros.evaluation.runs import RunSpec, generate
 from gdm_ros.evaluation.sequences import TEST_SEQUENCES, VALIDATION_SEQUENCES, load_sequence

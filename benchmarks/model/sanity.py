@@ -19,11 +19,11 @@ import numpy as np
 import torch
 from scipy.spatial import cKDTree
 
-from gdm_ros.checkpoints import load_checkpoint
-from gdm_ros.corridor import build_corridor
+from gdm_ros.training.checkpoints import load_checkpoint
+from gdm_ros.stage1.corridor import build_corridor
 from gdm_ros.datasets.blocks import load_block
-from gdm_ros.denoise import denoise_groups
-from gdm_ros.paths import resample_path
+from gdm_ros.stage2.denoising import denoise_groups
+from gdm_ros.stage1.paths import resample_path
 
 
 def chamfer(a: np.ndarray, b: np.ndarray) -> float:

@@ -9,7 +9,7 @@ import time
 import torch
 
 from gdm_ros.config import ModelConfig
-from gdm_ros.model import GroupBatch, build_model, count_parameters
+from gdm_ros.stage2.network import GroupBatch, build_model, count_parameters
 
 CANDIDATES = {
     'A pointnet h32, no grid': ModelConfig(hidden=32, grid_channels=32, grid_layers=0),

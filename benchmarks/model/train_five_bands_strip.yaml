@@ -23,12 +23,12 @@ model:
   grid_channels: 48
   grid_layers: 8
   time_embed: 32
-  # Karras et al.'s input/skip/output scaling per axis (gdm_ros/model.py), trained with its own loss weighting
+  # Karras et al.'s input/skip/output scaling per axis (gdm_ros/stage2/network.py), trained with its own loss weighting
   # (train.loss_weighting). data_std: along and left are the rms of the training groups' offsets; up is 3 m, half
   # its rms (6.1 m), chosen on the validation drives (IoU 2 m 30.2 % vs 29.4 % with 6 m and 28.4 % with 12 m).
   preconditioning: edm
   data_std: [0.33, 0.33, 3.0]
-  # The cell prior (gdm_ros/cell_prior.py, issue 13): per cell a ground/structure kind (drawn once per cell), the
+  # The cell prior (gdm_ros/stage2/cell_prior.py, issue 13): per cell a ground/structure kind (drawn once per cell), the
   # shares of the height bands below 0.5 m, 0.5-3 m, 3-10 m and above 10 m, and the point rate; every point is
   # denoised inside the band it drew. Chosen on val/val2 against the same run without the kind, both with
   # sampling.rate_power 0.5 (benchmarks/model/README.md, last section): Chamfer 1.579 vs 1.638 m, IoU 2 m 30.5 vs
@@ -37,7 +37,7 @@ model:
   height_bands: [0.5, 3.0, 10.0, 20.0]
   structure_latent: true
   # Session 11 (issue 13): a fifth band above 20 m, and the prior also sees the sparse returns within 2 m of the path
-  # 40 stations each way (gdm_ros/cell_prior.py path_strip_hints). Chosen on val/val2 against the network above (four
+  # 40 stations each way (gdm_ros/stage2/cell_prior.py path_strip_hints). Chosen on val/val2 against the network above (four
   # bands, no strip; benchmarks/model/README.md, "Session 11"): height W1 0.38 vs 0.48 m, Chamfer 1.571
   # vs 1.577 m, road share at the path 70.9 / 61.0 % vs 67.7 / 65.0 % (ground truth 84.0 / 54.9 %), IoU 6 m 43.8
   # vs 45.8 % (the cost), with sampling.rate_power 0.6 chosen for it.

@@ -30,11 +30,11 @@ import numpy as np
 from gdm_ros.metrics import height_above_road
 from gdm_ros.evaluation.runs import RunSpec, generate, score_plausibility
 from gdm_ros.evaluation.sequences import VALIDATION_SEQUENCES, load_sequence
-from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
+from gdm_ros.training.checkpoints import default_checkpoint_path, load_checkpoint
 from gdm_ros.config import GdmConfig, section_from_dict
 from gdm_ros.datasets.synth.world import RECIPES
 from gdm_ros.metrics import evaluate
-from gdm_ros.paths import resample_path
+from gdm_ros.stage1.paths import resample_path
 
 
 def parse_variant(text: str) -> tuple[str, dict[str, dict]]:

@@ -148,9 +148,9 @@ def _parameters(args, tmp: Path) -> dict[str, Any]:
     if args.model == 'none':
         params['model'] = 'none'
     elif args.model == 'untrained':
-        from gdm_ros.checkpoints import save_checkpoint
+        from gdm_ros.training.checkpoints import save_checkpoint
         from gdm_ros.config import GdmConfig
-        from gdm_ros.model import build_model
+        from gdm_ros.stage2.network import build_model
 
         path = tmp / 'untrained.pt'
         save_checkpoint(path, build_model(GdmConfig().model), GdmConfig(), {'note': 'untrained, benchmark only'})
@@ -199,8 +199,8 @@ def main(argv: list[str] | None = None) -> int:
 
     from gdm_ros.evaluation.report import node_table
     from gdm_ros.config import GdmConfig
-    from gdm_ros.ros import qos
-    from gdm_ros.ros.pointcloud2 import stamp_to_ns
+    from gdm_ros.ros.node import qos
+    from gdm_ros.ros.messages.pointcloud2 import stamp_to_ns
 
     defaults = GdmConfig()  # what the node uses for every parameter the params file leaves out
     tmp = Path(tempfile.mkdtemp(prefix='bench_node_'))
@@ -313,8 +313,8 @@ def _drive(pub: Any, sparse_pub: Any, positions: np.ndarray, stamps: np.ndarray,
     from tqdm import tqdm
 
     from gdm_ros.online.transforms import heading_quaternions
-    from gdm_ros.ros.pointcloud2 import to_pointcloud2
-    from gdm_ros.ros.poses import to_path
+    from gdm_ros.ros.messages.pointcloud2 import to_pointcloud2
+    from gdm_ros.ros.messages.poses import to_path
 
     quats = heading_quaternions(positions)
     sent_at = np.zeros(len(positions))
@@ -339,7 +339,7 @@ def _checkpoint_name(args) -> str:
     if args.model != 'checkpoint':
         return args.model
     from gdm_ros.evaluation.runs import file_digest
-    from gdm_ros.checkpoints import default_checkpoint_path
+    from gdm_ros.training.checkpoints import default_checkpoint_path
 
     path = Path(args.checkpoint or default_checkpoint_path())
     return f'{path.name}, sha256 {file_digest(path)[:12]}'

@@ -202,8 +202,8 @@ def main(argv: list[str] | None = None) -> int:
     from nav_msgs.msg import Path as PathMsg
     from rclpy.executors import SingleThreadedExecutor
 
-    from gdm_ros.ros import qos
-    from gdm_ros.ros.poses import to_path
+    from gdm_ros.ros.node import qos
+    from gdm_ros.ros.messages.poses import to_path
 
     rclpy.init()
     driver = rclpy.create_node('stop_driver')

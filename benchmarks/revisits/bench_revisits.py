@@ -4,7 +4,7 @@
 On the real KITTI odometry ground-truth paths (``../shared/data/real``; skipped when absent), for each path:
 
 * *offline stage 1*: ``imagine(model=None)`` on the whole path, which knows every pass in advance
-  (:func:`gdm_ros.corridor.build_corridor`'s ``road``);
+  (:func:`gdm_ros.stage1.corridor.build_corridor`'s ``road``);
 * *online stage 1*: the path fed to :class:`~gdm_ros.online.session.OnlineSession` 20 poses at a time and every due
   tile imagined as it falls due, the way imagine_node's worker does, with the revisit rule
   (:meth:`~gdm_ros.online.session.OnlineSession.give_way`), and *without* it (the node before the rule);
@@ -30,12 +30,12 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from gdm_ros.checkpoints import load_checkpoint
+from gdm_ros.training.checkpoints import load_checkpoint
 from gdm_ros.config import GdmConfig
-from gdm_ros.corridor import cell_keys
+from gdm_ros.stage1.corridor import cell_keys
 from gdm_ros.datasets.synth.path_shapes import DEFAULT_REAL_DIR, real_shape, real_shapes_available
 from gdm_ros.evaluation.report import git_commit, machine
-from gdm_ros.imagine import imagine
+from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.metrics import plausibility
 from gdm_ros.online.session import OnlineSession
 from gdm_ros.online.worker import imagine_due

@@ -172,7 +172,7 @@ class Wire:
         from sensor_msgs.msg import PointCloud2
         from std_srvs.srv import Trigger
 
-        from gdm_ros.ros import qos
+        from gdm_ros.ros.node import qos
 
         self.tiles: list[measure.Tile] = []
         self.replaced: list[measure.Tile] = []
@@ -200,7 +200,7 @@ class Wire:
 
     @staticmethod
     def _tile(msg: Any, into: list[measure.Tile]) -> None:
-        from gdm_ros.ros.pointcloud2 import from_pointcloud2, stamp_to_ns
+        from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2, stamp_to_ns
 
         points, _ = from_pointcloud2(msg)
         into.append(measure.Tile(time.monotonic(), stamp_to_ns(msg.header.stamp), points.astype(np.float32)))
@@ -292,7 +292,7 @@ class Drive:
         return None
 
     def _path(self, a: int, i: int) -> Any:
-        from gdm_ros.ros.poses import to_path
+        from gdm_ros.ros.messages.poses import to_path
 
         return to_path(self.scenario.positions[a:i + 1], self.scenario.quaternions[a:i + 1], self.stamps[a:i + 1],
                        frame_id='map')
@@ -311,7 +311,7 @@ class Drive:
         return t
 
     def _sparse(self, i: int) -> None:
-        from gdm_ros.ros.pointcloud2 import to_pointcloud2
+        from gdm_ros.ros.messages.pointcloud2 import to_pointcloud2
 
         self.wire.sparse.publish(to_pointcloud2(self.sparse[i], frame_id='base_link', stamp=int(self.stamps[i])))
 

@@ -28,7 +28,7 @@ from typing import Any
 
 import numpy as np
 
-from gdm_ros.corridor import cell_keys
+from gdm_ros.stage1.corridor import cell_keys
 
 _CORRECTION = re.compile(r'correction: (\d+) tile\(s\) moved, (\d+) to imagine again, (\d+) point')
 _PUBLISHED = re.compile(r'tile \d+: path .*on the wire')
@@ -203,7 +203,7 @@ def doubled(rec: Record) -> dict[str, Any]:
 def journal_doubles(folder: Path) -> dict[str, Any]:
     """Cells in two current tiles of the journal (the node's own record of which cells each tile holds)."""
     try:
-        from gdm_ros.ros.map_journal import MapJournal, current_tiles as journal_tiles
+        from gdm_ros.ros.journal.map_journal import MapJournal, current_tiles as journal_tiles
     except ImportError as exc:
         return {'error': f'no map journal in this checkout: {exc}'}
     try:

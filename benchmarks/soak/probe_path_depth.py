@@ -37,7 +37,7 @@ def _qos(depth: int):
 def _path(n: int, first_stamp: int):
     import numpy as np
 
-    from gdm_ros.ros.poses import to_path
+    from gdm_ros.ros.messages.poses import to_path
 
     stamps = first_stamp + 50_000_000 * np.arange(n, dtype=np.int64)
     positions = np.stack([np.arange(n, dtype=float), np.zeros(n), np.zeros(n)], axis=1)

@@ -97,7 +97,7 @@ def run_benchmark(args) -> list[dict[str, Any]]:
 
     from gdm_ros.evaluation import figures, report, runs
     from gdm_ros.evaluation.sequences import TEST_SEQUENCES, load_sequence
-    from gdm_ros.checkpoints import default_checkpoint_path, load_checkpoint
+    from gdm_ros.training.checkpoints import default_checkpoint_path, load_checkpoint
     from gdm_ros.config import load_config
 
     if torch.get_num_threads() > 2:

@@ -24,10 +24,10 @@ from gdm_ros.cli.common import console_main
 from gdm_ros.cli.top_view import TopViewSample, write_top_view
 from gdm_ros.config import GdmConfig, load_config, validate
 from gdm_ros.errors import CheckpointError, ConfigError, DataFormatError, PathError, PointCloudError
-from gdm_ros.imagine import check_points_per_meter
+from gdm_ros.pipeline.tiles import check_points_per_meter
 
 if TYPE_CHECKING:  # pragma: no cover
-    from gdm_ros.imagine import TileResult
+    from gdm_ros.pipeline.results import TileResult
     from gdm_ros.io.ply import PlyStreamWriter
 
 FORMATS = ('auto', 'kitti360-poses', 'cam0-to-world', 'kitti-odometry', 'xyz')
@@ -139,7 +139,7 @@ def load_positions(path: Path, fmt: str = 'auto') -> np.ndarray:
         positions = kitti_odometry_to_z_up(read_kitti_odometry(path)).positions
     else:
         positions = _load_xyz(path)
-    from gdm_ros.paths import check_positions
+    from gdm_ros.stage1.paths import check_positions
     try:
         return check_positions(positions)
     except PathError as exc:
@@ -225,7 +225,7 @@ def build_config(args: argparse.Namespace) -> GdmConfig:
 
     Raises:
         ConfigError: an override is not finite or out of range, the density does not fit in memory with the
-            tile length (:func:`gdm_ros.imagine.max_points_per_meter`), or the model's device is not available.
+            tile length (:func:`gdm_ros.pipeline.tiles.max_points_per_meter`), or the model's device is not available.
     """
     check_options(args)
     cfg = load_config(args.config)
@@ -318,13 +318,13 @@ def run(args: argparse.Namespace) -> str:
         print('warning: Mode 3 without sparse returns: every station takes the fallback width', file=sys.stderr)
     model = None
     if not args.stage1_only:
-        from gdm_ros.checkpoints import load_checkpoint
+        from gdm_ros.training.checkpoints import load_checkpoint
         try:
             model = load_checkpoint(args.checkpoint, device=cfg.model.device).model
         except CheckpointError as exc:
             raise CheckpointError(f'{exc} (or run with --stage1-only for the centroids alone)') from exc
 
-    from gdm_ros.imagine import imagine_tiles
+    from gdm_ros.pipeline.imagine import imagine_tiles
     t0 = time.perf_counter()
     out = StreamedMap(args.output, None if args.no_png else TopViewSample())
     try:

@@ -27,7 +27,7 @@ from scipy.spatial import cKDTree
 from gdm_ros.config import BlocksConfig
 from gdm_ros.datasets.kitti360 import Kitti360Drive
 from gdm_ros.errors import DataFormatError, PathError
-from gdm_ros.paths import arc_length, resample_path
+from gdm_ros.stage1.paths import arc_length, resample_path
 
 MANIFEST = 'manifest.json'
 FORMAT = 'gdm_blocks/1'

@@ -20,7 +20,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from gdm_ros.config import GdmConfig  # noqa: E402
-from gdm_ros.imagine import imagine  # noqa: E402
+from gdm_ros.pipeline.imagine import imagine  # noqa: E402
 
 HALF_WIDTH = 10.0
 

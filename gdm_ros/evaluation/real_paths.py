@@ -20,10 +20,10 @@ from scipy.spatial import cKDTree  # noqa: E402
 
 from gdm_ros.metrics import height_above_road  # noqa: E402
 from gdm_ros.config import GdmConfig  # noqa: E402
-from gdm_ros.corridor import cell_keys  # noqa: E402
+from gdm_ros.stage1.corridor import cell_keys  # noqa: E402
 from gdm_ros.datasets.kitti_odometry import kitti_odometry_to_z_up, read_kitti_odometry  # noqa: E402
-from gdm_ros.imagine import imagine  # noqa: E402
-from gdm_ros.paths import arc_length  # noqa: E402
+from gdm_ros.pipeline.imagine import imagine  # noqa: E402
+from gdm_ros.stage1.paths import arc_length  # noqa: E402
 
 #: KITTI odometry ground truth is the left camera, about 1.65 m above the road.
 KITTI_CAMERA_HEIGHT = 1.65

@@ -25,10 +25,11 @@ from typing import Any
 
 import numpy as np
 
-from gdm_ros.baselines import extrude
+from gdm_ros.evaluation.baselines import extrude
 from gdm_ros.evaluation.sequences import Sequence
 from gdm_ros.config import GdmConfig
-from gdm_ros.imagine import ImaginedMap, imagine
+from gdm_ros.pipeline.results import ImaginedMap
+from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.metrics import evaluate, plausibility
 
 #: Bumped when a run's stored scores change (a cached result without them must be computed again).

@@ -16,7 +16,7 @@ import numpy as np
 from gdm_ros.datasets.blocks import list_blocks, load_block
 from gdm_ros.datasets.kitti360 import Kitti360Drive
 from gdm_ros.errors import GdmError
-from gdm_ros.paths import arc_length
+from gdm_ros.stage1.paths import arc_length
 
 #: The benchmark's test sequences: Table I name -> drive number of the synthetic root (see benchmarks/README.md).
 TEST_SEQUENCES = {'I': 1, 'II': 2, 'III': 3}

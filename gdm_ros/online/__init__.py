@@ -12,4 +12,6 @@
 - :mod:`~gdm_ros.online.jobs`: what the session hands out (tile jobs, map updates, corrections followed).
 - :mod:`~gdm_ros.online.density`: the densest map whose generation fits in memory with the node's tiles.
 - :mod:`~gdm_ros.online.worker`: the thread that owns the model and imagines the due tiles of a session.
+
+May import: errors, config, voxels, io, stage1, stage2, pipeline, training
 """

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from gdm_ros.config import GdmConfig
-from gdm_ros.imagine import ImaginedMap
+from gdm_ros.pipeline.results import ImaginedMap
 from gdm_ros.online.tile_records import MovedTile, TileRecord
 from gdm_ros.online.scheduler import TileSpan
 
@@ -24,14 +24,15 @@ class TileJob:
         positions: (M, 3) the track from a lookahead before the span to a lookahead past it.
         window_start: arc length of ``positions[0]`` [m].
         sparse: (K, 3) world sparse returns near the span, or None.
-        skip_keys: cell keys already mapped (the whole map's; :func:`gdm_ros.imagine.iter_tiles` keeps those near).
+        skip_keys: cell keys already mapped (the whole map's; :func:`gdm_ros.pipeline.tiles.iter_tiles` keeps those
+        near).
         config: the configuration at claim time (run-time parameter changes apply from the next tile on).
         stamp: stamp of the pose that completed the span [ns] (the tile message's stamp, whatever the timing),
             unique per tile; a tile imagined again keeps the stamp of the tile it replaces.
         revision: the track's correction count at claim time (a correction while it is imagined moves it).
         replaces: it is imagined again after a correction bent it (published as a replacement).
         driven: (N, 3) the whole track at claim time (a copy): every pass near the tile bounds the volume kept
-            free (:func:`gdm_ros.imagine.imagine`'s ``driven``); None: the window alone.
+            free (:func:`gdm_ros.pipeline.imagine.imagine`'s ``driven``); None: the window alone.
     """
 
     span: TileSpan

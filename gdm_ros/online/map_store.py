@@ -34,7 +34,7 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
-from gdm_ros.corridor import cell_keys
+from gdm_ros.stage1.corridor import cell_keys
 from gdm_ros.errors import GdmError
 from gdm_ros.online.cell_keys import CellKeys, member
 from gdm_ros.online.corrections import bare_lanes, rigid_fit, stations_moved

@@ -1,12 +1,12 @@
 """A street driven again: the tiles made before give way to the pass driven now.
 
-Stage 1 gives a cell to the pass whose road is nearest (:func:`gdm_ros.corridor.build_corridor`'s ``road``), but
+Stage 1 gives a cell to the pass whose road is nearest (:func:`gdm_ros.stage1.corridor.build_corridor`'s ``road``), but
 online it knows only the drive so far: a street imagined from a parallel one, or from the other side of a loop,
 holds cells on or beside the road driven later, at the first street's height and with the features of a cell far
 out at its edge (on the real KITTI 06 path, online stage 1 put 3 % of its points inside the volume the car swept
 later, and 41 % of those within 3 m of the path off the road). When the pass that is nearer arrives, each earlier
 tile's centroid that lies nearer to the new tile's road than to its own stations (by more than
-:data:`~gdm_ros.driven_road.NEARER_BY`)
+:data:`~gdm_ros.stage1.driven_road.NEARER_BY`)
 gives way as stage 1 would have placed it, knowing the new pass:
 
 * within ``reach`` of the new road (the narrowest width any station has, less half a cell: the new tile's own
@@ -24,7 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gdm_ros.driven_road import nearer_road
+from gdm_ros.stage1.driven_road import nearer_road
 
 
 #: A group is moved onto the new road's height only when that is this far from its own [m]: on the inner side of
@@ -45,7 +45,7 @@ class NewRoad:
     """The road under the tile about to be imagined: (R, 3) points, densely spaced, and which are its own.
 
     Args:
-        road: the road points (:func:`gdm_ros.driven_road.road_under` of the tile's window of the track).
+        road: the road points (:func:`gdm_ros.stage1.driven_road.road_under` of the tile's window of the track).
         reach: cells nearer than this to it are freed for it [m].
         own: (R,) bool, the points under the tile's own stations (default: all). The window reaches past the tile
             so that a cell at its seam finds its nearest road point inside the road, not at an end of it; only a

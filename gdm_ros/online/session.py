@@ -29,8 +29,9 @@ import numpy as np
 
 from gdm_ros.config import GdmConfig
 from gdm_ros.errors import GdmError
-from gdm_ros.driven_road import farthest_centroid, narrowest_width, road_under
-from gdm_ros.imagine import ImaginedMap, imagine
+from gdm_ros.stage1.driven_road import farthest_centroid, narrowest_width, road_under
+from gdm_ros.pipeline.results import ImaginedMap
+from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.online.density import check_density
 from gdm_ros.online.jobs import Correction, FinishStatus, MapUpdate, TileJob
 from gdm_ros.online.map_store import MapStore
@@ -39,7 +40,7 @@ from gdm_ros.online.tile_records import RestoredTile, TileRecord
 from gdm_ros.online.scheduler import TileScheduler, TileSpan
 from gdm_ros.online.sparse_buffer import MAX_WAITING, Added, SparseBuffer, mountings
 from gdm_ros.online.track import PathTrack, TrackLimits
-from gdm_ros.paths import arc_length
+from gdm_ros.stage1.paths import arc_length
 
 #: ``on_warning(message)``: receives the warnings, at most one of each kind per ``node.warn_period``
 Warn = Callable[[str], Any]

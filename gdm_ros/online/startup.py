@@ -10,7 +10,7 @@ from typing import Any, Callable
 import numpy as np
 
 from gdm_ros.config import GdmConfig, NodeConfig
-from gdm_ros.imagine import imagine
+from gdm_ros.pipeline.imagine import imagine
 
 
 def warm_up(config: GdmConfig, model: Any, should_stop: Callable[[], bool] | None = None) -> float:
@@ -39,7 +39,7 @@ def load_model(node: NodeConfig) -> tuple[Any, GdmConfig | None, str]:
     """
     if node.model == 'none':
         return None, None, 'stage-1 baseline (model: none)'
-    from gdm_ros.checkpoints import load_checkpoint
+    from gdm_ros.training.checkpoints import load_checkpoint
 
     # torch threads are process-wide; the node's worker is their only user
     loaded = load_checkpoint(node.checkpoint or None, num_threads=node.model_threads)

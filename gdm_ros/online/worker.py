@@ -17,7 +17,7 @@ import threading
 from typing import Any, Callable, Protocol
 
 from gdm_ros.errors import Cancelled
-from gdm_ros.imagine import ImaginedMap
+from gdm_ros.pipeline.results import ImaginedMap
 from gdm_ros.online.jobs import Correction, TileJob
 from gdm_ros.online.session import OnlineSession
 from gdm_ros.online.startup import warm_up

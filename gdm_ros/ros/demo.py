@@ -51,10 +51,10 @@ def run_demo(folder: Path, out: Path, rate: float, mode: int, checkpoint: str, t
     from gdm_ros.config import VehicleConfig
     from gdm_ros.evaluation.figures import top_views
     from gdm_ros.metrics import evaluate, plausibility
-    from gdm_ros.ros.bagio import bag_info
-    from gdm_ros.ros.demo_bag import load_ground_truth
-    from gdm_ros.ros.imagine_node import ImagineNode
-    from gdm_ros.ros.replay import ReplayOptions, Replayer
+    from gdm_ros.ros.bags.bagio import bag_info
+    from gdm_ros.ros.bags.demo_bag import load_ground_truth
+    from gdm_ros.ros.node.imagine_node import ImagineNode
+    from gdm_ros.ros.bags.replay import ReplayOptions, Replayer
 
     bag = folder / 'bag'
     gt = load_ground_truth(folder / 'ground_truth.npz')
@@ -144,7 +144,7 @@ def _path_positions(bag: Path) -> np.ndarray:
     """The drive's positions from the bag's /odom messages (the path the metrics and the picture use)."""
     from nav_msgs.msg import Odometry
 
-    from gdm_ros.ros.bagio import deserialize, iter_messages
+    from gdm_ros.ros.bags.bagio import deserialize, iter_messages
 
     positions = [typing.cast(Odometry, deserialize(msg)).pose.pose.position for msg in iter_messages(bag, ['/odom'])]
     return np.array([[p.x, p.y, p.z] for p in positions])

@@ -12,7 +12,7 @@ import numpy as np
 
 from gdm_ros.datasets.kitti_odometry import kitti_odometry_to_z_up, read_kitti_odometry
 from gdm_ros.errors import PathError
-from gdm_ros.paths import arc_length
+from gdm_ros.stage1.paths import arc_length
 
 #: Where the real KITTI odometry ground truth lives relative to the repository (see shared/data/real/SOURCES.md).
 DEFAULT_REAL_DIR = Path(__file__).resolve().parents[4] / 'shared' / 'data' / 'real' / 'kitti_odometry_gt_poses'

@@ -18,7 +18,7 @@ from scipy.spatial import cKDTree
 from gdm_ros.datasets.synth.ground import HeightField, Stations, TerrainNoise
 from gdm_ros.datasets.synth.placer import SIDE_TYPES, Placer
 from gdm_ros.datasets.synth.primitives import LABEL_NAMES, PrimitiveBuilder, Primitives
-from gdm_ros.paths import resample_path
+from gdm_ros.stage1.paths import resample_path
 
 
 @dataclass(frozen=True)

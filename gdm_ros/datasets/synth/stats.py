@@ -11,7 +11,7 @@ import numpy as np
 
 from gdm_ros.datasets.synth.primitives import LABEL_GROUPS, LABEL_NAMES
 from gdm_ros.metrics import path_frame
-from gdm_ros.paths import resample_path
+from gdm_ros.stage1.paths import resample_path
 
 HEIGHT_BINS = (-5.0, -0.5, 0.5, 1.0, 2.0, 3.0, 5.0, 10.0, 20.0, 40.0)
 LATERAL_BINS = (0.0, 5.0, 10.0, 15.0, 20.0, 25.0, 30.0, 35.0, 40.0)

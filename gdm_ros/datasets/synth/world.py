@@ -37,7 +37,7 @@ from gdm_ros.datasets.synth.path_shapes import (join_pieces, procedural_drive, r
 from gdm_ros.datasets.synth.primitives import LABEL_NAMES
 from gdm_ros.datasets.synth.scene import SceneParams, build_scene
 from gdm_ros.errors import PathError
-from gdm_ros.paths import arc_length
+from gdm_ros.stage1.paths import arc_length
 
 VELODYNE_HEIGHT = 1.73
 _CAM_AXES = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])  # cam0 axes in a z-up x-fwd frame

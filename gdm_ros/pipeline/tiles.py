@@ -1,0 +1,252 @@
+"""Stage 1 of a path, tile by tile: the cut into tiles, each tile's corridor, its sparse returns and driven road.
+
+The path is resampled once (global arc-length stations, tangents from the whole path) and cut into tiles of
+``ImagineConfig.tile_length`` metres at multiples of that length in global arc length. Each tile's corridor is
+built over the tile plus a margin (Mode 3 width smoothing needs its neighbours) but emits only the tile's own
+stations, with the cells of the tiles before it as ``skip_keys``; tiles therefore join without seams and never map
+a cell twice, and the union of the tiles' centroids equals the corridor of the whole path built in one go.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterator
+
+import numpy as np
+
+from gdm_ros.config import GdmConfig
+from gdm_ros.errors import ConfigError, GdmError
+from gdm_ros.stage1.corridor import Corridor, build_corridor, cell_keys, check_sparse, keys_to_cells
+from gdm_ros.stage1.driven_road import farthest_centroid, passes_near, road_under
+from gdm_ros.stage1.paths import ResampledPath, check_positions, resample_path
+
+_STREAM_WIDTHS = 0
+_STREAM_TILE = 1
+#: A step between consecutive driven positions longer than this is a jump, not road [m].
+_MAX_ROAD_STEP = 5.0
+
+
+@dataclass(frozen=True)
+class Tile:
+    """One tile of a path as :func:`iter_tiles` yields it.
+
+    Attributes:
+        index: tile number within the call, from 0.
+        s_range: the global arc-length interval ``[s0, s1)`` of its stations.
+        corridor: its stage-1 corridor (stations indexed into the tile's path with margin).
+        rng: the tile's random stream (for stage 2 or a baseline).
+        known: (K, 3) sparse returns that fall in the tile's cells (Mode 3), else (0, 3).
+        driven: (D, 3) world road points under every pass of the drive near the tile (the driven volume's floor,
+            :func:`gdm_ros.stage1.driven_road.road_under`).
+    """
+
+    index: int
+    s_range: tuple[float, float]
+    corridor: Corridor
+    rng: np.random.Generator
+    known: np.ndarray
+    driven: np.ndarray
+
+
+#: peak memory of stage 2 per generated point of a tile [bytes]: the float32 sampler state (x, eps, two x0
+#: estimates, the clipping temporaries), the per-point index tensors of the network batches and their halos, and
+#: the float64 world transform at the end (frames 72 B, origins, local and world points). Measured 520 B per point
+#: (gdm_imagine peak RSS at 333 and 3,333 points per metre on one 150 m tile, shipped model), rounded up.
+TILE_BYTES_PER_POINT = 600
+#: what one tile may take [bytes]; :func:`max_points_per_meter` keeps a tile's working set under it
+TILE_MEMORY_BUDGET = 2 << 30
+
+
+def max_points_per_meter(tile_length: float) -> float:
+    """The largest ``points_per_meter`` whose tile fits :data:`TILE_MEMORY_BUDGET`.
+
+    A tile holds ``points_per_meter * tile_length`` points whatever the corridor's width (density is per metre of
+    path: a wider street spreads the same points over more cells), each costing :data:`TILE_BYTES_PER_POINT`.
+    With the default 150 m tiles the bound is 23,860 points per metre (72x the paper's 333).
+    """
+    return TILE_MEMORY_BUDGET / (TILE_BYTES_PER_POINT * tile_length)
+
+
+def check_points_per_meter(points_per_meter: float, length: float, key: str, piece: str, advice: str) -> None:
+    """Refuse a density whose working set over ``length`` metres of path would not fit :data:`TILE_MEMORY_BUDGET`.
+
+    Args:
+        points_per_meter: the density asked for.
+        length: the longest piece of path one generation works on [m].
+        key: the setting to name in the error (a config key or a command-line option).
+        piece: that piece in words, for the message (e.g. ``'per 150 m tile'``).
+        advice: what to change for more (e.g. ``'shorten imagine.tile_length for more'``).
+
+    Raises:
+        ConfigError: naming ``key``, with the memory it would need and the bound.
+    """
+    bound = max_points_per_meter(length)
+    if points_per_meter > bound:
+        need = points_per_meter * length * TILE_BYTES_PER_POINT / 2 ** 30
+        raise ConfigError(key, f'{points_per_meter:g} points per metre would need about {need:.1f} GiB {piece}; '
+                               f'at most {math.floor(bound):,} fit in {TILE_MEMORY_BUDGET / 2 ** 30:g} GiB '
+                               f'({advice})')
+
+
+def tile_margin(config: GdmConfig) -> float:
+    """Path length built on each side of a tile for context [m]: enough for Mode 3 width smoothing."""
+    c = config.corridor
+    return max(config.imagine.tile_margin, 0.5 * c.width_smoothing + 2.0 * c.spacing)
+
+
+def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, *,
+               s_range: tuple[float, float] | None = None, skip_keys: np.ndarray | None = None,
+               seed: int | None = None, driven: np.ndarray | None = None) -> Iterator[Tile]:
+    """Stage 1 of a path, tile by tile (see the module docstring); shared by ``imagine`` and the baselines.
+
+    ``driven``: the whole drive's pose positions when ``positions`` is only a window of it (the node's track);
+    None: ``positions`` is the whole drive. Its passes near a tile give stage 1 the road heights of other passes
+    (:func:`~gdm_ros.stage1.corridor.build_corridor`'s ``road``) and bound the driven volume (:attr:`Tile.driven`).
+
+    Raises:
+        PathError: the path is malformed or shorter than one spacing.
+        PointCloudError: the sparse returns are malformed.
+        GdmError: a negative seed or ``s1 < s0``.
+    """
+    positions = check_positions(positions)
+    sparse = check_sparse(sparse)
+    ccfg = config.corridor
+    seed = config.imagine.seed if seed is None else int(seed)
+    if seed < 0:
+        raise GdmError(f'seed must be a non-negative integer, got {seed}')
+    path = resample_path(positions, spacing=ccfg.spacing, tangent_window=ccfg.tangent_window)
+    lo, hi = (float(path.s[0]), float(path.s[-1]) + ccfg.spacing) if s_range is None else map(float, s_range)
+    if hi < lo:
+        raise GdmError(f's_range must satisfy s0 <= s1, got {s_range}')
+    lo, hi = max(lo, float(path.s[0])), min(hi, float(path.s[-1]) + ccfg.spacing)  # s1 may be inf
+    length, margin = config.imagine.tile_length, tile_margin(config)
+    first = int(np.floor(lo / length))
+    bounds = [(max(lo, k * length), min(hi, (k + 1) * length))
+              for k in range(first, int(np.ceil(hi / length)) + 1)]
+    bounds = [(a, b) for a, b in bounds if b > a and np.any((path.s >= a) & (path.s < b))] if hi > lo else []
+    reach = float(np.hypot(ccfg.sparse_window, 1.5 * ccfg.width_max)) + 2.0 * ccfg.spacing
+    use_sparse = ccfg.mode == 3 and len(sparse) > 0
+    widest = farthest_centroid(ccfg)
+    drive = path.points if driven is None else check_positions(driven)
+    # a centroid lies within `widest` of its station and takes the height of a pass nearer than that (stage 1), and
+    # a point's nearest driven station lies within the half width: farther passes matter to neither
+    drive_reach = 2.0 * widest + float(config.vehicle.half_width) + 2.0 * ccfg.spacing
+    done = CellSet()
+    if skip_keys is not None and len(bounds):
+        # A node passes its whole map's keys; only those near the stations generated now can matter.
+        skip_keys = np.asarray(skip_keys, dtype=np.int64).reshape(-1)
+        span = path.points[(path.s >= bounds[0][0] - margin) & (path.s < bounds[-1][1] + margin), :2]
+        cells = keys_to_cells(skip_keys)
+        lo_c = np.floor((span.min(axis=0) - widest) / ccfg.spacing)
+        hi_c = np.floor((span.max(axis=0) + widest) / ccfg.spacing)
+        done.add(skip_keys[np.all((cells >= lo_c) & (cells <= hi_c), axis=1)])
+    for index, (a, b) in enumerate(bounds):
+        start = int(np.searchsorted(path.s, a - margin, side='left'))
+        stop = int(np.searchsorted(path.s, b + margin, side='left'))
+        sub = path.slice(start, stop)
+        near = _crop(sparse, sub, reach) if use_sparse else np.zeros((0, 3))
+        lo_xy = sub.points[:, :2].min(axis=0) - widest
+        hi_xy = sub.points[:, :2].max(axis=0) + widest
+        skip = done.near(lo_xy, hi_xy, ccfg.spacing)
+        passes = passes_near(drive, sub.points[:, :2].min(axis=0) - drive_reach,
+                             sub.points[:, :2].max(axis=0) + drive_reach, _MAX_ROAD_STEP)
+        road = road_under(passes, ccfg.ground_offset)
+        corridor = build_corridor(sub, ccfg, near, np.random.default_rng([seed, _STREAM_WIDTHS]),
+                                  s_range=(a, b), skip_keys=skip, road=road)
+        done.add(corridor.keys)
+        known = near[np.isin(cell_keys(near, ccfg.spacing), corridor.keys)] if use_sparse else near
+        station = int(round(a / ccfg.spacing))
+        rng = np.random.default_rng([seed, _STREAM_TILE, station])
+        yield Tile(index=index, s_range=(a, b), corridor=corridor, rng=rng, known=known, driven=road)
+
+
+def count_tiles(positions: np.ndarray, config: GdmConfig, s_range: tuple[float, float] | None = None) -> int:
+    """Upper bound of the number of tiles :func:`iter_tiles` yields (for progress bars)."""
+    positions = check_positions(positions)
+    steps = np.linalg.norm(np.diff(positions, axis=0), axis=1).sum()
+    lo, hi = (0.0, steps + config.corridor.spacing) if s_range is None else s_range
+    length = config.imagine.tile_length
+    return max(1, int(np.ceil(hi / length)) - int(np.floor(lo / length)))
+
+
+class CellSet:
+    """The world cells already mapped (:func:`gdm_ros.stage1.corridor.cell_keys` keys), one bit per cell.
+
+    Cells are grouped in blocks of 64 x 64; each block that holds a mapped cell has a 512-byte bitmap (a row of
+    one array that doubles when full) and a dict entry. A 41-cell-wide corridor fills a third to two thirds of
+    the blocks it crosses, so a road costs well under a byte per mapped cell (0.64 B on a straight 10 km one,
+    growth slack included) instead of the 8 bytes of an int64 key, and a tile only reads the blocks near it (a
+    flat key array would make every tile pay for the whole map). Membership is exact: it is a set of cells, so
+    "first made wins a cell" holds as it did with the key lists.
+    """
+
+    _SHIFT = 6                          # 64 cells per block side
+    _SIDE = 1 << _SHIFT
+    _ROW = _SIDE * _SIDE // 8           # bytes per block bitmap
+
+    def __init__(self) -> None:
+        self._rows: dict[tuple[int, int], int] = {}
+        self._bits = np.zeros((16, self._ROW), dtype=np.uint8)
+
+    def __len__(self) -> int:
+        """Number of cells in the set."""
+        used = self._bits[:len(self._rows)]
+        return int(np.unpackbits(used, axis=1).sum()) if len(used) else 0
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes held by the bitmaps (the dict of block rows adds about 100 bytes per block)."""
+        return int(self._bits.nbytes)
+
+    def add(self, keys: np.ndarray) -> None:
+        """Put the cells of ``keys`` (any order, repeats allowed) in the set."""
+        keys = np.asarray(keys, dtype=np.int64).reshape(-1)
+        if len(keys) == 0:
+            return
+        cells = keys_to_cells(keys)
+        blocks, inverse = np.unique(cells >> self._SHIFT, axis=0, return_inverse=True)
+        rows = np.array([self._row(int(bx), int(by)) for bx, by in blocks], dtype=np.int64)
+        local = cells & (self._SIDE - 1)
+        bit = local[:, 0] * self._SIDE + local[:, 1]
+        flat = self._bits.reshape(-1)
+        np.bitwise_or.at(flat, rows[inverse.reshape(-1)] * self._ROW + (bit >> 3),
+                         np.left_shift(1, bit & 7).astype(np.uint8))
+
+    def near(self, lo_xy: np.ndarray, hi_xy: np.ndarray, cell: float) -> np.ndarray:
+        """int64 keys of every cell in the set within the blocks that overlap the x-y box ``[lo_xy, hi_xy]``.
+
+        Args:
+            lo_xy: (2,) lower corner of the box [m].
+            hi_xy: (2,) upper corner [m].
+            cell: side of a cell [m] (the corridor spacing the keys were made with).
+        """
+        size = cell * self._SIDE
+        b0 = np.floor(np.asarray(lo_xy) / size).astype(np.int64)
+        b1 = np.floor(np.asarray(hi_xy) / size).astype(np.int64)
+        found = [(b, self._rows[b]) for b in ((bx, by) for bx in range(b0[0], b1[0] + 1)
+                                              for by in range(b0[1], b1[1] + 1)) if b in self._rows]
+        if not found:
+            return np.zeros(0, dtype=np.int64)
+        origins = np.array([b for b, _ in found], dtype=np.int64) << self._SHIFT
+        bits = np.unpackbits(self._bits[[r for _, r in found]], axis=1, bitorder='little')
+        which, bit = np.nonzero(bits)
+        cells = origins[which] + np.stack([bit >> self._SHIFT, bit & (self._SIDE - 1)], axis=1)
+        # cell centres map back to exactly these cells: the keys are those cell_keys gave the corridor
+        return cell_keys((cells + 0.5) * cell, cell)
+
+    def _row(self, bx: int, by: int) -> int:
+        row = self._rows.get((bx, by))
+        if row is None:
+            row = len(self._rows)
+            if row == len(self._bits):
+                self._bits = np.concatenate([self._bits, np.zeros_like(self._bits)])
+            self._rows[(bx, by)] = row
+        return row
+
+
+def _crop(sparse: np.ndarray, path: ResampledPath, reach: float) -> np.ndarray:
+    """The sparse returns within ``reach`` of the bounding box of ``path`` in x-y."""
+    lo = path.points[:, :2].min(axis=0) - reach
+    hi = path.points[:, :2].max(axis=0) + reach
+    inside = np.all((sparse[:, :2] >= lo) & (sparse[:, :2] <= hi), axis=1)
+    return sparse[inside]

@@ -1,0 +1,123 @@
+"""The contract between stage 2 and a trained network.
+
+:func:`gdm_ros.stage2.denoising.denoise_groups` samples with any :class:`Denoiser`: something that predicts the noise
+of a
+:class:`~gdm_ros.stage2.network.GroupBatch`, says on which noise schedule it was trained (the sampler must run on that
+one,
+whatever the run-time sampler settings are) and how far its grid context reaches (groups are batched with that
+halo, so the batching does not change the result). :class:`TrainedDenoiser` is the package's own: a
+:class:`~gdm_ros.stage2.network.GroupDenoiser` together with its schedule, what
+:func:`gdm_ros.training.checkpoints.load_checkpoint`
+opens a file to. Tests and experiments pass their own (closed-form oracles, mixtures of two networks).
+
+A network with a cell prior (``model.height_bands``, :mod:`gdm_ros.stage2.cell_prior`) is also a
+:class:`BandedDenoiser`:
+it says its band edges and predicts each cell's band shares and point rate; the sampler then conditions every
+point on a drawn band.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import torch
+
+from gdm_ros.stage2.cell_prior import CellEstimate, PriorBatch
+from gdm_ros.config import ScheduleConfig
+from gdm_ros.errors import GdmError
+from gdm_ros.stage2.network import GroupBatch, GroupDenoiser
+
+
+@runtime_checkable
+class Denoiser(Protocol):
+    """What stage 2 needs of a trained network."""
+
+    @property
+    def schedule(self) -> ScheduleConfig:
+        """The forward process the network was trained on."""
+        ...
+
+    @property
+    def receptive_field(self) -> int:
+        """How many grid cells away (each direction) a group's output depends on other groups' inputs."""
+        ...
+
+    @property
+    def device(self) -> torch.device:
+        """Where the network's inputs must be."""
+        ...
+
+    def predict_noise(self, batch: GroupBatch) -> torch.Tensor:
+        """eps_hat (N, 3) for the points of ``batch`` (called under ``torch.inference_mode``)."""
+        ...
+
+
+@runtime_checkable
+class BandedDenoiser(Denoiser, Protocol):
+    """A :class:`Denoiser` that may be conditioned on height bands and predicts them per cell."""
+
+    @property
+    def height_bands(self) -> tuple[float, ...]:
+        """Band edges above the road [m]; () when the network has no cell prior."""
+        ...
+
+    @property
+    def prior_reach(self) -> int:
+        """Stations each way of the cell prior's path-strip hints (``model.prior_reach``); 0 without them."""
+        ...
+
+    def cell_prior(self, batch: PriorBatch) -> CellEstimate:
+        """Band probabilities and expected point counts of every cell of ``batch``."""
+        ...
+
+
+@dataclass(frozen=True)
+class TrainedDenoiser:
+    """A :class:`~gdm_ros.stage2.network.GroupDenoiser` and the noise schedule it was trained on (a :class:`Denoiser`).
+
+    The network is put in eval mode: this object is for sampling; training works on the module itself.
+
+    Attributes:
+        network: the torch module.
+        schedule: the schedule section of its training run.
+    """
+
+    network: GroupDenoiser
+    schedule: ScheduleConfig
+
+    def __post_init__(self) -> None:
+        self.network.eval()
+
+    @property
+    def receptive_field(self) -> int:
+        """The network's grid reach in cells (:attr:`gdm_ros.stage2.network.GroupDenoiser.receptive_field`)."""
+        return self.network.receptive_field
+
+    @property
+    def device(self) -> torch.device:
+        """The device of the network's weights."""
+        return next(self.network.parameters()).device
+
+    def predict_noise(self, batch: GroupBatch) -> torch.Tensor:
+        """eps_hat (N, 3) float32 for the points of ``batch``."""
+        return self.network(batch)
+
+    @property
+    def height_bands(self) -> tuple[float, ...]:
+        """The network's band edges (``model.height_bands``); () without a cell prior."""
+        return tuple(self.network.cfg.height_bands)
+
+    @property
+    def prior_reach(self) -> int:
+        """The network's ``model.prior_reach`` (0: the prior sees only the returns in each cell)."""
+        return int(self.network.cfg.prior_reach)
+
+    def cell_prior(self, batch: PriorBatch) -> CellEstimate:
+        """Band probabilities and expected point counts of every cell (:class:`gdm_ros.stage2.cell_prior.CellPrior`).
+
+        Raises:
+            GdmError: the network has no cell prior.
+        """
+        if self.network.prior is None:
+            raise GdmError('this network has no cell prior (model.height_bands is empty)')
+        return CellEstimate.from_output(self.network.prior(batch))

@@ -1,0 +1,380 @@
+"""Stage 2 at generation time: denoise the noisy map P_T = C + eps of a corridor, group by group (paper eq. 9-12).
+
+Each group lives in the frame of its stage-1 anchor (``Corridor.centroids - height * z``, the road point of the
+cell, see :mod:`gdm_ros.stage1.grouping`) rotated to the station's (along, left, up) axes. The sampler runs over all
+groups of the corridor together, one timestep at a time; within a timestep the network sees the groups in
+batches of about ``SamplingConfig.batch_points`` points, each widened by the grid-context halo of the model
+(``model.receptive_field`` stations on both sides), so that memory stays bounded and the result does not depend
+on the batching. World coordinates are restored as ``p = A + R g`` in float64.
+
+Confidence (per point, in [0, 1]): ``exp(-d / confidence_scale)`` where ``d`` [m] is how far the point's
+predicted clean position moved between the last two sampler steps (the x0 estimate of the step before the last
+versus the final point). A point whose estimate had settled gets a value near 1; one the network was still moving
+by a metre gets ``exp(-1)`` with the default 1 m scale. With a single step there is no second estimate and the
+confidence is 1. Known (sparse) points kept by the constraint below have confidence 1.
+
+Sparse returns as constraints (``known``, RePaint-style replacement): every known point is assigned to the group
+that holds it (:func:`gdm_ros.stage1.grouping.assign_to_groups`, the rule that builds the training groups); that group's
+first slots are the known points, and after every step they are overwritten with the known positions noised to
+the new timestep (eq. 6), so the other points of the group, and through the grid its neighbours, are denoised
+around them; at the end they are exactly the known points. Measured with the shipped model, 50 returns per 150 m
+block, DDIM-10 on three held-out blocks: Chamfer distance 0.004-0.026 m lower (0.1-0.7 %), so it is kept
+(benchmarks/model/README.md).
+
+Per-step constraints: after every sampler step each constraint (a callable ``(sample, timestep) -> sample`` on all
+points in their group frames) replaces what it knows about the sample at the new timestep; the sparse-return
+replacement above is one. They run in :func:`_sample`, in the order :func:`denoise_groups` lists them.
+
+x0 clipping, like diffusers' ``clip_sample`` but with the bounds of a street: ``clip_heights`` (on by default) has
+the sampler keep the height of every clean-point estimate within ``clip_vertical`` of the road (default -0.25 m to
+40 m: the ground truth of the validation drives has no point more than 0.5 m below the road), and step with
+the noise that the clipped estimate implies. Unclipped, a network unsure of a cell sends some of its points below
+the road, where nothing exists; measured on the validation drive (Mode 3, the eps network shipped before,
+``benchmarks/model/tune_sampler.py``) clipping at -1 m lowered the share of points more than 1 m below the road
+from 9.4 % to 1.9 % and raised IoU at 2 m from 25.7 % to 26.4 % (Chamfer 1.88 -> 1.83 m). The preconditioned
+network trained on the earlier streets hardly needed it. With the network trained on the taller streets, the
+lower bound -0.25 m instead of -1 m was better on both validation drives (Mode 3, ``tune_sampler.py --variant
+sampling.clip_vertical=-0.25:40``: val CD 1.79 vs 1.82 m, IoU 2 m 29.0 vs 27.8 %; val2 CD 1.74 vs 1.77 m, IoU 2 m
+30.8 vs 29.5 %).
+
+The driven volume (``vehicle`` with ``sampling.free_driven_volume``, on by default): the sampler also projects
+clean-point estimates that fall inside the volume the vehicle swept onto the road (:mod:`gdm_ros.stage1.free_space`).
+
+Height bands (a network with a cell prior, ``model.height_bands``; :mod:`gdm_ros.stage2.cell_prior`): before the first
+step the prior sees every cell's features and the sparse returns in it, each station's points are shared among its
+cells by the prior's rates (to the power ``sampling.rate_power``), every point draws a band from its cell's band
+probabilities (a known point takes its own), the network is conditioned on the band and the clean estimate of every
+point is kept inside its band (``sampling.clip_bands``), after the height clip and before the driven volume.
+
+Stopping: ``should_stop`` is asked before every sampler step; when it returns True, :class:`~gdm_ros.errors.Cancelled`
+is raised, so a node that shuts down waits at most one step.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Callable, Sequence
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from gdm_ros.stage2.cell_prior import (PriorBatch, band_bounds, band_labels, cell_hints, draw_labels, hint_columns,
+                                reallocate_points)
+from gdm_ros.config import SamplingConfig, VehicleConfig
+from gdm_ros.stage2.denoiser import BandedDenoiser, Denoiser
+from gdm_ros.stage2.schedulers import ChainedRules, CleanSampleRule, SampleBounds, Sampler, make_sampler
+from gdm_ros.errors import Cancelled, GdmError
+from gdm_ros.stage1.driven_road import road_under
+from gdm_ros.stage1.free_space import DrivenVolume
+from gdm_ros.stage1.grouping import assign_to_groups, corridor_features, corridor_origins, station_frames
+from gdm_ros.stage2.network import GroupBatch
+
+if TYPE_CHECKING:  # pragma: no cover
+    from gdm_ros.stage1.corridor import Corridor
+
+#: A per-step constraint: the sample (all points, group frames) at a timestep -> the constrained sample.
+StepConstraint = Callable[[torch.Tensor, int], torch.Tensor]
+
+
+class _Chunk:
+    """Constant network inputs of one batch of groups: core groups plus their grid-context halo."""
+
+    def __init__(self, groups: np.ndarray, core: np.ndarray, offsets: np.ndarray, cell: np.ndarray,
+                 features: np.ndarray, device: torch.device, bands: torch.Tensor | None = None):
+        counts = offsets[groups + 1] - offsets[groups]
+        starts = np.repeat(offsets[groups], counts)
+        within = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        self.points = starts + within                                   # global point indices
+        self.core_points = np.repeat(core, counts)                      # which of them get updated
+        rows = cell[groups, 0] - cell[groups, 0].min()
+        cols = cell[groups, 1] - cell[:, 1].min()
+        self.grid_size = (int(rows.max()) + 1, int(cell[:, 1].max() - cell[:, 1].min()) + 1)
+        self.group = torch.from_numpy(np.repeat(np.arange(len(groups)), counts)).to(device)
+        self.features = torch.from_numpy(features[groups]).to(device)
+        self.cell = torch.from_numpy(np.stack([rows, cols], axis=1).astype(np.int64)).to(device)
+        self.sample = torch.zeros(len(groups), dtype=torch.int64, device=device)
+        self.index = torch.from_numpy(self.points).to(device)
+        self.core_index = torch.from_numpy(self.points[self.core_points]).to(device)
+        self.core_mask = torch.from_numpy(self.core_points).to(device)
+        self.bands = None if bands is None else bands[self.index]
+
+    def batch(self, x: torch.Tensor, t: int) -> GroupBatch:
+        return GroupBatch(x=x[self.index], group=self.group, features=self.features, cell=self.cell,
+                          sample=self.sample, t=torch.tensor([t], device=x.device), grid_size=self.grid_size,
+                          band=self.bands)
+
+
+def _chunks(cell: np.ndarray, counts: np.ndarray, batch_points: int, halo: int,
+            features: np.ndarray, device: torch.device, bands: torch.Tensor | None = None) -> list[_Chunk]:
+    """Split groups into runs of whole stations of at most ``batch_points`` points (at least one station each)."""
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    stations = cell[:, 0]
+    uniq, inverse = np.unique(stations, return_inverse=True)
+    per_station = np.bincount(inverse.reshape(-1), weights=counts, minlength=len(uniq))
+    chunks, start, acc = [], 0, 0.0
+    bounds = []
+    for k, n in enumerate(per_station):
+        if acc > 0 and acc + n > batch_points:
+            bounds.append((start, k))
+            start, acc = k, 0.0
+        acc += n
+    bounds.append((start, len(uniq)))
+    for a, b in bounds:
+        lo, hi = uniq[a], uniq[b - 1]
+        core = (stations >= lo) & (stations <= hi)
+        near = (stations >= lo - halo) & (stations <= hi + halo)
+        groups = np.flatnonzero(near & (counts > 0))
+        if not core[groups].any():
+            continue
+        chunks.append(_Chunk(groups, core[groups], offsets, cell, features, device, bands))
+    return chunks
+
+
+def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: Denoiser, sampling: SamplingConfig,
+                   rng: np.random.Generator, *, known: np.ndarray | None = None,
+                   vehicle: VehicleConfig | None = None, driven_road: np.ndarray | None = None,
+                   should_stop: Callable[[], bool] | None = None,
+                   progress: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Generate the points of every corridor group by reverse diffusion (see the module docstring).
+
+    Args:
+        corridor: stage-1 output (centroids, cells, lateral offsets, heights, widths, path).
+        points_per_group: (G,) number of points to generate in each group (0 allowed).
+        model: the network and the noise schedule it was trained on (e.g. ``load_checkpoint(...).model``).
+        sampling: run-time sampler settings (sampler, steps, eta, clipping, batching, confidence).
+        rng: source of all randomness (the initial noise and the DDPM/DDIM noise).
+        known: (K, 3) world points the map must pass through, or None.
+        vehicle: the vehicle that drove the path; with ``sampling.free_driven_volume`` the volume it swept is kept
+            free (:mod:`gdm_ros.stage1.free_space`). None: no such knowledge.
+        driven_road: (D, 3) world road points under every pass of the drive near these groups
+            (:func:`gdm_ros.stage1.driven_road.road_under`); None: the road under the corridor's own stations.
+        should_stop: asked before every sampler step; True stops the generation.
+        progress: show a tqdm bar over the sampler steps.
+
+    Returns:
+        points (P, 3) float64 world, confidence (P,) float32 in [0, 1], group (P,) int64 index into the corridor;
+        points are ordered by group.
+
+    Raises:
+        GdmError: ``points_per_group`` does not match the corridor or is negative.
+        Cancelled: ``should_stop`` returned True.
+    """
+    num_groups = len(corridor.centroids)
+    counts = _checked_counts(points_per_group, num_groups)
+    origins = corridor_origins(corridor)
+    banded = model if isinstance(model, BandedDenoiser) and model.height_bands else None
+    edges = banded.height_bands if banded is not None else ()
+    probs = None
+    if banded is not None and int(counts.sum()) > 0:
+        probs, counts = _cell_prior(banded, corridor, counts, known, origins, sampling, rng)
+    group = np.repeat(np.arange(num_groups, dtype=np.int64), counts)
+    total = int(counts.sum())
+    if total == 0:
+        return np.zeros((0, 3)), np.zeros(0, dtype=np.float32), group
+
+    frames = station_frames(corridor.path, corridor.cell[:, 0])
+    device = model.device
+    slots, source, known_local = _known_slots(known, corridor, counts, origins, frames)
+    rules: list[CleanSampleRule] = [rule for rule in (_height_bounds(sampling, device),) if rule is not None]
+    bands, band_rule = (None, None) if probs is None else \
+        _draw_bands(probs, counts, edges, slots, known_local, sampling, rng, device)
+    rules += [band_rule] if band_rule is not None else []
+    if vehicle is not None and sampling.free_driven_volume:
+        road = _own_road(corridor, origins) if driven_road is None else driven_road
+        rules.append(DrivenVolume(road, origins[group], frames[group], vehicle, device))
+    sampler = make_sampler(model.schedule, sampling, rules[0] if len(rules) == 1 else ChainedRules(rules)
+                           if rules else None)
+    gen = torch.Generator(device=device)
+    gen.manual_seed(int(rng.integers(0, 2 ** 63 - 1)))
+    chunks = _chunks(corridor.cell, counts, sampling.batch_points, int(model.receptive_field),
+                     corridor_features(corridor), device, bands)
+    x = torch.randn((total, 3), generator=gen, dtype=torch.float32, device=device)
+
+    constraints: list[StepConstraint] = []
+    if len(slots):
+        constraints.append(KnownPoints(slots, known_local, sampler, gen))
+    x, x0_prev = _sample(model, sampler, chunks, x, constraints, gen, should_stop, progress)
+
+    if x0_prev is None:
+        conf = np.ones(total, dtype=np.float32)
+    else:
+        d = torch.linalg.vector_norm(x - x0_prev, dim=1).double().cpu().numpy()
+        conf = np.exp(-d / sampling.confidence_scale).astype(np.float32)
+    local = x.double().cpu().numpy()
+    if len(slots):
+        conf[slots] = 1.0
+    points = origins[group] + np.einsum('nij,nj->ni', frames[group], local)
+    if len(slots):
+        # exactly the given coordinates, not their float32 round trip through the group frame
+        points[slots] = np.asarray(known, dtype=np.float64).reshape(-1, 3)[source]
+    return points, np.clip(conf, 0.0, 1.0), group
+
+
+def _checked_counts(points_per_group: np.ndarray, num_groups: int) -> np.ndarray:
+    """(G,) int64 points per group.
+
+    Raises:
+        GdmError: the counts do not match the corridor or are negative.
+    """
+    counts = np.asarray(points_per_group, dtype=np.int64).reshape(-1)
+    if len(counts) != num_groups:
+        raise GdmError(f'points_per_group has {len(counts)} entries for {num_groups} corridor groups')
+    if (counts < 0).any():
+        raise GdmError('points_per_group must not be negative')
+    return counts
+
+
+def _own_road(corridor: 'Corridor', origins: np.ndarray) -> np.ndarray:
+    """The road under the corridor's own stations (those holding a group): (D, 3) world, densified."""
+    z = np.full(len(corridor.path.points), np.nan)
+    z[corridor.cell[:, 0]] = origins[:, 2]  # the band is flat along the normal: every cell of a station agrees
+    road = np.array(corridor.path.points, dtype=np.float64)
+    road[:, 2] = z
+    return road_under([road[np.isfinite(z)]], 0.0)
+
+
+def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray, known: np.ndarray | None,
+                origins: np.ndarray, sampling: SamplingConfig,
+                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """The prior's (G, K) band probabilities of every cell and the points per cell (shared by its rates when
+    ``sampling.rate_power`` > 0), from the cells' features and the sparse returns in them (with a structure
+    latent, after each cell drew its kind)."""
+    edges = model.height_bands
+    cell = np.asarray(corridor.cell, dtype=np.int64)
+    num_groups = len(cell)
+    reach = model.prior_reach
+    if known is None:
+        hints = np.zeros((num_groups, hint_columns(len(edges) + 1, reach)), dtype=np.float32)
+    else:
+        pts = np.asarray(known, dtype=np.float64).reshape(-1, 3)
+        owner = assign_to_groups(pts, corridor)
+        heights = pts[:, 2] - origins[np.maximum(owner, 0), 2]
+        hints = cell_hints(owner, heights, corridor, edges, reach)
+    grid_cell = cell - cell.min(axis=0)
+    device = model.device
+    batch = PriorBatch(features=torch.from_numpy(corridor_features(corridor)).to(device),
+                       hints=torch.from_numpy(hints).to(device), cell=torch.from_numpy(grid_cell).to(device),
+                       sample=torch.zeros(num_groups, dtype=torch.int64, device=device), num_grids=1,
+                       grid_size=(int(grid_cell[:, 0].max()) + 1, int(grid_cell[:, 1].max()) + 1))
+    with torch.inference_mode():
+        estimate = model.cell_prior(batch)
+    probs, rates = estimate.decide(rng)
+    if sampling.rate_power > 0:
+        counts = reallocate_points(counts, cell[:, 0], rates ** sampling.rate_power)
+    return probs, counts
+
+
+def _draw_bands(probs: np.ndarray, counts: np.ndarray, edges: tuple[float, ...], slots: np.ndarray,
+                known_local: np.ndarray, sampling: SamplingConfig, rng: np.random.Generator,
+                device: torch.device) -> tuple[torch.Tensor, SampleBounds | None]:
+    """Every point's band (drawn from its cell's probabilities; a known point's is its own) and, with
+    ``sampling.clip_bands``, the rule that keeps the point's clean estimate in it."""
+    labels = draw_labels(probs, counts, rng)
+    labels[slots] = band_labels(known_local[:, 2], edges)
+    rule = _band_rule(labels, edges, sampling, device) if sampling.clip_bands else None
+    return torch.from_numpy(labels).to(device), rule
+
+
+def _band_rule(labels: np.ndarray, edges: tuple[float, ...], sampling: SamplingConfig,
+               device: torch.device) -> SampleBounds:
+    """Per-point clip of the clean estimate's height into the point's band (within ``clip_vertical`` when the
+    height clip is on)."""
+    inf = float('inf')
+    low, high = sampling.clip_vertical if sampling.clip_heights else (-inf, inf)
+    lo, hi = band_bounds(labels, edges, low, high)
+    lo3 = np.full((len(labels), 3), -inf, dtype=np.float32)
+    hi3 = np.full((len(labels), 3), inf, dtype=np.float32)
+    lo3[:, 2], hi3[:, 2] = lo, hi
+    return SampleBounds(low=torch.from_numpy(lo3).to(device), high=torch.from_numpy(hi3).to(device))
+
+
+def _height_bounds(sampling: SamplingConfig, device: torch.device) -> SampleBounds | None:
+    """The sampler's clip range of the clean-point estimate: heights above the road only (group frames)."""
+    if not sampling.clip_heights:
+        return None
+    inf = float('inf')
+    z_lo, z_hi = sampling.clip_vertical
+    return SampleBounds(low=torch.tensor([-inf, -inf, z_lo], dtype=torch.float32, device=device),
+                        high=torch.tensor([inf, inf, z_hi], dtype=torch.float32, device=device))
+
+
+def _sample(model: Denoiser, sampler: Sampler, chunks: Sequence[_Chunk], x: torch.Tensor,
+            constraints: Sequence[StepConstraint], gen: torch.Generator, should_stop: Callable[[], bool] | None,
+            progress: bool) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """The reverse process from ``x`` at the first timestep: the final sample and the x0 estimate of the step
+    before the last (None with a single step).
+
+    Raises:
+        Cancelled: ``should_stop`` returned True before a step.
+    """
+    timesteps = [int(t) for t in sampler.timesteps]
+    for constraint in constraints:
+        x = constraint(x, timesteps[0])
+    x0_prev: torch.Tensor | None = None
+    x0_last: torch.Tensor | None = None
+    with torch.inference_mode():
+        for t in tqdm(timesteps, desc='denoising', unit='step', disable=not progress, leave=False):
+            if should_stop is not None and should_stop():
+                raise Cancelled(f'denoising stopped before the sampler step at t = {t}')
+            eps = torch.empty_like(x)
+            for chunk in chunks:
+                out = model.predict_noise(chunk.batch(x, t))
+                eps[chunk.core_index] = out[chunk.core_mask]
+            step = sampler.step(eps, t, x, gen)
+            x0_prev, x0_last = x0_last, step.pred_original_sample
+            x = step.prev_sample
+            for constraint in constraints:
+                x = constraint(x, sampler.prev_timestep(t))
+    return x, x0_prev
+
+
+class KnownPoints:
+    """RePaint-style constraint: known slots hold the known points noised to the current timestep (eq. 6).
+
+    Args:
+        slots: (K,) global point indices taken by known points.
+        local: (K, 3) their group-frame coordinates.
+        sampler: gives abar_t.
+        generator: draws the noise (the run's generator, so the result stays seeded).
+    """
+
+    def __init__(self, slots: np.ndarray, local: np.ndarray, sampler: Sampler, generator: torch.Generator):
+        self.sampler = sampler
+        self.generator = generator
+        self.slots = torch.from_numpy(slots).to(generator.device)
+        self.x0 = torch.from_numpy(local.astype(np.float32)).to(generator.device)
+
+    def __call__(self, x: torch.Tensor, t: int) -> torch.Tensor:
+        a = self.sampler.abar(t)
+        noise = torch.randn(self.x0.shape, generator=self.generator, dtype=x.dtype, device=x.device)
+        x[self.slots] = (a ** 0.5) * self.x0 + ((1.0 - a) ** 0.5) * noise
+        return x
+
+
+def _known_assignment(known: np.ndarray | None, corridor: 'Corridor',
+                      counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Global point slots taken by known points and the index of the known point in each slot."""
+    if known is None:
+        return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
+    grp = assign_to_groups(known, corridor)
+    src = np.flatnonzero(grp >= 0)
+    src = src[np.argsort(grp[src], kind='stable')]
+    g = grp[src]
+    # rank of each known point within its group; only as many as the group has slots are kept
+    first = np.searchsorted(g, g, side='left')
+    rank = np.arange(len(g)) - first
+    keep = rank < counts[g]
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    return (offsets[g[keep]] + rank[keep]).astype(np.int64), src[keep]
+
+
+def _known_slots(known: np.ndarray | None, corridor: 'Corridor', counts: np.ndarray,
+                 origins: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Slots, source indices and group-frame coordinates of the known points that fall in a group."""
+    slots, src = _known_assignment(known, corridor, counts)
+    if len(slots) == 0:
+        return slots, src, np.zeros((0, 3))
+    pts = np.asarray(known, dtype=np.float64).reshape(-1, 3)[src]
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    g = np.searchsorted(offsets, slots, side='right') - 1
+    local = np.einsum('nji,nj->ni', frames[g], pts - origins[g])
+    return slots, src, local

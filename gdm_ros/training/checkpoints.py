@@ -1,0 +1,144 @@
+"""Model checkpoints: the weights together with everything needed to rebuild and trust them.
+
+A checkpoint is one ``torch.save`` file holding a dict::
+
+    format: 'gdm_ros-checkpoint'   version: FORMAT_VERSION
+    config: GdmConfig.to_dict() of the training run (the model section rebuilds the network; files written before
+        the schedule/sampling split hold a diffusion section, which :func:`gdm_ros.config.config_from_dict` maps)
+    state_dict: the network weights (with ``train.ema_decay`` > 0: the moving average of the trained ones)
+    meta: plain data, e.g. {'recipe': {...data...}, 'git_commit': ..., 'iteration': ..., 'loss': ...}
+    train_state: optional optimiser / RNG state for resuming, and under 'model' the trained weights of a run with
+        a moving average (:meth:`LoadedModel.trained_model`)
+
+It is read with ``torch.load(weights_only=True)``, so opening a checkpoint never runs code from it.
+"""
+from __future__ import annotations
+
+import copy
+import dataclasses
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from gdm_ros.config import GdmConfig, config_from_dict
+from gdm_ros.stage2.denoiser import TrainedDenoiser
+from gdm_ros.errors import CheckpointError, ConfigError, GdmError
+from gdm_ros.stage2.network import build_model
+
+FORMAT = 'gdm_ros-checkpoint'
+FORMAT_VERSION = 1
+
+
+@dataclass
+class LoadedModel:
+    """A checkpoint opened for use.
+
+    Attributes:
+        model: the network (in eval mode, on the requested device) with the noise schedule it was trained on,
+            ready for :func:`gdm_ros.pipeline.imagine.imagine`; ``model.network`` is the torch module.
+        config: the full configuration of the training run.
+        meta: the checkpoint's metadata (data recipe, git commit, iteration, loss, ...).
+        train_state: optimiser and RNG state when the file holds them (for resuming), else None.
+    """
+
+    model: TrainedDenoiser
+    config: GdmConfig
+    meta: dict[str, Any]
+    train_state: dict[str, Any] | None = None
+
+    def trained_model(self) -> TrainedDenoiser | None:
+        """The network with the trained weights of a run whose file holds their moving average, else None."""
+        if not self.train_state or 'model' not in self.train_state:
+            return None
+        trained = copy.deepcopy(self.model.network)
+        trained.load_state_dict(self.train_state['model'])
+        return TrainedDenoiser(trained, self.model.schedule)
+
+
+def default_checkpoint_path() -> Path:
+    """The checkpoint shipped with the package (``gdm_ros/resources/gdm_default.pt``)."""
+    return Path(__file__).resolve().parents[1] / 'resources' / 'gdm_default.pt'
+
+
+def save_checkpoint(path: str | Path, model: torch.nn.Module, config: GdmConfig, meta: dict[str, Any],
+                    train_state: dict[str, Any] | None = None) -> Path:
+    """Write a checkpoint atomically (a temporary file renamed over ``path``).
+
+    Raises:
+        CheckpointError: the file cannot be written.
+    """
+    path = Path(path)
+    module = model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model
+    payload: dict[str, Any] = {
+        'format': FORMAT,
+        'version': FORMAT_VERSION,
+        'config': config.to_dict(),
+        'state_dict': {k: v.detach().cpu() for k, v in module.state_dict().items()},
+        'meta': dict(meta),
+    }
+    if train_state is not None:
+        payload['train_state'] = train_state
+    return save_atomic(path, payload, 'checkpoint')
+
+
+def save_atomic(path: str | Path, payload: dict[str, Any], what: str) -> Path:
+    """``torch.save`` to a temporary sibling renamed over ``path``, so a crash never leaves half a file.
+
+    Raises:
+        CheckpointError: the file cannot be written (``what`` names it in the message).
+    """
+    path = Path(path)
+    tmp = path.with_name(path.name + '.tmp')
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        torch.save(payload, tmp)
+        tmp.replace(path)
+    except OSError as exc:
+        raise CheckpointError(f'{path}: cannot write {what}: {exc.strerror or exc}') from exc
+    return path
+
+
+def load_checkpoint(path: str | Path | None = None, device: str = 'cpu', num_threads: int = 0) -> LoadedModel:
+    """Open a checkpoint (``None``: the shipped default) and rebuild its network on ``device``.
+
+    ``num_threads`` > 0 sets torch's intra-op threads (process-wide), 0 leaves them as they are.
+
+    Raises:
+        CheckpointError: the file is missing, unreadable, not a gdm_ros checkpoint, of another format version,
+            has an invalid config, or its weights do not fit the network its config describes.
+    """
+    path = default_checkpoint_path() if path is None else Path(path)
+    if not path.is_file():
+        raise CheckpointError(f'{path}: checkpoint not found')
+    try:
+        payload = torch.load(path, map_location='cpu', weights_only=True)
+    except Exception as exc:  # torch raises many types (pickle, zip, runtime) for a damaged file
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f'{path}: not a readable checkpoint ({reason[:200]})') from exc
+    if not isinstance(payload, dict) or payload.get('format') != FORMAT:
+        raise CheckpointError(f'{path}: not a gdm_ros checkpoint (no {FORMAT!r} header)')
+    if payload.get('version') != FORMAT_VERSION:
+        raise CheckpointError(f'{path}: checkpoint format version {payload.get("version")!r}, '
+                              f'this gdm_ros reads version {FORMAT_VERSION}; retrain or use a matching release')
+    for key in ('config', 'state_dict', 'meta'):
+        if key not in payload:
+            raise CheckpointError(f'{path}: checkpoint has no {key!r} entry')
+    try:
+        config = config_from_dict(payload['config'])
+    except ConfigError as exc:
+        raise CheckpointError(f'{path}: invalid config in checkpoint: {exc}') from exc
+    config = config.replace(model=dataclasses.replace(config.model, device=device, num_threads=num_threads))
+    try:
+        model = build_model(config.model, config.schedule)
+    except GdmError as exc:
+        raise CheckpointError(f'{path}: cannot build its network: {exc}') from exc
+    try:
+        model.load_state_dict(payload['state_dict'], strict=True)
+    except (RuntimeError, TypeError, AttributeError) as exc:
+        first = str(exc).strip().splitlines()
+        detail = ' '.join(line.strip() for line in first[:3])[:300]
+        raise CheckpointError(f'{path}: weights do not match the model config in the file: {detail}') from exc
+    return LoadedModel(model=TrainedDenoiser(model, config.schedule), config=config, meta=dict(payload['meta']),
+                       train_state=payload.get('train_state'))
