@@ -11,6 +11,7 @@ it may import (test/test_layers.py holds the code to it). The flat modules are t
 `config_legacy` may import: errors
 `voxels` may import: errors
 `metrics` may import: errors, voxels, stage1
+`provenance` may import: nothing
 """
 
 __version__ = '0.1.0'

@@ -42,6 +42,10 @@ def _unit(module: str) -> str:
     return parts[1] if len(parts) > 1 else ''
 
 
+def _units() -> set[str]:
+    return {_unit(m) for m in _modules()} - {''}
+
+
 def _rules() -> dict[str, set[str] | None]:
     """unit -> the units it may import (None: anything), read from the ``__init__`` docstrings."""
     rules: dict[str, set[str] | None] = {}
@@ -57,7 +61,10 @@ def _rules() -> dict[str, set[str] | None]:
 
 
 def _parse(allowed: str) -> set[str] | None:
+    """'a, b' -> {'a', 'b'}; 'nothing' -> set(); 'anything but a, b' -> every unit but those; 'anything' -> None."""
     allowed = allowed.strip()
+    if allowed.startswith('anything but '):
+        return _units() - _parse(allowed[len('anything but '):])
     if allowed.startswith('anything'):
         return None
     if allowed == 'nothing':
@@ -66,8 +73,7 @@ def _parse(allowed: str) -> set[str] | None:
 
 
 def test_every_layer_states_what_it_may_import():
-    units = {_unit(m) for m in _modules()} - {''}
-    missing = sorted(units - set(_rules()))
+    missing = sorted(_units() - set(_rules()))
     assert not missing, f'no "May import:" rule for: {missing} (see gdm_ros/__init__.py)'
 
 
@@ -128,7 +134,8 @@ def test_few_modules_stay_flat():
 
 
 @pytest.mark.parametrize('rule, expected', [('errors, config', {'errors', 'config'}), ('nothing', set()),
-                                            ('anything in gdm_ros', None)])
+                                            ('anything in gdm_ros', None),
+                                            ('anything but ros', _units() - {'ros'})])
 def test_rules_parse(rule, expected):
     assert _parse(rule) == expected
 

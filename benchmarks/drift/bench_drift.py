@@ -29,7 +29,7 @@ import numpy as np
 
 from gdm_ros.training.checkpoints import load_checkpoint
 from gdm_ros.evaluation import drift as dr
-from gdm_ros.evaluation.report import git_commit, machine
+from gdm_ros.provenance import git_commit, machine
 from gdm_ros.metrics import nearest_distances
 from gdm_ros.stage1.paths import arc_length
 
@@ -140,7 +140,8 @@ def main(argv: list[str] | None = None) -> int:
     lines = [
         '# Real drift: KITTI 00 SLAM estimates replayed online, then corrected by the ground truth', '',
         f'Regenerate (numbers and picture): `{command}`', '',
-        f'- Commit: `{git_commit(REPO)}`; finished {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC '
+        f'- Commit: `{git_commit(REPO, short=True)}`; '
+        f'finished {datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC '
         f'in {seconds:.0f} s',
         f'- Machine: {machine()}; load average at the end (1/5/15 min): '
         + ' / '.join(f'{x:.1f}' for x in os.getloadavg()) + ' (above 2 means other jobs shared the cores)',

@@ -34,7 +34,7 @@ from gdm_ros.training.checkpoints import load_checkpoint
 from gdm_ros.config import GdmConfig
 from gdm_ros.stage1.corridor import cell_keys
 from gdm_ros.datasets.synth.path_shapes import DEFAULT_REAL_DIR, real_shape, real_shapes_available
-from gdm_ros.evaluation.report import git_commit, machine
+from gdm_ros.provenance import git_commit, machine
 from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.metrics import plausibility
 from gdm_ros.online.session import OnlineSession
@@ -82,7 +82,7 @@ def measure(sequence: str, config: GdmConfig, model) -> dict:
 
 def markdown(rows: list[dict], command: str) -> str:
     lines = ['# Streets driven twice: the map on the road the robot drove', '',
-             f'Made by `{command}` (commit `{git_commit(HERE.parents[1])}`; {machine()}).', '',
+             f'Made by `{command}` (commit `{git_commit(HERE.parents[1], short=True)}`; {machine()}).', '',
              'Real KITTI odometry ground-truth paths, Mode 1 (w = 20 m), heights above the road under the nearest '
              'path station. *swept*: share of the points in the volume the car swept; *road*: of the points '
              'within 3 m of the path, the share within 0.5 m of the road. Stage-1 points are the centroids '

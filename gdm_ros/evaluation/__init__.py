@@ -1,4 +1,4 @@
 """The benchmark of the paper's Table I on our data: sequences, methods, cached runs, report and figures.
 
-May import: errors, config, voxels, io, metrics, stage1, stage2, pipeline, training, datasets, online
+May import: anything but cli, ros
 """

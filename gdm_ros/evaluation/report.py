@@ -3,13 +3,12 @@ from __future__ import annotations
 
 import json
 import os
-import platform
-import subprocess
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable
 
 from gdm_ros.metrics import STATION_SPACING
+from gdm_ros.provenance import git_commit, machine
 
 #: Table I of the paper (KITTI-360, RTX 3060 Ti): (sequence, km, mode) -> (CD, IoU 6, IoU 4, IoU 2, seconds).
 PAPER_TABLE = {
@@ -29,33 +28,6 @@ METHOD_LABELS = {
 }
 #: The methods a benchmark run can be asked for on every sequence and mode.
 SEQUENCE_METHODS = ('gdm', 'centroids', 'extrusion')
-
-
-def machine() -> str:
-    """CPU model and the threads torch uses, for the report header."""
-    model = platform.processor() or 'unknown CPU'
-    try:
-        for line in Path('/proc/cpuinfo').read_text().splitlines():
-            if line.startswith('model name'):
-                model = line.split(':', 1)[1].strip()
-                break
-    except OSError:
-        pass
-    import torch
-
-    return f'{model}, {os.cpu_count()} logical cores, torch threads {torch.get_num_threads()}, no GPU used'
-
-
-def git_commit(repo: Path) -> str:
-    """The commit of the code that ran (with '+dirty' when the work tree has changes)."""
-    try:
-        sha = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=repo, capture_output=True, text=True,
-                             check=True).stdout.strip()
-        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'], cwd=repo,
-                               capture_output=True, text=True).stdout.strip()
-        return sha + ('+dirty' if dirty else '')
-    except (OSError, subprocess.CalledProcessError):
-        return 'unknown'
 
 
 def _pct(value: float | None, digits: int = 1) -> str:
@@ -243,7 +215,7 @@ def write_results(path: Path, results: list[dict[str, Any]], *, command: str, re
     text = [
         '# Benchmark results', '',
         f'Regenerate everything in this file (numbers and pictures): `{command}`', '',
-        f'- Commit: `{git_commit(repo)}`; run finished {stamp}',
+        f'- Commit: `{git_commit(repo, short=True)}`; run finished {stamp}',
         f'- Machine: {machine()}; load average when the report was written (1/5/15 min): '
         + ' / '.join(f'{x:.1f}' for x in os.getloadavg()) + ' (above 2 means other jobs shared the cores)',
         f'- Checkpoint: `{checkpoint}`',

@@ -31,7 +31,6 @@ import dataclasses
 import json
 import math
 import os
-import subprocess
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,6 +45,7 @@ from gdm_ros.training.checkpoints import load_checkpoint, save_checkpoint
 from gdm_ros.config import GdmConfig, SamplingConfig, validate
 from gdm_ros.stage1.corridor import build_corridor
 from gdm_ros.stage2.schedulers import NoiseSchedule
+from gdm_ros.provenance import git_commit
 from gdm_ros.errors import CheckpointError, GdmError
 from gdm_ros.stage1.grouping import TrainingGroups, group_block
 from gdm_ros.stage2.losses import diffusion_loss
@@ -210,19 +210,6 @@ def snapshot_path(out: str | Path, iteration: int) -> Path:
     """Where ``train.snapshot_every`` keeps the checkpoint of ``iteration``: ``OUT.itNNNNNN.pt``."""
     out = Path(out)
     return out.with_name(f'{out.stem}.it{iteration:06d}{out.suffix}')
-
-
-def git_commit() -> str:
-    """The commit of the gdm_ros source tree (``+dirty`` when it has local changes), or 'unknown'."""
-    here = Path(__file__).resolve().parent
-    try:
-        head = subprocess.run(['git', 'rev-parse', 'HEAD'], cwd=here, capture_output=True, text=True,
-                              timeout=10, check=True).stdout.strip()
-        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'], cwd=here,
-                               capture_output=True, text=True, timeout=10, check=True).stdout.strip()
-        return head + ('+dirty' if dirty else '')
-    except (OSError, subprocess.SubprocessError):
-        return 'unknown'
 
 
 def _learning_rate(cfg: GdmConfig, it: int) -> float:
