@@ -11,10 +11,12 @@ from rclpy.serialization import serialize_message
 
 from gdm_ros.errors import JournalError
 from gdm_ros.online.tile_records import TileAnchor
+from gdm_ros.io.pointcloud2_cdr import serialize
+from gdm_ros.online.journal.journal_cells import cells_message, packed_tile
+from gdm_ros.online.journal.journal_format import LIBRARY, MSGTYPE, RECORD
+from gdm_ros.online.journal.map_journal import CELLS_TOPIC, REPLACED_TOPIC, TILE_TOPIC, MapJournal, current_tiles
 from gdm_ros.ros.bags.bagio import typestore
-from gdm_ros.ros.journal.journal_cells import cells_message
-from gdm_ros.ros.journal.journal_format import LIBRARY, MSGTYPE, RECORD
-from gdm_ros.ros.journal.map_journal import CELLS_TOPIC, REPLACED_TOPIC, TILE_TOPIC, MapJournal, current_tiles
+from gdm_ros.ros.node.journal import tile_message
 from test_map_journal import CELL, T0, centroids, mcap_file, outside_readers, tile
 
 
@@ -78,9 +80,10 @@ def write_format_1(folder, indices) -> None:
                                                                             CELLS_TOPIC)}
         for i in indices:
             t = T0 + i
-            writer.add_message(channels[CELLS_TOPIC], t, serialize_message(cells_message(centroids(i), None, tile(i))),
-                               t, sequence=i)
-            writer.add_message(channels[TILE_TOPIC], t, serialize_message(tile(i)), t, sequence=i)
+            cells = serialize(cells_message(centroids(i), None, packed_tile(tile(i))))
+            writer.add_message(channels[CELLS_TOPIC], t, cells, t, sequence=i)
+            # the tile as rclpy serializes it, as format 1 wrote it
+            writer.add_message(channels[TILE_TOPIC], t, serialize_message(tile_message(tile(i))), t, sequence=i)
             writer.flush()
         writer.finish()
 

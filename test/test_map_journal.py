@@ -22,14 +22,15 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.qos import HistoryPolicy
 from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
-from rclpy.serialization import serialize_message
 
-from gdm_ros.stage1.corridor import cell_keys
+from gdm_ros.voxels import cell_keys
 from gdm_ros.errors import JournalError
-from gdm_ros.ros.journal.journal_cells import cells_message, stations_message
-from gdm_ros.ros.journal.map_journal import (CELLS_TOPIC, REPLACED_TOPIC, STATIONS_TOPIC, TILE_TOPIC, MapJournal,
-                                     current_tiles)
-from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2, to_pointcloud2
+from gdm_ros.io.pointcloud2_cdr import serialize
+from gdm_ros.online.journal.journal_cells import cells_message, packed_tile, stations_message
+from gdm_ros.online.journal.map_journal import (CELLS_TOPIC, REPLACED_TOPIC, STATIONS_TOPIC, TILE_TOPIC, MapJournal,
+                                                TileCloud, current_tiles)
+from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2
+from gdm_ros.ros.node.journal import tile_message
 from gdm_ros.ros.bags.replay import qos_from_bag
 
 T0 = 1_700_000_000 * 1_000_000_000
@@ -41,7 +42,7 @@ import sys
 from pathlib import Path
 sys.path.insert(0, {test_dir!r})
 from test_map_journal import centroids, tile
-from gdm_ros.ros.journal.map_journal import MapJournal
+from gdm_ros.online.journal.map_journal import MapJournal
 journal = MapJournal.open(Path({folder!r}))
 print('recovered', len(journal.recovered), flush=True)
 index = len(journal.recovered)
@@ -52,12 +53,12 @@ while True:
 '''
 
 
-def tile(index: int, n: int | None = None):
-    """A deterministic tile message: tile ``index`` always has the same points, confidence and stamp."""
+def tile(index: int, n: int | None = None) -> TileCloud:
+    """A deterministic tile: tile ``index`` always has the same points, confidence and stamp."""
     rng = np.random.default_rng(index)
     n = 40 + 7 * (index % 5) if n is None else n
     points = rng.normal(size=(n, 3)) * 5.0 + [10.0 * index, 0.0, 0.0]
-    return to_pointcloud2(points, {'confidence': rng.random(n).astype(np.float32)}, 'map', T0 + index * 10 ** 9)
+    return TileCloud(points, rng.random(n).astype(np.float32), 'map', T0 + index * 10 ** 9)
 
 
 def centroids(index: int) -> np.ndarray:
@@ -68,10 +69,10 @@ def centroids(index: int) -> np.ndarray:
 
 
 def assert_same_tile(got, index: int, replaced: bool = False) -> None:
-    want = tile(index)
+    want, got_tile = tile_message(tile(index)), tile_message(got.tile)  # as the node publishes them
     assert (got.index, got.replaced, got.stamp_ns) == (index, replaced, T0 + index * 10 ** 9)
-    assert got.tile.header.frame_id == 'map' and got.tile.fields == want.fields
-    (p_got, v_got), (p_want, v_want) = (from_pointcloud2(m, ['confidence']) for m in (got.tile, want))
+    assert got_tile.header.frame_id == 'map' and got_tile.fields == want.fields
+    (p_got, v_got), (p_want, v_want) = (from_pointcloud2(m, ['confidence']) for m in (got_tile, want))
     np.testing.assert_array_equal(p_got, p_want)
     np.testing.assert_array_equal(v_got['confidence'], v_want['confidence'])
     np.testing.assert_array_equal(got.centroids, centroids(index))
@@ -181,14 +182,16 @@ def test_bytes_per_tile(tmp_path):
             before = journal.path.stat().st_size
             msg = tile(i, n=20_000)
             journal.append(msg, i, centroids(i))
-            payload = sum(len(serialize_message(m)) for m in (msg, cells_message(centroids(i), None, msg),
-                                                              stations_message(None, None, msg)))
+            packed = packed_tile(msg)
+            payload = sum(len(serialize(m)) for m in (packed, cells_message(centroids(i), None, packed),
+                                                      stations_message(None, None, packed)))
             sizes.append(journal.path.stat().st_size - before - payload)
     # The first chunk also carries the schema (~1.5 kB of message definition) and the four channels.
     assert max(sizes[1:]) < 250, sizes
 
 
 # ------------------------------------------------------------------------------------------------ cut files
+@pytest.mark.slow
 def test_cut_at_every_boundary_and_inside_records(tmp_path):
     source = tmp_path / 'whole'
     write_journal(source, range(4), replaced=())
@@ -245,6 +248,8 @@ def test_torn_writes_of_a_power_loss(tmp_path):
 
 
 # ------------------------------------------------------------------------------------------------ kill -9
+@pytest.mark.slow
+@pytest.mark.multiprocess
 def test_kill_9_while_appending_loses_at_most_the_tile_in_flight(tmp_path):
     folder = tmp_path / 'killed'
     script = CHILD.format(test_dir=str(Path(__file__).parent), folder=str(folder))

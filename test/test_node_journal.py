@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import rclpy
 import yaml
 from nav_msgs.msg import Path as PathMsg
@@ -17,11 +18,12 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from conftest import wait_for
-from gdm_ros.stage1.corridor import keys_to_cells
+from gdm_ros.voxels import keys_to_cells
 from gdm_ros.ros.node import qos
-from gdm_ros.ros.journal.map_journal import MapJournal, current_tiles
+from gdm_ros.online.journal.map_journal import MapJournal, current_tiles
 from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2
 from gdm_ros.ros.messages.poses import to_path
+from gdm_ros.ros.node.journal import tile_message
 from node_helpers import node_script, straight_track
 
 
@@ -105,6 +107,8 @@ def _stop(proc: subprocess.Popen, sig: int) -> str:
     return err
 
 
+@pytest.mark.multiprocess
+@pytest.mark.slow
 def test_killed_node_restarts_on_its_journal(ros_context, ros_executor, tmp_path):
     journal = tmp_path / 'journal'
     params = _params(tmp_path, journal)
@@ -165,6 +169,8 @@ def test_killed_node_restarts_on_its_journal(ros_context, ros_executor, tmp_path
     assert _points(client.tiles[0])[:, 0].min() > restored_end - 10.0
 
 
+@pytest.mark.multiprocess
+@pytest.mark.slow
 def test_tiles_restored_from_the_journal_follow_a_later_loop_closure(ros_context, ros_executor, tmp_path):
     journal = tmp_path / 'journal'
     params = _params(tmp_path, journal)
@@ -202,6 +208,7 @@ def test_tiles_restored_from_the_journal_follow_a_later_loop_closure(ros_context
         np.testing.assert_allclose(replaced[stamp], points + [0.0, 1.5, 0.0], rtol=0, atol=1e-4)
 
 
+@pytest.mark.multiprocess
 def test_a_folder_that_is_not_a_journal_stops_the_start(tmp_path):
     journal = tmp_path / 'journal'
     journal.mkdir()
@@ -214,6 +221,7 @@ def test_a_folder_that_is_not_a_journal_stops_the_start(tmp_path):
     assert sorted(p.name for p in journal.iterdir()) == ['notes.txt']
 
 
+@pytest.mark.slow
 def test_a_node_in_process_journals_what_it_publishes_and_closes_the_journal_when_destroyed(
         ros_context, ros_executor, tmp_path):
     from rosbags.rosbag2 import Reader
@@ -233,5 +241,5 @@ def test_a_node_in_process_journals_what_it_publishes_and_closes_the_journal_whe
             '/imagined_map/tile_stations': 3}
     with MapJournal.open(tmp_path / 'journal') as journal:
         for got, sent in zip(journal.recovered, harness.tiles):
-            np.testing.assert_array_equal(_points(got.tile), _points(sent))
+            np.testing.assert_array_equal(_points(tile_message(got.tile)), _points(sent))
             assert got.stamp_ns == _stamp(sent)

@@ -1,4 +1,4 @@
-"""imagine_node's side of the map journal (:mod:`gdm_ros.ros.journal.map_journal`), parameter ``journal``.
+"""imagine_node's side of the map journal (:mod:`gdm_ros.online.journal.map_journal`), parameter ``journal``.
 
 At start the journal is opened (or created) and its tiles go back into the session (:meth:`OnlineSession.restore`):
 they count as made, so their cells are not imagined again, tile numbering goes on after them, and the node
@@ -9,6 +9,9 @@ never blocks the executor), replacements after a correction included. At shutdow
 A journal that fails while the node runs (disk full, the folder removed) is closed with one error line and the
 node goes on without it: losing the journal must not stop the map. A journal that cannot be opened stops the start
 (:class:`~gdm_ros.errors.JournalError`, one line), so that a restart never silently begins an empty map.
+
+The journal itself knows no ROS messages (its API is numpy); the conversions between its tiles and PointCloud2
+messages are here (:func:`tile_cloud`, :func:`tile_message`).
 """
 from __future__ import annotations
 
@@ -19,12 +22,13 @@ from typing import Any, Protocol
 import numpy as np
 from sensor_msgs.msg import PointCloud2
 
-from gdm_ros.errors import JournalError
+from gdm_ros.errors import JournalError, PointCloudError
+from gdm_ros.io.pointcloud2_cdr import CloudField, CloudMessage, columns
 from gdm_ros.online.jobs import MapUpdate
+from gdm_ros.online.journal.map_journal import MapJournal, TileCloud, current_tiles
 from gdm_ros.online.tile_records import RestoredTile, TileAnchor, TileRecord
 from gdm_ros.online.session import OnlineSession
-from gdm_ros.ros.journal.map_journal import MapJournal, current_tiles
-from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2
+from gdm_ros.ros.messages.pointcloud2 import stamp_to_ns, to_pointcloud2
 from gdm_ros.online.process_memory import release_freed_memory
 
 
@@ -96,9 +100,9 @@ class NodeJournal:
             if journal is None:
                 return
             try:
-                journal.append(msg, record.index, record.centroids, replaced, TileAnchor.of(record))
+                journal.append(tile_cloud(msg), record.index, record.centroids, replaced, TileAnchor.of(record))
                 return
-            except JournalError as exc:
+            except (JournalError, PointCloudError) as exc:
                 self._journal, failure = None, exc
         self._log.error(f'map journal stopped, the node goes on without it: {failure}')
         try:
@@ -119,8 +123,29 @@ class NodeJournal:
             self._log.error(f'could not close the map journal (the next start repairs it): {exc}')
 
 
-def _restored(stamp: int, msg: PointCloud2, keys: np.ndarray, anchor: TileAnchor | None) -> RestoredTile:
-    points, fields = from_pointcloud2(msg, ['confidence'])
+def tile_cloud(msg: PointCloud2) -> TileCloud:
+    """A tile message as the journal takes it: every point (none dropped), its confidence, frame and stamp.
+
+    Raises:
+        PointCloudError: the message is not a tile (no x, y, z or confidence, or an inconsistent layout).
+    """
+    cloud = CloudMessage(int(msg.header.stamp.sec), int(msg.header.stamp.nanosec), msg.header.frame_id,
+                         int(msg.height), int(msg.width),
+                         tuple(CloudField(f.name, int(f.offset), int(f.datatype), int(f.count)) for f in msg.fields),
+                         bool(msg.is_bigendian), int(msg.point_step), int(msg.row_step),
+                         np.frombuffer(memoryview(msg.data), dtype=np.uint8), bool(msg.is_dense))
+    values = columns(cloud, ('x', 'y', 'z', 'confidence'))
+    return TileCloud(np.stack([values['x'], values['y'], values['z']], axis=1), values['confidence'],
+                     msg.header.frame_id, stamp_to_ns(msg.header.stamp))
+
+
+def tile_message(tile: TileCloud) -> PointCloud2:
+    """A journal tile as the PointCloud2 the node published."""
+    return to_pointcloud2(tile.points, {'confidence': tile.confidence}, tile.frame_id, tile.stamp_ns)
+
+
+def _restored(stamp: int, tile: TileCloud, keys: np.ndarray, anchor: TileAnchor | None) -> RestoredTile:
+    points, confidence = tile.finite()
     if anchor is not None and int(anchor.counts.sum()) != len(points):
         anchor = None  # a point with a non-finite coordinate was dropped: the counts no longer say which is whose
-    return RestoredTile(stamp, points, fields['confidence'].astype(np.float32), keys, anchor)
+    return RestoredTile(stamp, points, confidence, keys, anchor)

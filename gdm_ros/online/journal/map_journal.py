@@ -6,15 +6,15 @@ on the same folder gets every complete tile back (:attr:`MapJournal.recovered`) 
 Layout: ``<folder>/<folder name>_0.mcap`` + ``<folder>/metadata.yaml``, a rosbag2 bag (metadata version 9) with
 four topics, all ``sensor_msgs/msg/PointCloud2`` in CDR:
 
-- ``/imagined_map/tile``: a new tile, the message as published (x y z confidence, float32);
+- ``/imagined_map/tile``: a new tile, the message as published (x y z confidence, float32: :class:`TileCloud`);
 - ``/imagined_map/tile_replaced``: a tile published again after a correction moved it; it replaces the tile of
   the same index (the journal keeps both: replay them in order and the last of an index wins);
 - ``/imagined_map/tile_cells``: the world cells the tile that follows it covers, one float64 x y z stage-1
-  centroid per cell (the cell of a centroid is ``gdm_ros.stage1.corridor.cell_keys(centroid, cell)``, ``cell`` is in
+  centroid per cell (the cell of a centroid is ``gdm_ros.voxels.cell_keys(centroid, cell)``, ``cell`` is in
   the journal record below) and the tile's points per centroid: what makes a restored tile count as made, so its
   cells are not imagined again;
 - ``/imagined_map/tile_stations``: the tile's stations with their stamps, which let a restored tile follow later
-  corrections (:mod:`gdm_ros.ros.journal.journal_cells` has both layouts).
+  corrections (:mod:`gdm_ros.online.journal.journal_cells` has both layouts).
 
 Rules: each tile is one mcap chunk (uncompressed, with its CRC) holding its cells message, its stations message
 and then its tile message (format 1 had no stations message; such a journal is read and rewritten in format 2);
@@ -35,6 +35,10 @@ as a write torn by a power loss leaves it) is repaired: its complete tiles are c
 atomically replaces it, and the report (:attr:`MapJournal.recovery`) says what was cut. A file that is not a map
 journal (another profile, topic or schema, a damaged record followed by more data, garbage) is refused with a
 :class:`~gdm_ros.errors.JournalError`, and nothing in the folder is changed. The folder is locked while open.
+
+No ROS here: the messages are written and read with :mod:`gdm_ros.io.pointcloud2_cdr`, and what the files declare to
+ROS tools (schema, QoS, type hash) is in :mod:`gdm_ros.online.journal.journal_schema`. The API takes and returns
+numpy arrays; imagine_node's side (:mod:`gdm_ros.ros.node.journal`) converts its messages.
 """
 from __future__ import annotations
 
@@ -47,27 +51,22 @@ from types import TracebackType
 from typing import IO, Any
 
 import numpy as np
-import yaml
 from mcap.writer import CompressionType, Writer
-from rclpy.serialization import serialize_message
-from rosbags.rosbag2.metadata import dump_qos_v9
-from sensor_msgs.msg import PointCloud2
 
-from gdm_ros.stage1.corridor import cell_keys
 from gdm_ros.errors import JournalError
+from gdm_ros.io.pointcloud2_cdr import serialize
+from gdm_ros.online.journal.journal_cells import (TileCloud, anchor_of, cells_message, decode_cells, decode_message,
+                                                  decode_stations, stations_message, packed_tile, tile_of)
+from gdm_ros.online.journal.journal_format import (CELLS_TOPIC, CHANNEL_QOS, LIBRARY, RECORD, REPLACED_TOPIC,
+                                                   STATIONS_TOPIC, TILE_TOPIC, TOPICS, VERSION, CutOff, JournalScan,
+                                                   bag_metadata, check_folder, lock_folder, read_tile_chunk,
+                                                   sync_folder, write_metadata)
+from gdm_ros.online.journal.journal_schema import MSGTYPE, SCHEMA_TEXT
 from gdm_ros.online.tile_records import TileAnchor
-from gdm_ros.ros.bags.bagio import typestore
-from gdm_ros.ros.journal.journal_cells import (anchor_of, cells_message, decode_cells, decode_message, decode_stations,
-                                       stations_message)
-from gdm_ros.ros.journal.journal_format import (CELLS_TOPIC, DUMPER, LIBRARY, MSGTYPE, QOS, RECORD, REPLACED_TOPIC,
-                                        STATIONS_TOPIC, TILE_TOPIC, TOPICS, VERSION, CutOff, JournalScan,
-                                        bag_metadata, check_folder, lock_folder, read_tile_chunk, sync_folder,
-                                        write_metadata)
-from gdm_ros.ros.messages.pointcloud2 import stamp_to_ns
+from gdm_ros.voxels import cell_keys
 
 __all__ = ['CELLS_TOPIC', 'REPLACED_TOPIC', 'STATIONS_TOPIC', 'TILE_TOPIC', 'JournalTile', 'MapJournal', 'Recovery',
-           'current_tiles']
-
+           'TileCloud', 'current_tiles']
 
 
 @dataclass(frozen=True)
@@ -101,37 +100,45 @@ class JournalTile:
         return read_tile_chunk(self.path, self.offset)
 
     @property
-    def tile(self) -> PointCloud2:
-        """The tile message as published (read from the file).
+    def tile(self) -> TileCloud:
+        """The tile as published, every point of it (read from the file).
 
         Raises:
             JournalError: the file changed since it was opened.
         """
-        return decode_message(self.path, self.index, self._messages()[2])
+        return tile_of(self.path, self.index, decode_message(self.path, self.index, self._messages()[2]))
 
     @property
     def centroids(self) -> np.ndarray:
-        """(G, 3) float64 stage-1 centroids, one per cell the tile covered (read from the file)."""
+        """(G, 3) float64 stage-1 centroids, one per cell the tile covered (read from the file).
+
+        Raises:
+            JournalError: the file changed since it was opened.
+        """
         return decode_cells(self.path, self.index, self._messages()[0])[0]
 
     @property
     def keys(self) -> np.ndarray:
-        """(G,) int64 cell keys of :attr:`centroids` (:func:`gdm_ros.stage1.corridor.cell_keys`), with the journal's
-        cell."""
-        return cell_keys(self.centroids, self.cell)
-
-    def read(self) -> tuple[PointCloud2, np.ndarray, TileAnchor | None]:
-        """``(tile message, cell keys, anchor or None)`` from one read of the file (what a restore needs of it).
+        """(G,) int64 cell keys of :attr:`centroids` (:func:`gdm_ros.voxels.cell_keys`), with the journal's
+        cell.
 
         Raises:
             JournalError: the file changed since it was opened.
         """
-        cells, stations, tile = self._messages()
-        msg = decode_message(self.path, self.index, tile)
+        return cell_keys(self.centroids, self.cell)
+
+    def read(self) -> tuple[TileCloud, np.ndarray, TileAnchor | None]:
+        """``(tile, cell keys, anchor or None)`` from one read of the file (what a restore needs of it).
+
+        Raises:
+            JournalError: the file changed since it was opened.
+        """
+        cells, stations, data = self._messages()
+        tile = tile_of(self.path, self.index, decode_message(self.path, self.index, data))
         centroids = decode_cells(self.path, self.index, cells)
         anchor = anchor_of(self.index, self.stamp_ns, centroids, decode_stations(self.path, self.index, stations),
-                           int(msg.width) * int(msg.height))
-        return msg, cell_keys(centroids[0], self.cell), anchor
+                           tile.width)
+        return tile, cell_keys(centroids[0], self.cell), anchor
 
     @property
     def topic(self) -> str:
@@ -226,12 +233,12 @@ class MapJournal:
         return journal
 
     # ------------------------------------------------------------------------------------------ writing
-    def append(self, tile: PointCloud2, index: int, centroids: np.ndarray, replaced: bool = False,
+    def append(self, tile: TileCloud, index: int, centroids: np.ndarray, replaced: bool = False,
                anchor: TileAnchor | None = None) -> None:
         """Append one tile; on return it is on disk (flushed, and fsynced when ``sync``).
 
         Args:
-            tile: the tile message as published.
+            tile: the tile as published (its points and confidence, frame and stamp).
             index: its tile index, 0 <= index < 2**32.
             centroids: (G, 3) the stage-1 centroids of the cells it covered (one per cell).
             replaced: it is published on ``imagined_map/tile_replaced`` (a correction moved it).
@@ -244,6 +251,10 @@ class MapJournal:
         """
         if self._writer is None:
             raise JournalError(self.folder, 'the journal is closed')
+        points, confidence = np.asarray(tile.points), np.asarray(tile.confidence)
+        if points.ndim != 2 or points.shape[1] != 3 or confidence.shape != (len(points),):
+            raise JournalError(self.folder, f'tile {index}: points must be (N, 3) and confidence (N,), got shapes '
+                                            f'{points.shape} and {confidence.shape}')
         centroids = np.asarray(centroids, dtype=np.float64)
         if centroids.ndim != 2 or centroids.shape[1] != 3 or not np.isfinite(centroids).all():
             raise JournalError(self.folder, f'centroids must be a finite (G, 3) array, got shape {centroids.shape}')
@@ -255,11 +266,16 @@ class MapJournal:
             raise JournalError(self.folder, f'tile {index}: {len(anchor.counts)} point counts for {len(centroids)} '
                                             f'centroids')
         log_time = max(time.time_ns(), self._last_log_time + 1)
-        cells = serialize_message(cells_message(centroids, None if anchor is None else anchor.counts, tile))
-        stations = serialize_message(stations_message(None if anchor is None else anchor.station_stamps,
-                                                      None if anchor is None else anchor.stations, tile))
         try:
-            self._write(int(index), log_time, (cells, stations, serialize_message(tile)), replaced, self.sync)
+            msg = packed_tile(tile)
+            cells = serialize(cells_message(centroids, None if anchor is None else anchor.counts, msg))
+            stations = serialize(stations_message(None if anchor is None else anchor.station_stamps,
+                                                  None if anchor is None else anchor.stations, msg))
+            data = serialize(msg)
+        except ValueError as exc:  # PointCloudError: a stamp or a value that does not fit the message
+            raise JournalError(self.folder, f'tile {index} cannot be written: {exc}') from None
+        try:
+            self._write(int(index), log_time, (cells, stations, data), replaced, self.sync)
         except OSError as exc:
             self._abandon()
             raise JournalError(self.path, f'appending tile {index} failed ({exc}); the journal is closed') from exc
@@ -363,11 +379,10 @@ class MapJournal:
         writer = Writer(stream, chunk_size=sys.maxsize, compression=CompressionType.NONE)
         writer.start(profile='ros2', library=LIBRARY)
         writer.add_metadata(RECORD, {'version': VERSION, 'cell': repr(self.cell)})
-        msgdef, _ = typestore().generate_msgdef(MSGTYPE, ros_version=2)
-        schema = writer.register_schema(MSGTYPE, 'ros2msg', msgdef.encode())
+        schema = writer.register_schema(MSGTYPE, 'ros2msg', SCHEMA_TEXT.encode())
         for topic in TOPICS:
-            qos = yaml.dump(dump_qos_v9(QOS[topic]), Dumper=DUMPER, default_flow_style=False).strip()
-            self._channels[topic] = writer.register_channel(topic, 'cdr', schema, {'offered_qos_profiles': qos})
+            self._channels[topic] = writer.register_channel(topic, 'cdr', schema,
+                                                            {'offered_qos_profiles': CHANNEL_QOS[topic]})
         return writer
 
     def _copy(self) -> Recovery:
@@ -411,5 +426,5 @@ def _checked(path: Path, index: int, cells: bytes, stations: bytes | None, tile:
     decode_stations(path, index, stations)
     msg = decode_message(path, index, tile)
     if stations is None:
-        stations = serialize_message(stations_message(None, None, msg))
-    return stamp_to_ns(msg.header.stamp), stations
+        stations = serialize(stations_message(None, None, msg))
+    return msg.stamp_ns, stations

@@ -1,5 +1,6 @@
-"""The on-disk format of the map journal (:mod:`gdm_ros.ros.journal.map_journal`): its names, its metadata.yaml, what a
-journal folder may hold, and the reader that checks a journal file record by record and finds where a crash cut it.
+"""The on-disk format of the map journal (:mod:`gdm_ros.online.journal.map_journal`): its names, its metadata.yaml,
+what a journal folder may hold, and the reader that checks a journal file record by record and finds where a crash
+cut it.
 
 The reader frames the top-level mcap records itself (opcode, length, body) and parses each with the ``mcap``
 package's record classes, because it must tell apart the two ways a file can end early: inside a record (the file
@@ -23,17 +24,15 @@ from mcap.data_stream import ReadDataStream
 from mcap.exceptions import McapError
 from mcap.records import Channel, Chunk, Header, Message, Metadata, Schema
 from mcap.stream_reader import breakup_chunk
-from rosbags.rosbag2.metadata import dump_qos_v9
 
 from gdm_ros.errors import JournalError
-from gdm_ros.ros.bags.bagio import make_qos, typestore
+from gdm_ros.online.journal.journal_schema import MSGTYPE, QOS_KEEP_ALL, QOS_KEEP_LAST_10, TYPE_HASH, offered_qos
 
 TILE_TOPIC: Final = '/imagined_map/tile'
 REPLACED_TOPIC: Final = '/imagined_map/tile_replaced'
 CELLS_TOPIC: Final = '/imagined_map/tile_cells'
 STATIONS_TOPIC: Final = '/imagined_map/tile_stations'
 TOPICS: Final = (TILE_TOPIC, REPLACED_TOPIC, CELLS_TOPIC, STATIONS_TOPIC)
-MSGTYPE: Final = 'sensor_msgs/msg/PointCloud2'
 RECORD: Final = 'gdm_ros.map_journal'  # the mcap Metadata record (and metadata.yaml custom_data prefix)
 VERSION: Final = '2'  # 2: a stations message in each tile's chunk, points per centroid in its cells message
 READABLE: Final = ('1', '2')  # a journal of format 1 is read (its tiles never follow corrections) and rewritten
@@ -42,12 +41,12 @@ LIBRARY: Final = f'gdm_ros map journal {VERSION}'
 _MAGIC: Final = b'\x89MCAP0\r\n'
 _OP_HEADER, _OP_CHUNK, _OP_MESSAGE_INDEX, _OP_METADATA, _OP_DATA_END = 0x01, 0x06, 0x07, 0x0C, 0x0F
 _MAX_RECORD: Final = 1 << 32  # larger length fields are damage, not a tile
-#: Each topic's QoS as the node publishes it (gdm_ros.ros.node.qos.TILE; tile_replaced: TILE_REPLACED, keep all), so
-#: that a player of the journal offers the same: a burst of replacements replayed on keep-last-10 loses tiles.
-QOS: Final = {TILE_TOPIC: [make_qos('reliable', 'volatile', 10)],
-              REPLACED_TOPIC: [make_qos('reliable', 'volatile', None)],
-              CELLS_TOPIC: [make_qos('reliable', 'volatile', 10)],
-              STATIONS_TOPIC: [make_qos('reliable', 'volatile', 10)]}
+#: Topics recorded with a keep-all QoS: the node publishes tile_replaced so (gdm_ros.ros.node.qos.TILE_REPLACED), and
+#: a player of the journal offers what the bag records: a burst of replacements replayed on keep-last-10 loses
+#: tiles. The others are reliable, volatile, keep last 10, as the node's tiles (gdm_ros.ros.node.qos.TILE).
+KEEP_ALL: Final = frozenset({REPLACED_TOPIC})
+#: The ``offered_qos_profiles`` metadata string of each topic's mcap channel.
+CHANNEL_QOS: Final = {topic: QOS_KEEP_ALL if topic in KEEP_ALL else QOS_KEEP_LAST_10 for topic in TOPICS}
 # libyaml when PyYAML has it: the pure-Python emitter takes tens of milliseconds for one metadata.yaml
 DUMPER: Final = getattr(yaml, 'CSafeDumper', yaml.SafeDumper)
 _LOADER: Final = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
@@ -274,8 +273,8 @@ def bag_metadata(file_name: str, counts: dict[str, int], first: int, last: int, 
     total = sum(counts.values())
     start, duration = (first, last - first) if total else (0, 0)
     topics = [{'topic_metadata': {'name': topic, 'type': MSGTYPE, 'serialization_format': 'cdr',
-                                  'offered_qos_profiles': dump_qos_v9(QOS[topic]),
-                                  'type_description_hash': typestore().hash_rihs01(MSGTYPE)},
+                                  'offered_qos_profiles': offered_qos(topic in KEEP_ALL),
+                                  'type_description_hash': TYPE_HASH},
                'message_count': counts.get(topic, 0)} for topic in TOPICS]
     return {'rosbag2_bagfile_information': {
         'version': 9, 'storage_identifier': 'mcap', 'relative_file_paths': [file_name],
