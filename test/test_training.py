@@ -14,7 +14,10 @@ from gdm_ros.stage2.schedulers import NoiseSchedule
 from gdm_ros.errors import CheckpointError
 from gdm_ros.stage2.losses import diffusion_loss
 from gdm_ros.stage2.network import build_model
-from gdm_ros.training.loop import BlockArrays, TrainingData, WeightAverage, snapshot_path, train
+from gdm_ros.training.averaging import WeightAverage
+from gdm_ros.training.crops import BlockArrays, TrainingData
+from gdm_ros.training.loop import train
+from gdm_ros.training.state import snapshot_path
 
 
 def synth_block(seed: int, length: float = 30.0, n: int = 6000) -> BlockArrays:
@@ -31,10 +34,14 @@ def synth_block(seed: int, length: float = 30.0, n: int = 6000) -> BlockArrays:
 
 
 def tiny_config(**train) -> GdmConfig:
+    # the paper's plain eps network without a cell prior, saving the last weights: small and fast; a test turns on
+    # what it checks (the defaults are the shipped recipe)
     t = {'iterations': 30, 'log_every': 5, 'checkpoint_every': 10, 'batch_blocks': 2, 'crop_length': 8,
-         'width_variants': 2, 'sparse_per_block': 40}
+         'width_variants': 2, 'sparse_per_block': 40, 'learning_rate': 1e-3, 'loss_weighting': 'uniform',
+         'ema_decay': 0.0, 'max_seconds': 0.0}
     t.update(train)
-    return config_from_dict({'model': {'hidden': 16, 'grid_channels': 8, 'grid_layers': 2},
+    return config_from_dict({'model': {'hidden': 16, 'grid_channels': 8, 'grid_layers': 2, 'preconditioning': 'none',
+                                       'height_bands': [], 'structure_latent': False},
                              'corridor': {'width': 8.0, 'width_max': 10.0}, 'train': t})
 
 
@@ -53,13 +60,16 @@ def data():
     return TrainingData([synth_block(0), synth_block(1)], tiny_config())
 
 
-def test_loss_is_mse_plus_weighted_moment_penalties():
+def test_loss_is_the_noise_mse_and_a_weight_changes_only_the_total():
     eps = torch.randn(1000, 3)
     hat = 0.5 * eps + 0.2
-    parts = diffusion_loss(hat, eps, 5.0)
-    expected = torch.mean((hat - eps) ** 2) + 5.0 * (hat.mean() ** 2 + (hat.std() - 1) ** 2)
-    torch.testing.assert_close(parts.total, expected)
-    assert diffusion_loss(eps, eps, 5.0).mse == 0.0
+    parts = diffusion_loss(hat, eps)
+    torch.testing.assert_close(parts.total, torch.mean((hat - eps) ** 2))
+    weight = torch.rand(1000, 1)
+    weighted = diffusion_loss(hat, eps, weight=weight)
+    torch.testing.assert_close(weighted.total, torch.mean(weight * (hat - eps) ** 2))
+    assert weighted.mse == parts.mse
+    assert diffusion_loss(eps, eps).mse == 0.0
 
 
 def test_training_lowers_the_loss_on_a_tiny_set(data, tmp_path, one_thread):
@@ -69,7 +79,7 @@ def test_training_lowers_the_loss_on_a_tiny_set(data, tmp_path, one_thread):
 
     def held_out_mse(model) -> float:
         with torch.no_grad():
-            return diffusion_loss(model.eval()(batch), eps, cfg.train.reg_weight).mse
+            return diffusion_loss(model.eval()(batch), eps).mse
 
     torch.manual_seed(cfg.train.seed)
     before = held_out_mse(build_model(cfg.model))  # train() starts from these same initial weights

@@ -43,7 +43,7 @@ def load_training_blocks(folder: Path) -> tuple[list, dict]:
         GdmError: the folder holds no block or a block cannot be read.
     """
     from gdm_ros.datasets.blocks import list_blocks, load_block
-    from gdm_ros.training.loop import BlockArrays
+    from gdm_ros.training.crops import BlockArrays
 
     files = list_blocks(folder)
     if not files:
@@ -70,7 +70,8 @@ def main(argv: list[str] | None = None) -> int:
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     cfg = load_config(args.config)
-    from gdm_ros.training.loop import TrainingData, train
+    from gdm_ros.training.crops import TrainingData
+    from gdm_ros.training.loop import train
     blocks, recipe = load_training_blocks(args.blocks)
     recipe['config_file'] = str(args.config) if args.config else None
     data = TrainingData(blocks, cfg, seed=cfg.train.seed)

@@ -3,8 +3,7 @@
 A checkpoint is one ``torch.save`` file holding a dict::
 
     format: 'gdm_ros-checkpoint'   version: FORMAT_VERSION
-    config: GdmConfig.to_dict() of the training run (the model section rebuilds the network; files written before
-        the schedule/sampling split hold a diffusion section, which :func:`gdm_ros.config.config_from_dict` maps)
+    config: GdmConfig.to_dict() of the training run (the model section rebuilds the network)
     state_dict: the network weights (with ``train.ema_decay`` > 0: the moving average of the trained ones)
     meta: plain data, e.g. {'recipe': {...data...}, 'git_commit': ..., 'iteration': ..., 'loss': ...}
     train_state: optional optimiser / RNG state for resuming, and under 'model' the trained weights of a run with
