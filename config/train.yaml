@@ -1,7 +1,8 @@
 # Training configuration of the shipped checkpoint gdm_ros/resources/gdm_default.pt (make train):
 #   gdm_train --blocks data/blocks/2013_05_28_drive_0000_sync --config config/train.yaml \
 #       --out gdm_ros/resources/gdm_default.pt --threads 1
-# Keys not given take the defaults of gdm_ros/config.py; the checkpoint stores the full resolved config.
+# The defaults of gdm_ros/config.py are this recipe (test/test_config.py holds this file, GdmConfig() and the config
+# the checkpoint stores equal); the keys are listed here for their reasons.
 # The corridor section is stage 1 as run on every training block to make its groups (Mode 3 from sparse
 # returns sampled from the block, plus Mode 1 for a share of the crops); ground_offset comes from each block.
 # One torch thread: the run is then bitwise reproducible (two threads were not faster for this small network).
@@ -44,11 +45,11 @@ train:
   learning_rate: 0.002
   min_learning_rate: 0.0001
   grad_clip: 1.0
-  # r of the paper is 5 (the default is 0, as here); measured here it ruins sampling: the batch-wide std(eps_hat) = 1 penalty makes the
-  # network inflate its predictions where noise is not predictable (low t: MSE 1.2-1.3, worse than predicting 0),
-  # and DDIM-10 maps of block 5 after 1000 iterations had 99 % of their points > 3 m above the road
-  # (Chamfer 5.9 m vs 4.48 m for the centroids); with r = 0, 300 iterations already gave 3.99 m.
-  reg_weight: 0.0
+  # No mean/std regulariser (r of the paper, 5 there; gdm_ros/stage2/losses.py): measured here it ruins sampling: the
+  # batch-wide std(eps_hat) = 1 penalty makes the network inflate its predictions where noise is not predictable
+  # (low t: MSE 1.2-1.3, worse than predicting 0), and DDIM-10 maps of block 5 after 1000 iterations had 99 % of
+  # their points > 3 m above the road (Chamfer 5.9 m vs 4.48 m for the centroids); with r = 0, 300 iterations
+  # already gave 3.99 m.
   # The noise MSE weighted by (r / data_std)^2, i.e. the MSE of the edm network output: with the plain noise MSE
   # the output is hardly trained at high noise, where it alone sets the x0 estimate the first DDIM steps follow
   # (benchmarks/model/README.md, last section).

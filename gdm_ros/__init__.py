@@ -7,8 +7,8 @@ console scripts (:mod:`.cli`) and everything that imports ROS (:mod:`.ros`). Eac
 it may import (test/test_layers.py holds the code to it). The flat modules are the leaves every layer shares:
 
 `errors` may import: nothing
-`config` may import: errors, config_legacy
-`config_legacy` may import: errors
+`config` may import: errors, config_fields
+`config_fields` may import: errors
 `voxels` may import: errors
 `metrics` may import: errors, voxels, stage1
 `provenance` may import: nothing

@@ -4,38 +4,22 @@ A YAML file (or a dict) is turned into a frozen :class:`GdmConfig` once, at the 
 and the sections are passed down as plain arguments. Nothing below the edge reads a dict. Unknown keys, wrong
 types and out-of-range values raise :class:`~gdm_ros.errors.ConfigError` naming the dotted key.
 
-Each field may carry ``metadata`` with ``range=(lo, hi)`` (inclusive, either end may be None) and/or
-``choices=(...)``; :func:`validate` enforces them, so adding a field with its bounds is a one-line change.
-
-Dicts in the layout of earlier releases (configs and the configs stored in checkpoints) are upgraded first by
-:func:`gdm_ros.config_legacy.upgrade`.
+Each field is declared with its bounds (``lo``/``hi``, ``choices``) and checked by the engine of
+:mod:`gdm_ros.config_fields`; the constraints between fields are :func:`_check_cross_field`'s. The defaults are
+the recipe of the shipped checkpoint (config/train.yaml; test/test_config.py holds the three equal).
 """
 from __future__ import annotations
 
 import dataclasses
-import types
-import typing
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from gdm_ros.config_legacy import upgrade
+from gdm_ros import config_fields
+from gdm_ros.config_fields import option as _f
 from gdm_ros.errors import ConfigError
-
-
-def _f(default: Any, *, lo: float | None = None, hi: float | None = None,
-       choices: tuple | None = None, doc: str = '') -> Any:
-    """A dataclass field with validation metadata."""
-    meta: dict[str, Any] = {'doc': doc}
-    if lo is not None or hi is not None:
-        meta['range'] = (lo, hi)
-    if choices is not None:
-        meta['choices'] = choices
-    if isinstance(default, (list, dict)):
-        return field(default_factory=lambda: type(default)(default), metadata=meta)
-    return field(default=default, metadata=meta)
 
 
 @dataclass(frozen=True)
@@ -106,24 +90,20 @@ class ModelConfig:
     grid_channels: int = _f(48, lo=1, hi=4096, doc='channels of the corridor-grid convolution')
     grid_layers: int = _f(8, lo=0, hi=64, doc='residual dilated 3x3 blocks on the grid; 0: no cross-group context')
     time_embed: int = _f(32, lo=2, hi=4096)
-    preconditioning: str = _f('none', choices=('none', 'edm'),
+    preconditioning: str = _f('edm', choices=('none', 'edm'),
                               doc="none: the network sees x_t and predicts eps (paper); edm: Karras et al.'s "
                                   'input/skip/output scaling per axis from data_std (gdm_ros/stage2/network.py)')
-    data_std: tuple[float, float, float] = _f((0.33, 0.33, 6.0),
+    data_std: tuple[float, float, float] = _f((0.33, 0.33, 3.0),
                                               doc='[m] spread of clean group offsets (along, left, up), for edm')
-    height_bands: tuple[float, ...] = _f((), doc='[m above the road] edges of the height bands of the cell prior '
-                                                 '(gdm_ros/stage2/cell_prior.py): each point draws a band from its '
-                                                 'cell\'s predicted shares and is denoised inside it; (): no '
-                                                 'prior (the network of earlier releases)')
+    height_bands: tuple[float, ...] = _f((0.5, 3.0, 10.0),
+                                         doc='[m above the road] edges of the height bands of the cell prior '
+                                             '(gdm_ros/stage2/cell_prior.py): each point draws a band from its '
+                                             'cell\'s predicted shares and is denoised inside it; (): no prior')
     prior_channels: int = _f(32, lo=1, hi=4096, doc='channels of the cell prior\'s grid convolution')
     prior_layers: int = _f(4, lo=0, hi=64, doc='residual dilated 3x3 blocks of the cell prior')
-    structure_latent: bool = _f(False, doc='the cell prior also decides per cell, drawn once, whether it holds any '
-                                           'structure (a point above the first band edge) or only road; the band '
-                                           'shares and point rate are then those of the drawn kind')
-    prior_reach: int = _f(0, lo=0, hi=10_000, doc='[stations] the cell prior also sees, per band, the sparse '
-                                                 'returns within 2 m of the path this many stations each way '
-                                                 '(gdm_ros/stage2/cell_prior.py path_strip_hints); 0: only those in '
-                                                 'the cell')
+    structure_latent: bool = _f(True, doc='the cell prior also decides per cell, drawn once, whether it holds any '
+                                          'structure (a point above the first band edge) or only road; the band '
+                                          'shares and point rate are then those of the drawn kind')
     device: str = _f('cpu', doc="torch device, e.g. 'cpu' or 'cuda:0'")
     num_threads: int = _f(0, lo=0, hi=1024, doc='torch intra-op threads; 0 keeps torch default')
 
@@ -132,26 +112,23 @@ class ModelConfig:
 class TrainConfig:
     """Training of the denoiser."""
 
-    iterations: int = _f(3000, lo=1, hi=10_000_000)
+    iterations: int = _f(1000, lo=1, hi=10_000_000)
     batch_blocks: int = _f(4, lo=1, hi=1024, doc='crops (each at its own timestep) per optimiser step')
     crop_length: int = _f(40, lo=1, hi=100_000, doc='stations (metres of path) per training crop')
-    learning_rate: float = _f(1e-3, lo=1e-8, hi=10.0)
+    learning_rate: float = _f(2e-3, lo=1e-8, hi=10.0)
     min_learning_rate: float = _f(1e-4, lo=0.0, hi=10.0, doc='end of the cosine decay of the learning rate')
     grad_clip: float = _f(1.0, lo=0.0, hi=1e6, doc='max gradient norm; 0: no clipping')
-    reg_weight: float = _f(0.0, lo=0.0, hi=1000.0,
-                           doc='r of the paper (5 there): weight of the mean/std regulariser; 0, as the shipped '
-                               'recipe: r = 5 ruined sampling here (config/train.yaml)')
-    loss_weighting: str = _f('uniform', choices=('uniform', 'preconditioned'),
+    loss_weighting: str = _f('preconditioned', choices=('uniform', 'preconditioned'),
                              doc='uniform: the noise MSE of the paper; preconditioned: the MSE of the edm network '
                                  'output (needs model.preconditioning = edm; gdm_ros/stage2/network.py loss_weight)')
     sparse_per_block: int = _f(50, lo=1, hi=1_000_000, doc='Mode 3 returns sampled per block for the widths')
     width_variants: int = _f(4, lo=1, hi=1000, doc='Mode 3 corridors (sparse draws) prepared per block')
     mode1_fraction: float = _f(0.2, lo=0.0, hi=1.0, doc='share of crops on the fixed Mode 1 corridor')
-    max_seconds: float = _f(0.0, lo=0.0, hi=1e9, doc='stop after this wall time [s]; 0: no limit')
+    max_seconds: float = _f(5000.0, lo=0.0, hi=1e9, doc='stop after this wall time [s]; 0: no limit')
     seed: int = _f(0, lo=0)
-    log_every: int = _f(50, lo=1)
-    checkpoint_every: int = _f(500, lo=1)
-    ema_decay: float = _f(0.0, lo=0.0, hi=0.99999,
+    log_every: int = _f(100, lo=1)
+    checkpoint_every: int = _f(250, lo=1)
+    ema_decay: float = _f(0.999, lo=0.0, hi=0.99999,
                           doc='the saved weights are an exponential moving average of the trained ones with this '
                               'decay per iteration (warmed up as min(decay, (1 + it) / (10 + it))); 0: the last '
                               'weights')
@@ -167,8 +144,10 @@ class ImagineConfig:
     """The generation pipeline (stage 1 + stage 2) as ``imagine`` runs it."""
 
     points_per_meter: float = _f(333.3, lo=1.0, hi=100000.0, doc='output density (paper: 50,000 per 150 m)')
-    tile_length: float = _f(150.0, lo=5.0, hi=100000.0, doc='path length generated per tile [m]')
-    tile_margin: float = _f(20.0, lo=0.0, hi=1000.0, doc='context generated past each tile end [m]')
+    chunk_length: float = _f(150.0, lo=5.0, hi=100000.0,
+                             doc='path length generated per pipeline tile (gdm_ros/pipeline/tiles.py) [m]; the '
+                                 'node\'s tiles are node.tile_length')
+    chunk_margin: float = _f(20.0, lo=0.0, hi=1000.0, doc='context generated past each pipeline tile end [m]')
     seed: int = _f(0, lo=0)
     sparse_constraint: bool = _f(True, doc='Mode 3: keep groups that hold a sparse return through it')
 
@@ -243,7 +222,7 @@ class NodeConfig:
 
 @dataclass(frozen=True)
 class VehicleConfig:
-    """The vehicle that drove the path: the volume it swept is known to be free (plausibility, issue 13)."""
+    """The vehicle that drove the path: the volume it swept is known to be free (plausibility)."""
 
     half_width: float = _f(1.5, lo=0.1, hi=10.0, doc='half of the vehicle width: the swept volume reaches this '
                                                     'far either side of the path [m]')
@@ -266,88 +245,16 @@ class GdmConfig:
 
     def to_dict(self) -> dict[str, Any]:
         """Plain nested dict (tuples as lists), the inverse of :func:`config_from_dict`."""
-        return _to_plain(dataclasses.asdict(self))
+        return config_fields.to_plain(dataclasses.asdict(self))
 
     def replace(self, **sections: Any) -> 'GdmConfig':
         """A copy with whole sections replaced, e.g. ``cfg.replace(corridor=new_corridor)``."""
         return dataclasses.replace(self, **sections)
 
 
-def _to_plain(value: Any) -> Any:
-    if isinstance(value, dict):
-        return {k: _to_plain(v) for k, v in value.items()}
-    if isinstance(value, (tuple, list)):
-        return [_to_plain(v) for v in value]
-    return value
-
-
-def _coerce(key: str, annotation: Any, value: Any) -> Any:
-    """Check ``value`` against a field annotation; ints are accepted where floats are expected."""
-    origin = typing.get_origin(annotation)
-    if annotation is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(key, f'expected true or false, got {value!r}')
-        return value
-    if annotation is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ConfigError(key, f'expected an integer, got {value!r}')
-        return value
-    if annotation is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(key, f'expected a number, got {value!r}')
-        return float(value)
-    if annotation is str:
-        if not isinstance(value, str):
-            raise ConfigError(key, f'expected a string, got {value!r}')
-        return value
-    if origin is tuple:
-        args = typing.get_args(annotation)
-        if len(args) == 2 and args[1] is Ellipsis:  # tuple[X, ...]: any length
-            if not isinstance(value, (list, tuple)):
-                raise ConfigError(key, f'expected a list, got {value!r}')
-            return tuple(_coerce(f'{key}[{i}]', args[0], v) for i, v in enumerate(value))
-        if not isinstance(value, (list, tuple)) or len(value) != len(args):
-            raise ConfigError(key, f'expected a list of {len(args)} values, got {value!r}')
-        return tuple(_coerce(f'{key}[{i}]', a, v) for i, (a, v) in enumerate(zip(args, value)))
-    if origin in (typing.Union, types.UnionType):
-        errors = []
-        for arg in typing.get_args(annotation):
-            if arg is type(None):
-                if value is None:
-                    return None
-                continue
-            try:
-                return _coerce(key, arg, value)
-            except ConfigError as exc:
-                errors.append(exc.reason)
-        raise ConfigError(key, '; '.join(errors) or f'unexpected value {value!r}')
-    raise ConfigError(key, f'unsupported field type {annotation!r}')  # pragma: no cover - programming error
-
-
-def _build(cls: type, data: Any, prefix: str) -> Any:
-    if data is None:
-        data = {}
-    if not isinstance(data, dict):
-        raise ConfigError(prefix or '<root>', f'expected a mapping, got {type(data).__name__}')
-    hints = typing.get_type_hints(cls)
-    known = {f.name: f for f in dataclasses.fields(cls)}
-    for key in data:
-        if key not in known:
-            where = f'{prefix}.{key}' if prefix else str(key)
-            raise ConfigError(where, f'unknown key (known: {", ".join(sorted(known))})')
-    kwargs = {}
-    for name, value in data.items():
-        key = f'{prefix}.{name}' if prefix else name
-        annotation = hints[name]
-        if isinstance(annotation, type) and dataclasses.is_dataclass(annotation):
-            kwargs[name] = _build(annotation, value, key)
-        else:
-            kwargs[name] = _coerce(key, annotation, value)
-    return validate(cls(**kwargs), prefix)
-
-
 def validate(section: Any, prefix: str = '') -> Any:
-    """Check every field of a config dataclass against its ``range``/``choices`` metadata.
+    """Check every field of a config section (or a whole :class:`GdmConfig`) against its bounds and the
+    constraints between fields.
 
     Returns:
         The same object, for chaining.
@@ -355,34 +262,17 @@ def validate(section: Any, prefix: str = '') -> Any:
     Raises:
         ConfigError: naming the first offending dotted key.
     """
-    for f in dataclasses.fields(section):
-        value = getattr(section, f.name)
-        key = f'{prefix}.{f.name}' if prefix else f.name
-        if dataclasses.is_dataclass(value):
-            validate(value, key)
-            continue
-        choices = f.metadata.get('choices')
-        if choices is not None and value not in choices:
-            raise ConfigError(key, f'{value!r} is not one of {list(choices)}')
-        # No setting means anything by NaN or +-inf, and NaN passes every range test (it fails every comparison):
-        # refuse them in every number, also those without a range and inside lists (e.g. sampling.clip_vertical).
-        for k, item in enumerate(value if isinstance(value, tuple) else (value,)):
-            if isinstance(item, float) and not abs(item) < float('inf'):
-                where = f'{key}[{k}]' if isinstance(value, tuple) else key
-                raise ConfigError(where, f'{item!r} is not a finite number')
-        bounds = f.metadata.get('range')
-        if bounds is not None:
-            lo, hi = bounds
-            if (lo is not None and value < lo) or (hi is not None and value > hi):
-                raise ConfigError(key, f'{value!r} is outside [{lo}, {hi}]')
-    _check_cross_field(section, prefix)
-    return section
+    return config_fields.validate(section, prefix, _check_cross_field)
 
 
 def _check_cross_field(section: Any, prefix: str) -> None:
-    """Constraints between fields of one section."""
+    """Constraints between fields of one section (the ``cross_check`` of :mod:`gdm_ros.config_fields`).
+
+    Raises:
+        ConfigError: naming the offending dotted key.
+    """
     def key(name: str) -> str:
-        return f'{prefix}.{name}' if prefix else name
+        return config_fields.dotted(prefix, name)
 
     if isinstance(section, CorridorConfig):
         lo, hi = section.width_range
@@ -413,16 +303,10 @@ def _check_cross_field(section: Any, prefix: str) -> None:
 def config_from_dict(data: dict[str, Any] | None) -> GdmConfig:
     """Build and validate a :class:`GdmConfig` from a nested dict; missing keys take defaults.
 
-    The layout of earlier releases (a ``diffusion`` section, retired options at their inert values, as the shipped
-    checkpoint stores its config) is upgraded first; a retired option that changed behaviour is an error that
-    says what to do.
-
     Raises:
-        ConfigError: unknown key, wrong type, out-of-range value or retired option.
+        ConfigError: unknown key, wrong type or out-of-range value.
     """
-    if isinstance(data, dict):
-        data = upgrade(data, {f.name for f in dataclasses.fields(ScheduleConfig)})
-    return _build(GdmConfig, data, '')
+    return config_fields.build(GdmConfig, data, '', _check_cross_field)
 
 
 def load_config(path: str | Path | None = None) -> GdmConfig:
@@ -446,5 +330,9 @@ def load_config(path: str | Path | None = None) -> GdmConfig:
 
 
 def section_from_dict(cls: type, data: dict[str, Any], prefix: str = '') -> Any:
-    """Build one section (e.g. :class:`NodeConfig` from ROS parameters) with the same checks."""
-    return _build(cls, data, prefix)
+    """Build one section (e.g. :class:`NodeConfig` from ROS parameters) with the same checks.
+
+    Raises:
+        ConfigError: unknown key, wrong type or out-of-range value, naming the dotted key.
+    """
+    return config_fields.build(cls, data, prefix, _check_cross_field)

@@ -7,20 +7,20 @@ import numpy as np
 import pytest
 import torch
 
-from gdm_ros.stage2.cell_prior import (STRIP_HALF_WIDTH, CellEstimate, PriorBatch, PriorOutput, band_bounds,
-                                       band_labels, draw_labels, gather, path_strip_hints, prior_loss,
-                                       reallocate_points, scatter_mean, sparse_hints)
+from gdm_ros.stage2.cell_prior import (CellEstimate, PriorBatch, PriorOutput, band_bounds, band_labels, draw_labels,
+                                       gather, prior_loss, reallocate_points, scatter_mean, sparse_hints)
 from gdm_ros.training.checkpoints import load_checkpoint, save_checkpoint
 from gdm_ros.config import SamplingConfig, config_from_dict
 from gdm_ros.stage1.corridor import build_corridor
 from gdm_ros.stage2.denoising import denoise_groups
 from gdm_ros.stage2.denoiser import BandedDenoiser, TrainedDenoiser
 from gdm_ros.stage2.schedulers import NoiseSchedule
-from gdm_ros.errors import ConfigError, GdmError
+from gdm_ros.errors import CheckpointError, ConfigError, GdmError
 from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.stage2.network import GroupBatch, build_model
 from gdm_ros.stage1.paths import resample_path
-from gdm_ros.training.loop import TrainingData, train
+from gdm_ros.training.crops import TrainingData
+from gdm_ros.training.loop import train
 
 from test_training import synth_block, tiny_config
 
@@ -48,25 +48,6 @@ def test_sparse_hints_mark_the_band_of_each_return_in_its_cell():
     expected = np.zeros((3, 3), dtype=np.float32)
     expected[2, 0] = expected[0, 2] = expected[2, 1] = 1.0
     np.testing.assert_array_equal(hints, expected)
-
-
-def test_path_strip_hints_count_the_returns_beside_the_path_within_reach_of_each_station():
-    assert STRIP_HALF_WIDTH == 2.0
-    stations, lateral = np.meshgrid(np.arange(10), np.arange(-5, 6), indexing='ij')
-    cell = np.stack([stations.ravel() + 7, lateral.ravel()], 1)      # stations need not start at 0
-    hints = np.zeros((len(cell), 3), dtype=np.float32)
-    at = {(s, j): k for k, (s, j) in enumerate(cell.tolist())}
-    hints[at[(12, 1)], 2] = 1.0      # a high return 1 m beside the path at station 12
-    hints[at[(13, -2)], 2] = 1.0     # another, 2 m to the right (the strip's edge), one station on
-    hints[at[(9, 3)], 0] = 1.0       # a road return 3 m out: beyond the strip
-    out = path_strip_hints(hints, cell, cell[:, 1].astype(float), reach=2)
-    assert out.shape == hints.shape and out.dtype == np.float32
-    expected = np.zeros(10)
-    expected[12 - 7 - 2:12 - 7 + 3] += 1.0
-    expected[13 - 7 - 2:13 - 7 + 3] += 1.0
-    np.testing.assert_allclose(out[:, 2], 1.0 - np.exp(-expected[cell[:, 0] - 7]), rtol=1e-6)
-    assert not out[:, :2].any()
-    assert not path_strip_hints(hints, cell, cell[:, 1].astype(float), reach=0)[:, 2][cell[:, 0] == 11].any()
 
 
 def test_scatter_mean_averages_shared_cells_and_gather_reads_them_back():
@@ -206,7 +187,6 @@ class _BandOracle:
         self.receptive_field = 0
         self.device = torch.device('cpu')
         self.height_bands = EDGES
-        self.prior_reach = 0
 
     def predict_noise(self, batch: GroupBatch) -> torch.Tensor:
         assert batch.band is not None
@@ -248,18 +228,17 @@ def test_sampler_reallocates_points_and_keeps_each_in_its_band():
     assert contrast[0] < contrast[1] < contrast[2]
 
 
-@pytest.mark.parametrize('structure, reach', [(False, 0), (True, 0), (True, 5)])
-def test_banded_training_saves_a_checkpoint_whose_prior_samples(tmp_path, one_thread, structure, reach):
+@pytest.mark.parametrize('structure', [False, True])
+def test_banded_training_saves_a_checkpoint_whose_prior_samples(tmp_path, one_thread, structure):
     cfg = banded_config(iterations=4, checkpoint_every=4)
-    cfg = cfg.replace(model=dataclasses.replace(cfg.model, structure_latent=structure, prior_reach=reach))
+    cfg = cfg.replace(model=dataclasses.replace(cfg.model, structure_latent=structure))
     data = TrainingData([synth_block(0)], cfg)
     widths = {c.hints.shape[1] for c in data.prior.values()}
-    assert widths == {3 * (2 if reach else 1)}     # the path-strip hints ride beside the per-cell ones
+    assert widths == {3}     # one hint per band
     result = train(cfg, data, tmp_path / 'b.pt', progress=False, log=lambda _: None)
     assert np.isfinite(result.loss)
     loaded = load_checkpoint(tmp_path / 'b.pt')
     assert isinstance(loaded.model, TrainedDenoiser) and loaded.model.height_bands == EDGES
-    assert loaded.model.prior_reach == reach
     g = 5
     estimate = loaded.model.cell_prior(PriorBatch(features=torch.zeros(g, 3), hints=torch.zeros(g, widths.pop()),
                                                   cell=torch.stack([torch.arange(g), torch.zeros(g).long()], 1),
@@ -277,18 +256,15 @@ def test_banded_training_saves_a_checkpoint_whose_prior_samples(tmp_path, one_th
     assert len(mode3.points) == pytest.approx(10 * cfg.imagine.points_per_meter, rel=0.02)
 
 
-def test_a_checkpoint_written_before_the_cell_prior_loads_without_one(tmp_path):
-    cfg = tiny_config()
-    model = build_model(cfg.model, cfg.schedule)
-    path = tmp_path / 'old.pt'
-    save_checkpoint(path, model, cfg, {})
-    payload = torch.load(path, weights_only=True)
-    for key in ('height_bands', 'prior_channels', 'prior_layers', 'structure_latent', 'prior_reach'):
-        del payload['config']['model'][key]      # the model section of earlier releases
-    for key in ('rate_power', 'clip_bands'):
-        del payload['config']['sampling'][key]
-    del payload['config']['train']['prior_weight']
-    torch.save(payload, path)
+def test_a_checkpoint_without_a_cell_prior_loads_without_one(tmp_path):
+    cfg = tiny_config()      # model.height_bands: ()
+    path = save_checkpoint(tmp_path / 'plain.pt', build_model(cfg.model, cfg.schedule), cfg, {})
     loaded = load_checkpoint(path)
     assert loaded.model.height_bands == () and loaded.model.network.prior is None
     assert not isinstance(loaded.model, BandedDenoiser) or not loaded.model.height_bands
+    # its stored config says so: without the key it would take the defaults' prior, whose weights the file lacks
+    payload = torch.load(path, weights_only=True)
+    del payload['config']['model']['height_bands']
+    torch.save(payload, path)
+    with pytest.raises(CheckpointError, match='weights do not match'):
+        load_checkpoint(path)

@@ -1,10 +1,11 @@
 """The typed configuration: defaults, YAML loading, and errors that name the key."""
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 
-from gdm_ros.config import (CorridorConfig, GdmConfig, NodeConfig, SamplingConfig, ScheduleConfig, config_from_dict,
-                            load_config, section_from_dict)
+from gdm_ros.config import CorridorConfig, GdmConfig, NodeConfig, config_from_dict, load_config, section_from_dict
 from gdm_ros.errors import ConfigError
 
 
@@ -23,48 +24,26 @@ def test_yaml_overrides_only_given_keys(tmp_path):
     assert cfg.corridor.width == CorridorConfig().width
 
 
-def test_the_old_diffusion_section_is_split_into_schedule_and_sampling():
-    old = {'diffusion': {'num_train_timesteps': 500, 'beta_end': 0.03, 'sampler': 'dpmsolver', 'steps': 7,
-                         'clip_horizontal': 0.0, 'clip_heights': False}}
-    cfg = config_from_dict(old)
-    assert cfg.schedule == ScheduleConfig(num_train_timesteps=500, beta_end=0.03)
-    assert cfg.sampling == SamplingConfig(sampler='dpmsolver', steps=7, clip_heights=False)
-    with pytest.raises(ConfigError, match='one layout'):
-        config_from_dict({'diffusion': {'steps': 3}, 'sampling': {'steps': 4}})
+def test_the_defaults_are_the_shipped_checkpoint_recipe():
+    from gdm_ros.training.checkpoints import default_checkpoint_path, load_checkpoint
+
+    shipped = load_checkpoint(default_checkpoint_path()).config
+    defaults = GdmConfig()
+    for f in dataclasses.fields(GdmConfig):      # section by section, so a failure names the section
+        assert getattr(shipped, f.name) == getattr(defaults, f.name), f.name
+    assert shipped == defaults
 
 
-def test_the_shipped_checkpoint_config_loads_in_the_old_layout():
+def test_the_stored_config_of_the_shipped_checkpoint_holds_every_recipe_key():
     import torch
 
     from gdm_ros.training.checkpoints import default_checkpoint_path
     stored = torch.load(default_checkpoint_path(), map_location='cpu', weights_only=True)['config']
-    cfg = config_from_dict(stored)  # the file of session 3 holds a diffusion section and model.pooling
-    assert cfg.schedule == ScheduleConfig() and cfg.sampling.sampler == 'ddim'
-    assert cfg.model.preconditioning == 'edm' and cfg.train.reg_weight == 0.0
-
-
-@pytest.mark.parametrize('section, key, value, advice', [
-    ('model', 'pooling', 'mean_max', 'retrain'),
-    ('model', 'preconditioning', 'noise_scaled', 'retrain'),
-    ('diffusion', 'clip_horizontal', 1.5, 'delete the key'),
-    ('train', 'loss_weight_cap', 10.0, 'delete the key'),
-    ('imagine', 'centroid_stage', 'learned', '26c0d9e'),
-])
-def test_removed_options_fail_with_what_to_do(section, key, value, advice):
-    with pytest.raises(ConfigError, match=advice) as info:
-        config_from_dict({section: {key: value}})
-    assert info.value.key.endswith(key)
-
-
-def test_removed_options_at_their_inert_values_are_dropped():
-    old = {'model': {'pooling': 'mean_square'}, 'train': {'loss_weight_cap': 0.0},
-           'imagine': {'centroid_stage': 'paper', 'centroid_checkpoint': '', 'centroid_steps': 10,
-                       'centroid_temperature': 0.8}}
-    assert config_from_dict(old) == GdmConfig()
-
-
-def test_reg_weight_defaults_to_the_shipped_recipe():
-    assert GdmConfig().train.reg_weight == 0.0
+    recipe = GdmConfig().to_dict()
+    # every key stored, so no default fills in for the recipe; node (ROS parameters, no part of the training run)
+    # is left out: the file lacks the parameters added after it was trained
+    for section in ('corridor', 'schedule', 'sampling', 'model', 'train', 'imagine', 'blocks', 'vehicle'):
+        assert stored[section] == recipe[section], section
 
 
 @pytest.mark.parametrize('data, key', [
@@ -84,6 +63,9 @@ def test_reg_weight_defaults_to_the_shipped_recipe():
     ({'corridor': {'width': float('nan')}}, 'corridor.width'),
     ({'sampling': {'clip_vertical': [float('nan'), 40.0]}}, 'sampling.clip_vertical[0]'),  # a list without a range
     ({'corridor': {'width_range': [15.0, float('inf')]}}, 'corridor.width_range[1]'),
+    ({'diffusion': {'steps': 10}}, 'diffusion'),                  # retired options are unknown keys
+    ({'train': {'reg_weight': 0.0}}, 'train.reg_weight'),
+    ({'model': {'prior_reach': 0}}, 'model.prior_reach'),
 ])
 def test_bad_values_name_the_key(data, key):
     with pytest.raises(ConfigError) as info:
@@ -114,10 +96,7 @@ def test_section_from_dict_uses_the_same_checks():
         section_from_dict(NodeConfig, {'tile_length': 0}, 'node')
 
 
-def test_shipped_yaml_files_load():
+def test_the_training_config_file_states_the_defaults():
     from pathlib import Path
 
-    for path in sorted((Path(__file__).resolve().parents[1] / 'config').glob('*.yaml')):
-        if path.name == 'imagine_node.yaml':
-            continue  # a ROS parameter file, checked by the node tests
-        load_config(path)
+    assert load_config(Path(__file__).resolve().parents[1] / 'config' / 'train.yaml') == GdmConfig()

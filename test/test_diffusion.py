@@ -19,6 +19,11 @@ from gdm_ros.stage2.network import build_model
 from gdm_ros.stage1.paths import resample_path
 
 
+def _tiny_network(**fields):
+    """An untrained network of the paper's kind (eps from x_t, no cell prior); the defaults are the shipped recipe's."""
+    return build_model(ModelConfig(preconditioning='none', height_bands=(), **fields))
+
+
 def oracle_eps(sampler, x0: torch.Tensor, t: int, x_t: torch.Tensor) -> torch.Tensor:
     """The exact noise that takes x0 to x_t at step t (eq. 6 solved for eps)."""
     a = sampler.abar(t)
@@ -211,10 +216,11 @@ def test_known_points_are_kept_exactly():
     assert len(pts) == counts.sum()
 
 
+@pytest.mark.slow
 def test_denoising_is_seeded_and_independent_of_batching():
     cfg = SamplingConfig(steps=4, eta=0.5)
     corridor = _corridor(curve=3.0)
-    model = TrainedDenoiser(build_model(ModelConfig(hidden=8, grid_channels=8, grid_layers=3)), ScheduleConfig())
+    model = TrainedDenoiser(_tiny_network(hidden=8, grid_channels=8, grid_layers=3), ScheduleConfig())
     counts = np.random.default_rng(3).integers(0, 6, len(corridor))
     a = denoise_groups(corridor, counts, model, cfg, np.random.default_rng(7))
     b = denoise_groups(corridor, counts, model, cfg, np.random.default_rng(7))
@@ -229,7 +235,7 @@ def test_denoising_is_seeded_and_independent_of_batching():
 def test_bad_points_per_group_are_rejected():
     corridor = _corridor()
     cfg = SamplingConfig(steps=2)
-    model = TrainedDenoiser(build_model(ModelConfig(hidden=8, grid_channels=8, grid_layers=1)), ScheduleConfig())
+    model = TrainedDenoiser(_tiny_network(hidden=8, grid_channels=8, grid_layers=1), ScheduleConfig())
     with pytest.raises(GdmError):
         denoise_groups(corridor, np.ones(len(corridor) - 1, int), model, cfg, np.random.default_rng(0))
     with pytest.raises(GdmError):
@@ -281,7 +287,7 @@ def test_should_stop_is_asked_before_every_step_and_cancels():
 
 
 def test_the_oracle_and_the_trained_denoiser_meet_the_contract():
-    net = build_model(ModelConfig(hidden=8, grid_channels=8, grid_layers=2)).train()
+    net = _tiny_network(hidden=8, grid_channels=8, grid_layers=2).train()
     trained = TrainedDenoiser(net, ScheduleConfig())
     assert isinstance(trained, Denoiser) and isinstance(ConstantTargetOracle(), Denoiser)
     assert trained.receptive_field == net.receptive_field and not net.training

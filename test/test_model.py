@@ -8,6 +8,12 @@ from gdm_ros.config import ModelConfig
 from gdm_ros.stage2.network import GroupBatch, build_model, count_parameters, timestep_embedding
 
 
+def plain_config(**fields) -> ModelConfig:
+    """The network of the paper (eps from x_t, no cell prior) unless ``fields`` say otherwise; the defaults are the
+    shipped recipe's."""
+    return ModelConfig(**{'preconditioning': 'none', 'height_bands': (), 'structure_latent': False, **fields})
+
+
 def grid_batch(rows: int = 30, cols: int = 7, per_group: int = 4, seed: int = 0, t: int = 500) -> GroupBatch:
     gen = torch.Generator().manual_seed(seed)
     r, c = torch.meshgrid(torch.arange(rows), torch.arange(cols), indexing='ij')
@@ -21,7 +27,7 @@ def grid_batch(rows: int = 30, cols: int = 7, per_group: int = 4, seed: int = 0,
 
 def test_output_shape_dtype_and_device_from_config():
     torch.manual_seed(0)
-    model = build_model(ModelConfig(hidden=16, grid_channels=8, grid_layers=2, device='cpu'))
+    model = build_model(plain_config(hidden=16, grid_channels=8, grid_layers=2, device='cpu'))
     batch = grid_batch()
     out = model(batch)
     assert out.shape == (batch.x.shape[0], 3) and out.dtype == torch.float32
@@ -38,7 +44,7 @@ def test_timestep_embedding_distinguishes_steps():
 
 def test_permuting_points_inside_a_group_permutes_the_output():
     torch.manual_seed(0)
-    model = build_model(ModelConfig(hidden=16, grid_channels=8, grid_layers=2)).eval()
+    model = build_model(plain_config(hidden=16, grid_channels=8, grid_layers=2)).eval()
     batch = grid_batch(per_group=5)
     perm = torch.arange(batch.x.shape[0]).view(-1, 5)[:, torch.tensor([3, 0, 4, 1, 2])].reshape(-1)
     out = model(batch)
@@ -60,7 +66,7 @@ def _changed_rows(model, batch, row: int) -> set[int]:
 
 def test_grid_context_reaches_exactly_the_receptive_field():
     torch.manual_seed(0)
-    model = build_model(ModelConfig(hidden=8, grid_channels=8, grid_layers=3)).eval()
+    model = build_model(plain_config(hidden=8, grid_channels=8, grid_layers=3)).eval()
     assert model.receptive_field == 1 + 2 + 4
     rows = _changed_rows(model, grid_batch(rows=40), row=20)
     assert rows == set(range(13, 28))
@@ -68,14 +74,14 @@ def test_grid_context_reaches_exactly_the_receptive_field():
 
 def test_without_grid_layers_groups_are_independent():
     torch.manual_seed(0)
-    model = build_model(ModelConfig(hidden=8, grid_channels=8, grid_layers=0)).eval()
+    model = build_model(plain_config(hidden=8, grid_channels=8, grid_layers=0)).eval()
     assert model.receptive_field == 0
     assert _changed_rows(model, grid_batch(), row=11) == {11}
 
 
 def test_grids_of_a_batch_do_not_mix_and_shared_cells_are_averaged():
     torch.manual_seed(0)
-    model = build_model(ModelConfig(hidden=8, grid_channels=8, grid_layers=2)).eval()
+    model = build_model(plain_config(hidden=8, grid_channels=8, grid_layers=2)).eval()
     a, b = grid_batch(seed=1, t=100), grid_batch(seed=2, t=700)
     ga = a.features.shape[0]
     both = GroupBatch(torch.cat([a.x, b.x]), torch.cat([a.group, b.group + ga]),
@@ -93,7 +99,7 @@ def test_grids_of_a_batch_do_not_mix_and_shared_cells_are_averaged():
 def test_output_does_not_depend_on_how_many_points_a_group_has():
     # duplicating every point changes each group's count but not its point set: the outputs must not change
     torch.manual_seed(0)
-    model = build_model(ModelConfig(hidden=16, grid_channels=8, grid_layers=2)).eval()
+    model = build_model(plain_config(hidden=16, grid_channels=8, grid_layers=2)).eval()
     batch = grid_batch(per_group=3)
     doubled = GroupBatch(batch.x.repeat(2, 1), batch.group.repeat(2), batch.features, batch.cell, batch.sample,
                          batch.t, batch.grid_size)
@@ -106,7 +112,7 @@ def test_edm_preconditioning_gives_unit_scale_inputs_and_targets():
     from gdm_ros.config import ScheduleConfig
     from gdm_ros.stage2.schedulers import NoiseSchedule
 
-    cfg = ModelConfig(hidden=8, grid_channels=8, grid_layers=1, preconditioning='edm', data_std=(0.3, 0.3, 5.0))
+    cfg = plain_config(hidden=8, grid_channels=8, grid_layers=1, preconditioning='edm', data_std=(0.3, 0.3, 5.0))
     model = build_model(cfg, ScheduleConfig())
     schedule = NoiseSchedule(ScheduleConfig())
     gen = torch.Generator().manual_seed(0)
@@ -130,7 +136,7 @@ def test_preconditioned_loss_weight_turns_the_noise_mse_into_the_mse_of_f():
     from gdm_ros.config import ScheduleConfig
     from gdm_ros.errors import GdmError
 
-    cfg = ModelConfig(hidden=8, grid_channels=8, grid_layers=1, preconditioning='edm', data_std=(0.3, 0.3, 5.0))
+    cfg = plain_config(hidden=8, grid_channels=8, grid_layers=1, preconditioning='edm', data_std=(0.3, 0.3, 5.0))
     model = build_model(cfg, ScheduleConfig())
     for t in (0, 400, 999):
         batch = grid_batch(rows=4, cols=3, t=t)
@@ -143,11 +149,11 @@ def test_preconditioned_loss_weight_turns_the_noise_mse_into_the_mse_of_f():
         weighted = model.loss_weight(batch) * (eps_hat - eps) ** 2
         torch.testing.assert_close(weighted, (f - f_target) ** 2, rtol=2e-3, atol=1e-5)
     with pytest.raises(GdmError, match='preconditioning = edm'):
-        build_model(ModelConfig(hidden=8, grid_channels=8, grid_layers=1)).loss_weight(grid_batch())
+        build_model(plain_config(hidden=8, grid_channels=8, grid_layers=1)).loss_weight(grid_batch())
 
 
 def test_edm_preconditioning_needs_the_schedule():
     from gdm_ros.errors import GdmError
 
     with pytest.raises(GdmError):
-        build_model(ModelConfig(preconditioning='edm'))
+        build_model(plain_config(preconditioning='edm'))

@@ -1,11 +1,14 @@
 """PathTrack: merging full-history and sliding-window pose streams, rejections, interpolation, windows."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
+from gdm_ros.config import NodeConfig
 from gdm_ros.errors import PathError
-from gdm_ros.online.track import PathTrack
+from gdm_ros.online.track import PathTrack, TrackLimits
 
 SEC = 1_000_000_000
 
@@ -14,6 +17,16 @@ def straight(n: int, step: float = 1.0, t0: int = 0, dt: int = SEC // 10):
     stamps = t0 + dt * np.arange(n, dtype=np.int64)
     positions = np.stack([step * np.arange(n), np.zeros(n), np.zeros(n)], axis=1)
     return stamps, positions
+
+
+def test_the_limits_are_the_node_parameters_of_the_same_names():
+    node = NodeConfig()
+    shared = [f.name for f in dataclasses.fields(TrackLimits) if f.name != 'segment_align']
+    assert {name: getattr(TrackLimits(), name) for name in shared} == {name: getattr(node, name) for name in shared}
+    assert (PathTrack().max_jump, PathTrack().max_speed) == (node.max_jump, node.max_speed)
+    changed = dataclasses.replace(node, **{name: 2 * getattr(node, name) for name in shared}, tile_length=25.0)
+    assert TrackLimits.from_node_config(changed) == TrackLimits(**{name: 2 * getattr(node, name) for name in shared},
+                                                                segment_align=25.0)
 
 
 def test_full_history_and_sliding_window_give_the_same_track():

@@ -3,7 +3,7 @@
 Stage 2 needs about :data:`gdm_ros.pipeline.tiles.TILE_BYTES_PER_POINT` bytes per point of the piece of path it works
 on (:func:`gdm_ros.pipeline.tiles.max_points_per_meter`, the bound ``gdm_imagine`` applies to its tiles). The node's
 pieces are shorter than ``gdm_imagine``'s: one generation covers at most ``max_tiles_per_run`` tiles of
-``tile_length`` metres, which :func:`gdm_ros.pipeline.imagine.imagine` cuts at ``imagine.tile_length``.
+``tile_length`` metres, which :func:`gdm_ros.pipeline.imagine.imagine` cuts at ``imagine.chunk_length``.
 
 Pure Python: no ROS here.
 """
@@ -16,7 +16,7 @@ from gdm_ros.pipeline.tiles import check_points_per_meter, max_points_per_meter
 def generation_length(config: GdmConfig) -> float:
     """The longest piece of path one generation of the node works on at once [m]."""
     node = config.node
-    return min(config.imagine.tile_length, node.max_tiles_per_run * node.tile_length)
+    return min(config.imagine.chunk_length, node.max_tiles_per_run * node.tile_length)
 
 
 def density_bound(config: GdmConfig) -> float:

@@ -70,9 +70,7 @@ class OnlineSession:
         self._on_warning = on_warning or (lambda message: None)
         self._last_warning: dict[str, float] = {}
         self._clock = clock
-        self._track = PathTrack(limits=TrackLimits(
-            node.max_jump, node.max_speed, node.max_gap, node.reanchor_distance, node.correction_tolerance,
-            node.correction_heading, node.max_correction, segment_align=node.tile_length))
+        self._track = PathTrack(limits=TrackLimits.from_node_config(node))
         self._scheduler = TileScheduler(node.tile_length, node.lookahead, node.max_tiles_per_run,
                                         config.corridor.spacing)
         self._sparse = SparseBuffer(mountings(node), node.sparse_voxel)

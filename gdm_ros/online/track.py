@@ -30,12 +30,16 @@ from typing import Callable
 
 import numpy as np
 
+from gdm_ros.config import NodeConfig
 from gdm_ros.errors import PathError
 from gdm_ros.online import track_lookup as lookup
 from gdm_ros.online.reanchor import Candidate, step_allowance
 from gdm_ros.online.transforms import normalize_quaternions, slerp
 
 _IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
+
+#: The node's defaults: the limits of a track built without them are those of the node parameters.
+_NODE = NodeConfig()
 
 
 @dataclass
@@ -70,20 +74,33 @@ class TrackUpdate:
 
 @dataclass(frozen=True)
 class TrackLimits:
-    """The plausibility rules of a :class:`PathTrack` (see the module docstring; node parameters of the same names).
+    """The plausibility rules of a :class:`PathTrack` (see the module docstring; the node parameters of the same
+    names, whose defaults they take; :meth:`from_node_config`).
 
     Raises:
         PathError: a limit is not positive (or negative, for those that may be 0), or not finite.
     """
 
-    max_jump: float = 20.0
-    max_speed: float = 40.0
-    max_gap: float = 5.0
-    reanchor_distance: float = 30.0
-    correction_tolerance: float = 0.05
-    correction_heading: float = 0.01
-    max_correction: float = 100.0
+    max_jump: float = _NODE.max_jump
+    max_speed: float = _NODE.max_speed
+    max_gap: float = _NODE.max_gap
+    reanchor_distance: float = _NODE.reanchor_distance
+    correction_tolerance: float = _NODE.correction_tolerance
+    correction_heading: float = _NODE.correction_heading
+    max_correction: float = _NODE.max_correction
     segment_align: float = 1.0
+
+    @classmethod
+    def from_node_config(cls, node: NodeConfig) -> 'TrackLimits':
+        """The limits of the node's parameters; new segments start on its tile grid (``node.tile_length``).
+
+        Raises:
+            PathError: a limit is invalid.
+        """
+        return cls(max_jump=node.max_jump, max_speed=node.max_speed, max_gap=node.max_gap,
+                   reanchor_distance=node.reanchor_distance, correction_tolerance=node.correction_tolerance,
+                   correction_heading=node.correction_heading, max_correction=node.max_correction,
+                   segment_align=node.tile_length)
 
     def __post_init__(self) -> None:
         for name in ('max_jump', 'max_gap', 'reanchor_distance', 'correction_tolerance', 'correction_heading',
@@ -107,7 +124,8 @@ class PathTrack:
         PathError: a limit is invalid.
     """
 
-    def __init__(self, max_jump: float = 20.0, max_speed: float = 40.0, limits: TrackLimits | None = None):
+    def __init__(self, max_jump: float = _NODE.max_jump, max_speed: float = _NODE.max_speed,
+                 limits: TrackLimits | None = None):
         self.limits = limits or TrackLimits(max_jump=float(max_jump), max_speed=float(max_speed))
         self.max_jump, self.max_speed = self.limits.max_jump, self.limits.max_speed
         self._n = 0

@@ -4,13 +4,13 @@
 (:func:`gdm_ros.stage2.denoising.denoise_groups`) tile by tile; the node, the CLIs, the benchmark and the tests all
 call it.
 
-Tiling (:mod:`gdm_ros.pipeline.tiles`): the path is cut into tiles of ``ImagineConfig.tile_length`` metres that
+Tiling (:mod:`gdm_ros.pipeline.tiles`): the path is cut into tiles of ``ImagineConfig.chunk_length`` metres that
 join without seams and never map a cell twice.
 
 Memory: :func:`imagine_tiles` yields each tile's points as soon as they are made, so a caller that writes them out
 (``gdm_imagine`` streams them into its PLY) holds one tile's working set, bounded by :func:`max_points_per_meter`,
 plus what grows with the path: the resampled path (about 100 bytes per metre) and the set of mapped cells, one bit
-per cell in 64 x 64-cell block bitmaps (:class:`CellSet`). :func:`imagine` joins the tiles into one map.
+per cell in 64 x 64-cell block bitmaps (:class:`gdm_ros.voxels.CellSet`). :func:`imagine` joins the tiles into one map.
 
 Density: ``points_per_meter`` is preserved per metre of path (:func:`points_per_group`). A station's points are
 shared by the cells across its band, so a wide street spreads the same points over more cells, and cells dropped

@@ -1,7 +1,7 @@
 """Stage 1 of a path, tile by tile: the cut into tiles, each tile's corridor, its sparse returns and driven road.
 
 The path is resampled once (global arc-length stations, tangents from the whole path) and cut into tiles of
-``ImagineConfig.tile_length`` metres at multiples of that length in global arc length. Each tile's corridor is
+``ImagineConfig.chunk_length`` metres at multiples of that length in global arc length. Each tile's corridor is
 built over the tile plus a margin (Mode 3 width smoothing needs its neighbours) but emits only the tile's own
 stations, with the cells of the tiles before it as ``skip_keys``; tiles therefore join without seams and never map
 a cell twice, and the union of the tiles' centroids equals the corridor of the whole path built in one go.
@@ -16,9 +16,10 @@ import numpy as np
 
 from gdm_ros.config import GdmConfig
 from gdm_ros.errors import ConfigError, GdmError
-from gdm_ros.stage1.corridor import Corridor, build_corridor, cell_keys, check_sparse, keys_to_cells
+from gdm_ros.stage1.corridor import Corridor, build_corridor, check_sparse
 from gdm_ros.stage1.driven_road import farthest_centroid, passes_near, road_under
 from gdm_ros.stage1.paths import ResampledPath, check_positions, resample_path
+from gdm_ros.voxels import CellSet, cell_keys, keys_to_cells
 
 _STREAM_WIDTHS = 0
 _STREAM_TILE = 1
@@ -75,7 +76,7 @@ def check_points_per_meter(points_per_meter: float, length: float, key: str, pie
         length: the longest piece of path one generation works on [m].
         key: the setting to name in the error (a config key or a command-line option).
         piece: that piece in words, for the message (e.g. ``'per 150 m tile'``).
-        advice: what to change for more (e.g. ``'shorten imagine.tile_length for more'``).
+        advice: what to change for more (e.g. ``'shorten imagine.chunk_length for more'``).
 
     Raises:
         ConfigError: naming ``key``, with the memory it would need and the bound.
@@ -88,10 +89,10 @@ def check_points_per_meter(points_per_meter: float, length: float, key: str, pie
                                f'({advice})')
 
 
-def tile_margin(config: GdmConfig) -> float:
+def chunk_margin(config: GdmConfig) -> float:
     """Path length built on each side of a tile for context [m]: enough for Mode 3 width smoothing."""
     c = config.corridor
-    return max(config.imagine.tile_margin, 0.5 * c.width_smoothing + 2.0 * c.spacing)
+    return max(config.imagine.chunk_margin, 0.5 * c.width_smoothing + 2.0 * c.spacing)
 
 
 def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, *,
@@ -119,7 +120,7 @@ def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConf
     if hi < lo:
         raise GdmError(f's_range must satisfy s0 <= s1, got {s_range}')
     lo, hi = max(lo, float(path.s[0])), min(hi, float(path.s[-1]) + ccfg.spacing)  # s1 may be inf
-    length, margin = config.imagine.tile_length, tile_margin(config)
+    length, margin = config.imagine.chunk_length, chunk_margin(config)
     first = int(np.floor(lo / length))
     bounds = [(max(lo, k * length), min(hi, (k + 1) * length))
               for k in range(first, int(np.ceil(hi / length)) + 1)]
@@ -165,83 +166,8 @@ def count_tiles(positions: np.ndarray, config: GdmConfig, s_range: tuple[float, 
     positions = check_positions(positions)
     steps = np.linalg.norm(np.diff(positions, axis=0), axis=1).sum()
     lo, hi = (0.0, steps + config.corridor.spacing) if s_range is None else s_range
-    length = config.imagine.tile_length
+    length = config.imagine.chunk_length
     return max(1, int(np.ceil(hi / length)) - int(np.floor(lo / length)))
-
-
-class CellSet:
-    """The world cells already mapped (:func:`gdm_ros.stage1.corridor.cell_keys` keys), one bit per cell.
-
-    Cells are grouped in blocks of 64 x 64; each block that holds a mapped cell has a 512-byte bitmap (a row of
-    one array that doubles when full) and a dict entry. A 41-cell-wide corridor fills a third to two thirds of
-    the blocks it crosses, so a road costs well under a byte per mapped cell (0.64 B on a straight 10 km one,
-    growth slack included) instead of the 8 bytes of an int64 key, and a tile only reads the blocks near it (a
-    flat key array would make every tile pay for the whole map). Membership is exact: it is a set of cells, so
-    "first made wins a cell" holds as it did with the key lists.
-    """
-
-    _SHIFT = 6                          # 64 cells per block side
-    _SIDE = 1 << _SHIFT
-    _ROW = _SIDE * _SIDE // 8           # bytes per block bitmap
-
-    def __init__(self) -> None:
-        self._rows: dict[tuple[int, int], int] = {}
-        self._bits = np.zeros((16, self._ROW), dtype=np.uint8)
-
-    def __len__(self) -> int:
-        """Number of cells in the set."""
-        used = self._bits[:len(self._rows)]
-        return int(np.unpackbits(used, axis=1).sum()) if len(used) else 0
-
-    @property
-    def nbytes(self) -> int:
-        """Bytes held by the bitmaps (the dict of block rows adds about 100 bytes per block)."""
-        return int(self._bits.nbytes)
-
-    def add(self, keys: np.ndarray) -> None:
-        """Put the cells of ``keys`` (any order, repeats allowed) in the set."""
-        keys = np.asarray(keys, dtype=np.int64).reshape(-1)
-        if len(keys) == 0:
-            return
-        cells = keys_to_cells(keys)
-        blocks, inverse = np.unique(cells >> self._SHIFT, axis=0, return_inverse=True)
-        rows = np.array([self._row(int(bx), int(by)) for bx, by in blocks], dtype=np.int64)
-        local = cells & (self._SIDE - 1)
-        bit = local[:, 0] * self._SIDE + local[:, 1]
-        flat = self._bits.reshape(-1)
-        np.bitwise_or.at(flat, rows[inverse.reshape(-1)] * self._ROW + (bit >> 3),
-                         np.left_shift(1, bit & 7).astype(np.uint8))
-
-    def near(self, lo_xy: np.ndarray, hi_xy: np.ndarray, cell: float) -> np.ndarray:
-        """int64 keys of every cell in the set within the blocks that overlap the x-y box ``[lo_xy, hi_xy]``.
-
-        Args:
-            lo_xy: (2,) lower corner of the box [m].
-            hi_xy: (2,) upper corner [m].
-            cell: side of a cell [m] (the corridor spacing the keys were made with).
-        """
-        size = cell * self._SIDE
-        b0 = np.floor(np.asarray(lo_xy) / size).astype(np.int64)
-        b1 = np.floor(np.asarray(hi_xy) / size).astype(np.int64)
-        found = [(b, self._rows[b]) for b in ((bx, by) for bx in range(b0[0], b1[0] + 1)
-                                              for by in range(b0[1], b1[1] + 1)) if b in self._rows]
-        if not found:
-            return np.zeros(0, dtype=np.int64)
-        origins = np.array([b for b, _ in found], dtype=np.int64) << self._SHIFT
-        bits = np.unpackbits(self._bits[[r for _, r in found]], axis=1, bitorder='little')
-        which, bit = np.nonzero(bits)
-        cells = origins[which] + np.stack([bit >> self._SHIFT, bit & (self._SIDE - 1)], axis=1)
-        # cell centres map back to exactly these cells: the keys are those cell_keys gave the corridor
-        return cell_keys((cells + 0.5) * cell, cell)
-
-    def _row(self, bx: int, by: int) -> int:
-        row = self._rows.get((bx, by))
-        if row is None:
-            row = len(self._rows)
-            if row == len(self._bits):
-                self._bits = np.concatenate([self._bits, np.zeros_like(self._bits)])
-            self._rows[(bx, by)] = row
-        return row
 
 
 def _crop(sparse: np.ndarray, path: ResampledPath, reach: float) -> np.ndarray:

@@ -1,15 +1,14 @@
 """An explicit decision per corridor cell: how many points it holds and at which heights (``model.height_bands``).
 
-Why (issue 13, benchmarks/model/README.md): a network trained with the noise MSE answers an ambiguous cell with
-the posterior mean, so a cell that may be road or facade gets points in between; and stage 2 used to give every
-cell of a station the same number of points, while in a real map a 1 m facade or crown column holds several times
+Why (benchmarks/model/README.md): a network trained with the noise MSE answers an ambiguous cell with the
+posterior mean, so a cell that may be road or facade gets points in between; and without a prior stage 2 gives
+every cell of a station the same number of points, while in a real map a 1 m facade or crown column holds several times
 the points of a road cell (on the validation blocks 48 % of the points but only 24 % of a cell's points on average
 stand 3 m or more above the road). Even a perfect per-cell denoiser could not reach the true height profile that
 way. The prior decides both explicitly, once per tile, before the diffusion starts:
 
-* :class:`CellPrior` maps what is known of each cell (its group features, the sparse returns in it and, with
-  ``model.prior_reach``, those beside the path nearby: :func:`cell_hints`) through a small residual grid
-  convolution (no timestep: it never sees noise) to
+* :class:`CellPrior` maps what is known of each cell (its group features and the sparse returns in it:
+  :func:`sparse_hints`) through a small residual grid convolution (no timestep: it never sees noise) to
   ``K = len(height_bands) + 1`` class logits (band k: heights in ``[edges[k-1], edges[k])`` above the road, band 0
   everything below the first edge, i.e. the road) and a log point rate;
 * training: the class logits by the cross-entropy of every ground-truth point's band (so a class probability is
@@ -64,57 +63,6 @@ def sparse_hints(group: np.ndarray, heights: np.ndarray, num_groups: int, edges:
     return hints
 
 
-#: [m] Half-width of the strip along the path whose sparse returns :func:`path_strip_hints` summarises: the lane the
-#: vehicle drove (its half-width 1.5 m and a margin). 3 m (the road share's radius) also counted the trees at the
-#: curb, which stand beside open lanes as well (val: 27 % of the points 2-3 m out are 3 m or more up, 1 % within 1 m).
-STRIP_HALF_WIDTH = 2.0
-
-
-def path_strip_hints(hints: np.ndarray, cell: np.ndarray, lateral: np.ndarray, reach: int) -> np.ndarray:
-    """(G, K) float32: per cell, ``1 - exp(-n_k)`` with ``n_k`` the cells holding a sparse return of band k within
-    :data:`STRIP_HALF_WIDTH` of the path at the stations within ``reach`` of the cell's own (``model.prior_reach``).
-
-    Why: whether the lane the vehicle drove is open or lies under crowns is one fact for a whole stretch of street,
-    but 50 returns per 150 m put one in a cell beside the path only every few tens of metres, beyond what the
-    prior's convolution sees; this tells every cell of a station what the returns near the path said nearby.
-
-    Args:
-        hints: (G, K) :func:`sparse_hints`.
-        cell: (G, 2) corridor cell (station, lateral index).
-        lateral: (G,) signed lateral offset [m].
-        reach: stations each way.
-    """
-    hints = np.asarray(hints, dtype=np.float64)
-    out = np.zeros(hints.shape, dtype=np.float32)
-    if len(hints) == 0:
-        return out
-    row = np.asarray(cell, dtype=np.int64)[:, 0]
-    row = row - row.min()
-    rows = int(row.max()) + 1
-    near = np.abs(np.asarray(lateral, dtype=np.float64)) <= STRIP_HALF_WIDTH
-    per_row = np.zeros((rows, hints.shape[1]))
-    np.add.at(per_row, row[near], hints[near])
-    running = np.concatenate([np.zeros((1, hints.shape[1])), np.cumsum(per_row, axis=0)])
-    count = running[np.minimum(row + reach + 1, rows)] - running[np.maximum(row - reach, 0)]
-    out[:] = 1.0 - np.exp(-count)
-    return out
-
-
-def hint_columns(num_bands: int, reach: int) -> int:
-    """Columns of :func:`cell_hints`: K, and 2K with the path strip (``reach`` > 0)."""
-    return num_bands * (2 if reach > 0 else 1)
-
-
-def cell_hints(group: np.ndarray, heights: np.ndarray, corridor: 'Corridor', edges: Sequence[float],
-               reach: int) -> np.ndarray:
-    """What the prior sees of the sparse returns: (G, K) :func:`sparse_hints`, and with ``reach`` > 0 the (G, K)
-    :func:`path_strip_hints` beside them, (G, 2K)."""
-    hints = sparse_hints(group, heights, len(corridor.centroids), edges)
-    if reach <= 0:
-        return hints
-    return np.concatenate([hints, path_strip_hints(hints, corridor.cell, corridor.lateral, reach)], axis=1)
-
-
 def scatter_mean(values: torch.Tensor, cell: torch.Tensor, sample: torch.Tensor, num_grids: int,
                  grid_size: tuple[int, int]) -> tuple[torch.Tensor, torch.Tensor]:
     """Per-cell values on dense (B, C, rows, cols) grids, averaged where two groups share a cell, and the flat
@@ -150,7 +98,7 @@ class PriorBatch:
 
     Attributes:
         features: (G, F) float32 group features (:func:`gdm_ros.stage1.grouping.group_features`).
-        hints: (G, K) float32 sparse-return hints (:func:`cell_hints`; (G, 2K) with ``model.prior_reach``).
+        hints: (G, K) float32 sparse-return hints (:func:`sparse_hints`).
         cell: (G, 2) int64 grid row and column, >= 0.
         sample: (G,) int64 grid of each cell.
         num_grids: B.
@@ -191,7 +139,7 @@ class PriorCells:
 
 
 def prior_cells(points: np.ndarray, corridor: 'Corridor', sparse: np.ndarray | None,
-                edges: Sequence[float], reach: int = 0) -> PriorCells:
+                edges: Sequence[float]) -> PriorCells:
     """The :class:`PriorCells` of a ground-truth block on one of its corridors.
 
     Args:
@@ -199,7 +147,6 @@ def prior_cells(points: np.ndarray, corridor: 'Corridor', sparse: np.ndarray | N
         corridor: stage 1 on the block path.
         sparse: (S, 3) the sparse returns that made its Mode 3 widths (as the sampler sees them), or None.
         edges: the band edges.
-        reach: ``model.prior_reach`` (:func:`cell_hints`).
     """
     num_cells, num_bands = len(corridor.centroids), len(edges) + 1
     origins = corridor_origins(corridor)
@@ -209,11 +156,10 @@ def prior_cells(points: np.ndarray, corridor: 'Corridor', sparse: np.ndarray | N
     if inside.any():
         heights = np.asarray(points)[inside, 2] - origins[owner[inside], 2]
         np.add.at(counts, (owner[inside], band_labels(heights, edges)), 1.0)
-    hints = np.zeros((num_cells, hint_columns(num_bands, reach)), dtype=np.float32)
+    hints = np.zeros((num_cells, num_bands), dtype=np.float32)
     if sparse is not None and len(sparse):
         known = assign_to_groups(sparse, corridor)
-        hints = cell_hints(known, np.asarray(sparse)[:, 2] - origins[np.maximum(known, 0), 2], corridor, edges,
-                           reach)
+        hints = sparse_hints(known, np.asarray(sparse)[:, 2] - origins[np.maximum(known, 0), 2], num_cells, edges)
     return PriorCells(cell=np.asarray(corridor.cell, dtype=np.int64), features=corridor_features(corridor),
                       hints=hints, class_counts=counts)
 
@@ -299,15 +245,13 @@ class CellPrior(nn.Module):
         channels: width of the grid convolution.
         layers: residual blocks, dilations 1, 2, 4, 8, ... (4 blocks reach 15 cells each way).
         structure: also predict the ground/structure latent of each cell and the rate of a structure cell.
-        reach: ``model.prior_reach``: above 0 the hints also hold :func:`path_strip_hints` (:func:`hint_columns`).
     """
 
-    def __init__(self, num_features: int, num_bands: int, channels: int, layers: int, structure: bool = False,
-                 reach: int = 0):
+    def __init__(self, num_features: int, num_bands: int, channels: int, layers: int, structure: bool = False):
         super().__init__()
         self.structure = structure
         self.num_bands = num_bands
-        self.embed = nn.Linear(num_features + hint_columns(num_bands, reach), channels)
+        self.embed = nn.Linear(num_features + num_bands, channels)
         self.blocks = nn.ModuleList(_Block(channels, 2 ** (k % 4)) for k in range(layers))
         self.out = nn.Linear(channels, num_bands + (3 if structure else 1))
 

@@ -61,11 +61,6 @@ class BandedDenoiser(Denoiser, Protocol):
         """Band edges above the road [m]; () when the network has no cell prior."""
         ...
 
-    @property
-    def prior_reach(self) -> int:
-        """Stations each way of the cell prior's path-strip hints (``model.prior_reach``); 0 without them."""
-        ...
-
     def cell_prior(self, batch: PriorBatch) -> CellEstimate:
         """Band probabilities and expected point counts of every cell of ``batch``."""
         ...
@@ -106,11 +101,6 @@ class TrainedDenoiser:
     def height_bands(self) -> tuple[float, ...]:
         """The network's band edges (``model.height_bands``); () without a cell prior."""
         return tuple(self.network.cfg.height_bands)
-
-    @property
-    def prior_reach(self) -> int:
-        """The network's ``model.prior_reach`` (0: the prior sees only the returns in each cell)."""
-        return int(self.network.cfg.prior_reach)
 
     def cell_prior(self, batch: PriorBatch) -> CellEstimate:
         """Band probabilities and expected point counts of every cell (:class:`gdm_ros.stage2.cell_prior.CellPrior`).

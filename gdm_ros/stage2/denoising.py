@@ -57,8 +57,8 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from gdm_ros.stage2.cell_prior import (PriorBatch, band_bounds, band_labels, cell_hints, draw_labels, hint_columns,
-                                reallocate_points)
+from gdm_ros.stage2.cell_prior import (PriorBatch, band_bounds, band_labels, draw_labels, reallocate_points,
+                                       sparse_hints)
 from gdm_ros.config import SamplingConfig, VehicleConfig
 from gdm_ros.stage2.denoiser import BandedDenoiser, Denoiser
 from gdm_ros.stage2.schedulers import ChainedRules, CleanSampleRule, SampleBounds, Sampler, make_sampler
@@ -241,14 +241,13 @@ def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray,
     edges = model.height_bands
     cell = np.asarray(corridor.cell, dtype=np.int64)
     num_groups = len(cell)
-    reach = model.prior_reach
     if known is None:
-        hints = np.zeros((num_groups, hint_columns(len(edges) + 1, reach)), dtype=np.float32)
+        hints = np.zeros((num_groups, len(edges) + 1), dtype=np.float32)
     else:
         pts = np.asarray(known, dtype=np.float64).reshape(-1, 3)
         owner = assign_to_groups(pts, corridor)
         heights = pts[:, 2] - origins[np.maximum(owner, 0), 2]
-        hints = cell_hints(owner, heights, corridor, edges, reach)
+        hints = sparse_hints(owner, heights, num_groups, edges)
     grid_cell = cell - cell.min(axis=0)
     device = model.device
     batch = PriorBatch(features=torch.from_numpy(corridor_features(corridor)).to(device),

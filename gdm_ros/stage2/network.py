@@ -14,7 +14,7 @@ This network spends little per point and puts the context across groups on a sma
 
 ``grid_layers = 0`` leaves out step 3 (the group-only PointNet baseline of ``benchmarks/model/``).
 
-Height bands (``ModelConfig.height_bands``, off by default so earlier checkpoints keep their exact network): the
+Height bands (``ModelConfig.height_bands``; ``()`` leaves them out and the rest of the network unchanged): the
 per-point input also holds the one-hot height band of the point, and the module owns a :class:`~gdm_ros.
 cell_prior.CellPrior` that predicts every cell's band shares and point rate from its features and sparse returns
 (:mod:`gdm_ros.stage2.cell_prior`): the sampler draws each point's band from it and this network denoises the point
@@ -147,7 +147,7 @@ class GroupDenoiser(nn.Module):
         self.out = nn.Linear(h, 3)
         # registered last, so the parameters (and their initial values) of a network without it are unchanged
         self.prior = CellPrior(NUM_GROUP_FEATURES, self.num_bands, cfg.prior_channels, cfg.prior_layers,
-                               cfg.structure_latent, cfg.prior_reach) if self.num_bands else None
+                               cfg.structure_latent) if self.num_bands else None
 
     @property
     def receptive_field(self) -> int:
