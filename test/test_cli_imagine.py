@@ -54,11 +54,14 @@ def _camera_frame_lines(positions):
     return '\n'.join(lines) + '\n'
 
 
-def test_kitti_odometry_is_converted_to_z_up(tmp_path):
+def test_kitti_odometry_is_converted_to_z_up(tmp_path, capsys):
     f = tmp_path / '00.txt'
     f.write_text(_camera_frame_lines(_positions()))
-    pos = load_positions(f)
+    pos = load_positions(f, 'kitti-odometry')
     assert np.allclose(pos, _positions(), atol=1e-5)
+    # never guessed: a z-up pose file has 12 numbers a line too
+    rc, _, err = _run(capsys, f, '--stage1-only', '--no-png', '-o', tmp_path / 'm.ply', '--quiet')
+    assert rc == 2 and '00.txt' in err and '--format kitti-odometry' in err and err.count('\n') == 1
 
 
 def test_kitti360_formats(tmp_path):
@@ -74,8 +77,8 @@ def test_kitti360_formats(tmp_path):
 
 
 def test_real_kitti_file(real_data, tmp_path, capsys):
-    rc, stdout, _ = _run(capsys, real_data / 'kitti_odometry_gt_poses' / '04.txt', '--stage1-only', '--no-png',
-                         '-o', tmp_path / 'm.ply', '--quiet')
+    rc, stdout, _ = _run(capsys, real_data / 'kitti_odometry_gt_poses' / '04.txt', '--format', 'kitti-odometry',
+                         '--stage1-only', '--no-png', '-o', tmp_path / 'm.ply', '--quiet')
     assert rc == 0 and '0.39' in stdout  # sequence 04 is 0.394 km
 
 
@@ -106,9 +109,9 @@ def test_with_a_checkpoint(tmp_path, capsys):
     from gdm_ros.config import GdmConfig, ModelConfig
     from gdm_ros.stage2.network import build_model
     torch.manual_seed(0)
-    cfg = GdmConfig(model=ModelConfig(hidden=8, grid_channels=4, grid_layers=1, time_embed=8))
+    cfg = GdmConfig(model=ModelConfig(hidden=8, grid_channels=4, grid_layers=1, time_embed=8, height_bands=()))
     ckpt = tmp_path / 'tiny.pt'
-    save_checkpoint(ckpt, build_model(cfg.model), cfg, {'recipe': 'test'})
+    save_checkpoint(ckpt, build_model(cfg.model, cfg.schedule), cfg, {'recipe': 'test'})
     np.save(tmp_path / 'p.npy', _positions(60))
     rc, stdout, err = _run(capsys, tmp_path / 'p.npy', '--checkpoint', ckpt, '--steps', 2, '--points-per-meter', 20,
                            '--no-png', '-o', tmp_path / 'm.ply', '--quiet')

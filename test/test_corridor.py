@@ -8,7 +8,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from gdm_ros.config import CorridorConfig
-from gdm_ros.stage1.corridor import build_corridor, cell_keys, keys_to_cells, station_widths
+from gdm_ros.stage1.corridor import build_corridor, station_widths
+from gdm_ros.voxels import cell_keys, keys_to_cells
 from gdm_ros.errors import PathError, PointCloudError
 from gdm_ros.stage1.driven_road import road_under
 from gdm_ros.stage1.paths import resample_path
@@ -258,6 +259,7 @@ def _kitti_positions(file):
 
 @pytest.mark.parametrize('name', ['kitti_odometry_gt_poses/00.txt', 'kitti00_slam_estimates/KITTI_00_ORB.txt',
                                   'ouster_os1_poses/OS-1-128_v3.0.1_1024x10_20230216_142857_poses_kitti.txt'])
+@pytest.mark.slow
 def test_real_paths_cover_the_band_once(real_data, name):
     file = real_data / name
     if 'ouster' in name:  # T_world_lidar: already z up

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.config import GdmConfig
-from gdm_ros.stage1.corridor import cell_keys
+from gdm_ros.voxels import cell_keys
 from gdm_ros.online.corrections import rigid_fit
 from gdm_ros.online.session import OnlineSession
 

@@ -17,8 +17,7 @@ import pytest
 
 from gdm_ros.cli.top_view import TopViewSample
 from gdm_ros.config import GdmConfig
-from gdm_ros.stage1.corridor import cell_keys, keys_to_cells
-from gdm_ros.pipeline.tiles import CellSet
+from gdm_ros.voxels import CellSet, cell_keys, keys_to_cells
 from gdm_ros.pipeline.imagine import imagine, imagine_tiles
 from gdm_ros.io.ply import read_ply
 
@@ -75,7 +74,7 @@ def _two_laps(radius=40.0):
 
 def test_streamed_tiles_join_to_the_map_of_imagine_and_first_made_wins():
     cfg = GdmConfig()
-    cfg = cfg.replace(imagine=dataclasses.replace(cfg.imagine, tile_length=50.0))
+    cfg = cfg.replace(imagine=dataclasses.replace(cfg.imagine, chunk_length=50.0))
     positions = _two_laps()
     tiles = list(imagine_tiles(positions, None, cfg, None))
     whole = imagine(positions, None, cfg, None)
@@ -100,12 +99,12 @@ def test_top_view_sample_is_a_bounded_regular_subsample():
     np.testing.assert_array_equal(sample.points, whole[::sample.stride].astype(np.float32))
 
 
-def _stage1_run(tmp_path, tile_length=5.0, km=30.0):
+def _stage1_run(tmp_path, chunk_length=5.0, km=30.0):
     x = np.arange(0.0, km * 1000.0, 1.0)
     path = tmp_path / 'long.npy'
     np.save(path, np.stack([x, np.zeros_like(x), np.zeros_like(x)], axis=1))
     cfg = tmp_path / 'short_tiles.yaml'
-    cfg.write_text(f'imagine:\n  tile_length: {tile_length}\n')
+    cfg.write_text(f'imagine:\n  chunk_length: {chunk_length}\n')
     out = tmp_path / 'map.ply'
     proc = subprocess.Popen([sys.executable, '-m', 'gdm_ros.cli.imagine', str(path), '--stage1-only', '--config',
                              str(cfg), '-o', str(out), '--quiet', '--no-png'],
@@ -120,6 +119,7 @@ def _stage1_run(tmp_path, tile_length=5.0, km=30.0):
 
 
 @pytest.mark.parametrize('sig', [signal.SIGINT, signal.SIGKILL])
+@pytest.mark.multiprocess
 def test_an_interrupted_gdm_imagine_leaves_a_valid_ply(tmp_path, sig):
     proc, out = _stage1_run(tmp_path)
     proc.send_signal(sig)

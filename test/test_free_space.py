@@ -7,7 +7,8 @@ import numpy as np
 import torch
 
 from gdm_ros.config import CorridorConfig, GdmConfig, SamplingConfig, ScheduleConfig, VehicleConfig
-from gdm_ros.stage1.corridor import build_corridor, keys_to_cells
+from gdm_ros.stage1.corridor import build_corridor
+from gdm_ros.voxels import keys_to_cells
 from gdm_ros.stage2.denoising import denoise_groups
 from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.stage1.driven_road import ROAD_STEP, passes_near, road_under

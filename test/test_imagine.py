@@ -21,7 +21,7 @@ def _s_curve(length=400.0):
 
 def _cfg(mode=1, tile=60.0, ppm=40.0, **imagine_kw):
     return GdmConfig(corridor=CorridorConfig(mode=mode),
-                     imagine=ImagineConfig(tile_length=tile, points_per_meter=ppm, **imagine_kw),
+                     imagine=ImagineConfig(chunk_length=tile, points_per_meter=ppm, **imagine_kw),
                      sampling=SamplingConfig(steps=2))
 
 
@@ -76,7 +76,7 @@ def test_tiles_pass_each_sparse_return_in_their_cells_exactly_once():
     tiles = list(iter_tiles(pos, sparse, _cfg(3), seed=0))
     known = np.concatenate([t.known for t in tiles])
     keys = np.concatenate([t.corridor.keys for t in tiles])
-    from gdm_ros.stage1.corridor import cell_keys
+    from gdm_ros.voxels import cell_keys
     inside = np.isin(cell_keys(sparse), keys)
     assert 0 < inside.sum() < len(sparse)
     assert len(known) == inside.sum() == len(np.unique(known, axis=0))
@@ -110,8 +110,8 @@ def _tiny_model():
     from gdm_ros.stage2.denoiser import TrainedDenoiser
     from gdm_ros.stage2.network import build_model
     torch.manual_seed(0)
-    return TrainedDenoiser(build_model(ModelConfig(hidden=8, grid_channels=4, grid_layers=1, time_embed=8)),
-                           ScheduleConfig())
+    return TrainedDenoiser(build_model(ModelConfig(hidden=8, grid_channels=4, grid_layers=1, time_embed=8,
+                                                   preconditioning='none', height_bands=())), ScheduleConfig())
 
 
 def test_a_bare_network_is_refused_and_should_stop_cancels():
@@ -159,7 +159,7 @@ def test_stage2_mode3_passes_known_returns_through():
     cfg = _cfg(3, tile=60.0, ppm=30.0)
     m = imagine(pos, sparse, cfg, model, seed=0)
     hit = np.isin(m.points.view([('', m.points.dtype)] * 3).ravel(), sparse.view([('', sparse.dtype)] * 3).ravel())
-    from gdm_ros.stage1.corridor import cell_keys
+    from gdm_ros.voxels import cell_keys
     inside = np.isin(cell_keys(sparse), m.keys)   # returns beyond the estimated widths lie in no group
     assert inside.sum() >= 5 and hit.sum() == inside.sum()
     assert np.all(m.confidence[hit] == 1.0)

@@ -14,13 +14,14 @@ from sensor_msgs.msg import PointCloud2, Range
 from std_srvs.srv import Trigger
 
 from conftest import wait_for
-from gdm_ros.stage1.corridor import cell_keys
+from gdm_ros.voxels import cell_keys
 from gdm_ros.errors import CheckpointError, ConfigError
 from gdm_ros.ros.node import qos
 from gdm_ros.ros.messages.pointcloud2 import stamp_from_ns, to_pointcloud2
 from node_helpers import Harness, cloud_points, straight_track
 
 
+@pytest.mark.slow
 def test_growing_path_gives_ordered_tiles_that_cover_it(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor)
     positions, quats, stamps = straight_track(100.0, step=1.0)
@@ -46,6 +47,7 @@ def test_growing_path_gives_ordered_tiles_that_cover_it(ros_context, ros_executo
     assert len(h.node.tile_latencies) == 3
 
 
+@pytest.mark.slow
 def test_finish_imagines_the_rest_of_the_drive(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor)
     positions, quats, stamps = straight_track(75.0, step=1.0)
@@ -69,6 +71,7 @@ def _left_right(msgs) -> tuple[float, float]:
     return float(pts[mid, 1].max()), float(pts[mid, 1].min())
 
 
+@pytest.mark.slow
 def test_sparse_points_in_map_frame_set_the_width_on_their_side(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor, mode=3, sparse_margin=0.0)
     xs = np.arange(-10.0, 90.0, 2.0)
@@ -83,6 +86,7 @@ def test_sparse_points_in_map_frame_set_the_width_on_their_side(ros_context, ros
     assert right == pytest.approx(-20.0, abs=1.0)  # no returns on the right: the fallback width
 
 
+@pytest.mark.slow
 def test_sensor_frame_cloud_is_placed_by_pose_and_mounting(ros_context, ros_executor):
     """A backward-facing sensor (yaw 180 deg) 1 m behind base_link sees a wall 8 m to its left = robot's right."""
     h = Harness(ros_context, ros_executor, mode=3, sparse_margin=0.0, sensor_frames=['rear_lidar'],
@@ -103,6 +107,7 @@ def test_sensor_frame_cloud_is_placed_by_pose_and_mounting(ros_context, ros_exec
     assert -9.0 <= right <= -6.0, right
 
 
+@pytest.mark.slow
 def test_range_sensor_returns_set_the_width(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor, mode=3, sparse_margin=0.0, sensor_frames=['us_left'],
                 range_topics=['ultrasonic/left'], sensor_mountings=[0.0, 0.5, 0.0, 0.0, 0.0, math.pi / 2])
@@ -137,6 +142,7 @@ def _arc(n: int = 121):
     return positions, heading_quaternions(positions), stamps
 
 
+@pytest.mark.slow
 def test_sliding_window_path_gives_the_same_map_as_full_path(ros_context, ros_executor):
     positions, quats, stamps = _arc()
     maps = []
@@ -153,6 +159,7 @@ def test_sliding_window_path_gives_the_same_map_as_full_path(ros_context, ros_ex
     assert len(maps[0][0]) > 3000
 
 
+@pytest.mark.slow
 def test_odometry_source(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor, path_source='odom', map_frame='')
     positions, quats, stamps = straight_track(75.0, step=1.0)
@@ -164,6 +171,7 @@ def test_odometry_source(ros_context, ros_executor):
     assert h.node.session.track.length == pytest.approx(75.0)
 
 
+@pytest.mark.slow
 def test_late_subscriber_gets_latched_map_and_view_is_downsampled(ros_context, ros_executor):
     import rclpy
 
@@ -182,6 +190,7 @@ def test_late_subscriber_gets_latched_map_and_view_is_downsampled(ros_context, r
     assert pts[:, 0].max() > 55  # the view spans both tiles
 
 
+@pytest.mark.slow
 def test_whole_map_waits_for_map_period_but_finish_sends_every_tile(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor, map_period=60.0)
     positions, quats, stamps = straight_track(75.0, step=1.0)
@@ -194,6 +203,7 @@ def test_whole_map_waits_for_map_period_but_finish_sends_every_tile(ros_context,
     assert wait_for(lambda: h.maps[-1].width == sum(m.width for m in h.tiles), 5.0) and len(h.tiles) == 3
 
 
+@pytest.mark.slow
 def test_save_map_service_writes_a_ply_that_reads_back(ros_context, ros_executor, tmp_path):
     from gdm_ros.io.ply import read_ply
 
@@ -214,6 +224,7 @@ def test_save_map_service_writes_a_ply_that_reads_back(ros_context, ros_executor
     np.testing.assert_array_equal(fields['confidence'], conf)
 
 
+@pytest.mark.slow
 def test_runtime_parameters_validated_by_the_config_model(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor)
     results = h.node.set_parameters([Parameter('mode', value=7)])
@@ -257,8 +268,10 @@ def test_real_checkpoint_through_the_node(ros_context, ros_executor, tmp_path):
     from gdm_ros.stage2.network import build_model
 
     cfg = GdmConfig()
-    cfg = cfg.replace(model=dataclasses.replace(cfg.model, hidden=8, grid_channels=4, grid_layers=1, time_embed=4))
-    path = save_checkpoint(tmp_path / 'tiny.pt', build_model(cfg.model), cfg, {'note': 'untrained, test only'})
+    cfg = cfg.replace(model=dataclasses.replace(cfg.model, hidden=8, grid_channels=4, grid_layers=1, time_embed=4,
+                                                height_bands=()))
+    path = save_checkpoint(tmp_path / 'tiny.pt', build_model(cfg.model, cfg.schedule), cfg,
+                           {'note': 'untrained, test only'})
     h = Harness(ros_context, ros_executor, model='checkpoint', checkpoint=str(path), points_per_meter=40.0,
                 steps=2)
     positions, quats, stamps = straight_track(45.0, step=1.0)
@@ -289,6 +302,7 @@ def test_shipped_params_file_is_valid(ros_context):
         node.destroy_node()
 
 
+@pytest.mark.slow
 def test_revisited_place_keeps_the_existing_map_but_the_cells_nearer_to_the_way_back(ros_context, ros_executor):
     """Out 60 m, U-turn, back 4 m to the left: the way out keeps the cells nearer to it, the way back takes those
     nearer to itself (the earlier tiles give way: revisits) and adds what the way out did not cover; no cell is
@@ -325,6 +339,7 @@ def _row_keys(points: np.ndarray) -> np.ndarray:
     return (q[:, 0] * 1_000_003 + q[:, 1]) * 1_000_033 + q[:, 2]
 
 
+@pytest.mark.slow
 def test_old_sparse_returns_are_forgotten_but_a_prior_spanning_the_route_is_kept(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor, mode=3, sparse_margin=0.0, sensor_frames=['lidar'],
                 sensor_mountings=[0.0] * 6)

@@ -184,6 +184,7 @@ def test_fallback_clock_and_lone_poses_file(kitti_root, tmp_path):
     assert [t for t, _ in _read(lone)['/odom']] == np.round((1.0 + frames / 20) * 1e9).astype(np.int64).tolist()
 
 
+@pytest.mark.slow
 def test_real_kitti360_cam0_to_world(real_data, tmp_path, capsys):
     src = real_data / 'kitti360_cam0_to_world_sample' / 'cam0_to_world_frames1-192.txt'
     out = tmp_path / 'bag'
@@ -207,6 +208,7 @@ def test_real_kitti360_cam0_to_world(real_data, tmp_path, capsys):
                                       for _, m in odom]).as_matrix()[:, 2, 2] > 0.95)
 
 
+@pytest.mark.slow
 def test_real_kitti_odometry(real_data, tmp_path):
     src = real_data / 'kitti_odometry_gt_poses' / '04.txt'
     out = tmp_path / 'bag'
@@ -214,6 +216,7 @@ def test_real_kitti_odometry(real_data, tmp_path):
     table = kitti_odometry_to_z_up(read_kitti_odometry(src))
     info = bagio.bag_info(out)
     assert info.topics['/odom'].message_count == len(table) == 271
+    assert info.custom['gdm_ros.format'] == 'kitti-odometry'
     assert float(info.custom['gdm_ros.ground_offset']) == pytest.approx(1.65)
     msgs = _read(out)
     xyz = np.array([[m.pose.pose.position.x, m.pose.pose.position.y, m.pose.pose.position.z]
@@ -231,6 +234,10 @@ def test_clear_errors(real_data, kitti_root, tmp_path, capsys):
 
     assert main([str(odo), '-o', str(out)]) == 2
     assert '--format kitti-odometry' in capsys.readouterr().err
+    positions = tmp_path / 'positions.txt'
+    positions.write_text('0 0 0\n1 0 0\n2 0 0\n')
+    assert main([str(positions), '-o', str(out)]) == 2
+    assert 'positions only' in capsys.readouterr().err  # gdm_imagine reads them; a bag needs orientations
     assert main([str(cam0), '--format', 'kitti-odometry', '-o', str(out)]) == 2
     err = capsys.readouterr().err
     assert err.startswith('error: kitti360_to_bag: ') and 'expected 12 numbers, got 17' in err
@@ -253,7 +260,7 @@ def test_clear_errors(real_data, kitti_root, tmp_path, capsys):
     assert main([str(odo), '--format', 'kitti-odometry', '-o', str(out), '--no-progress']) == 2
     assert 'exists already' in capsys.readouterr().err
     assert os.listdir(out) == ['mine.txt'] and (out / 'mine.txt').read_text() == 'keep'
-    assert sorted(os.listdir(tmp_path)) == ['bag', 'kitti360']  # no temporary leftovers
+    assert sorted(os.listdir(tmp_path)) == ['bag', 'kitti360', 'positions.txt']  # no temporary leftovers
 
 
 def test_broken_scan_leaves_no_bag(kitti_root, tmp_path, capsys):

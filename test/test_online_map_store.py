@@ -69,14 +69,24 @@ def test_voxel_keys_distinguish_axes_and_negative_coordinates():
     assert len(np.unique(k[:4])) == 4 and k[4] == point_voxel_keys(np.array([[0.1, 0.1, 0.1]]), 0.4)[0]
 
 
-def test_sorted_insert_merges_without_duplicates():
-    from gdm_ros.online.cell_keys import sorted_insert
+def test_the_mapped_cells_are_a_set_that_tiles_join_and_leave():
+    from gdm_ros.voxels import CellSet, cell_keys
 
-    merged, fresh = sorted_insert(np.array([2, 5, 9], dtype=np.int64), np.array([9, 1, 5, 7, 7, 12]))
-    assert merged.tolist() == [1, 2, 5, 7, 9, 12]
-    assert fresh.tolist() == [False, True, False, True, True, True]
-    merged, fresh = sorted_insert(np.empty(0, np.int64), np.array([3, 3]))
-    assert merged.tolist() == [3] and fresh.all()
+    rng = np.random.default_rng(4)
+    keys = cell_keys(rng.uniform(-300, 300, (6000, 2)), 1.0)  # negative cells, blocks on every side of 0
+    cells, held = CellSet(), set()
+    for part in np.array_split(keys, 7):  # repeats inside a part and across parts
+        cells.add(np.concatenate([part, part[:50]]))
+        held |= set(part.tolist())
+    asked = np.concatenate([keys[::3], cell_keys(rng.uniform(-900, 900, (3000, 2)), 1.0)])  # and unmapped ones
+    assert cells.holds(asked).tolist() == [k in held for k in asked.tolist()]
+    assert cells.sorted_keys().tolist() == sorted(held) and len(cells) == len(held)
+    gone = np.concatenate([keys[::2], cell_keys(np.array([[5000.0, 5000.0]]), 1.0)])  # one never mapped
+    cells.remove(gone)
+    held -= set(gone.tolist())
+    assert cells.holds(asked).tolist() == [k in held for k in asked.tolist()]
+    assert cells.sorted_keys().tolist() == sorted(held) and len(cells) == len(held)
+    assert not CellSet().holds(keys[:5]).any() and len(CellSet().sorted_keys()) == 0
 
 
 def test_map_arrays_are_read_only_views_that_survive_growth():
@@ -97,7 +107,7 @@ def test_map_arrays_are_read_only_views_that_survive_growth():
 def road_tile(index: int, x0: float, rng, length: float = 30.0, width: float = 40.0, per_meter: int = 333):
     # stations at x0 .. x0 + length - 1: tiles share none, so a correction of one stretch moves one tile rigidly
     """A tile as the session adds it: one centroid per 1 m cell of a straight road along x, points around them."""
-    from gdm_ros.stage1.corridor import cell_keys
+    from gdm_ros.voxels import cell_keys
     from gdm_ros.online.tile_records import TileRecord
 
     gx, gy = np.meshgrid(np.arange(length) + x0 + 0.5, np.arange(width) - width / 2 + 0.5, indexing='ij')
@@ -195,7 +205,7 @@ def test_a_rigid_correction_moves_each_tile_as_the_float64_map_did():
 
 
 def cell_keys_of(centroids: np.ndarray) -> np.ndarray:
-    from gdm_ros.stage1.corridor import cell_keys
+    from gdm_ros.voxels import cell_keys
 
     return cell_keys(centroids, 1.0)
 
@@ -329,7 +339,7 @@ def test_a_correction_that_moves_both_passes_alike_leaves_their_lanes_mapped_and
 def test_a_cell_stays_held_while_a_tile_keeps_a_centroid_in_it_after_giving_one_away():
     """A tile a correction turned holds some world cells with two centroids; giving one of them to a new road must
     not free the cell, or the new tile maps it too (the 10 km soak: 40 cells in two tiles of the journal)."""
-    from gdm_ros.stage1.corridor import cell_keys
+    from gdm_ros.voxels import cell_keys
     from gdm_ros.online.revisits import NewRoad
     from gdm_ros.online.tile_records import TileRecord
 
@@ -352,7 +362,7 @@ def test_a_cell_stays_held_while_a_tile_keeps_a_centroid_in_it_after_giving_one_
 
 def test_the_keys_near_a_box_hold_every_mapped_cell_in_it_restored_tiles_included():
     """A tile skips the cells near it only: keys_near gives those without the whole map's keys, and misses none."""
-    from gdm_ros.stage1.corridor import keys_to_cells
+    from gdm_ros.voxels import keys_to_cells
 
     rng = np.random.default_rng(17)
     store = MapStore(max_points=10**6, voxel=0.5)

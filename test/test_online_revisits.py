@@ -9,7 +9,7 @@ import pytest
 
 from conftest import wait_for
 from gdm_ros.config import GdmConfig
-from gdm_ros.stage1.corridor import cell_keys
+from gdm_ros.voxels import cell_keys
 from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.metrics import path_frame
 from gdm_ros.online.revisits import NewRoad

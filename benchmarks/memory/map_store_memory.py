@@ -11,11 +11,13 @@ writes the map as a PLY the way ``OnlineSession.save_map`` does on that checkout
 the peak RSS above the RSS just before it (VmHWM, reset through ``/proc/self/clear_refs``): a transient whole-map
 copy shows up there.
 
-Run it on this branch and on main in one go (``PYTHONPATH`` picks the package; both append to one results file)::
+It prints each run's summary (one JSON line). Run it on this checkout and on another in one go (``PYTHONPATH``
+picks the package; ``--out FILE`` collects the runs, with every row, under their ``--label``)::
 
     git archive main | tar -x -C /tmp/mem_base    # a copy of main, without touching its worktree
-    .venv/bin/python benchmarks/memory/map_store_memory.py --km 30 --label branch
-    PYTHONPATH=/tmp/mem_base .venv/bin/python benchmarks/memory/map_store_memory.py --km 30 --label main
+    .venv/bin/python benchmarks/memory/map_store_memory.py --km 30 --label branch --out /tmp/memory.json
+    PYTHONPATH=/tmp/mem_base .venv/bin/python benchmarks/memory/map_store_memory.py --km 30 --label main \\
+        --out /tmp/memory.json
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ import numpy as np
 
 import gdm_ros
 from gdm_ros.config import GdmConfig
-from gdm_ros.stage1.corridor import cell_keys
+from gdm_ros.voxels import cell_keys
 from gdm_ros.online.map_store import MapStore
 from gdm_ros.online.tile_records import TileRecord
 from gdm_ros.online.session import OnlineSession
@@ -213,11 +215,13 @@ def main() -> None:
     p.add_argument('--sample', type=float, default=300.0, help='metres imagined with the model, then replicated')
     p.add_argument('--closure-km', type=float, default=0.0,
                    help='also time a loop closure of the last this many km before the whole-map correction')
-    p.add_argument('--label', default='branch', help='key of this run in the results file')
-    p.add_argument('--out', type=Path, default=Path(__file__).with_name('results.json'))
+    p.add_argument('--label', default='branch', help='key of this run in the --out file')
+    p.add_argument('--out', type=Path, default=None, help='add this run (with every row) to this JSON file')
     args = p.parse_args()
     result = run(args.km, args.sample, args.closure_km)
     print(json.dumps({k: v for k, v in result.items() if k != 'rows'}), flush=True)
+    if args.out is None:
+        return
     results = json.loads(args.out.read_text()) if args.out.exists() else {}
     results[args.label] = result
     args.out.write_text(json.dumps(results, indent=1) + '\n')

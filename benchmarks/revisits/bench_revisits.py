@@ -32,7 +32,7 @@ from tqdm import tqdm
 
 from gdm_ros.training.checkpoints import load_checkpoint
 from gdm_ros.config import GdmConfig
-from gdm_ros.stage1.corridor import cell_keys
+from gdm_ros.voxels import cell_keys
 from gdm_ros.datasets.synth.path_shapes import DEFAULT_REAL_DIR, real_shape, real_shapes_available
 from gdm_ros.provenance import git_commit, machine
 from gdm_ros.pipeline.imagine import imagine

@@ -3,7 +3,7 @@
 Examples::
 
     gdm_imagine poses.txt -o map.ply                       # KITTI-360 poses.txt, Mode 1, shipped model
-    gdm_imagine 00.txt --mode 2 --seed 3 -o map.ply        # KITTI odometry ground truth, random widths
+    gdm_imagine 00.txt --format kitti-odometry --mode 2 --seed 3 -o map.ply   # KITTI odometry, random widths
     gdm_imagine path.npy --sparse returns.pcd --mode 3 --ground-offset 0 -o map.ply
     gdm_imagine path.csv --stage1-only -o centroids.ply    # the stage-1 centroids alone (no model)
 """
@@ -23,6 +23,7 @@ import numpy as np
 from gdm_ros.cli.common import console_main
 from gdm_ros.cli.top_view import TopViewSample, write_top_view
 from gdm_ros.config import GdmConfig, load_config, validate
+from gdm_ros.datasets.pose_files import read_positions, read_xyz
 from gdm_ros.errors import CheckpointError, ConfigError, DataFormatError, PathError, PointCloudError
 from gdm_ros.pipeline.tiles import check_points_per_meter
 
@@ -31,30 +32,34 @@ if TYPE_CHECKING:  # pragma: no cover
     from gdm_ros.io.ply import PlyStreamWriter
 
 FORMATS = ('auto', 'kitti360-poses', 'cam0-to-world', 'kitti-odometry', 'xyz')
-_COLUMNS = {12: 'kitti-odometry', 13: 'kitti360-poses', 17: 'cam0-to-world', 3: 'xyz'}
+#: the --format names that gdm_ros.datasets.pose_files spells otherwise
+_READER_FORMAT = {'cam0-to-world': 'kitti360-cam0'}
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog='gdm_imagine', description=__doc__.split('\n')[0],
         epilog='Pose files: KITTI-360 poses.txt (frame + 12 numbers, T_world_imu, z up), KITTI-360 '
                'cam0_to_world.txt (frame + 16), KITTI odometry poses (12 numbers, camera frame; converted to z '
-               'up), or N x 3 positions (.npy, .csv, .txt; z up). --ground-offset is the height of that pose frame '
-               'above the road (KITTI: cam0 about 1.65 m, Velodyne 1.73 m; a base_link on the ground: 0).',
+               'up; name --format kitti-odometry), or N x 3 positions (.npy, .csv, .txt; z up). --ground-offset is '
+               'the height of that pose frame above the road (KITTI: cam0 about 1.65 m, Velodyne 1.73 m; a '
+               'base_link on the ground: 0).',
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument('path', type=Path, help='pose or position file of the driven path')
     p.add_argument('-o', '--output', type=Path, default=Path('imagined_map.ply'),
                    help='PLY to write (x y z confidence, float32)')
     p.add_argument('--png', type=Path, default=None, help='top-view PNG (default: the PLY name with .png)')
     p.add_argument('--no-png', action='store_true', help='do not write the PNG')
-    p.add_argument('--format', choices=FORMATS, default='auto', help='pose file format (auto: by columns)')
+    p.add_argument('--format', choices=FORMATS, default='auto',
+                   help='pose file format (auto: by columns; never KITTI odometry, whose 12 columns a z-up pose '
+                        'file has too)')
     p.add_argument('--sparse', type=Path, default=None,
                    help='sparse returns in the world frame (.npy N x 3, .ply, .pcd, .csv) for Mode 3')
-    p.add_argument('--config', type=Path, default=None, help='YAML config (sections corridor, imagine, diffusion)')
+    p.add_argument('--config', type=Path, default=None, help='YAML config (sections corridor, imagine, sampling, ...)')
     p.add_argument('--mode', type=int, choices=(1, 2, 3), default=None, help='stage-1 mode (default: config)')
     p.add_argument('--width', type=float, default=None, help='Mode 1 half-width / Mode 3 fallback [m]')
     p.add_argument('--ground-offset', type=float, default=None, help='pose frame height above the road [m]')
     p.add_argument('--points-per-meter', type=float, default=None,
-                   help='output density (default: config); at most 2 GiB / (600 B x imagine.tile_length), i.e. '
+                   help='output density (default: config); at most 2 GiB / (600 B x imagine.chunk_length), i.e. '
                         '23,860 with the default 150 m tiles, so that one tile fits in memory: shorten the tile '
                         '(--config) for a denser map')
     p.add_argument('--seed', type=int, default=None, help='random seed (default: config)')
@@ -67,56 +72,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--vehicle-height', type=float, default=None,
                    help='vehicle height above the road: top of the swept volume [m] (default: config)')
     p.add_argument('--no-free-driven-volume', action='store_true',
-                   help='do not keep the driven volume free (the maps of gdm_ros before that constraint)')
+                   help='do not keep the driven volume free (the unconstrained sampler, for comparison)')
     p.add_argument('--stage1-only', action='store_true', help='no model: write the stage-1 centroids')
     p.add_argument('--device', default=None, help="torch device, e.g. 'cpu' or 'cuda:0' (default: config)")
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     return p
-
-
-def _numbers(path: Path, text: str, columns: int | None = None, sep: str | None = None) -> np.ndarray:
-    """Rows of numbers of a text file (blank and '#' lines skipped, one non-numeric header line allowed)."""
-    rows: list[list[float]] = []
-    for no, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        if not line or line.startswith('#'):
-            continue
-        tokens = [t for t in (line.split(sep) if sep else line.split()) if t.strip()]
-        try:
-            values = [float(t) for t in tokens]
-        except ValueError:
-            if not rows and no <= 2:
-                continue  # a header line such as "x,y,z"
-            raise DataFormatError(path, f'not a number in {line[:60]!r}', line=no) from None
-        if columns is not None and len(values) != columns:
-            raise DataFormatError(path, f'expected {columns} numbers, got {len(values)}', line=no)
-        rows.append(values)
-    if not rows:
-        raise DataFormatError(path, 'no numbers in file')
-    return np.array(rows, dtype=np.float64)
-
-
-def detect_format(path: Path) -> str:
-    """Pose file format of ``path`` from its suffix and the number of columns of its first data line.
-
-    Raises:
-        DataFormatError: unreadable file or an unknown column count.
-    """
-    if path.suffix.lower() in ('.npy', '.csv'):
-        return 'xyz'
-    try:
-        with open(path, encoding='utf-8', errors='replace') as fh:
-            for line in fh:
-                if line.strip() and not line.lstrip().startswith('#'):
-                    n = len(line.split())
-                    if n in _COLUMNS:
-                        return _COLUMNS[n]
-                    raise DataFormatError(path, f'cannot tell the format from {n} columns (12: KITTI odometry, '
-                                                f'13: KITTI-360 poses.txt, 17: cam0_to_world.txt, 3: x y z); '
-                                                f'use --format')
-    except OSError as exc:
-        raise DataFormatError(path, f'cannot read: {exc.strerror}') from exc
-    raise DataFormatError(path, 'file is empty')
 
 
 def load_positions(path: Path, fmt: str = 'auto') -> np.ndarray:
@@ -125,42 +85,12 @@ def load_positions(path: Path, fmt: str = 'auto') -> np.ndarray:
     Raises:
         DataFormatError: naming the file: unreadable, malformed, or not a usable path.
     """
-    if not path.is_file():
-        raise DataFormatError(path, 'no such file')
-    fmt = detect_format(path) if fmt == 'auto' else fmt
-    if fmt == 'kitti360-poses':
-        from gdm_ros.datasets.kitti360 import read_poses_txt
-        positions = read_poses_txt(path).positions
-    elif fmt == 'cam0-to-world':
-        from gdm_ros.datasets.kitti360 import read_cam0_to_world
-        positions = read_cam0_to_world(path).positions
-    elif fmt == 'kitti-odometry':
-        from gdm_ros.datasets.kitti_odometry import kitti_odometry_to_z_up, read_kitti_odometry
-        positions = kitti_odometry_to_z_up(read_kitti_odometry(path)).positions
-    else:
-        positions = _load_xyz(path)
+    positions = read_positions(path, _READER_FORMAT.get(fmt, fmt))
     from gdm_ros.stage1.paths import check_positions
     try:
         return check_positions(positions)
     except PathError as exc:
         raise DataFormatError(path, str(exc)) from exc
-
-
-def _load_xyz(path: Path) -> np.ndarray:
-    if path.suffix.lower() == '.npy':
-        try:
-            arr = np.load(path, allow_pickle=False)
-        except (OSError, ValueError, EOFError) as exc:
-            raise DataFormatError(path, f'not a readable .npy array ({exc})') from exc
-        if arr.ndim != 2 or arr.shape[1] != 3 or not np.issubdtype(arr.dtype, np.number):
-            raise DataFormatError(path, f'expected an N x 3 numeric array, got shape {arr.shape} {arr.dtype}')
-        return arr.astype(np.float64)
-    try:
-        text = path.read_text(encoding='utf-8', errors='replace')
-    except OSError as exc:
-        raise DataFormatError(path, f'cannot read: {exc.strerror}') from exc
-    sep = ',' if path.suffix.lower() == '.csv' or ',' in text.split('\n', 2)[-1][:200] else None
-    return _numbers(path, text, columns=3, sep=sep)
 
 
 def load_sparse(path: Path) -> np.ndarray:
@@ -179,7 +109,7 @@ def load_sparse(path: Path) -> np.ndarray:
         from gdm_ros.io.pcd import read_pcd
         points, _ = read_pcd(path)
     elif suffix in ('.npy', '.csv', '.txt', '.xyz'):
-        points = _load_xyz(path)
+        points = read_xyz(path)
     else:
         raise DataFormatError(path, f'unknown sparse-return format {suffix!r} (.npy, .ply, .pcd, .csv, .txt)')
     finite = np.isfinite(points).all(axis=1)
@@ -244,9 +174,9 @@ def build_config(args: argparse.Namespace) -> GdmConfig:
                       vehicle=validate(dataclasses.replace(cfg.vehicle, **vehicle), 'vehicle'),
                       imagine=validate(dataclasses.replace(cfg.imagine, **imagine), 'imagine'),
                       model=validate(dataclasses.replace(cfg.model, **model), 'model'))
-    check_points_per_meter(cfg.imagine.points_per_meter, cfg.imagine.tile_length,
+    check_points_per_meter(cfg.imagine.points_per_meter, cfg.imagine.chunk_length,
                            '--points-per-meter' if args.points_per_meter is not None else 'imagine.points_per_meter',
-                           f'per {cfg.imagine.tile_length:g} m tile', 'shorten imagine.tile_length for more')
+                           f'per {cfg.imagine.chunk_length:g} m tile', 'shorten imagine.chunk_length for more')
     if not args.stage1_only:
         check_device(cfg.model.device, '--device' if args.device else 'model.device')
     return cfg

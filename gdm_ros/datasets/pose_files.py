@@ -1,9 +1,16 @@
-"""The inputs of ``kitti360_to_bag``: KITTI-360 roots and pose files, read into stamped ``T_world_base`` poses.
+"""The pose inputs of every entry point: KITTI-360 roots and pose files, read into z-up poses or positions.
 
-Formats (``--format``): ``kitti360`` (a root with ``--drive``), ``kitti360-poses`` (a lone ``poses.txt``),
-``kitti360-cam0`` (a lone ``cam0_to_world.txt``, camera axes turned to x forward, y left, z up) and
-``kitti-odometry`` (12 numbers a line, turned z-up); ``auto`` tells the first three apart (see
-:func:`detect_format`). Besides the poses, an input says how high its pose frame is above the road, when it can.
+Formats: ``kitti360`` (a KITTI-360 root folder, with a drive), ``kitti360-poses`` (a lone ``poses.txt``: frame +
+12 numbers, ``T_world_imu``), ``kitti360-cam0`` (a lone ``cam0_to_world.txt``: frame + 16 numbers, camera axes
+turned to x forward, y left, z up), ``kitti-odometry`` (a KITTI odometry ground-truth file: 12 numbers a line,
+``T_world_cam0`` in camera axes, world and pose frame turned z-up) and ``xyz`` (N x 3 z-up positions: ``.npy``,
+``.csv`` or text, no orientations). :func:`detect_format` tells them apart by suffix and the column count of the
+first line, but for KITTI odometry, which must be named: 12 numbers a line is also how a z-up ``T_world_sensor``
+file looks (the lidar odometry of ../shared/data/real/ouster_os1_poses is one), and reading that as KITTI odometry
+turns the whole path on its side (its 19 m of height become 534 m) without any error.
+
+``gdm_imagine`` reads positions (:func:`read_positions`); ``kitti360_to_bag`` reads stamped ``T_world_base``
+poses with the height of the pose frame above the road, when the input tells it (:func:`load_pose_source`).
 """
 from __future__ import annotations
 
@@ -30,7 +37,10 @@ from gdm_ros.datasets.kitti_odometry import (
 )
 from gdm_ros.errors import BagError, DataFormatError
 
+#: the formats with poses (``kitti360_to_bag --format``)
 FORMATS = ('auto', 'kitti360', 'kitti360-poses', 'kitti360-cam0', 'kitti-odometry')
+#: the format of a pose or position file by the number of numbers on its first line (12 is never guessed)
+COLUMNS = {13: 'kitti360-poses', 17: 'kitti360-cam0', 3: 'xyz'}
 
 
 @dataclass(frozen=True)
@@ -58,32 +68,118 @@ class PoseSource:
     format: str
 
 
-def detect_format(path: Path) -> str:
-    """The input format of ``path`` (a folder is a KITTI-360 root; a file is told by its column count).
+def detect_format(path: str | Path) -> str:
+    """The format of ``path``: a folder is a KITTI-360 root, a ``.npy`` or ``.csv`` file holds positions, another
+    file is told by the number of columns of its first line that is neither blank nor a ``#`` comment
+    (:data:`COLUMNS`).
 
     Raises:
-        DataFormatError: the file cannot be told apart (12 numbers a line: name ``--format kitti-odometry``).
+        DataFormatError: no such file or folder, an unreadable or empty file, an unknown column count, or 12
+            columns (pass ``--format kitti-odometry`` for a KITTI odometry file; see the module docstring).
     """
+    path = Path(path)
     if path.is_dir():
         return 'kitti360'
     if not path.is_file():
         raise DataFormatError(path, 'no such file or folder')
-    columns = None
-    with path.open('r', errors='replace') as f:
-        for line in f:
-            if line.strip():
-                columns = len(line.split())
-                break
-    if columns == 13:
-        return 'kitti360-poses'
-    if columns == 17:
-        return 'kitti360-cam0'
-    if columns == 12:
-        raise DataFormatError(path, '12 numbers a line: if this is a KITTI odometry pose file (T_world_cam0, '
-                                    'camera axes), pass --format kitti-odometry')
-    raise DataFormatError(path, f'cannot tell the pose format from {columns} columns a line; expected a '
-                                'KITTI-360 root folder, poses.txt (13 columns), cam0_to_world.txt (17) or, with '
-                                '--format kitti-odometry, a KITTI odometry file (12)')
+    if path.suffix.lower() in ('.npy', '.csv'):
+        return 'xyz'
+    try:
+        with open(path, encoding='utf-8', errors='replace') as fh:
+            for line in fh:
+                if line.strip() and not line.lstrip().startswith('#'):
+                    n = len(line.split())
+                    if n in COLUMNS:
+                        return COLUMNS[n]
+                    if n == 12:
+                        raise DataFormatError(path, '12 numbers a line: a KITTI odometry file (T_world_cam0, camera '
+                                                    'axes, y down) and a z-up T_world_sensor file look alike, and '
+                                                    'reading one as the other turns the path on its side; if it '
+                                                    'is KITTI odometry, pass --format kitti-odometry')
+                    raise DataFormatError(path, f'cannot tell the format from {n} columns (13: KITTI-360 poses.txt, '
+                                                f'17: cam0_to_world.txt, 3: x y z; a KITTI odometry file: pass '
+                                                f'--format kitti-odometry)')
+    except OSError as exc:
+        raise DataFormatError(path, f'cannot read: {exc.strerror}') from exc
+    raise DataFormatError(path, 'file is empty')
+
+
+def read_pose_table(path: str | Path, fmt: str) -> PoseTable:
+    """The poses of a pose file of format ``fmt`` (``kitti360-poses``, ``kitti360-cam0`` or ``kitti-odometry``),
+    in a z-up world with the pose frame x forward, y left, z up.
+
+    Raises:
+        DataFormatError: naming the file (and line): missing, malformed, or not of that format; or ``fmt`` is
+            not a pose file format.
+    """
+    if fmt == 'kitti360-poses':
+        return read_poses_txt(path)
+    if fmt == 'kitti360-cam0':
+        return read_cam0_to_world(path).transformed(right=CAM_TO_Z_UP.T)
+    if fmt == 'kitti-odometry':
+        return kitti_odometry_to_z_up(read_kitti_odometry(path))
+    raise DataFormatError(Path(path), f'{fmt!r} is not a pose file format (kitti360-poses, kitti360-cam0, '
+                                      'kitti-odometry)')
+
+
+def read_positions(path: str | Path, fmt: str = 'auto') -> np.ndarray:
+    """(N, 3) float64 z-up world positions of the pose frame from a pose or position file (``auto``: detected).
+
+    Raises:
+        DataFormatError: naming the file: missing, a folder, unreadable or malformed; or ``fmt`` is not a file
+            format.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DataFormatError(path, 'no such file')
+    fmt = detect_format(path) if fmt == 'auto' else fmt
+    return read_xyz(path) if fmt == 'xyz' else read_pose_table(path, fmt).positions
+
+
+def read_xyz(path: str | Path) -> np.ndarray:
+    """(N, 3) float64 points of an ``.npy`` array or a text file of three numbers a line (``.csv``, or a ``,`` in
+    the file's start: comma-separated; ``#`` lines skipped, one header line such as ``x,y,z`` allowed).
+
+    Raises:
+        DataFormatError: naming the file (and line): unreadable, not N x 3, or not a number.
+    """
+    path = Path(path)
+    if path.suffix.lower() == '.npy':
+        try:
+            arr = np.load(path, allow_pickle=False)
+        except (OSError, ValueError, EOFError) as exc:
+            raise DataFormatError(path, f'not a readable .npy array ({exc})') from exc
+        if arr.ndim != 2 or arr.shape[1] != 3 or not np.issubdtype(arr.dtype, np.number):
+            raise DataFormatError(path, f'expected an N x 3 numeric array, got shape {arr.shape} {arr.dtype}')
+        return arr.astype(np.float64)
+    try:
+        text = path.read_text(encoding='utf-8', errors='replace')
+    except OSError as exc:
+        raise DataFormatError(path, f'cannot read: {exc.strerror}') from exc
+    sep = ',' if path.suffix.lower() == '.csv' or ',' in text.split('\n', 2)[-1][:200] else None
+    return _numbers(path, text, columns=3, sep=sep)
+
+
+def _numbers(path: Path, text: str, columns: int | None = None, sep: str | None = None) -> np.ndarray:
+    """Rows of numbers of a text file (blank and '#' lines skipped, one non-numeric header line allowed)."""
+    rows: list[list[float]] = []
+    for no, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith('#'):
+            continue
+        tokens = [t for t in (line.split(sep) if sep else line.split()) if t.strip()]
+        try:
+            values = [float(t) for t in tokens]
+        except ValueError:
+            if not rows and no <= 2:
+                continue  # a header line such as "x,y,z"
+            raise DataFormatError(path, f'not a number in {line[:60]!r}', line=no) from None
+        if columns is not None and len(values) != columns:
+            raise DataFormatError(path, f'expected {columns} numbers, got {len(values)}', line=no)
+        rows.append(values)
+    if not rows:
+        raise DataFormatError(path, 'no numbers in file')
+    return np.array(rows, dtype=np.float64)
 
 
 def fallback_stamps(frames: np.ndarray, hz: float, start: float) -> np.ndarray:
@@ -127,7 +223,7 @@ def load_pose_source(path: str | Path, fmt: str = 'auto', drive: str | None = No
             "latest" to many ROS tools).
 
     Raises:
-        DataFormatError: unreadable input, or a file that does not match ``fmt``.
+        DataFormatError: unreadable input, a file that does not match ``fmt``, or positions without poses.
         BagError: bad combination of arguments.
     """
     path = Path(path)
@@ -138,6 +234,9 @@ def load_pose_source(path: str | Path, fmt: str = 'auto', drive: str | None = No
     if ground_offset is not None and not math.isfinite(ground_offset):
         raise BagError(f'--ground-offset must be finite, got {ground_offset}')
     resolved = detect_format(path) if fmt == 'auto' else fmt
+    if resolved == 'xyz':
+        raise DataFormatError(path, 'x y z positions only: a bag needs poses (a KITTI-360 root folder, poses.txt, '
+                                    'cam0_to_world.txt or a KITTI odometry file)')
     offset: float | None  # a lone pose file outside a KITTI-360 layout has none
     if resolved == 'kitti360':
         if not path.is_dir():
@@ -182,17 +281,11 @@ def _read_pose_file(path: Path, fmt: str) -> tuple[PoseTable, float | None, str]
     full = path.resolve()
     calib = _calibrated_offsets(full.parents[2] / 'calibration') if full.parent.parent.name == 'data_poses' \
         else None
-    if fmt == 'kitti360-poses':
-        table = read_poses_txt(path)
-        if calib is None:
-            return table, None, 'unknown (no KITTI-360 calibration next to the file; pass --ground-offset)'
-        return table, calib[0], 'KITTI-360 calibration'
-    if fmt == 'kitti360-cam0':
-        table = read_cam0_to_world(path).transformed(right=CAM_TO_Z_UP.T)
-        if calib is None:
-            return table, None, 'unknown (no KITTI-360 calibration next to the file; pass --ground-offset)'
-        return table, calib[1], 'KITTI-360 calibration (camera 0)'
+    table = read_pose_table(path, fmt)
     if fmt == 'kitti-odometry':
-        return (kitti_odometry_to_z_up(read_kitti_odometry(path)), KITTI_CAMERA_HEIGHT,
-                'KITTI camera height (1.65 m)')
-    raise BagError(f'unknown --format {fmt!r}')  # pragma: no cover - load_pose_source checks first
+        return table, KITTI_CAMERA_HEIGHT, 'KITTI camera height (1.65 m)'
+    if calib is None:
+        return table, None, 'unknown (no KITTI-360 calibration next to the file; pass --ground-offset)'
+    if fmt == 'kitti360-poses':
+        return table, calib[0], 'KITTI-360 calibration'
+    return table, calib[1], 'KITTI-360 calibration (camera 0)'

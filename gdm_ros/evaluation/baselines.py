@@ -15,7 +15,8 @@ import numpy as np
 
 from gdm_ros.pipeline.assembly import MapAssembly
 from gdm_ros.config import GdmConfig
-from gdm_ros.stage1.corridor import Corridor, cell_keys
+from gdm_ros.stage1.corridor import Corridor
+from gdm_ros.voxels import cell_keys
 from gdm_ros.errors import GdmError
 from gdm_ros.pipeline.results import ImaginedMap
 

@@ -20,7 +20,7 @@ from scipy.spatial import cKDTree  # noqa: E402
 
 from gdm_ros.metrics import height_above_road  # noqa: E402
 from gdm_ros.config import GdmConfig  # noqa: E402
-from gdm_ros.stage1.corridor import cell_keys  # noqa: E402
+from gdm_ros.voxels import cell_keys  # noqa: E402
 from gdm_ros.datasets.kitti_odometry import kitti_odometry_to_z_up, read_kitti_odometry  # noqa: E402
 from gdm_ros.pipeline.imagine import imagine  # noqa: E402
 from gdm_ros.stage1.paths import arc_length  # noqa: E402

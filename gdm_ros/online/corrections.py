@@ -22,7 +22,7 @@ from typing import Callable
 
 import numpy as np
 
-from gdm_ros.stage1.corridor import cell_keys
+from gdm_ros.voxels import cell_keys
 
 
 def moved_poses(old_positions: np.ndarray, old_quaternions: np.ndarray, new_positions: np.ndarray,

@@ -34,14 +34,12 @@ from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
-from gdm_ros.stage1.corridor import cell_keys
 from gdm_ros.errors import GdmError
-from gdm_ros.online.cell_keys import CellKeys, member
 from gdm_ros.online.corrections import bare_lanes, rigid_fit, stations_moved
 from gdm_ros.online.revisits import GiveWay, NewRoad
 from gdm_ros.online.store_boxes import cell_box, centroid_extent, frozen, index_dtype, voxel_box
 from gdm_ros.online.tile_records import Followed, GaveWay, MovedTile, StoredTile, TileAnchor, TileRecord
-from gdm_ros.voxels import point_voxel_keys
+from gdm_ros.voxels import CellSet, cell_keys, in_sorted, point_voxel_keys
 
 
 #: how many of the last tiles' view voxels are kept at hand
@@ -70,7 +68,7 @@ class MapStore:
         self._reset()
 
     def _reset(self) -> None:
-        self._keys = CellKeys()
+        self._keys = CellSet()
         # (T, 2, 3) lowest and highest voxel indices of each tile's points (as point_voxel_keys packs them)
         self._boxes = np.empty((64, 2, 3), dtype=np.int64)  # grown by doubling
         self._extents = np.empty((64, 2, 2))  # the x-y box of each tile's centroids (a revisit's first test)
@@ -93,7 +91,7 @@ class MapStore:
     @property
     def keys(self) -> np.ndarray:
         """Sorted unique int64 1 m cell keys covered so far (the whole map's; a tile skips :meth:`keys_near`)."""
-        return self._keys.array
+        return self._keys.sorted_keys()
 
     @property
     def records(self) -> list[TileRecord]:
@@ -103,7 +101,7 @@ class MapStore:
     @property
     def nbytes(self) -> int:
         """Bytes held in the store's arrays (points, confidence, records, cell keys, the voxel view's indices)."""
-        return sum(t.nbytes for t in self._stored) + self._keys.array.nbytes + self._boxes.nbytes
+        return sum(t.nbytes for t in self._stored) + self._keys.nbytes + self._boxes.nbytes
 
     def add_tile(self, points: np.ndarray, confidence: np.ndarray, keys: np.ndarray,
                  record: TileRecord | None = None, anchor: TileAnchor | None = None) -> None:
@@ -330,7 +328,7 @@ class MapStore:
             # a cell stays held while a centroid is left in it (a tile a correction turned holds some cells twice,
             # restored tiles are not deduplicated): only the cells no tile holds any more leave the set
             gone = np.unique(np.concatenate(freed))
-            self._keys.remove(gone[~member(self._keys_meeting(cell_box(gone)), gone)])
+            self._keys.remove(gone[~in_sorted(self._keys_meeting(cell_box(gone)), gone)])
         return GaveWay(moved, sum(len(f) for f in freed), lifted)
 
     def _rewritten(self, i: int, tile: StoredTile, record: TileRecord, way: GiveWay) -> tuple[TileRecord, StoredTile]:
@@ -360,12 +358,12 @@ class MapStore:
         """Keep the first ``count`` tiles only (the cells of the others leave the set: O(cells), no tile work)."""
         kept, dropped = self._stored[:count], self._stored[count:]
         if not kept:
-            self._keys = CellKeys()
+            self._keys = CellSet()
         elif dropped:
             gone = np.sort(np.concatenate([t.keys for t in dropped]))  # (np.unique hashes: 10x slower here)
             self._keys.remove(gone)
             held = np.concatenate([t.keys for t in kept])  # a cell a kept tile holds too stays held (restored
-            self._keys.add(held[member(gone, held)])  # tiles are not deduplicated)
+            self._keys.add(held[in_sorted(gone, held)])  # tiles are not deduplicated)
         self._stored = kept
         self._recent = {i: taken for i, taken in self._recent.items() if i < count}
         self._points = sum(len(t.offsets) for t in kept)

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from gdm_ros.stage1.corridor import keys_to_cells
+from gdm_ros.voxels import keys_to_cells
 from gdm_ros.online.tile_records import TileRecord
 from gdm_ros.voxels import BITS
 

@@ -18,7 +18,7 @@ class ImaginedMap:
         point's
             clean-position estimate was over the last sampler steps; 1 for kept sparse returns); 0 for the
             stage-1 baseline (``model=None``), whose points are the centroids themselves.
-        keys: (G,) int64 world cell keys covered (:func:`gdm_ros.stage1.corridor.cell_keys`), unique.
+        keys: (G,) int64 world cell keys covered (:func:`gdm_ros.voxels.cell_keys`), unique.
         width_left: (M,) float64 left half-width of every generated station [m].
         width_right: (M,) float64 right half-width [m].
         seconds: wall time of the call [s].

@@ -21,8 +21,8 @@ Widths (per station and per side):
 Real paths:
     * Loops, repeated passes and the inner side of sharp turns, where neighbouring normals cross, would pile
       centroids on top of each other. Every centroid owns the world x-y cell of side ``spacing`` it falls in
-      (:func:`cell_keys`); the first candidate (in path order) of a cell keeps it, later ones are dropped, so the
-      corridor has exactly one centroid per cell whatever the path does.
+      (:func:`gdm_ros.voxels.cell_keys`); the first candidate (in path order) of a cell keeps it, later ones are
+      dropped, so the corridor has exactly one centroid per cell whatever the path does.
     * On the outer side of a turn neighbouring normals fan out (at lateral ``d`` they are ``1 + d / R`` metres
       apart); on a diagonal heading the rotated lattice misses about one axis-aligned cell in six. Between
       stations ``i - 1`` and ``i`` *fill rays* are therefore cast at interpolated positions and headings (at
@@ -46,8 +46,8 @@ Real paths:
       to them; farther out it stays, at the height of that nearer road. Heights are those under the nearest
       driven station, the rule by which :func:`gdm_ros.metrics.path_frame` scores maps and
       :mod:`gdm_ros.stage1.free_space` keeps the driven volume free. Where no other pass is near, the corridor is
-      exactly the flat band. A pass not known yet (the node's future) cannot be left anything: there the first
-      made wins, as before.
+      exactly the flat band. A pass not known yet (the node's future) cannot be left anything: there, as in the
+      flat band, the cell stays with the station that reached it first.
 
 Tiling: ``s_range`` keeps stations with ``s0 <= s < s1`` (global arc length). Candidates of a station never depend
 on ``s_range``, and the fill rays between ``i - 1`` and ``i`` belong to station ``i``, so a corridor split into
@@ -66,6 +66,7 @@ from gdm_ros.config import CorridorConfig
 from gdm_ros.stage1.driven_road import other_pass
 from gdm_ros.errors import PathError, PointCloudError
 from gdm_ros.stage1.paths import ResampledPath
+from gdm_ros.voxels import cell_keys
 
 #: Mode 2: number of random Fourier features of the width process
 _MODE2_FEATURES = 64
@@ -73,8 +74,6 @@ _MODE2_FEATURES = 64
 _MODE3_LATERAL_REACH = 1.5
 #: Mode 3: sparse returns are matched to stations in chunks of this many, to bound memory
 _MODE3_CHUNK = 20000
-_KEY_OFFSET = np.int64(1 << 31)
-_LOW32 = np.uint64(0xFFFFFFFF)
 
 
 @dataclass(frozen=True)
@@ -95,7 +94,7 @@ class Corridor:
         width_left: (M,) float64 half-width on the left of every station of ``path`` [m].
         width_right: (M,) float64 half-width on the right [m].
         path: the resampled path the stations index into.
-        keys: (G,) int64 world cell keys (:func:`cell_keys`), unique.
+        keys: (G,) int64 world cell keys (:func:`gdm_ros.voxels.cell_keys`), unique.
         station: (G,) float64 fractional station of each centroid (``i`` for station rays, between ``i - 1`` and
             ``i`` for fill rays); None means ``cell[:, 0]``.
         emitted: (M,) bool, the stations inside ``s_range``; None means all.
@@ -128,25 +127,6 @@ class Corridor:
         if self.emitted is None:
             return np.arange(len(self.path))
         return np.flatnonzero(self.emitted)
-
-
-def cell_keys(xy: np.ndarray, cell: float = 1.0) -> np.ndarray:
-    """int64 keys of the world x-y cells of side ``cell`` that hold the points ``xy`` (N, >=2).
-
-    The key packs ``floor(x / cell)`` in the high and ``floor(y / cell)`` in the low 32 bits, so it is exact for
-    coordinates within about +-2e9 cells of the origin; :func:`keys_to_cells` inverts it.
-    """
-    xy = np.asarray(xy, dtype=np.float64)
-    ij = (np.floor(xy[:, :2] / cell).astype(np.int64) + _KEY_OFFSET).astype(np.uint64) & _LOW32
-    return ((ij[:, 0] << np.uint64(32)) | ij[:, 1]).view(np.int64)
-
-
-def keys_to_cells(keys: np.ndarray) -> np.ndarray:
-    """(N, 2) int64 integer cell coordinates of :func:`cell_keys` keys."""
-    u = np.ascontiguousarray(keys, dtype=np.int64).view(np.uint64)
-    hi = (u >> np.uint64(32)).astype(np.int64)
-    lo = (u & _LOW32).astype(np.int64)
-    return np.stack([hi - _KEY_OFFSET, lo - _KEY_OFFSET], axis=1)
 
 
 def check_sparse(sparse: np.ndarray | None) -> np.ndarray:

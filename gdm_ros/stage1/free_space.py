@@ -3,7 +3,7 @@
 The vehicle that drove the path occupied, at every station, the box ``|lateral| < vehicle.half_width`` and
 ``0.3 m < height < vehicle.height`` above the road. Nothing can stand there (a blind human knows the ground they
 walked on is free and flat), yet an unconstrained network puts points there wherever it hedges between the road
-and what stands beside it (issue 13: 6.5 % of the imagined points on the demo drive; ground truth: none).
+and what stands beside it (without this rule 6.5 % of the imagined points on the demo drive; ground truth: none).
 
 The rule acts on the clean-sample estimate x0 of every sampler step, like the height clip (diffusers'
 ``clip_sample``): an estimate that falls inside the volume is put on the road surface below it (its horizontal

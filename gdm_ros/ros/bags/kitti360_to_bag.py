@@ -9,8 +9,9 @@ Inputs (``--format``, default ``auto``):
 - ``kitti360-cam0``: a lone ``cam0_to_world.txt``; the camera axes (x right, y down, z forward) are turned to
   x forward, y left, z up, so ``base_link`` follows the ROS convention; the world is KITTI-360's z-up world.
 - ``kitti-odometry``: a KITTI odometry pose file (12 numbers a line, camera convention); world and pose axes are
-  turned z-up with :func:`gdm_ros.datasets.kitti_odometry.kitti_odometry_to_z_up`. Never guessed: 12 numbers a
-  line is also how other ``T_world_sensor`` files look, so this format must be named.
+  turned z-up with :func:`gdm_ros.datasets.kitti_odometry.kitti_odometry_to_z_up`. Never guessed, here as in
+  ``gdm_imagine``: 12 numbers a line is also how a z-up ``T_world_sensor`` file looks, so this format must be named
+  (:mod:`gdm_ros.datasets.pose_files`).
 
 Topics (frame ids ``--frame-id``/``--child-frame-id``, default ``map``/``base_link``):
 
