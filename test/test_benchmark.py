@@ -1,6 +1,8 @@
 """The benchmark: run bookkeeping on a hand-made sequence, and the --quick pipeline end to end."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -76,13 +78,15 @@ def test_ground_truth_row_holds_its_own_plausibility_and_heads_the_table():
     assert 'corridor extrusion' in lines[3]
 
 
+@pytest.mark.slow
 def test_quick_benchmark_end_to_end(tmp_path, capsys):
     from gdm_ros.training.checkpoints import default_checkpoint_path
     from gdm_ros.cli.benchmark import main
 
     if not default_checkpoint_path().is_file():
         pytest.fail('the shipped checkpoint is missing')
-    assert main(['--quick', '--steps', '2', '--out', str(tmp_path)]) == 0
+    assert main(['--quick', '--steps', '2', '--out', str(tmp_path / 'out')]) == 0
+    assert not (tmp_path / 'out').exists()  # --quick prints its table and writes nothing
     out = capsys.readouterr().out
     rows = [line for line in out.splitlines() if line.startswith('|') and 'km' not in line[:3]]
     assert 'swept volume [%]' in rows[0] and 'road at path [%]' in rows[0] and 'height bands [%]' in rows[0]
@@ -106,21 +110,30 @@ def _node_result(**changes) -> dict:
     return {**base, **changes}
 
 
-def test_node_table_states_each_goal(tmp_path):
-    from gdm_ros.evaluation.report import node_section, node_table
+def test_node_table_states_each_goal():
+    from gdm_ros.evaluation.report import node_table
 
     good = node_table(_node_result())
     assert good.count('met') == 4 and 'not met' not in good and '0.20 / 0.40 / 0.90 s' in good
     bad = node_table(_node_result(latency_s={'p50': 0.5, 'p95': 3.0, 'max': 9.0, 'n': 333}, merged=19000,
                                   rss_mib=1500.0, exit_s=5.0))
     assert bad.count('**not met**') == 4
+
+
+def test_node_section_copies_the_current_runs_of_the_node_page(tmp_path):
+    from gdm_ros.evaluation.report import node_section, node_table
+
     assert node_section(tmp_path) == []
-    import json
-    (tmp_path / 'results.json').write_text(json.dumps(_node_result()))
-    (tmp_path / 'results_20mps.json').write_text(json.dumps(_node_result(speed=20.0, command='bench 20 m/s')))
+    (tmp_path / 'RESULTS.md').write_text('\n'.join([
+        '# imagine_node on a simulated drive', '', 'How it is made.', '', '## Current runs', '',
+        'Made by `.venv/bin/python benchmarks/node/bench_node.py --length 10000`:', '', node_table(_node_result()),
+        '', '', 'Made by `bench 20 m/s`:', '', node_table(_node_result(speed=20.0)), '',
+        '## Earlier runs', '', 'not copied', '']))
     section = '\n'.join(node_section(tmp_path))
-    assert section.startswith('## imagine_node') and 'bench_node.py --length 10000' in section
-    assert 'bench 20 m/s' in section and section.count('| measure | result | goal |') == 2
+    assert section.startswith('## imagine_node online on a simulated drive')
+    assert '`.venv/bin/python benchmarks/node/bench_node.py --length 10000`' in section and 'bench 20 m/s' in section
+    assert section.count('| measure | result | goal |') == 2 and '\n\n\n' not in section
+    assert 'Current runs' not in section and 'not copied' not in section
 
 
 def test_soak_section_copies_the_goals_and_rows_of_the_soak_results(tmp_path):
@@ -141,26 +154,71 @@ def test_soak_section_copies_the_goals_and_rows_of_the_soak_results(tmp_path):
     assert 'Code: abc1234.' in section  # the node code the soak ran, which may be older than the report
 
 
-def test_long_path_section_states_the_peak_rss_ratio_of_each_results_file(tmp_path):
-    import json
-
+def test_long_path_section_copies_the_peak_rss_sections_of_the_imagine_page(tmp_path):
     from gdm_ros.evaluation.report import long_path_section
 
     assert long_path_section(tmp_path) == []
-
-    def result(cmd: str, peaks: tuple[float, float]) -> str:
-        runs = [{'km': km, 'command': cmd, 'peak_rss_mb': peak, 's_per_km': 3.0} for km, peak in zip((20, 200), peaks)]
-        return json.dumps({'runs': runs, 'peak_rss_ratio': {'short_km': 20, 'long_km': 200,
-                                                            'ratio': round(peaks[1] / peaks[0], 3)}})
-
-    (tmp_path / 'results.json').write_text(result('-m gdm_ros.cli.imagine p.npy --stage1-only', (70.0, 95.0)))
-    (tmp_path / 'results_model.json').write_text(result('-m gdm_ros.cli.imagine p.npy', (390.0, 400.0)))
-    (tmp_path / 'results_big.json').write_text(result('-m gdm_ros.cli.imagine p.npy', (300.0, 400.0)))
+    (tmp_path / 'RESULTS.md').write_text('\n'.join([
+        '# gdm_imagine on long paths', '', '```bash', 'long_path.py --km 20 200', '```', '',
+        '## Peak RSS, stage 1 only', '', '| path | peak RSS |', '|---|---|', '| 200 km | 101.0 MB |', '',
+        'Peak RSS 200 km / 20 km: 1.35 (no goal).', '', '## Peak RSS, the shipped model', '', '| 200 km | 422.3 MB |',
+        '', '## Reading it', '', '- why', '']))
     section = '\n'.join(long_path_section(tmp_path))
     assert section.startswith('## gdm_imagine on long paths (issue 15)')
-    assert 'stage 1 only' in section and '1.36 (no goal: a stress case' in section
-    assert 'the shipped model' in section and '1.03 (goal <= 1.2: met)' in section
-    assert '| 200 km | 400.0 MB | 3.00 s/km |' in section and '1.33 (goal <= 1.2: **not met**)' in section
+    assert '### Peak RSS, stage 1 only' in section and '### Peak RSS, the shipped model' in section
+    assert '| 200 km | 101.0 MB |' in section and '1.35 (no goal)' in section and '| 200 km | 422.3 MB |' in section
+    assert 'Reading it' not in section and 'why' not in section
+
+
+def _results_rows() -> list[dict]:
+    seq = _street()
+    return [run(RunSpec(seq, 'extrusion', 3, GdmConfig()), None, 'none', None), ground_truth_row(seq, GdmConfig())]
+
+
+def test_write_results_beside_no_component_pages_has_the_tables_only(tmp_path):
+    from gdm_ros.evaluation.report import write_results
+
+    path = tmp_path / 'RESULTS.md'
+    write_results(path, _results_rows(), command='make benchmark', checkpoint='none', data_note='hand-made',
+                  legend='LEGEND', extra_sections=['## Pictures', '', 'x', ''])
+    text = path.read_text()
+    assert text.startswith('# Benchmark results\n\nRegenerate everything in this file (numbers and pictures): '
+                           '`make benchmark`')
+    for heading in ('## Table I layout, our data, with plausibility', '## Fast sampler vs the 1000-step DDPM',
+                    "## The paper's Table I (KITTI-360, RTX 3060 Ti), for reference", '## Pictures'):
+        assert f'\n{heading}\n' in text
+    assert 'LEGEND' in text and 'corridor extrusion' in text
+    assert 'imagine_node' not in text and 'Component benchmarks' not in text
+
+
+def test_write_results_copies_and_lists_the_component_pages_beside_it(tmp_path):
+    from gdm_ros.evaluation.report import node_table, write_results
+
+    (tmp_path / 'node').mkdir()
+    (tmp_path / 'node' / 'RESULTS.md').write_text(
+        '# node\n\n## Current runs\n\nMade by `bench_node.py`:\n\n' + node_table(_node_result()) + '\n')
+    (tmp_path / 'imagine').mkdir()
+    (tmp_path / 'imagine' / 'RESULTS.md').write_text('# long\n\n## Peak RSS, the shipped model\n\n| 20 km | 1 MB |\n')
+    (tmp_path / 'drift').mkdir()
+    (tmp_path / 'drift' / 'RESULTS.md').write_text('# drift\n')
+    path = tmp_path / 'RESULTS.md'
+    write_results(path, _results_rows(), command='make benchmark', checkpoint='none', data_note='hand-made')
+    text = path.read_text()
+    assert '## imagine_node online on a simulated drive' in text and 'Made by `bench_node.py`:' in text
+    assert '## gdm_imagine on long paths (issue 15)' in text and '| 20 km | 1 MB |' in text
+    assert 'soak' not in text  # no soak page beside it
+    index = text[text.index('## Component benchmarks'):]
+    assert '[`node/RESULTS.md`](node/RESULTS.md)' in index and '[`drift/RESULTS.md`](drift/RESULTS.md)' in index
+    assert 'imagine/RESULTS.md' in index and 'model/README.md' not in index
+
+
+def test_benchmark_cli_defaults_are_relative_to_the_current_folder():
+    """The installed package never reads or writes a checkout's benchmarks/: every default path is relative."""
+    from gdm_ros.cli.benchmark import _parser
+
+    args = _parser().parse_args([])
+    assert args.out == Path('benchmark_results') and args.cache is None and args.real_dir is None
+    assert not args.root.is_absolute() and not args.blocks.is_absolute()
 
 
 def test_cross_section_picture(tmp_path):

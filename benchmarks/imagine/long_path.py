@@ -15,17 +15,19 @@ measures the child from outside:
 The path is a gentle sine (amplitude 30 m, wavelength 1 km, so it never crosses itself and every metre maps new
 cells) or a straight line (``--shape straight``), positions every metre, z = 0, ``--ground-offset 0``.
 
-Example (the command behind benchmarks/imagine/RESULTS.md)::
+It prints a "Peak RSS" section of markdown (the runs, the ratio of the longest path's peak to the shortest's,
+judged against :data:`RSS_RATIO_GOAL`); ``--json FILE`` also keeps every run's record with its RSS timeline.
+The commands behind benchmarks/imagine/RESULTS.md (whose "Peak RSS" sections ``make benchmark`` copies into
+benchmarks/RESULTS.md)::
 
-    nohup .venv/bin/python benchmarks/imagine/long_path.py --km 20 200 \\
-        --json benchmarks/imagine/results.json > /tmp/long_path.log 2>&1 &
+    .venv/bin/python benchmarks/imagine/long_path.py --km 20 200 -- --stage1-only --no-png
+    .venv/bin/python benchmarks/imagine/long_path.py --km 20 200
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
-import platform
 import re
 import subprocess
 import sys
@@ -36,8 +38,13 @@ from typing import Any
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
+
 _SUMMARY = re.compile(r'([0-9,]+) points over ([0-9.]+) km in ([0-9.]+) s')
 _ROW_BYTES = 16  # x y z confidence, float32
+#: The long-path memory goal of issue 15: peak RSS on 200 km within this factor of the peak on 20 km.
+RSS_RATIO_GOAL = 1.2
 
 
 def synthetic_path(km: float, shape: str) -> np.ndarray:
@@ -45,17 +52,6 @@ def synthetic_path(km: float, shape: str) -> np.ndarray:
     x = np.arange(0.0, km * 1000.0 + 0.5, 1.0)
     y = np.zeros_like(x) if shape == 'straight' else 30.0 * np.sin(2.0 * np.pi * x / 1000.0)
     return np.stack([x, y, np.zeros_like(x)], axis=1)
-
-
-def _vm_rss_mb(pid: int) -> float | None:
-    try:
-        with open(f'/proc/{pid}/status') as fh:
-            for line in fh:
-                if line.startswith('VmRSS:'):
-                    return int(line.split()[1]) / 1024.0
-    except OSError:
-        return None
-    return None
 
 
 def _rows_written(ply: Path) -> int:
@@ -87,8 +83,8 @@ def run_one(km: float, shape: str, workdir: Path, extra: list[str], sample: floa
             pid, status, usage = os.wait4(child.pid, os.WNOHANG)
             if pid:
                 break
-            rss = _vm_rss_mb(child.pid)
-            if rss is not None:
+            rss = harness.status_mib(child.pid)[0]
+            if rss == rss:  # NaN: /proc could not tell
                 timeline.append({'t': round(time.perf_counter() - t0, 1), 'rss_mb': round(rss, 1),
                                  'km_written': round(_rows_written(ply) / points_per_meter / 1000.0, 3)})
             time.sleep(sample)
@@ -115,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split('\n')[0])
     p.add_argument('--km', type=float, nargs='+', default=[20.0, 200.0], help='path lengths to run [km]')
     p.add_argument('--shape', choices=('sine', 'straight'), default='sine')
-    p.add_argument('--json', type=Path, default=Path('benchmarks/imagine/results.json'))
+    p.add_argument('--json', type=Path, default=None, help='also write every run with its RSS timeline here')
     p.add_argument('--workdir', type=Path, default=None,
                    help='where the paths, PLYs and logs go (default: a temporary folder, removed afterwards)')
     p.add_argument('--keep', action='store_true', help='keep the PLYs (200 km: about 1 GB)')
@@ -136,20 +132,39 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{km:g} km: rc {run['returncode']}, peak RSS {run['peak_rss_mb']:.0f} MB, "
                   f"{run.get('s_per_km', float('nan')):.2f} s/km generation, {run['wall_s']:.0f} s wall",
                   flush=True)
-    report: dict[str, Any] = {
-        'machine': {'cpus': os.cpu_count(), 'platform': platform.platform(), 'python': platform.python_version(),
-                    'load_average_at_end': os.getloadavg()},
-        'runs': runs,
-    }
+    report: dict[str, Any] = {'commit': harness.commit(), 'machine': harness.machine(),
+                              'load_average_at_end': os.getloadavg(), 'runs': runs}
     peaks = {r['km']: r['peak_rss_mb'] for r in runs if r['returncode'] == 0}
     if len(peaks) >= 2:
         short, long = min(peaks), max(peaks)
         report['peak_rss_ratio'] = {'short_km': short, 'long_km': long,
                                     'ratio': round(peaks[long] / peaks[short], 3)}
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    args.json.write_text(json.dumps(report, indent=1) + '\n')
-    print(f'-> {args.json}')
+    print()
+    print(markdown(report, harness.command_line('benchmarks/imagine/long_path.py', argv)))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(report, indent=1) + '\n')
+        print(f'-> {args.json}')
     return 0 if all(r['returncode'] == 0 for r in runs) else 1
+
+
+def markdown(report: dict[str, Any], command: str) -> str:
+    """The runs as a "Peak RSS" section: per path its peak RSS, points and s/km, then the ratio and its verdict."""
+    runs, ratio = report['runs'], report.get('peak_rss_ratio') or {}
+    stage1 = any('--stage1-only' in r['command'] for r in runs)
+    # the goal is about gdm_imagine as users run it; stage 1 alone (a small fixed part) is the stress case
+    lines = [f"## Peak RSS, {'stage 1 only' if stage1 else 'the shipped model'}", '',
+             f"Made by `{command}` (commit `{report['commit']}`; {report['machine']}; load average at the end "
+             + ' / '.join(f'{x:.1f}' for x in report['load_average_at_end']) + '):', '',
+             '| path | peak RSS (ru_maxrss) | points written | generation | wall time |', '|---|---|---|---|---|']
+    lines += [f"| {r['km']:g} km | {r['peak_rss_mb']:.1f} MB | {r.get('points', 0):,} | "
+              f"{r.get('s_per_km', float('nan')):.2f} s/km | {r['wall_s']:.0f} s |" for r in runs]
+    if 'ratio' in ratio:
+        met = 'met' if ratio['ratio'] <= RSS_RATIO_GOAL else '**not met**'
+        verdict = ('no goal: a stress case, the goal is judged with the model' if stage1 else
+                   f'goal <= {RSS_RATIO_GOAL:g}: {met}')
+        lines += ['', f"Peak RSS {ratio['long_km']:g} km / {ratio['short_km']:g} km: {ratio['ratio']:.2f} ({verdict})."]
+    return '\n'.join(lines) + '\n'
 
 
 if __name__ == '__main__':

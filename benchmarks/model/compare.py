@@ -27,15 +27,19 @@ from gdm_ros.stage2.schedulers import NoiseSchedule
 from gdm_ros.stage2.losses import diffusion_loss
 from gdm_ros.stage2.network import GroupBatch, build_model, count_parameters
 from gdm_ros.stage1.paths import resample_path
-from gdm_ros.training.loop import BlockArrays, TrainingData, train
+from gdm_ros.training.crops import BlockArrays, TrainingData
+from gdm_ros.training.loop import train
 
 # The table in README.md was run with max pooling (removed since: it learned the point count) and the paper's
 # r = 5; the script now trains with the shipped choices (mean + mean-square pooling, r = 0), so its numbers differ
 # from that table; the ranking of the candidates is what it is for.
+#: The candidates were compared as plain noise-predicting networks, without the cell prior or edm scaling that
+#: the shipped recipe (the config defaults) adds on top of the chosen one.
+_PLAIN = {'preconditioning': 'none', 'height_bands': (), 'structure_latent': False}
 CANDIDATES = {
-    'A pointnet h32, no grid': ModelConfig(hidden=32, grid_channels=32, grid_layers=0),
-    'B pointnet h32 + grid c32 x4': ModelConfig(hidden=32, grid_channels=32, grid_layers=4),
-    'C pointnet h32 + grid c48 x8': ModelConfig(hidden=32, grid_channels=48, grid_layers=8),
+    'A pointnet h32, no grid': ModelConfig(hidden=32, grid_channels=32, grid_layers=0, **_PLAIN),
+    'B pointnet h32 + grid c32 x4': ModelConfig(hidden=32, grid_channels=32, grid_layers=4, **_PLAIN),
+    'C pointnet h32 + grid c48 x8': ModelConfig(hidden=32, grid_channels=48, grid_layers=8, **_PLAIN),
 }
 
 
@@ -111,7 +115,7 @@ def held_out_mse(model, data: TrainingData, cfg: GdmConfig) -> float:
     with torch.no_grad():
         for _ in range(16):
             batch, eps, _ = data.sample(rng, 4, sched, gen)
-            values.append(diffusion_loss(model.eval()(batch), eps, 0.0).mse)
+            values.append(diffusion_loss(model.eval()(batch), eps).mse)
     return float(np.mean(values))
 
 

@@ -52,7 +52,8 @@ def main() -> None:
         model, cfg, what = loaded.model, loaded.config, 'shipped checkpoint'
     else:
         cfg = GdmConfig()
-        model, what = TrainedDenoiser(build_model(cfg.model), cfg.schedule), 'untrained default ModelConfig'
+        model = TrainedDenoiser(build_model(cfg.model, cfg.schedule), cfg.schedule)
+        what = 'untrained default ModelConfig'
     print(f'model: {what} ({cfg.model.hidden=}, {cfg.model.grid_channels=}, {cfg.model.grid_layers=})')
     for sampler, steps, length in (('ddim', 10, args.length), ('dpmsolver', 10, args.length),
                                    ('ddim', 25, args.length), ('ddpm', 1000, args.ddpm_length)):

@@ -6,7 +6,7 @@ the nearest path station), how many per metre of path, and the shares within 0.5
 below it, 0.5-3 m above and 3 m or more above. The road share at the path (:func:`gdm_ros.metrics.plausibility`) is
 the first three bins together. Then, for these drives and the training drive, what the Mode 3 sparse returns
 (50 per 150 m block, the benchmark's seeds 0 and 1) say near the path: how many per km lie within 2 and 3 m of
-it, and how many of those 3 m or more above the road (what :func:`gdm_ros.stage2.cell_prior.path_strip_hints` counts).
+it, and how many of those 3 m or more above the road.
 
 Run (after ``make data``)::
 

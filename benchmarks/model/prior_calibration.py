@@ -22,7 +22,7 @@ import torch
 from gdm_ros.stage2.cell_prior import CellEstimate, prior_crops
 from gdm_ros.training.checkpoints import load_checkpoint
 from gdm_ros.cli.train import load_training_blocks
-from gdm_ros.training.loop import TrainingData
+from gdm_ros.training.crops import TrainingData
 
 LATERAL = ((0, 1), (1, 2), (2, 3), (3, 5), (5, 10), (10, 99))
 

@@ -26,7 +26,7 @@ from gdm_ros.training.checkpoints import load_checkpoint
 from gdm_ros.cli.train import load_training_blocks
 from gdm_ros.stage2.schedulers import NoiseSchedule
 from gdm_ros.stage2.network import GroupBatch
-from gdm_ros.training.loop import TrainingData
+from gdm_ros.training.crops import TrainingData
 
 TIMESTEPS = (50, 200, 400, 600, 800, 950)
 

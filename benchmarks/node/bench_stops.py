@@ -31,6 +31,9 @@ from typing import Any, Callable
 import numpy as np
 import yaml
 
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
+
 #: signal -> exit within this many seconds
 LIMIT_S = 2.0
 _BAD = ('Traceback', 'Failed to publish log message', 'terminate called', 'exception', 'Aborted')
@@ -54,14 +57,6 @@ class StopResult:
         return f'{self.scenario:9s} {self.signal:8s} {self.seconds:5.2f} s  exit {self.returncode}  {verdict}'
 
 
-def node_script() -> Path:
-    for candidate in (Path(sys.executable).parent / 'imagine_node',
-                      Path(sys.prefix) / 'lib' / 'gdm_ros' / 'imagine_node'):
-        if candidate.exists():
-            return candidate
-    raise SystemExit('imagine_node console script not found: run `make setup` first')
-
-
 class _Process:
     """An imagine_node process whose stderr is read line by line in the background."""
 
@@ -69,7 +64,7 @@ class _Process:
         folder.mkdir(parents=True, exist_ok=True)
         path = folder / 'params.yaml'
         path.write_text(yaml.safe_dump({'/**': {'ros__parameters': params}}))
-        self.proc = subprocess.Popen([str(node_script()), '--ros-args', '--params-file', str(path)],
+        self.proc = subprocess.Popen([str(harness.node_script()), '--ros-args', '--params-file', str(path)],
                                      stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
                                      env=dict(os.environ))
         self.lines: list[str] = []
@@ -196,8 +191,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--stops', type=int, default=50)
     parser.add_argument('--folder', type=Path, default=Path('/tmp/bench_stops'))
     args = parser.parse_args(argv)
-    os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    harness.isolate_ros()
     import rclpy
     from nav_msgs.msg import Path as PathMsg
     from rclpy.executors import SingleThreadedExecutor

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Soak benchmark of imagine_node (issue 15 item 4; not a test): a long drive with the faults of real inputs.
 
-The node runs as in benchmarks/node/bench_node.py (whose functions this reuses): its console script in a process
+The node runs as in benchmarks/node/bench_node.py (both use benchmarks/harness.py): its console script in a process
 of its own, started with a params file, in Mode 3 with the shipped checkpoint. This process plays a SLAM system
 and the robot (:mod:`scenario`): it drives a long winding route at a fixed speed and publishes, at ``--rate`` Hz,
 a nav_msgs/Path of the last ``--window`` poses of a drifting estimate, and:
@@ -10,7 +10,7 @@ a nav_msgs/Path of the last ``--window`` poses of a drifting estimate, and:
   so far, same stamps), as slam_toolbox or LIO-SAM publish it;
 - two relocalisation jumps (at 32 % and 71 % of the drive): the estimate jumps by ``--jump`` metres and stays;
 - a fraction ``--drop`` of the path messages not sent, and ``--reorder`` sent after the next one;
-- sparse returns, ``--sparse-per-150m`` per 150 m (bench_node's Mode 3 input);
+- sparse returns, ``--sparse-per-150m`` per 150 m (bench_node's Mode 3 input, :func:`harness.sparse_returns`);
 - with ``--kill-at`` (the node's ``journal`` parameter must exist): one ``kill -9`` of the node at that fraction
   of the drive, and a restart on the same journal while the drive goes on. Nothing is published while no node
   runs (a dead node's subscription may count as matched for a while, so the driver does not rely on the count);
@@ -23,17 +23,16 @@ the node's VmRSS and VmHWM every second, tile latency (the first message holding
 covers, cells mapped twice, and per loop closure the time until its replaced tiles and the republished
 ``imagined_map`` are here. :mod:`report` writes RESULTS.md, the ``--json`` and a PNG.
 
-The 10 km run in RESULTS.md, and the 100 km one (83 min of driving at 20 m/s)::
+The 100 km run of RESULTS.md (83 min of driving at 20 m/s), and a 10 km check::
 
-    .venv/bin/python benchmarks/soak/bench_soak.py --length 10000 --row-every 2000 \\
-        --json benchmarks/soak/results_10km.json --markdown benchmarks/soak/RESULTS.md
-    .venv/bin/python benchmarks/soak/bench_soak.py --length 100000 \\
-        --json benchmarks/soak/results_100km.json --markdown benchmarks/soak/RESULTS.md
+    .venv/bin/python benchmarks/soak/bench_soak.py --length 100000 --markdown benchmarks/soak/RESULTS.md
+    .venv/bin/python benchmarks/soak/bench_soak.py --length 10000 --row-every 2000 --markdown /tmp/soak_10km.md
+
+``--json FILE`` keeps the whole record (every tile, sample and log line), which ``report.py`` renders again.
 """
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import os
 import signal
@@ -44,32 +43,19 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from types import ModuleType
 from typing import Any
 
 import numpy as np
 import yaml
 
-import measure
-import report
-from scenario import DriftModel, Scenario
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
+import measure  # noqa: E402
+import report  # noqa: E402
+from scenario import DriftModel, Scenario  # noqa: E402
 
-_HERE = Path(__file__).resolve().parent
 #: the relocalisation jumps, as fractions of the drive: off the 3 km closures and the kill at 50 % (10 and 100 km)
 _JUMPS_AT = (0.32, 0.71)
-
-
-def _bench_node() -> ModuleType:
-    """benchmarks/node/bench_node.py as a module (the benchmarks are scripts, not a package)."""
-    spec = importlib.util.spec_from_file_location('bench_node', _HERE.parent / 'node' / 'bench_node.py')
-    if spec is None or spec.loader is None:
-        raise SystemExit('benchmarks/node/bench_node.py not found')
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-BENCH = _bench_node()
 
 
 class NodeRuns:
@@ -88,7 +74,7 @@ class NodeRuns:
 
     def start(self) -> threading.Event:
         """Start a node process on the params file; the event is set once it has warmed up."""
-        proc, lines, ready = BENCH._start_node(self.params_file)
+        proc, lines, ready = harness.start_node(self.params_file)
         self.runs.append(proc)
         self._lines.append(lines)
         if not self._sampler.is_alive():
@@ -107,14 +93,7 @@ class NodeRuns:
     def stop(self, limit: float = 60.0) -> float:
         """SIGINT (a clean stop); seconds until the process ended (killed after ``limit``: bench_node's 10 s would
         hide how long a slow stop takes)."""
-        t0 = time.monotonic()
-        self.proc.send_signal(signal.SIGINT)
-        try:
-            self.proc.wait(timeout=limit)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(timeout=10.0)
-        seconds = time.monotonic() - t0
+        seconds = harness.interrupt(self.proc, limit)
         time.sleep(0.5)  # the reader thread drains the last lines
         self._collect()
         self._stop.set()
@@ -136,23 +115,10 @@ class NodeRuns:
             self._collect()
             proc = self.proc
             if tick % 4 == 0 and proc.poll() is None:
-                rss, hwm = _status_mib(proc.pid)
+                rss, hwm = harness.status_mib(proc.pid)
                 self.rss.append((time.monotonic(), self.pose, len(self.runs) - 1, rss, hwm))
             tick += 1
             self._stop.wait(0.25)
-
-
-def _status_mib(pid: int) -> tuple[float, float]:
-    """(VmRSS, VmHWM) of a live process [MiB]; NaN where /proc cannot tell."""
-    values = {'VmRSS:': float('nan'), 'VmHWM:': float('nan')}
-    try:
-        for line in Path(f'/proc/{pid}/status').read_text().splitlines():
-            key = line.split(':')[0] + ':'
-            if key in values:
-                values[key] = int(line.split()[1]) / 1024.0
-    except (OSError, ValueError, IndexError):
-        pass
-    return values['VmRSS:'], values['VmHWM:']
 
 
 def _header_stamp_ns(raw: bytes) -> int:
@@ -331,18 +297,6 @@ class Drive:
         threading.Thread(target=restart, daemon=True).start()
 
 
-def _commit() -> str:
-    """The checkout the run used (``git describe``-like: the commit, and whether files were changed)."""
-    try:
-        head = subprocess.run(['git', 'rev-parse', '--short', 'HEAD'], cwd=_HERE, capture_output=True, text=True,
-                              timeout=10.0).stdout.strip()
-        dirty = subprocess.run(['git', 'status', '--porcelain', '--untracked-files=no'], cwd=_HERE,
-                               capture_output=True, text=True, timeout=10.0).stdout.strip()
-    except (OSError, subprocess.SubprocessError):
-        return 'unknown'
-    return head + (' with local changes' if dirty else '')
-
-
 def _journal_supported() -> bool:
     import dataclasses
 
@@ -352,7 +306,7 @@ def _journal_supported() -> bool:
 
 
 def _parameters(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
-    params: dict[str, Any] = BENCH._parameters(args, tmp)
+    params: dict[str, Any] = harness.node_parameters(args, tmp)
     if args.kill_at > 0:
         params['journal'] = str(tmp / 'journal')
     return params
@@ -373,23 +327,22 @@ def main(argv: list[str] | None = None) -> int:
     if args.kill_at > 0 and not _journal_supported():
         raise SystemExit('--kill-at needs the node parameter `journal` (not in this checkout): pass --kill-at 0')
     load_before = list(os.getloadavg())
-    commit = _commit()  # at the start: the checkout may move on during a long run
-    os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    commit = harness.commit()  # at the start: the checkout may move on during a long run
+    harness.isolate_ros()
     import rclpy
 
     tmp = Path(tempfile.mkdtemp(prefix='bench_soak_'))
     params_file = tmp / 'params.yaml'
     params_file.write_text(yaml.safe_dump({'/**': {'ros__parameters': _parameters(args, tmp)}}))
     step = args.speed / args.rate
-    truth = BENCH.road(args.length, step, seed=args.seed)
+    truth = harness.road(args.length, step, seed=args.seed)
     n = len(truth)
     stamps = 1_700_000_000 * 1_000_000_000 + (np.arange(n) * 1e9 / args.rate).astype(np.int64)
     jump_dir = np.array([[0.6, -0.8, 0.0], [-0.8, -0.6, 0.0]]) * args.jump
     jumps = {int(f * n): v for f, v in zip(_JUMPS_AT, jump_dir)} if args.jump > 0 else {}
     scenario = Scenario(truth, int(round(args.closure_every / step)), jumps, DriftModel(), args.drop, args.reorder,
                         seed=args.seed)
-    sparse = BENCH.sparse_returns(truth, args.sparse_per_150m)
+    sparse = harness.sparse_returns(truth, args.sparse_per_150m)
 
     runs = NodeRuns(params_file)
     ready = runs.start()
@@ -407,7 +360,7 @@ def main(argv: list[str] | None = None) -> int:
     drive.events.append((time.monotonic(), n - 1, 'end of drive; ~/finish: ' + wire.call_finish()))
     _wait_until_quiet(wire, quiet=10.0, limit=180.0)
     wall = time.monotonic() - started
-    rss, hwm = _status_mib(runs.proc.pid)
+    rss, hwm = harness.status_mib(runs.proc.pid)
     exit_s = runs.stop()
     wire.close(rclpy)
     (tmp / 'node.log').write_text(''.join(f'{t - started:9.2f} run{run + 1} {line}\n' for t, run, line in runs.log))
@@ -418,9 +371,8 @@ def main(argv: list[str] | None = None) -> int:
         events=drive.events, sent=drive.sent, tiles=wire.tiles, replaced=wire.replaced, maps=wire.maps, log=runs.log,
         rss=runs.rss,
         journal=tmp / 'journal' if args.kill_at > 0 else None))
-    result.update(command=' '.join(['.venv/bin/python benchmarks/soak/bench_soak.py',
-                                    *(argv if argv is not None else sys.argv[1:])]),
-                  checkpoint=BENCH._checkpoint_name(args), commit=commit, wall_s=wall, final_rss_mib=rss,
+    result.update(command=harness.command_line('benchmarks/soak/bench_soak.py', argv),
+                  checkpoint=harness.checkpoint_name(args), commit=commit, wall_s=wall, final_rss_mib=rss,
                   final_hwm_mib=hwm,
                   exit_s=exit_s, exit_code=runs.proc.returncode, load_before=load_before,
                   load_after=list(os.getloadavg()), cpus=os.cpu_count(), work_dir=str(tmp))
@@ -430,6 +382,7 @@ def main(argv: list[str] | None = None) -> int:
     text = report.markdown(result)
     print(text)
     if args.markdown:
+        args.markdown.parent.mkdir(parents=True, exist_ok=True)
         args.markdown.write_text(text)
         report.plot(result, args.markdown.with_name('soak.png'))
     return 0
@@ -451,7 +404,7 @@ def _parser() -> argparse.ArgumentParser:
                         help='kill -9 the node at this fraction of the drive and restart it on its journal; 0: never')
     parser.add_argument('--row-every', type=float, default=10000.0, help='one table row per this distance [m]')
     parser.add_argument('--seed', type=int, default=0, help='route, drift and faults')
-    BENCH.node_options(parser, mode=3)
+    harness.node_options(parser, mode=3)
     parser.add_argument('--json', type=Path, default=None, help='write the result record here')
     parser.add_argument('--markdown', type=Path, default=None,
                         help='write the report here (and a PNG of RSS and latency beside it)')

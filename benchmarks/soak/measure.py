@@ -28,7 +28,8 @@ from typing import Any
 
 import numpy as np
 
-from gdm_ros.stage1.corridor import cell_keys
+from gdm_ros.voxels import cell_keys
+from harness import stats  # benchmarks/harness.py (bench_soak.py puts benchmarks/ on sys.path)
 
 _CORRECTION = re.compile(r'correction: (\d+) tile\(s\) moved, (\d+) to imagine again, (\d+) point')
 _PUBLISHED = re.compile(r'tile \d+: path .*on the wire')
@@ -99,7 +100,7 @@ def analyse(rec: Record) -> dict[str, Any]:
         'jumps_km': [j * rec.step / 1000 for j in rec.jumps],
         'events': [{'km': i * rec.step / 1000, 'what': what} for _, i, what in rec.events],
         'tiles_received': len(rec.tiles), 'replacements_received': len(rec.replaced),
-        'latency_s': _stats(latency),
+        'latency_s': stats(latency),
         'catch_up': {'tiles': sum(t['catch_up'] for t in tiles),
                      'max_latency_s': max((t['latency'] for t in tiles if t['catch_up'] and t['latency']),
                                           default=None)},
@@ -112,13 +113,6 @@ def analyse(rec: Record) -> dict[str, Any]:
         'node': node_lines(rec.log),
     }
     return result
-
-
-def _stats(values: np.ndarray) -> dict[str, float] | None:
-    if len(values) == 0:
-        return None
-    return {'p50': float(np.percentile(values, 50)), 'p95': float(np.percentile(values, 95)),
-            'max': float(np.max(values)), 'n': int(len(values))}
 
 
 def current_tiles(rec: Record) -> dict[int, np.ndarray]:
@@ -203,7 +197,7 @@ def doubled(rec: Record) -> dict[str, Any]:
 def journal_doubles(folder: Path) -> dict[str, Any]:
     """Cells in two current tiles of the journal (the node's own record of which cells each tile holds)."""
     try:
-        from gdm_ros.ros.journal.map_journal import MapJournal, current_tiles as journal_tiles
+        from gdm_ros.online.journal.map_journal import MapJournal, current_tiles as journal_tiles
     except ImportError as exc:
         return {'error': f'no map journal in this checkout: {exc}'}
     try:
@@ -238,7 +232,7 @@ def rows(rec: Record, tiles: list[dict[str, Any]]) -> list[dict[str, Any]]:
                     'rss_mib': samples[-1][0] if samples else None,
                     'hwm_mib': max(h for _, h in samples) if samples else None,
                     'tiles': len(in_row), 'catch_up': sum(t['catch_up'] for t in in_row),
-                    'latency_s': _stats(latency), 'corrections': len(fixes),
+                    'latency_s': stats(latency), 'corrections': len(fixes),
                     'corrections_followed': len(times), 'correction_max_s': max(times, default=None)})
     return out
 
@@ -253,9 +247,9 @@ def node_lines(log: list[tuple[float, int, str]]) -> dict[str, Any]:
         kinds[key] = kinds.get(key, 0) + 1
     stop = next((m for m in (_STOP.search(line) for _, _, line in log) if m), None)
     tiles = [m for m in (_TILE.search(line) for _, _, line in log) if m]
-    return {'generation_s': _stats(np.array([float(m.group(3)) for m in tiles])),
-            'due_to_wire_s': _stats(np.array([float(m.group(4)) for m in tiles])),
-            'metres_per_tile_message': _stats(np.array([float(m.group(2)) - float(m.group(1)) for m in tiles])),
+    return {'generation_s': stats(np.array([float(m.group(3)) for m in tiles])),
+            'due_to_wire_s': stats(np.array([float(m.group(4)) for m in tiles])),
+            'metres_per_tile_message': stats(np.array([float(m.group(2)) - float(m.group(1)) for m in tiles])),
             'warnings': len(warnings), 'warning_kinds': kinds,
             'errors': [line for _, _, line in log if '[ERROR]' in line or 'Traceback' in line][:10],
             'stop_line': stop.group(0) if stop else None,

@@ -1,8 +1,9 @@
 """RESULTS.md and the RSS / latency picture of a soak run (from :func:`measure.analyse`'s record).
 
-Run as a script, it renders a run's ``--json`` again (after a change to this file, without driving again)::
+Run as a script, it renders a run's ``--json`` again (after a change to this file, without driving again), here
+of a run made with ``--json /tmp/soak.json``::
 
-    .venv/bin/python benchmarks/soak/report.py benchmarks/soak/results_10km.json benchmarks/soak/RESULTS.md
+    .venv/bin/python benchmarks/soak/report.py /tmp/soak.json benchmarks/soak/RESULTS.md
 """
 from __future__ import annotations
 
@@ -59,7 +60,7 @@ def markdown(r: dict[str, Any]) -> str:
         '', '```bash', r['command'], '```', '',
         *([] if km >= 100 else ['The 100 km run (not run yet; 83 min of driving at 20 m/s):', '', '```bash',
                                 '.venv/bin/python benchmarks/soak/bench_soak.py --length 100000 '
-                                '--json benchmarks/soak/results_100km.json --markdown benchmarks/soak/RESULTS.md',
+                                '--markdown benchmarks/soak/RESULTS.md',
                                 '```', '']),
         f'Node: its console script in its own process, Mode {a["mode"]}, {r["checkpoint"]}, '
         f'{a["sparse_per_150m"]} sparse returns per 150 m, {a["tile_length"]:g} m tiles. Drive: {km:g} km at '

@@ -1,9 +1,11 @@
-"""Statistics and pictures of the generated synthetic world (writes benchmarks/synth/STATS.md, stats.json, PNGs).
+"""Statistics and pictures of the generated synthetic world (writes benchmarks/synth/STATS.md and its PNGs).
 
-Usage (after ``make data``, i.e. ``gdm_synth DATA/kitti360_synth --all`` and ``gdm_blocks DATA/kitti360_synth
---out DATA/blocks``)::
+Usage (after ``make data``, i.e. ``gdm_synth data/kitti360_synth --all`` and ``gdm_blocks data/kitti360_synth
+--out data/blocks``)::
 
-    .venv/bin/python benchmarks/synth/report.py --root /work/data/kitti360_synth --blocks /work/data/blocks
+    .venv/bin/python benchmarks/synth/report.py --root data/kitti360_synth --blocks data/blocks
+
+``--json FILE`` also writes the statistics as JSON; ``--out FOLDER`` puts STATS.md and the PNGs elsewhere.
 
 Optionally ``--time-km`` generates a fresh 1 km drive (the test-III recipe cut at 1000 m) into a temporary
 folder and times it: the generation benchmark of the issue (<= 10 min per km on 2 cores).
@@ -13,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import shutil
 import tempfile
 import time
@@ -26,6 +27,7 @@ from gdm_ros.datasets.blocks import list_blocks, load_block
 from gdm_ros.datasets.kitti360 import Kitti360Drive
 from gdm_ros.datasets.synth.plots import top_view
 from gdm_ros.datasets.synth.stats import TARGETS, height_and_lateral, statistics_from_arrays
+from gdm_ros.provenance import git_commit, machine
 
 HERE = Path(__file__).resolve().parent
 #: The realism figures of the worlds before issue 13 made the streets taller (STATS.md at commit 26c0d9e):
@@ -76,11 +78,12 @@ def main() -> None:
     p.add_argument('--blocks', type=Path, required=True)
     p.add_argument('--out', type=Path, default=HERE)
     p.add_argument('--time-km', action='store_true')
+    p.add_argument('--json', type=Path, default=None, help='also write the statistics here')
     args = p.parse_args()
     world = yaml.safe_load((args.root / 'gdm_world.yaml').read_text())
     seq_of = {v: k for k, v in world['sequences'].items()}
-    results: dict = {'machine': f'{platform.processor() or platform.machine()}, {os.cpu_count()} cores '
-                                f'(load average {os.getloadavg()[0]:.1f} at report time)', 'drives': {}}
+    results: dict = {'machine': f'{machine()} (load average {os.getloadavg()[0]:.1f} at report time)',
+                     'commit': git_commit(HERE.parents[1], short=True), 'drives': {}}
     first_blocks = None
     for name, entry in sorted(world['drives'].items()):
         folder = args.blocks / name
@@ -98,7 +101,8 @@ def main() -> None:
     if args.time_km:
         results['one_km_benchmark'] = time_one_km()
     args.out.mkdir(parents=True, exist_ok=True)
-    (args.out / 'stats.json').write_text(json.dumps(results, indent=1))
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
 
     # pictures: a block, a whole sequence, a scan (of the first drive, i.e. training 00)
     name, blocks = first_blocks
@@ -120,8 +124,8 @@ def main() -> None:
 
 def _write_markdown(path: Path, results: dict) -> None:
     lines = ['# Synthetic world: statistics', '',
-             'Made by `benchmarks/synth/report.py --root /work/data/kitti360_synth --blocks /work/data/blocks'
-             '` after `make data`', f'(machine: {results["machine"]}).', '',
+             'Made by `.venv/bin/python benchmarks/synth/report.py --root data/kitti360_synth --blocks data/blocks'
+             '` after `make data`', f'(commit `{results["commit"]}`; machine: {results["machine"]}).', '',
              '## Realism check (block maps, 50,000 FPS points per 150 m, within 40 m of the path)', '',
              '| drive | seq | km | blocks | > 3 m above road | within 0.5 m of road | median lateral [m] | '
              'ground / facades / vegetation / objects |', '|---|---|---|---|---|---|---|---|']
@@ -161,9 +165,9 @@ def _write_markdown(path: Path, results: dict) -> None:
         b = results['one_km_benchmark']
         lines += ['', f'1 km benchmark (test-III recipe cut at 1 km, one process): {b["seconds"]} s for '
                       f'{b["length_m"]} m, {b["scans"]} scans = {b["seconds_per_km"]} s/km.']
-    lines += ['', 'Pictures: `block.png` (one block, top and side view), `sequence.png` (every block of the '
-                  'training drive), `scan.png` (one Velodyne scan in the world), coloured by height above the road.',
-              '']
+    lines += ['', 'Pictures, coloured by height above the road: one block, top and side view; every block of the '
+                  'training drive; one Velodyne scan in the world.', '', '![one block](block.png)',
+              '![every block of the training drive](sequence.png)', '![one Velodyne scan](scan.png)', '']
     path.write_text('\n'.join(lines))
 
 

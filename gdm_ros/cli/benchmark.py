@@ -5,10 +5,15 @@ extrusion) on test sequences I, II, III, the 1000-step DDPM on the sequences nam
 experiment and Mode 1 on the real KITTI odometry paths; each run is cached under ``--cache`` so that rerunning one
 row is cheap. Every run is scored by CD and IoU and by the plausibility metrics (swept volume, road share at the
 path, height profile), next to the ground truth's own values. ``--quick`` makes a 300 m synthetic drive in a
-temporary folder and runs the pipeline end to end on it (a check of correctness, not of speed).
+temporary folder and runs the pipeline end to end on it (a check of correctness, not of speed); it prints the
+table and writes nothing.
 
-Example (what benchmarks/RESULTS.md was made with):
-    gdm_benchmark --root data/kitti360_synth --blocks data/blocks
+RESULTS.md, its pictures and the cache go to ``--out`` (default ./benchmark_results, relative to the current
+folder); where ``--out`` holds the component benchmarks' pages (node/, soak/, imagine/ RESULTS.md, as the
+checkout's benchmarks/ does), RESULTS.md copies their current tables and lists them.
+
+Example (``make benchmark``, what benchmarks/RESULTS.md was made with, from the repository root):
+    gdm_benchmark --out benchmarks --root data/kitti360_synth --blocks data/blocks --real-dir ../shared/data/real
 """
 from __future__ import annotations
 
@@ -25,16 +30,18 @@ from gdm_ros.cli.common import report_user_error
 from gdm_ros.errors import GdmError
 from gdm_ros.evaluation.report import SEQUENCE_METHODS
 
-REPO = Path(__file__).resolve().parents[2]
 QUICK_LENGTH = 300.0
+#: Real-path pictures shown in RESULTS.md (the first sequences); the others are drawn in a temporary folder.
+REAL_PATH_PICTURES = 3
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='gdm_benchmark', description=__doc__.split('\n')[0],
                                 formatter_class=argparse.RawDescriptionHelpFormatter, epilog=__doc__)
-    p.add_argument('--root', type=Path, default=REPO / 'data' / 'kitti360_synth',
-                   help='KITTI-360-layout root of the test drives (gdm_synth)')
-    p.add_argument('--blocks', type=Path, default=REPO / 'data' / 'blocks', help='block maps (gdm_blocks)')
+    p.add_argument('--root', type=Path, default=Path('data') / 'kitti360_synth',
+                   help='KITTI-360-layout root of the test drives (gdm_synth; default: data/kitti360_synth)')
+    p.add_argument('--blocks', type=Path, default=Path('data') / 'blocks',
+                   help='block maps (gdm_blocks; default: data/blocks)')
     p.add_argument('--checkpoint', type=Path, default=None, help='denoiser checkpoint (default: the shipped one)')
     p.add_argument('--config', type=Path, default=None, help='YAML config overriding the checkpoint config')
     p.add_argument('--sequences', nargs='+', default=['I', 'II', 'III'], choices=['I', 'II', 'III'])
@@ -48,10 +55,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--sparse-per-block', type=int, default=50, help='Mode 3 sparse returns per 150 m block')
     p.add_argument('--seed', type=int, default=0, help='seed of the sparse draw and of generation')
     p.add_argument('--steps', type=int, default=None, help='fast-sampler steps (default: the config\'s)')
-    p.add_argument('--out', type=Path, default=REPO / 'benchmarks', help='where RESULTS.md and PNGs go')
-    p.add_argument('--cache', type=Path, default=REPO / 'benchmarks' / 'cache', help='per-run cache')
-    p.add_argument('--real-dir', type=Path, default=REPO.parent / 'shared' / 'data' / 'real',
-                   help='real trajectories (Mode 1 on KITTI odometry paths; skipped when absent)')
+    p.add_argument('--out', type=Path, default=Path('benchmark_results'),
+                   help='where RESULTS.md and its PNGs go (default: ./benchmark_results)')
+    p.add_argument('--cache', type=Path, default=None, help='per-run cache (default: OUT/cache)')
+    p.add_argument('--real-dir', type=Path, default=None,
+                   help='real trajectories (Mode 1 on KITTI odometry paths; skipped when not given or absent)')
     p.add_argument('--no-anyshape', action='store_true', help='skip the any-shape experiment')
     p.add_argument('--quick', action='store_true', help='a 300 m synthetic drive, end to end (< 2 minutes)')
     return p
@@ -109,8 +117,6 @@ def run_benchmark(args) -> list[dict[str, Any]]:
     if args.steps is not None:
         config = config.replace(sampling=dataclasses.replace(config.sampling, steps=args.steps))
     digest = runs.file_digest(Path(ckpt_path))
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     legend = report.plausibility_legend(config.vehicle.half_width, config.vehicle.height)
     if args.quick:
         with tempfile.TemporaryDirectory(prefix='gdm_quick_') as tmp:
@@ -120,13 +126,15 @@ def run_benchmark(args) -> list[dict[str, Any]]:
         print(legend)
         return results
     sequences = [load_sequence(name, args.root, args.blocks, TEST_SEQUENCES[name]) for name in args.sequences]
-    cache = Path(args.cache)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    cache = Path(args.cache) if args.cache is not None else out / 'cache'
     specs, results = _score(args, sequences, config, loaded.model, digest, cache, runs)
     extra = _figures(out, sequences, specs, cache, figures, runs)
     if not args.no_anyshape:
         extra += _anyshape(out, config, loaded.model)
     extra += _real_paths(out, config, loaded.model, args.real_dir)
-    report.write_results(out / 'RESULTS.md', results, command='make benchmark', repo=REPO,
+    report.write_results(out / 'RESULTS.md', results, command='make benchmark',
                          checkpoint=f'{Path(ckpt_path).name} (sha256 {digest[:12]})',
                          data_note=_data_note(sequences), legend=legend, extra_sections=extra)
     return results
@@ -187,14 +195,18 @@ def _anyshape(out: Path, config, model) -> list[str]:
     return lines + ['']
 
 
-def _real_paths(out: Path, config, model, real_dir: Path) -> list[str]:
+def _real_paths(out: Path, config, model, real_dir: Path | None) -> list[str]:
     from gdm_ros.evaluation.real_paths import run_real_path
 
+    if real_dir is None:
+        return ['## Real paths', '', 'Skipped: no --real-dir given.', '']
     folder = Path(real_dir) / 'kitti_odometry_gt_poses'
     files = sorted(folder.glob('[0-9][0-9].txt')) if folder.is_dir() else []
     if not files:
         return ['## Real paths', '', f'Skipped: {folder} is absent.', '']
-    rows = [run_real_path(f, out, config, model) for f in tqdm(files, desc='real paths', unit='path')]
+    with tempfile.TemporaryDirectory(prefix='gdm_real_paths_') as unshown:  # pictures the page does not show
+        rows = [run_real_path(f, out if k < REAL_PATH_PICTURES else Path(unshown), config, model)
+                for k, f in enumerate(tqdm(files, desc='real paths', unit='path'))]
     lines = ['## Mode 1 on real KITTI odometry paths (no ground truth map)', '',
              'Coverage: share of 1 m cells within 0.75 w of the path holding a centroid (holes at turns lower it); '
              'max centroids per cell > 1 would be a pile-up where the path revisits a place.', '',
@@ -207,7 +219,7 @@ def _real_paths(out: Path, config, model, real_dir: Path) -> list[str]:
     total_km = sum(r['km'] for r in rows)
     total_s = sum(r['seconds'] for r in rows)
     lines += ['', f'All {len(rows)} paths: {total_km:.1f} km in {total_s:.0f} s ({total_s / total_km:.2f} s/km).', '']
-    lines += [f'![{r["sequence"]}]({r["png"]})' for r in rows[:3]]
+    lines += [f'![{r["sequence"]}]({r["png"]})' for r in rows[:REAL_PATH_PICTURES]]
     return lines + ['']
 
 

@@ -1,7 +1,11 @@
-"""benchmarks/RESULTS.md: the paper's Table I layout filled with our measured runs, plus the paper's numbers."""
+"""RESULTS.md of ``gdm_benchmark``: the paper's Table I layout filled with our measured runs, plus the paper's numbers.
+
+Where the folder the report goes to holds the component benchmarks' pages (the checkout's benchmarks/: node/,
+soak/, imagine/ ... each made by the command it states), the report copies their current tables and lists them;
+it reads nothing else there, and nothing of the checkout the package was installed from.
+"""
 from __future__ import annotations
 
-import json
 import os
 from datetime import datetime, timezone
 from pathlib import Path
@@ -106,7 +110,8 @@ def speed_summary(results: list[dict[str, Any]]) -> str:
 
 
 def node_table(r: dict[str, Any]) -> str:
-    """One run of benchmarks/node/bench_node.py (its ``--json``) as a markdown table, with the goals of issue 6."""
+    """One run of benchmarks/node/bench_node.py (its ``--json``) as a markdown table, each measure beside the goal the
+    node is held to (tile latency p95 <= 1 s, an input that never backs up, peak RSS <= 1 GiB, exit within 2 s)."""
     def trio(stats: dict[str, float] | None, fmt: str = '{:.2f}') -> str:
         return 'n/a' if stats is None else ' / '.join(fmt.format(stats[k]) for k in ('p50', 'p95', 'max'))
 
@@ -138,19 +143,36 @@ def node_table(r: dict[str, Any]) -> str:
     ])
 
 
-def node_section(folder: Path) -> list[str]:
-    """The imagine_node benchmarks: every ``results*.json`` that benchmarks/node/bench_node.py wrote in ``folder``."""
-    files = sorted(folder.glob('results*.json'))
-    if not files:
+def page_sections(page: Path, headings: tuple[str, ...]) -> list[str]:
+    """The ``## `` sections of a markdown ``page`` whose heading starts with one of ``headings``, one level down
+    (``### ``), blank lines collapsed; [] when the page or the sections are absent."""
+    if not page.exists():
         return []
-    lines = ['## imagine_node online on a simulated drive', '',
-             'Each table is copied from the `--json` of the command above it; the load average says whether the '
-             "machine was idle. The node's cost depends on the size of its network, not on its weights: the "
-             'checkpoint named is the file that ran.', '']
-    for path in files:
-        result = json.loads(path.read_text())
-        lines += [f"Made by `{result['command']}` (`benchmarks/node/{path.name}`):", '', node_table(result), '']
-    return lines
+    out: list[str] = []
+    keep = False
+    for line in page.read_text().splitlines():
+        if line.startswith('## '):
+            keep = line.startswith(headings)
+            if keep:
+                out += [f'#{line}', '']
+            continue
+        if keep and line:
+            out.append(line)
+        elif keep and out[-1]:
+            out.append('')
+    return out + ([''] if out and out[-1] else [])
+
+
+def node_section(folder: Path) -> list[str]:
+    """The imagine_node benchmark: the "Current runs" of ``RESULTS.md`` in ``folder`` (benchmarks/node/), each
+    table as benchmarks/node/bench_node.py printed it under the command that made it."""
+    runs = page_sections(folder / 'RESULTS.md', ('## Current runs',))
+    if not runs:
+        return []
+    return ['## imagine_node online on a simulated drive', '',
+            f'Copied from `{folder.name}/RESULTS.md`, where the benchmark and earlier runs are explained; the load '
+            "average says whether the machine was idle. The node's cost depends on the size of its network, not on "
+            'its weights: the checkpoint named is the file that ran.', '', *runs[2:]]
 
 
 def soak_section(folder: Path) -> list[str]:
@@ -164,58 +186,57 @@ def soak_section(folder: Path) -> list[str]:
     command = next((line for line in lines if line.startswith('.venv/bin/python benchmarks/soak/')), '')
     code = next((line for line in lines if line.startswith('Code: ')), '')  # the node code it ran, not this file's
     out = [f'## {title} (issue 15)', '',
-           f'Copied from `benchmarks/soak/RESULTS.md` (made by `{command}`), where the corrections, the node\'s '
+           f'Copied from `{folder.name}/RESULTS.md` (made by `{command}`), where the corrections, the node\'s '
            'own account and the run\'s conditions follow.' + (f' {code}' if code else ''), '']
-    keep = False
-    for line in lines:
-        if line.startswith('## '):
-            keep = line.startswith('## Goals') or line.startswith('## Per ')
-            if keep:
-                out += [f'#{line}', '']
-            continue
-        if keep and line:
-            out.append(line)
-        elif keep and out[-1]:
-            out.append('')
-    return out + ([''] if out[-1] else [])
-
-
-#: The long-path memory goal of issue 15: peak RSS on 200 km within this factor of the peak on 20 km.
-LONG_PATH_RSS_RATIO = 1.2
+    return out + page_sections(path, ('## Goals', '## Per '))
 
 
 def long_path_section(folder: Path) -> list[str]:
-    """``gdm_imagine`` on long paths (issue 15): peak RSS per path length and the ratio, from every ``results*.json``
-    that benchmarks/imagine/long_path.py wrote in ``folder``, judged against :data:`LONG_PATH_RSS_RATIO`."""
-    lines: list[str] = []
-    for path in sorted(folder.glob('results*.json')):
-        result = json.loads(path.read_text())
-        runs, ratio = result.get('runs', []), result.get('peak_rss_ratio') or {}
-        if not runs or 'ratio' not in ratio:
-            continue
-        first = runs[0]['command']
-        stage1 = '--stage1-only' in first
-        what = 'stage 1 only' if stage1 else 'the shipped model'
-        # the goal is about gdm_imagine as users run it; stage 1 alone (a small fixed part) is the stress case
-        met = 'met' if ratio['ratio'] <= LONG_PATH_RSS_RATIO else '**not met**'
-        verdict = ('no goal: a stress case, the goal is judged with the model' if stage1 else
-                   f'goal <= {LONG_PATH_RSS_RATIO:g}: {met}')
-        lines += [f'`benchmarks/imagine/{path.name}` ({what}; command in benchmarks/imagine/RESULTS.md):', '',
-                  '| path | peak RSS | generation |', '|---|---|---|']
-        lines += [f"| {r['km']:g} km | {r['peak_rss_mb']:.1f} MB | {r['s_per_km']:.2f} s/km |" for r in runs]
-        lines += ['', f"Peak RSS {ratio['long_km']:g} km / {ratio['short_km']:g} km: {ratio['ratio']:.2f} "
-                      f'({verdict}).', '']
-    return ['## gdm_imagine on long paths (issue 15)', '', *lines] if lines else []
+    """``gdm_imagine`` on long paths: the "Peak RSS" sections of ``RESULTS.md`` in ``folder``
+    (benchmarks/imagine/), each with the benchmarks/imagine/long_path.py command that made it."""
+    tables = page_sections(folder / 'RESULTS.md', ('## Peak RSS',))
+    if not tables:
+        return []
+    return ['## gdm_imagine on long paths (issue 15)', '',
+            f'Copied from `{folder.name}/RESULTS.md`, where the path, the measurement and how to read it are.', '',
+            *tables]
 
 
-def write_results(path: Path, results: list[dict[str, Any]], *, command: str, repo: Path, checkpoint: str,
-                  data_note: str, legend: str = '', extra_sections: Iterable[str] = ()) -> None:
-    """Write RESULTS.md (``legend``: a paragraph under the main table, e.g. :func:`plausibility_legend`)."""
+#: The component benchmarks' pages (relative to the report's folder) listed at the end of the report.
+COMPONENT_PAGES = (
+    ('node/RESULTS.md', 'imagine_node on a simulated drive: the commands, how to read them, earlier runs and the '
+                        '50-stop run.'),
+    ('soak/RESULTS.md', 'the long drive with loop closures, relocalisations and a kill -9 (soak/README.md: the '
+                        'harness and its checks).'),
+    ('imagine/RESULTS.md', 'gdm_imagine on 20 and 200 km paths: peak RSS and s/km.'),
+    ('memory/README.md', "the online map's memory against distance, without ROS."),
+    ('drift/RESULTS.md', 'real KITTI 00 SLAM estimates replayed online, corrected by the truth.'),
+    ('revisits/RESULTS.md', 'streets driven twice: the map on the road the robot drove.'),
+    ('model/README.md', 'the denoiser candidates compared, sampler speed and quality, and its tools.'),
+    ('synth/STATS.md', 'statistics and pictures of the synthetic street worlds.'),
+)
+
+
+def component_index(folder: Path) -> list[str]:
+    """The component benchmarks' pages present in ``folder``, each with what it holds ([] when none is)."""
+    pages = [(name, what) for name, what in COMPONENT_PAGES if (folder / name).exists()]
+    if not pages:
+        return []
+    return ['## Component benchmarks (each made by its own command, stated in its file)', '',
+            *(f'- [`{name}`]({name}): {what}' for name, what in pages), '']
+
+
+def write_results(path: Path, results: list[dict[str, Any]], *, command: str, checkpoint: str, data_note: str,
+                  legend: str = '', extra_sections: Iterable[str] = ()) -> None:
+    """Write RESULTS.md (``legend``: a paragraph under the main table, e.g. :func:`plausibility_legend`), with the
+    sections of the component pages found beside it (:func:`node_section`, :func:`soak_section`,
+    :func:`long_path_section`, :func:`component_index`)."""
+    folder = Path(path).parent
     stamp = datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
     text = [
         '# Benchmark results', '',
         f'Regenerate everything in this file (numbers and pictures): `{command}`', '',
-        f'- Commit: `{git_commit(repo, short=True)}`; run finished {stamp}',
+        f'- Commit: `{git_commit(short=True)}`; run finished {stamp}',
         f'- Machine: {machine()}; load average when the report was written (1/5/15 min): '
         + ' / '.join(f'{x:.1f}' for x in os.getloadavg()) + ' (above 2 means other jobs shared the cores)',
         f'- Checkpoint: `{checkpoint}`',
@@ -229,13 +250,8 @@ def write_results(path: Path, results: list[dict[str, Any]], *, command: str, re
         'not comparable one to one; the layout is the same.', '', paper_table(), '',
     ]
     text.extend(extra_sections)
-    text.extend(node_section(repo / 'benchmarks' / 'node'))
-    text.extend(soak_section(repo / 'benchmarks' / 'soak'))
-    text.extend(long_path_section(repo / 'benchmarks' / 'imagine'))
-    text += ['## Component benchmarks (each made by its own command, stated in its file)', '',
-             '- `benchmarks/node/RESULTS.md`: earlier imagine_node runs, how to read them, and the 50-stop run.',
-             '- `benchmarks/model/README.md`: the denoiser candidates compared, sampler speed and quality.',
-             '- `benchmarks/synth/STATS.md`: statistics and pictures of the synthetic street worlds.',
-             '- `benchmarks/drift/RESULTS.md`: real KITTI 00 SLAM estimates replayed online, corrected by the truth.',
-             '- `benchmarks/soak/RESULTS.md`: the long drive with loop closures, relocalisations and a kill -9.', '']
-    path.write_text('\n'.join(text) + '\n')
+    text.extend(node_section(folder / 'node'))
+    text.extend(soak_section(folder / 'soak'))
+    text.extend(long_path_section(folder / 'imagine'))
+    text.extend(component_index(folder))
+    Path(path).write_text('\n'.join(text) + '\n')
