@@ -6,7 +6,7 @@ STAMP := $(VENV)/.gdm-installed
 PYTEST_ARGS ?=
 
 DATA ?= data
-.PHONY: setup lint demo test data train benchmark benchmark-quick demo-bag clean-venv
+.PHONY: setup lint demo test test-fast data train benchmark benchmark-quick demo-bag clean-venv
 
 $(STAMP): requirements.txt setup.py setup.cfg package.xml scripts/imagine_node
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -42,6 +42,9 @@ lint: setup  ## the lint and type gate (ruff.toml, setup.cfg [mypy])
 test: setup lint  ## the lint and type gate, then the whole pytest suite
 	$(PY) -m pytest -q $(PYTEST_ARGS) test
 
+test-fast: setup  ## the quick tier while editing: no lint, no test marked slow or multiprocess (setup.cfg)
+	$(PY) -m pytest -q -m "not slow and not multiprocess" $(PYTEST_ARGS) test
+
 # --- the longer jobs (not part of demo/test): data -> train -> benchmark ---
 data: setup  ## synthetic KITTI-360-layout root (training 00, test I/II/III, validation val/val2) and its block maps
 	$(VENV)/bin/gdm_synth $(DATA)/kitti360_synth --all
@@ -51,9 +54,11 @@ train: setup  ## reproduce the shipped checkpoint from the training blocks (1000
 	$(VENV)/bin/gdm_train --blocks $(DATA)/blocks/2013_05_28_drive_0000_sync --config config/train.yaml \
 		--out gdm_ros/resources/gdm_default.pt --threads 1
 
-benchmark: setup  ## benchmarks/RESULTS.md and its pictures (needs `make data`)
-	$(VENV)/bin/gdm_benchmark --root $(DATA)/kitti360_synth --blocks $(DATA)/blocks \
-		--methods gdm centroids extrusion
+# The real KITTI odometry paths of the benchmark's last section: optional, skipped when the folder is absent.
+REAL ?= ../shared/data/real
+benchmark: setup  ## benchmarks/RESULTS.md and its pictures (needs `make data`); the component pages stay as they are
+	$(VENV)/bin/gdm_benchmark --out benchmarks --root $(DATA)/kitti360_synth --blocks $(DATA)/blocks \
+		--real-dir $(REAL) --methods gdm centroids extrusion
 
 benchmark-quick: setup
 	$(VENV)/bin/gdm_benchmark --quick

@@ -7,9 +7,10 @@
   the result does not depend on a crop window (the trap LiDiff's dense +-50 m histogram fell into) and large maps
   cost memory proportional to their occupied voxels only. A value in [0, 1].
 
-Plausibility (issue 13), measured against the driven path (:func:`plausibility`): the share of points inside the
-volume the vehicle swept, the share of the points near the path that lie on the road, the height profile above
-the road and its 1-D Wasserstein distance to the ground truth's.
+Plausibility, measured against the driven path (:func:`plausibility`), for what CD and IoU average away (points
+where the vehicle itself drove, a road buried under facade points): the share of points inside the volume the
+vehicle swept, the share of the points near the path that lie on the road, the height profile above the road and
+its 1-D Wasserstein distance to the ground truth's.
 """
 from __future__ import annotations
 
@@ -101,7 +102,7 @@ def evaluate(gt: np.ndarray, gen: np.ndarray, voxels: tuple[float, ...] = IOU_VO
     return out
 
 
-# --- plausibility (issue 13): is the map free where the vehicle drove, and does it stand at street heights? ---
+# --- plausibility: is the map free where the vehicle drove, and does it stand at street heights? ---
 
 #: Spacing of the path stations that heights and horizontal distances are measured to [m]: a point's horizontal
 #: distance to the nearest station exceeds its distance to the polyline by at most half of it.
@@ -199,7 +200,7 @@ class Plausibility:
 def plausibility(points: np.ndarray, path: np.ndarray, ground_offset: float, reference: np.ndarray | None = None,
                  *, half_width: float = 1.5, height: float = 2.5, near_path: float = 3.0,
                  road_band: float = 0.5) -> Plausibility:
-    """Swept-volume occupancy, road share at the path and height profile of a map (issue 13).
+    """Swept-volume occupancy, road share at the path and height profile of a map.
 
     Args:
         points: (N, 3) world points of the map.

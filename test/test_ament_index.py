@@ -53,6 +53,7 @@ def test_the_venv_is_a_prefix_that_holds_the_package(venv_prefix):
     assert (share / 'config' / 'imagine_node.yaml').is_file()
 
 
+@pytest.mark.multiprocess
 def test_every_console_script_is_an_executable_ros2_run_finds(venv_prefix):
     scripts = {ep.name for ep in importlib.metadata.distribution(PACKAGE).entry_points
                if ep.group == 'console_scripts'}

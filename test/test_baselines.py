@@ -10,7 +10,7 @@ from gdm_ros.config import CorridorConfig, GdmConfig, ImagineConfig
 
 def _cfg(mode=1, ppm=100.0, **corridor):
     return GdmConfig(corridor=CorridorConfig(mode=mode, **corridor),
-                     imagine=ImagineConfig(points_per_meter=ppm, tile_length=50))
+                     imagine=ImagineConfig(points_per_meter=ppm, chunk_length=50))
 
 
 def test_band_and_walls_on_a_straight_path():

@@ -19,6 +19,7 @@ RECIPE = DriveRecipe(9, 'blocks-test', (('procedural', 21, 100.0),), scene_seed=
 CFG = BlocksConfig(block_length=45.0)
 
 
+# Writing this drive (ray-cast scans) takes seconds: the tests that use it are marked slow.
 @pytest.fixture(scope='module')
 def drive(tmp_path_factory):
     root = tmp_path_factory.mktemp('world')
@@ -33,6 +34,7 @@ def blocks(drive, tmp_path_factory):
     return out, build_blocks(drive, out, CFG)
 
 
+@pytest.mark.slow
 def test_blocks_hold_50000_points_within_40m_of_their_path(drive, blocks):
     out, files = blocks
     assert files == list_blocks(out) and len(files) == 2
@@ -53,6 +55,7 @@ def test_blocks_hold_50000_points_within_40m_of_their_path(drive, blocks):
     assert manifest['config']['num_points'] == 50000
 
 
+@pytest.mark.slow
 def test_block_points_come_from_scans_within_range(drive, blocks):
     _, files = blocks
     b = load_block(files[0])
@@ -61,6 +64,7 @@ def test_block_points_come_from_scans_within_range(drive, blocks):
     assert dist.max() <= 80.0 + 1e-3
 
 
+@pytest.mark.slow
 def test_build_is_resumable_and_checks_settings(drive, blocks):
     out, files = blocks
     mtimes = [f.stat().st_mtime_ns for f in files]
@@ -71,6 +75,7 @@ def test_build_is_resumable_and_checks_settings(drive, blocks):
         build_blocks(drive, out, BlocksConfig(block_length=45.0, radius=30.0))
 
 
+@pytest.mark.slow
 def test_block_ranges_and_short_drive(drive, tmp_path):
     assert block_ranges(320.0, BlocksConfig()) == [(0.0, 150.0), (150.0, 300.0)]
     assert len(block_ranges(1199.6, BlocksConfig())) == 8 and len(block_ranges(1190.0, BlocksConfig())) == 7
@@ -79,6 +84,7 @@ def test_block_ranges_and_short_drive(drive, tmp_path):
         build_blocks(drive, tmp_path, BlocksConfig(block_length=5000.0))
 
 
+@pytest.mark.slow
 def test_too_few_points_is_a_clear_error(drive, tmp_path):
     with pytest.raises(DataFormatError, match='fewer than num_points'):
         build_blocks(drive, tmp_path, BlocksConfig(block_length=45.0, num_points=5_000_000))

@@ -110,6 +110,7 @@ def test_files_that_do_not_match_one_to_one_are_refused(tmp_path):
 
 
 @pytest.mark.parametrize('estimate', list(dr.ESTIMATES))
+@pytest.mark.slow
 def test_the_corrected_map_matches_the_ground_truth_map(estimate, drives, model, reference):
     truth, est = drives[estimate]
     result, uncorrected, corrected = dr.run_estimate(truth.cut(CUT), est.cut(CUT), reference, model.config,

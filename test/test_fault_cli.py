@@ -45,6 +45,7 @@ def _assert_one_line_error(stderr: str, *needles: str) -> None:
 
 @pytest.mark.parametrize('option, value', [('--width', 'nan'), ('--ground-offset', 'nan'),
                                            ('--ground-offset', 'inf'), ('--points-per-meter', '-inf')])
+@pytest.mark.multiprocess
 def test_non_finite_numbers_are_one_line_errors_of_the_real_cli(tmp_path, path_file, option, value):
     out = tmp_path / 'map.ply'
     # '=' keeps argparse from reading '-inf' as an option
@@ -55,6 +56,8 @@ def test_non_finite_numbers_are_one_line_errors_of_the_real_cli(tmp_path, path_f
 
 
 @pytest.mark.skipif(__import__('torch').cuda.is_available(), reason='this machine has CUDA: --device cuda is valid')
+@pytest.mark.multiprocess
+@pytest.mark.slow
 def test_cuda_device_without_cuda_is_a_one_line_error(tmp_path, path_file):
     out = tmp_path / 'map.ply'
     proc = _cli(str(path_file), '--device', 'cuda', '-o', str(out), '--quiet', '--no-png')
@@ -89,11 +92,11 @@ def test_density_bound_follows_the_tile_length(tmp_path, path_file, capsys):
     out = tmp_path / 'map.ply'
     # the case: inside the config's range, but 8 GiB per tile
     assert main([str(path_file), '--points-per-meter', '1e5', '-o', str(out), '--quiet']) == 2
-    _assert_one_line_error(capsys.readouterr().err, "'--points-per-meter'", 'GiB', 'imagine.tile_length')
+    _assert_one_line_error(capsys.readouterr().err, "'--points-per-meter'", 'GiB', 'imagine.chunk_length')
     assert not out.exists()
     # the same density on 20 m tiles fits: the bound comes from the tile, not from a fixed number
     cfg = tmp_path / 'short_tiles.yaml'
-    cfg.write_text('imagine:\n  tile_length: 20.0\n')
+    cfg.write_text('imagine:\n  chunk_length: 20.0\n')
     assert 20.0 * 1e5 * TILE_BYTES_PER_POINT < TILE_MEMORY_BUDGET
     assert main([str(path_file), '--points-per-meter', '1e5', '--config', str(cfg), '--stage1-only',
                  '-o', str(out), '--quiet', '--no-png']) == 0
@@ -120,7 +123,7 @@ def test_every_range_checked_float_refuses_non_finite_values(section, name, valu
 
 def test_yaml_nan_is_refused(tmp_path):
     f = tmp_path / 'nan.yaml'
-    f.write_text('corridor:\n  width: .nan\nimagine:\n  tile_length: 150.0\n')
+    f.write_text('corridor:\n  width: .nan\nimagine:\n  chunk_length: 150.0\n')
     with pytest.raises(ConfigError, match="corridor.width.*not a finite number"):
         load_config(f)
 

@@ -3,11 +3,15 @@ corrections (a corrected path moves the published map)."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 from sensor_msgs.msg import PointCloud2
 
 from conftest import wait_for
 from gdm_ros.ros.node import qos
 from node_helpers import DT, Harness, cloud_points, straight_track
+
+# real rclpy nodes in-process driven along whole tracks: seconds a test here
+pytestmark = pytest.mark.slow
 
 SEC = 1_000_000_000
 

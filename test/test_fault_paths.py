@@ -36,6 +36,7 @@ def test_corridor_of_a_doubled_back_path_is_finite_and_bounded():
     assert np.abs(corridor.centroids[:, 1]).max() <= CorridorConfig().width + 1.0
 
 
+@pytest.mark.multiprocess
 def test_gdm_imagine_on_a_doubled_back_path_exits_cleanly(tmp_path):
     """Once a segmentation fault (rc 139): the stage-1 CLI run must write a finite map and exit 0."""
     source = tmp_path / 'doubled_back.npy'

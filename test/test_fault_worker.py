@@ -6,6 +6,7 @@ import dataclasses
 import threading
 
 import numpy as np
+import pytest
 import torch
 from std_srvs.srv import Trigger
 
@@ -26,6 +27,7 @@ class _Broken:
         raise RuntimeError('simulated network failure')
 
 
+@pytest.mark.slow
 def test_a_tile_that_raises_is_skipped_and_the_worker_goes_on(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor)
     h.node._worker.model = _Broken()  # the worker reads its model per tile; the broken one fails every tile
@@ -62,8 +64,10 @@ def _tiny_checkpoint(tmp_path):
     from gdm_ros.stage2.network import build_model
 
     cfg = GdmConfig()
-    cfg = cfg.replace(model=dataclasses.replace(cfg.model, hidden=8, grid_channels=4, grid_layers=1, time_embed=4))
-    return save_checkpoint(tmp_path / 'tiny.pt', build_model(cfg.model), cfg, {'note': 'untrained, test only'})
+    cfg = cfg.replace(model=dataclasses.replace(cfg.model, hidden=8, grid_channels=4, grid_layers=1, time_embed=4,
+                                                height_bands=()))
+    return save_checkpoint(tmp_path / 'tiny.pt', build_model(cfg.model, cfg.schedule), cfg,
+                           {'note': 'untrained, test only'})
 
 
 def test_a_tile_whose_forward_raises_is_skipped_and_the_node_goes_on(ros_context, ros_executor, tmp_path, capfd):

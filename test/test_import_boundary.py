@@ -6,6 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 PACKAGE = Path(__file__).resolve().parents[1] / 'gdm_ros'
 ROS_ONLY = {'rclpy', 'rosbags', 'rosbag2_py', 'rosidl_runtime_py', 'rosidl_parser', 'rcl_interfaces',
             'builtin_interfaces', 'std_msgs', 'std_srvs', 'sensor_msgs', 'nav_msgs', 'geometry_msgs', 'tf2_ros',
@@ -63,6 +65,8 @@ def test_scanner_sees_every_kind_of_import(tmp_path):
     assert _imported_roots(sample) >= {'rclpy', 'sensor_msgs', 'nav_msgs'}
 
 
+@pytest.mark.slow
+@pytest.mark.multiprocess
 def test_importing_the_core_does_not_load_rclpy():
     modules = ['gdm_ros.' + '.'.join(p.relative_to(PACKAGE).with_suffix('').parts) for p in _core_files()
                if p.name != '__main__.py']

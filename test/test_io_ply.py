@@ -170,6 +170,7 @@ def test_rows_past_the_count_are_ignored_and_not_compacted_in(tmp_path):
     assert f.read_bytes() == (tmp_path / 'w.ply').read_bytes()
 
 
+@pytest.mark.multiprocess
 def test_stream_killed_with_sigkill_leaves_a_readable_file(tmp_path):
     f = tmp_path / 'killed.ply'
     script = (

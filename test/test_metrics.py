@@ -89,6 +89,7 @@ def test_bad_voxel_size():
         iou(np.zeros((2, 3)), np.zeros((2, 3)), 0.0)
 
 
+@pytest.mark.slow
 def test_large_clouds():
     rng = np.random.default_rng(3)
     gt = rng.uniform(0, 1000, (400_000, 3)) * [1, 1, 0.02]

@@ -15,6 +15,9 @@ from gdm_ros.ros.messages.pointcloud2 import stamp_from_ns, to_pointcloud2
 from gdm_ros.ros.messages.poses import to_path
 from node_helpers import Harness, straight_track
 
+# real rclpy nodes in-process: a node start and its warnings take about a second a test here
+pytestmark = pytest.mark.slow
+
 SEC = 1_000_000_000
 
 

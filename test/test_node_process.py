@@ -18,6 +18,9 @@ from gdm_ros.ros.node import qos
 from gdm_ros.ros.messages.poses import to_path
 from node_helpers import node_script, straight_track
 
+# every test starts the imagine_node console script as its own process
+pytestmark = pytest.mark.multiprocess
+
 
 def _params(tmp_path: Path, **extra) -> Path:
     values = {'model': 'none', 'map_frame': 'map', 'tile_length': 20.0, 'lookahead': 5.0,

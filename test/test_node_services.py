@@ -4,10 +4,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 from std_srvs.srv import Trigger
 
 from conftest import wait_for
 from node_helpers import Harness, straight_track
+
+# real rclpy nodes in-process that wait for tiles and service answers: seconds a test here
+pytestmark = pytest.mark.slow
 
 
 def _trigger(h: Harness, service: str) -> Trigger.Response:

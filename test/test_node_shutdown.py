@@ -21,6 +21,9 @@ from conftest import REPO, wait_for
 from gdm_ros.ros.node import qos
 from gdm_ros.ros.messages.poses import to_path
 
+# the node process started and stopped fourteen times
+pytestmark = [pytest.mark.slow, pytest.mark.multiprocess]
+
 _HANG_GUARD_S = 6.0
 
 

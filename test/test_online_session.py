@@ -215,8 +215,35 @@ def test_save_map_writes_the_whole_map(tmp_path):
     assert fields['confidence'].shape == (len(points),)
 
 
-def test_warm_up_without_a_model_is_a_tiny_generation():
-    assert warm_up(config(), None) >= 0.0
+def test_warm_up_without_a_model_is_a_tiny_generation(monkeypatch):
+    import time
+
+    from gdm_ros.errors import Cancelled
+    from gdm_ros.online import startup
+
+    calls, made = [], []
+
+    def spy(positions, sparse, cfg, model, **kwargs):
+        calls.append((positions, sparse, cfg, model, kwargs))
+        made.append(imagine(positions, sparse, cfg, model, **kwargs))
+        return made[-1]
+
+    monkeypatch.setattr(startup, 'imagine', spy)
+    cfg = config()
+    t0 = time.perf_counter()
+    seconds = warm_up(cfg, None)
+    outer = time.perf_counter() - t0
+    # one generation with the given config and model on a short straight path, one small tile of it
+    assert len(calls) == 1
+    positions, sparse, used, model, kwargs = calls[0]
+    assert used is cfg and model is None and sparse is None
+    assert positions.shape == (12, 3) and np.array_equal(positions[:, 0], np.arange(12.0))
+    assert kwargs['s_range'] == (4.0, 6.0) and kwargs['seed'] == 0 and kwargs['should_stop'] is None
+    assert len(made[0].points) > 0  # it generated a map (the stage-1 centroids of that tile)
+    assert 0.0 < seconds <= outer  # the wall time of that generation, not a constant
+    with pytest.raises(Cancelled):  # should_stop reaches the generation
+        warm_up(cfg, None, lambda: True)
+    assert len(calls) == 2
 
 
 def test_node_config_defaults_are_what_the_session_uses():

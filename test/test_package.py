@@ -27,6 +27,54 @@ def test_package_xml_declares_ament_python_and_dependencies():
     assert 'python3-pytest' in {e.text for e in root.findall('test_depend')}
 
 
+def test_package_xml_is_valid_for_catkin_pkg():
+    # catkin_pkg is what colcon-ros, rosdep and bloom read package.xml with; it checks the format 3 rules
+    package = pytest.importorskip('catkin_pkg.package')
+    parsed = package.parse_package(str(REPO / 'package.xml'))
+    parsed.validate()
+    assert parsed.package_format == 3 and parsed.name == 'gdm_ros'
+
+
+#: Import roots under gdm_ros/ whose rosdep key is not their own name (a ROS package's key is its name).
+ROSDEP_KEYS = {
+    'numpy': 'python3-numpy', 'scipy': 'python3-scipy', 'torch': 'python3-torch', 'yaml': 'python3-yaml',
+    'tqdm': 'python3-tqdm', 'matplotlib': 'python3-matplotlib', 'rosbags': 'python3-rosbags-pip',
+    'mcap': 'python3-mcap-pip', 'fpsample': 'python3-fpsample-pip',
+}
+
+
+def _third_party_import_roots(folder: Path) -> dict[str, str]:
+    """Top-level names of the absolute imports under ``folder`` outside the standard library and gdm_ros,
+    each with the first file that imports it."""
+    roots: dict[str, str] = {}
+    for path in sorted(folder.rglob('*.py')):
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            if isinstance(node, ast.Import):
+                names = [alias.name for alias in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                names = [node.module]
+            else:
+                continue
+            for name in names:
+                top = name.split('.')[0]
+                if top not in sys.stdlib_module_names and top != 'gdm_ros':
+                    roots.setdefault(top, str(path.relative_to(REPO)))
+    return roots
+
+
+def test_every_third_party_import_of_gdm_ros_is_an_exec_depend():
+    root = ET.parse(REPO / 'package.xml').getroot()
+    run_deps = {e.text for e in root.findall('exec_depend')} | {e.text for e in root.findall('depend')}
+    roots = _third_party_import_roots(REPO / 'gdm_ros')
+    assert {'numpy', 'torch', 'rclpy', 'rosbags', 'mcap'} <= set(roots)  # the scan sees the imports at all
+    missing = [f'{ROSDEP_KEYS.get(top, top)} (import {top}, {where})' for top, where in sorted(roots.items())
+               if ROSDEP_KEYS.get(top, top) not in run_deps]
+    assert not missing, ('package.xml lacks the exec_depend of ' + ', '.join(missing)
+                         + ' (add it, and its rosdep key to ROSDEP_KEYS where that is not the import name)')
+
+
+@pytest.mark.slow
+@pytest.mark.multiprocess
 def test_colcon_build_installs_executables_marker_and_share(tmp_path):
     colcon = Path(sys.executable).parent / 'colcon'
     if not colcon.exists():

@@ -29,7 +29,7 @@ def _assert_same(raw: bytes) -> None:
     assert (fast.frame_id, fast.header_stamp) == (slow.frame_id, slow.header_stamp)
 
 
-@pytest.mark.parametrize('n', [0, 1, 2, 3, 100, 20_000])
+@pytest.mark.parametrize('n', [0, 1, 2, 3, 100, pytest.param(20_000, marks=pytest.mark.slow)])  # 20,000 poses: ~1 s
 @pytest.mark.parametrize('frame', ['', 'map', 'odom_with_a_long_name'])
 def test_reads_what_rclpy_writes(n, frame):
     _assert_same(serialize_message(_random_path(n, seed=n, frame=frame)))

@@ -89,6 +89,7 @@ def _matched(pub, topics):
     return wait_for(lambda: all(pub.count_subscribers(t) >= 1 for t in topics), timeout=10.0)
 
 
+@pytest.mark.slow
 def test_replay_delivers_the_written_messages(tmp_path, ros_context, ros_executor):
     bag = tmp_path / 'bag'
     msgs = _make_bag(bag)
@@ -113,6 +114,7 @@ def test_replay_delivers_the_written_messages(tmp_path, ros_context, ros_executo
     replayer.destroy()
 
 
+@pytest.mark.slow
 def test_replay_timing_rate_offset_and_topic_selection(tmp_path, ros_context, ros_executor):
     bag = tmp_path / 'bag'
     msgs = _make_bag(bag, seconds=1.0)
@@ -141,6 +143,7 @@ def test_replay_timing_rate_offset_and_topic_selection(tmp_path, ros_context, ro
     late.destroy()
 
 
+@pytest.mark.slow
 def test_replay_loops_until_stopped(tmp_path, ros_context, ros_executor):
     bag = tmp_path / 'bag'
     msgs = _make_bag(bag, seconds=0.2, hz=10.0, storage='sqlite3')
@@ -196,6 +199,8 @@ def test_qos_from_bag():
     assert FALLBACK_QOS.reliability.name == 'RELIABLE' and FALLBACK_QOS.depth == 10
 
 
+@pytest.mark.slow
+@pytest.mark.multiprocess
 def test_replay_cli(tmp_path, ros_context, ros_executor):
     bag = tmp_path / 'bag'
     msgs = _make_bag(bag, seconds=0.5)
@@ -235,6 +240,7 @@ def _stamp_ns(stamp) -> int:
     return stamp.sec * 1_000_000_000 + stamp.nanosec
 
 
+@pytest.mark.slow
 def test_converted_kitti360_bag_replayed_into_imagine_node(tmp_path, ros_context, ros_executor):
     """kitti360_to_bag -> Replayer -> a running imagine_node (stage-1 baseline, Mode 3) -> imagined map tiles."""
     from node_helpers import Harness, cloud_points

@@ -22,6 +22,7 @@ SMALL_PUSHBROOM = PushbroomModel(angle_step_deg=3.0, lines_per_meter=1.0)
 RECIPE = DriveRecipe(5, 'test', (('procedural', 11, 70.0),), scene_seed=7, scan_spacing=2.0)
 
 
+# Writing this world (ray-cast scans) takes seconds: the tests that use it are marked slow.
 @pytest.fixture(scope='module')
 def world(tmp_path_factory):
     root = tmp_path_factory.mktemp('world')
@@ -61,6 +62,7 @@ def test_real_shape_in_pose_frame_convention(real_data):
     assert poses[-1, 0, 3] > 350.0 and abs(poses[-1, 2, 3]) < 15.0
 
 
+@pytest.mark.slow
 def test_scene_keeps_roads_free():
     poses = procedural_drive(300.0, np.random.default_rng(4), ground_offset=GROUND_OFFSET)
     scene = build_scene(poses[:, :3, 3], GROUND_OFFSET, SceneParams(seed=3))
@@ -77,6 +79,7 @@ def test_scene_keeps_roads_free():
     np.testing.assert_array_equal(again.boxes.center, boxes.center)
 
 
+@pytest.mark.slow
 def test_street_trees_shade_the_sidewalk_and_facades_line_the_street():
     """What makes a synthetic street as tall as a real one: crowns over the sidewalk above car height, and a
     facade seen from at least seven in ten metres of an urban street (at 4 m height, nothing else in the way;
@@ -109,6 +112,7 @@ def test_street_trees_shade_the_sidewalk_and_facades_line_the_street():
     assert np.mean(hits) > 0.7
 
 
+@pytest.mark.slow
 def test_ray_hits_a_box_at_the_right_range():
     poses = procedural_drive(120.0, np.random.default_rng(5), ground_offset=GROUND_OFFSET)
     scene = build_scene(poses[:, :3, 3], GROUND_OFFSET, SceneParams(seed=1))
@@ -130,6 +134,7 @@ def test_ray_hits_a_box_at_the_right_range():
         assert t[0] < 30.0
 
 
+@pytest.mark.slow
 def test_world_layout_and_reader(world):
     root, entry = world
     drive = Kitti360Drive(root, RECIPE.drive)
@@ -155,6 +160,7 @@ def test_world_layout_and_reader(world):
     assert drive.has_pushbroom and len(drive.pushbroom(frames[5])) > 0
 
 
+@pytest.mark.slow
 def test_overlapping_scans_agree_on_the_ground(world):
     root, _ = world
     drive = Kitti360Drive(root, RECIPE.drive)
@@ -177,6 +183,7 @@ def test_overlapping_scans_agree_on_the_ground(world):
     assert np.median(diffs) < 0.05
 
 
+@pytest.mark.slow
 def test_generation_is_resumable_and_deterministic(tmp_path):
     entry = write_drive(tmp_path, RECIPE, lidar=SMALL_LIDAR, pushbroom=SMALL_PUSHBROOM, max_length=20.0)
     drive = Kitti360Drive(tmp_path, RECIPE.drive)
@@ -189,6 +196,7 @@ def test_generation_is_resumable_and_deterministic(tmp_path):
     assert redone.read_bytes() == before     # each scan has its own seeded random stream
 
 
+@pytest.mark.slow
 def test_statistics_and_picture(world, tmp_path):
     from gdm_ros.datasets.synth.plots import top_view
 

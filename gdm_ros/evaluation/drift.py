@@ -1,4 +1,4 @@
-"""A real SLAM estimate replayed into the online core, then corrected by the ground truth (issue 15, item 6).
+"""A real SLAM estimate replayed into the online core, then corrected by the ground truth.
 
 Shared by ``test/test_drift_kitti00.py`` (a cut of KITTI 00, in ``make test``) and ``bench_drift.py`` (the whole
 drive). The data are ``../shared/data/real/kitti00_slam_estimates`` (SOURCES.md there): the ground truth of KITTI

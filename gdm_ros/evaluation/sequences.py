@@ -18,7 +18,7 @@ from gdm_ros.datasets.kitti360 import Kitti360Drive
 from gdm_ros.errors import GdmError
 from gdm_ros.stage1.paths import arc_length
 
-#: The benchmark's test sequences: Table I name -> drive number of the synthetic root (see benchmarks/README.md).
+#: The benchmark's test sequences: Table I name -> drive number of the synthetic root (gdm_synth --all writes them).
 TEST_SEQUENCES = {'I': 1, 'II': 2, 'III': 3}
 #: The validation drives (``gdm_synth --sequence val val2``): sampler, stage and training settings are chosen on
 #: them, never on a test sequence.
