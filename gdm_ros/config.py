@@ -145,9 +145,9 @@ class ImagineConfig:
 
     points_per_meter: float = _f(333.3, lo=1.0, hi=100000.0, doc='output density (paper: 50,000 per 150 m)')
     chunk_length: float = _f(150.0, lo=5.0, hi=100000.0,
-                             doc='path length generated per pipeline tile (gdm_ros/pipeline/tiles.py) [m]; the '
+                             doc='path length generated per pipeline chunk (gdm_ros/pipeline/chunks.py) [m]; the '
                                  'node\'s tiles are node.tile_length')
-    chunk_margin: float = _f(20.0, lo=0.0, hi=1000.0, doc='context generated past each pipeline tile end [m]')
+    chunk_margin: float = _f(20.0, lo=0.0, hi=1000.0, doc='context generated past each pipeline chunk end [m]')
     seed: int = _f(0, lo=0)
     sparse_constraint: bool = _f(True, doc='Mode 3: keep groups that hold a sparse return through it')
 

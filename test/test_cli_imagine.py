@@ -159,7 +159,7 @@ def test_streamed_ply_is_byte_identical_to_writing_the_whole_map(tmp_path, capsy
     """The CLI writes tile by tile; a complete run gives the bytes write_ply gives for imagine()'s map."""
     from gdm_ros.config import GdmConfig
     from gdm_ros.pipeline.imagine import imagine
-    pos = _positions(400)  # three 150 m tiles
+    pos = _positions(400)  # three 150 m chunks
     np.save(tmp_path / 'p.npy', pos)
     out = tmp_path / 'streamed.ply'
     rc, stdout, err = _run(capsys, tmp_path / 'p.npy', '--stage1-only', '--mode', 2, '--seed', 4, '-o', out,

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.cli.imagine import main
-from gdm_ros.pipeline.tiles import TILE_BYTES_PER_POINT, TILE_MEMORY_BUDGET, max_points_per_meter
+from gdm_ros.pipeline.chunks import CHUNK_BYTES_PER_POINT, CHUNK_MEMORY_BUDGET, max_points_per_meter
 from gdm_ros.config import GdmConfig, config_from_dict, load_config
 from gdm_ros.errors import ConfigError
 
@@ -97,7 +97,7 @@ def test_density_bound_follows_the_tile_length(tmp_path, path_file, capsys):
     # the same density on 20 m tiles fits: the bound comes from the tile, not from a fixed number
     cfg = tmp_path / 'short_tiles.yaml'
     cfg.write_text('imagine:\n  chunk_length: 20.0\n')
-    assert 20.0 * 1e5 * TILE_BYTES_PER_POINT < TILE_MEMORY_BUDGET
+    assert 20.0 * 1e5 * CHUNK_BYTES_PER_POINT < CHUNK_MEMORY_BUDGET
     assert main([str(path_file), '--points-per-meter', '1e5', '--config', str(cfg), '--stage1-only',
                  '-o', str(out), '--quiet', '--no-png']) == 0
     assert out.exists()

@@ -18,7 +18,7 @@ import pytest
 from gdm_ros.cli.top_view import TopViewSample
 from gdm_ros.config import GdmConfig
 from gdm_ros.voxels import CellSet, cell_keys, keys_to_cells
-from gdm_ros.pipeline.imagine import imagine, imagine_tiles
+from gdm_ros.pipeline.imagine import imagine, imagine_chunks
 from gdm_ros.io.ply import read_ply
 
 
@@ -76,14 +76,14 @@ def test_streamed_tiles_join_to_the_map_of_imagine_and_first_made_wins():
     cfg = GdmConfig()
     cfg = cfg.replace(imagine=dataclasses.replace(cfg.imagine, chunk_length=50.0))
     positions = _two_laps()
-    tiles = list(imagine_tiles(positions, None, cfg, None))
+    tiles = list(imagine_chunks(positions, None, cfg, None))
     whole = imagine(positions, None, cfg, None)
     assert len(tiles) > 6
     np.testing.assert_array_equal(np.concatenate([t.points for t in tiles]), whole.points)
-    np.testing.assert_array_equal(np.concatenate([t.tile.corridor.keys for t in tiles]), whole.keys)
+    np.testing.assert_array_equal(np.concatenate([t.chunk.corridor.keys for t in tiles]), whole.keys)
     assert len(np.unique(whole.keys)) == len(whole.keys)
     lap = 2 * np.pi * 40.0
-    second = [t for t in tiles if t.tile.s_range[0] >= lap + 50.0]
+    second = [t for t in tiles if t.chunk.s_range[0] >= lap + 50.0]
     assert second and sum(len(t.points) for t in second) < 0.02 * len(whole.points)
 
 

@@ -10,7 +10,7 @@ from gdm_ros.config import CorridorConfig, GdmConfig, ImagineConfig, ModelConfig
 from gdm_ros.stage1.corridor import build_corridor
 from gdm_ros.errors import Cancelled, GdmError, PathError, PointCloudError
 from gdm_ros.pipeline.imagine import imagine, points_per_group
-from gdm_ros.pipeline.tiles import iter_tiles
+from gdm_ros.pipeline.chunks import iter_chunks
 from gdm_ros.stage1.paths import resample_path
 
 
@@ -73,7 +73,7 @@ def test_tiles_pass_each_sparse_return_in_their_cells_exactly_once():
     pos = _s_curve(300.0)
     rng = np.random.default_rng(5)
     sparse = pos[::3] + np.c_[rng.uniform(-25, 25, (len(pos[::3]), 2)), np.full(len(pos[::3]), 2.0)]
-    tiles = list(iter_tiles(pos, sparse, _cfg(3), seed=0))
+    tiles = list(iter_chunks(pos, sparse, _cfg(3), seed=0))
     known = np.concatenate([t.known for t in tiles])
     keys = np.concatenate([t.corridor.keys for t in tiles])
     from gdm_ros.voxels import cell_keys

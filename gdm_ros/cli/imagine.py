@@ -25,10 +25,10 @@ from gdm_ros.cli.top_view import TopViewSample, write_top_view
 from gdm_ros.config import GdmConfig, load_config, validate
 from gdm_ros.datasets.pose_files import read_positions, read_xyz
 from gdm_ros.errors import CheckpointError, ConfigError, DataFormatError, PathError, PointCloudError
-from gdm_ros.pipeline.tiles import check_points_per_meter
+from gdm_ros.pipeline.chunks import check_points_per_meter
 
 if TYPE_CHECKING:  # pragma: no cover
-    from gdm_ros.pipeline.results import TileResult
+    from gdm_ros.pipeline.results import ChunkResult
     from gdm_ros.io.ply import PlyStreamWriter
 
 FORMATS = ('auto', 'kitti360-poses', 'cam0-to-world', 'kitti-odometry', 'xyz')
@@ -60,7 +60,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--ground-offset', type=float, default=None, help='pose frame height above the road [m]')
     p.add_argument('--points-per-meter', type=float, default=None,
                    help='output density (default: config); at most 2 GiB / (600 B x imagine.chunk_length), i.e. '
-                        '23,860 with the default 150 m tiles, so that one tile fits in memory: shorten the tile '
+                        '23,860 with the default 150 m chunks, so that one chunk fits in memory: shorten the chunk '
                         '(--config) for a denser map')
     p.add_argument('--seed', type=int, default=None, help='random seed (default: config)')
     p.add_argument('--sampler', choices=('ddpm', 'ddim', 'dpmsolver'), default=None, help='default: config')
@@ -155,7 +155,7 @@ def build_config(args: argparse.Namespace) -> GdmConfig:
 
     Raises:
         ConfigError: an override is not finite or out of range, the density does not fit in memory with the
-            tile length (:func:`gdm_ros.pipeline.tiles.max_points_per_meter`), or the model's device is not available.
+            chunk length (:func:`gdm_ros.pipeline.chunks.max_points_per_meter`), or the model's device is not available.
     """
     check_options(args)
     cfg = load_config(args.config)
@@ -176,17 +176,17 @@ def build_config(args: argparse.Namespace) -> GdmConfig:
                       model=validate(dataclasses.replace(cfg.model, **model), 'model'))
     check_points_per_meter(cfg.imagine.points_per_meter, cfg.imagine.chunk_length,
                            '--points-per-meter' if args.points_per_meter is not None else 'imagine.points_per_meter',
-                           f'per {cfg.imagine.chunk_length:g} m tile', 'shorten imagine.chunk_length for more')
+                           f'per {cfg.imagine.chunk_length:g} m chunk', 'shorten imagine.chunk_length for more')
     if not args.stage1_only:
         check_device(cfg.model.device, '--device' if args.device else 'model.device')
     return cfg
 
 
 class StreamedMap:
-    """The PLY that the tiles go into as they are made, and the sample of them the top view is drawn from.
+    """The PLY that the chunks go into as they are made, and the sample of them the top view is drawn from.
 
-    The file is created with the first tile (an error found before any tile leaves an existing file alone) and is
-    a valid PLY of the tiles so far after each one (:class:`~gdm_ros.io.ply.PlyStreamWriter`).
+    The file is created with the first chunk (an error found before any chunk leaves an existing file alone) and is
+    a valid PLY of the chunks so far after each one (:class:`~gdm_ros.io.ply.PlyStreamWriter`).
     """
 
     def __init__(self, path: Path, sample: TopViewSample | None) -> None:
@@ -197,8 +197,8 @@ class StreamedMap:
         self.stations = 0
         self._writer: PlyStreamWriter | None = None
 
-    def add(self, made: TileResult) -> None:
-        """Append one tile to the file and the sample.
+    def add(self, made: ChunkResult) -> None:
+        """Append one chunk to the file and the sample.
 
         Raises:
             DataFormatError: the file cannot be written.
@@ -209,12 +209,12 @@ class StreamedMap:
         if self.sample is not None:
             self.sample.add(made.points)
         self.points += len(made.points)
-        self.stations += len(made.tile.corridor.emitted_stations)
+        self.stations += len(made.chunk.corridor.emitted_stations)
 
     def close(self, complete: bool) -> bool:
-        """Finish the file (an empty map is an empty PLY); returns whether any tile had been written.
+        """Finish the file (an empty map is an empty PLY); returns whether any chunk had been written.
 
-        ``complete=False`` (an interrupted or failed run) leaves the valid file of the tiles so far as it is.
+        ``complete=False`` (an interrupted or failed run) leaves the valid file of the chunks so far as it is.
 
         Raises:
             DataFormatError: the file cannot be written.
@@ -254,11 +254,11 @@ def run(args: argparse.Namespace) -> str:
         except CheckpointError as exc:
             raise CheckpointError(f'{exc} (or run with --stage1-only for the centroids alone)') from exc
 
-    from gdm_ros.pipeline.imagine import imagine_tiles
+    from gdm_ros.pipeline.imagine import imagine_chunks
     t0 = time.perf_counter()
     out = StreamedMap(args.output, None if args.no_png else TopViewSample())
     try:
-        for made in imagine_tiles(positions, sparse, cfg, model, progress=not args.quiet):
+        for made in imagine_chunks(positions, sparse, cfg, model, progress=not args.quiet):
             out.add(made)
     except KeyboardInterrupt:
         if not out.close(complete=False):
@@ -272,7 +272,7 @@ def run(args: argparse.Namespace) -> str:
         out.close(complete=False)
         raise PointCloudError(f'{args.sparse}: {exc}') from exc
     except BaseException:
-        out.close(complete=False)  # the tiles so far stay a valid PLY
+        out.close(complete=False)  # the chunks so far stay a valid PLY
         raise
     out.close(complete=True)
     seconds = time.perf_counter() - t0

@@ -21,7 +21,7 @@ from gdm_ros.errors import GdmError
 from gdm_ros.pipeline.results import ImaginedMap
 
 #: default wall height of the extrusion [m]: typical facades and tree crowns beside a street reach 8-15 m
-from gdm_ros.pipeline.tiles import iter_tiles
+from gdm_ros.pipeline.chunks import iter_chunks
 
 #: default wall height of the extrusion [m]: typical facades and tree crowns beside a street reach 8-15 m
 DEFAULT_WALL_HEIGHT = 10.0
@@ -90,7 +90,7 @@ def extrude_corridor(corridor: Corridor, points_per_meter: float, rng: np.random
 def extrude(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, *,
             wall_height: float = DEFAULT_WALL_HEIGHT, s_range: tuple[float, float] | None = None,
             skip_keys: np.ndarray | None = None, seed: int | None = None) -> ImaginedMap:
-    """The corridor-extrusion baseline of a whole path, tiled exactly like :func:`gdm_ros.pipeline.imagine.imagine`.
+    """The corridor-extrusion baseline of a whole path, in the chunks of :func:`gdm_ros.pipeline.imagine.imagine`.
 
     Returns:
         An :class:`ImaginedMap` with confidence 0 and ``group`` = -1 (the points belong to no centroid).
@@ -99,8 +99,8 @@ def extrude(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig,
         PathError, PointCloudError, GdmError: as :func:`gdm_ros.pipeline.imagine.imagine`.
     """
     assembly = MapAssembly()
-    for tile in iter_tiles(positions, sparse, config, s_range=s_range, skip_keys=skip_keys, seed=seed):
-        points = extrude_corridor(tile.corridor, config.imagine.points_per_meter, tile.rng,
+    for chunk in iter_chunks(positions, sparse, config, s_range=s_range, skip_keys=skip_keys, seed=seed):
+        points = extrude_corridor(chunk.corridor, config.imagine.points_per_meter, chunk.rng,
                                   config.corridor.ground_offset, wall_height)
-        assembly.add(tile.corridor, points, np.zeros(len(points), np.float32), group=None)  # no centroid owns them
+        assembly.add(chunk.corridor, points, np.zeros(len(points), np.float32), group=None)  # no centroid owns them
     return assembly.build()

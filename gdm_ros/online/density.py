@@ -1,7 +1,7 @@
 """The densest map the node can imagine: a generation's working set must fit in memory with the node's tiles.
 
-Stage 2 needs about :data:`gdm_ros.pipeline.tiles.TILE_BYTES_PER_POINT` bytes per point of the piece of path it works
-on (:func:`gdm_ros.pipeline.tiles.max_points_per_meter`, the bound ``gdm_imagine`` applies to its tiles). The node's
+Stage 2 needs about :data:`gdm_ros.pipeline.chunks.CHUNK_BYTES_PER_POINT` bytes per point of the piece of path it works
+on (:func:`gdm_ros.pipeline.chunks.max_points_per_meter`, the bound ``gdm_imagine`` applies to its tiles). The node's
 pieces are shorter than ``gdm_imagine``'s: one generation covers at most ``max_tiles_per_run`` tiles of
 ``tile_length`` metres, which :func:`gdm_ros.pipeline.imagine.imagine` cuts at ``imagine.chunk_length``.
 
@@ -10,7 +10,7 @@ Pure Python: no ROS here.
 from __future__ import annotations
 
 from gdm_ros.config import GdmConfig
-from gdm_ros.pipeline.tiles import check_points_per_meter, max_points_per_meter
+from gdm_ros.pipeline.chunks import check_points_per_meter, max_points_per_meter
 
 
 def generation_length(config: GdmConfig) -> float:
@@ -22,7 +22,7 @@ def generation_length(config: GdmConfig) -> float:
 def density_bound(config: GdmConfig) -> float:
     """The largest ``points_per_meter`` whose generation fits in memory with the node's tiles.
 
-    :func:`gdm_ros.pipeline.tiles.max_points_per_meter` of :func:`generation_length`: 29,826 points per metre with the
+    :func:`gdm_ros.pipeline.chunks.max_points_per_meter` of :func:`generation_length`: 29,826 points per metre with the
     defaults (120 m, 2 GiB at 600 B a point).
     """
     return max_points_per_meter(generation_length(config))

@@ -24,7 +24,7 @@ class TileJob:
         positions: (M, 3) the track from a lookahead before the span to a lookahead past it.
         window_start: arc length of ``positions[0]`` [m].
         sparse: (K, 3) world sparse returns near the span, or None.
-        skip_keys: cell keys already mapped (the whole map's; :func:`gdm_ros.pipeline.tiles.iter_tiles` keeps those
+        skip_keys: cell keys already mapped (the whole map's; :func:`gdm_ros.pipeline.chunks.iter_chunks` keeps those
         near).
         config: the configuration at claim time (run-time parameter changes apply from the next tile on).
         stamp: stamp of the pose that completed the span [ns] (the tile message's stamp, whatever the timing),

@@ -279,7 +279,7 @@ class OnlineSession:
             stamp = max(int(self._track.stamps[min(done, len(self._track) - 1)]), self._last_tile_stamp + 1)
             self._last_tile_stamp = stamp
         driven = np.array(self._track.positions)  # every pass: stage 1's road heights and the driven volume
-        near = farthest_centroid(config.corridor) + 2 * config.corridor.spacing  # the cells iter_tiles keeps
+        near = farthest_centroid(config.corridor) + 2 * config.corridor.spacing  # the cells iter_chunks keeps
         with self._map_lock:
             skip_keys = self._store.keys_near(positions, near)
         return TileJob(span, positions, float(start), sparse, skip_keys, config, stamp,

@@ -1,8 +1,8 @@
-"""Joining per-tile results into one :class:`~gdm_ros.pipeline.results.ImaginedMap`.
+"""Joining per-chunk results into one :class:`~gdm_ros.pipeline.results.ImaginedMap`.
 
-Every generator that walks :func:`gdm_ros.pipeline.tiles.iter_tiles` (the model, the stage-1 baseline, the corridor
-extrusion) produces, per tile, points with a confidence and a centroid index; what the map records about the tile
-besides (its cells, centroids, widths, stations, path) comes from the tile's corridor alone. :class:`MapAssembly`
+Every generator that walks :func:`gdm_ros.pipeline.chunks.iter_chunks` (the model, the stage-1 baseline, the corridor
+extrusion) produces, per chunk, points with a confidence and a centroid index; what the map records about the chunk
+besides (its cells, centroids, widths, stations, path) comes from the chunk's corridor alone. :class:`MapAssembly`
 keeps that bookkeeping in one place, so the generators cannot disagree on it.
 """
 from __future__ import annotations
@@ -14,7 +14,7 @@ from numpy.typing import DTypeLike
 from gdm_ros.pipeline.results import ImaginedMap
 from gdm_ros.stage1.corridor import Corridor
 
-#: ImaginedMap attribute -> (empty shape, dtype) used when no tile contributed
+#: ImaginedMap attribute -> (empty shape, dtype) used when no chunk contributed
 _EMPTY: dict[str, tuple[tuple[int, ...], DTypeLike]] = {
     'points': ((0, 3), np.float64), 'confidence': ((0,), np.float32), 'group': ((0,), np.int64),
     'keys': ((0,), np.int64), 'centroids': ((0, 3), np.float64), 'width_left': ((0,), np.float64),
@@ -23,9 +23,9 @@ _EMPTY: dict[str, tuple[tuple[int, ...], DTypeLike]] = {
 
 
 class MapAssembly:
-    """Per-tile results of one call, in tile order, joined by :meth:`build`.
+    """Per-chunk results of one call, in chunk order, joined by :meth:`build`.
 
-    Group indices are made global: tile k's ``group`` values are offset by the centroids of the tiles before it,
+    Group indices are made global: chunk k's ``group`` values are offset by the centroids of the chunks before it,
     so ``group`` indexes ``centroids`` of the joined map.
     """
 
@@ -36,10 +36,10 @@ class MapAssembly:
         self._groups = 0
 
     def add(self, corridor: Corridor, points: np.ndarray, confidence: np.ndarray, group: np.ndarray | None) -> None:
-        """Record one tile: its generated points and what its corridor says about the tile.
+        """Record one chunk: its generated points and what its corridor says about the chunk.
 
         Args:
-            corridor: the tile's stage-1 corridor.
+            corridor: the chunk's stage-1 corridor.
             points: (P, 3) generated points.
             confidence: (P,) per-point confidence.
             group: (P,) index of each point's centroid in ``corridor.centroids``; None: the points belong to no

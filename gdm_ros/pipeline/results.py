@@ -1,11 +1,11 @@
-"""What generation returns: one tile as it is made, and the whole map."""
+"""What generation returns: one chunk as it is made, and the whole map."""
 from __future__ import annotations
 
 from dataclasses import dataclass
 
 import numpy as np
 
-from gdm_ros.pipeline.tiles import Tile
+from gdm_ros.pipeline.chunks import Chunk
 
 
 @dataclass(frozen=True)
@@ -44,17 +44,17 @@ class ImaginedMap:
 
 
 @dataclass(frozen=True)
-class TileResult:
-    """One generated tile as :func:`imagine_tiles` yields it.
+class ChunkResult:
+    """One generated chunk as :func:`imagine_chunks` yields it.
 
     Attributes:
-        tile: the stage-1 tile (its corridor holds the cells, centroids, widths and stations it maps).
+        chunk: the stage-1 chunk (its corridor holds the cells, centroids, widths and stations it maps).
         points: (P, 3) float64 world points.
         confidence: (P,) float32 in [0, 1] (see :class:`ImaginedMap`).
-        group: (P,) int64 index of each point's centroid in ``tile.corridor.centroids``.
+        group: (P,) int64 index of each point's centroid in ``chunk.corridor.centroids``.
     """
 
-    tile: Tile
+    chunk: Chunk
     points: np.ndarray
     confidence: np.ndarray
     group: np.ndarray

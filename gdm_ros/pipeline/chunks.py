@@ -1,10 +1,10 @@
-"""Stage 1 of a path, tile by tile: the cut into tiles, each tile's corridor, its sparse returns and driven road.
+"""Stage 1 of a path, chunk by chunk: the cut into chunks, each chunk's corridor, its sparse returns and driven road.
 
-The path is resampled once (global arc-length stations, tangents from the whole path) and cut into tiles of
-``ImagineConfig.chunk_length`` metres at multiples of that length in global arc length. Each tile's corridor is
-built over the tile plus a margin (Mode 3 width smoothing needs its neighbours) but emits only the tile's own
-stations, with the cells of the tiles before it as ``skip_keys``; tiles therefore join without seams and never map
-a cell twice, and the union of the tiles' centroids equals the corridor of the whole path built in one go.
+The path is resampled once (global arc-length stations, tangents from the whole path) and cut into chunks of
+``ImagineConfig.chunk_length`` metres at multiples of that length in global arc length. Each chunk's corridor is
+built over the chunk plus a margin (Mode 3 width smoothing needs its neighbours) but emits only the chunk's own
+stations, with the cells of the chunks before it as ``skip_keys``; chunks therefore join without seams and never map
+a cell twice, and the union of the chunks' centroids equals the corridor of the whole path built in one go.
 """
 from __future__ import annotations
 
@@ -22,22 +22,22 @@ from gdm_ros.stage1.paths import ResampledPath, check_positions, resample_path
 from gdm_ros.voxels import CellSet, cell_keys, keys_to_cells
 
 _STREAM_WIDTHS = 0
-_STREAM_TILE = 1
+_STREAM_CHUNK = 1
 #: A step between consecutive driven positions longer than this is a jump, not road [m].
 _MAX_ROAD_STEP = 5.0
 
 
 @dataclass(frozen=True)
-class Tile:
-    """One tile of a path as :func:`iter_tiles` yields it.
+class Chunk:
+    """One chunk of a path as :func:`iter_chunks` yields it.
 
     Attributes:
-        index: tile number within the call, from 0.
+        index: chunk number within the call, from 0.
         s_range: the global arc-length interval ``[s0, s1)`` of its stations.
-        corridor: its stage-1 corridor (stations indexed into the tile's path with margin).
-        rng: the tile's random stream (for stage 2 or a baseline).
-        known: (K, 3) sparse returns that fall in the tile's cells (Mode 3), else (0, 3).
-        driven: (D, 3) world road points under every pass of the drive near the tile (the driven volume's floor,
+        corridor: its stage-1 corridor (stations indexed into the chunk's path with margin).
+        rng: the chunk's random stream (for stage 2 or a baseline).
+        known: (K, 3) sparse returns that fall in the chunk's cells (Mode 3), else (0, 3).
+        driven: (D, 3) world road points under every pass of the drive near the chunk (the driven volume's floor,
             :func:`gdm_ros.stage1.driven_road.road_under`).
     """
 
@@ -49,33 +49,33 @@ class Tile:
     driven: np.ndarray
 
 
-#: peak memory of stage 2 per generated point of a tile [bytes]: the float32 sampler state (x, eps, two x0
+#: peak memory of stage 2 per generated point of a chunk [bytes]: the float32 sampler state (x, eps, two x0
 #: estimates, the clipping temporaries), the per-point index tensors of the network batches and their halos, and
 #: the float64 world transform at the end (frames 72 B, origins, local and world points). Measured 520 B per point
-#: (gdm_imagine peak RSS at 333 and 3,333 points per metre on one 150 m tile, shipped model), rounded up.
-TILE_BYTES_PER_POINT = 600
-#: what one tile may take [bytes]; :func:`max_points_per_meter` keeps a tile's working set under it
-TILE_MEMORY_BUDGET = 2 << 30
+#: (gdm_imagine peak RSS at 333 and 3,333 points per metre on one 150 m chunk, shipped model), rounded up.
+CHUNK_BYTES_PER_POINT = 600
+#: what one chunk may take [bytes]; :func:`max_points_per_meter` keeps a chunk's working set under it
+CHUNK_MEMORY_BUDGET = 2 << 30
 
 
-def max_points_per_meter(tile_length: float) -> float:
-    """The largest ``points_per_meter`` whose tile fits :data:`TILE_MEMORY_BUDGET`.
+def max_points_per_meter(chunk_length: float) -> float:
+    """The largest ``points_per_meter`` whose chunk fits :data:`CHUNK_MEMORY_BUDGET`.
 
-    A tile holds ``points_per_meter * tile_length`` points whatever the corridor's width (density is per metre of
-    path: a wider street spreads the same points over more cells), each costing :data:`TILE_BYTES_PER_POINT`.
-    With the default 150 m tiles the bound is 23,860 points per metre (72x the paper's 333).
+    A chunk holds ``points_per_meter * chunk_length`` points whatever the corridor's width (density is per metre of
+    path: a wider street spreads the same points over more cells), each costing :data:`CHUNK_BYTES_PER_POINT`.
+    With the default 150 m chunks the bound is 23,860 points per metre (72x the paper's 333).
     """
-    return TILE_MEMORY_BUDGET / (TILE_BYTES_PER_POINT * tile_length)
+    return CHUNK_MEMORY_BUDGET / (CHUNK_BYTES_PER_POINT * chunk_length)
 
 
 def check_points_per_meter(points_per_meter: float, length: float, key: str, piece: str, advice: str) -> None:
-    """Refuse a density whose working set over ``length`` metres of path would not fit :data:`TILE_MEMORY_BUDGET`.
+    """Refuse a density whose working set over ``length`` metres of path would not fit :data:`CHUNK_MEMORY_BUDGET`.
 
     Args:
         points_per_meter: the density asked for.
         length: the longest piece of path one generation works on [m].
         key: the setting to name in the error (a config key or a command-line option).
-        piece: that piece in words, for the message (e.g. ``'per 150 m tile'``).
+        piece: that piece in words, for the message (e.g. ``'per 150 m chunk'``).
         advice: what to change for more (e.g. ``'shorten imagine.chunk_length for more'``).
 
     Raises:
@@ -83,26 +83,26 @@ def check_points_per_meter(points_per_meter: float, length: float, key: str, pie
     """
     bound = max_points_per_meter(length)
     if points_per_meter > bound:
-        need = points_per_meter * length * TILE_BYTES_PER_POINT / 2 ** 30
+        need = points_per_meter * length * CHUNK_BYTES_PER_POINT / 2 ** 30
         raise ConfigError(key, f'{points_per_meter:g} points per metre would need about {need:.1f} GiB {piece}; '
-                               f'at most {math.floor(bound):,} fit in {TILE_MEMORY_BUDGET / 2 ** 30:g} GiB '
+                               f'at most {math.floor(bound):,} fit in {CHUNK_MEMORY_BUDGET / 2 ** 30:g} GiB '
                                f'({advice})')
 
 
 def chunk_margin(config: GdmConfig) -> float:
-    """Path length built on each side of a tile for context [m]: enough for Mode 3 width smoothing."""
+    """Path length built on each side of a chunk for context [m]: enough for Mode 3 width smoothing."""
     c = config.corridor
     return max(config.imagine.chunk_margin, 0.5 * c.width_smoothing + 2.0 * c.spacing)
 
 
-def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, *,
+def iter_chunks(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, *,
                s_range: tuple[float, float] | None = None, skip_keys: np.ndarray | None = None,
-               seed: int | None = None, driven: np.ndarray | None = None) -> Iterator[Tile]:
-    """Stage 1 of a path, tile by tile (see the module docstring); shared by ``imagine`` and the baselines.
+               seed: int | None = None, driven: np.ndarray | None = None) -> Iterator[Chunk]:
+    """Stage 1 of a path, chunk by chunk (see the module docstring); shared by ``imagine`` and the baselines.
 
     ``driven``: the whole drive's pose positions when ``positions`` is only a window of it (the node's track);
-    None: ``positions`` is the whole drive. Its passes near a tile give stage 1 the road heights of other passes
-    (:func:`~gdm_ros.stage1.corridor.build_corridor`'s ``road``) and bound the driven volume (:attr:`Tile.driven`).
+    None: ``positions`` is the whole drive. Its passes near a chunk give stage 1 the road heights of other passes
+    (:func:`~gdm_ros.stage1.corridor.build_corridor`'s ``road``) and bound the driven volume (:attr:`Chunk.driven`).
 
     Raises:
         PathError: the path is malformed or shorter than one spacing.
@@ -157,12 +157,12 @@ def iter_tiles(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConf
         done.add(corridor.keys)
         known = near[np.isin(cell_keys(near, ccfg.spacing), corridor.keys)] if use_sparse else near
         station = int(round(a / ccfg.spacing))
-        rng = np.random.default_rng([seed, _STREAM_TILE, station])
-        yield Tile(index=index, s_range=(a, b), corridor=corridor, rng=rng, known=known, driven=road)
+        rng = np.random.default_rng([seed, _STREAM_CHUNK, station])
+        yield Chunk(index=index, s_range=(a, b), corridor=corridor, rng=rng, known=known, driven=road)
 
 
-def count_tiles(positions: np.ndarray, config: GdmConfig, s_range: tuple[float, float] | None = None) -> int:
-    """Upper bound of the number of tiles :func:`iter_tiles` yields (for progress bars)."""
+def count_chunks(positions: np.ndarray, config: GdmConfig, s_range: tuple[float, float] | None = None) -> int:
+    """Upper bound of the number of chunks :func:`iter_chunks` yields (for progress bars)."""
     positions = check_positions(positions)
     steps = np.linalg.norm(np.diff(positions, axis=0), axis=1).sum()
     lo, hi = (0.0, steps + config.corridor.spacing) if s_range is None else s_range
