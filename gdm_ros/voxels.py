@@ -50,17 +50,35 @@ def point_voxel_keys(points: np.ndarray, voxel: float) -> np.ndarray:
     return _pack(np.clip(voxel_indices(points, voxel) + _HALF, 0, _MASK))
 
 
-def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
-    """The first point of every occupied voxel, in input order; ``voxel <= 0`` keeps every point.
+def first_per_voxel(points: np.ndarray, voxel: float, origin: np.ndarray | None = None) -> np.ndarray:
+    """Sorted indices of the first point in every occupied voxel; ``voxel <= 0`` keeps every point.
 
-    The voxels are anchored at the world origin, so the tiles of a growing map agree on them.
-    :func:`gdm_ros.datasets.blocks.voxel_filter` anchors its voxels at each block's lowest point instead, and so keeps
-    other points of the same cloud: the ground-truth blocks stay as they were built.
+    Args:
+        points: (N, 3) points.
+        voxel: edge of a voxel.
+        origin: None: the voxels are anchored at the world origin (the keys of :func:`point_voxel_keys`), so the
+            tiles of a growing map agree on them; else ``floor((points - origin) / voxel)`` (the ground-truth
+            blocks anchor their voxels at each block's lowest point, and were built that way).
     """
+    n = len(points)
+    if voxel <= 0 or n < 2:
+        return np.arange(n)
+    if origin is None:
+        keys = point_voxel_keys(points, voxel)
+    else:
+        idx = voxel_indices(np.asarray(points) - origin, voxel)
+        fits = bool((idx.min(axis=0) >= 0).all() and (idx.max(axis=0) <= _MASK).all())
+        keys = _pack(idx) if fits else voxel_rows(idx)
+    _, first = np.unique(keys, return_index=True)
+    return np.sort(first)
+
+
+def voxel_downsample(points: np.ndarray, voxel: float) -> np.ndarray:
+    """The first point of every occupied voxel (anchored at the world origin), in input order; ``voxel <= 0``
+    keeps every point."""
     if voxel <= 0 or len(points) < 2:
         return points
-    _, first = np.unique(point_voxel_keys(points, voxel), return_index=True)
-    return points[np.sort(first)]
+    return points[first_per_voxel(points, voxel)]
 
 
 def voxel_rows(idx: np.ndarray) -> np.ndarray:

@@ -9,8 +9,9 @@ from scipy.spatial import cKDTree
 
 from gdm_ros.config import BlocksConfig
 from gdm_ros.datasets.blocks import (BlockMap, block_ranges, build_blocks, farthest_point_sample, list_blocks,
-                                     load_block, save_block, voxel_filter)
+                                     load_block, save_block)
 from gdm_ros.datasets.kitti360 import Kitti360Drive
+from gdm_ros.voxels import first_per_voxel
 from gdm_ros.datasets.synth.lidar import LidarModel, PushbroomModel
 from gdm_ros.datasets.synth.world import DriveRecipe, write_drive
 from gdm_ros.errors import DataFormatError, PathError
@@ -90,11 +91,20 @@ def test_too_few_points_is_a_clear_error(drive, tmp_path):
         build_blocks(drive, tmp_path, BlocksConfig(block_length=45.0, num_points=5_000_000))
 
 
+def _first_per_block_voxel(points, voxel):
+    """The blocks' voxel filter written out: voxels anchored at the cloud's lowest point, one flat key each."""
+    keys = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
+    dims = keys.max(axis=0) + 1
+    _, first = np.unique((keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2], return_index=True)
+    return np.sort(first)
+
+
 def test_voxel_filter_and_fps():
     rng = np.random.default_rng(0)
     pts = np.concatenate([rng.normal(0, 0.01, (5000, 3)), rng.uniform(-10, 10, (500, 3))])
-    keep = voxel_filter(pts, 0.1)
+    keep = first_per_voxel(pts, 0.1, origin=pts.min(axis=0))
     assert len(keep) < 1000  # the dense clump collapses to a few voxels
+    np.testing.assert_array_equal(keep, _first_per_block_voxel(pts, 0.1))
     pick = farthest_point_sample(pts, 200)
     assert len(np.unique(pick)) == 200
     np.testing.assert_array_equal(farthest_point_sample(pts, 200), pick)  # deterministic

@@ -28,6 +28,7 @@ from gdm_ros.config import BlocksConfig
 from gdm_ros.datasets.kitti360 import Kitti360Drive
 from gdm_ros.errors import DataFormatError, PathError
 from gdm_ros.stage1.paths import arc_length, resample_path
+from gdm_ros.voxels import first_per_voxel
 
 MANIFEST = 'manifest.json'
 FORMAT = 'gdm_blocks/1'
@@ -119,17 +120,6 @@ def block_ranges(length: float, cfg: BlocksConfig) -> list[tuple[float, float]]:
     return [(float(a), float(a + cfg.block_length)) for a in starts]
 
 
-def voxel_filter(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Indices of one point (the first) per occupied voxel of edge ``voxel`` (all points when 0)."""
-    if voxel <= 0 or len(points) == 0:
-        return np.arange(len(points))
-    keys = np.floor((points - points.min(axis=0)) / voxel).astype(np.int64)
-    dims = keys.max(axis=0) + 1
-    flat = (keys[:, 0] * dims[1] + keys[:, 1]) * dims[2] + keys[:, 2]
-    _, first = np.unique(flat, return_index=True)
-    return np.sort(first)
-
-
 def farthest_point_sample(points: np.ndarray, count: int, tree_height: int = 7) -> np.ndarray:
     """Indices of ``count`` points by farthest point sampling (deterministic: fixed start index 0).
 
@@ -208,7 +198,7 @@ def build_block(drive: Kitti360Drive, s_range: tuple[float, float], cfg: BlocksC
         labels = labels[keep] if labels is not None else None
     origin = path.mean(axis=0)
     local = points - origin
-    sel = voxel_filter(local, cfg.voxel)
+    sel = first_per_voxel(local, cfg.voxel, origin=local.min(axis=0))
     if len(sel) < cfg.num_points:
         sel = np.arange(len(local))  # too sparse for the voxel size: sample from all points
     if len(sel) < cfg.num_points:
