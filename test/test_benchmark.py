@@ -53,6 +53,38 @@ def test_run_scores_the_generated_map_and_caches_it(tmp_path):
     assert fingerprint(other, 'none') != fingerprint(spec, 'none')
 
 
+def test_a_run_cached_by_an_older_scores_version_is_scored_again_from_its_map(tmp_path, monkeypatch):
+    from gdm_ros.evaluation import runs
+
+    seq = _street()
+    spec = RunSpec(seq, 'extrusion', 3, GdmConfig())
+    new_keys = ('lateral_w1', 'towers_share', 'isolated_share')
+    scores = runs.score_plausibility
+    with monkeypatch.context() as m:  # the run as the previous scores version cached it
+        m.setattr(runs, 'SCORES_VERSION', runs.SCORES_VERSION - 1)
+        m.setattr(runs, 'score_plausibility',
+                  lambda *a: {k: v for k, v in scores(*a).items() if k not in new_keys})
+        old = run(spec, None, 'none', tmp_path)
+    assert not set(new_keys) & set(old)
+
+    def no_generation(*_):
+        raise AssertionError('a cached map was generated again')
+
+    monkeypatch.setattr(runs, 'generate', no_generation)
+    again = run(spec, None, 'none', tmp_path)
+    assert again['fingerprint'] == fingerprint(spec, 'none') != old['fingerprint']
+    for k in ('cd', 'cd_gt_to_gen', 'iou_6', 'iou_2', 'seconds', 's_per_km', 'points'):
+        assert again[k] == old[k], k  # the run's own measurements stay
+    fresh = scores(seq, runs.load_cached_map(tmp_path, spec), spec.config)
+    assert {k: again[k] for k in fresh} == pytest.approx(fresh, nan_ok=True)
+    assert again['swept_volume'] == pytest.approx(old['swept_volume'])
+    assert run(spec, None, 'none', tmp_path) == again  # rewritten in the cache: served as it is now
+    # A run that differs in anything but the scores version is generated again.
+    monkeypatch.setattr(runs, 'GENERATION_VERSION', runs.GENERATION_VERSION + 1)
+    with pytest.raises(AssertionError, match='generated again'):
+        run(spec, None, 'none', tmp_path)
+
+
 def test_mode3_widths_follow_the_walls_and_beat_mode1():
     """On a 12 m wide street the Mode 3 widths find the facades and the extrusion scores better than Mode 1."""
     seq = _street()
@@ -76,6 +108,27 @@ def test_ground_truth_row_holds_its_own_plausibility_and_heads_the_table():
     assert 'swept volume [%]' in lines[0] and 'height W1 [m]' in lines[0]
     assert '| - | ground truth (its own values) | n/a |' in lines[2] and '| 0.00 | 100.0 |' in lines[2]
     assert 'corridor extrusion' in lines[3]
+
+
+def test_layout_columns_hold_each_row_and_the_truth_its_own_values():
+    seq = _street()
+    gt = ground_truth_row(seq, GdmConfig())
+    assert gt['lateral_w1'] == 0.0 and gt['towers_share'] == 0.0  # facades 8 m high, 12 m from the path
+    assert 0.0 <= gt['isolated_share'] < 0.01
+    m1 = run(RunSpec(seq, 'extrusion', 1, GdmConfig()), None, 'none', None)
+    m3 = run(RunSpec(seq, 'extrusion', 3, GdmConfig()), None, 'none', None)
+    assert m1['lateral_w1'] > m3['lateral_w1'] >= 0.0  # Mode 3 finds the facades, Mode 1 keeps its width
+    lines = results_table([m3, gt, m1]).splitlines()
+    header = [c.strip() for c in lines[0].split('|')[1:-1]]
+    assert header[-4:] == ['lateral W1 [m]', 'towers [%]', 'isolated [%]', 'CD Mode 3 / Mode 1']
+    assert all(len(line.split('|')) == len(lines[0].split('|')) for line in lines)
+    truth, one, three = ([c.strip() for c in line.split('|')[1:-1]] for line in lines[2:])  # GT, Mode 1, Mode 3
+    assert (truth[3], one[2:4], three[2:4]) == ('ground truth (its own values)', ['1', 'corridor extrusion'],
+                                                ['3', 'corridor extrusion'])
+    assert truth[-4:] == ['0.00', '0.00', f"{100 * gt['isolated_share']:.2f}", '-']
+    assert one[-1] == '-' and three[-1] == f"{m3['cd'] / m1['cd']:.2f}"
+    assert three[-4] == f"{m3['lateral_w1']:.2f}"
+    assert results_table([m3]).splitlines()[2].endswith('| n/a |')  # no Mode 1 run to compare with
 
 
 @pytest.mark.slow
@@ -143,11 +196,11 @@ def test_soak_section_copies_the_goals_and_rows_of_the_soak_results(tmp_path):
     (tmp_path / 'RESULTS.md').write_text('\n'.join([
         '# imagine_node soak: a 100 km run', '', '```bash',
         '.venv/bin/python benchmarks/soak/bench_soak.py --length 100000', '```', '', 'Node: ...', 'Code: abc1234.', '',
-        '## Goals (issue 15, item 4), judged on this run', '', '| goal | measured | verdict |', '|---|---|---|',
+        '## Goals, judged on this run', '', '| goal | measured | verdict |', '|---|---|---|',
         '| 0 tiles lost | 0 | met |', '', '## Per 10 km', '', '| km | VmRSS |', '|---|---|', '| 0-10 | 500 |', '',
         '## Totals', '', '- tiles: 3300', '']))
     section = '\n'.join(soak_section(tmp_path))
-    assert section.startswith('## imagine_node soak: a 100 km run (issue 15)')
+    assert section.startswith('## imagine_node soak: a 100 km run')
     assert '`.venv/bin/python benchmarks/soak/bench_soak.py --length 100000`' in section
     assert '### Goals' in section and '| 0 tiles lost | 0 | met |' in section and '| 0-10 | 500 |' in section
     assert 'Totals' not in section and 'tiles: 3300' not in section
@@ -164,7 +217,7 @@ def test_long_path_section_copies_the_peak_rss_sections_of_the_imagine_page(tmp_
         'Peak RSS 200 km / 20 km: 1.35 (no goal).', '', '## Peak RSS, the shipped model', '', '| 200 km | 422.3 MB |',
         '', '## Reading it', '', '- why', '']))
     section = '\n'.join(long_path_section(tmp_path))
-    assert section.startswith('## gdm_imagine on long paths (issue 15)')
+    assert section.startswith('## gdm_imagine on long paths')
     assert '### Peak RSS, stage 1 only' in section and '### Peak RSS, the shipped model' in section
     assert '| 200 km | 101.0 MB |' in section and '1.35 (no goal)' in section and '| 200 km | 422.3 MB |' in section
     assert 'Reading it' not in section and 'why' not in section
@@ -205,7 +258,7 @@ def test_write_results_copies_and_lists_the_component_pages_beside_it(tmp_path):
     write_results(path, _results_rows(), command='make benchmark', checkpoint='none', data_note='hand-made')
     text = path.read_text()
     assert '## imagine_node online on a simulated drive' in text and 'Made by `bench_node.py`:' in text
-    assert '## gdm_imagine on long paths (issue 15)' in text and '| 20 km | 1 MB |' in text
+    assert '## gdm_imagine on long paths' in text and '| 20 km | 1 MB |' in text
     assert 'soak' not in text  # no soak page beside it
     index = text[text.index('## Component benchmarks'):]
     assert '[`node/RESULTS.md`](node/RESULTS.md)' in index and '[`drift/RESULTS.md`](drift/RESULTS.md)' in index

@@ -28,6 +28,7 @@ def test_npy_stage1_writes_ply_and_png(tmp_path, capsys):
     assert rc == 0 and 'points over' in stdout
     pts, fields = read_ply(out)
     assert len(pts) > 100 * 41 * 0.9 and set(fields) == {'confidence'} and np.all(fields['confidence'] == 0)
+    assert _assert_layout_line(stdout, pts, _positions(), 0.0) == (0.0, 0.0)  # a dense band at road height
     assert (tmp_path / 'out' / 'map.png').stat().st_size > 10_000
     # band at the path's height with ground offset 0: every centroid within 0.06 m of a path height
     assert pts[:, 2].min() >= -1e-3 and pts[:, 2].max() <= 0.05 * 119 + 1e-3
@@ -119,6 +120,22 @@ def test_with_a_checkpoint(tmp_path, capsys):
     pts, fields = read_ply(tmp_path / 'm.ply')
     assert abs(len(pts) - 20 * 60) < 0.05 * 20 * 60
     assert fields['confidence'].min() >= 0 and fields['confidence'].max() <= 1
+    _assert_layout_line(stdout, pts, _positions(60), 1.73)
+
+
+def _assert_layout_line(stdout, pts, positions, ground_offset):
+    """The summary's layout figures are the whole map's (one chunk: the tally is exact there)."""
+    import re
+
+    from gdm_ros.metrics import plausibility
+
+    line = stdout.splitlines()[-1]
+    assert line.startswith('layout: ') and 'not counted in the time above' in line
+    towers, isolated = (float(v) for v in re.findall(r'([0-9.]+) %', line))
+    whole = plausibility(pts, positions, ground_offset)
+    assert towers == pytest.approx(100 * whole.towers_share, abs=0.006)
+    assert isolated == pytest.approx(100 * whole.isolated_share, abs=0.006)
+    return towers, isolated
 
 
 @pytest.mark.parametrize('make, match', [

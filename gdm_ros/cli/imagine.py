@@ -233,7 +233,7 @@ class StreamedMap:
 
 
 def run(args: argparse.Namespace) -> str:
-    """Do the work of ``main``; returns the summary line.
+    """Do the work of ``main``; returns the summary: what was written, and the map's layout figures.
 
     Raises:
         GdmError: any user-caused problem, with a message naming the file concerned.
@@ -254,12 +254,17 @@ def run(args: argparse.Namespace) -> str:
         except CheckpointError as exc:
             raise CheckpointError(f'{exc} (or run with --stage1-only for the centroids alone)') from exc
 
+    from gdm_ros.metrics import LayoutTally
     from gdm_ros.pipeline.imagine import imagine_chunks
     t0 = time.perf_counter()
     out = StreamedMap(args.output, None if args.no_png else TopViewSample())
+    layout, scoring = LayoutTally(cfg.corridor.ground_offset), 0.0
     try:
         for made in imagine_chunks(positions, sparse, cfg, model, progress=not args.quiet):
             out.add(made)
+            t1 = time.perf_counter()
+            layout.add(made.points, made.chunk.corridor.path.points)
+            scoring += time.perf_counter() - t1
     except KeyboardInterrupt:
         if not out.close(complete=False):
             raise
@@ -275,7 +280,10 @@ def run(args: argparse.Namespace) -> str:
         out.close(complete=False)  # the chunks so far stay a valid PLY
         raise
     out.close(complete=True)
-    seconds = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    towers, isolated = layout.shares()
+    scoring += time.perf_counter() - t1
+    seconds = time.perf_counter() - t0 - scoring  # the generation's time, comparable with runs that score nothing
     written = [str(args.output)]
     if out.sample is not None:
         png = args.png or args.output.with_suffix('.png')
@@ -285,7 +293,20 @@ def run(args: argparse.Namespace) -> str:
         written.append(str(png))
     km = max(out.stations * cfg.corridor.spacing, 1e-9) / 1000.0
     return (f'{out.points:,} points over {km:.3f} km in {seconds:.1f} s '
-            f'({seconds / km:.1f} s/km) -> {", ".join(written)}')
+            f'({seconds / km:.1f} s/km) -> {", ".join(written)}\n' + layout_summary(towers, isolated, scoring))
+
+
+def layout_summary(towers: float, isolated: float, seconds: float) -> str:
+    """The map's own layout figures (:class:`gdm_ros.metrics.LayoutTally`) and the ``seconds`` they took, one
+    line; there is no ground truth here to set them beside."""
+    from gdm_ros.metrics import ISOLATED_DISTANCE, TOWER_HEIGHT, TOWER_RADIUS
+
+    def pct(value: float) -> str:
+        return 'n/a' if value != value else f'{100 * value:.2f} %'
+
+    return (f'layout: {pct(towers)} of the points more than {TOWER_HEIGHT:g} m above the road within '
+            f'{TOWER_RADIUS:g} m of the path (towers), {pct(isolated)} isolated (no other point within '
+            f'{ISOLATED_DISTANCE:g} m); scored in {seconds:.1f} s, not counted in the time above')
 
 
 @console_main('gdm_imagine')

@@ -11,7 +11,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Iterable
 
-from gdm_ros.metrics import STATION_SPACING
+from gdm_ros.metrics import (ISOLATED_DISTANCE, LATERAL_ABOVE_ROAD, STATION_SPACING, TOWER_HEIGHT,
+                             TOWER_RADIUS)
 from gdm_ros.provenance import git_commit, machine
 
 #: Table I of the paper (KITTI-360, RTX 3060 Ti): (sequence, km, mode) -> (CD, IoU 6, IoU 4, IoU 2, seconds).
@@ -42,7 +43,7 @@ def _num(value: float | None, digits: int = 2) -> str:
     return 'n/a' if value is None or value != value else f'{value:.{digits}f}'
 
 
-def _row(r: dict[str, Any], first: bool) -> str:
+def _row(r: dict[str, Any], first: bool, ratio: str) -> str:
     label = METHOD_LABELS.get(r['method'], r['method'])
     seq = f"{r['sequence']} | {r['length_km']:.2f} km" if first else ' | '
     mode = '-' if r.get('mode') is None else r['mode']
@@ -50,12 +51,26 @@ def _row(r: dict[str, Any], first: bool) -> str:
     return (f"| {seq} | {mode} | {label} | {_num(r.get('cd'))} | {_pct(r.get('iou_6'))} | {_pct(r.get('iou_4'))} | "
             f"{_pct(r.get('iou_2'))} | {_num(r.get('seconds'), 1)} | {_num(r.get('s_per_km'))} | "
             f"{_pct(r.get('swept_volume'), 2)} | {_pct(r.get('road_share'))} | {_pct(r.get('above_3m'))} | "
-            f"{_num(r.get('height_w1'))} | {bands} |")
+            f"{_num(r.get('height_w1'))} | {bands} | {_num(r.get('lateral_w1'))} | {_pct(r.get('towers_share'), 2)} | "
+            f"{_pct(r.get('isolated_share'), 2)} | {ratio} |")
+
+
+def mode_ratio(r: dict[str, Any], results: list[dict[str, Any]]) -> str:
+    """The CD of a Mode 3 row over the CD of the same method's Mode 1 row of its sequence (what the sparse
+    returns are worth: below 1 when they help), two decimals; 'n/a' without that Mode 1 row and '-' for the rows
+    of other modes and the ground truth."""
+    if r.get('mode') != 3:
+        return '-'
+    mode1 = [o for o in results if o.get('mode') == 1 and o['sequence'] == r['sequence']
+             and o['method'] == r['method']]
+    if not mode1 or not mode1[0].get('cd') or r.get('cd') is None:
+        return 'n/a'
+    return _num(r['cd'] / mode1[0]['cd'])
 
 
 def results_table(results: Iterable[dict[str, Any]]) -> str:
-    """Our Table I plus the plausibility columns: one block of rows per sequence, the ground truth's own values
-    first, then modes in order, methods in :data:`METHOD_LABELS` order."""
+    """Our Table I plus the plausibility and layout columns: one block of rows per sequence, the ground truth's
+    own values first, then modes in order, methods in :data:`METHOD_LABELS` order."""
     order = {m: i for i, m in enumerate(METHOD_LABELS)}
     names = ['I', 'II', 'III', 'quick']
     rows = sorted(results, key=lambda r: (names.index(r['sequence']) if r['sequence'] in names else 9,
@@ -63,25 +78,31 @@ def results_table(results: Iterable[dict[str, Any]]) -> str:
                                           order.get(r['method'], 9)))
     lines = ['| Seq. | Path distance | Mode | Method | CD avg. [m] | IoU 6 m [%] | IoU 4 m [%] | IoU 2 m [%] '
              '| Completion time [s] | s/km | swept volume [%] | road at path [%] | > 3 m [%] | height W1 [m] '
-             '| height bands [%] |',
-             '|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|']
+             '| height bands [%] | lateral W1 [m] | towers [%] | isolated [%] | CD Mode 3 / Mode 1 |',
+             '|' + '---|' * 19]
     seen = set()
     for r in rows:
-        lines.append(_row(r, r['sequence'] not in seen))
+        lines.append(_row(r, r['sequence'] not in seen, mode_ratio(r, rows)))
         seen.add(r['sequence'])
     return '\n'.join(lines)
 
 
 def plausibility_legend(vehicle_half_width: float, vehicle_height: float) -> str:
     """What the plausibility columns of :func:`results_table` measure."""
-    return ('Plausibility columns (gdm_ros/metrics.py, issue 13), heights above the road under the nearest path '
+    return ('Plausibility columns (gdm_ros/metrics.py), heights above the road under the nearest path '
             f'station (every {STATION_SPACING:g} m): *swept volume*: share of the points within '
             f'{vehicle_half_width:g} m of the path horizontally and 0.3-{vehicle_height:g} m above the road, '
             'where the vehicle itself drove (config `vehicle`); *road at path*: of the points within 3 m of the '
             'path, the share within 0.5 m of the road; *> 3 m*: share 3 m or more above the road; *height W1*: 1-D '
             "Wasserstein distance between the map's and the ground truth's heights; *height bands*: shares below "
-            '-0.5 / -0.5..0.5 / 0.5..3 / 3..10 / above 10 m. The ground-truth row of each sequence holds its own '
-            'values.')
+            '-0.5 / -0.5..0.5 / 0.5..3 / 3..10 / above 10 m. Layout columns: *lateral W1*: the same '
+            'distance between the horizontal distances from the path of the points more than '
+            f'{LATERAL_ABOVE_ROAD:g} m above the road (where structure stands; n/a where a side has none); '
+            f'*towers*: share of all points more than {TOWER_HEIGHT:g} m above the road within {TOWER_RADIUS:g} m '
+            f'of the path; *isolated*: share of the points whose nearest other point is farther than '
+            f'{ISOLATED_DISTANCE:g} m (floaters); *CD Mode 3 / Mode 1*: the Mode 3 CD over the same method\'s '
+            'Mode 1 CD on the sequence (what the sparse returns are worth; below 1 when they help). The '
+            'ground-truth row of each sequence holds its own values.')
 
 
 def paper_table() -> str:
@@ -185,7 +206,7 @@ def soak_section(folder: Path) -> list[str]:
     title = next((line.lstrip('# ') for line in lines if line.startswith('# ')), 'imagine_node soak')
     command = next((line for line in lines if line.startswith('.venv/bin/python benchmarks/soak/')), '')
     code = next((line for line in lines if line.startswith('Code: ')), '')  # the node code it ran, not this file's
-    out = [f'## {title} (issue 15)', '',
+    out = [f'## {title}', '',
            f'Copied from `{folder.name}/RESULTS.md` (made by `{command}`), where the corrections, the node\'s '
            'own account and the run\'s conditions follow.' + (f' {code}' if code else ''), '']
     return out + page_sections(path, ('## Goals', '## Per '))
@@ -197,7 +218,7 @@ def long_path_section(folder: Path) -> list[str]:
     tables = page_sections(folder / 'RESULTS.md', ('## Peak RSS',))
     if not tables:
         return []
-    return ['## gdm_imagine on long paths (issue 15)', '',
+    return ['## gdm_imagine on long paths', '',
             f'Copied from `{folder.name}/RESULTS.md`, where the path, the measurement and how to read it are.', '',
             *tables]
 

@@ -8,11 +8,12 @@ Methods, all on the same inputs (path, ground offset, Mode 3 sparse returns):
 - ``extrusion``: a corridor extrusion, ground band at road height out to w plus walls at +-w.
 
 Each run is scored by the paper's Table I metrics and by the plausibility metrics (:func:`gdm_ros.metrics.
-plausibility`: swept volume, road share at the path, height profile) with the vehicle of the config's ``vehicle``
-section; :func:`ground_truth_row` scores the ground truth itself the same way. A result is cached as JSON next to
-a compact copy of the generated map, under a fingerprint of everything that determines it (config sections,
-checkpoint bytes, sparse draw, ground truth, the scores computed), so rerunning one row is cheap and a changed
-model or config never reuses a stale number.
+plausibility`: swept volume, road share at the path, height profile, layout) with the vehicle of the config's
+``vehicle`` section; :func:`ground_truth_row` scores the ground truth itself the same way. A result is cached as
+JSON next to a compact copy of the generated map, under a fingerprint of everything that determines it (config
+sections, checkpoint bytes, sparse draw, ground truth, the scores computed), so rerunning one row is cheap and a
+changed model or config never reuses a stale number. A cached run that differs only in the scores computed
+(an older :data:`SCORES_VERSION`) is scored again from its cached map, not generated again.
 """
 from __future__ import annotations
 
@@ -32,8 +33,9 @@ from gdm_ros.pipeline.results import ImaginedMap
 from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.metrics import evaluate, plausibility
 
-#: Bumped when a run's stored scores change (a cached result without them must be computed again).
-SCORES_VERSION = 2
+#: Bumped when a run's stored scores change (a cached result without them is scored again from its cached map):
+#: 3 = the layout metrics (lateral W1, towers share, isolated share).
+SCORES_VERSION = 3
 #: Bumped when the generation code makes other maps from the same inputs and settings (the fingerprint holds the
 #: settings, not the code): 2 = the driven volume measured against every pass of the drive.
 GENERATION_VERSION = 2
@@ -61,11 +63,13 @@ def run_config(spec: RunSpec) -> GdmConfig:
     return cfg.replace(corridor=corridor, sampling=sampling)
 
 
-def fingerprint(spec: RunSpec, checkpoint_digest: str) -> str:
-    """A digest of everything that determines a run's result."""
+def fingerprint(spec: RunSpec, checkpoint_digest: str, scores_version: int | None = None) -> str:
+    """A digest of everything that determines a run's result (``scores_version``: that of the scores computed,
+    :data:`SCORES_VERSION` by default; an older one gives the fingerprint a run cached by that version carries)."""
     cfg = run_config(spec)
     seq = spec.sequence
     gt = np.ascontiguousarray(seq.gt[:: max(1, len(seq.gt) // 4096)])
+    scores = SCORES_VERSION if scores_version is None else scores_version
     payload = {
         'sequence': seq.name, 'drive': seq.drive, 'method': spec.method, 'mode': spec.mode,
         'corridor': dataclasses.asdict(cfg.corridor), 'imagine': dataclasses.asdict(cfg.imagine),
@@ -74,7 +78,7 @@ def fingerprint(spec: RunSpec, checkpoint_digest: str) -> str:
         'checkpoint': checkpoint_digest if spec.method.startswith('gdm') else None,
         'sparse': [spec.sparse_per_block, spec.sparse_seed] if spec.mode == 3 else None,
         'gt': hashlib.sha256(gt.tobytes()).hexdigest(), 'path': hashlib.sha256(seq.positions.tobytes()).hexdigest(),
-        'scores': [SCORES_VERSION, dataclasses.asdict(cfg.vehicle)], 'generation': GENERATION_VERSION,
+        'scores': [scores, dataclasses.asdict(cfg.vehicle)], 'generation': GENERATION_VERSION,
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
@@ -96,12 +100,16 @@ def cache_paths(cache: Path, spec: RunSpec) -> tuple[Path, Path]:
 
 
 def run(spec: RunSpec, model: Any, checkpoint_digest: str, cache: Path | None) -> dict[str, Any]:
-    """Run, score and cache one (sequence, method, mode); a cached result with the same fingerprint is reused.
+    """Run, score and cache one (sequence, method, mode); a cached result with the same fingerprint is reused,
+    and one that differs only in its scores version is scored again from its cached map (:func:`rescore`).
 
     Returns:
         The result: metrics (``cd``, ``iou_6``, ``iou_4``, ``iou_2`` and the keys of
         :meth:`gdm_ros.metrics.Plausibility.as_dict`), ``seconds`` (completion time of the whole generation),
         ``s_per_km``, ``points``, ``length_km`` and the run's identity.
+
+    Raises:
+        GdmError: generation or scoring failed (bad inputs, config or model).
     """
     key = fingerprint(spec, checkpoint_digest)
     if cache is not None:
@@ -110,6 +118,11 @@ def run(spec: RunSpec, model: Any, checkpoint_digest: str, cache: Path | None) -
             cached = json.loads(json_path.read_text())
             if cached.get('fingerprint') == key:
                 return cached
+            older = {fingerprint(spec, checkpoint_digest, v) for v in range(1, SCORES_VERSION)}
+            if cached.get('fingerprint') in older:
+                result = rescore(cached, spec, load_cached_map(cache, spec), key)
+                json_path.write_text(json.dumps(result, indent=1))
+                return result
     result_map = generate(spec, model)
     seq = spec.sequence
     metrics = evaluate(seq.gt, result_map.points)
@@ -129,6 +142,23 @@ def run(spec: RunSpec, model: Any, checkpoint_digest: str, cache: Path | None) -
                             width_right=result_map.width_right)
         json_path.write_text(json.dumps(result, indent=1))
     return result
+
+
+def rescore(cached: dict[str, Any], spec: RunSpec, points: np.ndarray, key: str) -> dict[str, Any]:
+    """A cached result scored again by this version's plausibility metrics from its cached map (``points``), under
+    the fingerprint ``key``.
+
+    Its generation (time, points, widths) and Table I's CD and IoU stay as the run measured them: those were
+    computed on the float64 map, of which the cache keeps a float32 copy, and their definition is the paper's;
+    only the plausibility scores, which :data:`SCORES_VERSION` versions, are computed again.
+
+    Raises:
+        PointCloudError: the cached map is empty or malformed.
+        PathError: the sequence's path is malformed.
+    """
+    fresh = score_plausibility(spec.sequence, points, spec.config)
+    kept = {k: v for k, v in cached.items() if k not in fresh}
+    return {**kept, **fresh, 'fingerprint': key}
 
 
 def score_plausibility(seq: Sequence, points: np.ndarray, config: GdmConfig) -> dict[str, float | None]:
