@@ -27,6 +27,8 @@
     max_correction: 100.0      # a correction moving a pose farther is rejected [m]
     correction_bend: 0.5       # a tile no rigid motion fits this closely after a correction is imagined again [m]
     max_sparse_points: 50000   # sparse returns used per tile at most (evenly thinned; bounded work per tile)
+    sparse_per_cell: 2         # of them, at most this many per 1 m cell are kept exactly (highest and lowest)
+    sparse_min_range: 0.75     # returns nearer to their sensor are dropped (the vehicle); (0, 0, 0) always is [m]
     # --- stage 1: the corridor of group centroids ---
     mode: 1                    # 1 fixed width, 2 random width in width_range, 3 width from sparse returns
     width: 20.0                # half-width of Mode 1 and the Mode 3 fallback [m]

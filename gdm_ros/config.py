@@ -217,6 +217,14 @@ class NodeConfig:
     sensor_mountings: tuple[float, ...] = _f((), doc='[x y z roll pitch yaw] per sensor_frames entry, flattened')
     range_topics: tuple[str, ...] = _f((), doc='sensor_msgs/Range topics (ultrasonic sensors)')
     sparse_voxel: float = _f(0.25, lo=0.0, hi=100.0, doc='sparse returns kept one per voxel [m]; 0 keeps all')
+    sparse_min_range: float = _f(0.75, lo=0.0, hi=100.0,
+                                 doc='sparse returns (PointCloud2 and Range) of a mounted frame (sensor_frames, '
+                                     'base_frame) nearer to its origin than this are dropped: the vehicle itself '
+                                     '[m]; (0, 0, 0), the no-return pixel of Ouster-style drivers, always is')
+    sparse_per_cell: int = _f(2, lo=1, hi=1000,
+                              doc='sparse returns per corridor cell (spacing x spacing) a tile keeps exactly, at most: '
+                                  'the highest, then spread down to the lowest; they constrain the map, the cell\'s '
+                                  'other points are imagined')
     warn_period: float = _f(5.0, lo=0.0, hi=3600.0, doc='throttle of repeated warnings [s]')
 
 

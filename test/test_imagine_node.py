@@ -101,7 +101,8 @@ def test_sensor_frame_cloud_is_placed_by_pose_and_mounting(ros_context, ros_exec
     h.drive(positions, quats, stamps, every=10)
     assert h.wait_tiles(2)
     # The worker places waiting returns when it next looks at the track, not synchronously with the last pose.
-    assert wait_for(lambda: h.node.session.sparse_status() == (0, 41 * 3), 5.0), h.node.session.sparse_status()
+    # 41 scans 2 m apart of three points 2 m apart: 43 distinct places, each kept once (re-observing adds nothing)
+    assert wait_for(lambda: h.node.session.sparse_status() == (0, 43), 5.0), h.node.session.sparse_status()
     left, right = _left_right(h.tiles)
     assert left == pytest.approx(20.0, abs=1.0)
     assert -9.0 <= right <= -6.0, right
