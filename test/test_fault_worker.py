@@ -1,5 +1,5 @@
-"""Fault corpus: any exception in a tile costs that tile, never the node's worker thread; failures are counted
-and reported (real rclpy nodes)."""
+"""Fault corpus: any exception in a tile costs an attempt of that tile, never the node's worker thread; the tile is
+retried, failures are counted and reported (real rclpy nodes)."""
 from __future__ import annotations
 
 import dataclasses
@@ -28,7 +28,7 @@ class _Broken:
 
 
 @pytest.mark.slow
-def test_a_tile_that_raises_is_skipped_and_the_worker_goes_on(ros_context, ros_executor):
+def test_a_tile_that_raises_is_retried_and_the_worker_goes_on(ros_context, ros_executor):
     h = Harness(ros_context, ros_executor)
     h.node._worker.model = _Broken()  # the worker reads its model per tile; the broken one fails every tile
     positions, quats, stamps = straight_track(130.0, step=1.0)
@@ -40,9 +40,12 @@ def test_a_tile_that_raises_is_skipped_and_the_worker_goes_on(ros_context, ros_e
     h.publish_path(positions, quats, stamps)  # tiles 1-3 (30-120 m) become due; the worker may join them
     assert h.wait_track(len(positions))
     assert h.wait_tiles(1)
-    x = np.concatenate([cloud_points(m)[0][:, 0] for m in h.tiles])
-    assert x.min() >= 29.0 and x.max() >= 89.0  # the failed tile left a gap, the later ones were imagined
-    assert h.node._worker.is_alive()
+    def x() -> np.ndarray:
+        return np.concatenate([cloud_points(m)[0][:, 0] for m in list(h.tiles)])
+
+    # the failed tile comes back at its next retry (RETRY_DELAYS: 7.5 s after the first attempt): no gap
+    assert wait_for(lambda: x().min() < 1.0 and x().max() >= 89.0, 20.0), (x().min(), x().max())
+    assert h.node._worker.is_alive() and h.node.session.unfilled == []
 
 
 def _logged(capfd, text: str, timeout: float = 10.0) -> str:
@@ -85,18 +88,21 @@ def test_a_tile_whose_forward_raises_is_skipped_and_the_node_goes_on(ros_context
     h.publish_path(positions[:46], quats[:46], stamps[:46])
     assert wait_for(lambda: h.node.session.failures[0] >= 1, 30.0), 'the failing tile was not counted'
     err = _logged(capfd, 'tile 0 (0-30 m) failed (RuntimeError: CUDA error')  # logged just after it is counted
-    assert 'skipped, the node goes on' in err
+    assert 'retrying in 0.5 s' in err
     assert h.node._worker.is_alive() and h.node.session.map_points == 0 and not h.tiles
 
     broken.clear()
     h.publish_path(positions[:80], quats[:80], stamps[:80])
     assert h.wait_tiles(1, timeout=30.0), 'no tile after the failure: the worker is gone'
-    assert h.node._worker.is_alive() and h.node.session.failures[0] == 1
+    assert h.node._worker.is_alive() and h.node.session.failures[0] >= 1
+    assert wait_for(lambda: h.node.session.nothing_left() and len(h.tiles) >= 2, 30.0)  # tile 0 too, retried
+    assert h.node.session.unfilled == [] and h.node.session.map_points > 0
 
     answer = h.node._on_finish(Trigger.Request(), Trigger.Response())
-    assert answer.success and '1 tile(s) failed so far' in answer.message and 'RuntimeError' in answer.message
+    assert answer.success and 'tile(s) failed so far' in answer.message and 'RuntimeError' in answer.message
+    assert 'could not fill' not in answer.message
     h.node.shut_down()
-    assert 'map of' in (err := capfd.readouterr().err) and '1 tile(s) failed (last: tile 0' in err
+    assert 'map of' in (err := capfd.readouterr().err) and 'tile(s) failed (last: tile 0' in err
 
 
 def test_an_error_between_tiles_does_not_end_the_worker(ros_context, ros_executor, capfd):

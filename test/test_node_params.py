@@ -187,3 +187,48 @@ def test_a_density_that_does_not_fit_in_memory_is_refused_with_the_reason(ros_co
     result = node.set_parameters([Parameter('points_per_meter', value=90000.0)])[0]
     assert not result.successful and 'read-only' in result.reason
     assert node.session.config.imagine.points_per_meter == 40000.0
+
+
+def test_steps_above_the_checkpoints_schedule_are_refused_at_set_and_start_time(robot1, ros_context):
+    """issue 27, item 5: 1001-100000 steps were accepted, and every tile failed in the sampler."""
+    node, client, _ = robot1
+    described = _call(client, DescribeParameters, '/robot1/imaginer/describe_parameters',
+                      DescribeParameters.Request(names=['steps'])).descriptors[0]
+    r = described.integer_range[0]
+    assert (r.from_value, r.to_value) == (1, 1000) and 'num_train_timesteps' in described.additional_constraints
+    result = _set(client, 'steps', ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=1001))
+    assert not result.successful and 'out of range' in result.reason and '1000' in result.reason, result.reason
+    assert node.session.config.sampling.steps == 10
+    result = _set(client, 'steps', ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=1000))
+    assert result.successful and node.session.config.sampling.steps == 1000
+    with pytest.raises(ConfigError) as info:
+        ImagineNode(context=ros_context, parameter_overrides=[Parameter('model', value='none'),
+                                                              Parameter('steps', value=5000)])
+    assert info.value.key == 'steps' and "1000 timesteps of the checkpoint's noise schedule" in info.value.reason
+
+
+def test_the_range_of_steps_follows_the_loaded_checkpoints_schedule(robot1):
+    """A checkpoint trained on 50 timesteps: `ros2 param describe` says 50, and 60 is refused with the reason."""
+    import dataclasses
+
+    from gdm_ros.config import GdmConfig
+
+    node, client, _ = robot1
+    base = GdmConfig()
+    base = base.replace(schedule=dataclasses.replace(base.schedule, num_train_timesteps=50))
+    params.fit_to_checkpoint(node, base)
+    node._base = base  # what the node validates changes against (the checkpoint's configuration)
+    described = _call(client, DescribeParameters, '/robot1/imaginer/describe_parameters',
+                      DescribeParameters.Request(names=['steps'])).descriptors[0]
+    assert described.integer_range[0].to_value == 50
+    result = _set(client, 'steps', ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=60))
+    assert not result.successful and 'out of range' in result.reason, result.reason
+    with pytest.raises(ConfigError) as info:
+        params.build_config({**params.values(node), 'steps': 60}, base)
+    assert info.value.key == 'steps' and 'more than the 50 timesteps' in info.value.reason
+    result = _set(client, 'steps', ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=50))
+    assert result.successful and node.session.config.sampling.steps == 50
+    node.set_parameters([Parameter('steps', value=10)])
+    with pytest.raises(ConfigError):  # a checkpoint whose schedule is shorter than the steps set
+        params.fit_to_checkpoint(node, base.replace(schedule=dataclasses.replace(base.schedule,
+                                                                                 num_train_timesteps=5)))

@@ -66,7 +66,7 @@ def test_the_worker_imagines_due_tiles_and_follows_a_correction():
         assert worker.stop(2.0)
 
 
-def test_a_failing_tile_is_counted_and_the_worker_goes_on(caplog):
+def test_a_failing_tile_is_counted_retried_and_the_worker_goes_on(caplog):
     session, sink, worker = start(max_tiles_per_run=1)
     real_run, calls = session.run, []
 
@@ -82,8 +82,8 @@ def test_a_failing_tile_is_counted_and_the_worker_goes_on(caplog):
         with caplog.at_level(logging.ERROR, logger='test_online_worker'):
             session.add_poses(stamps, positions, None, 'map', 'path')
             worker.wake()
-            assert wait_for(lambda: len(sink.tiles) == 2, 10.0)
+            assert wait_for(lambda: len(sink.tiles) == 3, 10.0)
         assert session.failures[0] == 1 and 'tile 0 (0-30 m) failed (ValueError' in caplog.text
-        assert [j.span.index for j in sink.tiles] == [1, 2] and worker.is_alive()
+        assert sorted(j.span.index for j in sink.tiles) == [0, 1, 2] and worker.is_alive()  # tile 0 retried
     finally:
         assert worker.stop(2.0) and not worker.is_alive()

@@ -84,8 +84,10 @@ class FinishStatus:
         target: arc length the map reaches once everything released is published [m].
         nothing_left: everything up to ``target`` is already published (a second finish, or no track).
         poses: poses in the track.
-        failed: tiles (or worker rounds between tiles) that raised so far and were skipped.
+        failed: tile attempts (or worker rounds between tiles) that raised so far.
         last_failure: the last of them in words ('' when none).
+        retrying: failed tiles waiting for their next attempt.
+        unfilled: stretches ``(start, end)`` [m] whose tile failed every attempt: the map has no points there.
     """
 
     target: float
@@ -93,6 +95,8 @@ class FinishStatus:
     poses: int
     failed: int = 0
     last_failure: str = ''
+    retrying: int = 0
+    unfilled: tuple[tuple[float, float], ...] = ()
 
     def describe(self) -> str:
         """The answer of ``~/finish`` in words (with the failed tiles, when there were any)."""
@@ -103,7 +107,12 @@ class FinishStatus:
         else:
             line = f'imagining the track up to {self.target:.0f} m'
         if self.failed:
-            line += f'; {self.failed} tile(s) failed so far and were skipped (last: {self.last_failure})'
+            line += f'; {self.failed} tile(s) failed so far (last: {self.last_failure})'
+        if self.retrying:
+            line += f'; {self.retrying} failed tile(s) waiting for a retry'
+        if self.unfilled:
+            line += ('; the map could not fill ' + ', '.join(f'{a:.0f}-{b:.0f} m' for a, b in self.unfilled)
+                     + ' (every attempt failed; a parameter change tries again)')
         return line
 
 

@@ -9,7 +9,9 @@ points are on the wire, or skipped after an error; either way the *published end
 A track in several segments (a relocalisation, a clock reset: :mod:`gdm_ros.online.track`) reports each break
 (:meth:`TileScheduler.new_segment`): the rest of the old segment is released without lookahead, like a finish, and
 claims then go on from the new segment's start, so no span reaches across a break. Tiles a correction bent too much
-are handed back (:meth:`TileScheduler.redo`) and claimed again, before any new tile, with their own index.
+are handed back (:meth:`TileScheduler.redo`) and claimed again, before any new tile, with their own index. A span
+whose generation failed is handed back too (:meth:`TileScheduler.retry`), to be claimed again once its retry time
+has come, before any new tile: a failure costs time, not a stretch of the map.
 
 *Finish* means "the drive has ended": the rest of the track is released without waiting for lookahead. After a
 finish request :meth:`TileScheduler.nothing_left` says whether everything up to the end is published.
@@ -73,6 +75,7 @@ class TileScheduler:
         self._due_since: float | None = None
         self._breaks: collections.deque[tuple[float, float]] = collections.deque()  # (old end, new start)
         self._redo: collections.deque[TileSpan] = collections.deque()
+        self._retry: list[tuple[float, TileSpan]] = []  # (not before, span) of failed spans
         self._outstanding = 0  # claimed, not yet published
 
     def new_segment(self, old_end: float, new_start: float) -> None:
@@ -83,6 +86,16 @@ class TileScheduler:
     def redo(self, spans: list[TileSpan]) -> None:
         """Imagine these (already published) spans again, before any new tile."""
         self._redo.extend(spans)
+
+    def retry(self, span: TileSpan, not_before: float) -> None:
+        """``span`` (claimed) failed: claim it again, with its index, once the caller's clock reaches ``not_before``."""
+        self._outstanding = max(0, self._outstanding - 1)
+        self._retry.append((float(not_before), span))
+
+    @property
+    def retrying(self) -> int:
+        """Failed spans waiting for their retry."""
+        return len(self._retry)
 
     def _advance(self) -> None:
         """Step over each break whose old segment has no rest worth a tile left."""
@@ -131,6 +144,10 @@ class TileScheduler:
         if self._redo:
             self._outstanding += 1
             return replace(self._redo.popleft(), due_since=now)
+        ready = [i for i, (when, _) in enumerate(self._retry) if when <= now]
+        if ready:
+            self._outstanding += 1
+            return self._retry.pop(ready[0])[1]  # its latency counts from when it first became due
         span = self.due_span(track_length)
         if span is None:
             return None
@@ -174,4 +191,5 @@ class TileScheduler:
     def nothing_left(self) -> bool:
         """True when every claimed and released span is published (nothing more to imagine until the track grows)."""
         self._advance()
-        return not (self._redo or self._outstanding or self._breaks) and self._published_end >= self.target_end() - _EPS
+        return (not (self._redo or self._retry or self._outstanding or self._breaks)
+                and self._published_end >= self.target_end() - _EPS)

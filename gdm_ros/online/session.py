@@ -38,12 +38,16 @@ from gdm_ros.online.map_store import MapStore
 from gdm_ros.online.revisits import NewRoad
 from gdm_ros.online.tile_records import RestoredTile, TileRecord
 from gdm_ros.online.scheduler import TileScheduler, TileSpan
-from gdm_ros.online.sparse_buffer import MAX_WAITING, Added, SparseBuffer, mountings
+from gdm_ros.online.sparse_buffer import MAX_WAITING, MAX_WAITING_POINTS, Added, Selection, SparseBuffer, mountings
 from gdm_ros.online.track import PathTrack, TrackLimits
 from gdm_ros.stage1.paths import arc_length
 
 #: ``on_warning(message)``: receives the warnings, at most one of each kind per ``node.warn_period``
 Warn = Callable[[str], Any]
+
+#: Seconds before each retry of a tile whose generation failed; a tile fails ``len(RETRY_DELAYS) + 1`` times before
+#: its stretch is given up. Spread over seconds: a fault that passes (a full GPU, a driver hiccup) has passed by then.
+RETRY_DELAYS = (0.5, 2.0, 5.0)
 
 
 class OnlineSession:
@@ -73,7 +77,8 @@ class OnlineSession:
         self._track = PathTrack(limits=TrackLimits.from_node_config(node))
         self._scheduler = TileScheduler(node.tile_length, node.lookahead, node.max_tiles_per_run,
                                         config.corridor.spacing)
-        self._sparse = SparseBuffer(mountings(node), node.sparse_voxel)
+        self._sparse = SparseBuffer(mountings(node), node.sparse_voxel, min_range=node.sparse_min_range)
+        self._selection: Selection | None = None  # what the last claim's tile takes, until next_job copies it
         self._store = MapStore(node.max_map_points, node.publish_voxel, config.corridor.spacing)
         self._closed = False
         self._last_tile_stamp = -1
@@ -81,6 +86,9 @@ class OnlineSession:
         self._follow_revision = 0  # the track revision the map follows
         self._failed = 0
         self._last_failure = ''
+        self._attempts: dict[int, int] = {}  # index -> failed attempts of a tile not made yet
+        self._retry_stamps: dict[int, tuple[int, bool]] = {}  # index -> (stamp, replaces) of a tile to retry
+        self._unfilled: dict[int, tuple[TileSpan, int, bool]] = {}  # given up: index -> (span, stamp, replaces)
         self._resume_stamp: int | None = None  # stamp of the newest tile restored from a journal, until resumed
 
     # ------------------------------------------------------------------ state, read by the node and by tests
@@ -90,7 +98,8 @@ class OnlineSession:
             return self._config
 
     def set_config(self, config: GdmConfig) -> None:
-        """Use ``config`` from the next tile on (run-time parameters: mode, steps, width).
+        """Use ``config`` from the next tile on (run-time parameters: mode, steps, width); the stretches given up
+        after failing every attempt (:attr:`unfilled`) are tried again with it, first.
 
         Raises:
             ConfigError: its density does not fit in memory (:mod:`~gdm_ros.online.density`); the old config stays.
@@ -98,6 +107,12 @@ class OnlineSession:
         check_density(config)
         with self._lock:
             self._config = config
+            # a stretch given up may fail no more with the new parameters: another round of attempts
+            for index, (span, stamp, replaces) in self._unfilled.items():
+                self._retry_stamps[index] = (stamp, replaces)
+                self._attempts.pop(index, None)
+                self._scheduler.redo([span])
+            self._unfilled.clear()
 
     @property
     def frame(self) -> str:
@@ -199,13 +214,23 @@ class OnlineSession:
             return self._track.moved(stamps, positions, quaternions)
 
     def add_sparse(self, frame: str, stamp: int, points: np.ndarray, source: str) -> None:
-        """Take (K, 3) sparse returns in ``frame`` stamped ``stamp`` [ns] (see :mod:`sparse_buffer`)."""
+        """Take (K, 3) sparse returns in ``frame`` stamped ``stamp`` [ns] (see :mod:`sparse_buffer`).
+
+        The message is filtered, mounted and thinned without the lock (tens of milliseconds for a 120,000-point
+        scan); under it, what the track already covers is placed, so a worker busy with a tile finds no backlog.
+        """
         with self._lock:
-            added = self._sparse.add(frame, stamp, points, self._frame, self._track.length)
+            map_frame = self._frame
+        prepared = self._sparse.prepare(frame, stamp, points, map_frame)
+        with self._lock:
+            added = self._sparse.put(prepared, self._frame, self._track.length)
+            early = self._sparse.place(self._track)
             known = sorted({self._frame, *self._sparse.mounts} - {''})
+        if early:
+            self.warn('early', 'sparse data stamped before the first pose dropped')
         if added is Added.OVERFLOW:
-            self.warn('pending', f'{source}: more than {MAX_WAITING} messages stamped after the newest pose; '
-                                  f'dropping the oldest (is the pose source running?)')
+            self.warn('pending', f'{source}: more than {MAX_WAITING} messages or {MAX_WAITING_POINTS} returns '
+                                  f'stamped after the newest pose; dropping the oldest (is the pose source running?)')
         elif added is Added.UNKNOWN_FRAME:
             self.warn('unknown frame', f'{source} message in unknown frame {frame!r} dropped (known: {known}; '
                                         f'add it to sensor_frames with its mounting: tf2 is not available here)')
@@ -215,9 +240,16 @@ class OnlineSession:
         """Claim the due span and copy out what imagining it needs; None when nothing is due."""
         with self._lock:
             early = self._sparse.place(self._track)
+            self._selection = None
             job = self._claim()
+            selection, self._selection = self._selection, None
         if early:
             self.warn('early', 'sparse data stamped before the first pose dropped')
+        if job is not None and selection is not None:
+            # copied and thinned without the lock: the returns near a tile are tens of thousands
+            node = job.config.node
+            job = dataclasses.replace(job, sparse=selection.points(node.sparse_per_cell, job.config.corridor.spacing,
+                                                                   node.max_sparse_points))
         return job
 
     def restore(self, tiles: Iterable[RestoredTile], next_index: int) -> MapUpdate:
@@ -267,12 +299,13 @@ class OnlineSession:
         start = max(lo, math.floor((span.start - lookahead) / spacing) * spacing)
         positions = self._track.window(start, min(hi, span.end + lookahead))
         reach = config.corridor.width_max + config.corridor.sparse_window
-        sparse = self._sparse.select(positions, span.start, reach, use=config.corridor.mode == 3)
-        if sparse is not None and len(sparse) > config.node.max_sparse_points:
-            # bounded work per tile: an even thinning keeps the coverage of every part of the tile
-            sparse = sparse[np.linspace(0, len(sparse) - 1, config.node.max_sparse_points).astype(np.int64)]
+        # references to the returns near the tile; next_job copies them out after the lock
+        self._selection = self._sparse.near(positions, span.start, reach, use=config.corridor.mode == 3)
+        sparse = None
         replaces = span.index in self._redo_stamps
-        if replaces:
+        if span.index in self._retry_stamps:  # a retry keeps the stamp (and the role) of its first claim
+            stamp, replaces = self._retry_stamps.pop(span.index)
+        elif replaces:
             stamp = self._redo_stamps.pop(span.index)
         else:
             done = int(np.searchsorted(self._track.s, min(hi, span.end + lookahead) - 1e-9))
@@ -308,6 +341,7 @@ class OnlineSession:
                 return None
             self._store.add_tile(result.points, result.confidence, result.keys, record)
         with self._lock:
+            self._attempts.pop(job.span.index, None)
             if job.revision != self._track.revision:
                 self._follow_revision = -1  # made on the track before a correction: the next follow moves it
         return record
@@ -380,12 +414,15 @@ class OnlineSession:
         self.published(job.span)
 
     def failed(self, job: TileJob | None, exc: BaseException) -> str:
-        """Count a failure (of ``job``, or of the worker between tiles), skip the tile, and say what happened.
+        """Count a failure (of ``job``, or of the worker between tiles) and say what happened.
 
-        Any exception counts, not only :class:`~gdm_ros.errors.GdmError`: a bug in one tile must cost that tile.
+        Any exception counts, not only :class:`~gdm_ros.errors.GdmError`: a bug in one tile must cost that tile,
+        never the worker. A failed tile is claimed again after each of :data:`RETRY_DELAYS` (with the parameters
+        of that time, its index, seed and stamp); after the last it is given up: its stretch stays unimagined and is
+        reported (:attr:`unfilled`, :meth:`finish`) until a parameter change (:meth:`set_config`) tries it again.
 
         Returns:
-            The one-line reason to log, naming the tile and the exception type.
+            The one-line reason to log, naming the tile, the exception type and what happens next.
         """
         where = job.describe() if job is not None else 'the worker between tiles'
         reason = f'{type(exc).__name__}: {exc}'
@@ -393,13 +430,38 @@ class OnlineSession:
             self._failed += 1
             self._last_failure = f'{where}: {reason}'
             count = self._failed
-        if job is not None:
-            self.skip(job)
-        return f'{where} failed ({reason}); skipped, the node goes on ({count} failure(s) so far)'
+            if job is None:
+                return f'{where} failed ({reason}); the node goes on ({count} failure(s) so far)'
+            index = job.span.index
+            attempt = self._attempts.get(index, 0) + 1
+            if attempt <= len(RETRY_DELAYS):
+                delay = RETRY_DELAYS[attempt - 1]
+                self._attempts[index] = attempt
+                self._retry_stamps[index] = (job.stamp, job.replaces)
+                self._scheduler.retry(job.span, self._clock() + delay)
+                return (f'{where} failed ({reason}); retrying in {delay:g} s (attempt {attempt + 1} of '
+                        f'{len(RETRY_DELAYS) + 1}; {count} failure(s) so far)')
+            self._attempts.pop(index, None)
+            self._unfilled[index] = (job.span, job.stamp, job.replaces)
+            gaps = self._describe_unfilled()
+        self.skip(job)
+        return (f'{where} failed ({reason}) {attempt} times; given up: {job.span.start:.0f}-{job.span.end:.0f} m of '
+                f'the path stay unimagined until a parameter change retries them (unfilled: {gaps}; '
+                f'{count} failure(s) so far)')
+
+    def _describe_unfilled(self) -> str:  # with the lock held
+        spans = sorted((span.start, span.end) for span, _, _ in self._unfilled.values())
+        return ', '.join(f'{a:.0f}-{b:.0f} m' for a, b in spans)
+
+    @property
+    def unfilled(self) -> list[tuple[float, float]]:
+        """Stretches of the path ``(start, end)`` [m] whose tile failed every attempt: the map has no points there."""
+        with self._lock:
+            return sorted((span.start, span.end) for span, _, _ in self._unfilled.values())
 
     @property
     def failures(self) -> tuple[int, str]:
-        """(tiles or worker rounds that failed, the last failure in words)."""
+        """(tile attempts or worker rounds that failed, the last failure in words)."""
         with self._lock:
             return self._failed, self._last_failure
 
@@ -414,7 +476,8 @@ class OnlineSession:
         with self._lock:
             target = self._scheduler.finish(self._track.length)
             return FinishStatus(target, self._scheduler.nothing_left(), len(self._track), self._failed,
-                                self._last_failure)
+                                self._last_failure, self._scheduler.retrying,
+                                tuple(sorted((span.start, span.end) for span, _, _ in self._unfilled.values())))
 
     def nothing_left(self) -> bool:
         """Everything claimed or released so far is published."""
@@ -430,18 +493,21 @@ class OnlineSession:
         """Write the whole map as a binary little-endian PLY (x y z confidence) named by the time, tile by tile
         (:func:`~gdm_ros.io.ply.write_ply_chunks`: a tile's memory, not a copy of the map); returns its path.
 
+        The file appears only complete: a save that fails (a full disk) leaves no file.
+
         Raises:
-            GdmError: the map is empty (nothing imagined yet), or it cannot be encoded.
-            OSError: the folder cannot be created or written.
+            GdmError: the map is empty (nothing imagined yet), it cannot be encoded, or the folder cannot be
+                created or written (:class:`~gdm_ros.errors.DataFormatError`, with the reason).
         """
         from gdm_ros.io.ply import write_ply_chunks
 
         with self._map_lock:
-            if not len(self._store):
+            count = len(self._store)
+            if not count:
                 raise GdmError('the map is empty: no tile has been imagined yet')
             chunks = self._store.chunks()  # the tiles of the map now: later tiles do not change the file
         name = f'imagined_map_{datetime.datetime.now().strftime("%Y%m%d_%H%M%S_%f")}.ply'
-        return write_ply_chunks(Path(folder).expanduser().resolve() / name, chunks)
+        return write_ply_chunks(Path(folder).expanduser().resolve() / name, chunks, count)
 
     def close(self) -> None:
         """Stop taking tiles into the map (at shutdown: a tile finishing late does not change a map being saved)."""

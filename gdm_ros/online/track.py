@@ -18,6 +18,13 @@ time-ordered track made of *segments*:
   a new segment: a relocalisation (a jump) or a clock reset (stamps back in time). A new segment starts at an arc
   length past the old one's end rounded up to ``segment_align`` metres, so no window of the track spans two
   segments and the first tile of the new one starts on the tile grid.
+* A re-sent history that holds poses the track never took is the past, not news: those between poses the track
+  holds are ignored (stale); those older than a one-segment track's first pose (a node restarted on its journal and
+  fed new poses first) are put before it where they lead to it, at arc lengths counted back from its start.
+
+A message is merged in O(K) numpy steps however long it is and however much of it the track holds: its stamps are
+looked up at once, corrections are judged at once, and each run of new poses the rules accept one after another is
+appended in one step; only a pose that breaks such a run (a rejection, a new segment) takes a step of Python.
 
 Pure numpy: no ROS here.
 """
@@ -55,6 +62,7 @@ class TrackUpdate:
         breaks: ``(end of the old segment, start of the new one)`` arc lengths of each segment started [m].
         events: one message per segment started (a relocalisation or a clock reset).
         first_corrected: index of the first corrected pose in the track, or None.
+        prepended: poses of a re-sent history put before the track's first pose (counted in ``added`` too).
     """
 
     added: int = 0
@@ -65,6 +73,7 @@ class TrackUpdate:
     breaks: list[tuple[float, float]] = field(default_factory=list)
     events: list[str] = field(default_factory=list)
     first_corrected: int | None = None
+    prepended: int = 0
 
     def _reject(self, kind: str, message: str, count: int = 1) -> None:
         self.rejected += count
@@ -192,7 +201,8 @@ class PathTrack:
         return 0.0, 0.0
 
     def add(self, stamps: np.ndarray, positions: np.ndarray, quaternions: np.ndarray | None = None) -> TrackUpdate:
-        """Merge poses (in message order) into the track: corrections first, then the new poses.
+        """Merge poses (in message order) into the track: corrections first, then a history older than the track
+        (see the module docstring), then the new poses.
 
         Args:
             stamps: (K,) int64 nanoseconds.
@@ -223,19 +233,115 @@ class PathTrack:
         where = self._find(stamps)
         known = where >= 0
         new = ~known
+        older = stale = np.zeros(k, dtype=bool)
         if known.any():
             self._merge_known(where[known], positions[known], quaternions[known], update)
             # A history message (a loop closure re-sends the whole path) also holds the poses the track never
             # took: rejected when they first came, or lost with dropped messages. They are older than poses the
             # track holds, so they are the past, not a clock reset (the 10 km soak made a phantom segment of them).
             stale = new & (stamps < int(stamps[known].max()))
-            if stale.any():
-                update._reject('stale history', f'{int(stale.sum())} pose(s) of a re-sent history that the track '
-                                                f'never took, older than poses it holds: ignored', int(stale.sum()))
-                new &= ~stale
-        for i in np.flatnonzero(new):
-            self._add_one(int(stamps[i]), positions[i], quaternions[i], update)
+            if len(self._segments) == 1:
+                # Older than the whole track (a node restarted on its journal, fed new poses first): the history
+                # before its start, which the restored tiles were made on; prepended where it leads to the track.
+                older = stale & (stamps < int(self._stamps[0]))
+                stale &= ~older
+            new &= ~stale & ~older
+        if older.any():
+            self._prepend(stamps[older], positions[older], quaternions[older], update)
+        if stale.any():
+            update._reject('stale history', f'{int(stale.sum())} pose(s) of a re-sent history that the track '
+                                            f'never took, older than poses it holds: ignored', int(stale.sum()))
+        self._add_new(stamps[new], positions[new], quaternions[new], update)
         return update
+
+    def _prepend(self, stamps: np.ndarray, positions: np.ndarray, quaternions: np.ndarray,
+                 update: TrackUpdate) -> None:
+        """Poses older than the first one of a one-segment track (message order), put before it where they lead
+        to it: the newest run of finite poses with increasing stamps whose steps the motion bound allows, ending
+        at the track's first pose. Arc lengths count back from the first pose's (negative from a track's start),
+        so the arc lengths the tiles are bookkept in stay. The others are stale history.
+        """
+        chain_t = np.concatenate([stamps, self._stamps[:1]])
+        chain_p = np.concatenate([positions, self._positions[:1]])
+        finite = np.isfinite(positions).all(axis=1) & np.isfinite(quaternions).all(axis=1)
+        steps = np.linalg.norm(np.diff(chain_p, axis=0), axis=1)
+        dt = np.diff(chain_t)
+        allowance = self.max_jump + self.max_speed * np.minimum(np.maximum(dt, 0) * 1e-9, self.limits.max_gap)
+        ok = finite & (dt > 0) & (steps <= allowance)  # pose i leads on to pose i + 1 (or the track's first)
+        bad = np.flatnonzero(~ok)
+        start = int(bad[-1]) + 1 if len(bad) else 0
+        taken = len(stamps) - start
+        if start:
+            update._reject('stale history', f'{start} pose(s) of a re-sent history older than the track that do '
+                                            f'not lead to its first pose: ignored', start)
+        if not taken:
+            return
+        back = np.cumsum(steps[start:][::-1])[::-1]  # distance from each taken pose to the track's first
+        s = float(self._s[0]) - back
+        n = self._n
+        for name, head in (('_stamps', stamps[start:]), ('_positions', positions[start:]),
+                           ('_quaternions', normalize_quaternions(quaternions[start:])), ('_s', s)):
+            old = getattr(self, name)
+            grown = np.empty((max(len(old), n + taken), *old.shape[1:]), dtype=old.dtype)
+            grown[:taken] = head
+            grown[taken:taken + n] = old[:n]
+            setattr(self, name, grown)
+        self._n = n + taken
+        update.added += taken
+        update.prepended += taken
+        if update.first_corrected is not None:
+            update.first_corrected += taken
+
+    def _add_new(self, stamps: np.ndarray, positions: np.ndarray, quaternions: np.ndarray,
+                 update: TrackUpdate) -> None:
+        """Poses at stamps the track does not hold, in message order, with the rules of :meth:`_add_one`.
+
+        A run of poses that those rules would accept one after another (finite, stamps increasing, each step
+        within the motion bound of the pose before) is appended in one step; only a pose that breaks a run goes
+        through :meth:`_add_one`, and a run of non-finite poses is rejected at once. Whether pose ``i`` continues
+        from pose ``i - 1`` does not depend on the track, so it is judged once for the whole message, and each
+        run's end is found by bisection: O(K + breaks * log K) instead of K steps of Python.
+        """
+        k = len(stamps)
+        if not k:
+            return
+        finite = np.isfinite(positions).all(axis=1) & np.isfinite(quaternions).all(axis=1)
+        steps = np.linalg.norm(np.diff(positions, axis=0), axis=1)
+        dt = np.diff(stamps)
+        allowance = self.max_jump + self.max_speed * np.minimum(np.maximum(dt, 0) * 1e-9, self.limits.max_gap)
+        follows = finite[1:] & finite[:-1] & (dt > 0) & (steps <= allowance)  # pose i + 1 continues pose i
+        breaks = np.flatnonzero(~follows) + 1  # poses that do not continue the one before
+        i = 0
+        while i < k:
+            if not finite[i]:
+                run = np.flatnonzero(finite[i:])
+                end = i + int(run[0]) if len(run) else k
+                update._reject('non-finite pose', f'position {positions[i].tolist()}, orientation '
+                                                  f'{quaternions[i].tolist()}', end - i)
+                i = end
+                continue
+            if self._continues(int(stamps[i]), positions[i]):
+                at = int(np.searchsorted(breaks, i, side='right'))
+                end = int(breaks[at]) if at < len(breaks) else k
+                first = float(np.linalg.norm(positions[i] - self._positions[self._n - 1])) if self._n else 0.0
+                self._append(stamps[i:end], positions[i:end], normalize_quaternions(quaternions[i:end]),
+                             np.concatenate([[first], steps[i:end - 1]]))
+                update.added += end - i
+                self._candidate.clear()
+                i = end
+                continue
+            self._add_one(int(stamps[i]), positions[i], quaternions[i], update)
+            i += 1
+
+    def _continues(self, stamp: int, position: np.ndarray) -> bool:
+        """Whether the finite pose would be appended after the track's last pose (always, to an empty track)."""
+        if not self._n:
+            return True
+        last = int(self._stamps[self._n - 1])
+        if stamp <= last:
+            return False
+        step = float(np.linalg.norm(position - self._positions[self._n - 1]))
+        return step <= step_allowance(self.max_jump, self.max_speed, self.limits.max_gap, (stamp - last) * 1e-9)
 
     def _find(self, stamps: np.ndarray) -> np.ndarray:
         """Track index of each stamp already in the track (newest segment first), -1 for the others."""

@@ -7,8 +7,10 @@ them over for publishing; the tile counts as published once the caller says so
 (:meth:`~gdm_ros.online.session.OnlineSession.published`). Whenever nothing is due (after the last due tile, and
 at each half-second poll) it calls ``on_idle``: where the node sends a whole map it held back.
 
-Faults: any exception in a tile costs that tile (logged with the tile and the exception type, counted in the
-session), and any exception between tiles costs that round; neither ends the thread. Stopping: ``stop`` is asked
+Faults: any exception in a tile costs that attempt (logged with the tile and the exception type, counted in the
+session, which claims the tile again a little later and gives its stretch up, reported, only after its last retry:
+:meth:`~gdm_ros.online.session.OnlineSession.failed`), and any exception between tiles costs that round; neither
+ends the thread. Stopping: ``stop`` is asked
 between two sampler steps, so a stop never waits for a whole tile (the tile in progress is abandoned).
 """
 from __future__ import annotations
@@ -133,7 +135,7 @@ class TileWorker:
                     self._on_tile(job, result, record)
             except Cancelled:
                 raise
-            except Exception as exc:  # any failure costs the tile, never the worker thread
+            except Exception as exc:  # any failure costs an attempt of the tile, never the worker thread
                 self._log.error(self.session.failed(job, exc))
             self._follow_correction()
 

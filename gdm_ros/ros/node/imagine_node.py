@@ -60,6 +60,7 @@ class ImagineNode(Node):
         super().__init__('imagine_node', **kwargs)
         params.declare(self)
         model, self._base, model_name = load_model(params.build_config(params.values(self)).node)
+        params.fit_to_checkpoint(self, self._base)  # steps: what the checkpoint's schedule can run
         self.session = OnlineSession(params.build_config(params.values(self), self._base), self.get_logger().warning)
         node_cfg = self.session.config.node
         self._path_input = PathInput(self.session, lambda: self.get_clock().now().nanoseconds)

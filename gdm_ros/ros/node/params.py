@@ -23,8 +23,8 @@ from rclpy.exceptions import ParameterException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from gdm_ros.config import (CorridorConfig, GdmConfig, ImagineConfig, NodeConfig, SamplingConfig, VehicleConfig,
-                            section_from_dict)
+from gdm_ros.config import (CorridorConfig, GdmConfig, ImagineConfig, NodeConfig, SamplingConfig, ScheduleConfig,
+                            VehicleConfig, section_from_dict)
 from gdm_ros.errors import ConfigError
 
 _SECTIONS: dict[str, type] = {'corridor': CorridorConfig, 'sampling': SamplingConfig,
@@ -54,7 +54,13 @@ _RULES = {
     'width_max': 'at least width_min',
     'sensor_frames': 'unique, non-empty frame names',
     'sensor_mountings': '6 values [x y z roll pitch yaw] (m, rad) per sensor_frames entry, flattened',
+    'steps': "at most the checkpoint's num_train_timesteps (the noise schedule it was trained on)",
 }
+
+#: The most sampler steps the shipped checkpoint's schedule allows (its num_train_timesteps): the static range of
+#: ``steps``, since the parameters are declared before the checkpoint is read (:func:`fit_to_checkpoint` narrows or
+#: widens it to the loaded one).
+STEPS_LIMIT = ScheduleConfig().num_train_timesteps
 
 _INT64_MAX = 2 ** 63 - 1
 _TYPES = {bool: ParameterType.PARAMETER_BOOL, int: ParameterType.PARAMETER_INTEGER,
@@ -90,6 +96,8 @@ def descriptor(name: str) -> ParameterDescriptor:
     choices = field.metadata.get('choices')
     if choices is not None and kind == ParameterType.PARAMETER_INTEGER:
         lo, hi = min(choices), max(choices)
+    if name == 'steps':  # more steps than the schedule has timesteps cannot run (the sampler refuses every tile)
+        hi = STEPS_LIMIT if hi is None else min(hi, STEPS_LIMIT)
     if kind == ParameterType.PARAMETER_DOUBLE and (lo, hi) != (None, None):
         d.floating_point_range = [FloatingPointRange(from_value=-math.inf if lo is None else float(lo),
                                                      to_value=math.inf if hi is None else float(hi), step=0.0)]
@@ -99,6 +107,33 @@ def descriptor(name: str) -> ParameterDescriptor:
     rules = [f'one of {", ".join(map(str, choices))}'] if choices is not None else []
     d.additional_constraints = '; '.join(rules + ([_RULES[name]] if name in _RULES else []))
     return d
+
+
+def fit_to_checkpoint(node: Node, base: GdmConfig | None) -> None:
+    """Make the declared range of ``steps`` that of the loaded checkpoint's noise schedule (1 to its
+    num_train_timesteps), so that ``ros2 param describe`` and ROS's own range check tell what can run; nothing
+    changes without a checkpoint (the stage-1 baseline runs no sampler).
+
+    Raises:
+        ConfigError: the current ``steps`` is more than that schedule allows.
+    """
+    if base is None:
+        return
+    limit = base.schedule.num_train_timesteps
+    value = _typed('steps', node.get_parameter('steps').value)
+    _check_steps(value, limit)
+    d = descriptor('steps')
+    d.integer_range = [IntegerRange(from_value=d.integer_range[0].from_value, to_value=limit, step=0)]
+    try:
+        node.set_descriptor('steps', d, _value_message(parameter_type('steps'), value))
+    except ParameterException as exc:
+        raise ConfigError('steps', f'{value!r} does not fit the parameter ({exc})') from exc
+
+
+def _check_steps(steps: Any, limit: int) -> None:
+    if isinstance(steps, int) and not isinstance(steps, bool) and steps > limit:
+        raise ConfigError('steps', f'{steps} is more than the {limit} timesteps of the checkpoint\'s noise schedule '
+                                   f'(num_train_timesteps): a sampler cannot take more steps than that')
 
 
 def _plain(value: Any) -> Any:
@@ -214,6 +249,8 @@ def build_config(params: dict[str, Any], base: GdmConfig | None = None) -> GdmCo
     sections = {}
     for name, value in params.items():
         _check_finite(name, value)
+    if 'steps' in params:  # before the field's own range, which allows any schedule's length
+        _check_steps(params['steps'], base.schedule.num_train_timesteps)
     for section, cls in _SECTIONS.items():
         data = {k: _plain(v) for k, v in dataclasses.asdict(getattr(base, section)).items()}
         for name, (sec, field) in PARAMETERS.items():
