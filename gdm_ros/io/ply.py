@@ -8,6 +8,7 @@ with list properties before the vertex element is walked row by row. Anything ma
 """
 from __future__ import annotations
 
+import contextlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -180,19 +181,57 @@ class PlyStreamWriter:
                                              f'{exc.strerror}') from exc
 
 
-def write_ply_chunks(path: Path, chunks: Iterable[tuple[np.ndarray, np.ndarray]]) -> Path:
-    """Stream ``(points, confidence)`` chunks into a new PLY (x y z confidence), creating its folder.
+def write_ply_chunks(path: Path, chunks: Iterable[tuple[np.ndarray, np.ndarray]], count: int) -> Path:
+    """Write ``count`` vertices, streamed as ``(points, confidence)`` chunks, as a new PLY (x y z confidence) at
+    ``path``, creating its folder; its bytes are :func:`write_ply`'s for the same points.
+
+    The file appears under ``path`` only once it is complete. The rows go to a hidden temporary file beside it
+    (``.<name>.<pid>.tmp``), which is fsynced and then renamed to ``path`` (atomic in one folder; without the
+    fsync a power loss could leave the final name on an empty file). Any failure (a full disk, a file size limit,
+    chunks that do not hold ``count`` vertices) removes the temporary file: a failed save leaves nothing that
+    reads as a map, and nothing named like one. The count is known up front, so the header is written once, in
+    its final form, and the disk never holds the map twice.
+
+    Args:
+        path: the PLY to write (replaced if it exists).
+        chunks: (P, 3) points and (P,) confidence, chunk by chunk.
+        count: the vertices the chunks hold in all.
 
     Returns:
         ``path``.
 
     Raises:
-        OSError: the folder cannot be created or the file written.
+        DataFormatError: the folder cannot be created, the file cannot be written, or the chunks do not hold
+            ``count`` vertices; nothing of the file is left.
     """
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with PlyStreamWriter(path, ('confidence',)) as out:
-        for points, confidence in chunks:
-            out.append(points, {'confidence': confidence})
+    names = _field_names(path, {'confidence': None})
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise DataFormatError(path, f'cannot create its folder ({exc.strerror or exc}); nothing was saved') from exc
+    tmp = path.with_name(f'.{path.name}.{os.getpid()}.tmp')
+    try:
+        with open(tmp, 'wb') as out:
+            out.write(_header(count, names))
+            written = 0
+            for points, confidence in chunks:
+                rows = _records(path, points, {'confidence': confidence}, names)
+                written += len(rows)
+                if written > count:
+                    break
+                out.write(rows.data)
+            if written != count:
+                raise DataFormatError(path, f'the map changed while it was saved ({written} points for a header of '
+                                            f'{count}); nothing was saved')
+            out.flush()
+            os.fsync(out.fileno())
+        os.replace(tmp, path)
+    except BaseException as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            raise DataFormatError(path, f'cannot write ({exc.strerror or exc}); nothing was saved') from exc
+        raise
     return path
 
 

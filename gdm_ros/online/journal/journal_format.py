@@ -10,6 +10,8 @@ file. What it accepts as the end of a cut file, and why, is in :meth:`JournalSca
 """
 from __future__ import annotations
 
+import contextlib
+import errno
 import fcntl
 import io
 import os
@@ -287,49 +289,114 @@ def bag_metadata(file_name: str, counts: dict[str, int], first: int, last: int, 
         'ros_distro': 'jazzy'}}
 
 
-def check_folder(folder: Path) -> None:
-    """Create a missing journal folder; refuse one that holds anything but a journal.
+def journal_file_name(folder: Path) -> str:
+    """The name of a new journal's mcap file in ``folder``: ``<folder name>_0.mcap``, as rosbag2 names a bag's."""
+    return f'{folder.name}_0.mcap'
+
+
+def check_folder(folder: Path) -> str:
+    """Create a missing journal folder; refuse one that holds anything but a journal; name its mcap file.
+
+    A journal's file is named after the folder it was made in, and its metadata.yaml lists it. A folder copied or
+    renamed since keeps that file and that list, and bag tools read the file the list names, whatever the folder
+    is called: so the file is the one metadata.yaml lists (one plain ``.mcap`` name). Without a metadata.yaml (a
+    kill between a journal's first file and its first metadata) it is ``<folder name>_0.mcap``, or else the
+    folder's only ``.mcap`` file. Whether that file is a map journal is for :class:`JournalScan` to say: a name
+    taken from the folder is no evidence either way.
+
+    Returns:
+        The name of the journal's mcap file in the folder (:func:`journal_file_name` for a new or empty folder).
 
     Raises:
-        JournalError: not a folder, foreign files in it, or a metadata.yaml that is not a journal's.
+        JournalError: not a folder, a folder that cannot be created or read, foreign files in it, or a
+            metadata.yaml that is not a journal's.
     """
-    if not folder.exists():
-        try:
-            folder.mkdir(parents=True)
-        except OSError as exc:
-            raise JournalError(folder, f'cannot create the journal folder: {exc}') from exc
-        return
-    if not folder.is_dir():
-        raise JournalError(folder, 'exists and is not a folder; a map journal is a rosbag2 folder')
-    mcap_name = f'{folder.name}_0.mcap'
+    try:
+        if not folder.exists():
+            try:
+                folder.mkdir(parents=True)
+            except OSError as exc:
+                raise JournalError(folder, f'cannot create the journal folder: {exc}') from exc
+            return journal_file_name(folder)
+        if not folder.is_dir():
+            raise JournalError(folder, 'exists and is not a folder; a map journal is a rosbag2 folder')
+        names = set(os.listdir(folder))
+    except JournalError:
+        raise
+    except OSError as exc:
+        raise io_failure(folder, exc, 'reading the journal folder') from exc
+    if 'metadata.yaml' in names:
+        mcap_name = _listed_file(folder / 'metadata.yaml')
+    else:
+        default, found = journal_file_name(folder), sorted(n for n in names if _plain_mcap_name(n))
+        mcap_name = default if default in names or len(found) != 1 else found[0]
     ours = {'metadata.yaml', mcap_name, f'.{mcap_name}.rewrite', '.metadata.yaml.tmp'}
-    foreign = sorted(set(os.listdir(folder)) - ours)
+    foreign = sorted(names - ours)
     if foreign:
         raise JournalError(folder, f'holds {", ".join(foreign[:5])}{" ..." if len(foreign) > 5 else ""}, which '
                                    f'no map journal has; choose an empty or new folder (nothing was changed)')
-    meta_path = folder / 'metadata.yaml'
-    if not meta_path.exists():
-        return
+    if 'metadata.yaml' in names and mcap_name not in names:
+        raise JournalError(folder, f'metadata.yaml names {mcap_name}, which is missing (nothing was changed)')
+    return mcap_name
+
+
+def _listed_file(meta_path: Path) -> str:
+    """The one mcap file a journal's metadata.yaml lists.
+
+    Raises:
+        JournalError: it cannot be read, is not rosbag2 metadata, or lists anything but one plain mcap file name.
+    """
     try:
-        info = yaml.load(meta_path.read_text(encoding='utf-8'), Loader=_LOADER)['rosbag2_bagfile_information']
+        text = meta_path.read_text(encoding='utf-8')
+    except OSError as exc:
+        raise io_failure(meta_path, exc, 'reading the journal\'s metadata.yaml') from exc
+    try:
+        info = yaml.load(text, Loader=_LOADER)['rosbag2_bagfile_information']
         storage, files = info['storage_identifier'], list(info['relative_file_paths'])
-    except (OSError, UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
+    except (UnicodeDecodeError, yaml.YAMLError, KeyError, TypeError) as exc:
         raise JournalError(meta_path, f'unreadable rosbag2 metadata ({type(exc).__name__}: {exc}); '
                                       f'not a map journal (nothing was changed)') from None
-    if storage != 'mcap' or files != [mcap_name]:
-        raise JournalError(meta_path, f'a {storage} bag of {files}, not a map journal (mcap, [{mcap_name}]); '
-                                      f'nothing was changed')
-    if not (folder / mcap_name).exists():
-        raise JournalError(folder, f'metadata.yaml names {mcap_name}, which is missing (nothing was changed)')
+    if storage != 'mcap' or len(files) != 1 or not _plain_mcap_name(files[0]):
+        raise JournalError(meta_path, f'a {storage} bag of {files}, not a map journal (mcap, one file: '
+                                      f'[{journal_file_name(meta_path.parent)}]); nothing was changed')
+    return str(files[0])
+
+
+def _plain_mcap_name(name: object) -> bool:
+    """Whether ``name`` is an ``.mcap`` file name with no folder part (never a path out of the folder)."""
+    return isinstance(name, str) and name.endswith('.mcap') and '/' not in name and '\0' not in name
+
+
+#: errno values of a disk that takes no more bytes (full, over quota, or over the process's file size limit)
+_NO_ROOM: Final = frozenset({errno.ENOSPC, errno.EDQUOT, errno.EFBIG})
+#: errno values of a folder or file the node may not read or write
+_NO_ACCESS: Final = frozenset({errno.EACCES, errno.EPERM, errno.EROFS})
+
+
+def io_failure(path: Path, exc: OSError, doing: str, outcome: str = 'nothing was changed') -> JournalError:
+    """The one-line :class:`JournalError` for an ``OSError`` while ``doing`` something to a journal: what failed,
+    why, what to do about it, and ``outcome`` (what it left of the journal)."""
+    if exc.errno in _NO_ROOM:
+        todo = ('free space on its disk (or move the journal folder to a disk with room, or raise the file size '
+                'limit) and start the node again')
+    elif exc.errno in _NO_ACCESS:
+        todo = ('make the journal folder and its files readable and writable for the user running the node (or '
+                'set journal to another folder) and start the node again')
+    else:
+        todo = 'fix that (or set journal to another folder) and start the node again'
+    return JournalError(path, f'{doing} failed ({exc.strerror or exc}): {todo}; {outcome}')
 
 
 def lock_folder(folder: Path) -> int:
     """An exclusive flock on the folder (two nodes on one journal would interleave their tiles).
 
     Raises:
-        JournalError: another process holds it.
+        JournalError: another process holds it, or the folder cannot be opened.
     """
-    fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fd = os.open(folder, os.O_RDONLY | os.O_DIRECTORY)
+    except OSError as exc:
+        raise io_failure(folder, exc, 'opening the journal folder') from exc
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -339,14 +406,23 @@ def lock_folder(folder: Path) -> int:
 
 
 def write_metadata(folder: Path, metadata: dict[str, Any], sync: bool) -> None:
-    """Replace metadata.yaml atomically (a reader sees the old or the new one, never half of one)."""
+    """Replace metadata.yaml atomically (a reader sees the old or the new one, never half of one).
+
+    Raises:
+        OSError: it could not be written (the temporary file is removed; the old metadata.yaml stays).
+    """
     tmp = folder / '.metadata.yaml.tmp'
-    with open(tmp, 'w', encoding='utf-8') as out:
-        yaml.dump(metadata, out, Dumper=DUMPER, default_flow_style=False, sort_keys=False)
-        out.flush()
-        if sync:
-            os.fsync(out.fileno())
-    os.replace(tmp, folder / 'metadata.yaml')
+    try:
+        with open(tmp, 'w', encoding='utf-8') as out:
+            yaml.dump(metadata, out, Dumper=DUMPER, default_flow_style=False, sort_keys=False)
+            out.flush()
+            if sync:
+                os.fsync(out.fileno())
+        os.replace(tmp, folder / 'metadata.yaml')
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        raise
     if sync:
         sync_folder(folder)
 

@@ -4,7 +4,8 @@ A crash of the node (``kill -9``, an OOM kill, a power loss) loses at most the t
 on the same folder gets every complete tile back (:attr:`MapJournal.recovered`) and goes on appending.
 
 Layout: ``<folder>/<folder name>_0.mcap`` + ``<folder>/metadata.yaml``, a rosbag2 bag (metadata version 9) with
-four topics, all ``sensor_msgs/msg/PointCloud2`` in CDR:
+four topics, all ``sensor_msgs/msg/PointCloud2`` in CDR (a folder copied or renamed keeps its file's name, the one
+its metadata.yaml lists: :func:`~gdm_ros.online.journal.journal_format.check_folder`):
 
 - ``/imagined_map/tile``: a new tile, the message as published (x y z confidence, float32: :class:`TileCloud`);
 - ``/imagined_map/tile_replaced``: a tile published again after a correction moved it; it replaces the tile of
@@ -34,7 +35,9 @@ Opening reads the file record by record. A file cut at any byte (or ending in ze
 as a write torn by a power loss leaves it) is repaired: its complete tiles are copied into a fresh file that
 atomically replaces it, and the report (:attr:`MapJournal.recovery`) says what was cut. A file that is not a map
 journal (another profile, topic or schema, a damaged record followed by more data, garbage) is refused with a
-:class:`~gdm_ros.errors.JournalError`, and nothing in the folder is changed. The folder is locked while open.
+:class:`~gdm_ros.errors.JournalError`, and nothing in the folder is changed. So is a journal that cannot be
+rewritten (a full disk, a folder the node may not read or write): the fresh file is removed, the old one stays,
+and the error says what to do. The folder is locked while open.
 
 No ROS here: the messages are written and read with :mod:`gdm_ros.io.pointcloud2_cdr`, and what the files declare to
 ROS tools (schema, QoS, type hash) is in :mod:`gdm_ros.online.journal.journal_schema`. The API takes and returns
@@ -42,6 +45,7 @@ numpy arrays; imagine_node's side (:mod:`gdm_ros.ros.node.journal`) converts its
 """
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
 import time
@@ -59,8 +63,8 @@ from gdm_ros.online.journal.journal_cells import (TileCloud, anchor_of, cells_me
                                                   decode_stations, stations_message, packed_tile, tile_of)
 from gdm_ros.online.journal.journal_format import (CELLS_TOPIC, CHANNEL_QOS, LIBRARY, RECORD, REPLACED_TOPIC,
                                                    STATIONS_TOPIC, TILE_TOPIC, TOPICS, VERSION, CutOff, JournalScan,
-                                                   bag_metadata, check_folder, lock_folder, read_tile_chunk,
-                                                   sync_folder, write_metadata)
+                                                   bag_metadata, check_folder, io_failure, journal_file_name,
+                                                   lock_folder, read_tile_chunk, sync_folder, write_metadata)
 from gdm_ros.online.journal.journal_schema import MSGTYPE, SCHEMA_TEXT
 from gdm_ros.online.tile_records import TileAnchor
 from gdm_ros.voxels import cell_keys
@@ -188,9 +192,9 @@ class MapJournal:
     Not thread-safe: one thread appends (imagine_node's publishing callback).
     """
 
-    def __init__(self, folder: Path, cell: float, sync: bool, lock_fd: int):
+    def __init__(self, folder: Path, cell: float, sync: bool, lock_fd: int, file_name: str | None = None):
         self.folder = folder
-        self.path = folder / f'{folder.name}_0.mcap'
+        self.path = folder / (file_name or journal_file_name(folder))
         self.cell = cell
         self.sync = sync
         self.recovered: list[JournalTile] = []
@@ -202,6 +206,7 @@ class MapJournal:
         self._counts = _Counts(dict.fromkeys(TOPICS, 0))
         self._last_log_time = 0
         self._new: set[int] = set()  # indices of the new tiles (each is journaled once; replacements any number)
+        self._replaced = False  # the fresh file of :meth:`_start` is in place of the old one
 
     @classmethod
     def open(cls, folder: str | Path, cell: float = 1.0, sync: bool = True) -> MapJournal:
@@ -218,15 +223,19 @@ class MapJournal:
 
         Raises:
             JournalError: the folder holds something that is not a map journal, made with another ``cell``,
-                is locked by another process, or cannot be read or written.
+                is locked by another process, or cannot be read or written (a full disk included: a start
+                rewrites the journal into a fresh file beside it, which needs as much room as the journal).
         """
         folder = Path(folder).expanduser().absolute()
         if not cell > 0 or not np.isfinite(cell):
             raise JournalError(folder, f'cell must be a positive number of metres, got {cell!r}')
-        check_folder(folder)
-        journal = cls(folder, float(cell), sync, lock_folder(folder))
+        file_name = check_folder(folder)
+        journal = cls(folder, float(cell), sync, lock_folder(folder), file_name)
         try:
             journal._start()
+        except OSError as exc:
+            journal._abandon()
+            raise journal._start_failure(exc) from exc
         except BaseException:
             journal._abandon()
             raise
@@ -353,7 +362,13 @@ class MapJournal:
 
     # ------------------------------------------------------------------------------------------ opening
     def _start(self) -> None:
-        """Copy the complete tiles of the existing file (if any) into a fresh file and put it in its place."""
+        """Copy the complete tiles of the existing file (if any) into a fresh file and put it in its place.
+
+        Raises:
+            OSError: a read or write failed; the fresh file is removed (the old one stays, or the complete fresh
+                one is in its place when only metadata.yaml failed: :attr:`_replaced`).
+            JournalError: the file is not a map journal.
+        """
         fresh = self.folder / f'.{self.path.name}.rewrite'
         self._stream = stream = open(fresh, 'wb')
         try:
@@ -364,14 +379,28 @@ class MapJournal:
             if self.sync:
                 os.fsync(stream.fileno())
             os.replace(fresh, self.path)  # atomic: the folder holds the old file or the whole new one
+            self._replaced = True
             if self.sync:
                 sync_folder(self.folder)
             write_metadata(self.folder, self._metadata(), self.sync)
         except BaseException:
             self._stream = self._writer = None
-            stream.close()
-            fresh.unlink(missing_ok=True)
+            # on a full disk closing fails too (it flushes what the disk refused): the file must go all the same
+            with contextlib.suppress(OSError):
+                stream.close()
+            with contextlib.suppress(OSError):
+                fresh.unlink(missing_ok=True)
             raise
+
+    def _start_failure(self, exc: OSError) -> JournalError:
+        """What to tell about an ``OSError`` of :meth:`_start`: what failed, and what to do."""
+        try:
+            doing = f'rewriting the journal at start (a copy of its {self.path.stat().st_size / 1e6:.1f} MB beside it)'
+        except OSError:
+            doing = 'creating the journal file'
+        outcome = ('its tiles are intact (metadata.yaml is rewritten at the next start)' if self._replaced
+                   else 'nothing was changed')
+        return io_failure(self.path, exc, doing, outcome)
 
     def _begin(self, stream: IO[bytes]) -> Writer:
         # One chunk per tile, never closed by size: append() ends it (Writer.flush). No compression: a few per

@@ -67,7 +67,8 @@ class NodeJournal:
 
         Raises:
             JournalError: the folder is not a map journal, was made with another cell size, is in use by another
-                process, or cannot be written.
+                process, or cannot be read or written (a disk without room for the rewrite at start included);
+                its one line says what to do.
         """
         if not folder:
             return cls(None, log), None

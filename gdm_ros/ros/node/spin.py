@@ -115,7 +115,8 @@ def run_node(name: str, make: Callable[[], N], on_stop: Callable[[N], None], arg
         return 1
     try:
         node = make()
-    except GdmError as exc:
+    except (GdmError, OSError) as exc:
+        # OSError: a file the start-up reads or writes that no check turned into a GdmError; still one line
         reason = f'parameter {exc.key!r}: {exc.reason}' if isinstance(exc, ConfigError) else str(exc)
         print(f'error: {name}: {reason}', file=sys.stderr)
         rclpy.try_shutdown()
