@@ -21,13 +21,18 @@ $(STAMP): requirements.txt setup.py setup.cfg package.xml scripts/imagine_node
 
 # `ros2 run gdm_ros <exe>` / `ros2 pkg` with AMENT_PREFIX_PATH=$(VENV) look for the ament index marker and
 # share/gdm_ros in that prefix, and run lib/gdm_ros/<exe>. An editable install writes no marker and no share
-# folder, so make them here (links into the checkout, like the editable install itself).
+# folder, so make them here (links into the checkout, like the editable install itself). `ros2 launch gdm_ros X`
+# finds X by os.walk of share/gdm_ros, which does not enter linked folders: launch/ and rviz/ are real folders of
+# links to each file.
 INDEX := $(VENV)/share/ament_index/resource_index/packages/gdm_ros
-$(INDEX): resource/gdm_ros $(STAMP)
+$(INDEX): resource/gdm_ros $(STAMP) $(wildcard launch/*.launch.py rviz/*.rviz)
 	@mkdir -p $(dir $(INDEX)) $(VENV)/share/gdm_ros
 	rm -rf $(VENV)/share/gdm_ros/package.xml $(VENV)/share/gdm_ros/config
+	rm -rf $(VENV)/share/gdm_ros/launch $(VENV)/share/gdm_ros/rviz
 	ln -s $(CURDIR)/package.xml $(VENV)/share/gdm_ros/package.xml
 	ln -s $(CURDIR)/config $(VENV)/share/gdm_ros/config
+	mkdir -p $(VENV)/share/gdm_ros/launch $(VENV)/share/gdm_ros/rviz
+	for f in launch/*.launch.py rviz/*.rviz; do ln -s $(CURDIR)/$$f $(VENV)/share/gdm_ros/$$f; done
 	cp resource/gdm_ros $(INDEX)
 
 setup: $(STAMP) $(INDEX)
@@ -36,7 +41,7 @@ demo: setup
 	$(VENV)/bin/gdm_demo
 
 lint: setup  ## the lint and type gate (ruff.toml, setup.cfg [mypy])
-	$(VENV)/bin/ruff check gdm_ros test benchmarks scripts/imagine_node
+	$(VENV)/bin/ruff check gdm_ros test benchmarks launch scripts/imagine_node
 	$(VENV)/bin/mypy
 
 test: setup lint  ## the lint and type gate, then the whole pytest suite
@@ -46,7 +51,7 @@ test-fast: setup  ## the quick tier while editing: no lint, no test marked slow 
 	$(PY) -m pytest -q -m "not slow and not multiprocess" $(PYTEST_ARGS) test
 
 # --- the longer jobs (not part of demo/test): data -> train -> benchmark ---
-data: setup  ## synthetic KITTI-360-layout root (training 00, test I/II/III, validation val/val2) and its block maps
+data: setup  ## synthetic KITTI-360-layout root (every split: gdm_synth --help) and its block maps, per drive
 	$(VENV)/bin/gdm_synth $(DATA)/kitti360_synth --all
 	$(VENV)/bin/gdm_blocks $(DATA)/kitti360_synth --out $(DATA)/blocks
 

@@ -18,6 +18,9 @@
   <!-- std_msgs: not imported directly; the Header of every message the node reads and writes. -->
   <exec_depend>std_msgs</exec_depend>
   <exec_depend>std_srvs</exec_depend>
+  <!-- launch/imagine.launch.py; rviz2 is only started with use_rviz:=true, so it is not a dependency -->
+  <exec_depend>launch_ros</exec_depend>
+  <exec_depend>ros2launch</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <!-- torch: python3-torch is rosdep's key (apt python3-torch on Debian/Ubuntu); python3-pytorch-pip is a retired

@@ -27,6 +27,8 @@ setup(
         ('share/ament_index/resource_index/packages', ['resource/' + PACKAGE]),
         ('share/' + PACKAGE, ['package.xml']),
         ('share/' + PACKAGE + '/config', sorted(glob('config/*.yaml'))),
+        ('share/' + PACKAGE + '/launch', sorted(glob('launch/*.launch.py'))),
+        ('share/' + PACKAGE + '/rviz', sorted(glob('rviz/*.rviz'))),
         ('share/' + PACKAGE + '/models', sorted(glob('gdm_ros/resources/*.pt'))),
         *_tree('bags', 'bags'),
     ],

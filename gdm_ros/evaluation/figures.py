@@ -10,6 +10,7 @@ matplotlib.use('Agg')
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
+from matplotlib.layout_engine import ConstrainedLayoutEngine  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
 from gdm_ros.metrics import height_above_road, nearest_distances, path_frame  # noqa: E402
@@ -38,26 +39,58 @@ def _top(ax, points: np.ndarray, colour: np.ndarray, title: str, cmap: str, vmin
     return sc
 
 
+def _panel_grid(count: int, span: np.ndarray, max_w: float = 13.0, max_h: float = 10.0) -> tuple[int, int, float]:
+    """Rows, columns and scale (inches per metre) that draw ``count`` equal panels of ``span`` metres largest
+    within ``max_w`` x ``max_h`` inches: side by side where the drive's shape allows, stacked for long east-west
+    drives. On a tie the layout with more columns wins."""
+    best = (1, count, 0.0)
+    for cols in range(count, 0, -1):
+        rows = int(np.ceil(count / cols))
+        scale = min(max_w / (cols * span[0]), max_h / (rows * span[1]))
+        if scale > best[2] * 1.0001:
+            best = (rows, cols, scale)
+    return best
+
+
 def top_views(out: Path, gt: np.ndarray, maps: dict[str, np.ndarray], path: np.ndarray, ground_offset: float,
-              title: str) -> Path:
-    """Ground truth and each generated map from above, coloured by height above the road (same scale)."""
+              title: str, sparse: np.ndarray | None = None) -> Path:
+    """Ground truth and each generated map from above, coloured by height above the road, on one colour scale and
+    one spatial scale: every panel has the same axis limits (the ground truth and the path, plus a margin), equal
+    aspect, and the figure is sized to the drive's shape so the panels stand next to each other without gaps.
+    ``sparse`` (N x 3, the sparse returns the maps were given) is marked on every generated map's panel."""
     panels = [('ground truth', gt), *maps.items()]
-    span = np.ptp(gt[:, :2], axis=0) + 1.0
-    cols = 1 if span[0] > 2.5 * span[1] else min(2, len(panels))  # long east-west drives: one panel a row
-    rows = int(np.ceil(len(panels) / cols))
-    panel_w = 11.0 / cols
-    panel_h = float(np.clip(panel_w * span[1] / span[0], 1.6, 7.0))
-    fig, axes = plt.subplots(rows, cols, figsize=(cols * panel_w + 1.2, rows * panel_h + 0.8), squeeze=False,
-                             sharex=True, sharey=True, constrained_layout=True)
+    extent = np.concatenate([gt[:, :2], path[:, :2]])
+    lo, hi = extent.min(axis=0), extent.max(axis=0)
+    margin = 0.03 * float(np.max(hi - lo)) + 2.0
+    lo, hi = lo - margin, hi + margin
+    span = hi - lo
+    rows, cols, scale = _panel_grid(len(panels), span)
+    fig, axes = plt.subplots(rows, cols, figsize=(cols * span[0] * scale + 1.4, rows * span[1] * scale + 0.9),
+                             squeeze=False, sharex=True, sharey=True,
+                             layout=ConstrainedLayoutEngine(w_pad=0.02, h_pad=0.02, wspace=0.0, hspace=0.0))
     drawn = []
     for ax, (name, pts) in zip(axes.ravel(), panels):
         (p,) = _thin(pts)
-        drawn.append(_top(ax, p, height_above_road(p, path, ground_offset), name, 'viridis', -1.0, 15.0, path))
+        drawn.append(_top(ax, p, height_above_road(p, path, ground_offset), f'{name} ({len(pts):,} points)',
+                          'viridis', -1.0, 15.0, path))
+        if sparse is not None and len(sparse) and name != 'ground truth':
+            ax.scatter(sparse[:, 0], sparse[:, 1], s=9, marker='o', facecolors='none', edgecolors='red',
+                       linewidths=0.6, label=f'sparse returns given ({len(sparse)})', zorder=3)
+            ax.legend(loc='best', fontsize=7, framealpha=0.8, markerscale=1.5)
+    for ax in axes.ravel():
+        ax.set_xlim(lo[0], hi[0])
+        ax.set_ylim(lo[1], hi[1])
+        ax.set_aspect('equal', adjustable='box')
     for ax in axes.ravel()[len(panels):]:
         ax.set_visible(False)
-    fig.colorbar(drawn[-1], ax=axes.ravel().tolist(), shrink=0.8, label='height above the road [m]')
+    for ax in axes[-1]:
+        ax.set_xlabel('x [m]', fontsize=7)
+    for ax in axes[:, 0]:
+        ax.set_ylabel('y [m]', fontsize=7)
+    fig.colorbar(drawn[-1], ax=axes.ravel().tolist(), shrink=0.8, aspect=30, pad=0.01,
+                 label='height above the road [m]')
     fig.suptitle(title, fontsize=10)
-    fig.savefig(out, dpi=130)
+    fig.savefig(out, dpi=130, bbox_inches='tight', pad_inches=0.05)
     plt.close(fig)
     return out
 

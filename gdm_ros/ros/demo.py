@@ -103,16 +103,21 @@ def run_demo(folder: Path, out: Path, rate: float, mode: int, checkpoint: str, t
     scores = {name: plausibility(cloud, positions, ground_offset, gt, half_width=vehicle.half_width,
                                  height=vehicle.height) for name, cloud in (('imagined', points), ('truth', gt))}
     png = top_views(out / 'demo_top_view.png', gt, {f'imagined (Mode {mode})': points}, positions, ground_offset,
-                    'gdm_ros demo: ground truth vs imagined map')
+                    'gdm_ros demo: ground truth vs imagined map', sparse=_sparse_returns(bag))
     return {'ply': ply, 'png': png, 'points': len(points), 'seconds': seconds, 'plausibility': scores, **metrics}
 
 
 def plausibility_lines(scores: dict) -> list[str]:
-    """The imagined map's plausibility metrics beside the ground truth's own, one line each."""
+    """The imagined map's plausibility and layout metrics beside the ground truth's own, one line each."""
+    from gdm_ros.metrics import ISOLATED_DISTANCE, LATERAL_ABOVE_ROAD, TOWER_HEIGHT, TOWER_RADIUS
+
     ours, truth = scores['imagined'], scores['truth']
 
-    def pct(value: float) -> str:
-        return 'n/a' if value != value else f'{100 * value:.1f} %'
+    def pct(value: float, digits: int = 1) -> str:
+        return 'n/a' if value != value else f'{100 * value:.{digits}f} %'
+
+    def metres(value: float | None) -> str:
+        return 'n/a' if value is None or value != value else f'{value:.2f} m'
 
     rows = [('inside the driven volume', pct(ours.swept_volume), pct(truth.swept_volume)),
             ('on the road, of the points within 3 m of the path', pct(ours.road_share), pct(truth.road_share)),
@@ -120,9 +125,14 @@ def plausibility_lines(scores: dict) -> list[str]:
             ('height bands <-0.5 / +-0.5 / 0.5-3 / 3-10 / >10 m',
              ' / '.join(f'{100 * v:.0f}' for v in ours.height_bands) + ' %',
              ' / '.join(f'{100 * v:.0f}' for v in truth.height_bands) + ' %')]
+    rows += [(f'more than {TOWER_HEIGHT:g} m above the road within {TOWER_RADIUS:g} m of the path (towers)',
+              pct(ours.towers_share, 2), pct(truth.towers_share, 2)),
+             (f'isolated: no other point within {ISOLATED_DISTANCE:g} m',
+              pct(ours.isolated_share, 2), pct(truth.isolated_share, 2)),
+             (f'lateral distance to the ground truth of the points more than {LATERAL_ABOVE_ROAD:g} m above the '
+              'road (1-D Wasserstein)', metres(ours.lateral_w1), metres(truth.lateral_w1))]
     lines = [f'{name}: {a} (ground truth {b})' for name, a, b in rows]
-    w1 = 'n/a' if ours.height_w1 is None else f'{ours.height_w1:.2f} m'
-    lines.append(f'height distance to the ground truth (1-D Wasserstein): {w1}')
+    lines.append(f'height distance to the ground truth (1-D Wasserstein): {metres(ours.height_w1)}')
     return lines
 
 
@@ -148,6 +158,19 @@ def _path_positions(bag: Path) -> np.ndarray:
 
     positions = [typing.cast(Odometry, deserialize(msg)).pose.pose.position for msg in iter_messages(bag, ['/odom'])]
     return np.array([[p.x, p.y, p.z] for p in positions])
+
+
+def _sparse_returns(bag: Path) -> np.ndarray:
+    """All of the bag's /sparse_points returns (N x 3, in the map frame the demo bag stores them in), for the
+    picture."""
+    from sensor_msgs.msg import PointCloud2
+
+    from gdm_ros.ros.bags.bagio import deserialize, iter_messages
+    from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2
+
+    clouds = [from_pointcloud2(typing.cast(PointCloud2, deserialize(msg)))[0]
+              for msg in iter_messages(bag, ['/sparse_points'])]
+    return np.concatenate(clouds) if clouds else np.empty((0, 3))
 
 
 @console_main('gdm_demo')
