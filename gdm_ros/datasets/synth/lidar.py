@@ -37,6 +37,8 @@ class LidarModel:
         azimuth_step_deg: horizontal angle between columns.
         max_range, min_range: kept returns [m].
         range_noise: standard deviation of the range noise [m].
+        fov_deg: (top, bottom) elevation [deg] of beams spread evenly (an OS1-like unit: (16.6, -16.6));
+            None: the HDL-64E's two blocks.
     """
 
     beams: int = 64
@@ -44,9 +46,12 @@ class LidarModel:
     max_range: float = 80.0
     min_range: float = 0.9
     range_noise: float = 0.02
+    fov_deg: tuple[float, float] | None = None
 
     def elevations(self) -> np.ndarray:
         """Beam elevations [rad], top first."""
+        if self.fov_deg is not None:
+            return np.radians(np.linspace(self.fov_deg[0], self.fov_deg[1], self.beams))
         upper = np.linspace(2.0, -8.33, 32)
         lower = np.linspace(-8.87, -24.87, 32)
         full = np.concatenate([upper, lower])

@@ -14,8 +14,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from gdm_ros.datasets.synth.ground import HeightField, Stations
+from gdm_ros.datasets.synth.ground import TERRAIN, HeightField, Stations
 from gdm_ros.datasets.synth.primitives import BUILDING, CAR, FENCE, POLE, TRUNK, VEGETATION, PrimitiveBuilder
+from gdm_ros.datasets.synth.styles import StreetStyle
 
 #: Probability that a ray passes through a crown: foliage lets a good share of LiDAR rays through to the
 #: facades behind it (with 0.08 the street trees hid most of the upper facades from the pushbroom scanner).
@@ -49,6 +50,22 @@ SIDE_TYPES: dict[str, dict] = {
                   gap_p=0.8, gap=(10.0, 30.0), back_p=0.1, street_trees_p=0.8, tree_spacing=(6.0, 10.0),
                   crown=(3.0, 5.5), trunk=(2.0, 4.0), garden_trees=0.08, hedge_p=0.4, fence_p=0.2, cars_p=0.1,
                   pole_spacing=(30.0, 45.0)),
+    # one-sided streets (styles): nothing taller than a lamp post stands on such a side, whatever the style
+    'river': dict(one_sided=True, sidewalk=(2.0, 4.0), curb=(0.10, 0.15), terrain=(2.0, 4.0), terrain_sign=-1.0,
+                  building_p=0.0, setback=(0.0, 1.0), height=(0.0, 0.0), length=(10.0, 40.0), depth=(8.0, 12.0),
+                  gap_p=0.0, gap=(2.0, 6.0), back_p=0.0, street_trees_p=0.0, tree_spacing=(7.0, 11.0),
+                  crown=(3.0, 5.0), trunk=(3.0, 4.5), garden_trees=0.0, hedge_p=0.0, fence_p=0.9, cars_p=0.3,
+                  pole_spacing=(25.0, 35.0)),
+    'park': dict(one_sided=True, sidewalk=(1.5, 3.0), curb=(0.10, 0.15), terrain=(0.2, 1.0), building_p=0.0,
+                 setback=(0.0, 1.0), height=(0.0, 0.0), length=(10.0, 40.0), depth=(8.0, 12.0),
+                 gap_p=0.0, gap=(2.0, 6.0), back_p=0.0, street_trees_p=0.0, tree_spacing=(7.0, 11.0),
+                 crown=(3.0, 5.0), trunk=(3.0, 4.5), garden_trees=0.0, hedge_p=0.5, fence_p=0.3, cars_p=0.2,
+                 pole_spacing=(25.0, 40.0)),
+    'rail': dict(one_sided=True, sidewalk=(0.0, 1.5), curb=(0.0, 0.12), terrain=(0.0, 0.4), building_p=0.0,
+                 setback=(0.0, 1.0), height=(0.0, 0.0), length=(10.0, 40.0), depth=(8.0, 12.0),
+                 gap_p=0.0, gap=(2.0, 6.0), back_p=0.0, street_trees_p=0.0, tree_spacing=(7.0, 11.0),
+                 crown=(3.0, 5.0), trunk=(3.0, 4.5), garden_trees=0.0, hedge_p=0.0, fence_p=1.0, cars_p=0.0,
+                 pole_spacing=(40.0, 60.0)),
 }
 
 
@@ -188,9 +205,10 @@ class Placer:
                            porous=0.05, soft=0.25)
 
     # one side of a run ------------------------------------------------------------------------------------
-    def side(self, dr: Stations, start: int, stop: int, side: int, kind: str, stub_roots: list, reach: float) -> None:
+    def side(self, dr: Stations, start: int, stop: int, side: int, kind: str, stub_roots: list, reach: float,
+             style: StreetStyle | None = None) -> None:
         """Everything that stands on one side (0 left, 1 right) of the driven stations [start, stop)."""
-        spec = SIDE_TYPES[kind]
+        spec = self._spec(kind, style)
         if self.rng.random() < spec['building_p']:
             self._facades(dr, start, stop, side, spec, reach)
         self._barriers(dr, start, stop, side, spec)
@@ -201,13 +219,47 @@ class Placer:
         if kind == 'open' and self.rng.random() < 0.6:
             self._parking_lot(dr, start, stop, side)
 
-    def side_street(self, stub: Stations, kind: str, reach: float) -> None:
+    def side_street(self, stub: Stations, kind: str, reach: float, style: StreetStyle | None = None) -> None:
         """Facades along both sides of a side street (of the side type of the street it leaves), so that a look
         down it ends at houses, not at the open land behind the main street's facades."""
-        spec = SIDE_TYPES[kind]
+        spec = self._spec(kind, style)
         for side in (0, 1):
             if self.rng.random() < spec['building_p']:
                 self._facades(stub, 0, len(stub), side, spec, reach)
+
+    def _spec(self, kind: str, style: StreetStyle | None) -> dict:
+        """The side type's table with the style's overrides and its per-street draws (none without a style's
+        ``street_height`` or ``tree_scale``, so that the classic street keeps its draws)."""
+        if style is None:
+            return SIDE_TYPES[kind]
+        spec = style.spec(SIDE_TYPES[kind])
+        if style.street_height is not None:
+            h0 = self.rng.uniform(*style.street_height)
+            spec['height'] = (0.75 * h0, 1.25 * h0)
+        if style.tree_scale is not None:
+            f = self.rng.uniform(*style.tree_scale)
+            spec['crown'] = (spec['crown'][0] * f, spec['crown'][1] * f)
+            spec['trunk'] = (spec['trunk'][0] * np.sqrt(f), spec['trunk'][1] * np.sqrt(f))
+        return spec
+
+    def median(self, dr: Stations, start: int, stop: int, inner: np.ndarray, width: np.ndarray) -> None:
+        """A planted median on the left of the driven stations [start, stop): a raised grass strip from
+        ``inner`` to ``inner + width`` metres off the path, with a row of trees and lamp posts; left open
+        where a side street crosses."""
+        for i in range(start, stop - 3, 4):
+            p, t, n = self._frame(dr, i, 0)
+            mw = float(width[i])
+            center = p + n * (float(inner[i]) + mw / 2)
+            yaw = float(np.arctan2(t[1], t[0]))
+            fp = self._footprint(center, np.array([2.0, mw / 2]), yaw)
+            if not self._clear(fp, sidewalk=False, lane=float(inner[i]) - 0.3):
+                continue
+            g = self._height(center)
+            self.boxes.add((center[0], center[1], g + 0.02), (2.0, mw / 2, 0.15), yaw, TERRAIN)
+            if (i - start) % 12 == 0 and mw >= 2.0:
+                self.tree(center, (2.5, 4.0), (3.0, 4.5))
+            elif (i - start) % 24 == 6:
+                self.pole(center, -n)
 
     def _facades(self, dr: Stations, start: int, stop: int, side: int, spec: dict, reach: float) -> None:
         rng = self.rng

@@ -14,6 +14,9 @@ Calibration (the real KITTI-360 translations, with exactly aligned axes): cam0 s
 below the pose frame, and 0.80 m ahead, 0.30 m left and 0.18 m below the Velodyne; so the Velodyne is 0.473 m
 below the pose frame and, mounted 1.73 m above the road, puts the pose frame 2.203 m above it.
 
+Each drive is scanned by its recipe's sensor profile (:mod:`.profiles`) and built from its recipe's street
+styles (:mod:`.styles`); ``gdm_world.yaml`` records both per drive, with the style of every stretch.
+
 Generation is resumable: each scan has its own random stream (scene seed, frame) and a scan whose file exists
 is not cast again.
 """
@@ -35,8 +38,10 @@ from gdm_ros.datasets.kitti360 import (PoseTable, WORLD_FILE, drive_name, write_
 from gdm_ros.datasets.synth.lidar import LidarModel, PushbroomModel, pushbroom_lines, spin_scan
 from gdm_ros.datasets.synth.path_shapes import (join_pieces, procedural_drive, real_shape, real_shapes_available)
 from gdm_ros.datasets.synth.primitives import LABEL_NAMES
+from gdm_ros.datasets.synth.profiles import PROFILES, SensorProfile
 from gdm_ros.datasets.synth.scene import SceneParams, build_scene
-from gdm_ros.errors import PathError
+from gdm_ros.datasets.synth.styles import STYLES, TEST_STYLES, TRAIN_STYLES, VALIDATION_STYLES
+from gdm_ros.errors import ConfigError, PathError
 from gdm_ros.stage1.paths import arc_length
 
 VELODYNE_HEIGHT = 1.73
@@ -62,11 +67,14 @@ class DriveRecipe:
 
     Attributes:
         drive: drive number (folder ``2013_05_28_drive_%04d_sync``).
-        sequence: split name ('00' training, 'I', 'II', 'III' test, or anything).
+        sequence: the drive's name ('00', 'I', 'val3', ...: :data:`SPLITS` says which split it is in).
         pieces: path pieces chained in order: ``('kitti', sequence, start_m, end_m)`` for a real KITTI odometry
             path shape (end None: to its end) or ``('procedural', seed, length_m)``.
         scene_seed: seed of the scene and of the sensor noise.
         scan_spacing: distance driven between scans [m].
+        styles: ((style name, weight), ...) of :data:`~gdm_ros.datasets.synth.styles.STYLES`, drawn per
+            stretch; empty: the classic street (SceneParams' own fields).
+        profile: the sensor profile (key of :data:`~gdm_ros.datasets.synth.profiles.PROFILES`).
     """
 
     drive: int
@@ -74,12 +82,30 @@ class DriveRecipe:
     pieces: tuple
     scene_seed: int
     scan_spacing: float = 2.0
+    styles: tuple = ()
+    profile: str = 'kitti360'
+
+    def style_names(self) -> tuple[str, ...]:
+        """The styles a drive can draw ('classic' without a mix)."""
+        return tuple(name for name, _ in self.styles) if self.styles else ('classic',)
 
 
-#: The project's splits: training "00" (4.4 km on the real shapes of KITTI odometry 00 and 07), test I/II/III
+def _mix(names: tuple[str, ...]) -> tuple:
+    return tuple((name, 1.0) for name in names)
+
+
+_TRAIN_MIX = _mix(TRAIN_STYLES)
+_VAL_MIX = _mix(VALIDATION_STYLES)
+_TEST_MIX = _mix(TEST_STYLES)
+
+#: The project's drives. Training "00" (4.4 km on the real shapes of KITTI odometry 00 and 07), test I/II/III
 #: (6.4, 4.7 and 1.2 km on the real shapes of 02+05, 08+09 and 06, other scene seeds) and the validation drives
-#: "val" and "val2" (0.9 km each on the shapes of KITTI 10 and of 03+04, own scene seeds) on which sampler
-#: and training settings are chosen, so that no setting is tuned on a test sequence.
+#: "val" and "val2" (0.9 km each on the shapes of KITTI 10 and of 03+04, own scene seeds) are the classic street
+#: and the kitti360 profile. The styled drives: "train1"-"train4" (11 km of the training styles, kitti360
+#: profile, on procedural shapes and the training shapes 00 and 07), "val3"-"val7" (11 km of the validation
+#: styles: 7.5 km seen by the held-out os1_64 profile, 3.6 km by kitti360, on procedural shapes and the unused
+#: KITTI 01 and the tail of 05) and test IV ("IV" on os1_64, "IV2" on kitti360: 5 km of the test styles). No
+#: test shape (02, 05 to 1333 m, 06, 08, 09) carries a styled drive.
 RECIPES: dict[str, DriveRecipe] = {
     '00': DriveRecipe(0, '00', (('kitti', '00', 0.0, None), ('kitti', '07', 0.0, None)), scene_seed=1000),
     'I': DriveRecipe(1, 'I', (('kitti', '02', 0.0, None), ('kitti', '05', 0.0, 1333.0)), scene_seed=2001),
@@ -87,7 +113,61 @@ RECIPES: dict[str, DriveRecipe] = {
     'III': DriveRecipe(3, 'III', (('kitti', '06', 0.0, 1200.0),), scene_seed=2003),
     'val': DriveRecipe(4, 'val', (('kitti', '10', 0.0, None),), scene_seed=2004),
     'val2': DriveRecipe(5, 'val2', (('kitti', '03', 0.0, None), ('kitti', '04', 0.0, None)), scene_seed=2005),
+    'train1': DriveRecipe(6, 'train1', (('procedural', 3101, 2500.0),), scene_seed=3001, styles=_TRAIN_MIX),
+    'train2': DriveRecipe(7, 'train2', (('kitti', '00', 0.0, None),), scene_seed=3002, styles=_TRAIN_MIX),
+    'train3': DriveRecipe(8, 'train3', (('procedural', 3103, 2500.0),), scene_seed=3003, styles=_TRAIN_MIX),
+    'train4': DriveRecipe(9, 'train4', (('kitti', '07', 0.0, None), ('procedural', 3104, 1500.0)),
+                          scene_seed=3004, styles=_TRAIN_MIX),
+    'val3': DriveRecipe(10, 'val3', (('kitti', '01', 0.0, None),), scene_seed=4001, styles=_VAL_MIX,
+                        profile='os1_64'),
+    'val4': DriveRecipe(11, 'val4', (('procedural', 4102, 2500.0),), scene_seed=4002, styles=_VAL_MIX,
+                        profile='os1_64'),
+    'val5': DriveRecipe(12, 'val5', (('procedural', 4103, 2500.0),), scene_seed=4003, styles=_VAL_MIX,
+                        profile='os1_64'),
+    'val6': DriveRecipe(13, 'val6', (('kitti', '05', 1333.0, None), ('procedural', 4104, 1200.0)),
+                        scene_seed=4004, styles=_VAL_MIX),
+    'val7': DriveRecipe(14, 'val7', (('procedural', 4105, 1500.0),), scene_seed=4005, styles=_VAL_MIX),
+    'IV': DriveRecipe(15, 'IV', (('procedural', 5101, 3000.0),), scene_seed=5001, styles=_TEST_MIX,
+                      profile='os1_64'),
+    'IV2': DriveRecipe(16, 'IV2', (('procedural', 5102, 2000.0),), scene_seed=5002, styles=_TEST_MIX),
 }
+
+#: Which drives make which split. Choose models and settings on "validation" (held-out styles and profile) and
+#: "validation_classic"; report "test" (Table I) and "test_iv", never choose on them.
+SPLITS: dict[str, tuple[str, ...]] = {
+    'train': ('00', 'train1', 'train2', 'train3', 'train4'),
+    'validation_classic': ('val', 'val2'),
+    'validation': ('val3', 'val4', 'val5', 'val6', 'val7'),
+    'test': ('I', 'II', 'III'),
+    'test_iv': ('IV', 'IV2'),
+}
+
+
+def recipe_scene_params(recipe: DriveRecipe, base: SceneParams | None = None) -> SceneParams:
+    """The scene parameters of a recipe: ``base`` (default SceneParams()) with its seed and style mix.
+
+    Raises:
+        ConfigError: a style the recipe names is not in STYLES.
+    """
+    unknown = [name for name, _ in recipe.styles if name not in STYLES]
+    if unknown:
+        raise ConfigError('styles', f'drive {recipe.sequence}: unknown street styles {unknown} '
+                                    f'(known: {", ".join(STYLES)})')
+    styles = tuple((STYLES[name], float(w)) for name, w in recipe.styles)
+    base = base or SceneParams()
+    return dataclasses.replace(base, seed=recipe.scene_seed, styles=styles or base.styles)
+
+
+def recipe_profile(recipe: DriveRecipe) -> SensorProfile:
+    """The sensor profile of a recipe.
+
+    Raises:
+        ConfigError: the profile is not in PROFILES.
+    """
+    if recipe.profile not in PROFILES:
+        raise ConfigError('profile', f'drive {recipe.sequence}: unknown sensor profile {recipe.profile!r} '
+                                     f'(known: {", ".join(PROFILES)})')
+    return PROFILES[recipe.profile]
 
 
 def recipe_poses(recipe: DriveRecipe, real_dir: str | Path | None = None) -> tuple[np.ndarray, str]:
@@ -153,7 +233,9 @@ class _WorldLock:
 
 
 def _update_world_yaml(root: Path, drive: str, entry: dict, lidar: LidarModel,
-                       pushbroom: PushbroomModel | None) -> None:
+                       pushbroom: PushbroomModel | None, profile: str) -> None:
+    """Add a drive's entry; the root-level ``lidar`` and ``pushbroom`` are those of the kitti360-profile drives
+    (every drive's own sensors are in its entry's ``sensor``)."""
     with _WorldLock(root):
         path = root / WORLD_FILE
         data = yaml.safe_load(path.read_text()) if path.is_file() else {}
@@ -164,10 +246,11 @@ def _update_world_yaml(root: Path, drive: str, entry: dict, lidar: LidarModel,
             'ground_offset': GROUND_OFFSET,
             'ground_offset_doc': 'height of the pose (IMU) frame above the road [m]',
             'velodyne_height': VELODYNE_HEIGHT,
-            'lidar': dataclasses.asdict(lidar),
-            'pushbroom': dataclasses.asdict(pushbroom) if pushbroom is not None else None,
             'labels': list(LABEL_NAMES),
         })
+        if profile == 'kitti360' or 'lidar' not in data:
+            data['lidar'] = dataclasses.asdict(lidar)
+            data['pushbroom'] = dataclasses.asdict(pushbroom) if pushbroom is not None else None
         drives = data.setdefault('drives', {})
         drives[drive] = {**drives.get(drive, {}), **entry}
         data.setdefault('sequences', {})[entry['sequence']] = drive
@@ -205,8 +288,8 @@ def _write_layout(root: Path, name: str, frames: np.ndarray, poses: np.ndarray, 
     return velo_dir
 
 
-def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel = LidarModel(),
-                pushbroom: PushbroomModel | None = PushbroomModel(), real_dir: str | Path | None = None,
+def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel | None = None,
+                pushbroom: PushbroomModel | None | str = 'profile', real_dir: str | Path | None = None,
                 scene_params: SceneParams | None = None, max_length: float | None = None,
                 progress: bool = False) -> dict:
     """Generate one drive into ``root`` (created if needed).
@@ -214,9 +297,11 @@ def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel = Li
     Args:
         root: dataset root.
         recipe: the drive recipe.
-        lidar, pushbroom: sensor models (``pushbroom=None``: spinning LiDAR only).
+        lidar, pushbroom: sensor models replacing the recipe profile's (None: the profile's LiDAR; for
+            ``pushbroom`` None means spinning LiDAR only and 'profile' the profile's scanner, if any).
         real_dir: folder of the KITTI odometry ground-truth poses (default: ../shared/data/real/...).
-        scene_params: overrides the scene parameters (the seed is always ``recipe.scene_seed``).
+        scene_params: overrides the scene parameters (the seed and, when the recipe has one, the style mix are
+            always the recipe's).
         max_length: cut the drive after this many metres (tests, previews).
         progress: show a tqdm progress bar.
 
@@ -225,8 +310,16 @@ def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel = Li
 
     Raises:
         PathError, DataFormatError: unusable recipe or real shape file.
+        ConfigError: unknown style or profile.
     """
     t_start = time.perf_counter()
+    profile = recipe_profile(recipe)
+    lidar = lidar if lidar is not None else profile.lidar
+    pb_model = profile.pushbroom if isinstance(pushbroom, str) else pushbroom
+    lever = None  # Velodyne frame -> the spinning sensor where it is mounted higher or lower (same axes)
+    if profile.mount_height != VELODYNE_HEIGHT:
+        lever = np.eye(4)
+        lever[2, 3] = profile.mount_height - VELODYNE_HEIGHT
     root = Path(root)
     name = drive_name(recipe.drive)
     poses10, source = recipe_poses(recipe, real_dir)
@@ -236,10 +329,10 @@ def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel = Li
     frames = _moving_frames(poses10)
     poses = poses10[frames]
     s = arc_length(poses[:, :3, 3])
-    params = dataclasses.replace(scene_params or SceneParams(), seed=recipe.scene_seed)
+    params = recipe_scene_params(recipe, scene_params)
     scene = build_scene(poses[:, :3, 3], GROUND_OFFSET, params)
     t_scene = time.perf_counter() - t_start
-    velo_dir = _write_layout(root, name, frames, poses, len(poses10), pushbroom is not None)
+    velo_dir = _write_layout(root, name, frames, poses, len(poses10), pb_model is not None)
     scan_frames = _scan_frames(frames, s, recipe.scan_spacing)
     row = {int(f): i for i, f in enumerate(frames)}
     dirs = lidar.directions()
@@ -252,12 +345,16 @@ def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel = Li
         if not out.is_file():
             rng = np.random.default_rng([recipe.scene_seed, int(frame)])
             T_wv = poses[row[int(frame)]] @ T_POSE_VELO
-            pts, lab = spin_scan(scene, T_wv, lidar, rng, dirs)
-            if pushbroom is not None:
+            if lever is None:
+                pts, lab = spin_scan(scene, T_wv, lidar, rng, dirs)
+            else:
+                pts, lab = spin_scan(scene, T_wv @ lever, lidar, rng, dirs)
+                pts[:, 2] += np.float32(lever[2, 3])
+            if pb_model is not None:
                 s0 = s[row[int(frame)]]
                 s1 = s[row[int(scan_frames[k + 1])]] if k + 1 < len(scan_frames) else s0 + recipe.scan_spacing
-                lines = _line_poses(poses, s, np.arange(s0, s1, 1.0 / pushbroom.lines_per_meter))
-                bp, bl = pushbroom_lines(scene, lines @ T_POSE_VELO, np.linalg.inv(T_wv), pushbroom, rng)
+                lines = _line_poses(poses, s, np.arange(s0, s1, 1.0 / pb_model.lines_per_meter))
+                bp, bl = pushbroom_lines(scene, lines @ T_POSE_VELO, np.linalg.inv(T_wv), pb_model, rng)
                 pb_dir = root / 'data_3d_raw' / name / 'pushbroom_points'
                 _write_atomic(pb_dir / 'labels' / f'{int(frame):010d}.bin', _write_labels, bl)
                 _write_atomic(pb_dir / 'data' / f'{int(frame):010d}.bin', write_velodyne_bin, bp)
@@ -273,6 +370,10 @@ def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel = Li
         'pieces': [list(p) for p in recipe.pieces],
         'scene_seed': recipe.scene_seed,
         'scan_spacing': recipe.scan_spacing,
+        'styles': [list(st) for st in recipe.styles] or [['classic', 1.0]],
+        'sensor': {'profile': profile.name, 'mount_height': profile.mount_height, 'lidar': dataclasses.asdict(lidar),
+                   'pushbroom': dataclasses.asdict(pb_model) if pb_model is not None else None},
+        'stretches': scene.stretch_table(),
         'path_source': source,
         'length_m': float(s[-1]),
         'frames': int(len(frames)),
@@ -282,7 +383,7 @@ def write_drive(root: str | Path, recipe: DriveRecipe, *, lidar: LidarModel = Li
         'seconds_scene': round(t_scene, 2),
         'seconds_total': round(seconds, 2),
     }
-    _update_world_yaml(root, name, entry, lidar, pushbroom)
+    _update_world_yaml(root, name, entry, lidar, pb_model, profile.name)
     return entry
 
 
