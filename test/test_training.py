@@ -262,3 +262,33 @@ def test_gdm_train_cli_trains_from_block_files(tmp_path, capsys, one_thread):
     assert main(['--blocks', str(tmp_path / 'empty'), '--out', str(out), '--quiet']) == 2
     err = capsys.readouterr().err
     assert err.startswith('error: ') and err.count('\n') == 1
+
+
+def test_gdm_train_takes_the_blocks_of_several_drives(tmp_path, capsys, one_thread):
+    from gdm_ros.cli.train import load_training_drives, main
+    from gdm_ros.datasets.blocks import BlockMap, save_block
+
+    folders = [tmp_path / 'drive_a', tmp_path / 'drive_b']
+    for k, folder in enumerate(folders):
+        folder.mkdir()
+        b = synth_block(20 + k)
+        origin = b.points.mean(0)
+        save_block(folder / 'block_00000.npz', BlockMap(points=(b.points - origin).astype(np.float32), origin=origin,
+                                                        path=b.path, frames=np.arange(5, dtype=np.int64),
+                                                        ground_offset=b.ground_offset))
+    blocks, recipe = load_training_drives(folders)
+    assert [b.name for b in blocks] == ['drive_a/block_00000.npz', 'drive_b/block_00000.npz']
+    assert [r['blocks_dir'] for r in recipe['drives']] == [str(f) for f in folders]
+    one_blocks, one_recipe = load_training_drives(folders[:1])
+    assert one_blocks[0].name == 'block_00000.npz' and one_recipe['files'] == ['block_00000.npz']
+
+    cfg_file = tmp_path / 'train.yaml'
+    cfg_file.write_text('model: {hidden: 8, grid_channels: 8, grid_layers: 1}\n'
+                        'corridor: {width: 8.0, width_max: 10.0}\n'
+                        'train: {iterations: 2, log_every: 1, crop_length: 8, batch_blocks: 2, width_variants: 1}\n')
+    out = tmp_path / 'model.pt'
+    assert main(['--blocks', *map(str, folders), '--config', str(cfg_file), '--out', str(out), '--quiet']) == 0
+    assert len(load_checkpoint(out).meta['recipe']['drives']) == 2
+    capsys.readouterr()
+    assert main(['--blocks', str(folders[0]), str(folders[0]), '--out', str(out), '--quiet']) == 2
+    assert 'twice' in capsys.readouterr().err

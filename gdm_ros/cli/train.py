@@ -8,6 +8,7 @@ Example::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -27,7 +28,8 @@ from gdm_ros.errors import GdmError  # noqa: E402
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog='gdm_train', description=__doc__.split('\n')[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument('--blocks', required=True, type=Path, help='folder of block_%%05d.npz maps (+ manifest.json)')
+    p.add_argument('--blocks', required=True, type=Path, nargs='+',
+                   help='folder(s) of block_%%05d.npz maps (+ manifest.json), one per drive')
     p.add_argument('--config', type=Path, default=None, help='YAML config (sections train, model, schedule, ...)')
     p.add_argument('--out', required=True, type=Path, help='checkpoint to write (periodically and at the end)')
     p.add_argument('--resume', action='store_true', help='continue from --out if it exists')
@@ -63,6 +65,26 @@ def load_training_blocks(folder: Path) -> tuple[list, dict]:
     return blocks, recipe
 
 
+def load_training_drives(folders: list[Path]) -> tuple[list, dict]:
+    """The blocks of every folder (one per drive) and the data recipe: one folder's recipe as
+    :func:`load_training_blocks` gives it, several under ``drives`` (block names then carry their folder, so the
+    training log tells the drives apart).
+
+    Raises:
+        GdmError: a folder holds no block, a block cannot be read, or a folder is given twice.
+    """
+    if len(set(map(str, folders))) != len(folders):
+        raise GdmError(f'--blocks names a folder twice: {[str(f) for f in folders]}')
+    if len(folders) == 1:
+        return load_training_blocks(folders[0])
+    blocks, recipes = [], []
+    for folder in folders:
+        part, recipe = load_training_blocks(folder)
+        blocks += [dataclasses.replace(block, name=f'{Path(folder).name}/{block.name}') for block in part]
+        recipes.append(recipe)
+    return blocks, {'drives': recipes}
+
+
 @console_main('gdm_train')
 def main(argv: list[str] | None = None) -> int:
     """Entry point of ``gdm_train``; returns the exit status (2 on a user error)."""
@@ -72,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(args.config)
     from gdm_ros.training.crops import TrainingData
     from gdm_ros.training.loop import train
-    blocks, recipe = load_training_blocks(args.blocks)
+    blocks, recipe = load_training_drives(args.blocks)
     recipe['config_file'] = str(args.config) if args.config else None
     data = TrainingData(blocks, cfg, seed=cfg.train.seed)
     result = train(cfg, data, args.out, recipe=recipe, resume=args.resume, progress=not args.quiet)
