@@ -281,3 +281,117 @@ def test_cross_section_picture(tmp_path):
     png = cross_section(tmp_path / 'section.png', seq.gt, seq.gt[::3] + [0.0, 0.0, 1.0], seq.positions,
                         seq.ground_offset, 'hand-made street')
     assert png.read_bytes()[:8] == b'\x89PNG\r\n\x1a\n' and png.stat().st_size > 10_000
+
+
+# --- the held-out drives per style and per profile (gdm_ros/evaluation/styles.py) ---
+
+_STRETCHES = [{'s_start': 0.0, 's_end': 399.0, 'style': 'parkside'},
+              {'s_start': 400.0, 's_end': 700.0, 'style': 'hillside'}]
+
+
+def test_blocks_are_attributed_to_the_style_of_their_larger_share():
+    from gdm_ros.evaluation.styles import STRADDLE_SHARE, attribute_block, style_shares
+
+    assert attribute_block((0.0, 150.0), _STRETCHES) == ('parkside', 1.0)
+    style, share = attribute_block((300.0, 450.0), _STRETCHES)  # 99 m parkside, 50 m hillside
+    assert style == 'parkside' and share == pytest.approx(99 / 149) and share < STRADDLE_SHARE
+    assert attribute_block((360.0, 510.0), _STRETCHES)[0] == 'hillside'  # 39 m against 110 m
+    assert attribute_block((450.0, 600.0), _STRETCHES) == ('hillside', 1.0)
+    assert style_shares((325.0, 475.0), _STRETCHES) == pytest.approx({'parkside': 74 / 149, 'hillside': 75 / 149})
+    assert attribute_block((0.0, 150.0), [], 'classic') == ('classic', 1.0)  # a drive without a style mix
+    assert attribute_block((800.0, 950.0), _STRETCHES, 'classic') == ('classic', 1.0)
+
+
+def _tiny_styled_root(tmp_path: Path) -> tuple[Path, Path]:
+    """A KITTI-360-layout root holding drive val3 (4 blocks of 150 m on a straight 600 m path, the stretch table
+    above) and a folder with its block maps; no scans (the held-out section reads poses and blocks only)."""
+    import yaml
+
+    from gdm_ros.datasets.blocks import BlockMap, save_block
+    from gdm_ros.datasets.kitti360 import PoseTable, drive_name, write_poses_txt
+    from gdm_ros.datasets.synth.world import RECIPES, T_POSE_CAM0, T_VELO_CAM0
+    from gdm_ros.datasets.kitti360 import write_calibration
+
+    name = drive_name(RECIPES['val3'].drive)
+    root, blocks = tmp_path / 'root', tmp_path / 'blocks' / name
+    (root / 'data_poses' / name).mkdir(parents=True)
+    blocks.mkdir(parents=True)
+    write_calibration(root / 'calibration', T_POSE_CAM0, T_VELO_CAM0)
+    s = np.arange(0.0, 600.5, 1.0)
+    poses = np.tile(np.eye(4), (len(s), 1, 1))
+    poses[:, 0, 3], poses[:, 2, 3] = s, 2.0
+    write_poses_txt(root / 'data_poses' / name / 'poses.txt', PoseTable(np.arange(len(s)), poses))
+    world = {'ground_offset': 2.0, 'drives': {name: {'sequence': 'val3', 'sensor': {'profile': 'os1_64'},
+                                                     'stretches': _STRETCHES}}}
+    (root / 'gdm_world.yaml').write_text(yaml.safe_dump(world))
+    rng = np.random.default_rng(1)
+    for b in range(4):
+        pts = np.stack([rng.uniform(150 * b, 150 * (b + 1), 3000), rng.uniform(-12, 12, 3000),
+                        rng.uniform(0, 6, 3000)], axis=1)
+        save_block(blocks / f'block_{b:05d}.npz', BlockMap(points=pts.astype(np.float32), origin=np.zeros(3),
+                                                           path=poses[150 * b:150 * (b + 1), :3, 3],
+                                                           frames=np.arange(1), ground_offset=2.0,
+                                                           s_range=np.array([150.0 * b, 150.0 * (b + 1)])))
+    return root, tmp_path / 'blocks'
+
+
+def test_held_out_blocks_of_a_tiny_styled_drive_and_the_skip_without_them(tmp_path):
+    from gdm_ros.datasets.synth.world import SPLITS
+    from gdm_ros.evaluation.styles import load_held_out
+
+    root, blocks = _tiny_styled_root(tmp_path)
+    found, missing = load_held_out(root, blocks, 'validation')
+    assert missing == [d for d in SPLITS['validation'] if d != 'val3']
+    assert [(b.sequence.name, b.style, b.profile) for b in found] == [
+        ('val3 b000', 'parkside', 'os1_64'), ('val3 b001', 'parkside', 'os1_64'),
+        ('val3 b002', 'parkside', 'os1_64'), ('val3 b003', 'hillside', 'os1_64')]
+    assert found[2].share == pytest.approx(99 / 149) and found[3].share == 1.0
+    b = found[1]
+    assert b.s_range == (150.0, 300.0) and b.length_km == pytest.approx(0.15)
+    assert b.sequence.positions[0, 0] == 150.0 and b.sequence.positions[-1, 0] == 300.0
+    assert len(b.sequence.gt) == 3000 and len(b.sequence.block_points) == 1
+    assert load_held_out(root, blocks, 'test_iv') == ([], list(SPLITS['test_iv']))
+    assert load_held_out(tmp_path / 'none', tmp_path / 'none', 'validation')[0] == []
+
+
+def _fake_result(seq: Sequence, method: str, mode: int, seed: int, _tag: str) -> dict:
+    """A run's result whose figures say what they came from: CD = 1 + mode + seed / 10 (+1 for the centroids)."""
+    cd = 1.0 + mode + seed / 10 + (method == 'centroids')
+    keys = ('iou_6', 'iou_4', 'iou_2', 's_per_km', 'swept_volume', 'road_share', 'above_3m', 'height_w1',
+            'lateral_w1', 'towers_share', 'isolated_share', *(f'height_band_{k}' for k in range(5)))
+    return {'sequence': seq.name, 'method': method, 'mode': mode, 'cd': cd, **{k: 0.2 for k in keys}}
+
+
+def test_held_out_tables_have_a_row_per_style_mode_and_method_with_the_spread(tmp_path):
+    from gdm_ros.evaluation.styles import load_held_out, picture_blocks, run_blocks, held_out_table
+
+    root, blocks = _tiny_styled_root(tmp_path)
+    found, _ = load_held_out(root, blocks, 'validation')
+
+    def truth(seq):
+        return {'sequence': seq.name, 'method': 'ground_truth', 'mode': None, 'isolated_share': 0.01}
+
+    rows = run_blocks(found, ['gdm', 'centroids'], [0, 1, 2], 0, _fake_result, truth)
+    assert len(rows) == 4 * (1 + 2 * (1 + 3))
+    lines = held_out_table(rows, 'style', 'Style').splitlines()
+    header = [c.strip() for c in lines[0].split('|')[1:-1]]
+    assert header[:4] == ['Style', 'km (blocks, straddling)', 'Mode', 'Method']
+    assert header[4:8] == ['CD avg. [m]', 'IoU 6 m [%]', 'IoU 4 m [%]', 'IoU 2 m [%]']
+    assert header[-4:] == ['lateral W1 [m]', 'towers [%]', 'isolated [%]', 'CD Mode 3 / Mode 1']
+    assert all(len(line.split('|')) == len(lines[0].split('|')) for line in lines)
+    cells = [[c.strip() for c in line.split('|')[1:-1]] for line in lines[2:]]
+    assert [(c[0], c[2], c[3]) for c in cells] == [
+        ('hillside', '-', 'ground truth (its own values)'), ('', '1', 'GDM (ours, fast sampler)'),
+        ('', '1', 'stage-1 centroids only'), ('', '3', 'GDM (ours, fast sampler)'), ('', '3', 'stage-1 centroids only'),
+        ('parkside', '-', 'ground truth (its own values)'), ('', '1', 'GDM (ours, fast sampler)'),
+        ('', '1', 'stage-1 centroids only'), ('', '3', 'GDM (ours, fast sampler)'), ('', '3', 'stage-1 centroids only')]
+    assert cells[0][1] == '0.15 km (1, 0)' and cells[5][1] == '0.45 km (3, 1)'  # block 2 straddles: parkside
+    assert cells[0][4] == 'n/a' and cells[0][-2] == '1.00' and cells[0][-1] == '-'
+    assert cells[1][4] == '2.00' and cells[1][-1] == '-'  # Mode 1: one draw, no spread
+    assert cells[3][4] == '4.10 (4.00-4.20)' and cells[4][4] == '5.10 (5.00-5.20)'  # Mode 3: mean (min-max)
+    assert cells[3][5] == '20.0' and cells[3][13] == '20 / 20 / 20 / 20 / 20'  # equal draws: no bracket
+    assert cells[3][-1] == '2.05 (2.00-2.10)'  # per draw, Mode 3 CD over Mode 1 CD
+    profile = held_out_table(rows, 'profile', 'Profile').splitlines()
+    assert len(profile) == 2 + 5 and profile[2].startswith('| os1_64 | 0.60 km (4, 1) | - |')
+    assert {k: b.sequence.name for k, b in picture_blocks(found).items()} == {'parkside': 'val3 b000',
+                                                                             'hillside': 'val3 b003'}

@@ -2,11 +2,13 @@
 
 Runs Modes 1, 2, 3 of the shipped model (fast sampler) and the baselines (stage-1 centroids alone, corridor
 extrusion) on test sequences I, II, III, the 1000-step DDPM on the sequences named by ``--ddpm``, the any-shape
-experiment and Mode 1 on the real KITTI odometry paths; each run is cached under ``--cache`` so that rerunning one
-row is cheap. Every run is scored by CD and IoU and by the plausibility metrics (swept volume, road share at the
-path, height profile), next to the ground truth's own values. ``--quick`` makes a 300 m synthetic drive in a
-temporary folder and runs the pipeline end to end on it (a check of correctness, not of speed); it prints the
-table and writes nothing.
+experiment and Mode 1 on the real KITTI odometry paths, and, after Table I, Modes 1 and 3 of every method on
+the held-out validation and IV drives block by block, per street style and per sensor profile, Mode 3 over
+several sparse draws (``--held-out-seeds``; skipped with one line where ``--root``/``--blocks`` lack those
+drives); each run is cached under ``--cache`` so that rerunning one row is cheap. Every run is scored by CD
+and IoU and by the plausibility metrics (swept volume, road share at the path, height profile), next to the
+ground truth's own values. ``--quick`` makes a 300 m synthetic drive in a temporary folder and runs the pipeline
+end to end on it (a check of correctness, not of speed); it prints the table and writes nothing.
 
 RESULTS.md, its pictures and the cache go to ``--out`` (default ./benchmark_results, relative to the current
 folder); where ``--out`` holds the component benchmarks' pages (node/, soak/, imagine/ RESULTS.md, as the
@@ -61,6 +63,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--real-dir', type=Path, default=None,
                    help='real trajectories (Mode 1 on KITTI odometry paths; skipped when not given or absent)')
     p.add_argument('--no-anyshape', action='store_true', help='skip the any-shape experiment')
+    p.add_argument('--held-out-seeds', nargs='+', type=int, default=[0, 1, 2],
+                   help='Mode 3 sparse draws of the per-style and per-profile section on the validation and IV '
+                        'drives (default: 0 1 2)')
+    p.add_argument('--no-held-out', action='store_true',
+                   help='skip the per-style and per-profile section (validation and IV drives)')
     p.add_argument('--quick', action='store_true', help='a 300 m synthetic drive, end to end (< 2 minutes)')
     return p
 
@@ -131,6 +138,8 @@ def run_benchmark(args) -> list[dict[str, Any]]:
     cache = Path(args.cache) if args.cache is not None else out / 'cache'
     specs, results = _score(args, sequences, config, loaded.model, digest, cache, runs)
     extra = _figures(out, sequences, specs, cache, figures, runs)
+    if not args.no_held_out:
+        extra += _held_out(args, out, config, loaded.model, digest, cache, figures, runs)
     if not args.no_anyshape:
         extra += _anyshape(out, config, loaded.model)
     extra += _real_paths(out, config, loaded.model, args.real_dir)
@@ -176,6 +185,74 @@ def _figures(out: Path, sequences, specs, cache: Path, figures, runs) -> list[st
                                             '(ground truth | imagined)', vehicle=vehicle)
             lines += [f'![error map {seq.name}]({err.name})', f'![cross-section {seq.name}]({section.name})']
         lines.append('')
+    return lines
+
+
+def _held_out(args, out: Path, config, model, digest: str, cache: Path, figures, runs) -> list[str]:
+    """The validation and IV drives per street style and per sensor profile (:mod:`gdm_ros.evaluation.styles`):
+    tables, and one picture per style."""
+    from gdm_ros.evaluation import styles
+
+    t0 = time.perf_counter()
+    lines = ['## Held-out streets and sensors: per style and per sensor profile', '']
+    found: dict[str, list] = {}
+    missing: list[str] = []
+    for split in styles.HELD_OUT_SPLITS:
+        blocks, absent = styles.load_held_out(args.root, args.blocks, split)
+        missing += absent
+        if blocks:
+            found[split] = blocks
+    if not found:
+        return lines + [f'Skipped: none of the validation and IV drives ({", ".join(missing)}) has poses and block '
+                        f'maps in {args.root} and {args.blocks} (data made before these splits existed: '
+                        '`make data` writes them).', '']
+    held_cache = cache / 'held_out'
+
+    def run_one(seq, method, mode, seed, tag):
+        spec = runs.RunSpec(seq, method, mode, config, args.sparse_per_block, seed)
+        return runs.run(spec, model, digest, held_cache / tag)
+
+    def truth(seq):
+        return runs.ground_truth_row(seq, config)
+
+    every = [b for blocks in found.values() for b in blocks]
+    total = len(every) * (1 + len(args.methods) * (1 + len(args.held_out_seeds)))
+    bar = tqdm(total=total, desc='held-out blocks', unit='run')
+
+    def counted(fn):
+        def wrapped(*a):
+            bar.update(1)
+            return fn(*a)
+        return wrapped
+
+    rows = {split: styles.run_blocks(blocks, args.methods, args.held_out_seeds, args.seed, counted(run_one),
+                                     counted(truth)) for split, blocks in found.items()}
+    bar.close()
+    lines += [styles.legend(args.held_out_seeds, args.sparse_per_block), '']
+    if missing:
+        lines += [f'Drives absent from {args.root} / {args.blocks}, left out: {", ".join(missing)}.', '']
+    for split, title in styles.HELD_OUT_SPLITS.items():
+        if split not in rows:
+            continue
+        drives = sorted({b.drive_sequence for b in found[split]}, key=list(styles.SPLITS[split]).index)
+        lines += [f'### {title}', '', f'Drives: {", ".join(drives)}.', '',
+                  styles.held_out_table(rows[split], 'style', 'Style'), '',
+                  styles.held_out_table(rows[split], 'profile', 'Profile'), '']
+    picture_method = 'gdm' if 'gdm' in args.methods else args.methods[0]
+    seed = args.held_out_seeds[0]
+    pictures = []
+    for style, b in styles.picture_blocks(every).items():
+        spec = runs.RunSpec(b.sequence, picture_method, 3, config, args.sparse_per_block, seed)
+        imagined = runs.load_cached_map(held_cache / f'mode3_seed{seed}', spec)
+        label = styles.METHOD_LABELS.get(picture_method, picture_method)
+        png = figures.top_views(out / f'style_{style}.png', b.sequence.gt, {f'Mode 3, {label}': imagined},
+                                b.sequence.positions, b.sequence.ground_offset,
+                                f'{style} ({b.drive_sequence}, {b.s_range[0]:.0f}-{b.s_range[1]:.0f} m, '
+                                f'{b.profile}): ground truth vs Mode 3 (draw {seed})',
+                                sparse=b.sequence.sparse(args.sparse_per_block, seed))
+        pictures.append(f'![{style}]({png.name})')
+    lines += ['### One block per style: ground truth vs Mode 3', '', *pictures, '',
+              f'This section took {time.perf_counter() - t0:.0f} s (cached runs are read, not run again).', '']
     return lines
 
 
