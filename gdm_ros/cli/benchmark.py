@@ -112,11 +112,13 @@ def run_benchmark(args) -> list[dict[str, Any]]:
 
     from gdm_ros.evaluation import figures, report, runs
     from gdm_ros.evaluation.sequences import TEST_SEQUENCES, load_sequence
-    from gdm_ros.training.checkpoints import default_checkpoint_path, load_checkpoint
     from gdm_ros.config import load_config
+    from gdm_ros.provenance import git_commit
+    from gdm_ros.training.checkpoints import default_checkpoint_path, load_checkpoint
 
     if torch.get_num_threads() > 2:
         torch.set_num_threads(2)  # the budget is stated for 2 cores
+    commit = git_commit(short=True)  # before the run's own pictures change the tree
     ckpt_path = args.checkpoint or default_checkpoint_path()
     loaded = load_checkpoint(ckpt_path)
     config = load_config(args.config) if args.config else loaded.config
@@ -143,7 +145,7 @@ def run_benchmark(args) -> list[dict[str, Any]]:
     if not args.no_anyshape:
         extra += _anyshape(out, config, loaded.model)
     extra += _real_paths(out, config, loaded.model, args.real_dir)
-    report.write_results(out / 'RESULTS.md', results, command='make benchmark',
+    report.write_results(out / 'RESULTS.md', results, command='make benchmark', commit=commit,
                          checkpoint=f'{Path(ckpt_path).name} (sha256 {digest[:12]})',
                          data_note=_data_note(sequences), legend=legend, extra_sections=extra)
     return results

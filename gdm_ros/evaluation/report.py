@@ -248,16 +248,17 @@ def component_index(folder: Path) -> list[str]:
 
 
 def write_results(path: Path, results: list[dict[str, Any]], *, command: str, checkpoint: str, data_note: str,
-                  legend: str = '', extra_sections: Iterable[str] = ()) -> None:
+                  legend: str = '', extra_sections: Iterable[str] = (), commit: str | None = None) -> None:
     """Write RESULTS.md (``legend``: a paragraph under the main table, e.g. :func:`plausibility_legend`), with the
     sections of the component pages found beside it (:func:`node_section`, :func:`soak_section`,
-    :func:`long_path_section`, :func:`component_index`)."""
+    :func:`long_path_section`, :func:`component_index`). ``commit``: the code the runs used, taken when they
+    started (default: now; by the end the run's own pictures make the tree differ from its commit)."""
     folder = Path(path).parent
     stamp = datetime.now(timezone.utc).strftime('%Y-%m-%d %H:%M UTC')
     text = [
         '# Benchmark results', '',
         f'Regenerate everything in this file (numbers and pictures): `{command}`', '',
-        f'- Commit: `{git_commit(short=True)}`; run finished {stamp}',
+        f'- Commit: `{commit or git_commit(short=True)}`; run finished {stamp}',
         f'- Machine: {machine()}; load average when the report was written (1/5/15 min): '
         + ' / '.join(f'{x:.1f}' for x in os.getloadavg()) + ' (above 2 means other jobs shared the cores)',
         f'- Checkpoint: `{checkpoint}`',
