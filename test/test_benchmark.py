@@ -76,8 +76,9 @@ def test_a_run_cached_by_an_older_scores_version_is_scored_again_from_its_map(tm
     for k in ('cd', 'cd_gt_to_gen', 'iou_6', 'iou_2', 'seconds', 's_per_km', 'points'):
         assert again[k] == old[k], k  # the run's own measurements stay
     fresh = scores(seq, runs.load_cached_map(tmp_path, spec), spec.config)
-    assert {k: again[k] for k in fresh} == pytest.approx(fresh, nan_ok=True)
-    assert again['swept_volume'] == pytest.approx(old['swept_volume'])
+    assert {k: again[k] for k in new_keys} == pytest.approx({k: fresh[k] for k in new_keys}, nan_ok=True)
+    # the scores the run had came from the float64 map: kept exactly, not recomputed from the float32 copy
+    assert {k: again[k] for k in fresh if k in old} == {k: old[k] for k in fresh if k in old}
     assert run(spec, None, 'none', tmp_path) == again  # rewritten in the cache: served as it is now
     # A run that differs in anything but the scores version is generated again.
     monkeypatch.setattr(runs, 'GENERATION_VERSION', runs.GENERATION_VERSION + 1)

@@ -148,17 +148,18 @@ def rescore(cached: dict[str, Any], spec: RunSpec, points: np.ndarray, key: str)
     """A cached result scored again by this version's plausibility metrics from its cached map (``points``), under
     the fingerprint ``key``.
 
-    Its generation (time, points, widths) and Table I's CD and IoU stay as the run measured them: those were
-    computed on the float64 map, of which the cache keeps a float32 copy, and their definition is the paper's;
-    only the plausibility scores, which :data:`SCORES_VERSION` versions, are computed again.
+    Everything the run measured stays as it is (generation time, points, CD, IoU and the plausibility scores it
+    already had): those were computed on the float64 map, of which the cache keeps a float32 copy, and a float32
+    copy moves points that lie exactly on a threshold (the driven-volume rule puts many exactly on the road, at a
+    band edge), which would change the road share by half a point. Only the scores the result lacks are computed
+    from the copy.
 
     Raises:
         PointCloudError: the cached map is empty or malformed.
         PathError: the sequence's path is malformed.
     """
     fresh = score_plausibility(spec.sequence, points, spec.config)
-    kept = {k: v for k, v in cached.items() if k not in fresh}
-    return {**kept, **fresh, 'fingerprint': key}
+    return {**fresh, **cached, 'fingerprint': key}
 
 
 def score_plausibility(seq: Sequence, points: np.ndarray, config: GdmConfig) -> dict[str, float | None]:
