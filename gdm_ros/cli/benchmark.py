@@ -206,8 +206,7 @@ def _held_out(args, out: Path, config, model, digest: str, cache: Path, figures,
             found[split] = blocks
     if not found:
         return lines + [f'Skipped: none of the validation and IV drives ({", ".join(missing)}) has poses and block '
-                        f'maps in {args.root} and {args.blocks} (data made before these splits existed: '
-                        '`make data` writes them).', '']
+                        f'maps in {args.root} and {args.blocks} (`make data` writes both).', '']
     held_cache = cache / 'held_out'
 
     def run_one(seq, method, mode, seed, tag):
