@@ -81,3 +81,13 @@ def wait_for(predicate, timeout: float = 10.0, interval: float = 0.02) -> bool:
             return True
         time.sleep(interval)
     return bool(predicate())
+
+
+class ManualClock:
+    """A monotonic clock the test moves by hand (``clock.now = 5.0``), for the session's retry and map timers."""
+
+    def __init__(self) -> None:
+        self.now = 0.0
+
+    def __call__(self) -> float:
+        return self.now

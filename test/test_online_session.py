@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from gdm_ros.config import CorridorConfig, GdmConfig, NodeConfig
+from conftest import ManualClock
 from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.online.session import OnlineSession
 from gdm_ros.online.startup import warm_up
@@ -17,12 +18,7 @@ T0 = 1_700_000_000 * 1_000_000_000
 DT = 50_000_000
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.now = 0.0
-
-    def __call__(self) -> float:
-        return self.now
+Clock = ManualClock
 
 
 def config(mode: int = 1, **node) -> GdmConfig:

@@ -6,7 +6,8 @@ import pytest
 from sensor_msgs.msg import PointCloud2, PointField
 
 from gdm_ros.errors import PointCloudError
-from gdm_ros.ros.messages.pointcloud2 import DATATYPES, from_pointcloud2, stamp_from_ns, stamp_to_ns, to_pointcloud2
+from gdm_ros.io.pointcloud2_cdr import DATATYPES
+from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2, stamp_from_ns, stamp_to_ns, to_pointcloud2
 
 
 def hand_cloud(records: np.ndarray, fields: list[tuple[str, int, int, int]], *, height: int = 1,

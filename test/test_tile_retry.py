@@ -7,7 +7,7 @@ import logging
 
 import numpy as np
 
-from conftest import wait_for
+from conftest import ManualClock, wait_for
 from gdm_ros.config import GdmConfig
 from gdm_ros.online.session import RETRY_DELAYS, OnlineSession
 from gdm_ros.online.worker import TileWorker
@@ -16,12 +16,7 @@ T0 = 1_700_000_000 * 1_000_000_000
 DT = 50_000_000
 
 
-class Clock:
-    def __init__(self) -> None:
-        self.now = 0.0
-
-    def __call__(self) -> float:
-        return self.now
+Clock = ManualClock
 
 
 def config(**node) -> GdmConfig:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import struct
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 
@@ -260,9 +260,9 @@ def columns(msg: CloudMessage, names: Iterable[str]) -> dict[str, np.ndarray]:
             raise PointCloudError(f'PointCloud2 has no field {name!r} (fields: {", ".join(layout) or "none"})')
     n = msg.height * msg.width
     if n == 0:
-        return {name: np.empty(0, dtype=_format('<', *layout[name][1:])) for name in wanted}
+        return {name: np.empty(0, dtype=field_format('<', *layout[name][1:])) for name in wanted}
     order = '>' if msg.is_bigendian else '<'
-    dtype = np.dtype({'names': wanted, 'formats': [_format(order, *layout[name][1:]) for name in wanted],
+    dtype = np.dtype({'names': wanted, 'formats': [field_format(order, *layout[name][1:]) for name in wanted],
                       'offsets': [layout[name][0] for name in wanted], 'itemsize': msg.point_step})
     cloud = np.ndarray(shape=(msg.height, msg.width), dtype=dtype, buffer=msg.data,
                        strides=(msg.row_step, msg.point_step))
@@ -295,38 +295,46 @@ def _first(column: np.ndarray) -> np.ndarray:
     return column[:, 0] if column.ndim > 1 else column
 
 
-def _format(order: str, datatype: int, count: int) -> str | tuple[str, tuple[int]]:
+def field_format(order: str, datatype: int, count: int) -> str | tuple[str, tuple[int]]:
+    """The numpy format of one field: ``order`` ('<' or '>') and the datatype's code, a sub-array for count > 1."""
     base = order + DATATYPES[datatype]
     return base if count == 1 else (base, (count,))
 
 
 def _layout(msg: CloudMessage) -> dict[str, tuple[int, int, int]]:
-    """name -> (offset, datatype, count) of a cloud whose header fields are consistent.
+    return field_layout(msg.height, msg.width, msg.point_step, msg.row_step, msg.data.nbytes, msg.fields)
+
+
+def field_layout(height: int, width: int, point_step: int, row_step: int, size: int,
+                 fields: Iterable[Any]) -> dict[str, tuple[int, int, int]]:
+    """name -> (offset, datatype, count) of a cloud whose header fields are consistent (``size``: bytes of its
+    data; ``fields``: anything with ``name``, ``offset``, ``datatype`` and ``count``, a message's PointFields
+    included).
 
     Raises:
         PointCloudError: with the specific inconsistency.
     """
-    height, width, point_step, row_step = msg.height, msg.width, msg.point_step, msg.row_step
+    height, width, point_step, row_step = int(height), int(width), int(point_step), int(row_step)
     if height * width > 0:
         if point_step <= 0:
             raise PointCloudError(f'PointCloud2 point_step is {point_step} for {height}x{width} points')
         if row_step < width * point_step:
             raise PointCloudError(f'PointCloud2 row_step {row_step} is smaller than width*point_step '
                                   f'= {width}*{point_step} = {width * point_step}')
-    if msg.data.nbytes != height * row_step:
-        raise PointCloudError(f'PointCloud2 data holds {msg.data.nbytes} bytes, expected height*row_step '
+    if size != height * row_step:
+        raise PointCloudError(f'PointCloud2 data holds {size} bytes, expected height*row_step '
                               f'= {height}*{row_step} = {height * row_step}')
     layout: dict[str, tuple[int, int, int]] = {}
-    for f in msg.fields:
+    for f in fields:
         if f.name in layout:
             raise PointCloudError(f'PointCloud2 field {f.name!r} appears twice')
         if f.datatype not in DATATYPES:
             raise PointCloudError(f'PointCloud2 field {f.name!r} has unknown datatype {f.datatype} '
                                   f'(known: {sorted(DATATYPES)})')
-        count = max(f.count, 1)
-        end = f.offset + np.dtype(DATATYPES[f.datatype]).itemsize * count
+        count = max(int(f.count), 1)
+        end = int(f.offset) + np.dtype(DATATYPES[f.datatype]).itemsize * count
         if height * width > 0 and end > point_step:
             raise PointCloudError(f'PointCloud2 field {f.name!r} (offset {f.offset}, count {count}) ends at '
                                   f'byte {end}, past point_step {point_step}')
-        layout[f.name] = (f.offset, f.datatype, count)
+        layout[f.name] = (int(f.offset), int(f.datatype), count)
     return layout

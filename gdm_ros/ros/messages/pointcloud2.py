@@ -20,31 +20,11 @@ from builtin_interfaces.msg import Time
 from sensor_msgs.msg import PointCloud2, PointField
 
 from gdm_ros.errors import PointCloudError
+from gdm_ros.io.pointcloud2_cdr import FLOAT32, CloudField, field_format, field_layout
 
-#: PointField datatype -> numpy type code (byte order added per message).
-DATATYPES: dict[int, str] = {
-    PointField.INT8: 'i1',
-    PointField.UINT8: 'u1',
-    PointField.INT16: 'i2',
-    PointField.UINT16: 'u2',
-    PointField.INT32: 'i4',
-    PointField.UINT32: 'u4',
-    PointField.FLOAT32: 'f4',
-    PointField.FLOAT64: 'f8',
-}
 _XYZ = ('x', 'y', 'z')
-#: the one datatype this package writes
-FLOAT32: int = PointField.FLOAT32
-
-
-@dataclass(frozen=True)
-class FieldSpec:
-    """One PointField, independent of the message class that will carry it (rclpy or rosbags)."""
-
-    name: str
-    offset: int
-    datatype: int
-    count: int = 1
+#: One PointField, independent of the message class that will carry it (rclpy or rosbags).
+FieldSpec = CloudField
 
 
 @dataclass(frozen=True)
@@ -188,7 +168,7 @@ def from_pointcloud2(msg: PointCloud2, fields: Iterable[str] = ()) -> tuple[np.n
     order = '>' if msg.is_bigendian else '<'
     dtype = np.dtype({
         'names': needed,
-        'formats': [_field_format(order, *layout[name][1:]) for name in needed],
+        'formats': [field_format(order, *layout[name][1:]) for name in needed],
         'offsets': [layout[name][0] for name in needed],
         'itemsize': int(msg.point_step),
     })
@@ -257,40 +237,10 @@ def _first_element(column: np.ndarray) -> np.ndarray:
     return column[..., 0] if column.ndim > 2 else column
 
 
-def _field_format(order: str, datatype: int, count: int) -> str | tuple:
-    base = order + DATATYPES[datatype]
-    return base if count == 1 else (base, (count,))
-
-
 def _layout(msg: PointCloud2) -> dict[str, tuple[int, int, int]]:
     """Check the header fields of a cloud; returns name -> (offset, datatype, count).
 
     Raises:
         PointCloudError: with the specific inconsistency.
     """
-    height, width = int(msg.height), int(msg.width)
-    point_step, row_step = int(msg.point_step), int(msg.row_step)
-    size = len(msg.data)
-    if height * width > 0:
-        if point_step <= 0:
-            raise PointCloudError(f'PointCloud2 point_step is {point_step} for {height}x{width} points')
-        if row_step < width * point_step:
-            raise PointCloudError(f'PointCloud2 row_step {row_step} is smaller than width*point_step '
-                                  f'= {width}*{point_step} = {width * point_step}')
-    if size != height * row_step:
-        raise PointCloudError(f'PointCloud2 data holds {size} bytes, expected height*row_step '
-                              f'= {height}*{row_step} = {height * row_step}')
-    layout: dict[str, tuple[int, int, int]] = {}
-    for f in msg.fields:
-        if f.name in layout:
-            raise PointCloudError(f'PointCloud2 field {f.name!r} appears twice')
-        if f.datatype not in DATATYPES:
-            raise PointCloudError(f'PointCloud2 field {f.name!r} has unknown datatype {f.datatype} '
-                                  f'(known: {sorted(DATATYPES)})')
-        count = max(int(f.count), 1)
-        end = int(f.offset) + np.dtype(DATATYPES[f.datatype]).itemsize * count
-        if height * width > 0 and end > point_step:
-            raise PointCloudError(f'PointCloud2 field {f.name!r} (offset {f.offset}, count {count}) ends at '
-                                  f'byte {end}, past point_step {point_step}')
-        layout[f.name] = (int(f.offset), int(f.datatype), count)
-    return layout
+    return field_layout(msg.height, msg.width, msg.point_step, msg.row_step, len(msg.data), msg.fields)
