@@ -31,7 +31,27 @@ REPO = Path(__file__).resolve().parents[1]
 
 __all__ = ['REPO', 'checkpoint_name', 'command_line', 'commit', 'interrupt', 'isolate_ros', 'machine',
            'node_options', 'node_parameters', 'node_script', 'peak_rss_mib', 'road', 'sparse_returns',
-           'start_node', 'stats', 'status_mib']
+           'start_lidar', 'start_node', 'stats', 'status_mib', 'FASTDDS_BIG_SHM', 'LIDAR_FRAME', 'LIDAR_MOUNTING']
+
+#: a Fast DDS profile with shared memory segments big enough for 6 MB clouds (as test/test_node_lidar.py's: with
+#: the defaults most 120k-point clouds never arrive, ROS_NOTES.md); the LiDAR's process publishes with it
+FASTDDS_BIG_SHM = """<?xml version="1.0" encoding="UTF-8"?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor><transport_id>big_shm</transport_id><type>SHM</type>
+      <segment_size>33554432</segment_size></transport_descriptor>
+    <transport_descriptor><transport_id>udp</transport_id><type>UDPv4</type></transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="rig" is_default_profile="true">
+    <rtps><userTransports><transport_id>big_shm</transport_id><transport_id>udp</transport_id></userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports></rtps>
+  </participant>
+</profiles>
+"""
+#: the LiDAR's frame and its mounting on base_link [x y z roll pitch yaw] (the node's sensor_frames and
+#: sensor_mountings): the scan's ground (test/ouster_like.py's SENSOR_HEIGHT below the sensor) lies at the pose
+LIDAR_FRAME = 'os'
+LIDAR_MOUNTING = [0.0, 0.0, 2.0, 0.0, 0.0, 0.0]
 
 
 def commit() -> str:
@@ -84,6 +104,69 @@ def sparse_returns(positions: np.ndarray, per_150m: int, seed: int = 1) -> dict[
     index = np.minimum(np.searchsorted(s, marks), len(positions) - 1)
     points = np.stack([rng.uniform(0.0, 15.0, len(marks)), side * width, rng.uniform(-1.5, 5.0, len(marks))], axis=1)
     return {int(i): p[None] for i, p in zip(index, points)}
+
+
+def _lidar_main(stamps: np.ndarray, rate: float, hz: float, profile: str, ready: Any, go: Any, stop: Any,
+                start: Any, sent: Any) -> None:
+    """The LiDAR's process: once ``go`` is set, an organized scan every ``1 / hz`` s on ``sparse_points`` in
+    :data:`LIDAR_FRAME`, stamped like the pose the drive publishes at that moment (pose ``i`` at ``start.value +
+    i / rate`` monotonic seconds, a clock all processes share), until the drive's last pose or ``stop``. ``ready``
+    once its scans are made and the node subscribes."""
+    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = profile
+    sys.path.insert(0, str(REPO / 'test'))  # test/ouster_like.py: the scan generator the tests use
+    import rclpy
+    from ouster_like import ouster_bytes, ouster_msg, street_scan
+    from sensor_msgs.msg import PointCloud2
+
+    from gdm_ros.ros.node import qos
+
+    rclpy.init()
+    node = rclpy.create_node('bench_lidar')
+    pub = node.create_publisher(PointCloud2, 'sparse_points', qos.SENSOR_DATA)
+    rng = np.random.default_rng(7)
+    points, ranges = street_scan(rng)
+    msg = ouster_msg(points, ranges, LIDAR_FRAME, int(stamps[0]))
+    noisy = [ouster_bytes(*street_scan(rng)) for _ in range(10)]  # range noise differs from scan to scan
+    deadline = time.monotonic() + 60.0
+    while pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    ready.set()
+    go.wait()
+    k = slot = 0
+    while not stop.is_set():
+        slot = max(slot + 1, int((time.monotonic() - start.value) * hz) + 1) if k else 0  # late: skip, no burst
+        time.sleep(max(0.0, start.value + slot / hz - time.monotonic()))
+        i = int((time.monotonic() - start.value) * rate)
+        if i >= len(stamps):
+            break
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(int(stamps[max(i, 0)]), 1_000_000_000)
+        msg.data = noisy[k % len(noisy)]
+        pub.publish(msg)
+        k += 1
+        sent.value = k
+    node.destroy_node()
+    rclpy.try_shutdown()
+
+
+def start_lidar(stamps: np.ndarray, rate: float, hz: float, folder: Path) -> tuple[Any, Any, Any, Any, Any, Any]:
+    """A 120,064-point organized Ouster-like LiDAR (test/ouster_like.py, point_step 48) in a process of its own,
+    as a driver runs, publishing with :data:`FASTDDS_BIG_SHM` (written to ``folder``).
+
+    Returns:
+        (process, ready, go, stop, start, sent): once ``ready`` is set, set ``start.value`` (monotonic seconds of
+        pose 0) and then ``go``; ``stop`` ends it early; ``sent.value`` counts the clouds published.
+    """
+    import multiprocessing
+
+    profile = folder / 'fastdds_lidar.xml'
+    profile.write_text(FASTDDS_BIG_SHM)
+    ctx = multiprocessing.get_context('spawn')  # a fresh interpreter: no rclpy state of this one
+    ready, go, stop = ctx.Event(), ctx.Event(), ctx.Event()
+    start, sent = ctx.Value('d', 0.0), ctx.Value('i', 0)
+    proc = ctx.Process(target=_lidar_main, args=(stamps, rate, hz, str(profile), ready, go, stop, start, sent),
+                       daemon=True)
+    proc.start()
+    return proc, ready, go, stop, start, sent
 
 
 def node_script() -> Path:

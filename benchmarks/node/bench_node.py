@@ -30,6 +30,15 @@ benchmarks/RESULTS.md) are the output of::
     .venv/bin/python benchmarks/node/bench_node.py --mode 3 --length 2000 --speed 15
     .venv/bin/python benchmarks/node/bench_node.py --mode 3 --length 2000 --speed 20
 
+With ``--lidar`` a LiDAR's process (:func:`harness.start_lidar`) publishes, while the path goes out, a
+120,064-point organized Ouster-like cloud (test/ouster_like.py: point_step 48, a street of ground and two walls
+10 m either side of the vehicle, sky and (0, 0, 0) no-return pixels) at ``--lidar-hz`` (10) on ``sparse_points``
+in the frame ``os``, mounted on ``base_link`` by the node's ``sensor_frames``/``sensor_mountings``, each stamped
+like the pose published at that moment; it replaces the synthetic sparse returns. The run then also reports the
+clouds published and the node's RSS at the end (VmRSS) beside its peak (VmHWM)::
+
+    .venv/bin/python benchmarks/node/bench_node.py --mode 3 --length 2000 --speed 15 --lidar
+
 ``--json FILE`` keeps the whole record of a run (latencies, the node's first warnings, the load average).
 """
 from __future__ import annotations
@@ -63,6 +72,10 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument('--rate', type=float, default=20.0, help='path messages per second')
     parser.add_argument('--window', type=int, default=100, help='poses per path message (sliding window)')
     harness.node_options(parser, mode=1)
+    parser.add_argument('--lidar', action='store_true',
+                        help='a 120k-point organized LiDAR cloud on sparse_points from a process of its own '
+                             '(instead of the synthetic sparse returns)')
+    parser.add_argument('--lidar-hz', type=float, default=10.0, help='--lidar: clouds per second')
     parser.add_argument('--node-log', type=Path, default=None, help="write the node's log lines here")
     parser.add_argument('--json', type=Path, default=None,
                         help='also write the whole record of the run here (JSON)')
@@ -86,9 +99,13 @@ def main(argv: list[str] | None = None) -> int:
     defaults = GdmConfig()  # what the node uses for every parameter the params file leaves out
     tmp = Path(tempfile.mkdtemp(prefix='bench_node_'))
     params_file = tmp / 'params.yaml'
-    params_file.write_text(yaml.safe_dump({'/**': {'ros__parameters': harness.node_parameters(args, tmp)}}))
+    node_params = harness.node_parameters(args, tmp)
+    if args.lidar:
+        node_params.update(sensor_frames=[harness.LIDAR_FRAME], sensor_mountings=harness.LIDAR_MOUNTING)
+    params_file.write_text(yaml.safe_dump({'/**': {'ros__parameters': node_params}}))
     positions = harness.road(args.length, args.speed / args.rate)
     stamps = 1_700_000_000 * 1_000_000_000 + (np.arange(len(positions)) * 1e9 / args.rate).astype(np.int64)
+    lidar = harness.start_lidar(stamps, args.rate, args.lidar_hz, tmp) if args.lidar else None
 
     proc, log, ready = harness.start_node(params_file)
     rclpy.init()
@@ -101,18 +118,30 @@ def main(argv: list[str] | None = None) -> int:
                                qos.TILE)
     pub = driver.create_publisher(PathMsg, 'path', qos.PATH_INPUT)
     sparse_pub = driver.create_publisher(PointCloud2, 'sparse_points', qos.SENSOR_DATA)
-    sparse = harness.sparse_returns(positions, args.sparse_per_150m) if args.mode == 3 else {}
+    sparse = harness.sparse_returns(positions, args.sparse_per_150m) if args.mode == 3 and not args.lidar else {}
     spinner = threading.Thread(target=executor.spin, daemon=True)
     spinner.start()
     deadline = time.monotonic() + 120.0
-    while (pub.get_subscription_count() == 0 or not ready.is_set()) and time.monotonic() < deadline:
+    while (pub.get_subscription_count() == 0 or not ready.is_set() or (lidar is not None and not lidar[1].is_set())) \
+            and time.monotonic() < deadline:
         if proc.poll() is not None:
             print('\n'.join(log[-20:]), file=sys.stderr)
             return 2
         time.sleep(0.05)
 
-    start = time.monotonic()
-    sent_at = _drive(pub, sparse_pub, positions, stamps, sparse, args)
+    rss_samples: list[float] = []
+    sampling = threading.Event()
+
+    def sample_rss() -> None:
+        while not sampling.wait(0.5):
+            rss_samples.append(harness.status_mib(proc.pid)[0])
+
+    threading.Thread(target=sample_rss, daemon=True).start()
+    start = time.monotonic() + 0.05
+    if lidar is not None:
+        lidar[4].value = start
+        lidar[2].set()
+    sent_at = _drive(pub, sparse_pub, positions, stamps, sparse, args, start)
     # the last tile needs the node's lookahead of track past its end (the params file leaves it at its default)
     expected = int((args.length - defaults.node.lookahead) // args.tile_length)
     index = {int(s): k for k, s in enumerate(stamps)}
@@ -128,7 +157,13 @@ def main(argv: list[str] | None = None) -> int:
         time.sleep(0.05)
     time.sleep(1.0)  # a joined last tile or a straggler
     wall = time.monotonic() - start
-    rss = harness.peak_rss_mib(proc.pid)
+    rss_end, rss = harness.status_mib(proc.pid)
+    sampling.set()
+    clouds = 0
+    if lidar is not None:
+        lidar[3].set()
+        lidar[0].join(timeout=10.0)
+        clouds = lidar[5].value
     exit_s = harness.interrupt(proc)
     executor.shutdown(timeout_sec=2.0)
     spinner.join(timeout=2.0)
@@ -137,12 +172,18 @@ def main(argv: list[str] | None = None) -> int:
     time.sleep(0.2)  # the reader thread drains the last lines
 
     result = _summary(args, argv, log, received, sent_at, index, len(sparse), expected, covered())
-    result.update(wall_s=wall, rss_mib=rss, exit_s=exit_s, exit_code=proc.returncode, load_before=load_before,
-                  load_after=list(os.getloadavg()))
+    result.update(wall_s=wall, rss_mib=rss, rss_end_mib=rss_end, rss_sampled_max_mib=max(rss_samples, default=rss_end),
+                  exit_s=exit_s, exit_code=proc.returncode, load_before=load_before, load_after=list(os.getloadavg()),
+                  lidar_clouds=clouds if args.lidar else 0, lidar_hz=args.lidar_hz if args.lidar else 0.0)
     print()
     print(f"Made by `{result['command']}`:")
     print()
-    print(node_table(result))
+    table = node_table(result)
+    if args.lidar:
+        table += (f"\n| LiDAR (own process, Fast DDS shared memory) | {clouds:,} organized clouds of 120,064 points "
+                  f"(point_step 48) published at {args.lidar_hz:g} Hz on sparse_points in `{harness.LIDAR_FRAME}` | |"
+                  f"\n| RSS of the node process at the end (VmRSS) / peak (VmHWM) | {rss_end:.0f} / {rss:.0f} MiB | |")
+    print(table)
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
         args.json.write_text(json.dumps(result, indent=1) + '\n')
@@ -187,8 +228,10 @@ def _summary(args: argparse.Namespace, argv: list[str] | None, log: list[str], r
 
 
 def _drive(pub: Any, sparse_pub: Any, positions: np.ndarray, stamps: np.ndarray, sparse: dict[int, np.ndarray],
-           args: argparse.Namespace) -> np.ndarray:
+           args: argparse.Namespace, start: float) -> np.ndarray:
     """Publish the drive in real time: a sliding-window path per pose, and the sparse returns due at it.
+
+    Pose ``i`` is due at ``start + i / rate`` (monotonic seconds; the LiDAR's process stamps its scans by it).
 
     Returns:
         The publication time of the first message holding each pose (monotonic seconds).
@@ -202,7 +245,6 @@ def _drive(pub: Any, sparse_pub: Any, positions: np.ndarray, stamps: np.ndarray,
     quats = heading_quaternions(positions)
     sent_at = np.zeros(len(positions))
     period = 1.0 / args.rate
-    start = time.monotonic()
     with tqdm(total=len(positions), unit='pose', desc='driving', mininterval=2.0) as bar:
         for i in range(len(positions)):
             pause = start + i * period - time.monotonic()
