@@ -64,9 +64,20 @@ def command_line(script: str, argv: list[str] | None) -> str:
     return ' '.join(['.venv/bin/python', script, *(argv if argv is not None else sys.argv[1:])])
 
 
+#: DDS domains of the benchmarks' processes: apart from the test suite's (test/conftest.py TEST_DOMAINS) and the
+#: path-depth probe's, so that a benchmark and a test run at the same time never see each other's nodes.
+BENCH_DOMAINS = range(150, 220)
+PROBE_DOMAINS = range(220, 233)  # 232 is the highest domain id Fast DDS accepts here
+
+
+def domain_for(pid: int, domains: range) -> int:
+    """The DDS domain of process ``pid`` within ``domains``."""
+    return domains[pid % len(domains)]
+
+
 def isolate_ros() -> None:
     """A DDS domain of this process's own and localhost discovery, so that concurrent runs do not see each other."""
-    os.environ.setdefault('ROS_DOMAIN_ID', str(100 + os.getpid() % 100))
+    os.environ.setdefault('ROS_DOMAIN_ID', str(domain_for(os.getpid(), BENCH_DOMAINS)))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 
 

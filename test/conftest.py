@@ -12,7 +12,9 @@ from pathlib import Path
 
 import pytest
 
-os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 200))
+#: DDS domains of test processes; the benchmarks use others (benchmarks/harness.py BENCH_DOMAINS)
+TEST_DOMAINS = range(1, 150)
+os.environ.setdefault('ROS_DOMAIN_ID', str(TEST_DOMAINS[os.getpid() % len(TEST_DOMAINS)]))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('RMW_IMPLEMENTATION', None)
 

@@ -396,3 +396,17 @@ def test_held_out_tables_have_a_row_per_style_mode_and_method_with_the_spread(tm
     assert len(profile) == 2 + 5 and profile[2].startswith('| os1_64 | 0.60 km (4, 1) | - |')
     assert {k: b.sequence.name for k, b in picture_blocks(found).items()} == {'parkside': 'val3 b000',
                                                                              'hillside': 'val3 b003'}
+
+
+def test_tests_benchmarks_and_the_probe_use_dds_domains_that_cannot_collide():
+    import sys as _sys
+    from pathlib import Path as _Path
+
+    import conftest
+    _sys.path.insert(0, str(_Path(__file__).resolve().parents[1] / 'benchmarks'))
+    import harness
+
+    ranges = [set(conftest.TEST_DOMAINS), set(harness.BENCH_DOMAINS), set(harness.PROBE_DOMAINS)]
+    assert all(not (a & b) for i, a in enumerate(ranges) for b in ranges[i + 1:])
+    assert min(map(min, ranges)) >= 1 and max(map(max, ranges)) <= 232  # 0 is every ROS default; 233 fails here
+    assert {harness.domain_for(pid, harness.BENCH_DOMAINS) for pid in range(1000)} == set(harness.BENCH_DOMAINS)

@@ -23,6 +23,10 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # benchmarks/: the shared harness
+import harness  # noqa: E402
 
 HISTORY_BYTES = 100_000  # a 100-pose window serializes to 5.7 kB, a 50 k-pose history to 2.8 MB
 
@@ -116,7 +120,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--stall-every', type=int, default=25, help='messages between two stalls')
     parser.add_argument('--linger', type=float, default=3.0, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
-    os.environ.setdefault('ROS_DOMAIN_ID', str(1 + os.getpid() % 99))  # the publisher inherits it; apart from a soak's
+    # the publisher inherits it; apart from the tests' and the other benchmarks' domains
+    os.environ.setdefault('ROS_DOMAIN_ID', str(harness.domain_for(os.getpid(), harness.PROBE_DOMAINS)))
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     if args.publisher:
         return publish(args)
