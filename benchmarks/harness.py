@@ -28,26 +28,13 @@ from gdm_ros.provenance import git_commit, machine
 
 #: The checkout the benchmarks live in (what :func:`commit` describes; never where results go).
 REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / 'test'))  # test/ouster_like.py: the LiDAR the tests use, and its DDS profile
+from ouster_like import FASTDDS_BIG_SHM  # noqa: E402
 
 __all__ = ['REPO', 'checkpoint_name', 'command_line', 'commit', 'interrupt', 'isolate_ros', 'machine',
            'node_options', 'node_parameters', 'node_script', 'peak_rss_mib', 'road', 'sparse_returns',
            'start_lidar', 'start_node', 'stats', 'status_mib', 'FASTDDS_BIG_SHM', 'LIDAR_FRAME', 'LIDAR_MOUNTING']
 
-#: a Fast DDS profile with shared memory segments big enough for 6 MB clouds (as test/test_node_lidar.py's: with
-#: the defaults most 120k-point clouds never arrive, ROS_NOTES.md); the LiDAR's process publishes with it
-FASTDDS_BIG_SHM = """<?xml version="1.0" encoding="UTF-8"?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <transport_descriptors>
-    <transport_descriptor><transport_id>big_shm</transport_id><type>SHM</type>
-      <segment_size>33554432</segment_size></transport_descriptor>
-    <transport_descriptor><transport_id>udp</transport_id><type>UDPv4</type></transport_descriptor>
-  </transport_descriptors>
-  <participant profile_name="rig" is_default_profile="true">
-    <rtps><userTransports><transport_id>big_shm</transport_id><transport_id>udp</transport_id></userTransports>
-      <useBuiltinTransports>false</useBuiltinTransports></rtps>
-  </participant>
-</profiles>
-"""
 #: the LiDAR's frame and its mounting on base_link [x y z roll pitch yaw] (the node's sensor_frames and
 #: sensor_mountings): the scan's ground (test/ouster_like.py's SENSOR_HEIGHT below the sensor) lies at the pose
 LIDAR_FRAME = 'os'
@@ -124,7 +111,6 @@ def _lidar_main(stamps: np.ndarray, rate: float, hz: float, profile: str, ready:
     i / rate`` monotonic seconds, a clock all processes share), until the drive's last pose or ``stop``. ``ready``
     once its scans are made and the node subscribes."""
     os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = profile
-    sys.path.insert(0, str(REPO / 'test'))  # test/ouster_like.py: the scan generator the tests use
     import rclpy
     from ouster_like import ouster_bytes, ouster_msg, street_scan
     from sensor_msgs.msg import PointCloud2

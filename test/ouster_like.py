@@ -17,6 +17,23 @@ MAX_RANGE = 120.0
 #: pixels that see the roof of the vehicle, at this range [m]
 ROOF_RANGE = 0.3
 
+#: a Fast DDS profile for the LiDAR's publisher: shared memory segments big enough for these 6 MB clouds (with the
+#: defaults most of them never reach another process, ROS_NOTES.md); test/test_node_lidar.py and the node
+#: benchmark's LiDAR publish with it
+FASTDDS_BIG_SHM = """<?xml version="1.0" encoding="UTF-8"?>
+<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <transport_descriptors>
+    <transport_descriptor><transport_id>big_shm</transport_id><type>SHM</type>
+      <segment_size>33554432</segment_size></transport_descriptor>
+    <transport_descriptor><transport_id>udp</transport_id><type>UDPv4</type></transport_descriptor>
+  </transport_descriptors>
+  <participant profile_name="rig" is_default_profile="true">
+    <rtps><userTransports><transport_id>big_shm</transport_id><transport_id>udp</transport_id></userTransports>
+      <useBuiltinTransports>false</useBuiltinTransports></rtps>
+  </participant>
+</profiles>
+"""
+
 
 def directions() -> np.ndarray:
     """(RINGS, COLUMNS, 3) unit ray directions in the sensor frame (x forward, z up)."""

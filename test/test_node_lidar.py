@@ -17,26 +17,12 @@ from std_srvs.srv import Trigger
 from conftest import wait_for
 from gdm_ros.ros.node import qos
 from node_helpers import cloud_points, node_script
-from ouster_like import WALL
+from ouster_like import FASTDDS_BIG_SHM, WALL
 
 pytestmark = [pytest.mark.slow, pytest.mark.multiprocess]
 
 HERE = Path(__file__).resolve().parent
 STOP = 60.0  # seconds standing still with the LiDAR running
-#: shared memory segments for 6 MB clouds (ROS_NOTES.md: with the defaults 9-18 of 100 arrive)
-_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
-<profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
-  <transport_descriptors>
-    <transport_descriptor><transport_id>big_shm</transport_id><type>SHM</type>
-      <segment_size>33554432</segment_size></transport_descriptor>
-    <transport_descriptor><transport_id>udp</transport_id><type>UDPv4</type></transport_descriptor>
-  </transport_descriptors>
-  <participant profile_name="rig" is_default_profile="true">
-    <rtps><userTransports><transport_id>big_shm</transport_id><transport_id>udp</transport_id></userTransports>
-      <useBuiltinTransports>false</useBuiltinTransports></rtps>
-  </participant>
-</profiles>
-"""
 
 
 def _status_mb(pid: int, key: str = 'VmRSS') -> float:
@@ -61,7 +47,7 @@ def test_a_minute_standing_still_with_a_full_rate_lidar_costs_no_memory(ros_cont
         'model': 'none', 'map_frame': 'map', 'mode': 3, 'tile_length': 20.0, 'lookahead': 5.0,
         'sensor_frames': ['os'], 'sensor_mountings': [0.0, 0.0, 0.3, 0.0, 0.0, 0.0]}}}))
     profile = tmp_path / 'fastdds.xml'
-    profile.write_text(_PROFILE)
+    profile.write_text(FASTDDS_BIG_SHM)
     node = subprocess.Popen([str(node_script()), '--ros-args', '--params-file', str(params)], env=dict(os.environ),
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     rig = None
