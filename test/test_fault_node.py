@@ -74,13 +74,22 @@ def test_a_corrected_path_moves_the_published_map(ros_context, ros_executor):
     c, s = np.cos(0.04), np.sin(0.04)
     rot = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     corrected = positions @ rot.T + [2.0, -1.5, 0.0]
-    n_maps = len(h.maps)
+    expect = before @ rot.T + [2.0, -1.5, 0.0]
+
+    def moved_map_on_the_wire() -> bool:
+        # a whole-map message held back by map_period before the correction may still arrive after it: wait for
+        # the one that carries the corrected tiles
+        if not h.maps:
+            return False
+        points, _ = cloud_points(h.maps[-1])
+        return len(points) == len(expect) and np.allclose(np.sort(points[:, 0]), np.sort(expect[:, 0]), atol=1e-3)
+
     h.publish_path(corrected, quats, stamps)  # the loop closure: same stamps, every pose moved
-    assert wait_for(lambda: len(replaced) >= 3 and len(h.maps) > n_maps, 10.0), 'no replaced tiles on the wire'
+    assert wait_for(lambda: len(replaced) >= 3, 10.0), 'no replaced tiles on the wire'
+    assert wait_for(moved_map_on_the_wire, 10.0), 'the published map did not follow the correction'
     assert {(t.header.stamp.sec, t.header.stamp.nanosec) for t in replaced} == first_tiles
     assert len(h.tiles) == 3  # replacements are not new tiles
     map_points, _ = cloud_points(h.maps[-1])
-    expect = before @ rot.T + [2.0, -1.5, 0.0]
     assert len(map_points) == len(expect)
     np.testing.assert_allclose(np.sort(map_points[:, 0]), np.sort(expect[:, 0]), atol=1e-3)
     np.testing.assert_allclose(np.sort(map_points[:, 1]), np.sort(expect[:, 1]), atol=1e-3)
