@@ -55,7 +55,7 @@ class Harness:
         self.tiles: list[PointCloud2] = []
         self.maps: list[PointCloud2] = []
         self._lock = threading.Lock()
-        self.client.create_subscription(PointCloud2, 'imagined_map/tile', self._on_tile, qos.TILE)
+        tile_sub = self.client.create_subscription(PointCloud2, 'imagined_map/tile', self._on_tile, qos.TILE)
         self.client.create_subscription(PointCloud2, 'imagined_map', self._on_map, qos.LATCHED_MAP)
         self.path_pub = self.client.create_publisher(Path, 'path', qos.PATH_INPUT)
         self.odom_pub = self.client.create_publisher(Odometry, 'odom', qos.PATH_INPUT)
@@ -64,7 +64,8 @@ class Harness:
         executor.add_node(self.node)
         executor.add_node(self.client)
         pub = self.odom_pub if defaults.get('path_source') == 'odom' else self.path_pub
-        assert wait_for(lambda: pub.get_subscription_count() > 0, 5.0)
+        # tiles are volatile: a tile sent before the tile subscription matched would be lost
+        assert wait_for(lambda: pub.get_subscription_count() > 0 and tile_sub.get_publisher_count() > 0, 5.0)
 
     def _on_tile(self, msg):
         with self._lock:

@@ -190,11 +190,12 @@ def test_a_save_on_a_full_disk_answers_why_and_leaves_no_file(ros_context, ros_e
     try:
         client = rclpy.create_node('save_client', context=ros_context)
         tiles: list[PointCloud2] = []
-        client.create_subscription(PointCloud2, 'imagined_map/tile', tiles.append, qos.TILE)
+        sub = client.create_subscription(PointCloud2, 'imagined_map/tile', tiles.append, qos.TILE)
         pub = client.create_publisher(PathMsg, 'path', qos.PATH_INPUT)
         save = client.create_client(Trigger, '/imagine_node/save_map')
         ros_executor.add_node(client)
-        assert wait_for(lambda: pub.get_subscription_count() > 0 or proc.poll() is not None, 60.0)
+        matched = lambda: pub.get_subscription_count() > 0 and sub.get_publisher_count() > 0  # noqa: E731
+        assert wait_for(lambda: matched() or proc.poll() is not None, 60.0)
         assert proc.poll() is None, ''.join(lines)
         positions, quats, stamps = straight_track(70.0, step=1.0)
         for end in range(10, 71, 10):

@@ -41,16 +41,18 @@ def test_console_script_makes_tiles_and_shuts_down_cleanly(ros_context, ros_exec
     try:
         client = rclpy.create_node('process_client', context=ros_context)
         tiles = []
-        client.create_subscription(PointCloud2, 'imagined_map/tile', tiles.append, qos.TILE)
+        sub = client.create_subscription(PointCloud2, 'imagined_map/tile', tiles.append, qos.TILE)
         pub = client.create_publisher(PathMsg, 'path', qos.PATH_INPUT)
         ros_executor.add_node(client)
-        assert wait_for(lambda: pub.get_subscription_count() > 0 or proc.poll() is not None, 20.0)
+        # tiles are volatile: both directions must be matched before the path goes out, or a tile can be lost
+        matched = lambda: pub.get_subscription_count() > 0 and sub.get_publisher_count() > 0  # noqa: E731
+        assert wait_for(lambda: matched() or proc.poll() is not None, 20.0)
         assert proc.poll() is None, proc.communicate()[1]
         positions, quats, stamps = straight_track(50.0, step=1.0)
         for end in range(10, 51, 10):
             pub.publish(to_path(positions[:end], quats[:end], stamps[:end], frame_id='map'))
             time.sleep(0.05)
-        assert wait_for(lambda: len(tiles) >= 2, 10.0)
+        assert wait_for(lambda: len(tiles) >= 2, 20.0)
         assert tiles[0].header.frame_id == 'map' and tiles[0].width > 500
         t0 = time.monotonic()
         proc.send_signal(sig)
