@@ -6,7 +6,7 @@ STAMP := $(VENV)/.gdm-installed
 PYTEST_ARGS ?=
 
 DATA ?= data
-.PHONY: setup lint demo test test-fast data train train-split benchmark benchmark-quick demo-bag clean-venv
+.PHONY: setup lint demo test test-fast data train benchmark benchmark-quick demo-bag clean-venv
 
 $(STAMP): requirements.txt setup.py setup.cfg package.xml scripts/imagine_node
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -55,19 +55,16 @@ data: setup  ## synthetic KITTI-360-layout root (every split: gdm_synth --help) 
 	$(VENV)/bin/gdm_synth $(DATA)/kitti360_synth --all
 	$(VENV)/bin/gdm_blocks $(DATA)/kitti360_synth --out $(DATA)/blocks
 
-train: setup  ## reproduce the shipped checkpoint from the training blocks (1000 iterations, one thread: bitwise)
-	$(VENV)/bin/gdm_train --blocks $(DATA)/blocks/2013_05_28_drive_0000_sync --config config/train.yaml \
-		--out gdm_ros/resources/gdm_default.pt --threads 1
-
 # Every drive of the training split (datasets/synth/world.py SPLITS['train']: the classic street and the styled
-# drives); expanded only when train-split runs.
-TRAIN_SPLIT_BLOCKS = $(shell $(PY) -c "from gdm_ros.datasets.synth.world import RECIPES, SPLITS; \
+# drives); expanded only when train runs.
+TRAIN_BLOCKS = $(shell $(PY) -c "from gdm_ros.datasets.synth.world import RECIPES, SPLITS; \
 	from gdm_ros.datasets.kitti360 import drive_name; \
 	print(' '.join('$(DATA)/blocks/' + drive_name(RECIPES[s].drive) for s in SPLITS['train']))")
-TRAIN_SPLIT_OUT ?= out/train_split.pt
+TRAIN_OUT ?= gdm_ros/resources/gdm_default.pt
 
-train-split: setup  ## train the shipped recipe on the whole training split (needs `make data`) -> $(TRAIN_SPLIT_OUT)
-	$(VENV)/bin/gdm_train --blocks $(TRAIN_SPLIT_BLOCKS) --config config/train.yaml --out $(TRAIN_SPLIT_OUT) --threads 1
+train: setup  ## reproduce the shipped checkpoint from the training split's blocks (needs `make data`; one thread: bitwise)
+	OMP_WAIT_POLICY=PASSIVE $(VENV)/bin/gdm_train --blocks $(TRAIN_BLOCKS) --config config/train.yaml \
+		--out $(TRAIN_OUT) --threads 1
 
 # The real KITTI odometry paths of the benchmark's last section: optional, skipped when the folder is absent.
 REAL ?= ../shared/data/real

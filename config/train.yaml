@@ -1,5 +1,8 @@
-# Training configuration of the shipped checkpoint gdm_ros/resources/gdm_default.pt (make train):
-#   gdm_train --blocks data/blocks/2013_05_28_drive_0000_sync --config config/train.yaml \
+# Training configuration of the shipped checkpoint gdm_ros/resources/gdm_default.pt (make train): the five drives of
+# the training split (SPLITS['train'] of gdm_ros/datasets/synth/world.py: the classic street 00 and the styled drives
+# train1-4, 15.3 km, one sensor profile), every setting chosen on the validation split (held-out styles and the
+# os1_64 profile; benchmarks/model/validate.py), never on a test drive:
+#   gdm_train --blocks data/blocks/2013_05_28_drive_00{00,06,07,08,09}_sync --config config/train.yaml \
 #       --out gdm_ros/resources/gdm_default.pt --threads 1
 # The defaults of gdm_ros/config.py are this recipe (test/test_config.py holds this file, GdmConfig() and the config
 # the checkpoint stores equal); the keys are listed here for their reasons.
@@ -37,8 +40,13 @@ model:
   # sampling.rate_power 0.75 was then chosen for this network.
   height_bands: [0.5, 3.0, 10.0]
   structure_latent: true
+  # Every group is told of the sparse returns on its side within 20 m ahead and behind (gdm_ros/stage2/conditioning.py:
+  # how far outward of the innermost return of each band it stands, the outermost road return, the tallest return,
+  # their number, and the density of structure and road returns at its own distance from the path). One network
+  # serves every mode: without returns the field is zero, as on the Mode 1 crops it is trained on.
+  return_reach: 20
 train:
-  iterations: 1000         # chosen on the validation maps: longer runs made worse maps (see RESULT below)
+  iterations: 2000         # over 15.3 km of five drives; see RESULT below
   ema_decay: 0.999         # the file's weights are the moving average (the trained ones are in its resume state)
   batch_blocks: 4          # crops of one block each, each at its own timestep
   crop_length: 40          # stations (m of path) per crop
@@ -55,12 +63,31 @@ train:
   # (benchmarks/model/README.md, last section).
   loss_weighting: preconditioned
   sparse_per_block: 50     # as the benchmark samples Mode 3 returns (50 per 150 m block)
+  sparse_count_max: 4.0    # each draw takes 1 .. 200 returns: fewer or more than at inference degrade or help gracefully
   width_variants: 4
   mode1_fraction: 0.2
   max_seconds: 5000.0      # guard for the shared 2-core machine
   seed: 0
   log_every: 100
   checkpoint_every: 250
+# RESULT (issue 26): 2000 iterations over the training split in 350 s (1 thread, the other core busy), final loss
+# -3.83, noise MSE 0.149. On the whole validation split (71 blocks, 10.7 km, Mode 3 over sparse draws 0 1 2; means over
+# blocks; benchmarks/model/validate.py), against the checkpoint it replaces (1000 iterations on drive 0000 alone, no
+# return field, sampling.rate_power 0.75, no outlier filter); ground truth in brackets:
+#                 CD [m]  IoU 6/2 [%]   road at path  > 3 m    height W1  lateral W1  towers   isolated  Mode 3/1
+#   Mode 3 new    3.24    37.8 / 26.3   64.7 (54.9)   38.6 (46.5)  1.43   3.97        1.10 (0.58)  0.00 (0.08)  0.80
+#   Mode 3 old    3.41    34.6 / 23.6   70.5          38.9         1.72   4.76        1.71         1.53         0.86
+#   Mode 1 new    4.05    31.0 / 21.5   64.1          44.2         1.71   6.82        2.07         0.00
+#   Mode 1 old    3.97    30.5 / 21.8   69.1          42.2         1.68   6.69        1.33         1.01
+# How it was chosen (every 2nd validation block, 3 draws): the shipped recipe trained on the whole split instead of
+# drive 0000 was no better (Mode 3 CD 3.49 vs 3.44 m, lateral W1 5.16 vs 4.96 m); the return field with the innermost /
+# outermost returns, heights and counts (no densities) gave 3.34 m / 4.09 m after 1000 of 3000 iterations; adding the
+# two densities 3.26 m / 3.88 m at 1000 and 3.22 m / 4.26 m at 2000 iterations; sampling.rate_power 1.0 then moved the
+# share above 3 m from 33.5 to 38.1 % (ground truth 45 %) and height W1 from 1.60 to 1.40 m for +0.04 m of CD, and was
+# kept. sampling.isolated_radius 2 m alone, on the old checkpoint: isolated 1.53 -> 0.01 %, IoU 6 m 33.9 -> 36.0 %,
+# CD 3.44 -> 3.42 m. Mode 1 is about as before in CD (+0.08 m) with more towers: the field is zero there.
+# The run was not repeated to check that it is bitwise reproducible.
+# Earlier recipes (drive 0000 only, no return field):
 # RESULT with the cell prior (issue 13, session 5): 1000 iterations in 1450 s (1 thread, machine shared with four
 # other engineers), final loss -3.48 (diffusion + prior; the Poisson term leaves out log n!, hence negative), noise
 # MSE 0.186. Mode 3, DDIM-10, sampling.rate_power 0.75, mean of val/val2 (tune_sampler.py --checkpoint OLD

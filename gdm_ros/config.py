@@ -74,10 +74,13 @@ class SamplingConfig:
                                       '(gdm_ros/stage2/denoising.py: measured better on the validation drive)')
     free_driven_volume: bool = _f(True, doc='keep the volume the vehicle swept free: clean-point estimates inside it '
                                             'are put on the road at every step (gdm_ros/stage1/free_space.py)')
-    rate_power: float = _f(0.75, lo=0.0, hi=4.0,
+    rate_power: float = _f(1.0, lo=0.0, hi=4.0,
                            doc="with a checkpoint that has a cell prior (model.height_bands): share each station's "
                                "points among its cells in proportion to the prior's rates to this power; 0: evenly, "
-                               'as without a prior; 0.75 chosen on val/val2 (benchmarks/model/README.md)')
+                               'as without a prior; 1.0 chosen on the validation split (config/train.yaml)')
+    isolated_radius: float = _f(2.0, lo=0.0, hi=100.0,
+                                doc='[m] drop every generated point with no other point within this distance (a '
+                                    'radius outlier filter, per chunk; sparse returns are always kept); 0: off')
     clip_bands: bool = _f(True, doc='with a cell prior: keep every clean-point estimate inside the height band its '
                                     'point drew (gdm_ros/stage2/cell_prior.py)')
 
@@ -104,6 +107,9 @@ class ModelConfig:
     structure_latent: bool = _f(True, doc='the cell prior also decides per cell, drawn once, whether it holds any '
                                           'structure (a point above the first band edge) or only road; the band '
                                           'shares and point rate are then those of the drawn kind')
+    return_reach: int = _f(20, lo=0, hi=1000,
+                           doc='stations each way whose sparse returns every group is told of (the return field of '
+                               'gdm_ros/stage2/conditioning.py, needs height_bands); 0: no field')
     device: str = _f('cpu', doc="torch device, e.g. 'cpu' or 'cuda:0'")
     num_threads: int = _f(0, lo=0, hi=1024, doc='torch intra-op threads; 0 keeps torch default')
 
@@ -112,7 +118,7 @@ class ModelConfig:
 class TrainConfig:
     """Training of the denoiser."""
 
-    iterations: int = _f(1000, lo=1, hi=10_000_000)
+    iterations: int = _f(2000, lo=1, hi=10_000_000)
     batch_blocks: int = _f(4, lo=1, hi=1024, doc='crops (each at its own timestep) per optimiser step')
     crop_length: int = _f(40, lo=1, hi=100_000, doc='stations (metres of path) per training crop')
     learning_rate: float = _f(2e-3, lo=1e-8, hi=10.0)
@@ -122,6 +128,9 @@ class TrainConfig:
                              doc='uniform: the noise MSE of the paper; preconditioned: the MSE of the edm network '
                                  'output (needs model.preconditioning = edm; gdm_ros/stage2/network.py loss_weight)')
     sparse_per_block: int = _f(50, lo=1, hi=1_000_000, doc='Mode 3 returns sampled per block for the widths')
+    sparse_count_max: float = _f(4.0, lo=1.0, hi=100.0,
+                                 doc='each Mode 3 draw takes k returns, k uniform in 1 .. this x sparse_per_block '
+                                     '(fewer or more returns than at inference); 1: always sparse_per_block')
     width_variants: int = _f(4, lo=1, hi=1000, doc='Mode 3 corridors (sparse draws) prepared per block')
     mode1_fraction: float = _f(0.2, lo=0.0, hi=1.0, doc='share of crops on the fixed Mode 1 corridor')
     max_seconds: float = _f(5000.0, lo=0.0, hi=1e9, doc='stop after this wall time [s]; 0: no limit')

@@ -205,8 +205,8 @@ def test_sampler_reallocates_points_and_keeps_each_in_its_band():
     corridor = build_corridor(path, dataclasses.replace(cfg.corridor, mode=1, width=3.0, ground_offset=0.0), None,
                               np.random.default_rng(0))
     counts = np.full(len(corridor.centroids), 6)
-    points, _, group = denoise_groups(corridor, counts, oracle, SamplingConfig(free_driven_volume=False),
-                                      np.random.default_rng(0))
+    sampling = SamplingConfig(free_driven_volume=False, isolated_radius=0.0)
+    points, _, group = denoise_groups(corridor, counts, oracle, sampling, np.random.default_rng(0))
     per_group = np.bincount(group, minlength=len(counts))
     stations = corridor.cell[:, 0]
     np.testing.assert_array_equal(np.bincount(stations, per_group), np.bincount(stations, counts))
@@ -214,14 +214,15 @@ def test_sampler_reallocates_points_and_keeps_each_in_its_band():
         per_group[corridor.cell[:, 1] == corridor.cell[:, 1].min()].mean()
     z = points[:, 2] - (np.asarray(corridor.centroids)[group, 2] - np.asarray(corridor.height)[group])
     assert ((z <= 0.5 + 1e-5) | (z >= 3.0 - 1e-5)).all() and (z > 2.0).mean() == pytest.approx(0.5, abs=0.1)
-    even = denoise_groups(corridor, counts, oracle, SamplingConfig(free_driven_volume=False, rate_power=0.0),
+    even = denoise_groups(corridor, counts, oracle, SamplingConfig(free_driven_volume=False, rate_power=0.0,
+                                                                   isolated_radius=0.0),
                           np.random.default_rng(0))[2]
     np.testing.assert_array_equal(np.bincount(even, minlength=len(counts)), counts)
     # rate_power p shares by rate ** p: the outer/inner contrast grows with p
     contrast = []
     for power in (0.5, 1.0, 2.0):
-        made = denoise_groups(corridor, counts, oracle, SamplingConfig(free_driven_volume=False, rate_power=power),
-                              np.random.default_rng(0))[2]
+        sampling = SamplingConfig(free_driven_volume=False, isolated_radius=0.0, rate_power=power)
+        made = denoise_groups(corridor, counts, oracle, sampling, np.random.default_rng(0))[2]
         per = np.bincount(made, minlength=len(counts))
         col = corridor.cell[:, 1]
         contrast.append(per[col == col.max()].sum() / max(per[col == col.min()].sum(), 1))

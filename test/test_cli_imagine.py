@@ -110,12 +110,14 @@ def test_with_a_checkpoint(tmp_path, capsys):
     from gdm_ros.config import GdmConfig, ModelConfig
     from gdm_ros.stage2.network import build_model
     torch.manual_seed(0)
-    cfg = GdmConfig(model=ModelConfig(hidden=8, grid_channels=4, grid_layers=1, time_embed=8, height_bands=()))
+    cfg = GdmConfig(model=ModelConfig(hidden=8, grid_channels=4, grid_layers=1, time_embed=8, height_bands=(),
+                                      return_reach=0))
     ckpt = tmp_path / 'tiny.pt'
     save_checkpoint(ckpt, build_model(cfg.model, cfg.schedule), cfg, {'recipe': 'test'})
     np.save(tmp_path / 'p.npy', _positions(60))
+    (tmp_path / 'all.yaml').write_text('sampling:\n  isolated_radius: 0.0\n')  # an untrained net: count every point
     rc, stdout, err = _run(capsys, tmp_path / 'p.npy', '--checkpoint', ckpt, '--steps', 2, '--points-per-meter', 20,
-                           '--no-png', '-o', tmp_path / 'm.ply', '--quiet')
+                           '--config', tmp_path / 'all.yaml', '--no-png', '-o', tmp_path / 'm.ply', '--quiet')
     assert rc == 0, err
     pts, fields = read_ply(tmp_path / 'm.ply')
     assert abs(len(pts) - 20 * 60) < 0.05 * 20 * 60

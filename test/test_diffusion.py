@@ -21,7 +21,7 @@ from gdm_ros.stage1.paths import resample_path
 
 def _tiny_network(**fields):
     """An untrained network of the paper's kind (eps from x_t, no cell prior); the defaults are the shipped recipe's."""
-    return build_model(ModelConfig(preconditioning='none', height_bands=(), **fields))
+    return build_model(ModelConfig(preconditioning='none', height_bands=(), return_reach=0, **fields))
 
 
 def oracle_eps(sampler, x0: torch.Tensor, t: int, x_t: torch.Tensor) -> torch.Tensor:
@@ -252,7 +252,7 @@ class WildModel(ConstantTargetOracle):
 def test_height_clipping_bounds_only_the_height():
     corridor = _corridor()
     counts = np.full(len(corridor), 2)
-    cfg = SamplingConfig(steps=10, clip_heights=True, clip_vertical=(-1.0, 30.0))
+    cfg = SamplingConfig(steps=10, clip_heights=True, clip_vertical=(-1.0, 30.0), isolated_radius=0.0)
     pts, _, group = denoise_groups(corridor, counts, WildModel(), cfg, np.random.default_rng(0))
     d = pts - corridor.centroids[group]
     assert d[:, 2].min() >= -1.0 - 1e-4 and d[:, 2].max() <= 30.0 + 1e-4

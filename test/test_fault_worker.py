@@ -68,7 +68,7 @@ def _tiny_checkpoint(tmp_path):
 
     cfg = GdmConfig()
     cfg = cfg.replace(model=dataclasses.replace(cfg.model, hidden=8, grid_channels=4, grid_layers=1, time_embed=4,
-                                                height_bands=()))
+                                                height_bands=(), return_reach=0))
     return save_checkpoint(tmp_path / 'tiny.pt', build_model(cfg.model, cfg.schedule), cfg,
                            {'note': 'untrained, test only'})
 

@@ -22,7 +22,7 @@ def _s_curve(length=400.0):
 def _cfg(mode=1, tile=60.0, ppm=40.0, **imagine_kw):
     return GdmConfig(corridor=CorridorConfig(mode=mode),
                      imagine=ImagineConfig(chunk_length=tile, points_per_meter=ppm, **imagine_kw),
-                     sampling=SamplingConfig(steps=2))
+                     sampling=SamplingConfig(steps=2, isolated_radius=0.0))  # an untrained net: count every point
 
 
 @pytest.mark.parametrize('mode', [1, 2, 3])
@@ -111,7 +111,8 @@ def _tiny_model():
     from gdm_ros.stage2.network import build_model
     torch.manual_seed(0)
     return TrainedDenoiser(build_model(ModelConfig(hidden=8, grid_channels=4, grid_layers=1, time_embed=8,
-                                                   preconditioning='none', height_bands=())), ScheduleConfig())
+                                                   preconditioning='none', height_bands=(), return_reach=0)),
+                           ScheduleConfig())
 
 
 def test_a_bare_network_is_refused_and_should_stop_cancels():

@@ -270,7 +270,7 @@ def test_real_checkpoint_through_the_node(ros_context, ros_executor, tmp_path):
 
     cfg = GdmConfig()
     cfg = cfg.replace(model=dataclasses.replace(cfg.model, hidden=8, grid_channels=4, grid_layers=1, time_embed=4,
-                                                height_bands=()))
+                                                height_bands=(), return_reach=0))
     path = save_checkpoint(tmp_path / 'tiny.pt', build_model(cfg.model, cfg.schedule), cfg,
                            {'note': 'untrained, test only'})
     h = Harness(ros_context, ros_executor, model='checkpoint', checkpoint=str(path), points_per_meter=40.0,

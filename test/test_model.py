@@ -11,7 +11,8 @@ from gdm_ros.stage2.network import GroupBatch, build_model, count_parameters, ti
 def plain_config(**fields) -> ModelConfig:
     """The network of the paper (eps from x_t, no cell prior) unless ``fields`` say otherwise; the defaults are the
     shipped recipe's."""
-    return ModelConfig(**{'preconditioning': 'none', 'height_bands': (), 'structure_latent': False, **fields})
+    return ModelConfig(**{'preconditioning': 'none', 'height_bands': (), 'return_reach': 0, 'structure_latent': False,
+                          **fields})
 
 
 def grid_batch(rows: int = 30, cols: int = 7, per_group: int = 4, seed: int = 0, t: int = 500) -> GroupBatch:

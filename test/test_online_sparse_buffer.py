@@ -269,7 +269,8 @@ def test_a_dense_cloud_constrains_a_tile_instead_of_replacing_it():
 
     torch.manual_seed(0)
     model = TrainedDenoiser(build_model(ModelConfig(hidden=8, grid_channels=4, grid_layers=1, time_embed=8,
-                                                    preconditioning='none', height_bands=())), ScheduleConfig())
+                                                    preconditioning='none', height_bands=(), return_reach=0)),
+                            ScheduleConfig())
     session, track = _stop_session(per_cell=1)
     for stamp, points in _scans(track, 5, np.random.default_rng(5)):
         session.add_sparse('os', stamp, points, 'sparse_points')

@@ -41,8 +41,11 @@ def tiny_config(**train) -> GdmConfig:
          'ema_decay': 0.0, 'max_seconds': 0.0}
     t.update(train)
     return config_from_dict({'model': {'hidden': 16, 'grid_channels': 8, 'grid_layers': 2, 'preconditioning': 'none',
-                                       'height_bands': [], 'structure_latent': False},
-                             'corridor': {'width': 8.0, 'width_max': 10.0}, 'train': t})
+                                       'height_bands': [], 'return_reach': 0,
+                                       'structure_latent': False},
+                             'corridor': {'width': 8.0, 'width_max': 10.0}, 'train': t,
+                             # an untrained net leaves many points alone: tests of densities count them all
+                             'sampling': {'isolated_radius': 0.0}})
 
 
 @pytest.fixture

@@ -9,7 +9,7 @@ a cell twice, and the union of the chunks' centroids equals the corridor of the 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterator
 
 import numpy as np
@@ -37,6 +37,8 @@ class Chunk:
         corridor: its stage-1 corridor (stations indexed into the chunk's path with margin).
         rng: the chunk's random stream (for stage 2 or a baseline).
         known: (K, 3) sparse returns that fall in the chunk's cells (Mode 3), else (0, 3).
+        near: (R, 3) every sparse return near the chunk's path, margin included (Mode 3), else (0, 3): what the
+            network's return field (:mod:`gdm_ros.stage2.conditioning`) summarises.
         driven: (D, 3) world road points under every pass of the drive near the chunk (the driven volume's floor,
             :func:`gdm_ros.stage1.driven_road.road_under`).
     """
@@ -47,6 +49,7 @@ class Chunk:
     rng: np.random.Generator
     known: np.ndarray
     driven: np.ndarray
+    near: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
 
 #: peak memory of stage 2 per generated point of a chunk [bytes]: the float32 sampler state (x, eps, two x0
@@ -158,7 +161,7 @@ def iter_chunks(positions: np.ndarray, sparse: np.ndarray | None, config: GdmCon
         known = near[np.isin(cell_keys(near, ccfg.spacing), corridor.keys)] if use_sparse else near
         station = int(round(a / ccfg.spacing))
         rng = np.random.default_rng([seed, _STREAM_CHUNK, station])
-        yield Chunk(index=index, s_range=(a, b), corridor=corridor, rng=rng, known=known, driven=road)
+        yield Chunk(index=index, s_range=(a, b), corridor=corridor, rng=rng, known=known, driven=road, near=near)
 
 
 def count_chunks(positions: np.ndarray, config: GdmConfig, s_range: tuple[float, float] | None = None) -> int:

@@ -102,6 +102,7 @@ def imagine_chunks(positions: np.ndarray, sparse: np.ndarray | None, config: Gdm
                 counts = points_per_group(corridor, config.imagine.points_per_meter)
                 known = chunk.known if known_on and len(chunk.known) else None
                 points, conf, group = denoise_groups(corridor, counts, model, config.sampling, chunk.rng, known=known,
+                                                     returns=chunk.near,
                                                      vehicle=config.vehicle, driven_road=chunk.driven,
                                                      should_stop=should_stop, progress=progress and total == 1)
             else:

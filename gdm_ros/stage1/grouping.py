@@ -140,7 +140,8 @@ class TrainingGroups:
         cell: (G, 2) int64 corridor cell (station, lateral index) of each group.
         origin: (G, 3) float64 world origin of each group's frame (:func:`corridor_origins`).
         mean: (G, 3) float64 world group mean (paper eq. 5).
-        features: (G, NUM_GROUP_FEATURES) float32 from :func:`group_features`.
+        features: (G, F) float32 network features (:func:`group_features`, and the return field where the
+            network has one).
         counts: (G,) int64 points per group (all >= 1).
     """
 
@@ -156,12 +157,14 @@ class TrainingGroups:
         return len(self.cell)
 
 
-def group_block(points: np.ndarray, corridor: 'Corridor') -> TrainingGroups:
+def group_block(points: np.ndarray, corridor: 'Corridor', features: np.ndarray | None = None) -> TrainingGroups:
     """Partition world points into the groups of ``corridor`` (see the module docstring).
 
     Args:
         points: (N, 3) world points of the ground-truth block.
         corridor: stage 1 run on the block path.
+        features: (C, F) per-centroid network features (a network told of the sparse returns,
+            :func:`gdm_ros.stage2.conditioning.network_features`); None: :func:`corridor_features`.
 
     Returns:
         The non-empty groups; G = 0 when no point falls inside the corridor.
@@ -183,7 +186,8 @@ def group_block(points: np.ndarray, corridor: 'Corridor') -> TrainingGroups:
     frames = station_frames(corridor.path, cell[:, 0])
     local = np.einsum('nji,nj->ni', frames[group], pts - origin[group])
     return TrainingGroups(local=local, group=group, cell=cell, origin=origin, mean=mean,
-                          features=corridor_features(corridor)[used], counts=counts)
+                          features=(corridor_features(corridor) if features is None else features)[used],
+                          counts=counts)
 
 
 def mean_frame_oracle_shift(groups: TrainingGroups) -> float:

@@ -139,7 +139,7 @@ class PriorCells:
 
 
 def prior_cells(points: np.ndarray, corridor: 'Corridor', sparse: np.ndarray | None,
-                edges: Sequence[float]) -> PriorCells:
+                edges: Sequence[float], features: np.ndarray | None = None) -> PriorCells:
     """The :class:`PriorCells` of a ground-truth block on one of its corridors.
 
     Args:
@@ -147,6 +147,7 @@ def prior_cells(points: np.ndarray, corridor: 'Corridor', sparse: np.ndarray | N
         corridor: stage 1 on the block path.
         sparse: (S, 3) the sparse returns that made its Mode 3 widths (as the sampler sees them), or None.
         edges: the band edges.
+        features: (C, F) the network's per-cell features; None: :func:`corridor_features`.
     """
     num_cells, num_bands = len(corridor.centroids), len(edges) + 1
     origins = corridor_origins(corridor)
@@ -160,7 +161,9 @@ def prior_cells(points: np.ndarray, corridor: 'Corridor', sparse: np.ndarray | N
     if sparse is not None and len(sparse):
         known = assign_to_groups(sparse, corridor)
         hints = sparse_hints(known, np.asarray(sparse)[:, 2] - origins[np.maximum(known, 0), 2], num_cells, edges)
-    return PriorCells(cell=np.asarray(corridor.cell, dtype=np.int64), features=corridor_features(corridor),
+    if features is None:
+        features = corridor_features(corridor)
+    return PriorCells(cell=np.asarray(corridor.cell, dtype=np.int64), features=features,
                       hints=hints, class_counts=counts)
 
 

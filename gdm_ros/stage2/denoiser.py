@@ -18,14 +18,19 @@ point on a drawn band.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
+import numpy as np
 import torch
 
 from gdm_ros.stage2.cell_prior import CellEstimate, PriorBatch
 from gdm_ros.config import ScheduleConfig
 from gdm_ros.errors import GdmError
+from gdm_ros.stage2.conditioning import network_features
 from gdm_ros.stage2.network import GroupBatch, GroupDenoiser
+
+if TYPE_CHECKING:  # pragma: no cover
+    from gdm_ros.stage1.corridor import Corridor
 
 
 @runtime_checkable
@@ -111,3 +116,9 @@ class TrainedDenoiser:
         if self.network.prior is None:
             raise GdmError('this network has no cell prior (model.height_bands is empty)')
         return CellEstimate.from_output(self.network.prior(batch))
+
+    def group_features(self, corridor: 'Corridor', returns: np.ndarray | None) -> np.ndarray:
+        """The network's per-group inputs: the corridor features and what it is told of the sparse returns
+        (:func:`gdm_ros.stage2.conditioning.network_features`). Optional for other denoisers: without it the
+        sampler gives them the corridor features."""
+        return network_features(corridor, returns, self.network.cfg)

@@ -51,7 +51,7 @@ from gdm_ros.stage2.cell_prior import CellPrior, PriorBatch, gather, scatter_mea
 from gdm_ros.config import ModelConfig, ScheduleConfig
 from gdm_ros.stage2.schedulers import NoiseSchedule
 from gdm_ros.errors import ConfigError, GdmError
-from gdm_ros.stage1.grouping import NUM_GROUP_FEATURES
+from gdm_ros.stage2.conditioning import num_features
 
 
 @dataclass
@@ -134,19 +134,22 @@ class GroupDenoiser(nn.Module):
                                  persistent=False)
             self.register_buffer('data_std', torch.tensor(cfg.data_std, dtype=torch.float64), persistent=False)
         h, c, e = cfg.hidden, cfg.grid_channels, cfg.time_embed
+        if cfg.return_reach > 0 and not cfg.height_bands:
+            raise ConfigError('model.return_reach', 'the return field needs model.height_bands')
+        nf = num_features(cfg)
         self.num_bands = len(cfg.height_bands) + 1 if cfg.height_bands else 0
         self.time_mlp = nn.Sequential(nn.Linear(e, e), nn.SiLU(), nn.Linear(e, e))
         self.point_in = nn.Linear(3 + self.num_bands, h)
-        self.group_bias = nn.Linear(NUM_GROUP_FEATURES + e, h)
+        self.group_bias = nn.Linear(nf + e, h)
         self.point_hidden = nn.Linear(h, h)
-        self.pool = nn.Linear(2 * h + NUM_GROUP_FEATURES, c)
+        self.pool = nn.Linear(2 * h + nf, c)
         self.dilations = [2 ** (k % 4) for k in range(cfg.grid_layers)]
         self.blocks = nn.ModuleList(_GridBlock(c, e, d) for d in self.dilations)
         self.context = nn.Linear(c, h)
         self.head = nn.Linear(h, h)
         self.out = nn.Linear(h, 3)
         # registered last, so the parameters (and their initial values) of a network without it are unchanged
-        self.prior = CellPrior(NUM_GROUP_FEATURES, self.num_bands, cfg.prior_channels, cfg.prior_layers,
+        self.prior = CellPrior(nf, self.num_bands, cfg.prior_channels, cfg.prior_layers,
                                cfg.structure_latent) if self.num_bands else None
 
     @property

@@ -56,6 +56,10 @@ class LoadedModel:
         return TrainedDenoiser(trained, self.model.schedule)
 
 
+#: Model keys added after checkpoints without them were written, with the value those networks have.
+_BEFORE_THEIR_KEY = {'return_reach': 0}
+
+
 def default_checkpoint_path() -> Path:
     """The checkpoint shipped with the package (``gdm_ros/resources/gdm_default.pt``)."""
     return Path(__file__).resolve().parents[1] / 'resources' / 'gdm_default.pt'
@@ -124,8 +128,13 @@ def load_checkpoint(path: str | Path | None = None, device: str = 'cpu', num_thr
     for key in ('config', 'state_dict', 'meta'):
         if key not in payload:
             raise CheckpointError(f'{path}: checkpoint has no {key!r} entry')
+    stored = payload['config']
+    if isinstance(stored, dict) and isinstance(stored.get('model'), dict):
+        # the keys a network gained after a file was written must take the value that network had, not today's
+        # default; the loop's training section is history, not a network, so its new keys take the defaults
+        stored = {**stored, 'model': {**_BEFORE_THEIR_KEY, **stored['model']}}
     try:
-        config = config_from_dict(payload['config'])
+        config = config_from_dict(stored)
     except ConfigError as exc:
         raise CheckpointError(f'{path}: invalid config in checkpoint: {exc}') from exc
     config = config.replace(model=dataclasses.replace(config.model, device=device, num_threads=num_threads))

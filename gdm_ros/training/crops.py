@@ -26,6 +26,7 @@ from gdm_ros.stage1.corridor import build_corridor
 from gdm_ros.stage1.grouping import TrainingGroups, group_block
 from gdm_ros.stage1.paths import resample_path
 from gdm_ros.stage2.cell_prior import PriorCells, band_labels, prior_cells, prior_crops
+from gdm_ros.stage2.conditioning import network_features
 from gdm_ros.stage2.network import GroupBatch
 from gdm_ros.stage2.schedulers import NoiseSchedule
 
@@ -68,15 +69,17 @@ class TrainingData:
             path = resample_path(block.path, spacing=cfg.corridor.spacing)
             ccfg = dataclasses.replace(cfg.corridor, ground_offset=float(block.ground_offset))
             corridor = build_corridor(path, dataclasses.replace(ccfg, mode=1), None, rng)
-            m1 = self.groups(block.points, corridor, ccfg)
-            priors = [self._prior(m1, block.points, corridor, None)]
+            features = network_features(corridor, None, cfg.model)
+            m1 = self.groups(block.points, corridor, ccfg, features)
+            priors = [self._prior(m1, block.points, corridor, None, features)]
             variants = []
             for _ in range(cfg.train.width_variants):
-                k = min(cfg.train.sparse_per_block, len(block.points))
+                k = min(self._sparse_count(rng), len(block.points))
                 sparse = block.points[rng.choice(len(block.points), size=k, replace=False)]
                 corridor = build_corridor(path, dataclasses.replace(ccfg, mode=3), sparse, rng)
-                variants.append(self.groups(block.points, corridor, ccfg))
-                priors.append(self._prior(variants[-1], block.points, corridor, sparse))
+                features = network_features(corridor, sparse, cfg.model)
+                variants.append(self.groups(block.points, corridor, ccfg, features))
+                priors.append(self._prior(variants[-1], block.points, corridor, sparse, features))
             if len(m1) == 0 and all(len(v) == 0 for v in variants):
                 continue
             self.prior.update(p for p in priors if p is not None)
@@ -86,14 +89,23 @@ class TrainingData:
         if not self.mode1:
             raise GdmError('no training block has points inside its corridor')
 
-    def _prior(self, groups: TrainingGroups, points: np.ndarray, corridor,
-               sparse: np.ndarray | None) -> tuple[int, PriorCells] | None:
-        """The cell-prior entry of one corridor (None without height bands)."""
-        return (id(groups), prior_cells(points, corridor, sparse, self.edges)) if self.edges else None
+    def _sparse_count(self, rng: np.random.Generator) -> int:
+        """Returns in one Mode 3 draw: ``train.sparse_per_block``, or uniform in 1 .. ``train.sparse_count_max``
+        times that (no draw from ``rng`` in the first case, so older recipes keep their random streams)."""
+        tc = self.cfg.train
+        if tc.sparse_count_max <= 1.0:
+            return tc.sparse_per_block
+        return int(rng.integers(1, int(round(tc.sparse_count_max * tc.sparse_per_block)) + 1))
 
-    def groups(self, points: np.ndarray, corridor, ccfg) -> TrainingGroups:
-        """The training groups of one block on one corridor (subclasses change the grouping only)."""
-        return group_block(points, corridor)
+    def _prior(self, groups: TrainingGroups, points: np.ndarray, corridor, sparse: np.ndarray | None,
+               features: np.ndarray) -> tuple[int, PriorCells] | None:
+        """The cell-prior entry of one corridor (None without height bands)."""
+        return (id(groups), prior_cells(points, corridor, sparse, self.edges, features)) if self.edges else None
+
+    def groups(self, points: np.ndarray, corridor, ccfg, features: np.ndarray) -> TrainingGroups:
+        """The training groups of one block on one corridor, with the network's per-centroid ``features``
+        (subclasses change the grouping only)."""
+        return group_block(points, corridor, features)
 
     def __len__(self) -> int:
         return len(self.mode1)

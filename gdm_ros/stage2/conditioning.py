@@ -1,0 +1,158 @@
+"""What the network is told of the sparse returns around each group: the return field (``model.return_reach``).
+
+Why: a return was used only where it fell (a hard point, the corridor width, and a one-cell hint of its band for
+the cell prior). Fifty returns per 150 m touch about 1 % of the corridor cells, so everything else was drawn from
+the training street's habits: on a street laid out otherwise, structure stood where the training street had it.
+The field gives *every* cell a summary of the returns on its own side of the path within ``reach`` stations
+ahead and behind, in the terms a street is laid out in (LiDiff conditions its diffusion on the scan in the same
+spirit; here, on a CPU budget, through a few numbers per cell):
+
+* per structure band k (the cell prior's bands above the first edge): how far the cell stands outward of the
+  innermost return of that band, ``(|l_cell| - min |l_return|) / 10 m`` (negative: nearer the path than any
+  such return), and whether there is one;
+* for the road band: how far the cell stands outward of the outermost road return, and whether there is one;
+* the height of the tallest return / 10 m, and the number of returns / 10;
+* how many structure returns and how many road returns stand at the cell's own distance from the path (a
+  Gaussian of 1.5 m in lateral distance, summed over the returns within reach): the returns are a sample of what
+  the sensor saw, so where they cluster the map holds its points, and the rate of every cell can follow them.
+
+The same function makes the field at training (from the sparse draw of each corridor variant) and at inference
+(from the returns near the chunk, earlier tiles' included), so the network sees the distribution it will meet.
+No returns (Mode 1 and 2) give all zeros, which the network is trained on too.
+"""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Sequence
+
+import numpy as np
+from scipy.ndimage import gaussian_filter1d, maximum_filter1d, minimum_filter1d, uniform_filter1d
+
+from gdm_ros.stage1.grouping import NUM_GROUP_FEATURES, corridor_features, corridor_origins, path_coordinates
+
+if TYPE_CHECKING:  # pragma: no cover
+    from gdm_ros.config import ModelConfig
+    from gdm_ros.stage1.corridor import Corridor
+
+_SCALE = 10.0   # [m] lateral and height scale of the field
+_CLIP = 3.0     # field values are clipped to +-3 (30 m)
+_ALONG = 1.5    # a return farther than this along its station's tangent lies beyond the path's ends: left out
+_SIGMA = 1.5    # [m] lateral spread of a return's density
+_BIN = 0.25     # [m] grid of distances from the path the density is summed on
+#: The most returns per metre of path the field summarises; more (a full-rate LiDAR on the sparse topic) are thinned
+#: evenly to it. Twice the most the shipped recipe trains on (train.sparse_count_max x sparse_per_block = 200 per
+#: 150 m block), so training never thins, and the node's LiDAR keeps the field's counts and densities in the range the
+#: network learnt.
+MOST_PER_METRE = 400.0 / 150.0
+
+
+def field_channels(edges: Sequence[float]) -> int:
+    """Channels of the field for band edges ``edges``: 2 per structure band, 2 for the road, height, count and
+    the two densities."""
+    return 2 * len(edges) + 6
+
+
+def num_features(cfg: 'ModelConfig') -> int:
+    """Per-group input features of a network built from ``cfg``."""
+    return NUM_GROUP_FEATURES + (field_channels(cfg.height_bands) if cfg.return_reach > 0 else 0)
+
+
+def network_features(corridor: 'Corridor', returns: np.ndarray | None, cfg: 'ModelConfig') -> np.ndarray:
+    """(G, :func:`num_features`) float32: the group features and, with ``cfg.return_reach`` > 0, the field."""
+    features = corridor_features(corridor)
+    if cfg.return_reach <= 0:
+        return features
+    field = return_field(corridor, returns, cfg.height_bands, cfg.return_reach)
+    return np.concatenate([features, field], axis=1)
+
+
+def return_field(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequence[float],
+                 reach: int) -> np.ndarray:
+    """(G, :func:`field_channels`) float32 field of every corridor cell (module docstring).
+
+    Args:
+        corridor: stage 1 of the path.
+        returns: (S, 3) world sparse returns near it, or None.
+        edges: the height band edges above the road [m] (``model.height_bands``).
+        reach: stations each way whose returns a cell's field summarises.
+    """
+    num_cells = len(corridor.centroids)
+    field = np.zeros((num_cells, field_channels(edges)), dtype=np.float32)
+    pts = np.zeros((0, 3)) if returns is None else np.asarray(returns, dtype=np.float64).reshape(-1, 3)
+    if num_cells == 0 or len(pts) == 0:
+        return field
+    stations = len(corridor.path.points)
+    most = int(np.ceil(MOST_PER_METRE * stations * corridor.spacing))
+    if len(pts) > most:
+        pts = pts[np.linspace(0, len(pts) - 1, most).astype(np.int64)]
+    coords = path_coordinates(pts, corridor.path)
+    keep = np.abs(coords.along) <= _ALONG
+    if not keep.any():
+        return field
+    station, lateral = coords.station[keep], coords.lateral[keep]
+    height = pts[keep, 2] - _road_heights(corridor)[station]
+    band = np.searchsorted(np.asarray(edges, dtype=np.float64), height, side='right')
+    cell_station = np.asarray(corridor.cell[:, 0], dtype=np.int64)
+    cell_lateral = np.asarray(corridor.lateral, dtype=np.float64)
+    size = 2 * reach + 1
+    for side in (1.0, -1.0):
+        mine = cell_lateral * side > 0 if side > 0 else cell_lateral * side >= 0  # the path's own cells count as right
+        on_side = lateral * side > 0 if side > 0 else lateral * side >= 0
+        if not mine.any():
+            continue
+        rows, dist = cell_station[mine], np.abs(cell_lateral[mine])
+        out = np.zeros((len(rows), field.shape[1]), dtype=np.float64)
+        for k in range(1, len(edges) + 1):
+            sel = on_side & (band == k)
+            inner = np.full(stations, np.inf)
+            np.minimum.at(inner, station[sel], np.abs(lateral[sel]))
+            inner = minimum_filter1d(inner, size, mode='constant', cval=np.inf)[rows]
+            found = np.isfinite(inner)
+            out[:, 2 * (k - 1)] = np.where(found, (dist - np.where(found, inner, 0.0)) / _SCALE, 0.0)
+            out[:, 2 * (k - 1) + 1] = found
+        road = on_side & (band == 0)
+        outer = np.full(stations, -np.inf)
+        np.maximum.at(outer, station[road], np.abs(lateral[road]))
+        outer = maximum_filter1d(outer, size, mode='constant', cval=-np.inf)[rows]
+        found = np.isfinite(outer)
+        j = 2 * len(edges)
+        out[:, j] = np.where(found, (dist - np.where(found, outer, 0.0)) / _SCALE, 0.0)
+        out[:, j + 1] = found
+        tall = np.full(stations, -np.inf)
+        np.maximum.at(tall, station[on_side], height[on_side])
+        tall = maximum_filter1d(tall, size, mode='constant', cval=-np.inf)[rows]
+        out[:, j + 2] = np.where(np.isfinite(tall), np.maximum(tall, 0.0) / _SCALE, 0.0)
+        count = np.bincount(station[on_side], minlength=stations).astype(np.float64)
+        out[:, j + 3] = uniform_filter1d(count, size, mode='constant', cval=0.0)[rows] * size / _SCALE
+        for c, sel in ((j + 4, on_side & (band > 0)), (j + 5, on_side & (band == 0))):
+            out[:, c] = _density(rows, dist, station[sel], np.abs(lateral[sel]), reach, stations)
+        field[mine] = np.clip(out, -_CLIP, _CLIP).astype(np.float32)
+    return field
+
+
+def _density(rows: np.ndarray, dist: np.ndarray, station: np.ndarray, lateral: np.ndarray, reach: int,
+             stations: int) -> np.ndarray:
+    """(C,) sum over the returns within ``reach`` stations of a cell of a Gaussian in the difference of their
+    distances from the path, on a 0.25 m grid of distances (its cost does not grow with the number of returns: a
+    full-rate LiDAR gives thousands per tile)."""
+    if len(station) == 0:
+        return np.zeros(len(rows))
+    sigma = _SIGMA / _BIN
+    size = int(np.ceil(max(float(dist.max()), float(lateral.max())) / _BIN + 4 * sigma)) + 2
+    hist = np.zeros((stations, size))
+    np.add.at(hist, (station, np.minimum(np.round(lateral / _BIN).astype(np.int64), size - 1)), 1.0)
+    window = 2 * reach + 1
+    hist = uniform_filter1d(hist, window, axis=0, mode='constant', cval=0.0) * window
+    # the filter's kernel sums to 1; a sum of unit-height Gaussians is sigma * sqrt(2 pi) times that
+    hist = gaussian_filter1d(hist, sigma, axis=1, mode='constant', cval=0.0, truncate=4.0) * sigma * np.sqrt(2 * np.pi)
+    return hist[rows, np.minimum(np.round(dist / _BIN).astype(np.int64), size - 1)] / 2.0
+
+
+def _road_heights(corridor: 'Corridor') -> np.ndarray:
+    """(M,) road height at every station of the corridor's path: its cells' anchors, interpolated where a
+    station holds none."""
+    stations = len(corridor.path.points)
+    origins = corridor_origins(corridor)
+    z = np.full(stations, np.nan)
+    z[corridor.cell[:, 0]] = origins[:, 2]  # every cell of a station has the station's road height
+    known = np.flatnonzero(np.isfinite(z))
+    return np.interp(np.arange(stations), known, z[known])

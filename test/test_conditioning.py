@@ -1,0 +1,118 @@
+"""The return field (model.return_reach): closed-form values on a straight street, and one network through training
+and sampling with it."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from gdm_ros.config import CorridorConfig, ModelConfig, config_from_dict
+from gdm_ros.errors import ConfigError
+from gdm_ros.pipeline.imagine import imagine
+from gdm_ros.stage1.corridor import build_corridor
+from gdm_ros.stage1.grouping import NUM_GROUP_FEATURES
+from gdm_ros.stage1.paths import resample_path
+from gdm_ros.stage2.conditioning import (MOST_PER_METRE, field_channels, network_features, num_features,
+                                         return_field)
+from gdm_ros.stage2.network import build_model
+from gdm_ros.training.checkpoints import load_checkpoint
+from gdm_ros.training.crops import TrainingData
+from gdm_ros.training.loop import train
+
+from test_training import synth_block
+
+EDGES = (0.5, 3.0, 10.0)
+ROAD_Z = 0.3    # the road lies 1.7 m under the poses at z = 2.0
+
+
+def _street(length: float = 80.0, width: float = 20.0):
+    k = int(length) + 1
+    path = resample_path(np.stack([np.arange(k, dtype=float), np.zeros(k), np.full(k, ROAD_Z + 1.7)], 1))
+    return build_corridor(path, CorridorConfig(mode=1, width=width, ground_offset=1.7), None,
+                          np.random.default_rng(0))
+
+
+def _cell(corridor, station: int, lateral: float) -> int:
+    hit = np.flatnonzero((corridor.cell[:, 0] == station) & np.isclose(corridor.lateral, lateral))
+    assert len(hit) == 1
+    return int(hit[0])
+
+
+def test_a_wall_return_tells_cells_on_its_side_how_far_outward_it_stands():
+    corridor = _street()
+    wall = [30.0, 12.0, ROAD_Z + 5.0]     # 12 m left, 5 m up: band 2 (3-10 m)
+    road = [30.0, -4.0, ROAD_Z + 0.1]     # 4 m right, on the road: band 0
+    field = return_field(corridor, np.array([wall, road]), EDGES, reach=20)
+    assert field.shape == (len(corridor.centroids), field_channels(EDGES)) == (len(corridor.centroids), 12)
+    left = field[_cell(corridor, 30, 6.0)]
+    # per structure band (0.5-3, 3-10, > 10): (|l| - innermost |l|) / 10 and found; road: the same of the outermost
+    np.testing.assert_allclose(left[:6], [0, 0, (6 - 12) / 10, 1, 0, 0], atol=1e-6)
+    # no road return left; 5 m tall; 1 return; its density 6 m outward (sigma 1.5 m: 4 sigma), none of the road
+    np.testing.assert_allclose(left[6:], [0, 0, 0.5, 0.1, np.exp(-8.0) / 2, 0], atol=1e-4)
+    np.testing.assert_allclose(field[_cell(corridor, 30, 12.0)][10], 0.5, atol=1e-4)     # at the wall itself
+    right = field[_cell(corridor, 30, -8.0)]
+    road_density = np.exp(-0.5 * (4 / 1.5) ** 2) / 2
+    np.testing.assert_allclose(right, [0, 0, 0, 0, 0, 0, (8 - 4) / 10, 1, 0.01, 0.1, 0, road_density], atol=1e-4)
+    # 20 stations away it still counts, 21 away it does not
+    assert field[_cell(corridor, 50, 6.0)][3] == 1.0
+    np.testing.assert_array_equal(field[_cell(corridor, 51, 6.0)], np.zeros(12))
+
+
+def test_no_returns_give_a_zero_field_and_reach_zero_gives_no_field():
+    corridor = _street(30.0)
+    assert not return_field(corridor, None, EDGES, 20).any()
+    assert not return_field(corridor, np.zeros((0, 3)), EDGES, 20).any()
+    beyond = np.array([[60.0, 2.0, 1.0]])   # past the path's end: belongs to no station
+    assert not return_field(corridor, beyond, EDGES, 20).any()
+    told = ModelConfig()
+    assert told.return_reach == 20 and num_features(told) == NUM_GROUP_FEATURES + 12
+    assert network_features(corridor, beyond, told).shape[1] == NUM_GROUP_FEATURES + 12
+    plain = dataclasses.replace(told, return_reach=0)
+    assert num_features(plain) == NUM_GROUP_FEATURES
+    assert network_features(corridor, beyond, plain).shape[1] == NUM_GROUP_FEATURES
+
+
+def test_the_field_needs_height_bands():
+    with pytest.raises(ConfigError, match='return_reach'):
+        build_model(ModelConfig(return_reach=20, height_bands=(), preconditioning='none'))
+
+
+def test_a_network_told_of_the_returns_trains_saves_and_samples(tmp_path):
+    torch.set_num_threads(1)
+    cfg = config_from_dict({
+        'model': {'hidden': 16, 'grid_channels': 8, 'grid_layers': 2, 'prior_channels': 8, 'prior_layers': 1,
+                  'height_bands': [0.5, 3.0], 'return_reach': 10},
+        'corridor': {'width': 8.0, 'width_max': 10.0},
+        'train': {'iterations': 4, 'checkpoint_every': 4, 'batch_blocks': 2, 'crop_length': 8, 'width_variants': 3,
+                  'sparse_per_block': 20, 'sparse_count_max': 4.0, 'ema_decay': 0.0, 'max_seconds': 0.0}})
+    data = TrainingData([synth_block(0)], cfg)
+    width = num_features(cfg.model)
+    assert {g.features.shape[1] for v in data.mode3 for g in v} == {width}
+    assert {c.features.shape[1] for c in data.prior.values()} == {width}
+    # Mode 1 groups have a zero field, Mode 3 groups one that knows of their draw
+    assert not data.mode1[0].features[:, NUM_GROUP_FEATURES:].any()
+    assert all(g.features[:, NUM_GROUP_FEATURES:].any() for v in data.mode3 for g in v)
+    train(cfg, data, tmp_path / 'r.pt', progress=False, log=lambda _: None)
+    loaded = load_checkpoint(tmp_path / 'r.pt')
+    assert loaded.config.model.return_reach == 10
+    path = np.stack([np.arange(20.0), np.zeros(20), np.full(20, 1.7)], 1)
+    sparse = np.array([[5.0, 4.0, 4.0], [12.0, -3.5, 1.0], [15.0, 2.0, 0.0]])
+    mode3 = cfg.replace(corridor=dataclasses.replace(cfg.corridor, ground_offset=1.7, mode=3))
+    made = imagine(path, sparse, mode3, loaded.model, seed=0)
+    again = imagine(path, sparse, mode3, loaded.model, seed=0)
+    np.testing.assert_array_equal(made.points, again.points)
+    assert len(made.points) == pytest.approx(20 * cfg.imagine.points_per_meter, rel=0.02)
+
+
+def test_a_full_rate_lidar_is_thinned_to_the_density_the_network_learnt():
+    corridor = _street(60.0)
+    rng = np.random.default_rng(0)
+    many = np.stack([rng.uniform(0, 60, 20_000), rng.uniform(-15, 15, 20_000), rng.uniform(0, 8, 20_000)], 1)
+    most = int(np.ceil(MOST_PER_METRE * len(corridor.path.points) * corridor.spacing))
+    assert most < 200
+    thinned = many[np.linspace(0, len(many) - 1, most).astype(np.int64)]
+    np.testing.assert_array_equal(return_field(corridor, many, EDGES, 20), return_field(corridor, thinned, EDGES, 20))
+    first = return_field(corridor, many[:most], EDGES, 20)
+    assert not np.array_equal(first, return_field(corridor, thinned, EDGES, 20))
