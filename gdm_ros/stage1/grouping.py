@@ -97,6 +97,15 @@ def corridor_origins(corridor: 'Corridor') -> np.ndarray:
     return origins
 
 
+def station_road_heights(corridor: 'Corridor', origins: np.ndarray | None = None) -> np.ndarray:
+    """(M,) road height under every station of the corridor's path (its cells' anchors, :func:`corridor_origins`,
+    or ``origins`` when given); NaN at a station that holds no cell."""
+    origins = corridor_origins(corridor) if origins is None else origins
+    z = np.full(len(corridor.path.points), np.nan)
+    z[corridor.cell[:, 0]] = origins[:, 2]  # the band is flat along the normal: every cell of a station agrees
+    return z
+
+
 def group_features(lateral: np.ndarray, station: np.ndarray, width_left: np.ndarray,
                    width_right: np.ndarray, spacing: float) -> np.ndarray:
     """(G, NUM_GROUP_FEATURES) float32 features of each group (see the module docstring)."""

@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 from scipy.ndimage import gaussian_filter1d, maximum_filter1d, minimum_filter1d, uniform_filter1d
 
-from gdm_ros.stage1.grouping import NUM_GROUP_FEATURES, corridor_features, corridor_origins, path_coordinates
+from gdm_ros.stage1.grouping import NUM_GROUP_FEATURES, corridor_features, path_coordinates, station_road_heights
 
 if TYPE_CHECKING:  # pragma: no cover
     from gdm_ros.config import ModelConfig
@@ -94,32 +94,26 @@ def return_field(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequen
     cell_station = np.asarray(corridor.cell[:, 0], dtype=np.int64)
     cell_lateral = np.asarray(corridor.lateral, dtype=np.float64)
     size = 2 * reach + 1
-    for side in (1.0, -1.0):
-        mine = cell_lateral * side > 0 if side > 0 else cell_lateral * side >= 0  # the path's own cells count as right
-        on_side = lateral * side > 0 if side > 0 else lateral * side >= 0
+    for left in (True, False):     # the path's own cells (lateral 0) count as right
+        mine = (cell_lateral > 0) == left
+        on_side = (lateral > 0) == left
         if not mine.any():
             continue
         rows, dist = cell_station[mine], np.abs(cell_lateral[mine])
         out = np.zeros((len(rows), field.shape[1]), dtype=np.float64)
         for k in range(1, len(edges) + 1):
             sel = on_side & (band == k)
-            inner = np.full(stations, np.inf)
-            np.minimum.at(inner, station[sel], np.abs(lateral[sel]))
-            inner = minimum_filter1d(inner, size, mode='constant', cval=np.inf)[rows]
+            inner = _window_extreme(station[sel], np.abs(lateral[sel]), stations, size, lowest=True)[rows]
             found = np.isfinite(inner)
             out[:, 2 * (k - 1)] = np.where(found, (dist - np.where(found, inner, 0.0)) / _SCALE, 0.0)
             out[:, 2 * (k - 1) + 1] = found
         road = on_side & (band == 0)
-        outer = np.full(stations, -np.inf)
-        np.maximum.at(outer, station[road], np.abs(lateral[road]))
-        outer = maximum_filter1d(outer, size, mode='constant', cval=-np.inf)[rows]
+        outer = _window_extreme(station[road], np.abs(lateral[road]), stations, size, lowest=False)[rows]
         found = np.isfinite(outer)
         j = 2 * len(edges)
         out[:, j] = np.where(found, (dist - np.where(found, outer, 0.0)) / _SCALE, 0.0)
         out[:, j + 1] = found
-        tall = np.full(stations, -np.inf)
-        np.maximum.at(tall, station[on_side], height[on_side])
-        tall = maximum_filter1d(tall, size, mode='constant', cval=-np.inf)[rows]
+        tall = _window_extreme(station[on_side], height[on_side], stations, size, lowest=False)[rows]
         out[:, j + 2] = np.where(np.isfinite(tall), np.maximum(tall, 0.0) / _SCALE, 0.0)
         count = np.bincount(station[on_side], minlength=stations).astype(np.float64)
         out[:, j + 3] = uniform_filter1d(count, size, mode='constant', cval=0.0)[rows] * size / _SCALE
@@ -127,6 +121,16 @@ def return_field(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequen
             out[:, c] = _density(rows, dist, station[sel], np.abs(lateral[sel]), reach, stations)
         field[mine] = np.clip(out, -_CLIP, _CLIP).astype(np.float32)
     return field
+
+
+def _window_extreme(station: np.ndarray, values: np.ndarray, stations: int, size: int, lowest: bool) -> np.ndarray:
+    """(M,) the lowest (or highest) of ``values`` over the returns within a window of ``size`` stations centred
+    on every station; +inf (-inf) where the window holds none."""
+    empty = np.inf if lowest else -np.inf
+    extreme = np.full(stations, empty)
+    (np.minimum if lowest else np.maximum).at(extreme, station, values)
+    windowed = minimum_filter1d if lowest else maximum_filter1d
+    return windowed(extreme, size, mode='constant', cval=empty)
 
 
 def _density(rows: np.ndarray, dist: np.ndarray, station: np.ndarray, lateral: np.ndarray, reach: int,
@@ -148,11 +152,7 @@ def _density(rows: np.ndarray, dist: np.ndarray, station: np.ndarray, lateral: n
 
 
 def _road_heights(corridor: 'Corridor') -> np.ndarray:
-    """(M,) road height at every station of the corridor's path: its cells' anchors, interpolated where a
-    station holds none."""
-    stations = len(corridor.path.points)
-    origins = corridor_origins(corridor)
-    z = np.full(stations, np.nan)
-    z[corridor.cell[:, 0]] = origins[:, 2]  # every cell of a station has the station's road height
+    """(M,) road height at every station of the corridor's path, interpolated where a station holds no cell."""
+    z = station_road_heights(corridor)
     known = np.flatnonzero(np.isfinite(z))
-    return np.interp(np.arange(stations), known, z[known])
+    return np.interp(np.arange(len(z)), known, z[known])

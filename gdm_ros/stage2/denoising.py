@@ -66,7 +66,8 @@ from gdm_ros.stage2.schedulers import ChainedRules, CleanSampleRule, SampleBound
 from gdm_ros.errors import Cancelled, GdmError
 from gdm_ros.stage1.driven_road import road_under
 from gdm_ros.stage1.free_space import DrivenVolume
-from gdm_ros.stage1.grouping import assign_to_groups, corridor_features, corridor_origins, station_frames
+from gdm_ros.stage1.grouping import (assign_to_groups, corridor_features, corridor_origins, station_frames,
+                                     station_road_heights)
 from gdm_ros.stage2.network import GroupBatch
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -249,8 +250,7 @@ def _checked_counts(points_per_group: np.ndarray, num_groups: int) -> np.ndarray
 
 def _own_road(corridor: 'Corridor', origins: np.ndarray) -> np.ndarray:
     """The road under the corridor's own stations (those holding a group): (D, 3) world, densified."""
-    z = np.full(len(corridor.path.points), np.nan)
-    z[corridor.cell[:, 0]] = origins[:, 2]  # the band is flat along the normal: every cell of a station agrees
+    z = station_road_heights(corridor, origins)
     road = np.array(corridor.path.points, dtype=np.float64)
     road[:, 2] = z
     return road_under([road[np.isfinite(z)]], 0.0)
