@@ -47,6 +47,8 @@ class TrainResult:
     mse: float
     history: list[dict[str, float]]
     checkpoint: Path | None
+    model: torch.nn.Module | None = None  # the network whose weights the checkpoint holds (the weight average
+    #                                       where train.ema_decay > 0); on every rank, also where only rank 0 saves
 
 
 def _learning_rate(cfg: GdmConfig, it: int) -> float:
@@ -163,4 +165,4 @@ def train(cfg: GdmConfig, data: TrainingData, out: str | Path | None, *, recipe:
     if world > 1:
         distributed.leave(own_group)
     return TrainResult(iterations=run.iteration, seconds=seconds, loss=loss_avg, mse=mse_avg, history=run.history,
-                       checkpoint=Path(out) if out is not None else None)
+                       checkpoint=Path(out) if out is not None else None, model=run.shipped)

@@ -92,6 +92,11 @@ class RunState:
             if self.iteration > 0:
                 self.average.model.load_state_dict(shipped)
 
+    @property
+    def shipped(self) -> torch.nn.Module:
+        """The network a checkpoint holds: the weight average where there is one, else the trained weights."""
+        return self.average.model if self.average is not None else self.model
+
     def save(self, out: Path, meta: dict[str, Any], seconds: float) -> None:
         """Write the checkpoint (and the snapshot ``train.snapshot_every`` asks for).
 
@@ -101,10 +106,9 @@ class RunState:
         state = {'optimizer': self.opt.state_dict(), 'numpy_rng': json.dumps(self.rng.bit_generator.state),
                  'torch_gen': self.gen.get_state(), 'iteration': self.iteration,
                  'history': json.dumps(self.history), 'seconds': seconds}
-        shipped: torch.nn.Module = self.model
+        shipped = self.shipped
         if self.average is not None:
             state['model'] = {k: v.detach().cpu() for k, v in self.model.state_dict().items()}
-            shipped = self.average.model
         save_checkpoint(out, shipped, self.cfg, meta, train_state=state)
         every = self.cfg.train.snapshot_every
         if every > 0 and self.iteration % every == 0:
