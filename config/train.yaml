@@ -87,6 +87,13 @@ train:
 # kept. sampling.isolated_radius 2 m alone, on the old checkpoint: isolated 1.53 -> 0.01 %, IoU 6 m 33.9 -> 36.0 %,
 # CD 3.44 -> 3.42 m. Mode 1 is about as before in CD (+0.08 m) with more towers: the field is zero there.
 # The run was not repeated to check that it is bitwise reproducible.
+# Fewer and more returns (every 2nd validation block; validate.py --every 2 --sparse-per-block N, Mode 3, draws 0 1 2
+# for 50 and 200, draw 0 for none):
+#                 CD [m]  IoU 6/2 [%]   road at path  > 3 m   height W1  lateral W1  towers
+#   no returns    4.09    30.2 / 21.1   64.0          44.1    1.70       6.99        2.08   (Mode 1: 4.09, 30.2 / 21.1)
+#   50 per block  3.26    37.2 / 26.3   64.9          38.1    1.39       4.10        1.01
+#   200 per block 2.85    42.6 / 30.1   68.6          33.1    1.49       2.46        0.70
+# Four times the returns is better in accuracy and layout, worse in the height profile (fewer points above 3 m).
 # Earlier recipes (drive 0000 only, no return field):
 # RESULT with the cell prior (issue 13, session 5): 1000 iterations in 1450 s (1 thread, machine shared with four
 # other engineers), final loss -3.48 (diffusion + prior; the Poisson term leaves out log n!, hence negative), noise
