@@ -94,6 +94,10 @@ train:
 #   50 per block  3.26    37.2 / 26.3   64.9          38.1    1.39       4.10        1.01
 #   200 per block 2.85    42.6 / 30.1   68.6          33.1    1.49       2.46        0.70
 # Four times the returns is better in accuracy and layout, worse in the height profile (fewer points above 3 m).
+# Sampler settings tried on this model and not kept (validate.py --every 2 --variant ..., Mode 3): rate_power 1.25 /
+# 1.5 put 41.9 / 45.2 % above 3 m (1.0: 38.1 %, ground truth 45 %) for CD 3.30 / 3.34 m (1.0: 3.26 m) and a road
+# share at the path of 61.4 / 58.3 %; clip_vertical -2 or -6 m (for the hillside's ground below the road) took the road
+# share at the path to 48 % (ground truth 54.5 %) for CD 3.28 m. Each trades one figure for another.
 # Earlier recipes (drive 0000 only, no return field):
 # RESULT with the cell prior (issue 13, session 5): 1000 iterations in 1450 s (1 thread, machine shared with four
 # other engineers), final loss -3.48 (diffusion + prior; the Poisson term leaves out log n!, hence negative), noise
