@@ -46,14 +46,19 @@ def ros_context():
 
 @pytest.fixture
 def ros_executor(ros_context):
-    """A MultiThreadedExecutor on the private context, spun in a background thread.
+    """A SingleThreadedExecutor on the private context, spun in a background thread, as the node spins in use
+    (gdm_ros/ros/node/spin.py).
+
+    Why not the multi-threaded one: with these rclpy wheels it handed a message published in the same process to
+    its subscription 0.1-3 s late, for two plain nodes as for the node, while the single-threaded executor took
+    under a millisecond; tests that wait 5 s for a message then failed on a busy machine.
 
     Yields the executor; add nodes with ``executor.add_node``. Spinning stops and the executor shuts down at
     the end of the test (bounded wait).
     """
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
 
-    executor = MultiThreadedExecutor(num_threads=4, context=ros_context)
+    executor = SingleThreadedExecutor(context=ros_context)
     stop = threading.Event()
 
     def spin() -> None:

@@ -1,4 +1,4 @@
-"""imagine_node in-process: real rclpy nodes and a MultiThreadedExecutor on a private context (no mocks).
+"""imagine_node in-process: real rclpy nodes and an executor on a private context (no mocks).
 
 Most tests run the stage-1 baseline (``model: none``), which exercises every ROS mechanism in milliseconds per
 tile; one test runs a real (small, untrained) checkpoint through the node.
