@@ -6,7 +6,7 @@ STAMP := $(VENV)/.gdm-installed
 PYTEST_ARGS ?=
 
 DATA ?= data
-.PHONY: setup lint demo test test-fast data train benchmark benchmark-quick demo-bag clean-venv
+.PHONY: setup lint demo test test-fast data train distill benchmark benchmark-quick demo-bag clean-venv
 
 $(STAMP): requirements.txt setup.py setup.cfg package.xml scripts/imagine_node
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -65,6 +65,10 @@ TRAIN_OUT ?= gdm_ros/resources/gdm_default.pt
 train: setup  ## reproduce the shipped checkpoint from the training split's blocks (needs `make data`; one thread: bitwise)
 	OMP_WAIT_POLICY=PASSIVE $(VENV)/bin/gdm_train --blocks $(TRAIN_BLOCKS) --config config/train.yaml \
 		--out $(TRAIN_OUT) --threads 1
+
+distill: setup  ## the few-step students of the shipped checkpoint, beside it (needs `make data`; one thread: bitwise)
+	OMP_WAIT_POLICY=PASSIVE $(VENV)/bin/gdm_distill --checkpoint $(TRAIN_OUT) --blocks $(TRAIN_BLOCKS) \
+		--config config/train.yaml --threads 1
 
 # The real KITTI odometry paths of the benchmark's last section: optional, skipped when the folder is absent.
 REAL ?= ../shared/data/real

@@ -53,6 +53,7 @@ setup(
             'gdm_synth = gdm_ros.cli.synth:main',
             'gdm_blocks = gdm_ros.cli.blocks:main',
             'gdm_train = gdm_ros.cli.train:main',
+            'gdm_distill = gdm_ros.cli.distill:main',
             'gdm_benchmark = gdm_ros.cli.benchmark:main',
         ],
     },

@@ -232,6 +232,8 @@ def node_options(parser: argparse.ArgumentParser, mode: int) -> None:
     parser.add_argument('--mode', type=int, default=mode, choices=(1, 2, 3))
     parser.add_argument('--sparse-per-150m', type=int, default=50,
                         help='Mode 3: sparse returns published on sparse_points per 150 m of travel (paper: 50)')
+    parser.add_argument('--sampler', default=None, choices=('distilled', 'ddim', 'dpmsolver', 'ddpm'),
+                        help='sampler (default: the config default; an untrained model has no students: ddim)')
     parser.add_argument('--steps', type=int, default=None, help='sampler steps (default: the config default)')
     parser.add_argument('--points-per-meter', type=float, default=None)
     parser.add_argument('--tile-length', type=float, default=30.0)
@@ -243,6 +245,8 @@ def node_parameters(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
                               'warn_period': 5.0, 'output_dir': str(tmp)}
     if args.steps is not None:
         params['steps'] = args.steps
+    if args.sampler is not None:
+        params['sampler'] = args.sampler
     if args.points_per_meter is not None:
         params['points_per_meter'] = args.points_per_meter
     if args.model == 'none':
@@ -256,6 +260,7 @@ def node_parameters(args: argparse.Namespace, tmp: Path) -> dict[str, Any]:
         config = GdmConfig()
         save_checkpoint(path, build_model(config.model, config.schedule), config, {'note': 'untrained, benchmark only'})
         params['checkpoint'] = str(path)
+        params.setdefault('sampler', 'ddim')
     elif args.checkpoint:
         params['checkpoint'] = args.checkpoint
     return params

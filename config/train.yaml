@@ -114,3 +114,26 @@ train:
 # of a 6000-iteration run got worse with every 1000 iterations (IoU 2 m 30.3 -> 26.8 %, Chamfer 1.68 -> 1.88 m)
 # while the loss stayed flat, and on blocks of this training drive too (not overfitting); full runs of 1000 and
 # 2000 iterations gave IoU 2 m 29.4 and 28.9 % (with data_std up 6 m). Benchmark: benchmarks/RESULTS.md.
+distill:                    # the few-step students beside the checkpoint (make distill; gdm_ros/training/distillation.py)
+  teacher_steps: 16         # rounds 16 -> 8 -> 4 -> 2 -> 1 DDIM steps, each student teaching the next
+  fewest_steps: 1
+  iterations: 800           # per round, over the training split's blocks
+  batch_blocks: 8           # crops per step, all at one of the student's timesteps
+  learning_rate: 0.0001
+  min_learning_rate: 1.0e-05
+  grad_clip: 1.0
+  seed: 0
+# RESULT (issue 28): the four rounds in 1595 s on one CPU thread (the other core busy) plus about 3 minutes of data
+# preparation; students for 8, 4, 2 and 1 steps (gdm_ros/resources/gdm_default.students.pt). On every 4th validation
+# block (19 blocks, 2.8 km; Mode 3 over sparse draws 0 1; benchmarks/model/validate.py --every 4 --seeds 0 1
+# --variant sampling.sampler=S,sampling.steps=N), CD [m] Mode 1 / Mode 3 and towers [%] Mode 1 / Mode 3 (ground
+# truth 0.55):
+#                 DDIM 10       DDIM 4        DDIM 2        DDIM 1        student 4     student 2     student 1
+#   CD            4.03 / 3.30   4.09 / 3.34   4.15 / 3.40   4.28 / 3.50   4.07 / 3.33   4.10 / 3.35   4.12 / 3.37
+#   towers        2.08 / 1.05   2.52 / 1.26   2.85 / 1.43   4.12 / 2.22   2.46 / 1.26   2.65 / 1.35   3.06 / 1.56
+# A student is better than plain DDIM with as many steps, most at one step (CD -4 %), and still a little worse than
+# DDIM-10 (+1.5 to +2.2 %), with more points over 12 m near the path. Two steps are the default: four would
+# hold the quality better, but with stage 1, the prior and the clips costing about two network steps, four steps
+# cannot be 200x faster than DDPM-1000 (issue 28), two can. A first run from an 8-step teacher (3 rounds of 600
+# iterations, 2 threads) gave the same students to within 0.01 m (student 4: 4.07 / 3.33, student 2: 4.11 / 3.36,
+# student 1: 4.13 / 3.37).

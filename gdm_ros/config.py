@@ -11,6 +11,7 @@ the recipe of the shipped checkpoint (config/train.yaml; test/test_config.py hol
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -61,8 +62,11 @@ class ScheduleConfig:
 class SamplingConfig:
     """How stage 2 samples a map from a trained network (run time: may differ from the training run's)."""
 
-    sampler: str = _f('ddim', choices=('ddpm', 'ddim', 'dpmsolver'))
-    steps: int = _f(10, lo=1, hi=100000, doc='denoising steps of the fast samplers (ddpm always uses all)')
+    sampler: str = _f('distilled', choices=('ddpm', 'ddim', 'dpmsolver', 'distilled'),
+                      doc='distilled: the checkpoint\'s few-step student for `steps` (gdm_distill; the shipped '
+                          'checkpoint has 1, 2 and 4); the others run the checkpoint itself')
+    steps: int = _f(2, lo=1, hi=100000, doc='denoising steps of the fast samplers (ddpm always uses all); 2 with '
+                                            'the distilled sampler chosen on the validation split (README)')
     eta: float = _f(0.0, lo=0.0, hi=1.0, doc='DDIM stochasticity')
     batch_points: int = _f(100_000, lo=1, hi=100_000_000,
                            doc='most points (plus grid-context halo) sent through the network at once')
@@ -146,6 +150,21 @@ class TrainConfig:
     prior_weight: float = _f(1.0, lo=0.0, hi=1000.0, doc='weight of the cell prior\'s loss (band cross-entropy + '
                                                          'count Poisson NLL) beside the diffusion loss; used with '
                                                          'model.height_bands')
+
+
+@dataclass(frozen=True)
+class DistillConfig:
+    """Progressive distillation of a trained denoiser into few-step students (gdm_ros/training/distillation.py)."""
+
+    teacher_steps: int = _f(16, lo=2, hi=1000, doc='DDIM steps of the teacher in the first round; each round '
+                                                    'halves them, the student of one round teaches the next')
+    fewest_steps: int = _f(1, lo=1, hi=500, doc='the last round\'s student takes this many steps')
+    iterations: int = _f(800, lo=1, hi=10_000_000, doc='optimiser steps per round')
+    batch_blocks: int = _f(8, lo=1, hi=1024, doc='crops per optimiser step (all at one student timestep)')
+    learning_rate: float = _f(1e-4, lo=1e-8, hi=10.0)
+    min_learning_rate: float = _f(1e-5, lo=0.0, hi=10.0, doc='end of the cosine decay in every round')
+    grad_clip: float = _f(1.0, lo=0.0, hi=1e6, doc='max gradient norm; 0: no clipping')
+    seed: int = _f(0, lo=0)
 
 
 @dataclass(frozen=True)
@@ -255,6 +274,7 @@ class GdmConfig:
     sampling: SamplingConfig = field(default_factory=SamplingConfig)
     model: ModelConfig = field(default_factory=ModelConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
+    distill: DistillConfig = field(default_factory=DistillConfig)
     imagine: ImagineConfig = field(default_factory=ImagineConfig)
     blocks: BlocksConfig = field(default_factory=BlocksConfig)
     node: NodeConfig = field(default_factory=NodeConfig)
@@ -302,6 +322,11 @@ def _check_cross_field(section: Any, prefix: str) -> None:
         raise ConfigError(key('height_bands'), f'must increase strictly, got {list(section.height_bands)}')
     if isinstance(section, ScheduleConfig) and section.beta_start >= section.beta_end:
         raise ConfigError(key('beta_start'), 'must be smaller than beta_end')
+    if isinstance(section, DistillConfig):
+        rounds = math.log2(section.teacher_steps / section.fewest_steps)
+        if section.teacher_steps % section.fewest_steps or rounds != int(rounds) or rounds < 1:
+            raise ConfigError(key('teacher_steps'), f'must be fewest_steps times a power of two (>= 2), got '
+                                                    f'{section.teacher_steps} and {section.fewest_steps}')
     if isinstance(section, BlocksConfig) and section.min_range >= section.max_range:
         raise ConfigError(key('min_range'), 'must be smaller than max_range')
     if (isinstance(section, GdmConfig) and section.train.loss_weighting == 'preconditioned'

@@ -23,6 +23,18 @@ SHARED_REAL = REPO.parent / 'shared' / 'data' / 'real'
 
 
 @pytest.fixture
+def one_thread():
+    """One torch thread: bitwise determinism needs a fixed summation order (with 2 threads MKL may regroup sums
+    on a busy machine), and spinning OpenMP threads make tiny training steps 10x slower on a shared machine."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture
 def real_data() -> Path:
     """The real trajectories in ../shared/data/real (skips the test when absent)."""
     if not SHARED_REAL.is_dir():

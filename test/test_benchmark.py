@@ -238,7 +238,7 @@ def test_write_results_beside_no_component_pages_has_the_tables_only(tmp_path):
     text = path.read_text()
     assert text.startswith('# Benchmark results\n\nRegenerate everything in this file (numbers and pictures): '
                            '`make benchmark`')
-    for heading in ('## Table I layout, our data, with plausibility', '## Fast sampler vs the 1000-step DDPM',
+    for heading in ('## Table I layout, our data, with plausibility',
                     "## The paper's Table I (KITTI-360, RTX 3060 Ti), for reference", '## Pictures'):
         assert f'\n{heading}\n' in text
     assert 'LEGEND' in text and 'corridor extrusion' in text

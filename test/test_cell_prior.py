@@ -27,15 +27,6 @@ from test_training import synth_block, tiny_config
 EDGES = (0.5, 3.0)
 
 
-@pytest.fixture
-def one_thread():
-    """One torch thread: spinning OpenMP threads make tiny steps 10x slower on a shared machine."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
-
-
 def test_band_labels_follow_the_edges_half_open():
     h = np.array([-2.0, 0.0, 0.4999, 0.5, 2.9, 3.0, 35.0])
     assert band_labels(h, EDGES).tolist() == [0, 0, 0, 1, 1, 2, 2]
@@ -205,7 +196,7 @@ def test_sampler_reallocates_points_and_keeps_each_in_its_band():
     corridor = build_corridor(path, dataclasses.replace(cfg.corridor, mode=1, width=3.0, ground_offset=0.0), None,
                               np.random.default_rng(0))
     counts = np.full(len(corridor.centroids), 6)
-    sampling = SamplingConfig(free_driven_volume=False, isolated_radius=0.0)
+    sampling = SamplingConfig(sampler='ddim', free_driven_volume=False, isolated_radius=0.0)
     points, _, group = denoise_groups(corridor, counts, oracle, sampling, np.random.default_rng(0))
     per_group = np.bincount(group, minlength=len(counts))
     stations = corridor.cell[:, 0]
@@ -214,14 +205,14 @@ def test_sampler_reallocates_points_and_keeps_each_in_its_band():
         per_group[corridor.cell[:, 1] == corridor.cell[:, 1].min()].mean()
     z = points[:, 2] - (np.asarray(corridor.centroids)[group, 2] - np.asarray(corridor.height)[group])
     assert ((z <= 0.5 + 1e-5) | (z >= 3.0 - 1e-5)).all() and (z > 2.0).mean() == pytest.approx(0.5, abs=0.1)
-    even = denoise_groups(corridor, counts, oracle, SamplingConfig(free_driven_volume=False, rate_power=0.0,
-                                                                   isolated_radius=0.0),
+    even = denoise_groups(corridor, counts, oracle, SamplingConfig(sampler='ddim', free_driven_volume=False,
+                                                                   rate_power=0.0, isolated_radius=0.0),
                           np.random.default_rng(0))[2]
     np.testing.assert_array_equal(np.bincount(even, minlength=len(counts)), counts)
     # rate_power p shares by rate ** p: the outer/inner contrast grows with p
     contrast = []
     for power in (0.5, 1.0, 2.0):
-        sampling = SamplingConfig(free_driven_volume=False, isolated_radius=0.0, rate_power=power)
+        sampling = SamplingConfig(sampler='ddim', free_driven_volume=False, isolated_radius=0.0, rate_power=power)
         made = denoise_groups(corridor, counts, oracle, sampling, np.random.default_rng(0))[2]
         per = np.bincount(made, minlength=len(counts))
         col = corridor.cell[:, 1]

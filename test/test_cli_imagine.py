@@ -115,7 +115,8 @@ def test_with_a_checkpoint(tmp_path, capsys):
     ckpt = tmp_path / 'tiny.pt'
     save_checkpoint(ckpt, build_model(cfg.model, cfg.schedule), cfg, {'recipe': 'test'})
     np.save(tmp_path / 'p.npy', _positions(60))
-    (tmp_path / 'all.yaml').write_text('sampling:\n  isolated_radius: 0.0\n')  # an untrained net: count every point
+    # an untrained net (no students): count every point
+    (tmp_path / 'all.yaml').write_text('sampling:\n  isolated_radius: 0.0\n  sampler: ddim\n')
     rc, stdout, err = _run(capsys, tmp_path / 'p.npy', '--checkpoint', ckpt, '--steps', 2, '--points-per-meter', 20,
                            '--config', tmp_path / 'all.yaml', '--no-png', '-o', tmp_path / 'm.ply', '--quiet')
     assert rc == 0, err

@@ -84,7 +84,7 @@ def test_a_network_told_of_the_returns_trains_saves_and_samples(tmp_path):
     cfg = config_from_dict({
         'model': {'hidden': 16, 'grid_channels': 8, 'grid_layers': 2, 'prior_channels': 8, 'prior_layers': 1,
                   'height_bands': [0.5, 3.0], 'return_reach': 10},
-        'corridor': {'width': 8.0, 'width_max': 10.0},
+        'corridor': {'width': 8.0, 'width_max': 10.0}, 'sampling': {'sampler': 'ddim'},
         'train': {'iterations': 4, 'checkpoint_every': 4, 'batch_blocks': 2, 'crop_length': 8, 'width_variants': 3,
                   'sparse_per_block': 20, 'sparse_count_max': 4.0, 'ema_decay': 0.0, 'max_seconds': 0.0}})
     data = TrainingData([synth_block(0)], cfg)

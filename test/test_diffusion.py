@@ -203,7 +203,7 @@ def test_group_frames_are_restored_exactly(sampler):
 
 
 def test_known_points_are_kept_exactly():
-    cfg = SamplingConfig(steps=5)
+    cfg = SamplingConfig(sampler='ddim', steps=5)
     corridor = _corridor()
     known = corridor.centroids[[10, 40]] + np.array([[0.1, -0.2, 3.0], [0.0, 0.3, 7.5]])
     counts = np.full(len(corridor), 4)
@@ -218,7 +218,7 @@ def test_known_points_are_kept_exactly():
 
 @pytest.mark.slow
 def test_denoising_is_seeded_and_independent_of_batching():
-    cfg = SamplingConfig(steps=4, eta=0.5)
+    cfg = SamplingConfig(sampler='ddim', steps=4, eta=0.5)
     corridor = _corridor(curve=3.0)
     model = TrainedDenoiser(_tiny_network(hidden=8, grid_channels=8, grid_layers=3), ScheduleConfig())
     counts = np.random.default_rng(3).integers(0, 6, len(corridor))
@@ -234,7 +234,7 @@ def test_denoising_is_seeded_and_independent_of_batching():
 
 def test_bad_points_per_group_are_rejected():
     corridor = _corridor()
-    cfg = SamplingConfig(steps=2)
+    cfg = SamplingConfig(sampler='ddim', steps=2)
     model = TrainedDenoiser(_tiny_network(hidden=8, grid_channels=8, grid_layers=1), ScheduleConfig())
     with pytest.raises(GdmError):
         denoise_groups(corridor, np.ones(len(corridor) - 1, int), model, cfg, np.random.default_rng(0))
@@ -252,7 +252,7 @@ class WildModel(ConstantTargetOracle):
 def test_height_clipping_bounds_only_the_height():
     corridor = _corridor()
     counts = np.full(len(corridor), 2)
-    cfg = SamplingConfig(steps=10, clip_heights=True, clip_vertical=(-1.0, 30.0), isolated_radius=0.0)
+    cfg = SamplingConfig(sampler='ddim', steps=10, clip_heights=True, clip_vertical=(-1.0, 30.0), isolated_radius=0.0)
     pts, _, group = denoise_groups(corridor, counts, WildModel(), cfg, np.random.default_rng(0))
     d = pts - corridor.centroids[group]
     assert d[:, 2].min() >= -1.0 - 1e-4 and d[:, 2].max() <= 30.0 + 1e-4
@@ -276,7 +276,7 @@ class CountingStop:
 def test_should_stop_is_asked_before_every_step_and_cancels():
     corridor = _corridor()
     counts = np.full(len(corridor), 2)
-    cfg = SamplingConfig(steps=5)
+    cfg = SamplingConfig(sampler='ddim', steps=5)
     never = CountingStop(after=10 ** 6)
     denoise_groups(corridor, counts, ConstantTargetOracle(), cfg, np.random.default_rng(0), should_stop=never)
     assert never.asked == 5

@@ -75,7 +75,7 @@ def _tiny_checkpoint(tmp_path):
 
 def test_a_tile_whose_forward_raises_is_skipped_and_the_node_goes_on(ros_context, ros_executor, tmp_path, capfd):
     h = Harness(ros_context, ros_executor, model='checkpoint', checkpoint=str(_tiny_checkpoint(tmp_path)),
-                points_per_meter=20.0, steps=2)
+                points_per_meter=20.0, sampler='ddim', steps=2)
     broken = threading.Event()
     broken.set()
 

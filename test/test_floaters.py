@@ -22,6 +22,16 @@ def test_a_point_alone_is_flagged_and_a_pair_is_not():
     assert _not_isolated(pts[:1], 2.0).tolist() == [False]
 
 
+def test_the_filter_agrees_with_a_plain_radius_search_on_scattered_points():
+    rng = np.random.default_rng(3)
+    # dense clusters (most points share a cube with another) and a sparse haze of loners and near-pairs
+    pts = np.concatenate([rng.normal(0, 0.4, (3000, 3)) + rng.uniform(-60, 60, (3000, 1)) * [1, 0.2, 0.05],
+                          rng.uniform([-500, -30, -5], [500, 30, 40], (800, 3))]) + [3.1e5, 5.4e6, 80.0]
+    for radius in (0.7, 2.0):
+        dist, _ = cKDTree(pts).query(pts, k=2)
+        np.testing.assert_array_equal(_not_isolated(pts, radius), dist[:, 1] < radius)
+
+
 def test_imagined_maps_keep_no_isolated_point_but_every_return():
     torch.manual_seed(0)
     torch.set_num_threads(1)

@@ -106,7 +106,7 @@ def test_stage2_keeps_the_driven_volume_free_without_losing_points():
     vehicle = VehicleConfig()
     results = {}
     for free in (False, True):
-        sampling = SamplingConfig(free_driven_volume=free, steps=5)
+        sampling = SamplingConfig(sampler='ddim', free_driven_volume=free, steps=5)
         points, conf, group = denoise_groups(corridor, counts, _Hedging(), sampling, np.random.default_rng(1),
                                              vehicle=vehicle)
         lateral = points[:, 1]  # the path is the x axis, the road at z = 0
@@ -131,7 +131,7 @@ def test_a_return_pass_keeps_the_first_pass_volume_free_when_it_knows_the_whole_
                             np.stack([back_x, np.full_like(back_x, 8.0), np.ones_like(back_x)], axis=1)])
     window = drive[len(out_x) + len(turn):][20:100]  # the return pass from x = 50 to x = 10
     cfg = GdmConfig().replace(corridor=CorridorConfig(mode=1, width=10.0, ground_offset=0.0),
-                              sampling=SamplingConfig(steps=5))
+                              sampling=SamplingConfig(sampler='ddim', steps=5))
     vehicle = cfg.vehicle
 
     def in_first_volume(points: np.ndarray) -> int:

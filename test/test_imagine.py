@@ -22,7 +22,8 @@ def _s_curve(length=400.0):
 def _cfg(mode=1, tile=60.0, ppm=40.0, **imagine_kw):
     return GdmConfig(corridor=CorridorConfig(mode=mode),
                      imagine=ImagineConfig(chunk_length=tile, points_per_meter=ppm, **imagine_kw),
-                     sampling=SamplingConfig(steps=2, isolated_radius=0.0))  # an untrained net: count every point
+                     # an untrained net: count every point
+                     sampling=SamplingConfig(sampler='ddim', steps=2, isolated_radius=0.0))
 
 
 @pytest.mark.parametrize('mode', [1, 2, 3])

@@ -274,7 +274,7 @@ def test_real_checkpoint_through_the_node(ros_context, ros_executor, tmp_path):
     path = save_checkpoint(tmp_path / 'tiny.pt', build_model(cfg.model, cfg.schedule), cfg,
                            {'note': 'untrained, test only'})
     h = Harness(ros_context, ros_executor, model='checkpoint', checkpoint=str(path), points_per_meter=40.0,
-                steps=2)
+                sampler='ddim', steps=2)
     positions, quats, stamps = straight_track(45.0, step=1.0)
     h.drive(positions, quats, stamps, every=15)
     assert h.wait_tiles(1, timeout=30.0)

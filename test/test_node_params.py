@@ -191,14 +191,14 @@ def test_a_density_that_does_not_fit_in_memory_is_refused_with_the_reason(ros_co
 
 def test_steps_above_the_checkpoints_schedule_are_refused_at_set_and_start_time(robot1, ros_context):
     """issue 27, item 5: 1001-100000 steps were accepted, and every tile failed in the sampler."""
-    node, client, _ = robot1
+    node, client, values = robot1
     described = _call(client, DescribeParameters, '/robot1/imaginer/describe_parameters',
                       DescribeParameters.Request(names=['steps'])).descriptors[0]
     r = described.integer_range[0]
     assert (r.from_value, r.to_value) == (1, 1000) and 'num_train_timesteps' in described.additional_constraints
     result = _set(client, 'steps', ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=1001))
     assert not result.successful and 'out of range' in result.reason and '1000' in result.reason, result.reason
-    assert node.session.config.sampling.steps == 10
+    assert node.session.config.sampling.steps == values['steps']
     result = _set(client, 'steps', ParameterValue(type=ParameterType.PARAMETER_INTEGER, integer_value=1000))
     assert result.successful and node.session.config.sampling.steps == 1000
     with pytest.raises(ConfigError) as info:
@@ -232,3 +232,25 @@ def test_the_range_of_steps_follows_the_loaded_checkpoints_schedule(robot1):
     with pytest.raises(ConfigError):  # a checkpoint whose schedule is shorter than the steps set
         params.fit_to_checkpoint(node, base.replace(schedule=dataclasses.replace(base.schedule,
                                                                                  num_train_timesteps=5)))
+
+
+def test_the_distilled_sampler_takes_only_the_steps_of_the_checkpoints_students(ros_context, ros_executor):
+    """issue 28: `steps` with the distilled sampler names a student; one the checkpoint lacks is refused, at start
+    and when set, with the step counts it has."""
+    from gdm_ros.training.checkpoints import load_checkpoint
+
+    students = sorted(getattr(load_checkpoint().model, 'students', {}))
+    assert students, 'the shipped checkpoint has its students beside it (make distill)'
+    missing = next(n for n in range(1, 50) if n not in students)
+    with pytest.raises(ConfigError) as info:
+        ImagineNode(context=ros_context, parameter_overrides=[Parameter('sampler', value='distilled'),
+                                                              Parameter('steps', value=missing)])
+    assert info.value.key == 'sampling.steps' and f'not {missing}' in info.value.reason
+    node = ImagineNode(context=ros_context, parameter_overrides=[Parameter('sampler', value='distilled'),
+                                                                 Parameter('steps', value=students[-1])])
+    ros_executor.add_node(node)
+    result = node.set_parameters([Parameter('steps', value=missing)])[0]
+    assert not result.successful and 'students take' in result.reason, result.reason
+    assert node.session.config.sampling.steps == students[-1]
+    result = node.set_parameters([Parameter('steps', value=students[0])])[0]
+    assert result.successful and node.session.config.sampling.steps == students[0]

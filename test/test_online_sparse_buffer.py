@@ -277,7 +277,7 @@ def test_a_dense_cloud_constrains_a_tile_instead_of_replacing_it():
     job = session.next_job()
     assert job is not None and job.sparse is not None
     job = dataclasses.replace(job, config=job.config.replace(sampling=dataclasses.replace(job.config.sampling,
-                                                                                          steps=2)))
+                                                                                          sampler='ddim', steps=2)))
     result = session.run(job, model)
     exact = (result.points[:, None, :] == job.sparse[None, :, :]).all(axis=2).any(axis=1)
     assert 0 < exact.sum() < 0.5 * len(result.points)

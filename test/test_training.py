@@ -45,17 +45,7 @@ def tiny_config(**train) -> GdmConfig:
                                        'structure_latent': False},
                              'corridor': {'width': 8.0, 'width_max': 10.0}, 'train': t,
                              # an untrained net leaves many points alone: tests of densities count them all
-                             'sampling': {'isolated_radius': 0.0}})
-
-
-@pytest.fixture
-def one_thread():
-    """One torch thread: bitwise determinism needs a fixed summation order (with 2 threads MKL may regroup sums
-    on a busy machine), and spinning OpenMP threads make these tiny steps 10x slower on a shared machine."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+                             'sampling': {'isolated_radius': 0.0, 'sampler': 'ddim', 'steps': 10}})
 
 
 @pytest.fixture(scope='module')
@@ -265,6 +255,17 @@ def test_gdm_train_cli_trains_from_block_files(tmp_path, capsys, one_thread):
     assert main(['--blocks', str(tmp_path / 'empty'), '--out', str(out), '--quiet']) == 2
     err = capsys.readouterr().err
     assert err.startswith('error: ') and err.count('\n') == 1
+
+    # gdm_distill: the students of that checkpoint, beside it, opened with it
+    from gdm_ros.cli.distill import main as distill_main
+    (tmp_path / 'distill.yaml').write_text('distill: {teacher_steps: 4, iterations: 2, batch_blocks: 2}\n')
+    assert distill_main(['--checkpoint', str(out), '--blocks', str(folder), '--config',
+                         str(tmp_path / 'distill.yaml'), '--quiet']) == 0
+    assert 'distilled students for 1, 2 steps' in capsys.readouterr().out
+    opened = load_checkpoint(out)
+    assert sorted(opened.model.students) == [1, 2]
+    assert distill_main(['--checkpoint', str(tmp_path / 'missing.pt'), '--blocks', str(folder), '--quiet']) == 2
+    assert 'checkpoint not found' in capsys.readouterr().err
 
 
 def test_gdm_train_takes_the_blocks_of_several_drives(tmp_path, capsys, one_thread):

@@ -210,7 +210,7 @@ def _summary(args: argparse.Namespace, argv: list[str] | None, log: list[str], r
         'length_km': args.length / 1000, 'speed': args.speed, 'rate': args.rate, 'window': args.window,
         'model': args.model, 'checkpoint': harness.checkpoint_name(args),
         'mode': args.mode, 'sparse_per_150m': args.sparse_per_150m if args.mode == 3 else 0,
-        'sparse_sent': sparse_sent, 'sampler': defaults.sampling.sampler,
+        'sparse_sent': sparse_sent, 'sampler': args.sampler or defaults.sampling.sampler,
         'steps': args.steps or defaults.sampling.steps,
         'tile_length': args.tile_length, 'points_per_meter': args.points_per_meter or defaults.imagine.points_per_meter,
         'tiles': len(received), 'tiles_expected': expected, 'covered_m': covered_m,

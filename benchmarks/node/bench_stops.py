@@ -4,7 +4,7 @@
 Scenarios (each a fresh ``imagine_node`` process started as users start it, from its console script):
 
 - ``idle``: the node is up and spinning, no input (stage-1 baseline, no model);
-- ``mid_tile``: the shipped checkpoint with a slow sampler (``steps: 100``), signalled while a tile is being
+- ``mid_tile``: the shipped checkpoint with a slow sampler (DDIM, ``steps: 100``), signalled while a tile is being
   imagined: the worker must stop between two sampler steps and be joined;
 - ``startup``: signalled after a delay, while the process imports its modules and loads the checkpoint;
 - ``double``: two SIGINTs 50 ms apart after tiles were made, with ``save_on_shutdown``: the PLY must be complete.
@@ -143,7 +143,7 @@ def stop_once(scenario: str, sig: signal.Signals, folder: Path,
     a stop slower than ``limit`` seconds counts as a problem.
     """
     base = {'map_frame': 'map', 'output_dir': str(folder / 'maps'), 'warn_period': 0.0}
-    model = {'model': 'checkpoint', 'steps': 100, 'tile_length': 30.0}
+    model = {'model': 'checkpoint', 'sampler': 'ddim', 'steps': 100, 'tile_length': 30.0}
     params = {**base, **({'model': 'none'} if scenario in ('idle', 'double') else model),
               'save_on_shutdown': scenario in ('double', 'mid_tile')}
     p = _Process(params, folder)

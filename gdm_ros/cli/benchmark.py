@@ -1,8 +1,9 @@
 """gdm_benchmark: the paper's Table I on our data, with baselines, pictures and benchmarks/RESULTS.md.
 
 Runs Modes 1, 2, 3 of the shipped model (fast sampler) and the baselines (stage-1 centroids alone, corridor
-extrusion) on test sequences I, II, III, the 1000-step DDPM on the sequences named by ``--ddpm``, the any-shape
-experiment and Mode 1 on the real KITTI odometry paths, and, after Table I, Modes 1 and 3 of every method on
+extrusion) on test sequences I, II, III; on the first ``--ddpm-blocks`` blocks of the ``--ddpm`` sequences every
+sampler (DDPM-1000, DDIM 10/4/2/1, the distilled students) over ``--sampler-seeds`` (evaluation/samplers.py); the
+any-shape experiment and Mode 1 on the real KITTI odometry paths, and, after Table I, Modes 1 and 3 of every method on
 the held-out validation and IV drives block by block, per street style and per sensor profile, Mode 3 over
 several sparse draws (``--held-out-seeds``; skipped with one line where ``--root``/``--blocks`` lack those
 drives); each run is cached under ``--cache`` so that rerunning one row is cheap. Every run is scored by CD
@@ -50,10 +51,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument('--modes', nargs='+', type=int, default=[1, 2, 3], choices=[1, 2, 3])
     p.add_argument('--methods', nargs='+', default=list(SEQUENCE_METHODS), choices=SEQUENCE_METHODS,
                    help='methods run on every sequence and mode')
-    p.add_argument('--ddpm', nargs='*', default=['III'], choices=['I', 'II', 'III'],
-                   help='sequences on whose first --ddpm-blocks blocks the 1000-step DDPM and the fast sampler '
-                        'both run (Mode 3), for the speed ratio and the CD comparison')
-    p.add_argument('--ddpm-blocks', type=int, default=1, help='150 m blocks used for the DDPM comparison')
+    p.add_argument('--ddpm', nargs='*', default=['I', 'II', 'III'], choices=['I', 'II', 'III'],
+                   help='sequences on whose first --ddpm-blocks blocks every sampler runs (Modes 1 and 3) against '
+                        'the 1000-step DDPM: steps vs accuracy, plausibility and time')
+    p.add_argument('--ddpm-blocks', type=int, default=1, help='150 m blocks used for the sampler comparison')
+    p.add_argument('--sampler-seeds', nargs='+', type=int, default=[0, 1, 2],
+                   help='noise seeds of every sampler in that comparison (the spread is DDPM\'s over them)')
     p.add_argument('--sparse-per-block', type=int, default=50, help='Mode 3 sparse returns per 150 m block')
     p.add_argument('--seed', type=int, default=0, help='seed of the sparse draw and of generation')
     p.add_argument('--steps', type=int, default=None, help='fast-sampler steps (default: the config\'s)')
@@ -97,10 +100,6 @@ def _specs(args, sequences, config) -> list:
         for mode in args.modes:
             for method in args.methods:
                 specs.append(RunSpec(seq, method, mode, config, args.sparse_per_block, args.seed))
-        if seq.name in args.ddpm:
-            head = seq.head(args.ddpm_blocks)
-            for method in ('gdm', 'gdm_ddpm'):
-                specs.append(RunSpec(head, method, 3, config, args.sparse_per_block, args.seed))
     return specs
 
 
@@ -112,7 +111,7 @@ def run_benchmark(args) -> list[dict[str, Any]]:
 
     from gdm_ros.evaluation import figures, report, runs
     from gdm_ros.evaluation.sequences import TEST_SEQUENCES, load_sequence
-    from gdm_ros.config import load_config
+    from gdm_ros.config import SamplingConfig, load_config
     from gdm_ros.provenance import git_commit
     from gdm_ros.training.checkpoints import default_checkpoint_path, load_checkpoint
 
@@ -121,7 +120,8 @@ def run_benchmark(args) -> list[dict[str, Any]]:
     commit = git_commit(short=True)  # before the run's own pictures change the tree
     ckpt_path = args.checkpoint or default_checkpoint_path()
     loaded = load_checkpoint(ckpt_path)
-    config = load_config(args.config) if args.config else loaded.config
+    # the sampling section is run time: the product's defaults, not those the checkpoint was trained beside
+    config = load_config(args.config) if args.config else loaded.config.replace(sampling=SamplingConfig())
     config = config.replace(imagine=dataclasses.replace(config.imagine, seed=args.seed))
     if args.steps is not None:
         config = config.replace(sampling=dataclasses.replace(config.sampling, steps=args.steps))
@@ -139,7 +139,8 @@ def run_benchmark(args) -> list[dict[str, Any]]:
     out.mkdir(parents=True, exist_ok=True)
     cache = Path(args.cache) if args.cache is not None else out / 'cache'
     specs, results = _score(args, sequences, config, loaded.model, digest, cache, runs)
-    extra = _figures(out, sequences, specs, cache, figures, runs)
+    extra = _samplers(args, out, sequences, config, loaded.model, digest, cache, runs)
+    extra += _figures(out, sequences, specs, cache, figures, runs)
     if not args.no_held_out:
         extra += _held_out(args, out, config, loaded.model, digest, cache, figures, runs)
     if not args.no_anyshape:
@@ -155,8 +156,29 @@ def _score(args, sequences, config, model, digest: str, cache: Path | None, runs
     """Run (or read from the cache) every run of ``sequences``; the ground truth's own row per scored sequence."""
     specs = _specs(args, sequences, config)
     results = [runs.run(spec, model, digest, cache) for spec in tqdm(specs, desc='benchmark', unit='run')]
-    scored = list({id(spec.sequence): spec.sequence for spec in specs}.values())  # heads of --ddpm included
+    scored = list({id(spec.sequence): spec.sequence for spec in specs}.values())
     return specs, results + [runs.ground_truth_row(seq, config) for seq in scored]
+
+
+def _samplers(args, out: Path, sequences, config, model, digest: str, cache: Path, runs) -> list[str]:
+    """Every sampler against DDPM-1000 on the heads of the ``--ddpm`` sequences (:mod:`gdm_ros.evaluation.samplers`)."""
+    from gdm_ros.evaluation import samplers
+
+    heads = [seq.head(args.ddpm_blocks) for seq in sequences if seq.name in args.ddpm]
+    if not heads:
+        return []
+    total = len(heads) * 2 * len(samplers.samplers_for(model)) * len(args.sampler_seeds)
+    bar = tqdm(total=total, desc='samplers', unit='run')
+
+    def run_one(seq, mode, seed, cfg, tag):
+        bar.update(1)
+        spec = runs.RunSpec(seq, 'gdm', mode, cfg, args.sparse_per_block, args.seed)
+        return runs.run(spec, model, digest, cache / 'samplers' / tag)
+
+    rows = samplers.run_samplers(heads, [1, 3], list(args.sampler_seeds), config, model, run_one)
+    bar.close()
+    picture = samplers.picture(out / 'samplers.png', rows)
+    return samplers.section(rows, picture.name)
 
 
 def _data_note(sequences) -> str:

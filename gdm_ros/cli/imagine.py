@@ -63,7 +63,8 @@ def _parser() -> argparse.ArgumentParser:
                         '23,860 with the default 150 m chunks, so that one chunk fits in memory: shorten the chunk '
                         '(--config) for a denser map')
     p.add_argument('--seed', type=int, default=None, help='random seed (default: config)')
-    p.add_argument('--sampler', choices=('ddpm', 'ddim', 'dpmsolver'), default=None, help='default: config')
+    p.add_argument('--sampler', choices=('ddpm', 'ddim', 'dpmsolver', 'distilled'), default=None,
+                   help='default: config; distilled: the checkpoint\'s few-step student for --steps (gdm_distill)')
     p.add_argument('--steps', type=int, default=None, help='sampler steps (default: config)')
     p.add_argument('--checkpoint', type=Path, default=None, help='model checkpoint (default: the shipped one)')
     p.add_argument('--vehicle-half-width', type=float, default=None,
@@ -250,9 +251,16 @@ def run(args: argparse.Namespace) -> str:
     if not args.stage1_only:
         from gdm_ros.training.checkpoints import load_checkpoint
         try:
-            model = load_checkpoint(args.checkpoint, device=cfg.model.device).model
+            loaded = load_checkpoint(args.checkpoint, device=cfg.model.device)
         except CheckpointError as exc:
             raise CheckpointError(f'{exc} (or run with --stage1-only for the centroids alone)') from exc
+        model = loaded.model
+        from gdm_ros.stage2.denoiser import network_for
+        try:
+            network_for(model, cfg.sampling)
+        except ConfigError as exc:
+            note = f'; {loaded.students_note}' if loaded.students_note else ''
+            raise ConfigError(exc.key, f'{exc.reason}{note}') from exc
 
     from gdm_ros.metrics import LayoutTally
     from gdm_ros.pipeline.imagine import imagine_chunks

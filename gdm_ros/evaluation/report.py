@@ -26,10 +26,10 @@ PAPER_TABLE = {
 }
 
 #: The methods in table order, with their labels: the one list of the benchmark's methods (the CLI offers the
-#: ones run on every sequence; ``gdm_ddpm`` runs where ``--ddpm`` says). ``ground_truth`` is the reference row.
+#: ones run on every sequence). ``ground_truth`` is the reference row.
 METHOD_LABELS = {
     'ground_truth': 'ground truth (its own values)', 'gdm': 'GDM (ours, fast sampler)',
-    'gdm_ddpm': 'GDM, DDPM 1000 steps', 'centroids': 'stage-1 centroids only', 'extrusion': 'corridor extrusion',
+    'centroids': 'stage-1 centroids only', 'extrusion': 'corridor extrusion',
 }
 #: The methods a benchmark run can be asked for on every sequence and mode.
 SEQUENCE_METHODS = ('gdm', 'centroids', 'extrusion')
@@ -113,21 +113,6 @@ def paper_table() -> str:
     for (seq, km, mode), (cd, i6, i4, i2, t) in PAPER_TABLE.items():
         lines.append(f'| {seq} | {km} km | {mode} | {cd} | {i6} | {i4} | {i2} | {t} |')
     return '\n'.join(lines)
-
-
-def speed_summary(results: list[dict[str, Any]]) -> str:
-    """Fast sampler vs DDPM-1000 on every (sequence, mode) where both ran: s/km, speed-up, CD change."""
-    by = {(r['sequence'], r['mode'], r['method']): r for r in results if r.get('mode') is not None}  # not GT rows
-    lines = []
-    for (seq, mode, method), r in sorted(by.items()):
-        if method != 'gdm_ddpm' or (seq, mode, 'gdm') not in by:
-            continue
-        fast = by[(seq, mode, 'gdm')]
-        lines.append(f"- Sequence {seq}, Mode {mode}: {fast['sampler']} {fast['steps']} steps "
-                     f"{fast['s_per_km']:.2f} s/km vs DDPM 1000 steps {r['s_per_km']:.1f} s/km "
-                     f"({r['seconds'] / fast['seconds']:.0f}x faster); CD {fast['cd']:.2f} m vs {r['cd']:.2f} m "
-                     f"({100 * (fast['cd'] - r['cd']) / r['cd']:+.1f} %).")
-    return '\n'.join(lines) or '- (no DDPM run in this report)'
 
 
 def node_table(r: dict[str, Any]) -> str:
@@ -266,7 +251,6 @@ def write_results(path: Path, results: list[dict[str, Any]], *, command: str, ch
         '- Completion time: wall time of the whole generation of the sequence, measured in this run. '
         'Times on this shared 2-core machine are noisy: compare ratios within one run, not across runs.', '',
         '## Table I layout, our data, with plausibility', '', results_table(results), '', legend, '',
-        '## Fast sampler vs the 1000-step DDPM', '', speed_summary(results), '',
         "## The paper's Table I (KITTI-360, RTX 3060 Ti), for reference", '',
         'Different data (real KITTI-360 vs our synthetic street worlds) and different hardware: the numbers are '
         'not comparable one to one; the layout is the same.', '', paper_table(), '',

@@ -2,8 +2,8 @@
 
 Methods, all on the same inputs (path, ground offset, Mode 3 sparse returns):
 
-- ``gdm``: stage 1 + the denoiser with the configured fast sampler (the product).
-- ``gdm_ddpm``: the same model with the paper's 1000-step DDPM sampler (for the speed ratio).
+- ``gdm``: stage 1 + the denoiser with the configured sampler (the product; the sampler comparison,
+  :mod:`gdm_ros.evaluation.samplers`, sets others).
 - ``centroids``: the stage-1 centroids alone (no model).
 - ``extrusion``: a corridor extrusion, ground band at road height out to w plus walls at +-w.
 
@@ -54,13 +54,10 @@ class RunSpec:
 
 
 def run_config(spec: RunSpec) -> GdmConfig:
-    """The configuration one run uses: the base config with this run's mode, ground offset and sampler."""
+    """The configuration one run uses: the base config with this run's mode and ground offset."""
     cfg = spec.config
     corridor = dataclasses.replace(cfg.corridor, mode=spec.mode, ground_offset=spec.sequence.ground_offset)
-    sampling = cfg.sampling
-    if spec.method == 'gdm_ddpm':
-        sampling = dataclasses.replace(sampling, sampler='ddpm', steps=cfg.schedule.num_train_timesteps)
-    return cfg.replace(corridor=corridor, sampling=sampling)
+    return cfg.replace(corridor=corridor)
 
 
 def fingerprint(spec: RunSpec, checkpoint_digest: str, scores_version: int | None = None) -> str:
@@ -81,6 +78,21 @@ def fingerprint(spec: RunSpec, checkpoint_digest: str, scores_version: int | Non
         'scores': [scores, dataclasses.asdict(cfg.vehicle)], 'generation': GENERATION_VERSION,
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=list).encode()).hexdigest()[:16]
+
+
+def _with_student(spec: RunSpec, model: Any, checkpoint_digest: str) -> str:
+    """The checkpoint's digest, and for the distilled sampler that of the student's weights too (the students
+    file may be remade beside an unchanged teacher)."""
+    sampling = run_config(spec).sampling
+    if not spec.method.startswith('gdm') or sampling.sampler != 'distilled':
+        return checkpoint_digest
+    from gdm_ros.stage2.denoiser import network_for
+    network = getattr(network_for(model, sampling), 'network')  # a student is a TrainedDenoiser
+    h = hashlib.sha256()
+    for name, tensor in sorted(network.state_dict().items()):
+        h.update(name.encode())
+        h.update(tensor.detach().cpu().numpy().tobytes())
+    return f'{checkpoint_digest}+{h.hexdigest()[:16]}'
 
 
 def generate(spec: RunSpec, model: Any) -> ImaginedMap:
@@ -111,6 +123,7 @@ def run(spec: RunSpec, model: Any, checkpoint_digest: str, cache: Path | None) -
     Raises:
         GdmError: generation or scoring failed (bad inputs, config or model).
     """
+    checkpoint_digest = _with_student(spec, model, checkpoint_digest)
     key = fingerprint(spec, checkpoint_digest)
     if cache is not None:
         json_path, map_path = cache_paths(cache, spec)

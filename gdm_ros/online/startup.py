@@ -43,4 +43,18 @@ def load_model(node: NodeConfig) -> tuple[Any, GdmConfig | None, str]:
 
     # torch threads are process-wide; the node's worker is their only user
     loaded = load_checkpoint(node.checkpoint or None, num_threads=node.model_threads)
-    return loaded.model, loaded.config, f'checkpoint {node.checkpoint or "(shipped default)"}'
+    students = sorted(getattr(loaded.model, 'students', {}))
+    extra = f', students for {", ".join(map(str, students))} steps' if students else \
+        (f' ({loaded.students_note})' if loaded.students_note else '')
+    return loaded.model, loaded.config, f'checkpoint {node.checkpoint or "(shipped default)"}{extra}'
+
+
+def check_sampler(model: Any, config: GdmConfig) -> None:
+    """Refuse sampler settings the model cannot run (the distilled sampler with no student for its steps).
+
+    Raises:
+        ConfigError: naming ``sampling.steps`` and the step counts the model's students take.
+    """
+    if model is not None:
+        from gdm_ros.stage2.denoiser import network_for
+        network_for(model, config.sampling)

@@ -10,6 +10,10 @@ halo, so the batching does not change the result). :class:`TrainedDenoiser` is t
 :func:`gdm_ros.training.checkpoints.load_checkpoint`
 opens a file to. Tests and experiments pass their own (closed-form oracles, mixtures of two networks).
 
+A checkpoint with few-step students (:mod:`gdm_ros.training.distillation`) opens to a :class:`DistilledDenoiser`:
+the teacher, which every sampler but ``distilled`` runs, and one student network per step count;
+:func:`network_for` picks the one a run's sampler settings name.
+
 A network with a cell prior (``model.height_bands``, :mod:`gdm_ros.stage2.cell_prior`) is also a
 :class:`BandedDenoiser`:
 it says its band edges and predicts each cell's band shares and point rate; the sampler then conditions every
@@ -17,15 +21,15 @@ point on a drawn band.
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import TYPE_CHECKING, Protocol, runtime_checkable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Mapping, Protocol, runtime_checkable
 
 import numpy as np
 import torch
 
 from gdm_ros.stage2.cell_prior import CellEstimate, PriorBatch
-from gdm_ros.config import ScheduleConfig
-from gdm_ros.errors import GdmError
+from gdm_ros.config import SamplingConfig, ScheduleConfig
+from gdm_ros.errors import ConfigError, GdmError
 from gdm_ros.stage2.conditioning import network_features
 from gdm_ros.stage2.network import GroupBatch, GroupDenoiser
 
@@ -122,3 +126,35 @@ class TrainedDenoiser:
         (:func:`gdm_ros.stage2.conditioning.network_features`). Optional for other denoisers: without it the
         sampler gives them the corridor features."""
         return network_features(corridor, returns, self.network.cfg)
+
+
+@dataclass(frozen=True)
+class DistilledDenoiser(TrainedDenoiser):
+    """A trained network (the teacher, which it is as a :class:`Denoiser`) with its few-step students.
+
+    Attributes:
+        students: step count -> the student distilled to sample in that many DDIM steps (same schedule, same
+            cell prior as the teacher).
+    """
+
+    students: Mapping[int, TrainedDenoiser] = field(default_factory=dict)
+
+
+def network_for(model: Denoiser, sampling: SamplingConfig) -> Denoiser:
+    """The network a run samples with: the student for ``sampling.steps`` when ``sampling.sampler`` is
+    ``distilled``, else ``model`` itself.
+
+    Raises:
+        ConfigError: ``distilled`` with a model that has no student for that many steps.
+    """
+    if sampling.sampler != 'distilled':
+        return model
+    students = getattr(model, 'students', None) or {}
+    if not students:
+        raise ConfigError('sampling.sampler', 'distilled runs a few-step student of the checkpoint, and this one has '
+                                              'none (gdm_distill makes them beside it); or choose sampler ddim')
+    if sampling.steps not in students:
+        have = ', '.join(str(n) for n in sorted(students))
+        raise ConfigError('sampling.steps', f'the checkpoint\'s students take {have} steps, not {sampling.steps} '
+                                            f'(choose one of them, or sampler ddim)')
+    return students[sampling.steps]

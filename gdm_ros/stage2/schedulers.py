@@ -12,6 +12,8 @@ shape, e.g. per axis or per point) and steps with the noise that the clipped est
   ``alpha = abar_t / abar_prev``.
 * :class:`DDIMSampler`: Song et al.'s implicit sampler, ``eta`` = 0 deterministic, 1 DDPM-like noise.
 * :class:`DPMSolverSampler`: DPM-Solver++ (2M), a second-order multistep solver in the data-prediction form.
+* ``distilled``: deterministic DDIM run by a student network distilled to take that few steps
+  (:mod:`gdm_ros.training.distillation`).
 
 All samplers place their timesteps "trailing" (the first step is ``T - 1``), so that even a 5-step schedule
 starts from (almost) pure noise, and the last step lands on ``t = -1`` (``abar = 1``, the clean data).
@@ -275,7 +277,9 @@ class DPMSolverSampler(Sampler):
 
 def make_sampler(schedule: ScheduleConfig, sampling: SamplingConfig,
                  bounds: CleanSampleRule | None = None) -> Sampler:
-    """The sampler named by ``sampling.sampler`` with its timesteps set (ddpm: all T, others: ``sampling.steps``).
+    """The sampler named by ``sampling.sampler`` with its timesteps set (ddpm: all T, others: ``sampling.steps``);
+    ``distilled`` is deterministic DDIM on a student's timesteps (:func:`gdm_ros.stage2.denoiser.network_for`
+    picks the student).
 
     Args:
         schedule: the noise process the network was trained on.
@@ -285,9 +289,12 @@ def make_sampler(schedule: ScheduleConfig, sampling: SamplingConfig,
     Raises:
         ConfigError: unknown sampler or a step count outside [1, T].
     """
-    classes: dict[str, type[Sampler]] = {'ddpm': DDPMSampler, 'ddim': DDIMSampler, 'dpmsolver': DPMSolverSampler}
+    classes: dict[str, type[Sampler]] = {'ddpm': DDPMSampler, 'ddim': DDIMSampler, 'dpmsolver': DPMSolverSampler,
+                                         'distilled': DDIMSampler}
     if sampling.sampler not in classes:
         raise ConfigError('sampling.sampler', f'unknown sampler {sampling.sampler!r}')
-    sampler = classes[sampling.sampler](schedule, sampling.eta, bounds)
+    # a student was distilled from deterministic teacher steps: it runs DDIM with eta 0 whatever eta says
+    eta = 0.0 if sampling.sampler == 'distilled' else sampling.eta
+    sampler = classes[sampling.sampler](schedule, eta, bounds)
     sampler.set_timesteps(schedule.num_train_timesteps if sampling.sampler == 'ddpm' else sampling.steps)
     return sampler

@@ -10,24 +10,37 @@ A checkpoint is one ``torch.save`` file holding a dict::
         a moving average (:meth:`LoadedModel.trained_model`)
 
 It is read with ``torch.load(weights_only=True)``, so opening a checkpoint never runs code from it.
+
+Few-step students (:mod:`gdm_ros.training.distillation`) live beside their teacher in ``NAME.students.pt``::
+
+    format: 'gdm_ros-students'   version: FORMAT_VERSION
+    teacher_sha256: the sha256 of the teacher file they were distilled from
+    students: {'4': state_dict, '2': ..., '1': ...}   (step count -> weights of the teacher's network)
+    meta: plain data (the distill section, the rounds' log, the git commit)
+
+:func:`load_checkpoint` opens them with their teacher (a
+:class:`~gdm_ros.stage2.denoiser.DistilledDenoiser`) when the teacher's sha256 matches; a teacher retrained
+since then opens alone, and :attr:`LoadedModel.students_note` says why.
 """
 from __future__ import annotations
 
 import copy
 import dataclasses
+import hashlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import torch
 
 from gdm_ros.config import GdmConfig, config_from_dict
-from gdm_ros.stage2.denoiser import TrainedDenoiser
+from gdm_ros.stage2.denoiser import DistilledDenoiser, TrainedDenoiser
 from gdm_ros.errors import CheckpointError, ConfigError, GdmError
 from gdm_ros.stage2.network import build_model
 
 FORMAT = 'gdm_ros-checkpoint'
 FORMAT_VERSION = 1
+STUDENTS_FORMAT = 'gdm_ros-students'
 
 
 @dataclass
@@ -46,6 +59,7 @@ class LoadedModel:
     config: GdmConfig
     meta: dict[str, Any]
     train_state: dict[str, Any] | None = None
+    students_note: str = ''  # why the students file beside the checkpoint was not opened ('' if none or opened)
 
     def trained_model(self) -> TrainedDenoiser | None:
         """The network with the trained weights of a run whose file holds their moving average, else None."""
@@ -148,5 +162,66 @@ def load_checkpoint(path: str | Path | None = None, device: str = 'cpu', num_thr
         first = str(exc).strip().splitlines()
         detail = ' '.join(line.strip() for line in first[:3])[:300]
         raise CheckpointError(f'{path}: weights do not match the model config in the file: {detail}') from exc
-    return LoadedModel(model=TrainedDenoiser(model, config.schedule), config=config, meta=dict(payload['meta']),
-                       train_state=payload.get('train_state'))
+    students, note = _students(path, config)
+    trained = DistilledDenoiser(model, config.schedule, students=students) if students else \
+        TrainedDenoiser(model, config.schedule)
+    return LoadedModel(model=trained, config=config, meta=dict(payload['meta']),
+                       train_state=payload.get('train_state'), students_note=note)
+
+
+def file_sha256(path: str | Path) -> str:
+    """sha256 (hex) of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, 'rb') as f:
+        for chunk in iter(lambda: f.read(1 << 20), b''):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def students_path(checkpoint: str | Path) -> Path:
+    """Where the few-step students of ``checkpoint`` live: ``NAME.students.pt`` beside ``NAME.pt``."""
+    checkpoint = Path(checkpoint)
+    return checkpoint.with_name(f'{checkpoint.stem}.students{checkpoint.suffix}')
+
+
+def save_students(checkpoint: str | Path, students: Mapping[int, torch.nn.Module], meta: dict[str, Any]) -> Path:
+    """Write the students of the teacher file ``checkpoint`` to :func:`students_path` (atomically).
+
+    Raises:
+        CheckpointError: the teacher cannot be read or the file cannot be written.
+    """
+    try:
+        digest = file_sha256(checkpoint)
+    except OSError as exc:
+        raise CheckpointError(f'{checkpoint}: cannot read the teacher: {exc.strerror or exc}') from exc
+    payload = {'format': STUDENTS_FORMAT, 'version': FORMAT_VERSION, 'teacher_sha256': digest,
+               'students': {str(n): {k: v.detach().cpu() for k, v in m.state_dict().items()}
+                            for n, m in sorted(students.items())},
+               'meta': dict(meta)}
+    return save_atomic(students_path(checkpoint), payload, 'students')
+
+
+def _students(path: Path, config: GdmConfig) -> tuple[dict[int, TrainedDenoiser], str]:
+    """The students beside the teacher ``path`` (rebuilt like it), and why not where they cannot be used."""
+    file = students_path(path)
+    if not file.is_file():
+        return {}, ''
+    try:
+        payload = torch.load(file, map_location='cpu', weights_only=True)
+    except Exception as exc:  # as for the teacher: torch raises many types for a damaged file
+        return {}, f'{file}: not readable ({type(exc).__name__})'
+    if not isinstance(payload, dict) or payload.get('format') != STUDENTS_FORMAT or \
+            payload.get('version') != FORMAT_VERSION:
+        return {}, f'{file}: not a gdm_ros students file of version {FORMAT_VERSION}'
+    if payload.get('teacher_sha256') != file_sha256(path):
+        return {}, (f'{file} was distilled from another {path.name} (sha256 {str(payload.get("teacher_sha256"))[:12]}, '
+                    f'this one {file_sha256(path)[:12]}): run gdm_distill again')
+    students = {}
+    for steps, state in dict(payload.get('students', {})).items():
+        network = build_model(config.model, config.schedule)
+        try:
+            network.load_state_dict(state, strict=True)
+        except (RuntimeError, TypeError, AttributeError):
+            return {}, f'{file}: the {steps}-step student does not fit the teacher\'s network'
+        students[int(steps)] = TrainedDenoiser(network, config.schedule)
+    return students, ''

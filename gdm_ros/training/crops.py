@@ -111,8 +111,9 @@ class TrainingData:
         return len(self.mode1)
 
     def sample(self, rng: np.random.Generator, count: int, schedule: NoiseSchedule,
-               gen: torch.Generator) -> tuple[GroupBatch, torch.Tensor, torch.Tensor]:
-        """``count`` random crops as one batch: (batch with noisy x, true noise, clean x0)."""
+               gen: torch.Generator, timestep: int | None = None) -> tuple[GroupBatch, torch.Tensor, torch.Tensor]:
+        """``count`` random crops as one batch: (batch with noisy x, true noise, clean x0); every crop at its own
+        random timestep, or all at ``timestep`` (distillation)."""
         tc = self.cfg.train
         crops: list[tuple[TrainingGroups, np.ndarray, int]] = []
         while len(crops) < count:
@@ -145,7 +146,10 @@ class TrainingData:
         x0 = torch.from_numpy(np.concatenate(xs).astype(np.float32))
         group = torch.from_numpy(np.concatenate(grp).astype(np.int64))
         sample = torch.from_numpy(np.concatenate(samples).astype(np.int64))
-        t = torch.from_numpy(rng.integers(0, schedule.num_train_timesteps, size=len(crops)).astype(np.int64))
+        if timestep is None:
+            t = torch.from_numpy(rng.integers(0, schedule.num_train_timesteps, size=len(crops)).astype(np.int64))
+        else:
+            t = torch.full((len(crops),), int(timestep), dtype=torch.int64)
         eps = torch.randn(x0.shape, generator=gen)
         xt = schedule.add_noise(x0, eps, t[sample[group]])
         band = torch.from_numpy(band_labels(x0[:, 2], self.edges)) if self.edges else None

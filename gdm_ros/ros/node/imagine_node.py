@@ -36,7 +36,7 @@ from std_srvs.srv import Trigger
 
 from gdm_ros.errors import ConfigError, GdmError, PathError, PointCloudError
 from gdm_ros.online.session import OnlineSession
-from gdm_ros.online.startup import load_model
+from gdm_ros.online.startup import check_sampler, load_model
 from gdm_ros.online.worker import TileWorker
 from gdm_ros.ros.node import params, qos, spin
 from gdm_ros.ros.node.journal import NodeJournal
@@ -61,7 +61,10 @@ class ImagineNode(Node):
         params.declare(self)
         model, self._base, model_name = load_model(params.build_config(params.values(self)).node)
         params.fit_to_checkpoint(self, self._base)  # steps: what the checkpoint's schedule can run
-        self.session = OnlineSession(params.build_config(params.values(self), self._base), self.get_logger().warning)
+        self._model = model
+        config = params.build_config(params.values(self), self._base)
+        check_sampler(model, config)
+        self.session = OnlineSession(config, self.get_logger().warning)
         node_cfg = self.session.config.node
         self._path_input = PathInput(self.session, lambda: self.get_clock().now().nanoseconds)
         self._journal, restored = NodeJournal.start(node_cfg.journal, self.session, self.get_logger())
@@ -98,7 +101,9 @@ class ImagineNode(Node):
 
     def _on_set_parameters(self, changes: list[Parameter]) -> SetParametersResult:
         try:
-            self.session.set_config(params.changed_config(self, changes, self._base))
+            config = params.changed_config(self, changes, self._base)
+            check_sampler(self._model, config)
+            self.session.set_config(config)
         except ConfigError as exc:
             return SetParametersResult(successful=False, reason=f'parameter {exc.key!r}: {exc.reason}')
         self.get_logger().info('parameters changed: ' + ', '.join(f'{p.name}={p.value!r}' for p in changes)
