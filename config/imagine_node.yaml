@@ -38,8 +38,8 @@
     model: checkpoint          # checkpoint: the group diffusion model; none: the stage-1 baseline (no network)
     checkpoint: ''             # '' uses the checkpoint shipped with the package
     model_threads: 1           # torch threads of the worker; 1 leaves a core to the executor (0: torch default)
-    sampler: distilled         # distilled (the checkpoint's few-step students) | ddim | dpmsolver | ddpm
-    steps: 2                   # distilled: a student's step count (the shipped ones: 1, 2, 4); ddim/dpmsolver: any
+    sampler: ddim              # ddim | dpmsolver | ddpm | distilled (the checkpoint's few-step students)
+    steps: 10                  # ddim/dpmsolver: any; distilled: a student's step count (shipped: 8, 4, 2, 1)
     points_per_meter: 333.3    # paper density: 50,000 points per 150 m; at most 2 GiB / (600 B x
                                #   min(max_tiles_per_run x tile_length, 150 m)): 29,826 with these values
     seed: 0                    # tile k uses seed + k

@@ -132,8 +132,9 @@ distill:                    # the few-step students beside the checkpoint (make 
 #   CD            4.03 / 3.30   4.09 / 3.34   4.15 / 3.40   4.28 / 3.50   4.07 / 3.33   4.10 / 3.35   4.12 / 3.37
 #   towers        2.08 / 1.05   2.52 / 1.26   2.85 / 1.43   4.12 / 2.22   2.46 / 1.26   2.65 / 1.35   3.06 / 1.56
 # A student is better than plain DDIM with as many steps, most at one step (CD -4 %), and still a little worse than
-# DDIM-10 (+1.5 to +2.2 %), with more points over 12 m near the path. Two steps are the default: four would
-# hold the quality better, but with stage 1, the prior and the clips costing about two network steps, four steps
-# cannot be 200x faster than DDPM-1000 (issue 28), two can. A first run from an 8-step teacher (3 rounds of 600
+# DDIM-10 (+1.5 to +2.2 %), with more points over 12 m near the path. On the test heads against DDPM-1000
+# (benchmarks/RESULTS.md) two steps are 181-213x faster at +2.7-3.2 % CD: short of issue 28's 2 %, so DDIM-10 stays
+# the default and the students are `sampler: distilled`. With stage 1, the prior and the clips costing about two
+# network steps, four student steps could not be 200x faster than DDPM-1000 however good. A first run from an 8-step teacher (3 rounds of 600
 # iterations, 2 threads) gave the same students to within 0.01 m (student 4: 4.07 / 3.33, student 2: 4.11 / 3.36,
 # student 1: 4.13 / 3.37).

@@ -62,11 +62,10 @@ class ScheduleConfig:
 class SamplingConfig:
     """How stage 2 samples a map from a trained network (run time: may differ from the training run's)."""
 
-    sampler: str = _f('distilled', choices=('ddpm', 'ddim', 'dpmsolver', 'distilled'),
+    sampler: str = _f('ddim', choices=('ddpm', 'ddim', 'dpmsolver', 'distilled'),
                       doc='distilled: the checkpoint\'s few-step student for `steps` (gdm_distill; the shipped '
-                          'checkpoint has 1, 2 and 4); the others run the checkpoint itself')
-    steps: int = _f(2, lo=1, hi=100000, doc='denoising steps of the fast samplers (ddpm always uses all); 2 with '
-                                            'the distilled sampler chosen on the validation split (README)')
+                          'checkpoint has 8, 4, 2 and 1); the others run the checkpoint itself')
+    steps: int = _f(10, lo=1, hi=100000, doc='denoising steps of the fast samplers (ddpm always uses all)')
     eta: float = _f(0.0, lo=0.0, hi=1.0, doc='DDIM stochasticity')
     batch_points: int = _f(100_000, lo=1, hi=100_000_000,
                            doc='most points (plus grid-context halo) sent through the network at once')

@@ -29,9 +29,6 @@ def test_the_defaults_are_the_shipped_checkpoint_recipe():
 
     shipped = load_checkpoint(default_checkpoint_path()).config
     defaults = GdmConfig()
-    # the default sampler runs the students distilled from the checkpoint after it was trained (DDIM-10 before)
-    shipped = shipped.replace(sampling=dataclasses.replace(shipped.sampling, sampler=defaults.sampling.sampler,
-                                                           steps=defaults.sampling.steps))
     for f in dataclasses.fields(GdmConfig):      # section by section, so a failure names the section
         assert getattr(shipped, f.name) == getattr(defaults, f.name), f.name
     assert shipped == defaults
@@ -46,8 +43,6 @@ def test_the_stored_config_of_the_shipped_checkpoint_holds_every_recipe_key():
     # every key stored, so no default fills in for the recipe; node (ROS parameters, no part of the training run)
     # is left out: the file lacks the parameters added after it was trained
     for section in ('corridor', 'schedule', 'sampling', 'model', 'train', 'imagine', 'blocks', 'vehicle'):
-        if section == 'sampling':  # the default sampler became the students distilled after training
-            stored[section].update(sampler=recipe[section]['sampler'], steps=recipe[section]['steps'])
         assert stored[section] == recipe[section], section
 
 

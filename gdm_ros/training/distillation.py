@@ -34,7 +34,7 @@ from gdm_ros.stage2.denoiser import TrainedDenoiser
 from gdm_ros.stage2.denoising import band_rule, height_bounds
 from gdm_ros.stage2.losses import diffusion_loss
 from gdm_ros.stage2.network import GroupBatch, GroupDenoiser
-from gdm_ros.stage2.schedulers import ChainedRules, DDIMSampler, NoiseSchedule, Sampler
+from gdm_ros.stage2.schedulers import ChainedRules, CleanSampleRule, DDIMSampler, NoiseSchedule, Sampler
 from gdm_ros.training.crops import TrainingData
 
 
@@ -94,10 +94,11 @@ def student_x0(x_t: torch.Tensor, x_end: torch.Tensor, abar_t: float, abar_end: 
     return (x_end - ratio * x_t) / (a_end - ratio * a)
 
 
-def teacher_steps(teacher: GroupDenoiser, sampler: Sampler, batch: GroupBatch, t: int, mid: int,
-                  rule: object | None) -> torch.Tensor:
-    """``x`` after the teacher's two deterministic steps from ``batch.x`` at ``t`` (through ``mid``)."""
-    sampler.bounds = rule  # type: ignore[assignment]
+def teacher_steps(teacher: torch.nn.Module, sampler: Sampler, batch: GroupBatch, t: int, mid: int,
+                  rule: CleanSampleRule | None) -> torch.Tensor:
+    """``x`` after the teacher's two deterministic steps from ``batch.x`` at ``t`` (through ``mid``), its clean
+    estimates moved by ``rule`` as the sampler moves them at generation."""
+    sampler.bounds = rule
     x = batch.x
     with torch.no_grad():
         for step_t in (t, mid):
@@ -112,9 +113,9 @@ def _at(batch: GroupBatch, x: torch.Tensor, t: int) -> GroupBatch:
                       t=torch.full_like(batch.t, t), grid_size=batch.grid_size, band=batch.band)
 
 
-def _rule(cfg: GdmConfig, batch: GroupBatch) -> object | None:
+def _rule(cfg: GdmConfig, batch: GroupBatch) -> CleanSampleRule | None:
     """The clean-sample rules of generation for this batch: the height clip and each point's own band."""
-    rules = [r for r in (height_bounds(cfg.sampling, batch.x.device),) if r is not None]
+    rules: list[CleanSampleRule] = [r for r in (height_bounds(cfg.sampling, batch.x.device),) if r is not None]
     edges = tuple(cfg.model.height_bands)
     if edges and batch.band is not None and cfg.sampling.clip_bands:
         rules.append(band_rule(batch.band.cpu().numpy(), edges, cfg.sampling, batch.x.device))
