@@ -86,7 +86,8 @@ train:
 # share above 3 m from 33.5 to 38.1 % (ground truth 45 %) and height W1 from 1.60 to 1.40 m for +0.04 m of CD, and was
 # kept. sampling.isolated_radius 2 m alone, on the old checkpoint: isolated 1.53 -> 0.01 %, IoU 6 m 33.9 -> 36.0 %,
 # CD 3.44 -> 3.42 m. Mode 1 is about as before in CD (+0.08 m) with more towers: the field is zero there.
-# The run was not repeated to check that it is bitwise reproducible.
+# Run again (make train TRAIN_OUT=out/retrain.pt, 331 s of training, 358 s with the data preparation): weights bit
+# for bit those of the shipped file, the moving average and the trained weights alike.
 # Fewer and more returns (every 2nd validation block; validate.py --every 2 --sparse-per-block N, Mode 3, draws 0 1 2
 # for 50 and 200, draw 0 for none):
 #                 CD [m]  IoU 6/2 [%]   road at path  > 3 m   height W1  lateral W1  towers
