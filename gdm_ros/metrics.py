@@ -157,7 +157,9 @@ def path_frame(points: np.ndarray, path: np.ndarray, ground_offset: float,
     """
     pts = _cloud(points, 'points')
     stations = resample_path(path, spacing=spacing)
-    distance, idx = cKDTree(stations.points[:, :2]).query(pts[:, :2], k=1, workers=-1)
+    # one worker: gdm_imagine scores every chunk with this, and a Ctrl-C that lands while cKDTree's worker threads
+    # run unwinds the main thread under them (a segfault, about one interrupt in ten here)
+    distance, idx = cKDTree(stations.points[:, :2]).query(pts[:, :2], k=1)
     offset = pts[:, :2] - stations.points[idx, :2]
     lateral = np.einsum('ij,ij->i', offset, stations.normals[idx, :2])
     height = pts[:, 2] - (stations.points[idx, 2] - ground_offset)
@@ -289,7 +291,7 @@ def isolated_points(points: np.ndarray, context: np.ndarray | None = None,
     every = pts if context is None or not len(context) else np.concatenate([pts, _cloud(context, 'context')])
     # The bound is inclusive of ``distance`` itself: a neighbour at exactly that distance is not "farther".
     bound = float(np.nextafter(distance, np.inf))
-    dist, _ = cKDTree(every).query(pts, k=2, distance_upper_bound=bound, workers=-1)
+    dist, _ = cKDTree(every).query(pts, k=2, distance_upper_bound=bound)  # one worker: see path_frame
     return dist[:, 1] > distance  # column 0 is the point itself (or a duplicate of it, at 0 m)
 
 
