@@ -124,8 +124,9 @@ distill:                    # the few-step students beside the checkpoint (make 
   min_learning_rate: 1.0e-05
   grad_clip: 1.0
   seed: 0
-# RESULT (issue 28): the four rounds in 1595 s on one CPU thread (the other core busy) plus about 3 minutes of data
-# preparation; students for 8, 4, 2 and 1 steps (gdm_ros/resources/gdm_default.students.pt). On every 4th validation
+# RESULT (issue 28): the four rounds in 1595 s on one CPU thread (the other core busy) plus the data preparation;
+# students for 8, 4, 2 and 1 steps (gdm_ros/resources/gdm_default.students.pt). make distill run again: the same
+# four students bit for bit (1558 s in all). On every 4th validation
 # block (19 blocks, 2.8 km; Mode 3 over sparse draws 0 1; benchmarks/model/validate.py --every 4 --seeds 0 1
 # --variant sampling.sampler=S,sampling.steps=N), CD [m] Mode 1 / Mode 3 and towers [%] Mode 1 / Mode 3 (ground
 # truth 0.55):
