@@ -1,11 +1,11 @@
 """gdm_demo (``make demo``): replay the shipped bag through imagine_node with the shipped model and score the map.
 
 Everything runs in one process on real ROS 2 machinery: an ``imagine_node`` and a player node on one private
-context and a multi-threaded executor; the player publishes the bag's stored messages (path, odometry, sparse
-returns) at ``--rate`` times the recorded speed, the node imagines the map tile by tile, and at the end of the bag
-the node finishes the remaining path. The map is saved as PLY, drawn next to the ground truth as a PNG, and
-scored (Chamfer distance, IoU at 6/4/2 m, and the plausibility metrics of :func:`gdm_ros.metrics.plausibility`
-next to the ground truth's own values).
+context and a single-threaded executor (as the node spins in use); the player publishes the bag's stored messages
+(path, odometry, sparse returns) at ``--rate`` times the recorded speed, the node imagines the map tile by tile,
+and at the end of the bag the node finishes the remaining path. The map is saved as PLY, drawn next to the ground
+truth as a PNG, and scored (Chamfer distance, IoU at 6/4/2 m, and the plausibility metrics of
+:func:`gdm_ros.metrics.plausibility` next to the ground truth's own values).
 """
 from __future__ import annotations
 
@@ -45,7 +45,7 @@ def run_demo(folder: Path, out: Path, rate: float, mode: int, checkpoint: str, t
         GdmError: bad bag, checkpoint or parameters, or the node produced no map in time.
     """
     import rclpy
-    from rclpy.executors import MultiThreadedExecutor
+    from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
     from gdm_ros.config import VehicleConfig
@@ -63,7 +63,9 @@ def run_demo(folder: Path, out: Path, rate: float, mode: int, checkpoint: str, t
     out.mkdir(parents=True, exist_ok=True)
     context = rclpy.Context()
     rclpy.init(context=context, args=[])
-    executor = MultiThreadedExecutor(num_threads=4, context=context)
+    # one thread, as imagine_node spins in use (gdm_ros/ros/node/spin.py): executor threads that wait for the GIL
+    # took it from the model's worker between torch calls, and tiles took 2-18 s instead of 0.1 s
+    executor = SingleThreadedExecutor(context=context)
     nodes = []
     try:
         overrides = [Parameter('mode', value=mode), Parameter('ground_offset', value=ground_offset),
