@@ -1,9 +1,10 @@
-"""Where a result came from: the commit of the code that made it and the machine it ran on.
+"""Where a result came from: the commit of the code that made it, the machine it ran on, the files it read.
 
 Checkpoints, benchmark reports and the component benchmarks all record these; one definition keeps them alike.
 """
 from __future__ import annotations
 
+import hashlib
 import os
 import platform
 import subprocess
@@ -40,3 +41,12 @@ def machine() -> str:
     import torch
 
     return f'{model}, {os.cpu_count()} logical cores, torch threads {torch.get_num_threads()}, no GPU used'
+
+
+def file_sha256(path: str | Path) -> str:
+    """sha256 (hex) of a file's bytes (a checkpoint, a students file), read in 1 MiB pieces."""
+    h = hashlib.sha256()
+    with open(path, 'rb') as f:
+        for chunk in iter(lambda: f.read(1 << 20), b''):
+            h.update(chunk)
+    return h.hexdigest()

@@ -32,6 +32,7 @@ from gdm_ros.config import GdmConfig
 from gdm_ros.pipeline.results import ImaginedMap
 from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.metrics import evaluate, plausibility
+from gdm_ros.provenance import file_sha256
 
 #: Bumped when a run's stored scores change (a cached result without them is scored again from its cached map):
 #: 3 = the layout metrics (lateral W1, towers share, isolated share).
@@ -198,10 +199,4 @@ def load_cached_map(cache: Path, spec: RunSpec) -> np.ndarray:
 
 def file_digest(path: Path | None) -> str:
     """sha256 of a file (the checkpoint), or 'none'."""
-    if path is None:
-        return 'none'
-    h = hashlib.sha256()
-    with open(path, 'rb') as f:
-        for chunk in iter(lambda: f.read(1 << 20), b''):
-            h.update(chunk)
-    return h.hexdigest()
+    return 'none' if path is None else file_sha256(path)

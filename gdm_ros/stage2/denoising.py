@@ -62,7 +62,7 @@ from gdm_ros.stage2.cell_prior import (PriorBatch, band_bounds, band_labels, dra
                                        sparse_hints)
 from gdm_ros.config import SamplingConfig, VehicleConfig
 from gdm_ros.stage2.denoiser import BandedDenoiser, Denoiser, network_for
-from gdm_ros.stage2.schedulers import ChainedRules, CleanSampleRule, SampleBounds, Sampler, make_sampler
+from gdm_ros.stage2.schedulers import CleanSampleRule, SampleBounds, Sampler, chained, make_sampler
 from gdm_ros.errors import Cancelled, GdmError
 from gdm_ros.stage1.driven_road import road_under
 from gdm_ros.stage1.free_space import DrivenVolume
@@ -181,15 +181,13 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
     frames = station_frames(corridor.path, corridor.cell[:, 0])
     device = model.device
     slots, source, known_local = _known_slots(known, corridor, counts, origins, frames)
-    rules: list[CleanSampleRule] = [rule for rule in (height_bounds(sampling, device),) if rule is not None]
-    bands, in_band = (None, None) if probs is None else \
-        _draw_bands(probs, counts, edges, slots, known_local, sampling, rng, device)
-    rules += [in_band] if in_band is not None else []
+    labels = None if probs is None else _draw_bands(probs, counts, edges, slots, known_local, rng)
+    bands = None if labels is None else torch.from_numpy(labels).to(device)
+    rules = clean_sample_rules(sampling, labels, edges, device)
     if vehicle is not None and sampling.free_driven_volume:
         road = _own_road(corridor, origins) if driven_road is None else driven_road
         rules.append(DrivenVolume(road, origins[group], frames[group], vehicle, device))
-    sampler = make_sampler(model.schedule, sampling, rules[0] if len(rules) == 1 else ChainedRules(rules)
-                           if rules else None)
+    sampler = make_sampler(model.schedule, sampling, chained(rules))
     gen = torch.Generator(device=device)
     gen.manual_seed(int(rng.integers(0, 2 ** 63 - 1)))
     chunks = _chunks(corridor.cell, counts, sampling.batch_points, int(model.receptive_field),
@@ -307,14 +305,21 @@ def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray,
 
 
 def _draw_bands(probs: np.ndarray, counts: np.ndarray, edges: tuple[float, ...], slots: np.ndarray,
-                known_local: np.ndarray, sampling: SamplingConfig, rng: np.random.Generator,
-                device: torch.device) -> tuple[torch.Tensor, SampleBounds | None]:
-    """Every point's band (drawn from its cell's probabilities; a known point's is its own) and, with
-    ``sampling.clip_bands``, the rule that keeps the point's clean estimate in it."""
+                known_local: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Every point's band: drawn from its cell's probabilities; a known point's is its own."""
     labels = draw_labels(probs, counts, rng)
     labels[slots] = band_labels(known_local[:, 2], edges)
-    rule = band_rule(labels, edges, sampling, device) if sampling.clip_bands else None
-    return torch.from_numpy(labels).to(device), rule
+    return labels
+
+
+def clean_sample_rules(sampling: SamplingConfig, labels: np.ndarray | None, edges: tuple[float, ...],
+                       device: torch.device) -> list[CleanSampleRule]:
+    """What the sampler does to every clean-point estimate before the driven volume: the height clip
+    (``sampling.clip_heights``), then each point's own band (``labels``, with ``sampling.clip_bands``)."""
+    rules: list[CleanSampleRule] = [rule for rule in (height_bounds(sampling, device),) if rule is not None]
+    if labels is not None and edges and sampling.clip_bands:
+        rules.append(band_rule(labels, edges, sampling, device))
+    return rules
 
 
 def band_rule(labels: np.ndarray, edges: tuple[float, ...], sampling: SamplingConfig,

@@ -104,6 +104,13 @@ class ChainedRules:
         return x0
 
 
+def chained(rules: Sequence[CleanSampleRule]) -> CleanSampleRule | None:
+    """The one rule a sampler takes for ``rules`` applied in order: None for none, the rule itself for one."""
+    if not rules:
+        return None
+    return rules[0] if len(rules) == 1 else ChainedRules(rules)
+
+
 class NoiseSchedule:
     """betas, alphas and cumulative alphas of a T-step forward process.
 

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import hashlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping
@@ -36,6 +35,7 @@ import torch
 from gdm_ros.config import GdmConfig, config_from_dict
 from gdm_ros.stage2.denoiser import DistilledDenoiser, TrainedDenoiser
 from gdm_ros.errors import CheckpointError, ConfigError, GdmError
+from gdm_ros.provenance import file_sha256
 from gdm_ros.stage2.network import build_model
 
 FORMAT = 'gdm_ros-checkpoint'
@@ -169,15 +169,6 @@ def load_checkpoint(path: str | Path | None = None, device: str = 'cpu', num_thr
                        train_state=payload.get('train_state'), students_note=note)
 
 
-def file_sha256(path: str | Path) -> str:
-    """sha256 (hex) of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, 'rb') as f:
-        for chunk in iter(lambda: f.read(1 << 20), b''):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def students_path(checkpoint: str | Path) -> Path:
     """Where the few-step students of ``checkpoint`` live: ``NAME.students.pt`` beside ``NAME.pt``."""
     checkpoint = Path(checkpoint)
@@ -213,9 +204,10 @@ def _students(path: Path, config: GdmConfig) -> tuple[dict[int, TrainedDenoiser]
     if not isinstance(payload, dict) or payload.get('format') != STUDENTS_FORMAT or \
             payload.get('version') != FORMAT_VERSION:
         return {}, f'{file}: not a gdm_ros students file of version {FORMAT_VERSION}'
-    if payload.get('teacher_sha256') != file_sha256(path):
+    teacher = file_sha256(path)
+    if payload.get('teacher_sha256') != teacher:
         return {}, (f'{file} was distilled from another {path.name} (sha256 {str(payload.get("teacher_sha256"))[:12]}, '
-                    f'this one {file_sha256(path)[:12]}): run gdm_distill again')
+                    f'this one {teacher[:12]}): run gdm_distill again')
     students = {}
     for steps, state in dict(payload.get('students', {})).items():
         network = build_model(config.model, config.schedule)

@@ -31,11 +31,12 @@ from tqdm import tqdm
 from gdm_ros.config import DistillConfig, GdmConfig, validate
 from gdm_ros.errors import ConfigError
 from gdm_ros.stage2.denoiser import TrainedDenoiser
-from gdm_ros.stage2.denoising import band_rule, height_bounds
+from gdm_ros.stage2.denoising import clean_sample_rules
 from gdm_ros.stage2.losses import diffusion_loss
 from gdm_ros.stage2.network import GroupBatch, GroupDenoiser
-from gdm_ros.stage2.schedulers import ChainedRules, CleanSampleRule, DDIMSampler, NoiseSchedule, Sampler
+from gdm_ros.stage2.schedulers import CleanSampleRule, DDIMSampler, NoiseSchedule, Sampler, chained
 from gdm_ros.training.crops import TrainingData
+from gdm_ros.training.loop import cosine_learning_rate
 
 
 @dataclass
@@ -115,18 +116,8 @@ def _at(batch: GroupBatch, x: torch.Tensor, t: int) -> GroupBatch:
 
 def _rule(cfg: GdmConfig, batch: GroupBatch) -> CleanSampleRule | None:
     """The clean-sample rules of generation for this batch: the height clip and each point's own band."""
-    rules: list[CleanSampleRule] = [r for r in (height_bounds(cfg.sampling, batch.x.device),) if r is not None]
-    edges = tuple(cfg.model.height_bands)
-    if edges and batch.band is not None and cfg.sampling.clip_bands:
-        rules.append(band_rule(batch.band.cpu().numpy(), edges, cfg.sampling, batch.x.device))
-    if not rules:
-        return None
-    return rules[0] if len(rules) == 1 else ChainedRules(rules)
-
-
-def _learning_rate(dc: DistillConfig, it: int) -> float:
-    frac = min(it / max(dc.iterations, 1), 1.0)
-    return dc.min_learning_rate + 0.5 * (dc.learning_rate - dc.min_learning_rate) * (1 + math.cos(math.pi * frac))
+    labels = None if batch.band is None else batch.band.cpu().numpy()
+    return chained(clean_sample_rules(cfg.sampling, labels, tuple(cfg.model.height_bands), batch.x.device))
 
 
 def distill_round(teacher: GroupDenoiser, steps: int, cfg: GdmConfig, data: TrainingData,
@@ -159,11 +150,11 @@ def distill_round(teacher: GroupDenoiser, steps: int, cfg: GdmConfig, data: Trai
         batch, _, _ = data.sample(rng, dc.batch_blocks, schedule, gen, timestep=t)
         batch = batch.to(device)
         x_end = teacher_steps(teacher, teacher_sampler, batch, t, mid, _rule(cfg, batch))
-        x0 = student_x0(batch.x, x_end, schedule.abar(t), schedule.abar(end))
         abar = schedule.abar(t)
+        x0 = student_x0(batch.x, x_end, abar, schedule.abar(end))
         eps_target = (batch.x - math.sqrt(abar) * x0) / math.sqrt(1.0 - abar)
         for group in opt.param_groups:
-            group['lr'] = _learning_rate(dc, it)
+            group['lr'] = cosine_learning_rate(dc.learning_rate, dc.min_learning_rate, it, dc.iterations)
         weight = student.loss_weight(batch) if cfg.model.preconditioning == 'edm' else None
         loss = diffusion_loss(student(batch), eps_target, weight=weight).total
         opt.zero_grad(set_to_none=True)

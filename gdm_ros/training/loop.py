@@ -51,10 +51,15 @@ class TrainResult:
     #                                       where train.ema_decay > 0); on every rank, also where only rank 0 saves
 
 
+def cosine_learning_rate(high: float, low: float, it: int, iterations: int) -> float:
+    """The learning rate at iteration ``it`` of a cosine decay from ``high`` to ``low`` over ``iterations``."""
+    frac = min(it / max(iterations, 1), 1.0)
+    return low + 0.5 * (high - low) * (1 + math.cos(math.pi * frac))
+
+
 def _learning_rate(cfg: GdmConfig, it: int) -> float:
     tc = cfg.train
-    frac = min(it / max(tc.iterations, 1), 1.0)
-    return tc.min_learning_rate + 0.5 * (tc.learning_rate - tc.min_learning_rate) * (1 + math.cos(math.pi * frac))
+    return cosine_learning_rate(tc.learning_rate, tc.min_learning_rate, it, tc.iterations)
 
 
 def _step(run: RunState, net: torch.nn.Module, data: TrainingData, schedule: NoiseSchedule,
