@@ -151,9 +151,11 @@ class Wire:
         # as the README tells every consumer of tile_replaced.
         deep = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=200, reliability=ReliabilityPolicy.RELIABLE)
         every = QoSProfile(history=HistoryPolicy.KEEP_ALL, reliability=ReliabilityPolicy.RELIABLE)
-        self.node.create_subscription(PointCloud2, 'imagined_map/tile', lambda m: self._tile(m, self.tiles), deep)
-        self.node.create_subscription(PointCloud2, 'imagined_map/tile_replaced', lambda m: self._tile(m, self.replaced),
-                                      every)
+        # (the message info's DDS timestamps say where a late tile's time went: the node, the wire or here)
+        self.node.create_subscription(PointCloud2, 'imagined_map/tile', lambda m, info: self._tile(m, info, self.tiles),
+                                      deep)
+        self.node.create_subscription(PointCloud2, 'imagined_map/tile_replaced',
+                                      lambda m, info: self._tile(m, info, self.replaced), every)
         self.node.create_subscription(PointCloud2, 'imagined_map',
                                       lambda raw: self.maps.append((time.monotonic(), _header_stamp_ns(raw))),
                                       qos.LATCHED_MAP, raw=True)
@@ -165,11 +167,19 @@ class Wire:
         self._spinner.start()
 
     @staticmethod
-    def _tile(msg: Any, into: list[measure.Tile]) -> None:
+    def _tile(msg: Any, info: dict[str, Any], into: list[measure.Tile]) -> None:
         from gdm_ros.ros.messages.pointcloud2 import from_pointcloud2, stamp_to_ns
 
+        arrival = time.monotonic()
+        to_monotonic = arrival - time.time()  # DDS stamps are on the system clock
+
+        def when(key: str) -> float:
+            ns = info.get(key) if isinstance(info, dict) else None
+            return ns * 1e-9 + to_monotonic if ns else float('nan')
+
         points, _ = from_pointcloud2(msg)
-        into.append(measure.Tile(time.monotonic(), stamp_to_ns(msg.header.stamp), points.astype(np.float32)))
+        into.append(measure.Tile(arrival, stamp_to_ns(msg.header.stamp), points.astype(np.float32),
+                                 when('source_timestamp'), when('received_timestamp')))
 
     def call_finish(self, timeout: float = 30.0) -> str:
         """Ask the node to imagine the rest of the track; its answer (or why there is none)."""

@@ -7,7 +7,10 @@ Definitions (stated in RESULTS.md too):
   for the restart by construction; they are counted apart and left out of p50/p95.
 - tiles lost: tiles the node's log says it put on the wire (``... on the wire ...`` lines that are not
   replacements) that never arrived on ``imagined_map/tile``; and, beside it, stretches of the final estimate
-  of the route that no received tile covers (no map point in the 2 m cell of a pose).
+  of the route that no received tile covers (no map point in the 2 m cell of a pose). The seam check is finer: the
+  lane (each pose of the final estimate and 1.5 m either side of it) against the received map, in x-y; a lane
+  point with no map point within 1 m is a hole (a seam that tiles moved apart opens one), and the widest distance
+  is reported (the points of a tile lie around centroids a metre apart: ~0.5-0.7 m where the map is whole).
 - cells mapped twice: exactly, from the node's journal (``/imagined_map/tile_cells``: one stage-1 centroid per
   1 m cell a tile covers, last version of each tile): a cell key in two current tiles. From the wire alone a
   tile's cells are not known (its points spill up to ~1 m past its cells at every seam), so the wire figure is an
@@ -17,7 +20,9 @@ Definitions (stated in RESULTS.md too):
   ``correction:`` log line announced (moved + to imagine again), and to the first ``imagined_map`` after it; a
   closure's window ends at the next closure or at a kill -9 (the restarted node's own follow is not the closure's).
   Where fewer replacements arrive than were announced, there is no such time: the table gives the arrival of the
-  last one that came and the time of the node's log line (written once it has published the moved tiles).
+  last one that came and the time of the node's log line (written once it has published the moved tiles). Where
+  that time went: each message also carries its DDS source timestamp (the node's publish call) and the time the
+  driver's middleware received it, both on the system clock and turned into the driver's monotonic seconds.
 """
 from __future__ import annotations
 
@@ -39,11 +44,14 @@ _STOP = re.compile(r'stopped: track of (\d+) poses over ([0-9.]+) m, map of (\d+
 
 @dataclass(frozen=True)
 class Tile:
-    """A tile message as it arrived: time [monotonic s], header stamp [ns], (P, 3) float32 points."""
+    """A tile message as it arrived: time of the driver's callback [monotonic s], header stamp [ns], (P, 3) float32
+    points; when the node published it and when the driver's middleware had it [monotonic s] (NaN: not known)."""
 
     arrival: float
     stamp: int
     points: np.ndarray
+    published: float = float('nan')
+    delivered: float = float('nan')
 
 
 @dataclass(frozen=True)
@@ -136,7 +144,8 @@ def corrections(rec: Record) -> list[dict[str, Any]]:
         announced = [m for m in (_CORRECTION.search(line) for _, line in lines) if m]
         rejected = [line for _, line in lines if 'correction' in line and 'reject' in line]
         expected = sum(int(m.group(1)) + int(m.group(2)) for m in announced)
-        arrivals = sorted(t.arrival for t in rec.replaced if closure.sent <= t.arrival < until)
+        here = sorted((t for t in rec.replaced if closure.sent <= t.arrival < until), key=lambda t: t.arrival)
+        arrivals = [t.arrival for t in here]
         entry: dict[str, Any] = {'km': closure.index * rec.step / 1000, 'moved_m': closure.moved_m,
                                  'announced': len(announced), 'tiles_to_replace': expected,
                                  'moved': sum(int(m.group(1)) for m in announced),
@@ -153,6 +162,10 @@ def corrections(rec: Record) -> list[dict[str, Any]]:
         if announced and len(arrivals) >= expected:
             done = arrivals[expected - 1] if expected else closure.sent
             entry['tiles_s'] = done - closure.sent
+            # the same last tile: when the node's executor published it, when this process's middleware had it
+            last = here[expected - 1] if expected else None
+            entry['published_s'] = last.published - closure.sent if last is not None else None
+            entry['delivered_s'] = last.delivered - closure.sent if last is not None else None
             after = [t for t, _ in rec.maps if t >= done - 0.01 and t < until]
             entry['map_s'] = after[0] - closure.sent if after else None
         out.append(entry)
@@ -175,7 +188,35 @@ def lost(rec: Record) -> dict[str, Any]:
                                                     if abs(j - a) * rec.step < 400]
         gaps.append({'from_km': a * rec.step / 1000, 'length_m': (b - a) * rec.step, 'near': near})
     return {'published': published, 'received': received, 'not_received': published - received,
-            'uncovered_m': float((~covered).sum() * rec.step), 'gaps': gaps}
+            'uncovered_m': float((~covered).sum() * rec.step), 'gaps': gaps, 'lane': lane_holes(rec, points)}
+
+
+def lane_holes(rec: Record, points: np.ndarray, half_lane: float = 1.5, hole: float = 1.0) -> dict[str, Any]:
+    """The seam check (see the module docstring): the widest distance from the lane to the map, and the stretches
+    of the route where a lane point has no map point within ``hole`` metres."""
+    from scipy.spatial import cKDTree
+
+    path = rec.estimate[:, :2]
+    if len(path) < 2 or not len(points):
+        return {'widest_m': None, 'holes': []}
+    tangent = np.gradient(path, axis=0)
+    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
+    normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
+    tree = cKDTree(points[:, :2].astype(np.float64))
+    far = np.zeros(len(path))
+    for offset in (-half_lane, -0.5 * half_lane, 0.0, 0.5 * half_lane, half_lane):
+        far = np.maximum(far, tree.query(path + offset * normal, distance_upper_bound=10.0)[0])
+    far[-2:] = 0.0  # the last poses: the last tile ends there (as for the route above)
+    # a relocalisation jump: no lane between its two poses, and a segment's map starts (ends) at its first (last)
+    # pose, like the track's last poses
+    jump = np.flatnonzero(np.linalg.norm(np.diff(path, axis=0), axis=1) > 5.0 * rec.step)
+    ends = (jump[:, None] + np.arange(-2, 4)[None, :]).ravel()
+    far[ends[(ends >= 0) & (ends < len(far))]] = 0.0
+    bare = far > hole
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], bare.astype(np.int8), [0]])))
+    holes = [{'from_km': a * rec.step / 1000, 'length_m': (b - a) * rec.step,
+              'widest_m': float(min(far[a:b].max(), 10.0))} for a, b in zip(edges[0::2], edges[1::2])]
+    return {'widest_m': float(min(far.max(), 10.0)), 'holes': holes}
 
 
 def doubled(rec: Record) -> dict[str, Any]:

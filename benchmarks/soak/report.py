@@ -31,6 +31,7 @@ def goals(r: dict[str, Any]) -> list[tuple[str, str, str]]:
     slowest = max((c['tiles_s'] for c in fixes if c['tiles_s'] is not None), default=None)
     fixes = [c for c in fixes if not c['node_down']]
     unfollowed = sum(c['tiles_s'] is None for c in fixes)
+    lane = lost.get('lane') or {}
     return [
         ('peak RSS <= 1.5 GiB at 100 km', f'{_f(peak, ".0f")} MiB over {km:g} km',
          ('met' if peak is not None and peak <= 1.5 * GIB else 'not met') if full else 'not run yet (100 km)'),
@@ -39,6 +40,10 @@ def goals(r: dict[str, Any]) -> list[tuple[str, str, str]]:
         ('0 tiles lost', f'{lost["not_received"]} published but not received; {lost["uncovered_m"]:.0f} m of the '
          f'route uncovered in {len(lost["gaps"])} gap(s)',
          'met' if lost['not_received'] == 0 and not lost['gaps'] else 'not met'),
+        ('no hole in the lane after the closures (seam check)',
+         f'widest distance from the lane to the map {_f(lane.get("widest_m"))} m; {len(lane.get("holes", []))} '
+         f'stretch(es) with none within 1 m', 'met' if lane.get('widest_m') is not None and not lane['holes']
+         else ('not measured' if lane.get('widest_m') is None else 'not met')),
         ('0 cells mapped twice', f'journal: {_f(exact, "d") if exact is not None else "not measured"}; wire '
          f'estimate {r["doubled"]["wire_estimate"]} of {r["doubled"]["wire_cells"]} cells',
          'not measured' if exact is None else ('met' if exact == 0 else 'not met')),
@@ -102,6 +107,11 @@ def _totals(r: dict[str, Any]) -> list[str]:
            f'- route not covered by any received tile: {lost["uncovered_m"]:.0f} m']
     out += [f'  - {g["length_m"]:.0f} m from {g["from_km"]:.3f} km' + (f' (near: {"; ".join(g["near"])})'
                                                                       if g['near'] else '') for g in lost['gaps']]
+    lane = lost.get('lane') or {}
+    out.append(f'- the lane (the route and 1.5 m either side) against the map: widest distance to a map point '
+               f'{_f(lane.get("widest_m"))} m; stretches with none within 1 m: {len(lane.get("holes", []))}')
+    out += [f'  - {h["length_m"]:.0f} m from {h["from_km"]:.3f} km, {h["widest_m"]:.2f} m' for h in
+            lane.get('holes', [])[:10]]
     j = dbl['journal']
     out.append('- cells mapped twice: ' + ('no journal in this run' if j is None else
                                           j.get('error') or f'{j["doubled"]} of {j["cells"]} cells in the journal\'s '
@@ -116,13 +126,15 @@ def _totals(r: dict[str, Any]) -> list[str]:
 def _corrections(r: dict[str, Any]) -> list[str]:
     out = ['', '## Loop closures', '',
            '| km | estimate moved up to [m] | tiles announced (moved + again) | replacements here | all here after '
-           '[s] | map after [s] | node\'s log line after [s] | last replacement here after [s] |',
-           '|---|---|---|---|---|---|---|---|']
+           '[s] | its last published by the node after [s] | ... in this process\'s middleware after [s] | map '
+           'after [s] | node\'s log line after [s] | last replacement here after [s] |',
+           '|---|---|---|---|---|---|---|---|---|---|']
     for c in r['corrections']:
         down = ' (no node: killed)' if c['node_down'] else ''
         out.append(f'| {c["km"]:.1f}{down} | {c["moved_m"]:.1f} | {c["moved"]} + {c["again"]} '
                    f'({c["announced"]} line(s)) | {c["replacements_received"]} | {_f(c["tiles_s"])} | '
-                   f'{_f(c["map_s"])} | {_f(c.get("node_line_s"))} | {_f(c.get("last_replacement_s"))} |'
+                   f'{_f(c.get("published_s"))} | {_f(c.get("delivered_s"))} | {_f(c["map_s"])} | '
+                   f'{_f(c.get("node_line_s"))} | {_f(c.get("last_replacement_s"))} |'
                    + (f' rejected: {c["rejected"][0]}' if c['rejected'] else ''))
     return out
 

@@ -8,6 +8,12 @@ scale, least squares over the stations). Where the correction bends the tile's s
 fits: when the worst station stays farther than a bound from where the motion puts it, the tile is imagined again
 on the corrected track instead (:class:`gdm_ros.online.map_store.MapStore` decides, with this module's fit).
 
+Neighbouring tiles get different rigid motions from a correction that varies along the track (a drift taken out
+bit by bit), and at their seam the two motions disagree: by the fit's residual along the road (a gap across the
+whole street where a correction stretches it) and by the difference of their turns times the distance from the
+road (a wedge at the edge of a bend). Near each of its ends a tile therefore blends from its rigid motion into the
+track's own correction at that end station (:func:`tile_motion`): both sides of a seam meet the same motion there.
+
 Two passes of one street (a loop, a street driven back) share its cells: the one made first holds them, the other
 skipped them. A correction moves the two by different motions, and the skipped cells no longer lie under the
 first pass: the ground between them is nobody's. After a follow, a tile whose lane has such a hole
@@ -22,7 +28,13 @@ from typing import Callable
 
 import numpy as np
 
+from scipy.spatial.transform import Rotation
+
 from gdm_ros.voxels import cell_keys
+
+#: how far from each end of a tile its motion blends into the track's correction at that end [m]: long enough to
+#: spread a seam's disagreement (a few decimetres) thinly, short against a tile, whose body stays rigid
+SEAM_BLEND = 6.0
 
 
 def moved_poses(old_positions: np.ndarray, old_quaternions: np.ndarray, new_positions: np.ndarray,
@@ -97,6 +109,86 @@ def rigid_fit(old: np.ndarray, new: np.ndarray) -> RigidFit:
     translation = cb - rotation @ ca
     residual = float(np.linalg.norm(old @ rotation.T + translation - new, axis=1).max())
     return RigidFit(rotation, translation, residual)
+
+
+@dataclass(frozen=True)
+class TileMotion:
+    """Where a correction moves a tile: one rigid motion per centroid, ``x -> rotations[g] @ x + translations[g]``
+    for centroid ``g`` and its points (the tile's fit in its body, blended into the track's correction at its
+    ends: :func:`tile_motion`).
+
+    Attributes:
+        rotations: (G, 3, 3).
+        translations: (G, 3).
+    """
+
+    rotations: np.ndarray
+    translations: np.ndarray
+
+    def apply(self, points: np.ndarray, group: np.ndarray) -> np.ndarray:
+        """(P, 3) points moved, each by the motion of its centroid ``group[p]``."""
+        group = np.asarray(group, dtype=np.int64)
+        return np.einsum('pij,pj->pi', self.rotations[group], points) + self.translations[group]
+
+    def centroids(self, centroids: np.ndarray) -> np.ndarray:
+        """(G, 3) the centroids moved."""
+        return np.einsum('gij,gj->gi', self.rotations, centroids) + self.translations
+
+
+def end_correction(old: np.ndarray, new: np.ndarray) -> RigidFit:
+    """The track's own correction at a tile's end station ``old[0]`` -> ``new[0]``: the turn of the road's heading
+    there (``old[1] - old[0]`` against ``new[1] - new[0]``, about the vertical) and the move of the station."""
+    a, b = old[1, :2] - old[0, :2], new[1, :2] - new[0, :2]
+    yaw = float(np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b))
+    c, s = np.cos(yaw), np.sin(yaw)
+    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return RigidFit(rotation, new[0] - rotation @ old[0], 0.0)
+
+
+def tile_motion(fit: RigidFit, station_s: np.ndarray, old: np.ndarray, new: np.ndarray, centroids: np.ndarray,
+                blend: float = SEAM_BLEND) -> TileMotion:
+    """How a tile follows a correction: its rigid ``fit``, blended near each end into the track's correction there.
+
+    Each centroid belongs to its nearest station (in x-y, on the old track). Within ``blend`` metres of arc length
+    from an end station, the centroid's motion goes from the end's correction (:func:`end_correction`) to the fit:
+    the station's image and the rotation are interpolated (the rotation along the shortest arc between the two),
+    and the centroid keeps its offset from its station as that rotation turns it. At an end both tiles of a seam
+    move by the track's correction at it, so the seam stays closed; the body of a tile moves rigidly.
+
+    Args:
+        fit: the tile's rigid fit (:func:`rigid_fit` of ``old`` onto ``new``).
+        station_s: (M,) arc lengths of its stations [m], increasing.
+        old: (M, 3) its stations before the correction.
+        new: (M, 3) after it.
+        centroids: (G, 3) its centroids before the correction.
+        blend: the blend length [m]; at most half the tile's.
+
+    Returns:
+        One motion per centroid (the fit for all where the tile has fewer than two stations).
+    """
+    count = len(centroids)
+    rotations = np.broadcast_to(fit.rotation, (count, 3, 3)).copy()
+    translations = np.broadcast_to(fit.translation, (count, 3)).copy()
+    length = float(station_s[-1] - station_s[0]) if len(station_s) else 0.0
+    reach = min(blend, 0.5 * length)
+    if len(station_s) < 2 or not reach > 0 or not count:
+        return TileMotion(rotations, translations)
+    d = centroids[:, None, :2] - old[None, :, :2]
+    nearest = np.argmin(np.einsum('gmk,gmk->gm', d, d), axis=1)
+    s = station_s[nearest]
+    for end, along in ((end_correction(old[:2], new[:2]), s - station_s[0]),
+                       (end_correction(old[::-1][:2], new[::-1][:2]), station_s[-1] - s)):
+        near = np.flatnonzero(along < reach)
+        if not len(near):
+            continue
+        t = (along[near] / reach)[:, None]
+        station = old[nearest[near]]
+        image = (1.0 - t) * end.apply(station) + t * fit.apply(station)
+        turn = Rotation.from_matrix(end.rotation.T @ fit.rotation).as_rotvec()
+        rotation = end.rotation @ Rotation.from_rotvec(t * turn).as_matrix()
+        rotations[near] = rotation
+        translations[near] = image - np.einsum('gij,gj->gi', rotation, station)
+    return TileMotion(rotations, translations)
 
 
 def stations_moved(old: np.ndarray, new: np.ndarray) -> bool:

@@ -17,11 +17,12 @@ Only :meth:`MapStore.full` (small maps, tests) copies the whole map: :meth:`MapS
 (to stream a PLY), :meth:`MapStore.view` is at most ``max_points``, a correction rewrites one tile at a time.
 
 Corrections (:meth:`MapStore.follow`): every tile added with its geometry (:class:`TileRecord`: stations by arc
-length, centroids, the centroid of each point) follows a corrected track by the rigid fit of its stations
-(:mod:`gdm_ros.online.corrections`), or is removed to be imagined again where the correction bends it more than
-``bend`` metres or leaves a hole in its lane. The map is rebuilt in the order the tiles were first made from the
-first tile the correction changes on (the tiles before it stay as they are), and a cell that two tiles now cover
-stays with the first: a correction costs the tiles it reaches back to (plus O(cells) for the cell keys).
+length, centroids, the centroid of each point) follows a corrected track by the rigid fit of its stations, blended
+into the track's own correction near its ends so that seams stay closed (:mod:`gdm_ros.online.corrections`), or
+is removed to be imagined again where the correction bends it more than ``bend`` metres or leaves a hole in its
+lane. The map is rebuilt in the order the tiles were first made from the first tile the correction changes on (the
+tiles before it stay as they are), and a cell that two tiles now cover stays with the first: a correction costs
+the tiles it reaches back to (plus O(cells) for the cell keys).
 
 Revisits (:meth:`MapStore.give_way`, :mod:`gdm_ros.online.revisits`): before a tile is imagined, the earlier
 tiles' centroids that lie nearer to its road than to their own stations free their cells or move onto its road's
@@ -35,7 +36,7 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 
 from gdm_ros.errors import GdmError
-from gdm_ros.online.corrections import bare_lanes, rigid_fit, stations_moved
+from gdm_ros.online.corrections import bare_lanes, rigid_fit, stations_moved, tile_motion
 from gdm_ros.online.revisits import GiveWay, NewRoad
 from gdm_ros.online.store_boxes import cell_box, centroid_extent, frozen, index_dtype, voxel_box
 from gdm_ros.online.tile_records import Followed, GaveWay, MovedTile, StoredTile, TileAnchor, TileRecord
@@ -282,11 +283,14 @@ class MapStore:
             if record is not None and fitted is not None:
                 fit, new = fitted
                 if stations_moved(record.stations, new):
-                    # (origin + d) R' + t = (origin R' + t) + d R': the offsets turn, the origin moves
-                    centroids = fit.apply(record.centroids)
+                    # the fit in the tile's body, the track's own correction at its ends (no seam opens); the
+                    # origin moves rigidly and the offsets are taken again from it, in float64
+                    motion = tile_motion(fit, record.station_s, record.stations, new, record.centroids)
+                    points = motion.apply(origin + offsets.astype(np.float64), record.group)
+                    centroids = motion.centroids(record.centroids)
                     record = replace(record, stations=new, centroids=centroids)
                     origin = fit.apply(origin[None])[0]
-                    offsets = (offsets.astype(np.float64) @ fit.rotation.T).astype(np.float32)
+                    offsets = (points - origin).astype(np.float32)
                     keys = cell_keys(centroids, self.cell)
                     is_moved = True
             kept += len(offsets)
