@@ -326,6 +326,40 @@ def test_cells_nearer_to_another_pass_are_left_to_it_within_the_narrowest_width(
     np.testing.assert_allclose(other.centroids[:, 2], -0.73)
 
 
+def _hairpin(radius=8.0):
+    """Up a street, a U-turn of ``radius`` (less than the 20 m band: each leg's band reaches over the other), back."""
+    up = _line(80.0, origin=(0.0, 0.0, 0.0))
+    th = np.linspace(-np.pi / 2, np.pi / 2, 200)[1:-1]
+    turn = np.column_stack([80.0 + radius * np.cos(th), radius + radius * np.sin(th), np.zeros_like(th)])
+    back = _line(80.0, heading=np.pi, origin=(80.0, 2 * radius, 0.3))
+    return np.concatenate([up, turn, back])
+
+
+@pytest.mark.parametrize('case', ['hairpin', 'loop', 'parallel', 'crossing', 'alone'])
+def test_looking_at_the_outermost_candidate_of_each_half_ray_first_changes_no_centroid(case, monkeypatch):
+    """other_pass skips the half-rays whose outermost candidate belongs to its own station; the corridor must be
+    exactly the one of looking at every candidate, wherever the drive comes back."""
+    import gdm_ros.stage1.corridor as corridor_module
+    from gdm_ros.stage1.driven_road import other_pass
+
+    ramp = _arc(15.0, 1.2) + np.array([0.0, 0.0, 1.0]) * np.linspace(0.0, 1.5, 2400)[:, None]  # a loop over itself
+    drive = {'hairpin': _hairpin(), 'loop': ramp,
+             'parallel': np.concatenate([_line(100.0), _line(100.0, np.pi, (100.37, 9.11, 0.4))]),
+             'crossing': np.concatenate([_line(100.0), _line(100.0, np.pi / 2, (50.0, -50.0, 0.2))]),
+             'alone': _arc(60.0, 0.3)}[case]
+    road = road_under([drive], CFG.ground_offset)
+    for cfg in (CFG, dataclasses.replace(CFG, mode=3)):
+        shortcut = _corridor(drive, cfg=cfg, road=road)
+        with monkeypatch.context() as m:
+            m.setattr(corridor_module, 'other_pass', lambda *a, half_ray=None: other_pass(*a))
+            whole = _corridor(drive, cfg=cfg, road=road)
+        np.testing.assert_array_equal(shortcut.keys, whole.keys)
+        np.testing.assert_array_equal(shortcut.centroids, whole.centroids)
+        if case != 'alone':  # the drive comes back: some candidates are another pass's, or the test shows nothing
+            flat = _corridor(drive, cfg=cfg)
+            assert len(whole) != len(flat) or not np.array_equal(whole.centroids, flat.centroids)
+
+
 def test_cells_nearer_to_another_pass_beyond_the_narrowest_width_take_its_road_height():
     mode3 = dataclasses.replace(CFG, mode=3)  # no returns: the 20 m fallback, but only width_min (3 m) is sure
     a, b, road = _parallel_street(gap=12.0, rise=1.0)

@@ -193,7 +193,8 @@ def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray 
     own_z = cand['z'] - cfg.ground_offset
     order = np.arange(len(own_z))
     if road is not None and len(road):
-        own_z, leave = other_pass(cand['xy'], np.abs(cand['lat']), own_z, road, cfg)
+        own_z, leave = other_pass(cand['xy'], np.abs(cand['lat']), own_z, road, cfg,
+                                  half_ray=2 * cand['ray'] + (cand['lat'] > 0))
         order = order[~leave]
     keys = cell_keys(cand['xy'], cfg.spacing)
     if skip_keys is not None and len(skip_keys):
@@ -321,7 +322,8 @@ def _grid_cells(station: np.ndarray, lateral: np.ndarray, fill: np.ndarray, n_st
 
 def _candidates(path: ResampledPath, width_left: np.ndarray, width_right: np.ndarray, stations: np.ndarray,
                 cfg: CorridorConfig) -> dict[str, np.ndarray]:
-    """Every candidate centroid of ``stations`` in priority order: station ray ``i``, then fill rays of ``i``."""
+    """Every candidate centroid of ``stations`` in priority order: station ray ``i``, then fill rays of ``i``
+    (``ray``: the index of its ray, in that order)."""
     sp = cfg.spacing
     heading = np.arctan2(path.normals[:, 1], path.normals[:, 0])
 
@@ -381,4 +383,5 @@ def _candidates(path: ResampledPath, width_left: np.ndarray, width_right: np.nda
     normal = np.stack([np.cos(ray_heading[ray]), np.sin(ray_heading[ray])], axis=1)
     xy = ray_origin[ray, :2] + lat[:, None] * normal
     station = ray_i[ray]
-    return {'xy': xy, 'z': ray_origin[ray, 2], 'lat': lat, 'station': station, 'fill': (ray_rank[order] > 0)[ray]}
+    return {'xy': xy, 'z': ray_origin[ray, 2], 'lat': lat, 'station': station, 'fill': (ray_rank[order] > 0)[ray],
+            'ray': ray}

@@ -97,20 +97,42 @@ def farthest_centroid(cfg: CorridorConfig) -> float:
     return max(cfg.width, cfg.width_range[1], cfg.width_max) + 2.0 * cfg.spacing
 
 
-def other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.ndarray,
-                cfg: CorridorConfig) -> tuple[np.ndarray, np.ndarray]:
+def other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.ndarray, cfg: CorridorConfig,
+               half_ray: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Stage 1's candidates nearer to another pass (:mod:`gdm_ros.stage1.corridor`): ``(heights, left to that pass)``.
+
+    Along one side of a ray (a straight line out of its origin) the test can only turn true once, outwards: the
+    distance to the road changes by at most a metre a metre, the own distance grows by exactly one, so
+    ``road distance - own distance`` never grows. Where the outermost candidate of a half-ray is not nearer to
+    another pass, no candidate on it is, and only the half-rays whose outermost one is are looked at whole: on a
+    drive that does not come back, one query a half-ray instead of one a candidate (stage 1's largest cost).
 
     Args:
         xy: (C, 2) candidate positions; ``lateral``: (C,) their distance from their own station [m].
         own_z: (C,) road height at their own station; ``road``: (R, 3) road points under every pass near the path.
+        cfg: the corridor settings (the narrowest width and the spacing).
+        half_ray: (C,) int, the half-ray of each candidate: those with one id lie on one straight line out of one
+            origin, each ``lateral`` metres from it; None: every candidate is looked at.
     """
     road = np.asarray(road, dtype=np.float64).reshape(-1, 3)
     if not len(xy):
         return own_z, np.zeros(0, dtype=bool)
-    nearer, leave, road_z, _ = nearer_road(cKDTree(road[:, :2]), road, xy, lateral,
-                                           narrowest_width(cfg) - 0.5 * cfg.spacing, 0.5 * cfg.spacing)
-    return np.where(nearer, road_z, own_z), leave
+    xy, lateral = np.asarray(xy, dtype=np.float64), np.asarray(lateral, dtype=np.float64)
+    tree, reach, beyond = cKDTree(road[:, :2]), narrowest_width(cfg) - 0.5 * cfg.spacing, 0.5 * cfg.spacing
+    look = np.arange(len(xy))
+    if half_ray is not None:
+        half = np.asarray(half_ray, dtype=np.int64)
+        order = np.lexsort((lateral, half))
+        ends = np.concatenate([np.flatnonzero(np.diff(half[order])), [len(order) - 1]])
+        outer = order[ends]
+        reached, _, _, _ = nearer_road(tree, road, xy[outer], lateral[outer], reach, beyond)
+        look = np.flatnonzero(np.isin(half, half[outer[reached]]))
+    heights, leave = np.array(own_z, dtype=np.float64), np.zeros(len(xy), dtype=bool)
+    if len(look):
+        nearer, left, road_z, _ = nearer_road(tree, road, xy[look], lateral[look], reach, beyond)
+        heights[look] = np.where(nearer, road_z, heights[look])
+        leave[look] = left
+    return heights, leave
 
 
 def nearer_road(tree: cKDTree, road: np.ndarray, xy: np.ndarray, own: np.ndarray, reach: float,
