@@ -6,7 +6,8 @@
   near a tile.
 - :mod:`~gdm_ros.online.map_store`: the growing map, its remembered cells and its bounded published view.
 - :mod:`~gdm_ros.online.reanchor`: rejected poses that agree with each other (relocalisation, clock reset).
-- :mod:`~gdm_ros.online.corrections`: moved poses told from duplicates, and the rigid fit a tile follows.
+- :mod:`~gdm_ros.online.corrections`: moved poses told from duplicates, and how a tile follows (its rigid fit, blended
+  into the track's correction at its seams).
 - :mod:`~gdm_ros.online.transforms`: quaternions, roll-pitch-yaw and 4x4 transforms (no tf2 here).
 - :mod:`~gdm_ros.online.session`: the four composed into one thread-safe object the node feeds.
 - :mod:`~gdm_ros.online.jobs`: what the session hands out (tile jobs, map updates, corrections followed).
