@@ -28,6 +28,7 @@ from typing import Callable
 
 import numpy as np
 
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from gdm_ros.voxels import cell_keys
@@ -173,8 +174,7 @@ def tile_motion(fit: RigidFit, station_s: np.ndarray, old: np.ndarray, new: np.n
     reach = min(blend, 0.5 * length)
     if len(station_s) < 2 or not reach > 0 or not count:
         return TileMotion(rotations, translations)
-    d = centroids[:, None, :2] - old[None, :, :2]
-    nearest = np.argmin(np.einsum('gmk,gmk->gm', d, d), axis=1)
+    nearest = cKDTree(old[:, :2]).query(centroids[:, :2])[1]
     s = station_s[nearest]
     for end, along in ((end_correction(old[:2], new[:2]), s - station_s[0]),
                        (end_correction(old[::-1][:2], new[::-1][:2]), station_s[-1] - s)):
