@@ -10,10 +10,12 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
+from gdm_ros.config import CorridorConfig
 from gdm_ros.online.corrections import rigid_fit, tile_motion
 from gdm_ros.online.map_store import MapStore
 from gdm_ros.online.tile_records import TileRecord
-from gdm_ros.voxels import cell_keys
+from gdm_ros.stage1.corridor import build_corridor
+from gdm_ros.stage1.paths import resample_path
 
 RADIUS, LENGTH, HALF_WIDTH = 80.0, 30.0, 20.0
 
@@ -41,22 +43,32 @@ def scale_removed(eps: float):
     return lambda s: on_bend(np.where(s > 30.0, 30.0 + (s - 30.0) * (1.0 + eps), s))
 
 
-def bend_tile(index: int, rng) -> tuple:
-    """A tile as stage 1 lays it: one station a metre, centroids along each station's normal a metre apart."""
-    s = LENGTH * index + np.arange(LENGTH) + 0.5
-    stations = on_bend(s)
-    normal = np.column_stack([-np.sin(s / RADIUS), np.cos(s / RADIUS), np.zeros_like(s)])
-    across = np.arange(-HALF_WIDTH, HALF_WIDTH + 1.0)
-    centroids = (stations[:, None] + across[None, :, None] * normal[:, None]).reshape(-1, 3)
-    group = np.repeat(np.arange(len(centroids)), 8)
-    points = centroids[group] + rng.uniform(-0.5, 0.5, (len(group), 3)) * [1.0, 1.0, 0.2]
-    record = TileRecord(index, 1000 + index, LENGTH * index, LENGTH * (index + 1), s, stations, centroids, group)
-    return points, np.ones(len(points), np.float32), cell_keys(centroids, 1.0), record
+def bend_tile(index: int, rng, skip: np.ndarray | None = None) -> tuple:
+    """A tile as the node makes it: stage 1's centroids for its 30 m of the bend (band 20 m either side, the cells
+    of the tiles before it skipped), eight points around each."""
+    s = np.arange(0.0, 6 * LENGTH + 1.0, 0.5)
+    path = resample_path(on_bend(s), spacing=1.0, tangent_window=3.0)
+    corridor = build_corridor(path, CorridorConfig(width=HALF_WIDTH), None, rng,
+                              s_range=(LENGTH * index, LENGTH * (index + 1)), skip_keys=skip)
+    stations = np.flatnonzero(corridor.emitted)
+    group = np.repeat(np.arange(len(corridor)), 8)
+    points = corridor.centroids[group] + rng.uniform(-0.5, 0.5, (len(group), 3)) * [1.0, 1.0, 0.2]
+    record = TileRecord(index, 1000 + index, LENGTH * index, LENGTH * (index + 1), path.s[stations],
+                        path.points[stations], corridor.centroids, group)
+    return points, np.ones(len(points), np.float32), corridor.keys, record
+
+
+def bend_map(rng) -> MapStore:
+    """Six tiles along the bend, each skipping the cells of those before it."""
+    store = MapStore(max_points=10**7, voxel=0.5)
+    for i in range(6):
+        store.add_tile(*bend_tile(i, rng, store.keys))
+    return store
 
 
 def widest_hole(store: MapStore, corrected) -> float:
     """The farthest any place of the corrected street (its road and out to 19 m either side) lies from a map
-    point, in x-y [m]; the untouched map's is about 0.55 m (points half a metre around centroids a metre apart)."""
+    point, in x-y [m]; the untouched map's is about 1.15 m (at the edge of the outer side, where the rays fan out)."""
     tree = cKDTree(store.full()[0][:, :2])
     s = np.arange(0.5, 6 * LENGTH, 0.25)
     road = corrected(s)[:, :2]
@@ -68,20 +80,29 @@ def widest_hole(store: MapStore, corrected) -> float:
 
 @pytest.mark.parametrize('corrected', [drift_removed(0.005), scale_removed(0.03)], ids=['heading', 'scale'])
 def test_tiles_a_varying_correction_fits_apart_still_meet_at_their_seams(corrected):
-    rng = np.random.default_rng(21)
-    store = MapStore(max_points=10**7, voxel=0.5)
-    for i in range(6):
-        store.add_tile(*bend_tile(i, rng))
+    store = bend_map(np.random.default_rng(21))
     untouched = widest_hole(store, on_bend)
     followed = store.follow(corrected, bend=0.5)
-    assert len(followed.moved) == 5 and not followed.removed  # every fit within the bend: all moved, none redone
-    # moved rigidly, the seams opened 0.9 m (scale) and 1.6 m (heading) wide holes
+    # every fit within the bend: the five corrected tiles moved (and the first republished for cells it gave up to
+    # them), none redone
+    assert {m.record.index for m in followed.moved} >= {1, 2, 3, 4, 5} and not followed.removed
+    # blended: 1.23 m (heading) and 1.18 m (scale); moved rigidly, the seams opened to 2.29 m and 1.63 m
     assert widest_hole(store, corrected) < untouched + 0.1
 
 
+def rows_tile(index: int) -> TileRecord:
+    """A tile whose centroids stand in one row across each station, a metre apart (to read the motion row by row)."""
+    s = LENGTH * index + np.arange(LENGTH) + 0.5
+    stations = on_bend(s)
+    normal = np.column_stack([-np.sin(s / RADIUS), np.cos(s / RADIUS), np.zeros_like(s)])
+    across = np.arange(-HALF_WIDTH, HALF_WIDTH + 1.0)
+    centroids = (stations[:, None] + across[None, :, None] * normal[:, None]).reshape(-1, 3)
+    group = np.repeat(np.arange(len(centroids)), 8)
+    return TileRecord(index, 1000 + index, LENGTH * index, LENGTH * (index + 1), s, stations, centroids, group)
+
+
 def test_a_tile_moves_rigidly_in_its_body_and_by_the_track_s_correction_at_its_ends():
-    rng = np.random.default_rng(22)
-    record = bend_tile(2, rng)[3]
+    record = rows_tile(2)
     corrected = drift_removed(0.005)
     new = corrected(record.station_s)
     fit = rigid_fit(record.stations, new)
