@@ -123,3 +123,28 @@ def test_a_tile_moves_rigidly_in_its_body_and_by_the_track_s_correction_at_its_e
     points = record.centroids[record.group] + 0.1
     np.testing.assert_allclose(motion.apply(points, record.group), moved[record.group] + np.einsum(
         'pij,j->pi', motion.rotations[record.group], np.full(3, 0.1)), atol=1e-9)
+
+
+def test_a_strip_narrower_than_a_cell_s_neighbourhood_but_bare_of_points_is_a_hole():
+    """Two passes of a street that a correction moved apart leave a strip of cells between them: at its edges a
+    mapped cell lies within one cell of each lane point, so only the points show it (the 100 km soak's gaps)."""
+    from gdm_ros.online.corrections import bare_lanes
+    from gdm_ros.voxels import cell_keys as keys_of
+
+    stations = [np.column_stack([np.arange(10.0) + 0.5, np.full(10, 3.0), np.zeros(10)])]  # a lane along y = 3
+    xs = np.arange(0.0, 10.0) + 0.5
+    held = np.concatenate([np.column_stack([xs, np.full(10, y)]) for y in (0.5, 1.5, 4.5, 5.5)])  # strip y 2..4
+    keys = np.sort(keys_of(held, 1.0))
+
+    def holds(k: np.ndarray) -> np.ndarray:
+        return np.isin(k, keys)
+
+    def ground(near_strip: float):
+        rng = np.random.default_rng(3)
+        points = np.concatenate([c + rng.uniform(-0.5, 0.5, (20, 2)) for c in held])
+        points = np.concatenate([points, np.column_stack([xs, np.full(10, near_strip)])])
+        return lambda xy: points
+
+    assert not bare_lanes(stations, 1.5, holds, 1.0)[0]  # the cells alone see no hole
+    assert bare_lanes(stations, 1.5, holds, 1.0, ground(near_strip=0.0))[0]
+    assert not bare_lanes(stations, 1.5, holds, 1.0, ground(near_strip=3.0))[0]  # ground shows in the strip

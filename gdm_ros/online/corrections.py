@@ -223,12 +223,44 @@ def unmapped(points: np.ndarray, holds: Callable[[np.ndarray], np.ndarray], cell
     return ~found
 
 
+#: a lane point with no map point within this many metres (x-y) is a hole: the points of a tile lie within half a
+#: metre or so of centroids at most a cell apart, and on 73 km of the 100 km soak driven once no lane point was
+#: farther than this from the map
+LANE_HOLE = 1.0
+
+
+def bare_points(points: np.ndarray, map_xy: np.ndarray, reach: float = LANE_HOLE) -> np.ndarray:
+    """(N,) bool: the x-y ``points`` with no point of ``map_xy`` ((P, 2+), the map's points near them) within
+    ``reach`` metres: a hole smaller than a cell's neighbourhood (:func:`unmapped`) but where the ground shows."""
+    points = np.asarray(points, dtype=np.float64)[:, :2]
+    if not len(points):
+        return np.zeros(0, dtype=bool)
+    if not len(map_xy):
+        return np.ones(len(points), dtype=bool)
+    distance, _ = cKDTree(np.asarray(map_xy, dtype=np.float64)[:, :2]).query(points, distance_upper_bound=reach)
+    return ~np.isfinite(distance)
+
+
 def bare_lanes(stations: list[np.ndarray], half_lane: float, holds: Callable[[np.ndarray], np.ndarray],
-               cell: float) -> np.ndarray:
-    """(T,) bool: which tiles' lanes (of their ``stations``, :func:`lane_points`) have a hole (:func:`unmapped`);
-    the lanes of all the tiles a correction rebuilt are looked up at once."""
+               cell: float, points_near: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+    """(T,) bool: which tiles' lanes (of their ``stations``, :func:`lane_points`) have a hole: no mapped cell around
+    a lane point (:func:`unmapped`), or, with ``points_near`` (the map's points near given x-y points), no map point
+    near one whose own cell is unmapped (:func:`bare_points`: a strip between two passes a correction moved apart
+    can be narrower than a cell's neighbourhood). The lanes of all the tiles a correction rebuilt are looked up at
+    once; a tile's first and last stations are left out of the point test (a drive's or a segment's band ends there)."""
     lanes = [lane_points(s, half_lane) for s in stations]
     if not lanes:
         return np.zeros(0, dtype=bool)
     bare = unmapped(np.concatenate(lanes), holds, cell)
-    return np.array([b.any() for b in np.split(bare, np.cumsum([len(p) for p in lanes])[:-1])], dtype=bool)
+    per_tile = np.array([b.any() for b in np.split(bare, np.cumsum([len(p) for p in lanes])[:-1])], dtype=bool)
+    if points_near is not None:
+        # the lane points of each tile's inner stations (lane_points lays them out as stations, left, right)
+        inner = [p.reshape(3, -1, 2)[:, 1:-1].reshape(-1, 2) if len(s) > 2 else np.zeros((0, 2))
+                 for p, s in zip(lanes, stations)]
+        owner = np.repeat(np.arange(len(stations)), [len(p) for p in inner])
+        inner_xy = np.concatenate(inner)
+        ask = ~holds(cell_keys(inner_xy, cell))
+        if ask.any():
+            shown = bare_points(inner_xy[ask], points_near(inner_xy[ask]))
+            per_tile[owner[ask][shown]] = True
+    return per_tile

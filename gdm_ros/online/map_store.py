@@ -36,7 +36,7 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 
 from gdm_ros.errors import GdmError
-from gdm_ros.online.corrections import bare_lanes, rigid_fit, stations_moved, tile_motion
+from gdm_ros.online.corrections import LANE_HOLE, bare_lanes, rigid_fit, stations_moved, tile_motion
 from gdm_ros.online.revisits import GiveWay, NewRoad
 from gdm_ros.online.store_boxes import cell_box, centroid_extent, frozen, index_dtype, voxel_box
 from gdm_ros.online.tile_records import Followed, GaveWay, MovedTile, StoredTile, TileAnchor, TileRecord
@@ -252,7 +252,8 @@ class MapStore:
         moved, removed, dropped = self._rebuild(first, fits, bend)
         # a tile that stayed can be holed too: the earlier pass that held its cells moved away
         rebuilt = [(i, t.record) for i, t in enumerate(self._stored[first:], first) if t.record is not None]
-        bare = bare_lanes([r.stations for _, r in rebuilt], half_lane, self._keys.holds, self.cell)
+        bare = bare_lanes([r.stations for _, r in rebuilt], half_lane, self._keys.holds, self.cell,
+                          self._points_near)
         holed = {i: r.index for (i, r), b in zip(rebuilt, bare) if b}
         if holed:
             at, indices = min(holed), set(holed.values())
@@ -260,6 +261,22 @@ class MapStore:
             moved = [m for m in moved if m.record.index not in indices]
             removed, dropped = removed + gone, dropped + more
         return Followed(moved, removed, dropped)
+
+    def _points_near(self, xy: np.ndarray) -> np.ndarray:
+        """(K, 2) the x-y of the map's points within :data:`~.corrections.LANE_HOLE` of the x-y points ``xy`` (and
+        some more): gathered from the tiles whose cells come near them, by the 3 x 3 cells of that side around each."""
+        xy = np.asarray(xy, dtype=np.float64)[:, :2]
+        around = np.array([[di, dj] for di in (-1, 0, 1) for dj in (-1, 0, 1)], dtype=np.float64) * LANE_HOLE
+        wanted = np.unique(cell_keys((xy[:, None, :] + around[None]).reshape(-1, 2), LANE_HOLE))
+        spill = int(np.ceil(2.0 * LANE_HOLE / self.cell)) + 1  # points lie up to about a metre around their cell
+        lo = np.floor((xy.min(axis=0) - LANE_HOLE) / self.cell).astype(np.int64) - spill
+        hi = np.floor((xy.max(axis=0) + LANE_HOLE) / self.cell).astype(np.int64) + spill
+        boxes = self._cell_boxes[:len(self._stored)]
+        parts = []
+        for i in np.flatnonzero(np.all((boxes[:, 0] <= hi) & (boxes[:, 1] >= lo), axis=1)).tolist():
+            points = self._stored[i].points()[:, :2]
+            parts.append(points[in_sorted(wanted, cell_keys(points, LANE_HOLE))])
+        return np.concatenate(parts) if parts else np.zeros((0, 2))
 
     def _rebuild(self, first: int, fits: list, bend: float,
                  remove: frozenset[int] | set[int] = frozenset()) -> tuple[list[MovedTile], list[TileRecord], int]:
