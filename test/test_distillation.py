@@ -152,4 +152,9 @@ def test_students_open_with_their_teacher_and_run_the_distilled_sampler(teacher_
     alone = load_checkpoint(teacher)
     assert type(alone.model) is TrainedDenoiser
     assert 'another teacher.pt' in alone.students_note and 'gdm_distill' in alone.students_note
+    # ... and the node's refusal of the distilled sampler says it too (not only "has none")
+    from gdm_ros.online.startup import NodeModel, check_sampler
+    with pytest.raises(ConfigError, match='has none.*another teacher.pt'):
+        check_sampler(NodeModel(alone.model, alone.config, 'teacher.pt', alone.students_note), fast)
+    check_sampler(NodeModel(alone.model, alone.config, 'teacher.pt', alone.students_note), ddim)
     assert students_path(teacher).name == 'teacher.students.pt'

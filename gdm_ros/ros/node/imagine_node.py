@@ -59,11 +59,11 @@ class ImagineNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__('imagine_node', **kwargs)
         params.declare(self)
-        model, self._base, model_name = load_model(params.build_config(params.values(self)).node)
+        self._loaded = load_model(params.build_config(params.values(self)).node)
+        model, self._base = self._loaded.model, self._loaded.config
         params.fit_to_checkpoint(self, self._base)  # steps: what the checkpoint's schedule can run
-        self._model = model
         config = params.build_config(params.values(self), self._base)
-        check_sampler(model, config)
+        check_sampler(self._loaded, config)
         self.session = OnlineSession(config, self.get_logger().warning)
         node_cfg = self.session.config.node
         self._path_input = PathInput(self.session, lambda: self.get_clock().now().nanoseconds)
@@ -95,14 +95,14 @@ class ImagineNode(Node):
                                   self._outbox.idle)
         self._worker.start()
         self.get_logger().info(
-            f'imagining with {model_name}, mode {self.session.config.corridor.mode}, tiles of '
+            f'imagining with {self._loaded.name}, mode {self.session.config.corridor.mode}, tiles of '
             f'{node_cfg.tile_length:g} m from {node_cfg.path_source}; frame '
             f'{self.session.frame or "(from the first pose message)"}')
 
     def _on_set_parameters(self, changes: list[Parameter]) -> SetParametersResult:
         try:
             config = params.changed_config(self, changes, self._base)
-            check_sampler(self._model, config)
+            check_sampler(self._loaded, config)
             self.session.set_config(config)
         except ConfigError as exc:
             return SetParametersResult(successful=False, reason=f'parameter {exc.key!r}: {exc.reason}')
