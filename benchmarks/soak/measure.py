@@ -196,16 +196,16 @@ def lane_holes(rec: Record, points: np.ndarray, half_lane: float = 1.5, hole: fl
     of the route where a lane point has no map point within ``hole`` metres."""
     from scipy.spatial import cKDTree
 
+    from gdm_ros.online.corrections import lane_points  # the lane as the node's own lane test lays it
+
     path = rec.estimate[:, :2]
     if len(path) < 2 or not len(points):
         return {'widest_m': None, 'holes': []}
-    tangent = np.gradient(path, axis=0)
-    tangent /= np.maximum(np.linalg.norm(tangent, axis=1, keepdims=True), 1e-9)
-    normal = np.column_stack([-tangent[:, 1], tangent[:, 0]])
     tree = cKDTree(points[:, :2].astype(np.float64))
     far = np.zeros(len(path))
-    for offset in (-half_lane, -0.5 * half_lane, 0.0, 0.5 * half_lane, half_lane):
-        far = np.maximum(far, tree.query(path + offset * normal, distance_upper_bound=10.0)[0])
+    for offset in (half_lane, 0.5 * half_lane):  # each pose, and this far either side of it
+        lane = lane_points(rec.estimate, offset)
+        far = np.maximum(far, tree.query(lane, distance_upper_bound=10.0)[0].reshape(3, -1).max(axis=0))
     far[-2:] = 0.0  # the last poses: the last tile ends there (as for the route above)
     # a relocalisation jump: no lane between its two poses, and a segment's map starts (ends) at its first (last)
     # pose, like the track's last poses

@@ -27,10 +27,10 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from gdm_ros.online.transforms import rpy_to_matrix
 from gdm_ros.voxels import cell_keys
 
 #: how far from each end of a tile its motion blends into the track's correction at that end [m]: long enough to
@@ -132,17 +132,15 @@ class TileMotion:
         return np.einsum('pij,pj->pi', self.rotations[group], points) + self.translations[group]
 
     def centroids(self, centroids: np.ndarray) -> np.ndarray:
-        """(G, 3) the centroids moved."""
-        return np.einsum('gij,gj->gi', self.rotations, centroids) + self.translations
+        """(G, 3) the centroids moved (each its own group)."""
+        return self.apply(centroids, np.arange(len(centroids)))
 
 
 def end_correction(old: np.ndarray, new: np.ndarray) -> RigidFit:
     """The track's own correction at a tile's end station ``old[0]`` -> ``new[0]``: the turn of the road's heading
     there (``old[1] - old[0]`` against ``new[1] - new[0]``, about the vertical) and the move of the station."""
     a, b = old[1, :2] - old[0, :2], new[1, :2] - new[0, :2]
-    yaw = float(np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b))
-    c, s = np.cos(yaw), np.sin(yaw)
-    rotation = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    rotation = rpy_to_matrix(0.0, 0.0, float(np.arctan2(a[0] * b[1] - a[1] * b[0], a @ b)))
     return RigidFit(rotation, new[0] - rotation @ old[0], 0.0)
 
 

@@ -11,6 +11,7 @@ from typing import Any, Callable
 import numpy as np
 
 from gdm_ros.config import GdmConfig, NodeConfig
+from gdm_ros.errors import ConfigError
 from gdm_ros.pipeline.imagine import imagine
 
 
@@ -71,7 +72,6 @@ def check_sampler(loaded: NodeModel, config: GdmConfig) -> None:
     """
     if loaded.model is None:
         return
-    from gdm_ros.errors import ConfigError
     from gdm_ros.stage2.denoiser import network_for
     try:
         network_for(loaded.model, config.sampling)
