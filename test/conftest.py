@@ -7,6 +7,7 @@ the fixtures so that unit tests of the core never load it.
 from __future__ import annotations
 
 import os
+import signal
 import threading
 from pathlib import Path
 
@@ -17,6 +18,11 @@ TEST_DOMAINS = range(1, 150)
 os.environ.setdefault('ROS_DOMAIN_ID', str(TEST_DOMAINS[os.getpid() % len(TEST_DOMAINS)]))
 os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
 os.environ.pop('RMW_IMPLEMENTATION', None)
+
+# A run started in the background by a non-interactive shell (`make test &`) inherits SIGINT ignored, and so would
+# every process a test starts: the tests that stop a child with SIGINT (as Ctrl-C does) need it delivered there.
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED_REAL = REPO.parent / 'shared' / 'data' / 'real'

@@ -44,15 +44,28 @@ def test_console_script_makes_tiles_and_shuts_down_cleanly(ros_context, ros_exec
         sub = client.create_subscription(PointCloud2, 'imagined_map/tile', tiles.append, qos.TILE)
         pub = client.create_publisher(PathMsg, 'path', qos.PATH_INPUT)
         ros_executor.add_node(client)
-        # tiles are volatile: both directions must be matched before the path goes out, or a tile can be lost
+        # tiles are volatile: the client's reader and writer are matched before the path goes out (the node's own
+        # endpoints may match them a little later; see below)
         matched = lambda: pub.get_subscription_count() > 0 and sub.get_publisher_count() > 0  # noqa: E731
         assert wait_for(lambda: matched() or proc.poll() is not None, 20.0)
         assert proc.poll() is None, proc.communicate()[1]
-        positions, quats, stamps = straight_track(50.0, step=1.0)
-        for end in range(10, 51, 10):
-            pub.publish(to_path(positions[:end], quats[:end], stamps[:end], frame_id='map'))
-            time.sleep(0.05)
-        assert wait_for(lambda: len(tiles) >= 2, 20.0)
+        positions, quats, stamps = straight_track(200.0, step=1.0)
+        # Tile k (20 m long, lookahead 5 m) is due once the track reaches 20 k + 25 m. The track goes out to one tile
+        # at a time (a worker that is behind joins due tiles into one message) and is sent again each second: a path
+        # message can be lost while discovery settles on a loaded machine (a re-sent pose is a duplicate to the
+        # track). A tile is published once, to the readers its writer has matched by then; when none comes within
+        # 3 s, the track goes on to the next tile rather than waiting for one that is gone.
+        end, deadline = 30, time.monotonic() + 60.0
+        while len(tiles) < 2 and end <= len(positions) and time.monotonic() < deadline:
+            count, path = len(tiles), to_path(positions[:end], quats[:end], stamps[:end], frame_id='map')
+            for _ in range(3):
+                pub.publish(path)
+                if wait_for(lambda: len(tiles) > count, 1.0):
+                    break
+            end += 20
+        if len(tiles) < 2:
+            proc.kill()
+            pytest.fail(f'{len(tiles)} tiles in 60 s; the node said:\n{proc.communicate()[1][-4000:]}')
         assert tiles[0].header.frame_id == 'map' and tiles[0].width > 500
         t0 = time.monotonic()
         proc.send_signal(sig)
