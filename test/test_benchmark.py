@@ -3,11 +3,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import dataclasses
+
 import numpy as np
 import pytest
+from scipy.spatial import cKDTree
 
 from gdm_ros.evaluation.report import results_table
-from gdm_ros.evaluation.runs import RunSpec, fingerprint, generate, ground_truth_row, run
+from gdm_ros.evaluation.runs import RunSpec, fingerprint, generate, ground_truth_row, load_cached_map, run
 from gdm_ros.evaluation.sequences import Sequence
 from gdm_ros.config import GdmConfig
 from gdm_ros.metrics import evaluate
@@ -51,6 +54,28 @@ def test_run_scores_the_generated_map_and_caches_it(tmp_path):
     assert again == first  # served from the cache
     other = RunSpec(seq, 'extrusion', 1, GdmConfig())
     assert fingerprint(other, 'none') != fingerprint(spec, 'none')
+
+
+def test_a_block_imagined_past_its_ends_is_scored_within_its_radius_of_its_own_path(tmp_path):
+    street = _street()
+    own = street.positions[(street.positions[:, 0] >= 60.0) & (street.positions[:, 0] <= 140.0)]
+    seq = dataclasses.replace(street, radius=10.0, scored_path=own)
+    spec = RunSpec(seq, 'extrusion', 3, GdmConfig())
+    result = run(spec, None, 'none', tmp_path)
+    made = generate(spec, None).points
+    inside = made[cKDTree(own[:, :2]).query(made[:, :2])[0] <= 10.0]
+    assert 0 < len(inside) < len(made) and result['points'] == len(inside)
+    assert result['cd'] == pytest.approx(evaluate(seq.gt, inside)['cd'])
+    assert len(load_cached_map(tmp_path, spec)) == len(inside)
+    assert fingerprint(spec, 'none') != fingerprint(RunSpec(street, 'extrusion', 3, GdmConfig()), 'none')
+
+
+def test_a_head_runs_on_past_its_end_and_is_scored_around_its_own_path():
+    head = _street().head(1, block_length=100.0)
+    assert head.positions[-1, 0] == pytest.approx(140.0) and head.scored_path[-1, 0] == pytest.approx(100.0)
+    assert len(head.gt) == len(head.block_points[0])
+    beyond = np.array([[100.0, 39.0, 0.0], [141.0, 0.0, 0.0], [139.0, 0.0, 0.0], [50.0, -41.0, 0.0]])
+    assert head.scored(beyond).tolist() == [True, False, True, False]
 
 
 def test_a_run_cached_by_an_older_scores_version_is_scored_again_from_its_map(tmp_path, monkeypatch):
@@ -349,7 +374,10 @@ def test_held_out_blocks_of_a_tiny_styled_drive_and_the_skip_without_them(tmp_pa
     assert found[2].share == pytest.approx(99 / 149) and found[3].share == 1.0
     b = found[1]
     assert b.s_range == (150.0, 300.0) and b.length_km == pytest.approx(0.15)
-    assert b.sequence.positions[0, 0] == 150.0 and b.sequence.positions[-1, 0] == 300.0
+    # the drive's path 40 m (the blocks' radius) past both ends; the block's own path is what is scored around
+    assert b.sequence.positions[0, 0] == 110.0 and b.sequence.positions[-1, 0] == 340.0
+    assert found[0].sequence.positions[0, 0] == 0.0  # the drive starts there
+    assert np.array_equal(b.sequence.scored_path[[0, -1], 0], [150.0, 299.0]) and b.sequence.radius == 40.0
     assert len(b.sequence.gt) == 3000 and len(b.sequence.block_points) == 1
     assert load_held_out(root, blocks, 'test_iv') == ([], list(SPLITS['test_iv']))
     assert load_held_out(tmp_path / 'none', tmp_path / 'none', 'validation')[0] == []

@@ -8,8 +8,8 @@ import pytest
 from scipy.spatial import cKDTree
 
 from gdm_ros.config import BlocksConfig
-from gdm_ros.datasets.blocks import (BlockMap, block_ranges, build_blocks, farthest_point_sample, list_blocks,
-                                     load_block, save_block)
+from gdm_ros.datasets.blocks import (BlockMap, block_radius, block_ranges, build_blocks, farthest_point_sample,
+                                     list_blocks, load_block, save_block)
 from gdm_ros.datasets.kitti360 import Kitti360Drive
 from gdm_ros.voxels import first_per_voxel
 from gdm_ros.datasets.synth.lidar import LidarModel, PushbroomModel
@@ -113,6 +113,15 @@ def test_voxel_filter_and_fps():
     assert in_clump < 10
     with pytest.raises(ValueError):
         farthest_point_sample(pts[:10], 20)
+
+
+def test_block_radius_is_the_manifests_and_a_broken_manifest_a_clear_error(tmp_path):
+    assert block_radius(tmp_path) == BlocksConfig().radius  # no manifest
+    (tmp_path / 'manifest.json').write_text(json.dumps({'config': {'radius': 25.0}}))
+    assert block_radius(tmp_path) == 25.0
+    (tmp_path / 'manifest.json').write_text('{not json')
+    with pytest.raises(DataFormatError, match='not JSON'):
+        block_radius(tmp_path)
 
 
 def test_malformed_block_files(tmp_path):

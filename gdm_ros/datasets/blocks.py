@@ -66,6 +66,31 @@ def list_blocks(folder: str | Path) -> list[Path]:
     return sorted(Path(folder).glob('block_*.npz'))
 
 
+def read_manifest(folder: str | Path) -> dict[str, Any] | None:
+    """The manifest of a block folder, or None where it has none.
+
+    Raises:
+        DataFormatError: the manifest is not JSON.
+    """
+    path = Path(folder) / MANIFEST
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise DataFormatError(path, f'not JSON: {exc}') from exc
+
+
+def block_radius(folder: str | Path) -> float:
+    """The ``radius`` the blocks of ``folder`` were cut with (its manifest's config; the default without one).
+
+    Raises:
+        DataFormatError: the manifest is not JSON.
+    """
+    config = (read_manifest(folder) or {}).get('config') or {}
+    return float(config.get('radius', BlocksConfig().radius))
+
+
 def load_block(path: str | Path) -> BlockMap:
     """Read a block file.
 
@@ -242,11 +267,8 @@ def build_blocks(drive: Kitti360Drive, out_dir: str | Path, cfg: BlocksConfig, *
     manifest: dict[str, Any] = {'format': FORMAT, 'root': str(drive.root.resolve()), 'drive': drive.name,
                                 'config': _config_dict(cfg), 'ground_offset': drive.ground_offset,
                                 'path_length_m': float(frame_s[-1]), 'blocks': [], 'complete': False}
-    if manifest_path.is_file():
-        try:
-            old = json.loads(manifest_path.read_text())
-        except json.JSONDecodeError as exc:
-            raise DataFormatError(manifest_path, f'not JSON: {exc}') from exc
+    old = read_manifest(out)
+    if old is not None:
         if old.get('drive') != drive.name or old.get('config') != manifest['config']:
             raise DataFormatError(manifest_path, 'this folder holds blocks of another drive or other settings; '
                                                  'use a new folder or remove it')

@@ -38,8 +38,9 @@ from gdm_ros.provenance import file_sha256
 #: 3 = the layout metrics (lateral W1, towers share, isolated share).
 SCORES_VERSION = 3
 #: Bumped when the generation code makes other maps from the same inputs and settings (the fingerprint holds the
-#: settings, not the code): 2 = the driven volume measured against every pass of the drive.
-GENERATION_VERSION = 2
+#: settings, not the code): 2 = the driven volume measured against every pass of the drive; 3 = every cell holding a
+#: sparse return has room for it (stage2/denoising.py).
+GENERATION_VERSION = 3
 
 
 @dataclass(frozen=True)
@@ -76,6 +77,8 @@ def fingerprint(spec: RunSpec, checkpoint_digest: str, scores_version: int | Non
         'checkpoint': checkpoint_digest if spec.method.startswith('gdm') else None,
         'sparse': [spec.sparse_per_block, spec.sparse_seed] if spec.mode == 3 else None,
         'gt': hashlib.sha256(gt.tobytes()).hexdigest(), 'path': hashlib.sha256(seq.positions.tobytes()).hexdigest(),
+        'scored': None if seq.scored_path is None else [hashlib.sha256(seq.scored_path.tobytes()).hexdigest(),
+                                                        seq.radius],
         'scores': [scores, dataclasses.asdict(cfg.vehicle)], 'generation': GENERATION_VERSION,
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=list).encode()).hexdigest()[:16]
@@ -119,7 +122,8 @@ def run(spec: RunSpec, model: Any, checkpoint_digest: str, cache: Path | None) -
     Returns:
         The result: metrics (``cd``, ``iou_6``, ``iou_4``, ``iou_2`` and the keys of
         :meth:`gdm_ros.metrics.Plausibility.as_dict`), ``seconds`` (completion time of the whole generation),
-        ``s_per_km``, ``points``, ``length_km`` and the run's identity.
+        ``s_per_km``, ``points``, ``length_km`` and the run's identity. Scores, points and the cached map are
+        those of the sequence's scored region (:meth:`Sequence.scored`); the time is that of the whole path.
 
     Raises:
         GdmError: generation or scoring failed (bad inputs, config or model).
@@ -139,20 +143,22 @@ def run(spec: RunSpec, model: Any, checkpoint_digest: str, cache: Path | None) -
                 return result
     result_map = generate(spec, model)
     seq = spec.sequence
-    metrics = evaluate(seq.gt, result_map.points)
+    scored = seq.scored(result_map.points)
+    points, confidence = result_map.points[scored], result_map.confidence[scored]
+    metrics = evaluate(seq.gt, points)
     result = {
         'fingerprint': key, 'sequence': seq.name, 'drive': seq.drive, 'method': spec.method, 'mode': spec.mode,
-        'length_km': seq.length_km, 'points': int(len(result_map.points)), 'seconds': result_map.seconds,
+        'length_km': seq.length_km, 'points': int(len(points)), 'seconds': result_map.seconds,
         's_per_km': result_map.seconds / seq.length_km, **metrics,
-        **score_plausibility(seq, result_map.points, spec.config),
+        **score_plausibility(seq, points, spec.config),
         'sampler': run_config(spec).sampling.sampler if spec.method.startswith('gdm') else None,
         'steps': run_config(spec).sampling.steps if spec.method.startswith('gdm') else None,
     }
     if cache is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         origin = seq.positions[0]
-        np.savez_compressed(map_path, origin=origin, points=(result_map.points - origin).astype(np.float32),
-                            confidence=result_map.confidence, width_left=result_map.width_left,
+        np.savez_compressed(map_path, origin=origin, points=(points - origin).astype(np.float32),
+                            confidence=confidence, width_left=result_map.width_left,
                             width_right=result_map.width_right)
         json_path.write_text(json.dumps(result, indent=1))
     return result

@@ -12,8 +12,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from gdm_ros.datasets.blocks import list_blocks, load_block
+from gdm_ros.datasets.blocks import block_radius, list_blocks, load_block
 from gdm_ros.datasets.kitti360 import Kitti360Drive
 from gdm_ros.errors import GdmError
 from gdm_ros.stage1.paths import arc_length
@@ -36,6 +37,12 @@ class Sequence:
         ground_offset: height of the pose frame above the road [m].
         gt: (P, 3) float64 world ground-truth map (all block maps together).
         block_points: list of (50000, 3) float64 world ground truth of each block (for the sparse draw).
+        radius: [m] how far the ground truth reaches from the path horizontally (the blocks' ``radius``).
+        scored_path: (K, 3) world path within ``radius`` of which the map is scored, or None: all of it is. A
+            stretch cut out of a drive (:meth:`head`, a held-out block of :mod:`gdm_ros.evaluation.styles`) is
+            imagined along the drive's path ``radius`` past its ends, as it would be inside the drive, and scored
+            by the rule its ground truth was cut by (:mod:`gdm_ros.datasets.blocks`): that ground truth reaches
+            ``radius`` past the stretch's ends, which the stretch's own stations never map.
     """
 
     name: str
@@ -44,6 +51,16 @@ class Sequence:
     ground_offset: float
     gt: np.ndarray
     block_points: list[np.ndarray]
+    radius: float = 40.0
+    scored_path: np.ndarray | None = None
+
+    def scored(self, points: np.ndarray) -> np.ndarray:
+        """(N,) bool: which of the world ``points`` are scored (all without a ``scored_path``)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        if self.scored_path is None:
+            return np.ones(len(points), dtype=bool)
+        dist, _ = cKDTree(self.scored_path[:, :2]).query(points[:, :2], distance_upper_bound=self.radius + 1e-9)
+        return dist <= self.radius
 
     @property
     def length_km(self) -> float:
@@ -51,13 +68,15 @@ class Sequence:
         return float(arc_length(self.positions)[-1]) / 1000.0
 
     def head(self, blocks: int, block_length: float = 150.0) -> 'Sequence':
-        """The first ``blocks`` blocks: the path up to ``blocks * block_length`` metres and their ground truth."""
+        """The first ``blocks`` blocks: their ground truth, the path on to ``radius`` past their end, scored around
+        the path up to ``blocks * block_length`` metres (``scored_path``)."""
         s = arc_length(self.positions)
-        keep = s <= blocks * block_length + 1e-9
+        end = blocks * block_length + 1e-9
         parts = self.block_points[:blocks]
         return Sequence(name=f'{self.name} (first {blocks * block_length:g} m)', drive=self.drive,
-                        positions=self.positions[keep], ground_offset=self.ground_offset, gt=np.concatenate(parts),
-                        block_points=parts)
+                        positions=self.positions[s <= end + self.radius], ground_offset=self.ground_offset,
+                        gt=np.concatenate(parts), block_points=parts, radius=self.radius,
+                        scored_path=self.positions[s <= end])
 
     def sparse(self, per_block: int, seed: int) -> np.ndarray:
         """``per_block`` ground-truth points of every block, drawn without replacement (seeded)."""
@@ -80,4 +99,4 @@ def load_sequence(name: str, root: str | Path, blocks: str | Path, drive: int | 
         raise GdmError(f'no block maps for {d.name} in {folder}: run gdm_blocks on {root} first')
     block_points = [load_block(f).points_world() for f in files]
     return Sequence(name=name, drive=d.name, positions=d.poses.positions, ground_offset=d.ground_offset,
-                    gt=np.concatenate(block_points), block_points=block_points)
+                    gt=np.concatenate(block_points), block_points=block_points, radius=block_radius(folder))

@@ -1,13 +1,15 @@
 """The held-out drives per street style and per sensor profile: the benchmark's section after Table I.
 
 The drives of the ``validation`` and ``test_iv`` splits (:data:`~gdm_ros.datasets.synth.world.SPLITS`) are scored
-block by block: every 150 m block map of ``gdm_blocks`` is a sequence of its own (the drive's poses inside the
-block's arc-length interval, the block's points as its ground truth and its sparse returns), run and cached like
-the Table I runs. A block belongs to the style of the stretch (``gdm_world.yaml``, ``stretches`` of the drive)
-holding the larger share of its arc length; blocks that straddle two stretches are attributed that way and
-counted in the table. A profile's rows hold every block of the drives seen by that profile. Mode 3 runs over
-several sparse draws; each figure is the mean over the group's blocks, and for Mode 3 the mean over the draws
-with the lowest and highest draw beside it.
+block by block: every 150 m block map of ``gdm_blocks`` is a sequence of its own (the block's points as its ground
+truth and its sparse returns), run and cached like the Table I runs. Its path is the drive's, from the block's
+radius (40 m) before its start to as far past its end, and only the map within that radius of the block's own path
+is scored, the rule the ground truth was cut by: a fifth of a block's ground truth lies past the ends of its path,
+which the block's own stations never map but a drive (the Table I sequences) does. A block belongs to the style of
+the stretch (``gdm_world.yaml``, ``stretches`` of the drive) holding the larger share of its arc length; blocks that
+straddle two stretches are attributed that way and counted in the table. A profile's rows hold every block of the
+drives seen by that profile. Mode 3 runs over several sparse draws; each figure is the mean over the group's blocks,
+and for Mode 3 the mean over the draws with the lowest and highest draw beside it.
 """
 from __future__ import annotations
 
@@ -17,7 +19,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from gdm_ros.datasets.blocks import list_blocks, load_block
+from gdm_ros.datasets.blocks import block_radius, list_blocks, load_block
 from gdm_ros.datasets.kitti360 import Kitti360Drive, drive_name
 from gdm_ros.datasets.synth.world import RECIPES, SPLITS
 from gdm_ros.evaluation.report import METHOD_LABELS
@@ -113,6 +115,7 @@ def load_held_out(root: str | Path, blocks: str | Path, split: str) -> tuple[lis
         stretches = entry.get('stretches') or []
         positions = drive.poses.positions
         s = arc_length(positions)
+        radius = block_radius(folder)
         for k, f in enumerate(files):
             block = load_block(f)
             points = block.points_world()
@@ -120,10 +123,13 @@ def load_held_out(root: str | Path, blocks: str | Path, split: str) -> tuple[lis
                 s0, s1 = (float(v) for v in block.s_range)
             else:
                 s0, s1 = float(k * 150.0), float((k + 1) * 150.0)
-            keep = (s >= s0 - 1e-9) & (s <= s1 + 1e-9)
+            # the drive's path past both ends, so that the map there is made as inside the drive: the ground
+            # truth reaches ``radius`` past the block's ends, which the block's own stations alone never map
+            keep = (s >= s0 - radius - 1e-9) & (s <= s1 + radius + 1e-9)
             style, share = attribute_block((s0, s1), stretches, recipe.style_names()[0])
             sequence = Sequence(name=f'{seq} b{k:03d}', drive=name, positions=positions[keep],
-                                ground_offset=drive.ground_offset, gt=points, block_points=[points])
+                                ground_offset=drive.ground_offset, gt=points, block_points=[points],
+                                radius=radius, scored_path=block.path)
             out.append(HeldOutBlock(split, sequence, seq, profile, style, share, (s0, s1)))
     return out, missing
 
