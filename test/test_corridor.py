@@ -351,7 +351,7 @@ def test_looking_at_the_outermost_candidate_of_each_half_ray_first_changes_no_ce
     for cfg in (CFG, dataclasses.replace(CFG, mode=3)):
         shortcut = _corridor(drive, cfg=cfg, road=road)
         with monkeypatch.context() as m:
-            m.setattr(corridor_module, 'other_pass', lambda *a, half_ray=None: other_pass(*a))
+            m.setattr(corridor_module, 'other_pass', lambda *a, half_ray=None, takes=None: other_pass(*a, takes=takes))
             whole = _corridor(drive, cfg=cfg, road=road)
         np.testing.assert_array_equal(shortcut.keys, whole.keys)
         np.testing.assert_array_equal(shortcut.centroids, whole.centroids)

@@ -121,7 +121,9 @@ def test_stage2_keeps_the_driven_volume_free_without_losing_points():
 def test_a_return_pass_keeps_the_first_pass_volume_free_when_it_knows_the_whole_drive():
     """Out east on y = 0, a U-turn, back west on y = 8 one metre higher (a cross slope). The return pass's flat
     band reaches over the first road at its own height; only the whole drive (``driven``) tells it that this is
-    the first pass's road and swept volume: stage 1 leaves the cells nearer to the first road to that pass."""
+    the first pass's road and swept volume. The first pass was imagined before (a node's tile): the cells it holds
+    (``skip_keys``: those nearer to its road, once it gave way to the return pass) stay its own, and the return
+    pass takes the rest, at the first road's height where that is nearer."""
     out_x = np.arange(0.0, 60.0, 0.5)
     turn = np.linspace(-np.pi / 2, np.pi / 2, 26)[1:-1]
     back_x = out_x[::-1]
@@ -139,10 +141,16 @@ def test_a_return_pass_keeps_the_first_pass_volume_free_when_it_knows_the_whole_
         return int(np.sum(over & (points[:, 2] > FLOOR) & (points[:, 2] < vehicle.height)))
 
     alone = imagine(window, None, cfg, _Hedging())
-    knowing = imagine(window, None, cfg, _Hedging(), driven=drive)
+    y = keys_to_cells(alone.keys)[:, 1] + 0.5
+    held = alone.keys[y < 4.0]  # the first pass's cells, nearer to its road (y = 0) than to the return one (y = 8)
+    knowing = imagine(window, None, cfg, _Hedging(), driven=drive, skip_keys=held)
     assert in_first_volume(alone.points) > 100  # the band's hedged points hang over the first road
     assert in_first_volume(knowing.points) == 0
-    # what it keeps is the cells nearer to its own road (y = 8) than to the first one (y = 0)
     kept = np.isin(alone.keys, knowing.keys)
-    y = keys_to_cells(alone.keys)[:, 1] + 0.5
-    assert kept[y > 4.5].all() and not kept[y < 3.5].any() and np.isin(knowing.keys, alone.keys).all()
+    assert kept[y > 4.0].all() and not kept[y < 4.0].any()
+    # a cell the first pass does not hold is the return pass's, or it would be nobody's: what it lays there stands
+    # on the first road (y = 0, z = 0), nothing in the first pass's volume
+    taking = imagine(window, None, cfg, _Hedging(), driven=drive)
+    assert in_first_volume(taking.points) == 0
+    near_first = (taking.centroids[:, 1] < 3.5) & (taking.centroids[:, 0] > 12.0) & (taking.centroids[:, 0] < 48.0)
+    assert near_first.sum() > 100 and np.abs(taking.centroids[near_first, 2]).max() < 0.05

@@ -15,6 +15,7 @@ from gdm_ros.metrics import path_frame
 from gdm_ros.online.revisits import NewRoad
 from gdm_ros.online.session import OnlineSession
 from gdm_ros.online.worker import TileWorker, imagine_due
+from gdm_ros.stage1.driven_road import narrowest_width
 from test_online_worker import Sink
 
 T0 = 1_700_000_000 * 1_000_000_000
@@ -110,3 +111,37 @@ def test_the_worker_publishes_what_gave_way_as_replacements():
     assert any(c.revisit is not None and c.moved for c in sink.corrections)
     keys = session._store.keys
     assert len(keys) == len(np.unique(keys))
+
+
+def test_after_a_correction_a_cell_goes_to_the_pass_it_is_nearer_to_now():
+    # the return street is driven with a drift that puts it 3 m farther out (y = 11 instead of 8): the first street
+    # gives way to it there; the correction then moves it 3 m in, over cells the first street kept. Those nearer
+    # to the return street now must be its own, not the first's (a later re-imagining of the first street leaves
+    # them to the return street, and a cell the return street does not hold is a hole in the map)
+    truth = out_and_back(gap=8.0, rise=0.0)
+    drift = 3.0 * np.clip((np.arange(len(truth)) - 180) / 24, 0.0, 1.0)  # grows over the U-turn
+    drifted = truth + np.column_stack([np.zeros_like(drift), drift, np.zeros_like(drift)])
+    cfg = config(mode=3)
+    session, revisits = OnlineSession(cfg), []
+    drive_online(session, drifted, revisits)
+    assert sum(r.revisit[0] for r in revisits) > 100
+    stamps = T0 + DT * np.arange(len(truth), dtype=np.int64)
+    session.add_poses(stamps, truth, None, 'map', 'path')  # the loop closure: the drift taken out
+    followed = session.follow_correction()
+    assert followed is not None and followed.moved
+
+    def owners(y_lo: float, y_hi: float) -> dict[str, int]:
+        """How many centroids each street holds in the band y_lo..y_hi along the straight part (x 10-70 m)."""
+        count = {'first': 0, 'return': 0}
+        for record in session.records():
+            c = record.centroids
+            band = (c[:, 0] > 10.0) & (c[:, 0] < 70.0) & (c[:, 1] > y_lo) & (c[:, 1] < y_hi)
+            count['first' if record.stations[:, 1].mean() < 4.0 else 'return'] += int(band.sum())
+        return count
+
+    reach = narrowest_width(cfg.corridor) - 0.5 * cfg.corridor.spacing
+    within_reach = owners(8.0 - reach, 7.9)  # what the return street's own rays surely reach, beside it
+    rows = len(np.arange(8.0 - cfg.corridor.spacing, 8.0 - reach, -cfg.corridor.spacing))  # centroid rows there
+    assert within_reach['first'] == 0 and within_reach['return'] >= 0.95 * 60 * rows
+    keys = np.concatenate([cell_keys(r.centroids, cfg.corridor.spacing) for r in session.records()])
+    assert len(keys) == len(np.unique(keys))  # and no cell twice

@@ -21,8 +21,9 @@ length, centroids, the centroid of each point) follows a corrected track by the 
 into the track's own correction near its ends so that seams stay closed (:mod:`gdm_ros.online.corrections`), or
 is removed to be imagined again where the correction bends it more than ``bend`` metres or leaves a hole in its
 lane. The map is rebuilt in the order the tiles were first made from the first tile the correction changes on (the
-tiles before it stay as they are), and a cell that two tiles now cover stays with the first: a correction costs
-the tiles it reaches back to (plus O(cells) for the cell keys).
+tiles before it stay as they are); as each is put back, the earlier tiles that moved otherwise give way to its road
+as at a revisit (two passes of a street drifted apart differently), and a cell that two tiles still cover stays
+with the first: a correction costs the tiles it reaches back to (plus O(cells) for the cell keys).
 
 Revisits (:meth:`MapStore.give_way`, :mod:`gdm_ros.online.revisits`): before a tile is imagined, the earlier
 tiles' centroids that lie nearer to its road than to their own stations free their cells or move onto its road's
@@ -36,8 +37,8 @@ from typing import Callable, Iterator, Sequence
 import numpy as np
 
 from gdm_ros.errors import GdmError
-from gdm_ros.online.corrections import LANE_HOLE, bare_lanes, rigid_fit, stations_moved, tile_motion
-from gdm_ros.online.revisits import GiveWay, NewRoad
+from gdm_ros.online.corrections import LANE_HOLE, RigidFit, bare_lanes, rigid_fit, stations_moved, tile_motion
+from gdm_ros.online.revisits import GiveWay, NewRoad, RoadRule
 from gdm_ros.online.store_boxes import cell_box, centroid_extent, frozen, index_dtype, voxel_box
 from gdm_ros.online.tile_records import Followed, GaveWay, MovedTile, StoredTile, TileAnchor, TileRecord
 from gdm_ros.voxels import CellSet, cell_keys, in_sorted, point_voxel_keys
@@ -228,7 +229,7 @@ class MapStore:
         return np.sort(first), keys, box
 
     def follow(self, positions_at_s: Callable[[np.ndarray], np.ndarray], bend: float,
-               half_lane: float = 1.5) -> Followed:
+               half_lane: float = 1.5, revisit: RoadRule | None = None) -> Followed:
         """Make the map follow a corrected track (see the module docstring), one tile at a time.
 
         Args:
@@ -237,6 +238,9 @@ class MapStore:
                 removed, to be imagined again [m].
             half_lane: a tile (from the first one changed on) whose lane, its stations and this far either side,
                 has ground no tile maps is removed too, to be imagined again (:func:`~.corrections.unmapped`) [m].
+            revisit: how a tile's road is laid: with it, as each tile from the first one changed on is put back, the
+                earlier tiles give way to its road (:meth:`give_way`) before its cells are compared with theirs,
+                so that a cell goes to the pass it is nearer to now; None: a doubled cell stays with the first made.
 
         Returns:
             The tiles moved, those removed, and the points dropped because their cell is now mapped twice.
@@ -249,7 +253,7 @@ class MapStore:
         # the fits first (a tile's stations only): what can fail fails before the map is taken apart
         fits = [None if new is None else (rigid_fit(self._record(first + k).stations, new), new)
                 for k, new in enumerate(news[first:])]
-        moved, removed, dropped = self._rebuild(first, fits, bend)
+        moved, removed, dropped = self._rebuild(first, fits, bend, revisit=revisit)
         # a tile that stayed can be holed too: the earlier pass that held its cells moved away
         rebuilt = [(i, t.record) for i, t in enumerate(self._stored[first:], first) if t.record is not None]
         bare = bare_lanes([r.stations for _, r in rebuilt], half_lane, self._keys.holds, self.cell,
@@ -258,9 +262,11 @@ class MapStore:
         if holed:
             at, indices = min(holed), set(holed.values())
             _, gone, more = self._rebuild(at, [None] * (len(self._stored) - at), bend, indices)
-            moved = [m for m in moved if m.record.index not in indices]
             removed, dropped = removed + gone, dropped + more
-        return Followed(moved, removed, dropped)
+        # a tile rewritten twice (moved, then giving way to a later one) goes out once, as it is last
+        gone_indices = {r.index for r in removed}
+        latest = {m.record.index: m for m in moved if m.record.index not in gone_indices}
+        return Followed(list(latest.values()), removed, dropped)
 
     def _points_near(self, xy: np.ndarray) -> np.ndarray:
         """(K, 2) the x-y of the map's points within :data:`~.corrections.LANE_HOLE` of the x-y points ``xy`` (and
@@ -278,11 +284,12 @@ class MapStore:
             parts.append(points[in_sorted(wanted, cell_keys(points, LANE_HOLE))])
         return np.concatenate(parts) if parts else np.zeros((0, 2))
 
-    def _rebuild(self, first: int, fits: list, bend: float,
-                 remove: frozenset[int] | set[int] = frozenset()) -> tuple[list[MovedTile], list[TileRecord], int]:
+    def _rebuild(self, first: int, fits: list, bend: float, remove: frozenset[int] | set[int] = frozenset(),
+                 revisit: RoadRule | None = None) -> tuple[list[MovedTile], list[TileRecord], int]:
         """Put the tiles from ``first`` on back, each moved by its fit (None: where it is), without those the fit
-        bends more than ``bend`` or whose index is in ``remove``; returns the tiles to republish, the records
-        removed and the points dropped as doubles."""
+        bends more than ``bend`` or whose index is in ``remove``, the earlier tiles giving way to each (with
+        ``revisit``, see :meth:`follow`); returns the tiles to republish, the records removed and the points
+        dropped as doubles."""
         # the tiles before the first one that changes keep their place, cells and view voxels: a loop closure
         # usually corrects the last stretch only, and rebuilding the whole map for it cost 7 ms a tile (100 km: 24 s)
         old, fits = self._stored[first:][::-1], fits[::-1]
@@ -290,10 +297,11 @@ class MapStore:
         kept_before = self._points
         moved, removed = [], []
         kept = 0
+        motions: list[RigidFit | None] = []  # how each tile put back from ``first`` on moved (None: it stayed)
         while old:
             tile, fitted = old.pop(), fits.pop()  # a moved tile's old arrays go as soon as it is rewritten
             record, origin, offsets, keys = tile.record, tile.origin, tile.offsets, tile.keys
-            is_moved = False
+            was, is_moved = None if record is None else record.stations, False
             if record is not None and (record.index in remove or (fitted is not None and fitted[0].residual > bend)):
                 removed.append(record)
                 continue
@@ -312,20 +320,30 @@ class MapStore:
                     is_moved = True
             kept += len(offsets)
             confidence, cells = tile.confidence, len(keys)
+            rigid = fitted[0] if is_moved and fitted is not None else None
+            if record is not None and was is not None and revisit is not None and self._stored:
+                # two passes of a street moved by different drifts: the cells nearer to this one's road now are its
+                # own, not the earlier pass's (which keeps a cell both hold below); passes that moved alike keep
+                # the cells they shared out when the later one was made
+                def apart(i: int) -> bool:
+                    return _displacement(rigid, motions[i - first] if i >= first else None, was) > 0.5 * self.cell
+                moved += self.give_way(revisit.road(record.stations), revisit.widest, apart).moved
             if record is not None:
                 record, offsets, confidence, keys = self._drop_doubles(record, offsets, confidence, keys)
             stored = self._append(record, origin, offsets, confidence, keys, tile.anchor)
+            motions.append(rigid)
             # a tile that lost cells to a moved one is republished too, or the wire and the journal keep them twice
             if (is_moved or len(keys) < cells) and stored.record is not None:
                 moved.append(MovedTile(stored.record, stored))
         return moved, removed, kept - (self._points - kept_before)
 
-    def give_way(self, road: NewRoad, widest: float) -> GaveWay:
+    def give_way(self, road: NewRoad, widest: float, asked: Callable[[int], bool] | None = None) -> GaveWay:
         """Let the earlier tiles give way to the tile about to be imagined on ``road`` (see the module docstring).
 
         Args:
             road: the new tile's road, with the reach within which cells are freed for it.
             widest: the farthest a centroid lies from its station [m] (only tiles that near the road are asked).
+            asked: of those, which (by position in the map) are asked (default: all).
 
         Returns:
             The tiles rewritten, in the order first made, and how many centroids were freed and moved.
@@ -337,6 +355,8 @@ class MapStore:
         meets = np.all((extents[:, 0] <= road.hi + widest) & (extents[:, 1] >= road.lo - widest), axis=1)
         moved, freed, lifted = [], [], 0
         for i in np.flatnonzero(meets).tolist():
+            if asked is not None and not asked(i):
+                continue
             tile, record = self._stored[i], self._stored[i].record
             way = None if record is None else road.give_way(record.centroids, record.stations)
             if record is None or way is None:
@@ -458,3 +478,12 @@ class MapStore:
             confidence[at:at + n] = t.confidence[pick]
             at += n
         return frozen(points), frozen(confidence)
+
+
+def _displacement(a: RigidFit | None, b: RigidFit | None, points: np.ndarray) -> float:
+    """The farthest two motions (None: none) put ``points`` ((N, 3)) apart in x-y [m]."""
+    if a is None and b is None:
+        return 0.0
+    moved_a = points if a is None else a.apply(points)
+    moved_b = points if b is None else b.apply(points)
+    return float(np.linalg.norm((moved_a - moved_b)[:, :2], axis=1).max(initial=0.0))

@@ -15,7 +15,9 @@ gives way as stage 1 would have placed it, knowing the new pass:
 * farther out it keeps its points, moved up or down by the height difference onto the new road (a group is
   imagined in the frame of its road point, so this is where it would stand had stage 1 known).
 
-The earlier tiles that changed are published again as replacements, as after a loop closure. Pure numpy.
+The earlier tiles that changed are published again as replacements, as after a loop closure. A loop closure asks
+again (:meth:`gdm_ros.online.map_store.MapStore.follow`): it moves two passes of a street by different motions
+when the drift differed between them, and which pass a cell is nearer to changes with them. Pure numpy.
 """
 from __future__ import annotations
 
@@ -24,7 +26,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-from gdm_ros.stage1.driven_road import nearer_road
+from gdm_ros.config import CorridorConfig
+from gdm_ros.stage1.driven_road import farthest_centroid, narrowest_width, nearer_road, road_under
+from gdm_ros.stage1.paths import arc_length
 
 
 #: A group is moved onto the new road's height only when that is this far from its own [m]: on the inner side of
@@ -81,3 +85,35 @@ class NewRoad:
         if not freed.any() and not lift.any():
             return None
         return GiveWay(~freed, lift)
+
+
+@dataclass(frozen=True)
+class RoadRule:
+    """How the road under a pass is laid for :class:`NewRoad`, from the corridor settings.
+
+    Attributes:
+        ground_offset: height of the pose frame above the road [m].
+        reach: cells nearer than this to a new road are freed for it (the narrowest width less half a cell) [m].
+        beyond: a cell past an end of the road by more than this is not freed (half a cell) [m].
+        widest: the farthest a centroid lies from its station: only tiles that near a road are asked [m].
+    """
+
+    ground_offset: float
+    reach: float
+    beyond: float
+    widest: float
+
+    @classmethod
+    def of(cls, cfg: CorridorConfig) -> RoadRule:
+        return cls(cfg.ground_offset, narrowest_width(cfg) - 0.5 * cfg.spacing, 0.5 * cfg.spacing,
+                   farthest_centroid(cfg))
+
+    def road(self, positions: np.ndarray, s_range: tuple[float, float] | None = None) -> NewRoad:
+        """The road under ``positions`` ((M, 3) consecutive poses); ``s_range``: the arc lengths along them (from
+        the first) of the tile's own part, when they reach past it (default: all of it is the tile's)."""
+        points = road_under([positions], self.ground_offset)
+        own = None
+        if s_range is not None:
+            s = arc_length(points)  # road points lie on the polyline: their arc length is the poses'
+            own = (s >= s_range[0]) & (s <= s_range[1])
+        return NewRoad(points, self.reach, own=own, beyond=self.beyond)

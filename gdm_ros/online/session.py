@@ -29,18 +29,17 @@ import numpy as np
 
 from gdm_ros.config import GdmConfig
 from gdm_ros.errors import GdmError
-from gdm_ros.stage1.driven_road import farthest_centroid, narrowest_width, road_under
+from gdm_ros.stage1.driven_road import farthest_centroid, narrowest_width
 from gdm_ros.pipeline.results import ImaginedMap
 from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.online.density import check_density
 from gdm_ros.online.jobs import Correction, FinishStatus, MapUpdate, TileJob
 from gdm_ros.online.map_store import MapStore
-from gdm_ros.online.revisits import NewRoad
+from gdm_ros.online.revisits import RoadRule
 from gdm_ros.online.tile_records import RestoredTile, TileRecord
 from gdm_ros.online.scheduler import TileScheduler, TileSpan
 from gdm_ros.online.sparse_buffer import MAX_WAITING, MAX_WAITING_POINTS, Added, Selection, SparseBuffer, mountings
 from gdm_ros.online.track import PathTrack, TrackLimits
-from gdm_ros.stage1.paths import arc_length
 
 #: ``on_warning(message)``: receives the warnings, at most one of each kind per ``node.warn_period``
 Warn = Callable[[str], Any]
@@ -368,10 +367,11 @@ class OnlineSession:
             self._follow_revision = self._track.revision
             shape, bend = self._track.shape(), self._config.node.correction_bend  # the lane: what every tile maps
             lane = min(self._config.vehicle.half_width, narrowest_width(self._config.corridor))
+            rule = RoadRule.of(self._config.corridor)
         with self._map_lock:
             if self._closed:
                 return None
-            followed = self._store.follow(shape, bend, lane)
+            followed = self._store.follow(shape, bend, lane, rule)
             update = self._map_update()
             stamp = max((r.stamp for r in self._store.records), default=0)
         with self._lock:  # only the worker claims, so no claim came between the follow and this
@@ -391,20 +391,16 @@ class OnlineSession:
             The job to imagine, and what the map did (None when nothing gave way).
         """
         t0 = time.perf_counter()
-        ccfg = job.config.corridor
-        points = road_under([job.positions], ccfg.ground_offset)
-        s = arc_length(points)  # the window's arc length, as job.s_range counts it (road points lie on it)
-        lo, hi = job.s_range
-        road = NewRoad(points, narrowest_width(ccfg) - 0.5 * ccfg.spacing, own=(s >= lo) & (s <= hi),
-                       beyond=0.5 * ccfg.spacing)
+        rule = RoadRule.of(job.config.corridor)
+        road = rule.road(job.positions, job.s_range)  # job.s_range counts the window's arc length
         self._anchor_restored()  # restored tiles give way too, once the track holds their stamps
         with self._map_lock:
             if self._closed:
                 return job, None
-            gave = self._store.give_way(road, farthest_centroid(ccfg))
+            gave = self._store.give_way(road, rule.widest)
             if not gave.moved:
                 return job, None
-            skip_keys = self._store.keys_near(job.positions, farthest_centroid(ccfg) + 2 * ccfg.spacing)
+            skip_keys = self._store.keys_near(job.positions, rule.widest + 2 * job.config.corridor.spacing)
             job = dataclasses.replace(job, skip_keys=skip_keys)
         # no whole map here (tens of ms of the next tile's latency at 2 M points): the next one out holds this
         return job, Correction(gave.moved, [], 0, None, 0, time.perf_counter() - t0, revisit=(gave.freed, gave.lifted))

@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from typing import Iterator
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from gdm_ros.config import GdmConfig
 from gdm_ros.errors import ConfigError, GdmError
@@ -135,6 +136,7 @@ def iter_chunks(positions: np.ndarray, sparse: np.ndarray | None, config: GdmCon
     # a centroid lies within `widest` of its station and takes the height of a pass nearer than that (stage 1), and
     # a point's nearest driven station lies within the half width: farther passes matter to neither
     drive_reach = 2.0 * widest + float(config.vehicle.half_width) + 2.0 * ccfg.spacing
+    own_road = None if driven is None else cKDTree(road_under([positions], ccfg.ground_offset)[:, :2])
     done = CellSet()
     if skip_keys is not None and len(bounds):
         # A node passes its whole map's keys; only those near the stations generated now can matter.
@@ -155,8 +157,13 @@ def iter_chunks(positions: np.ndarray, sparse: np.ndarray | None, config: GdmCon
         passes = passes_near(drive, sub.points[:, :2].min(axis=0) - drive_reach,
                              sub.points[:, :2].max(axis=0) + drive_reach, _MAX_ROAD_STEP)
         road = road_under(passes, ccfg.ground_offset)
+        # online, the passes outside the window were imagined before and hold all they ever will (in skip_keys):
+        # a cell nearer to one of them that it does not hold is this tile's, or nobody's
+        takes = None
+        if own_road is not None and len(road):
+            takes = np.isfinite(own_road.query(road[:, :2], distance_upper_bound=0.05)[0])
         corridor = build_corridor(sub, ccfg, near, np.random.default_rng([seed, _STREAM_WIDTHS]),
-                                  s_range=(a, b), skip_keys=skip, road=road)
+                                  s_range=(a, b), skip_keys=skip, road=road, road_takes=takes)
         done.add(corridor.keys)
         known = near[np.isin(cell_keys(near, ccfg.spacing), corridor.keys)] if use_sparse else near
         station = int(round(a / ccfg.spacing))

@@ -47,7 +47,9 @@ Real paths:
       driven station, the rule by which :func:`gdm_ros.metrics.path_frame` scores maps and
       :mod:`gdm_ros.stage1.free_space` keeps the driven volume free. Where no other pass is near, the corridor is
       exactly the flat band. A pass not known yet (the node's future) cannot be left anything: there, as in the
-      flat band, the cell stays with the station that reached it first.
+      flat band, the cell stays with the station that reached it first. Nor can a pass imagined before (the node's
+      earlier tiles, ``road_takes``): the cells it holds are skipped anyway, and one it does not hold (it gave the
+      cell way to a pass that a correction moved since) is this station's, at that road's height, or nobody's.
 
 Tiling: ``s_range`` keeps stations with ``s0 <= s < s1`` (global arc length). Candidates of a station never depend
 on ``s_range``, and the fill rays between ``i - 1`` and ``i`` belong to station ``i``, so a corridor split into
@@ -152,7 +154,8 @@ def check_sparse(sparse: np.ndarray | None) -> np.ndarray:
 
 def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray | None,
                    rng: np.random.Generator, s_range: tuple[float, float] | None = None,
-                   skip_keys: np.ndarray | None = None, road: np.ndarray | None = None) -> Corridor:
+                   skip_keys: np.ndarray | None = None, road: np.ndarray | None = None,
+                   road_takes: np.ndarray | None = None) -> Corridor:
     """Place the stage-1 centroids around a resampled path.
 
     Args:
@@ -167,6 +170,8 @@ def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray 
         road: (R, 3) world road points under every pass of the drive near the path, densely spaced
             (:func:`gdm_ros.stage1.driven_road.road_under`); cells nearer to another pass than to their own station are
             left to it or take its height (see the module docstring). None: the flat band, first come first served.
+        road_takes: (R,) bool, the road points whose pass still lays its own cells (default: all). A cell nearer to
+            a pass that does not (one a node imagined before: its cells are in ``skip_keys``) only takes its height.
 
     Returns:
         The corridor; it may be empty (G = 0) when every cell is skipped or ``s_range`` holds no station.
@@ -194,7 +199,7 @@ def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray 
     order = np.arange(len(own_z))
     if road is not None and len(road):
         own_z, leave = other_pass(cand['xy'], np.abs(cand['lat']), own_z, road, cfg,
-                                  half_ray=2 * cand['ray'] + (cand['lat'] > 0))
+                                  half_ray=2 * cand['ray'] + (cand['lat'] > 0), takes=road_takes)
         order = order[~leave]
     keys = cell_keys(cand['xy'], cfg.spacing)
     if skip_keys is not None and len(skip_keys):

@@ -98,7 +98,7 @@ def farthest_centroid(cfg: CorridorConfig) -> float:
 
 
 def other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.ndarray, cfg: CorridorConfig,
-               half_ray: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+               half_ray: np.ndarray | None = None, takes: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Stage 1's candidates nearer to another pass (:mod:`gdm_ros.stage1.corridor`): ``(heights, left to that pass)``.
 
     Along one side of a ray (a straight line out of its origin) the test can only turn true once, outwards: the
@@ -113,6 +113,8 @@ def other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.
         cfg: the corridor settings (the narrowest width and the spacing).
         half_ray: (C,) int, the half-ray of each candidate: those with one id lie on one straight line out of one
             origin, each ``lateral`` metres from it; None: every candidate is looked at.
+        takes: (R,) bool, the road points whose pass lays its own cells yet (default: all): a candidate nearer to
+            another is left only to one of those.
     """
     road = np.asarray(road, dtype=np.float64).reshape(-1, 3)
     if not len(xy):
@@ -129,8 +131,10 @@ def other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.
         look = np.flatnonzero(np.isin(half, half[outer[reached]]))
     heights, leave = np.array(own_z, dtype=np.float64), np.zeros(len(xy), dtype=bool)
     if len(look):
-        nearer, left, road_z, _ = nearer_road(tree, road, xy[look], lateral[look], reach, beyond)
+        nearer, left, road_z, index = nearer_road(tree, road, xy[look], lateral[look], reach, beyond)
         heights[look] = np.where(nearer, road_z, heights[look])
+        if takes is not None:
+            left &= np.asarray(takes, dtype=bool)[np.minimum(index, len(road) - 1)]
         leave[look] = left
     return heights, leave
 
