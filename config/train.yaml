@@ -15,7 +15,7 @@ corridor:
   width_min: 3.0
   width_max: 40.0
   sparse_width_rule: farthest   # Mode 3 training corridors as the benchmark runs them
-  sparse_margin: 3.0
+  sparse_margin: 8.0        # chosen on the validation split (see 'corridor.sparse_margin 8 m' below)
 schedule:                  # the forward process; the checkpoint carries it, generation never overrides it
   num_train_timesteps: 1000
   beta_schedule: linear
@@ -70,6 +70,24 @@ train:
   seed: 0
   log_every: 100
   checkpoint_every: 250
+# Every validation figure below was scored as before 2026-12-24: each block imagined and scored on its own stations,
+# so the fifth of its ground truth that lies past its ends counted as missed (README, "Benchmark"). Scored as now
+# (validate.py, the block imagined along its drive 40 m past its ends, scored within 40 m of its own path), the
+# shipped model: Mode 1 CD 2.67 m, IoU 6/2 36.0 / 23.4 %; Mode 3 CD 1.86 m, IoU 6/2 43.2 / 28.8 %, road at path 63.6
+# (55.2), > 3 m 39.1 (46.5), height W1 1.42, lateral W1 3.05, towers 1.27 (0.76), isolated 0.01 (0.08); Mode 3/1 0.70.
+# corridor.sparse_margin 8 m (was 3; chosen on the validation split scored as now, every 2nd block, Mode 3 over draws
+# 0 1 2; validate.py --every 2 --checkpoint ...): this recipe retrained with it against the 3 m one, ground truth in
+# brackets:
+#                 CD [m]  IoU 6/2 [%]   road at path  > 3 m        height W1  lateral W1  towers       Mode 3/1
+#   Mode 3, 8 m   1.79    43.5 / 28.6   63.9 (55.5)   38.5 (45.3)  1.39       2.93        1.09 (0.71)  0.655
+#   Mode 3, 3 m   1.89    42.5 / 28.6   64.4          38.6         1.40       3.17        1.18         0.693
+#   Mode 1, 8 m   2.73    35.6 / 23.1   62.8          44.2         1.68       5.33        1.86
+#   Mode 1, 3 m   2.73    35.3 / 23.1   64.0          44.2         1.69       5.43        2.05
+# The farthest of the few returns near a station is a low estimate of how far the street reaches; with the margin
+# the map reaches on, and the network (trained on such corridors) leaves the outer cells empty where they are.
+# Tried on the 3 m model at generation only and not kept: sparse_margin 8 (CD 1.78 m, but > 3 m 37.6 % and a road
+# share of 65.4 %), sparse_window 30 (CD 1.81 m, lateral W1 2.40 m, > 3 m 37.8 %), sampling.rate_power 1.25 (CD
+# 1.94 m, > 3 m 42.3 %, road share 61.0 %, towers 1.35 %).
 # RESULT (issue 26): 2000 iterations over the training split in 350 s (1 thread, the other core busy), final loss
 # -3.83, noise MSE 0.149. On the whole validation split (71 blocks, 10.7 km, Mode 3 over sparse draws 0 1 2; means over
 # blocks; benchmarks/model/validate.py), against the checkpoint it replaces (1000 iterations on drive 0000 alone, no
@@ -86,8 +104,9 @@ train:
 # share above 3 m from 33.5 to 38.1 % (ground truth 45 %) and height W1 from 1.60 to 1.40 m for +0.04 m of CD, and was
 # kept. sampling.isolated_radius 2 m alone, on the old checkpoint: isolated 1.53 -> 0.01 %, IoU 6 m 33.9 -> 36.0 %,
 # CD 3.44 -> 3.42 m. Mode 1 is about as before in CD (+0.08 m) with more towers: the field is zero there.
-# Run again (make train TRAIN_OUT=out/retrain.pt, 331 s of training, 358 s with the data preparation): weights bit
-# for bit those of the shipped file, the moving average and the trained weights alike.
+# That recipe, run again (make train TRAIN_OUT=out/retrain.pt, 331 s of training, 358 s with the data preparation),
+# gave its checkpoint bit for bit. With sparse_margin 8, `make train` (368 s) gave the candidate run's weights bit for
+# bit (out/cand_m8.pt, 440 s with the other core busier).
 # Fewer and more returns (every 2nd validation block; validate.py --every 2 --sparse-per-block N, Mode 3, draws 0 1 2
 # for 50 and 200, draw 0 for none):
 #                 CD [m]  IoU 6/2 [%]   road at path  > 3 m   height W1  lateral W1  towers
@@ -124,6 +143,9 @@ distill:                    # the few-step students beside the checkpoint (make 
   min_learning_rate: 1.0e-05
   grad_clip: 1.0
   seed: 0
+# Remade for the checkpoint with sparse_margin 8 (make distill, 2483 s with a benchmark sharing the cores). The
+# figures below are of the students of the 3 m checkpoint, scored the old way (see above); the new students against
+# DDPM-1000 are in benchmarks/RESULTS.md (Mode 3 CD +1.7-2.0 %, Mode 1 +2.4-2.6 % at two steps).
 # RESULT (issue 28): the four rounds in 1595 s on one CPU thread (the other core busy) plus the data preparation;
 # students for 8, 4, 2 and 1 steps (gdm_ros/resources/gdm_default.students.pt). make distill run again: the same
 # four students bit for bit (1558 s in all). On every 4th validation

@@ -43,7 +43,7 @@ class CorridorConfig:
     sparse_width_rule: str = _f('farthest', choices=('nearest', 'farthest'),
                                 doc="Mode 3 width per side: 'nearest' elevated return (the paper's rule) or "
                                     "'farthest' return of any height plus sparse_margin (how far the map reaches)")
-    sparse_margin: float = _f(3.0, lo=0.0, hi=100.0, doc="Mode 3 'farthest' rule: metres added to the return")
+    sparse_margin: float = _f(8.0, lo=0.0, hi=100.0, doc="Mode 3 'farthest' rule: metres added to the return")
     tangent_window: float = _f(3.0, lo=0.1, hi=100.0, doc='tangents span this arc length on each side [m]')
 
 

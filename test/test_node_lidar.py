@@ -15,6 +15,7 @@ from sensor_msgs.msg import PointCloud2
 from std_srvs.srv import Trigger
 
 from conftest import wait_for
+from gdm_ros.config import GdmConfig
 from gdm_ros.ros.node import qos
 from node_helpers import cloud_points, node_script
 from ouster_like import FASTDDS_BIG_SHM, WALL
@@ -93,4 +94,4 @@ def test_a_minute_standing_still_with_a_full_rate_lidar_costs_no_memory(ros_cont
     # The stretch imagined at the stop takes its width from the scans: the walls, not the 20 m fallback.
     first, last = cloud_points(tiles[0])[0], cloud_points(tiles[-1])[0]
     assert np.abs(first[:, 1]).max() > 18.0
-    assert np.abs(last[:, 1]).max() <= WALL + 3.0 + 1.0  # + sparse_margin + a cell
+    assert np.abs(last[:, 1]).max() <= WALL + GdmConfig().corridor.sparse_margin + 1.0  # + a cell
