@@ -216,6 +216,23 @@ def test_known_points_are_kept_exactly():
     assert len(pts) == counts.sum()
 
 
+
+def test_every_known_point_is_kept_where_its_cell_had_too_few_points():
+    # a cell given no point holds a return, another one point and holds three: each return is a point of the map
+    cfg = SamplingConfig(sampler='ddim', steps=3)
+    corridor = _corridor()
+    lift = np.array([[0.0, 0.0, 2.0], [0.1, 0.1, 4.0], [-0.1, 0.2, 6.0], [0.2, -0.1, 8.0]])
+    known = np.concatenate([corridor.centroids[[5]] + lift[:1], corridor.centroids[[30]] + lift[1:]])
+    counts = np.full(len(corridor), 2)
+    counts[5], counts[30] = 0, 1
+    pts, conf, group = denoise_groups(corridor, counts, ConstantTargetOracle(), cfg, np.random.default_rng(0),
+                                      known=known)
+    for k in known:
+        d = np.linalg.norm(pts - k, axis=1)
+        assert d.min() == 0.0 and conf[np.argmin(d)] == 1.0
+    held = np.bincount(group, minlength=len(corridor))
+    assert held[5] == 1 and held[30] == 3 and len(pts) == counts.sum() + 1 + 2
+
 @pytest.mark.slow
 def test_denoising_is_seeded_and_independent_of_batching():
     cfg = SamplingConfig(sampler='ddim', steps=4, eta=0.5)

@@ -14,12 +14,12 @@ by a metre gets ``exp(-1)`` with the default 1 m scale. With a single step there
 confidence is 1. Known (sparse) points kept by the constraint below have confidence 1.
 
 Sparse returns as constraints (``known``, RePaint-style replacement): every known point is assigned to the group
-that holds it (:func:`gdm_ros.stage1.grouping.assign_to_groups`, the rule that builds the training groups); that group's
-first slots are the known points, and after every step they are overwritten with the known positions noised to
-the new timestep (eq. 6), so the other points of the group, and through the grid its neighbours, are denoised
-around them; at the end they are exactly the known points. Measured with the shipped model, 50 returns per 150 m
-block, DDIM-10 on three held-out blocks: Chamfer distance 0.004-0.026 m lower (0.1-0.7 %), so it is kept
-(benchmarks/model/README.md).
+that holds it (:func:`gdm_ros.stage1.grouping.assign_to_groups`, the rule that builds the training groups); that
+group's first slots are the known points (it is given at least as many points as it holds known ones), and after
+every step they are overwritten with the known positions noised to the new timestep (eq. 6), so the other points of
+the group, and through the grid its neighbours, are denoised around them; at the end they are exactly the known
+points. Measured with the shipped model, 50 returns per 150 m block, DDIM-10 on three held-out blocks: Chamfer
+distance 0.004-0.026 m lower (0.1-0.7 %), so it is kept (benchmarks/model/README.md).
 
 Per-step constraints: after every sampler step each constraint (a callable ``(sample, timestep) -> sample`` on all
 points in their group frames) replaces what it knows about the sample at the new timestep; the sparse-return
@@ -171,8 +171,10 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
     edges = banded.height_bands if banded is not None else ()
     probs = None
     features = _group_features(model, corridor, known if returns is None else returns)
+    owner = None if known is None else assign_to_groups(known, corridor)  # the group of each known point, or -1
     if banded is not None and int(counts.sum()) > 0:
-        probs, counts = _cell_prior(banded, corridor, counts, known, origins, features, sampling, rng)
+        probs, counts = _cell_prior(banded, corridor, counts, known, owner, origins, features, sampling, rng)
+    counts = _room_for_known(owner, counts)
     group = np.repeat(np.arange(num_groups, dtype=np.int64), counts)
     total = int(counts.sum())
     if total == 0:
@@ -180,7 +182,7 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
 
     frames = station_frames(corridor.path, corridor.cell[:, 0])
     device = model.device
-    slots, source, known_local = _known_slots(known, corridor, counts, origins, frames)
+    slots, source, known_local = _known_slots(known, owner, counts, origins, frames)
     labels = None if probs is None else _draw_bands(probs, counts, edges, slots, known_local, rng)
     bands = None if labels is None else torch.from_numpy(labels).to(device)
     rules = clean_sample_rules(sampling, labels, edges, device)
@@ -275,19 +277,18 @@ def _group_features(model: Denoiser, corridor: 'Corridor', returns: np.ndarray |
 
 
 def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray, known: np.ndarray | None,
-                origins: np.ndarray, features: np.ndarray, sampling: SamplingConfig,
+                owner: np.ndarray | None, origins: np.ndarray, features: np.ndarray, sampling: SamplingConfig,
                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """The prior's (G, K) band probabilities of every cell and the points per cell (shared by its rates when
-    ``sampling.rate_power`` > 0), from the cells' features and the sparse returns in them (with a structure
-    latent, after each cell drew its kind)."""
+    ``sampling.rate_power`` > 0), from the cells' features and the sparse returns in them (``owner``: the group of
+    each, -1 outside; with a structure latent, after each cell drew its kind)."""
     edges = model.height_bands
     cell = np.asarray(corridor.cell, dtype=np.int64)
     num_groups = len(cell)
-    if known is None:
+    if known is None or owner is None:
         hints = np.zeros((num_groups, len(edges) + 1), dtype=np.float32)
     else:
         pts = np.asarray(known, dtype=np.float64).reshape(-1, 3)
-        owner = assign_to_groups(pts, corridor)
         heights = pts[:, 2] - origins[np.maximum(owner, 0), 2]
         hints = sparse_hints(owner, heights, num_groups, edges)
     grid_cell = cell - cell.min(axis=0)
@@ -398,27 +399,34 @@ class KnownPoints:
         return x
 
 
-def _known_assignment(known: np.ndarray | None, corridor: 'Corridor',
-                      counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Global point slots taken by known points and the index of the known point in each slot."""
-    if known is None:
+def _room_for_known(owner: np.ndarray | None, counts: np.ndarray) -> np.ndarray:
+    """``counts`` with every cell given at least as many points as it holds known points (``owner``: the group of
+    each, -1 outside): a return is a point of the map whatever the prior's rate for its cell (a far cell it rates
+    empty, two returns in one cell)."""
+    if owner is None or not len(owner):
+        return counts
+    held = np.bincount(owner[owner >= 0], minlength=len(counts))
+    return np.maximum(counts, held).astype(counts.dtype)
+
+
+def _known_assignment(owner: np.ndarray | None, counts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Global point slots taken by known points and the index of the known point in each slot (``owner``: the
+    group of each known point, -1 outside; ``counts`` has room for them all, :func:`_room_for_known`)."""
+    if owner is None:
         return np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64)
-    grp = assign_to_groups(known, corridor)
-    src = np.flatnonzero(grp >= 0)
-    src = src[np.argsort(grp[src], kind='stable')]
-    g = grp[src]
-    # rank of each known point within its group; only as many as the group has slots are kept
-    first = np.searchsorted(g, g, side='left')
-    rank = np.arange(len(g)) - first
-    keep = rank < counts[g]
+    src = np.flatnonzero(owner >= 0)
+    src = src[np.argsort(owner[src], kind='stable')]
+    g = owner[src]
+    # the first slots of its group, one per known point in it, in the order given
+    rank = np.arange(len(g)) - np.searchsorted(g, g, side='left')
     offsets = np.concatenate([[0], np.cumsum(counts)])
-    return (offsets[g[keep]] + rank[keep]).astype(np.int64), src[keep]
+    return (offsets[g] + rank).astype(np.int64), src
 
 
-def _known_slots(known: np.ndarray | None, corridor: 'Corridor', counts: np.ndarray,
+def _known_slots(known: np.ndarray | None, owner: np.ndarray | None, counts: np.ndarray,
                  origins: np.ndarray, frames: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Slots, source indices and group-frame coordinates of the known points that fall in a group."""
-    slots, src = _known_assignment(known, corridor, counts)
+    slots, src = _known_assignment(owner, counts)
     if len(slots) == 0:
         return slots, src, np.zeros((0, 3))
     pts = np.asarray(known, dtype=np.float64).reshape(-1, 3)[src]
