@@ -197,9 +197,15 @@ def test_tiles_restored_from_the_journal_follow_a_later_loop_closure(ros_context
             client.path_pub.publish(to_path(positions, quats, stamps, frame_id='map'))
         assert time.monotonic() < deadline
         # a loop closure: the SLAM system moves its whole path 1.5 m to the left
-        shifted = positions + np.array([0.0, 1.5, 0.0])
-        client.path_pub.publish(to_path(shifted, quats, stamps, frame_id='map'))
-        assert wait_for(lambda: set(before) <= {_stamp(t) for t in list(client.replaced)}, 60.0)
+        # (sent again every 2 s until the replacements are here: one message can be lost on a loaded machine, and
+        # the same corrected history again is no change to the track)
+        shifted = to_path(positions + np.array([0.0, 1.5, 0.0]), quats, stamps, frame_id='map')
+        followed = lambda: set(before) <= {_stamp(t) for t in list(client.replaced)}  # noqa: E731
+        deadline = time.monotonic() + 60.0
+        while not followed() and time.monotonic() < deadline:
+            client.path_pub.publish(shifted)
+            wait_for(followed, 2.0)
+        assert followed(), (sorted(before), sorted({_stamp(t) for t in list(client.replaced)}))
     finally:
         err = _stop(second, signal.SIGINT)
     assert second.returncode == 0, err
