@@ -92,6 +92,9 @@ train:
 # corridor.sparse_window=30): CD 1.76 against 1.79 m, lateral W1 2.36 against 2.93, towers 0.92 against 1.09 %, but
 # IoU 6/2 43.2 / 28.2 against 43.5 / 28.6 %, > 3 m 37.3 against 38.5 % (ground truth 45.3) and road at path 65.6
 # against 63.9 % (55.5): it trades the heights and the road for the layout.
+# sampling.rate_power 1.25 on it (same split): the heights come closer (> 3 m 42.4 %, height W1 1.34, road at path
+# 60.4 %) for CD 1.83 m, IoU 6/2 43.2 / 28.3 % and towers 1.25 %: not kept either; the heights need the model, not
+# the rate.
 # RESULT (issue 26): 2000 iterations over the training split in 350 s (1 thread, the other core busy), final loss
 # -3.83, noise MSE 0.149. On the whole validation split (71 blocks, 10.7 km, Mode 3 over sparse draws 0 1 2; means over
 # blocks; benchmarks/model/validate.py), against the checkpoint it replaces (1000 iterations on drive 0000 alone, no
