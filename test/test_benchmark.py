@@ -1,9 +1,8 @@
 """The benchmark: run bookkeeping on a hand-made sequence, and the --quick pipeline end to end."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest

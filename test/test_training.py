@@ -285,6 +285,12 @@ def test_gdm_train_takes_the_blocks_of_several_drives(tmp_path, capsys, one_thre
     assert [r['blocks_dir'] for r in recipe['drives']] == [str(f) for f in folders]
     one_blocks, one_recipe = load_training_drives(folders[:1])
     assert one_blocks[0].name == 'block_00000.npz' and one_recipe['files'] == ['block_00000.npz']
+    assert 'manifest' not in one_recipe  # none in the folder
+    (folders[0] / 'manifest.json').write_text('{"drive": "a"}')
+    (folders[1] / 'manifest.json').write_text('{not json')
+    assert [r['manifest'] for r in load_training_drives(folders)[1]['drives']] == [{'drive': 'a'}, 'unreadable']
+    for folder in folders:
+        (folder / 'manifest.json').unlink()
 
     cfg_file = tmp_path / 'train.yaml'
     cfg_file.write_text('model: {hidden: 8, grid_channels: 8, grid_layers: 1}\n'

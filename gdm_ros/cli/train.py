@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import os
 import sys
 from pathlib import Path
@@ -44,7 +43,7 @@ def load_training_blocks(folder: Path) -> tuple[list, dict]:
     Raises:
         GdmError: the folder holds no block or a block cannot be read.
     """
-    from gdm_ros.datasets.blocks import list_blocks, load_block
+    from gdm_ros.datasets.blocks import list_blocks, load_block, read_manifest
     from gdm_ros.training.crops import BlockArrays
 
     files = list_blocks(folder)
@@ -56,12 +55,13 @@ def load_training_blocks(folder: Path) -> tuple[list, dict]:
         blocks.append(BlockArrays(points=b.points_world(), path=b.path, ground_offset=float(b.ground_offset),
                                   name=Path(f).name))
     recipe: dict = {'blocks_dir': str(folder), 'files': [Path(f).name for f in files]}
-    manifest = Path(folder) / 'manifest.json'
-    if manifest.is_file():
-        try:
-            recipe['manifest'] = json.loads(manifest.read_text())
-        except (OSError, ValueError):
-            recipe['manifest'] = 'unreadable'
+    manifest: object
+    try:
+        manifest = read_manifest(folder)
+    except (OSError, ValueError):  # not JSON (DataFormatError), not text, not readable: the recipe says so
+        manifest = 'unreadable'
+    if manifest is not None:
+        recipe['manifest'] = manifest
     return blocks, recipe
 
 
