@@ -95,6 +95,24 @@ train:
 # sampling.rate_power 1.25 on it (same split): the heights come closer (> 3 m 42.4 %, height W1 1.34, road at path
 # 60.4 %) for CD 1.83 m, IoU 6/2 43.2 / 28.3 % and towers 1.25 %: not kept either; the heights need the model, not
 # the rate.
+# sampling.band_pseudocount 1 (gdm_ros/stage2/cell_prior.py CellEstimate.observed; run time, the checkpoint unchanged):
+# the sparse returns near a structure cell share its points among the structure bands as a Dirichlet update of the
+# prior's shares (the prior counts as this many returns). On the validation split (validate.py --every 2 --variant
+# sampling.band_pseudocount=N, Mode 3 over draws 0 1 2; 0 is the prior alone, ground truth in brackets):
+#                 CD [m]  IoU 6/2 [%]   road at path  > 3 m        height W1  lateral W1  towers
+#   0 (prior)     1.79    43.5 / 28.6   63.9 (55.5)   38.5 (45.3)  1.39       2.93        1.09 (0.71)
+#   10            1.78    43.7 / 28.7   63.8          38.7         1.38       2.93        1.05
+#   3             1.78    43.8 / 28.8   63.7          39.0         1.36       2.93        1.01
+#   1             1.77    44.0 / 29.0   63.5          39.4         1.34       2.93        1.00
+#   0.3           1.78    44.2 / 29.0   63.3          39.8         1.34       2.93        1.04
+# 1 is better than the prior alone in every figure and in each held-out style and profile (CD hillside 1.80 -> 1.77,
+# parkside 1.66 -> 1.63, wide_setback 1.85 -> 1.84, kitti360 1.86 -> 1.84, os1_64 1.75 -> 1.74 m); 0.3 moves the
+# heights further for more towers and CD. Mode 1 has no returns and is unchanged.
+# Tried and not kept: model.return_columns (the field also giving each cell the mean height of the structure returns
+# at its distance and the tallest within 3 m), this recipe retrained with it (make train, 1165 s on this day's
+# machine): Mode 3 CD 1.80 m, IoU 6/2 42.7 / 28.4 %, > 3 m 38.9 %, height W1 1.38 m, towers 1.15 %; Mode 1 CD 2.70 m.
+# The network did not use the heights it was told: its band shares stayed the training streets'
+# (benchmarks/model/prior_calibration.py on drive 0011: 3-10 m 0.24-0.37 of a cell's points predicted, 0.41-0.54 true).
 # RESULT (issue 26): 2000 iterations over the training split in 350 s (1 thread, the other core busy), final loss
 # -3.83, noise MSE 0.149. On the whole validation split (71 blocks, 10.7 km, Mode 3 over sparse draws 0 1 2; means over
 # blocks; benchmarks/model/validate.py), against the checkpoint it replaces (1000 iterations on drive 0000 alone, no

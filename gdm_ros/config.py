@@ -86,6 +86,11 @@ class SamplingConfig:
                                     'radius outlier filter, per chunk; sparse returns are always kept); 0: off')
     clip_bands: bool = _f(True, doc='with a cell prior: keep every clean-point estimate inside the height band its '
                                     'point drew (gdm_ros/stage2/cell_prior.py)')
+    band_pseudocount: float = _f(1.0, lo=0.0, hi=1e6,
+                                 doc='with a cell prior and sparse returns: how many returns the prior\'s shares '
+                                     'of the structure bands count as against the returns of each band at a cell\'s '
+                                     'distance from the path (CellEstimate.observed); 0: the prior alone; 1 chosen '
+                                     'on the validation split (config/train.yaml)')
 
 
 @dataclass(frozen=True)

@@ -103,6 +103,22 @@ def test_cell_kinds_are_drawn_once_per_cell():
     assert plain.decide(rng)[1] is plain.rate and rng.random() == np.random.default_rng(0).random()
 
 
+def test_the_returns_near_a_cell_move_its_structure_shares_as_a_dirichlet_update():
+    prior = CellEstimate(band_probs=np.array([[0.2, 0.4, 0.3, 0.1]] * 3), rate=np.ones(3),
+                         structure=np.full(3, 0.6), rate_structure=np.full(3, 5.0))
+    counts = np.array([[5.0, 0.0, 10.0, 0.0],       # ten 3-10 m returns (road returns do not count)
+                       [0.0, 0.0, 0.0, 0.0],        # none: the prior alone
+                       [0.0, 0.0, 0.0, 1e9]])       # a crowd above 10 m: the returns decide
+    out = prior.observed(counts, pseudocount=10.0)
+    # structure shares 0.5 / 0.375 / 0.125 worth 10 returns, plus ten of band 2: (5, 13.75, 1.25) / 20 of 0.8
+    np.testing.assert_allclose(out.band_probs[0], [0.2, 0.8 * 5 / 20, 0.8 * 13.75 / 20, 0.8 * 1.25 / 20])
+    np.testing.assert_allclose(out.band_probs[1], prior.band_probs[1])
+    np.testing.assert_allclose(out.band_probs[2], [0.2, 0, 0, 0.8], atol=1e-7)
+    np.testing.assert_allclose(out.band_probs.sum(axis=1), 1.0)
+    np.testing.assert_array_equal(out.structure, prior.structure)
+    np.testing.assert_array_equal(out.rate_structure, prior.rate_structure)
+
+
 def test_reallocation_keeps_station_totals_and_follows_the_rates():
     counts = np.array([4, 4, 4, 5, 5])
     station = np.array([0, 0, 0, 1, 1])
@@ -260,3 +276,37 @@ def test_a_checkpoint_without_a_cell_prior_loads_without_one(tmp_path):
     torch.save(payload, path)
     with pytest.raises(CheckpointError, match='weights do not match'):
         load_checkpoint(path)
+
+
+class _MidOracle(_BandOracle):
+    """:class:`_BandOracle` whose noise estimate makes every clean-point estimate the group origin, so the band clip
+    puts each point on its band's lower bound: band 0 at the road, band 1 at 0.5 m, band 2 at 3 m."""
+
+    def predict_noise(self, batch: GroupBatch) -> torch.Tensor:
+        table = torch.as_tensor(NoiseSchedule(self.schedule).alphas_cumprod, dtype=torch.float32)
+        abar = table[batch.t][batch.sample][batch.group]
+        return batch.x / torch.sqrt(1.0 - abar)[:, None]
+
+
+def test_the_sampler_lets_the_returns_near_a_cell_share_its_structure_bands():
+    cfg = banded_config()
+    oracle = _MidOracle(cfg.schedule)        # shares (0.5, 0, 0.5): nothing in the 0.5-3 m band
+    path = resample_path(np.stack([np.arange(12.0), np.zeros(12), np.zeros(12)], 1), spacing=1.0)
+    corridor = build_corridor(path, dataclasses.replace(cfg.corridor, mode=1, width=3.0, ground_offset=0.0), None,
+                              np.random.default_rng(0))
+    counts = np.full(len(corridor.centroids), 6)
+    hedge = np.array([[x, side * 1.5, 1.5] for x in range(1, 11) for side in (-1, 1)])   # 1.5 m high both sides
+
+    def shares(pseudocount: float) -> np.ndarray:
+        sampling = SamplingConfig(sampler='ddim', free_driven_volume=False, isolated_radius=0.0,
+                                  band_pseudocount=pseudocount)
+        points, _, group = denoise_groups(corridor, counts, oracle, sampling, np.random.default_rng(0),
+                                          returns=hedge)
+        z = points[:, 2] - (np.asarray(corridor.centroids)[group, 2] - np.asarray(corridor.height)[group])
+        return np.array([np.isclose(z, level, atol=1e-3).mean() for level in (0.0, 0.5, 3.0)])
+
+    alone = shares(0.0)
+    np.testing.assert_allclose(alone, [0.5, 0.0, 0.5], atol=0.1)      # the field's returns do not touch the shares
+    heard, decided = shares(100.0), shares(0.1)
+    assert 0.0 < heard[1] < decided[1] and decided[1] > 0.4            # the hedge takes the 3 m band's points
+    assert abs(heard[0] - alone[0]) < 0.1 and abs(decided[0] - alone[0]) < 0.1   # the road keeps its share

@@ -14,8 +14,8 @@ from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.stage1.corridor import build_corridor
 from gdm_ros.stage1.grouping import NUM_GROUP_FEATURES
 from gdm_ros.stage1.paths import resample_path
-from gdm_ros.stage2.conditioning import (MOST_PER_METRE, field_channels, network_features, num_features,
-                                         return_field)
+from gdm_ros.stage2.conditioning import (MOST_PER_METRE, band_densities, field_channels, network_features,
+                                         num_features, return_field)
 from gdm_ros.stage2.network import build_model
 from gdm_ros.training.checkpoints import load_checkpoint
 from gdm_ros.training.crops import TrainingData
@@ -116,3 +116,19 @@ def test_a_full_rate_lidar_is_thinned_to_the_density_the_network_learnt():
     np.testing.assert_array_equal(return_field(corridor, many, EDGES, 20), return_field(corridor, thinned, EDGES, 20))
     first = return_field(corridor, many[:most], EDGES, 20)
     assert not np.array_equal(first, return_field(corridor, thinned, EDGES, 20))
+
+
+def test_band_densities_count_each_bands_returns_at_a_cells_distance_on_its_side():
+    corridor = _street()
+    returns = np.array([[30.0, 12.0, ROAD_Z + 5.0],     # band 2, 12 m left
+                        [32.0, 12.0, ROAD_Z + 15.0],    # band 3, 12 m left, 2 stations on
+                        [30.0, -4.0, ROAD_Z + 0.1]])    # road, 4 m right
+    counts = band_densities(corridor, returns, EDGES, reach=20)
+    assert counts.shape == (len(corridor.centroids), 4)
+    # (the Gaussian is summed on a 0.25 m grid of distances: 1e-3 of its closed form)
+    np.testing.assert_allclose(counts[_cell(corridor, 30, 12.0)], [0, 0, 1, 1], atol=1e-3)
+    np.testing.assert_allclose(counts[_cell(corridor, 30, 9.0)], [0, 0, np.exp(-2), np.exp(-2)], atol=1e-3)
+    np.testing.assert_allclose(counts[_cell(corridor, 30, -4.0)], [1, 0, 0, 0], atol=1e-3)
+    np.testing.assert_allclose(counts[_cell(corridor, 51, 12.0)], [0, 0, 0, 1], atol=1e-3)   # only the later one
+    assert not counts[_cell(corridor, 53, 12.0)].any()     # out of reach of both
+    assert not band_densities(corridor, None, EDGES).any()

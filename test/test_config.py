@@ -41,9 +41,12 @@ def test_the_stored_config_of_the_shipped_checkpoint_holds_every_recipe_key():
     stored = torch.load(default_checkpoint_path(), map_location='cpu', weights_only=True)['config']
     recipe = GdmConfig().to_dict()
     # every key stored, so no default fills in for the recipe; node (ROS parameters, no part of the training run)
-    # is left out: the file lacks the parameters added after it was trained
+    # is left out: the file lacks the parameters added after it was trained, as it lacks the run-time sampler
+    # settings added after it (training never samples; generation takes them from today's defaults)
+    added_after = {'sampling': {'band_pseudocount'}}
     for section in ('corridor', 'schedule', 'sampling', 'model', 'train', 'imagine', 'blocks', 'vehicle'):
-        assert stored[section] == recipe[section], section
+        missing = added_after.get(section, set()) - set(stored[section])
+        assert stored[section] == {k: v for k, v in recipe[section].items() if k not in missing}, section
 
 
 @pytest.mark.parametrize('data, key', [

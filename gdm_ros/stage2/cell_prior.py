@@ -24,6 +24,7 @@ way. The prior decides both explicitly, once per tile, before the diffusion star
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Sequence
 
@@ -225,6 +226,31 @@ class CellEstimate:
         rate_structure = None if out.log_rate_structure is None else host(torch.exp(out.log_rate_structure))
         return cls(host(torch.softmax(out.band_logits, dim=1)), host(torch.exp(out.log_rate)), structure,
                    rate_structure)
+
+    def observed(self, counts: np.ndarray, pseudocount: float) -> 'CellEstimate':
+        """The estimate after the sparse returns near each cell have had their say on how a structure cell's
+        points are shared among the structure bands (1 .. K-1).
+
+        The returns are a sample of the street's points, so near a cell they are a count of what its bands hold:
+        the prior's shares act as a Dirichlet prior worth ``pseudocount`` returns and ``counts`` as observations,
+        ``q_k = (pseudocount * p_k + n_k) / (pseudocount + sum n)`` over the structure bands, the ground band's
+        share of a structure cell and the kind and rates kept. Why: the prior's structure shares are the training
+        streets' (on the held-out styles it gives the 3-10 m band 0.24-0.37 of a cell's points where the ground
+        truth has 0.41-0.54; benchmarks/model/prior_calibration.py) and a network told of the returns did not move
+        them; with no returns nearby nothing changes, and with many the returns decide.
+
+        Args:
+            counts: (G, K) returns of every band at each cell's distance
+                (:func:`gdm_ros.stage2.conditioning.band_densities`).
+            pseudocount: > 0, how many returns the prior's shares count as.
+        """
+        probs = np.asarray(self.band_probs, dtype=np.float64)
+        seen = np.maximum(np.asarray(counts, dtype=np.float64)[:, 1:], 0.0)
+        upper = probs[:, 1:].sum(axis=1, keepdims=True)
+        shares = probs[:, 1:] / np.maximum(upper, 1e-12)
+        shares = (pseudocount * shares + seen) / (pseudocount + seen.sum(axis=1, keepdims=True))
+        updated = np.concatenate([probs[:, :1], upper * shares], axis=1)
+        return dataclasses.replace(self, band_probs=updated)
 
     def decide(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """(G, K) band probabilities and (G,) rates of every cell; with a structure latent each cell first draws

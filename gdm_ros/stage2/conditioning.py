@@ -43,6 +43,8 @@ _BIN = 0.25     # [m] grid of distances from the path the density is summed on
 #: 150 m block), so training never thins, and the node's LiDAR keeps the field's counts and densities in the range the
 #: network learnt.
 MOST_PER_METRE = 400.0 / 150.0
+#: Stations each way whose returns :func:`band_densities` counts: the shipped field's reach.
+BAND_REACH = 20
 
 
 def field_channels(edges: Sequence[float]) -> int:
@@ -77,20 +79,10 @@ def return_field(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequen
     """
     num_cells = len(corridor.centroids)
     field = np.zeros((num_cells, field_channels(edges)), dtype=np.float32)
-    pts = np.zeros((0, 3)) if returns is None else np.asarray(returns, dtype=np.float64).reshape(-1, 3)
-    if num_cells == 0 or len(pts) == 0:
+    near = _near_returns(corridor, returns, edges)
+    if num_cells == 0 or near is None:
         return field
-    stations = len(corridor.path.points)
-    most = int(np.ceil(MOST_PER_METRE * stations * corridor.spacing))
-    if len(pts) > most:
-        pts = pts[np.linspace(0, len(pts) - 1, most).astype(np.int64)]
-    coords = path_coordinates(pts, corridor.path)
-    keep = np.abs(coords.along) <= _ALONG
-    if not keep.any():
-        return field
-    station, lateral = coords.station[keep], coords.lateral[keep]
-    height = pts[keep, 2] - _road_heights(corridor)[station]
-    band = np.searchsorted(np.asarray(edges, dtype=np.float64), height, side='right')
+    station, lateral, height, band, stations = near
     cell_station = np.asarray(corridor.cell[:, 0], dtype=np.int64)
     cell_lateral = np.asarray(corridor.lateral, dtype=np.float64)
     size = 2 * reach + 1
@@ -118,9 +110,60 @@ def return_field(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequen
         count = np.bincount(station[on_side], minlength=stations).astype(np.float64)
         out[:, j + 3] = uniform_filter1d(count, size, mode='constant', cval=0.0)[rows] * size / _SCALE
         for c, sel in ((j + 4, on_side & (band > 0)), (j + 5, on_side & (band == 0))):
-            out[:, c] = _density(rows, dist, station[sel], np.abs(lateral[sel]), reach, stations)
+            out[:, c] = _density(rows, dist, station[sel], np.abs(lateral[sel]), reach, stations) / 2.0
         field[mine] = np.clip(out, -_CLIP, _CLIP).astype(np.float32)
     return field
+
+
+def band_densities(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequence[float],
+                   reach: int = BAND_REACH) -> np.ndarray:
+    """(G, K) float64: per height band, how many returns stand at each cell's distance from the path on its side
+    within ``reach`` stations (each weighted by a Gaussian of 1.5 m in the difference of distances, 1 at the cell's
+    own): the returns' own sample of the band shares there (:meth:`gdm_ros.stage2.cell_prior.CellEstimate.observed`).
+
+    Args:
+        corridor: stage 1 of the path.
+        returns: (S, 3) world sparse returns near it, or None.
+        edges: the height band edges above the road [m].
+        reach: stations each way a cell's count covers.
+    """
+    num_cells = len(corridor.centroids)
+    out = np.zeros((num_cells, len(edges) + 1))
+    near = _near_returns(corridor, returns, edges)
+    if num_cells == 0 or near is None:
+        return out
+    station, lateral, _, band, stations = near
+    cell_station = np.asarray(corridor.cell[:, 0], dtype=np.int64)
+    cell_lateral = np.asarray(corridor.lateral, dtype=np.float64)
+    for left in (True, False):
+        mine = (cell_lateral > 0) == left
+        for k in range(len(edges) + 1):
+            sel = ((lateral > 0) == left) & (band == k)
+            if mine.any() and sel.any():
+                out[mine, k] = _density(cell_station[mine], np.abs(cell_lateral[mine]), station[sel],
+                                        np.abs(lateral[sel]), reach, stations)
+    return out
+
+
+def _near_returns(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequence[float]
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int] | None:
+    """The returns beside the corridor's path (thinned to :data:`MOST_PER_METRE`): their station, signed lateral
+    offset, height above the road and band, and the number of stations; None when there are none."""
+    pts = np.zeros((0, 3)) if returns is None else np.asarray(returns, dtype=np.float64).reshape(-1, 3)
+    if len(corridor.centroids) == 0 or len(pts) == 0:
+        return None
+    stations = len(corridor.path.points)
+    most = int(np.ceil(MOST_PER_METRE * stations * corridor.spacing))
+    if len(pts) > most:
+        pts = pts[np.linspace(0, len(pts) - 1, most).astype(np.int64)]
+    coords = path_coordinates(pts, corridor.path)
+    keep = np.abs(coords.along) <= _ALONG
+    if not keep.any():
+        return None
+    station, lateral = coords.station[keep], coords.lateral[keep]
+    height = pts[keep, 2] - _road_heights(corridor)[station]
+    band = np.searchsorted(np.asarray(edges, dtype=np.float64), height, side='right')
+    return station, lateral, height, band, stations
 
 
 def _window_extreme(station: np.ndarray, values: np.ndarray, stations: int, size: int, lowest: bool) -> np.ndarray:
@@ -135,7 +178,7 @@ def _window_extreme(station: np.ndarray, values: np.ndarray, stations: int, size
 
 def _density(rows: np.ndarray, dist: np.ndarray, station: np.ndarray, lateral: np.ndarray, reach: int,
              stations: int) -> np.ndarray:
-    """(C,) sum over the returns within ``reach`` stations of a cell of a Gaussian in the difference of their
+    """(C,) sum over the returns within ``reach`` stations of a cell of a Gaussian (peak 1) in the difference of their
     distances from the path, on a 0.25 m grid of distances (its cost does not grow with the number of returns: a
     full-rate LiDAR gives thousands per tile)."""
     if len(station) == 0:
@@ -148,7 +191,7 @@ def _density(rows: np.ndarray, dist: np.ndarray, station: np.ndarray, lateral: n
     hist = uniform_filter1d(hist, window, axis=0, mode='constant', cval=0.0) * window
     # the filter's kernel sums to 1; a sum of unit-height Gaussians is sigma * sqrt(2 pi) times that
     hist = gaussian_filter1d(hist, sigma, axis=1, mode='constant', cval=0.0, truncate=4.0) * sigma * np.sqrt(2 * np.pi)
-    return hist[rows, np.minimum(np.round(dist / _BIN).astype(np.int64), size - 1)] / 2.0
+    return hist[rows, np.minimum(np.round(dist / _BIN).astype(np.int64), size - 1)]
 
 
 def _road_heights(corridor: 'Corridor') -> np.ndarray:

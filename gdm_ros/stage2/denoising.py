@@ -68,6 +68,7 @@ from gdm_ros.stage1.driven_road import road_under
 from gdm_ros.stage1.free_space import DrivenVolume
 from gdm_ros.stage1.grouping import (assign_to_groups, corridor_features, corridor_origins, station_frames,
                                      station_road_heights)
+from gdm_ros.stage2.conditioning import band_densities
 from gdm_ros.stage2.network import GroupBatch
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -170,10 +171,11 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
     banded = model if isinstance(model, BandedDenoiser) and model.height_bands else None
     edges = banded.height_bands if banded is not None else ()
     probs = None
-    features = _group_features(model, corridor, known if returns is None else returns)
+    told = known if returns is None else returns
+    features = _group_features(model, corridor, told)
     owner = None if known is None else assign_to_groups(known, corridor)  # the group of each known point, or -1
     if banded is not None and int(counts.sum()) > 0:
-        probs, counts = _cell_prior(banded, corridor, counts, known, owner, origins, features, sampling, rng)
+        probs, counts = _cell_prior(banded, corridor, counts, known, owner, origins, features, told, sampling, rng)
     counts = _room_for_known(owner, counts)
     group = np.repeat(np.arange(num_groups, dtype=np.int64), counts)
     total = int(counts.sum())
@@ -277,11 +279,12 @@ def _group_features(model: Denoiser, corridor: 'Corridor', returns: np.ndarray |
 
 
 def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray, known: np.ndarray | None,
-                owner: np.ndarray | None, origins: np.ndarray, features: np.ndarray, sampling: SamplingConfig,
-                rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+                owner: np.ndarray | None, origins: np.ndarray, features: np.ndarray, returns: np.ndarray | None,
+                sampling: SamplingConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """The prior's (G, K) band probabilities of every cell and the points per cell (shared by its rates when
     ``sampling.rate_power`` > 0), from the cells' features and the sparse returns in them (``owner``: the group of
-    each, -1 outside; with a structure latent, after each cell drew its kind)."""
+    each, -1 outside; with a structure latent, after each cell drew its kind); with ``sampling.band_pseudocount``
+    the structure shares then hear the ``returns`` near each cell (:meth:`CellEstimate.observed`)."""
     edges = model.height_bands
     cell = np.asarray(corridor.cell, dtype=np.int64)
     num_groups = len(cell)
@@ -299,6 +302,8 @@ def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray,
                        grid_size=(int(grid_cell[:, 0].max()) + 1, int(grid_cell[:, 1].max()) + 1))
     with torch.inference_mode():
         estimate = model.cell_prior(batch)
+    if sampling.band_pseudocount > 0 and returns is not None and len(returns):
+        estimate = estimate.observed(band_densities(corridor, returns, edges), sampling.band_pseudocount)
     probs, rates = estimate.decide(rng)
     if sampling.rate_power > 0:
         counts = reallocate_points(counts, cell[:, 0], rates ** sampling.rate_power)
