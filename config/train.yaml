@@ -112,7 +112,8 @@ train:
 # at its distance and the tallest within 3 m), this recipe retrained with it (make train, 1165 s on this day's
 # machine): Mode 3 CD 1.80 m, IoU 6/2 42.7 / 28.4 %, > 3 m 38.9 %, height W1 1.38 m, towers 1.15 %; Mode 1 CD 2.70 m.
 # The network did not use the heights it was told: its band shares stayed the training streets'
-# (benchmarks/model/prior_calibration.py on drive 0011: 3-10 m 0.24-0.37 of a cell's points predicted, 0.41-0.54 true).
+# (benchmarks/model/prior_calibration.py on drive 0011, 2 m and more from the path: 3-10 m 0.24-0.37 of a cell's
+# points predicted, 0.41-0.54 true).
 # RESULT (issue 26): 2000 iterations over the training split in 350 s (1 thread, the other core busy), final loss
 # -3.83, noise MSE 0.149. On the whole validation split (71 blocks, 10.7 km, Mode 3 over sparse draws 0 1 2; means over
 # blocks; benchmarks/model/validate.py), against the checkpoint it replaces (1000 iterations on drive 0000 alone, no

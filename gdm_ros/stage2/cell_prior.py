@@ -235,9 +235,10 @@ class CellEstimate:
         the prior's shares act as a Dirichlet prior worth ``pseudocount`` returns and ``counts`` as observations,
         ``q_k = (pseudocount * p_k + n_k) / (pseudocount + sum n)`` over the structure bands, the ground band's
         share of a structure cell and the kind and rates kept. Why: the prior's structure shares are the training
-        streets' (on the held-out styles it gives the 3-10 m band 0.24-0.37 of a cell's points where the ground
-        truth has 0.41-0.54; benchmarks/model/prior_calibration.py) and a network told of the returns did not move
-        them; with no returns nearby nothing changes, and with many the returns decide.
+        streets' (on a held-out validation drive, 2 m and more from the path, it gives the 3-10 m band 0.24-0.37
+        of a cell's points where the ground truth has 0.41-0.54; benchmarks/model/prior_calibration.py), and a
+        network also told the returns' heights at each cell's distance did not move them; with no returns nearby
+        nothing changes, and with many the returns decide.
 
         Args:
             counts: (G, K) returns of every band at each cell's distance

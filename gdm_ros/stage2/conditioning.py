@@ -77,14 +77,12 @@ def return_field(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequen
         edges: the height band edges above the road [m] (``model.height_bands``).
         reach: stations each way whose returns a cell's field summarises.
     """
-    num_cells = len(corridor.centroids)
-    field = np.zeros((num_cells, field_channels(edges)), dtype=np.float32)
+    field = np.zeros((len(corridor.centroids), field_channels(edges)), dtype=np.float32)
     near = _near_returns(corridor, returns, edges)
-    if num_cells == 0 or near is None:
+    if near is None:
         return field
     station, lateral, height, band, stations = near
-    cell_station = np.asarray(corridor.cell[:, 0], dtype=np.int64)
-    cell_lateral = np.asarray(corridor.lateral, dtype=np.float64)
+    cell_station, cell_lateral = _cell_places(corridor)
     size = 2 * reach + 1
     for left in (True, False):     # the path's own cells (lateral 0) count as right
         mine = (cell_lateral > 0) == left
@@ -127,14 +125,12 @@ def band_densities(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequ
         edges: the height band edges above the road [m].
         reach: stations each way a cell's count covers.
     """
-    num_cells = len(corridor.centroids)
-    out = np.zeros((num_cells, len(edges) + 1))
+    out = np.zeros((len(corridor.centroids), len(edges) + 1))
     near = _near_returns(corridor, returns, edges)
-    if num_cells == 0 or near is None:
+    if near is None:
         return out
     station, lateral, _, band, stations = near
-    cell_station = np.asarray(corridor.cell[:, 0], dtype=np.int64)
-    cell_lateral = np.asarray(corridor.lateral, dtype=np.float64)
+    cell_station, cell_lateral = _cell_places(corridor)
     for left in (True, False):
         mine = (cell_lateral > 0) == left
         for k in range(len(edges) + 1):
@@ -164,6 +160,11 @@ def _near_returns(corridor: 'Corridor', returns: np.ndarray | None, edges: Seque
     height = pts[keep, 2] - _road_heights(corridor)[station]
     band = np.searchsorted(np.asarray(edges, dtype=np.float64), height, side='right')
     return station, lateral, height, band, stations
+
+
+def _cell_places(corridor: 'Corridor') -> tuple[np.ndarray, np.ndarray]:
+    """(G,) station and (G,) signed lateral offset of every corridor cell."""
+    return np.asarray(corridor.cell[:, 0], dtype=np.int64), np.asarray(corridor.lateral, dtype=np.float64)
 
 
 def _window_extreme(station: np.ndarray, values: np.ndarray, stations: int, size: int, lowest: bool) -> np.ndarray:
