@@ -70,6 +70,8 @@ train:
   seed: 0
   log_every: 100
   checkpoint_every: 250
+# Every validation figure below but those of sampling.band_pseudocount was measured with the prior's shares alone
+# (band_pseudocount 0, before it existed: validate.py --variant sampling.band_pseudocount=0 gives that sampler).
 # Every validation figure below was scored as before 2026-12-24: each block imagined and scored on its own stations,
 # so the fifth of its ground truth that lies past its ends counted as missed (README, "Benchmark"). Scored as now
 # (validate.py, the block imagined along its drive 40 m past its ends, scored within 40 m of its own path), the
@@ -108,7 +110,7 @@ train:
 # 1 is better than the prior alone in every figure and in each held-out style and profile (CD hillside 1.80 -> 1.77,
 # parkside 1.66 -> 1.63, wide_setback 1.85 -> 1.84, kitti360 1.86 -> 1.84, os1_64 1.75 -> 1.74 m); 0.3 moves the
 # heights further for more towers and CD. Mode 1 has no returns and is unchanged.
-# Tried and not kept: model.return_columns (the field also giving each cell the mean height of the structure returns
+# Tried and not kept (not in the code): model.return_columns (the field also giving each cell the mean height of the structure returns
 # at its distance and the tallest within 3 m), this recipe retrained with it (make train, 1165 s on this day's
 # machine): Mode 3 CD 1.80 m, IoU 6/2 42.7 / 28.4 %, > 3 m 38.9 %, height W1 1.38 m, towers 1.15 %; Mode 1 CD 2.70 m.
 # The network did not use the heights it was told: its band shares stayed the training streets'
