@@ -9,6 +9,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from gdm_ros.evaluation.report import results_table
+from gdm_ros.evaluation import runs
 from gdm_ros.evaluation.runs import RunSpec, fingerprint, generate, ground_truth_row, load_cached_map, run
 from gdm_ros.evaluation.sequences import Sequence
 from gdm_ros.config import GdmConfig
@@ -51,6 +52,7 @@ def test_run_scores_the_generated_map_and_caches_it(tmp_path):
     assert 0.0 < first['road_share'] <= 1.0 and first['height_w1'] > 0.0
     again = run(spec, None, 'none', tmp_path)
     assert again == first  # served from the cache
+    assert not list(tmp_path.rglob('*.part'))     # written beside and moved in whole: no half-written file is read
     other = RunSpec(seq, 'extrusion', 1, GdmConfig())
     assert fingerprint(other, 'none') != fingerprint(spec, 'none')
 
@@ -78,8 +80,6 @@ def test_a_head_runs_on_past_its_end_and_is_scored_around_its_own_path():
 
 
 def test_a_run_cached_by_an_older_scores_version_is_scored_again_from_its_map(tmp_path, monkeypatch):
-    from gdm_ros.evaluation import runs
-
     seq = _street()
     spec = RunSpec(seq, 'extrusion', 3, GdmConfig())
     new_keys = ('lateral_w1', 'towers_share', 'isolated_share')
@@ -437,3 +437,13 @@ def test_tests_benchmarks_and_the_probe_use_dds_domains_that_cannot_collide():
     assert all(not (a & b) for i, a in enumerate(ranges) for b in ranges[i + 1:])
     assert min(map(min, ranges)) >= 1 and max(map(max, ranges)) <= 232  # 0 is every ROS default; 233 fails here
     assert {harness.domain_for(pid, harness.BENCH_DOMAINS) for pid in range(1000)} == set(harness.BENCH_DOMAINS)
+
+
+def test_a_cache_write_that_fails_leaves_the_cached_file_as_it_was(tmp_path):
+    target = tmp_path / 'r.json'
+    target.write_text('{"kept": 1}')
+    with pytest.raises(OSError):
+        with runs._replaced(target) as f:
+            f.write(b'{"half')
+            raise OSError('disk full')
+    assert target.read_text() == '{"kept": 1}' and not list(tmp_path.glob('*.part'))

@@ -20,9 +20,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
+import tempfile
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO, Iterator
 
 import numpy as np
 
@@ -139,7 +142,8 @@ def run(spec: RunSpec, model: Any, checkpoint_digest: str, cache: Path | None) -
             older = {fingerprint(spec, checkpoint_digest, v) for v in range(1, SCORES_VERSION)}
             if cached.get('fingerprint') in older:
                 result = rescore(cached, spec, load_cached_map(cache, spec), key)
-                json_path.write_text(json.dumps(result, indent=1))
+                with _replaced(json_path) as f:
+                    f.write(json.dumps(result, indent=1).encode())
                 return result
     result_map = generate(spec, model)
     seq = spec.sequence
@@ -157,11 +161,27 @@ def run(spec: RunSpec, model: Any, checkpoint_digest: str, cache: Path | None) -
     if cache is not None:
         json_path.parent.mkdir(parents=True, exist_ok=True)
         origin = seq.positions[0]
-        np.savez_compressed(map_path, origin=origin, points=(points - origin).astype(np.float32),
-                            confidence=confidence, width_left=result_map.width_left,
-                            width_right=result_map.width_right)
-        json_path.write_text(json.dumps(result, indent=1))
+        with _replaced(map_path) as f:
+            np.savez_compressed(f, origin=origin, points=(points - origin).astype(np.float32),
+                                confidence=confidence, width_left=result_map.width_left,
+                                width_right=result_map.width_right)
+        with _replaced(json_path) as f:
+            f.write(json.dumps(result, indent=1).encode())
     return result
+
+
+@contextmanager
+def _replaced(path: Path) -> Iterator[BinaryIO]:
+    """A file written beside ``path`` that replaces it when the block ends: two runs sharing a cache (two variants
+    of one validation, each computing the same Mode 1 run) never read a half-written file."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix='.part')
+    try:
+        with os.fdopen(fd, 'wb') as f:
+            yield f
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def rescore(cached: dict[str, Any], spec: RunSpec, points: np.ndarray, key: str) -> dict[str, Any]:
