@@ -91,6 +91,17 @@ class SamplingConfig:
                                      'of the structure bands count as against the returns of each band at a cell\'s '
                                      'distance from the path (CellEstimate.observed); 0: the prior alone; 1 chosen '
                                      'on the validation split (config/train.yaml)')
+    ground_pseudocount: float = _f(3.0, lo=0.0, hi=1e6,
+                                   doc='with a cell prior and sparse returns: how many returns the prior\'s share of '
+                                       'a cell\'s points on the ground counts as against the road and structure '
+                                       'returns at its distance from the path; it sets the cell\'s P(structure) '
+                                       '(CellEstimate.observed_ground); 0: the prior alone; 3 chosen on the '
+                                       'validation split (config/train.yaml)')
+    rate_pseudocount: float = _f(1.0, lo=0.0, hi=1e6,
+                                 doc='with a cell prior and sparse returns: how many returns the prior\'s point count '
+                                     'of a cell counts as against the density of the returns at its distance from '
+                                     'the path (CellEstimate.observed_rates); 0: the prior alone; 1 chosen on the '
+                                     'validation split (config/train.yaml)')
 
 
 @dataclass(frozen=True)

@@ -119,6 +119,44 @@ def test_the_returns_near_a_cell_move_its_structure_shares_as_a_dirichlet_update
     np.testing.assert_array_equal(out.rate_structure, prior.rate_structure)
 
 
+def test_the_returns_near_a_cell_set_its_ground_share_through_its_kind():
+    prior = CellEstimate(band_probs=np.array([[0.2, 0.4, 0.3, 0.1]] * 4), rate=np.full(4, 2.0),
+                         structure=np.full(4, 0.5), rate_structure=np.full(4, 6.0))
+    # expected ground share: (0.5 * 2 + 0.5 * 6 * 0.2) / (0.5 * 2 + 0.5 * 6) = 0.4
+    counts = np.array([[0.0, 0.0, 0.0, 0.0],        # none: the prior alone
+                       [8.0, 0.0, 0.0, 0.0],        # road returns: q = (2 * 0.4 + 8) / 10 = 0.88
+                       [0.0, 1e9, 0.0, 0.0],        # a crowd of structure: q = 0, below even a structure cell's
+                       [0.4, 0.3, 0.2, 0.1]])       # returns that agree with the prior
+    out = prior.observed_ground(counts, pseudocount=2.0)
+    a, b, s, p0 = out.rate, out.rate_structure, out.structure, out.band_probs[:, 0]
+    ground = ((1 - s) * a + s * b * p0) / ((1 - s) * a + s * b)
+    np.testing.assert_allclose(ground, [0.4, 0.88, 0.0, 0.4], atol=1e-7)
+    np.testing.assert_allclose(s[[0, 3]], 0.5)
+    assert s[1] < 0.5 and s[2] == 1.0
+    np.testing.assert_allclose(out.band_probs[[0, 1, 3]], prior.band_probs[[0, 1, 3]])    # a structure cell's own
+    np.testing.assert_allclose(out.band_probs[2], [0.0, 0.5, 0.375, 0.125], atol=1e-7)
+    np.testing.assert_array_equal(out.rate, prior.rate)
+    plain = CellEstimate(band_probs=prior.band_probs, rate=prior.rate).observed_ground(counts, pseudocount=2.0)
+    np.testing.assert_allclose(plain.band_probs[:, 0], [0.2, (0.4 + 8) / 10, 0.0, (0.4 + 0.4) / 3], atol=1e-7)
+    np.testing.assert_allclose(plain.band_probs.sum(axis=1), 1.0)
+
+
+def test_the_density_of_the_returns_moves_each_cells_count_as_a_gamma_poisson_update():
+    prior = CellEstimate(band_probs=np.array([[0.5, 0.5]] * 3), rate=np.full(3, 2.0),
+                         structure=np.array([0.0, 0.5, 1.0]), rate_structure=np.full(3, 6.0))
+    expected = np.array([2.0, 4.0, 6.0])                        # 12 points expected in all
+    counts = np.array([[6.0, 0.0], [0.0, 0.0], [0.0, 0.0]])     # 6 returns, all at the first cell: c = 0.5
+    out = prior.observed_rates(counts, pseudocount=1.0)
+    factor = (1.0 + np.array([6.0, 0.0, 0.0])) / (1.0 + 0.5 * expected)
+    np.testing.assert_allclose(out.rate, 2.0 * factor)
+    np.testing.assert_allclose(out.rate_structure, 6.0 * factor)
+    assert out.rate[0] > prior.rate[0] and (out.rate[1:] < prior.rate[1:]).all()
+    np.testing.assert_array_equal(out.band_probs, prior.band_probs)
+    assert prior.observed_rates(np.zeros((3, 2)), pseudocount=1.0) is prior
+    heard = prior.observed_rates(counts * 1e6, pseudocount=1.0)
+    np.testing.assert_allclose(heard.rate[1:] / heard.rate[0], 0.0, atol=1e-5)   # many returns decide
+
+
 def test_reallocation_keeps_station_totals_and_follows_the_rates():
     counts = np.array([4, 4, 4, 5, 5])
     station = np.array([0, 0, 0, 1, 1])
@@ -299,7 +337,7 @@ def test_the_sampler_lets_the_returns_near_a_cell_share_its_structure_bands():
 
     def shares(pseudocount: float) -> np.ndarray:
         sampling = SamplingConfig(sampler='ddim', free_driven_volume=False, isolated_radius=0.0,
-                                  band_pseudocount=pseudocount)
+                                  band_pseudocount=pseudocount, ground_pseudocount=0.0, rate_pseudocount=0.0)
         points, _, group = denoise_groups(corridor, counts, oracle, sampling, np.random.default_rng(0),
                                           returns=hedge)
         z = points[:, 2] - (np.asarray(corridor.centroids)[group, 2] - np.asarray(corridor.height)[group])
@@ -310,3 +348,35 @@ def test_the_sampler_lets_the_returns_near_a_cell_share_its_structure_bands():
     heard, decided = shares(100.0), shares(0.1)
     assert 0.0 < heard[1] < decided[1] and decided[1] > 0.4            # the hedge takes the 3 m band's points
     assert abs(heard[0] - alone[0]) < 0.1 and abs(decided[0] - alone[0]) < 0.1   # the road keeps its share
+
+
+def test_the_sampler_lets_the_returns_near_a_cell_set_its_kind_and_its_count():
+    cfg = banded_config()
+    oracle = _MidOracle(cfg.schedule)        # shares (0.5, 0, 0.5), rates rising outward
+    path = resample_path(np.stack([np.arange(12.0), np.zeros(12), np.zeros(12)], 1), spacing=1.0)
+    corridor = build_corridor(path, dataclasses.replace(cfg.corridor, mode=1, width=3.0, ground_offset=0.0), None,
+                              np.random.default_rng(0))
+    counts = np.full(len(corridor.centroids), 6)
+    road = np.array([[x, side * 0.5, 0.0] for x in range(1, 11) for side in (-1, 1)])   # the road beside the path
+    wall = np.array([[x, side * 3.0, 4.0] for x in range(1, 11) for side in (-1, 1)])   # a wall 3 m out, 4 m up
+
+    def made(returns: np.ndarray, **pseudocounts: float) -> tuple[np.ndarray, np.ndarray]:
+        sampling = SamplingConfig(sampler='ddim', free_driven_volume=False, isolated_radius=0.0,
+                                  **{'band_pseudocount': 0.0, 'ground_pseudocount': 0.0, 'rate_pseudocount': 0.0,
+                                     **pseudocounts})
+        points, _, group = denoise_groups(corridor, counts, oracle, sampling, np.random.default_rng(0),
+                                          returns=returns)
+        z = points[:, 2] - (np.asarray(corridor.centroids)[group, 2] - np.asarray(corridor.height)[group])
+        return np.abs(np.asarray(corridor.lateral)[group]), np.isclose(z, 0.0, atol=1e-3)
+
+    both = np.concatenate([road, wall])
+    lateral, on_road = made(both)
+    inner, outer = lateral <= 1.0, lateral >= 2.5
+    assert abs(on_road[inner].mean() - 0.5) < 0.1 and abs(on_road[outer].mean() - 0.5) < 0.1   # the prior alone
+    lateral, on_road = made(both, ground_pseudocount=1.0)
+    # the 1.5 m spread of a return's density blurs road and wall: 0.68 of the points at 0-1 m heard, 0.22-0.31 at 2.5-3
+    assert on_road[lateral <= 1.0].mean() > 0.62 and on_road[lateral >= 2.5].mean() < 0.38
+    before, _ = made(wall)
+    after, _ = made(wall, rate_pseudocount=1.0)
+    assert len(after) == len(before)                 # a station keeps its points; they move to where the returns are
+    assert np.mean(after <= 1.0) < 0.7 * np.mean(before <= 1.0) and np.mean(after >= 2.5) > np.mean(before >= 2.5)

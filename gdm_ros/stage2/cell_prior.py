@@ -20,7 +20,11 @@ way. The prior decides both explicitly, once per tile, before the diffusion star
   band from its cell's probabilities (drawn, not the argmax: an unsure cell keeps the mixture), the denoiser is
   conditioned on the band (an input of :class:`gdm_ros.stage2.network.GroupDenoiser`) and the sampler keeps the point's
   clean estimate inside its band, so a road point goes to the road and a structure point to structure heights
-  instead of the blend.
+  instead of the blend;
+* heard (:meth:`CellEstimate.observed_rates`, :meth:`CellEstimate.observed_ground`, :meth:`CellEstimate.observed`):
+  with sparse returns, before anything is drawn, the returns at each cell's distance from the path correct the
+  prior's count, kind and structure shares as Bayesian updates in which the prior counts as a few returns. The prior
+  learnt the training streets' habits; the returns are a sample of this street's points.
 """
 from __future__ import annotations
 
@@ -252,6 +256,77 @@ class CellEstimate:
         shares = (pseudocount * shares + seen) / (pseudocount + seen.sum(axis=1, keepdims=True))
         updated = np.concatenate([probs[:, :1], upper * shares], axis=1)
         return dataclasses.replace(self, band_probs=updated)
+
+    def observed_ground(self, counts: np.ndarray, pseudocount: float) -> 'CellEstimate':
+        """The estimate after the sparse returns near each cell have had their say on the share of its points on
+        the ground (band 0): the kind of the cell and the ground share of a structure cell follow.
+
+        The prior's expected ground share of the cell (ground-only and structure cells mixed by its P(structure)
+        and their rates) counts as ``pseudocount`` returns against the returns of band 0 and of the other bands at
+        the cell's distance, ``q = (pseudocount * e + n_0) / (pseudocount + sum n)``. ``q`` is then met by the
+        cell's P(structure), the structure cell's own shares kept; a ``q`` below what even a structure cell puts on
+        the ground makes it structure for sure and lowers that share to ``q``. Why: beside the path the prior puts
+        the training streets' share of points on the road (on the validation split 63.5 % of the points within
+        3 m of the path against 55.5 % in the ground truth; on test III 65.9 against 79.8 %), and the returns there
+        say which it is. With no returns nearby nothing changes.
+
+        Args:
+            counts: (G, K) returns of every band at each cell's distance
+                (:func:`gdm_ros.stage2.conditioning.band_densities`).
+            pseudocount: > 0, how many returns the prior's ground share counts as.
+        """
+        seen = np.maximum(np.asarray(counts, dtype=np.float64), 0.0)
+        probs = np.asarray(self.band_probs, dtype=np.float64)
+        p0 = probs[:, 0]
+        if self.structure is None or self.rate_structure is None:
+            e0 = p0
+        else:
+            a, b, s = self.rate, self.rate_structure, self.structure
+            e0 = ((1.0 - s) * a + s * b * p0) / np.maximum((1.0 - s) * a + s * b, 1e-12)
+        q0 = (pseudocount * e0 + seen[:, 0]) / (pseudocount + seen.sum(axis=1))
+        if self.structure is None or self.rate_structure is None:
+            new_p0 = q0
+            structure = None
+        else:
+            a, b = self.rate, self.rate_structure
+            lower = q0 < p0
+            room = a * (1.0 - q0)
+            structure = np.where(lower, 1.0, room / np.maximum(room + b * (q0 - p0), 1e-12))
+            new_p0 = np.where(lower, q0, p0)
+        upper = probs[:, 1:] * ((1.0 - new_p0) / np.maximum(1.0 - p0, 1e-12))[:, None]
+        return dataclasses.replace(self, band_probs=np.concatenate([new_p0[:, None], upper], axis=1),
+                                   structure=structure)
+
+    def observed_rates(self, counts: np.ndarray, pseudocount: float) -> 'CellEstimate':
+        """The estimate after the density of the sparse returns at each cell's distance has had its say on how
+        many points the cell holds (both kinds' rates scaled alike).
+
+        The returns are a thin sample of the street's points, so their density at a cell's distance is the cell's
+        point count times one factor ``c`` for the whole corridor, estimated as all returns counted over all
+        expected points. Each cell's expected count ``m`` is a Gamma prior of mean ``m`` worth ``pseudocount``
+        returns, the cell's count ``n`` a Poisson observation of ``c`` times the rate: the posterior mean is
+        ``(pseudocount + n) / (pseudocount / m + c)``. Why: beside the path the prior gives a cell the training
+        streets' count (on a held-out validation drive 5.0-6.0 points per cell within 3 m of the path where the
+        ground truth has 3.3-5.1, benchmarks/model/prior_calibration.py), and the sampler shares each station's
+        points by these rates. With no returns nothing changes.
+
+        Args:
+            counts: (G, K) returns of every band at each cell's distance
+                (:func:`gdm_ros.stage2.conditioning.band_densities`).
+            pseudocount: > 0, how many returns the prior's count counts as.
+        """
+        seen = np.maximum(np.asarray(counts, dtype=np.float64), 0.0).sum(axis=1)
+        if self.structure is None or self.rate_structure is None:
+            expected = np.asarray(self.rate, dtype=np.float64)
+        else:
+            expected = (1.0 - self.structure) * self.rate + self.structure * self.rate_structure
+        expected = np.maximum(expected, 1e-9)
+        scale = seen.sum() / expected.sum()
+        if scale <= 0:
+            return self
+        factor = (pseudocount + seen) / (pseudocount + scale * expected)
+        rate_structure = None if self.rate_structure is None else self.rate_structure * factor
+        return dataclasses.replace(self, rate=self.rate * factor, rate_structure=rate_structure)
 
     def decide(self, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
         """(G, K) band probabilities and (G,) rates of every cell; with a structure latent each cell first draws

@@ -117,7 +117,9 @@ def band_densities(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequ
                    reach: int = BAND_REACH) -> np.ndarray:
     """(G, K) float64: per height band, how many returns stand at each cell's distance from the path on its side
     within ``reach`` stations (each weighted by a Gaussian of 1.5 m in the difference of distances, 1 at the cell's
-    own): the returns' own sample of the band shares there (:meth:`gdm_ros.stage2.cell_prior.CellEstimate.observed`).
+    own): the returns' own sample of the points there, of their number and of their band shares, which the cell
+    prior's estimate hears (:class:`gdm_ros.stage2.cell_prior.CellEstimate`: ``observed_rates``, ``observed_ground``,
+    ``observed``).
 
     Args:
         corridor: stage 1 of the path.

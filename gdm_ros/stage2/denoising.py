@@ -44,7 +44,12 @@ Height bands (a network with a cell prior, ``model.height_bands``; :mod:`gdm_ros
 step the prior sees every cell's features and the sparse returns in it, each station's points are shared among its
 cells by the prior's rates (to the power ``sampling.rate_power``), every point draws a band from its cell's band
 probabilities (a known point takes its own), the network is conditioned on the band and the clean estimate of every
-point is kept inside its band (``sampling.clip_bands``), after the height clip and before the driven volume.
+point is kept inside its band (``sampling.clip_bands``), after the height clip and before the driven volume. With
+sparse returns the prior's estimate first hears the returns at each cell's distance from the path
+(:func:`gdm_ros.stage2.conditioning.band_densities`, :class:`gdm_ros.stage2.cell_prior.CellEstimate`): their density
+sets its count (``sampling.rate_pseudocount``, ``observed_rates``), their share on the ground its kind
+(``sampling.ground_pseudocount``, ``observed_ground``) and their heights a structure cell's bands
+(``sampling.band_pseudocount``, ``observed``).
 
 Stopping: ``should_stop`` is asked before every sampler step; when it returns True, :class:`~gdm_ros.errors.Cancelled`
 is raised, so a node that shuts down waits at most one step.
@@ -283,8 +288,8 @@ def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray,
                 sampling: SamplingConfig, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
     """The prior's (G, K) band probabilities of every cell and the points per cell (shared by its rates when
     ``sampling.rate_power`` > 0), from the cells' features and the sparse returns in them (``owner``: the group of
-    each, -1 outside; with a structure latent, after each cell drew its kind); with ``sampling.band_pseudocount``
-    the structure shares then hear the ``returns`` near each cell (:meth:`CellEstimate.observed`)."""
+    each, -1 outside; with a structure latent, after each cell drew its kind); before the draw the estimate hears the
+    ``returns`` near each cell, as the ``sampling`` pseudocounts say (the module docstring)."""
     edges = model.height_bands
     cell = np.asarray(corridor.cell, dtype=np.int64)
     num_groups = len(cell)
@@ -302,8 +307,15 @@ def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray,
                        grid_size=(int(grid_cell[:, 0].max()) + 1, int(grid_cell[:, 1].max()) + 1))
     with torch.inference_mode():
         estimate = model.cell_prior(batch)
-    if sampling.band_pseudocount > 0 and returns is not None and len(returns):
-        estimate = estimate.observed(band_densities(corridor, returns, edges), sampling.band_pseudocount)
+    heard = (sampling.band_pseudocount, sampling.ground_pseudocount, sampling.rate_pseudocount)
+    if returns is not None and len(returns) and max(heard) > 0:
+        seen = band_densities(corridor, returns, edges)
+        if sampling.rate_pseudocount > 0:
+            estimate = estimate.observed_rates(seen, sampling.rate_pseudocount)
+        if sampling.ground_pseudocount > 0:
+            estimate = estimate.observed_ground(seen, sampling.ground_pseudocount)
+        if sampling.band_pseudocount > 0:
+            estimate = estimate.observed(seen, sampling.band_pseudocount)
     probs, rates = estimate.decide(rng)
     if sampling.rate_power > 0:
         counts = reallocate_points(counts, cell[:, 0], rates ** sampling.rate_power)
