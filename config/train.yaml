@@ -70,8 +70,9 @@ train:
   seed: 0
   log_every: 100
   checkpoint_every: 250
-# Every validation figure below but those of sampling.band_pseudocount was measured with the prior's shares alone
-# (band_pseudocount 0, before it existed: validate.py --variant sampling.band_pseudocount=0 gives that sampler).
+# Every validation figure below but those of the sampling pseudocounts was measured with the prior's estimate alone
+# (validate.py --variant sampling.band_pseudocount=0,sampling.ground_pseudocount=0,sampling.rate_pseudocount=0 gives
+# that sampler); those of band_pseudocount with ground_pseudocount and rate_pseudocount 0.
 # Every validation figure below was scored as before 2026-12-24: each block imagined and scored on its own stations,
 # so the fifth of its ground truth that lies past its ends counted as missed (README, "Benchmark"). Scored as now
 # (validate.py, the block imagined along its drive 40 m past its ends, scored within 40 m of its own path), the
@@ -110,6 +111,27 @@ train:
 # 1 is better than the prior alone in every figure and in each held-out style and profile (CD hillside 1.80 -> 1.77,
 # parkside 1.66 -> 1.63, wide_setback 1.85 -> 1.84, kitti360 1.86 -> 1.84, os1_64 1.75 -> 1.74 m); 0.3 moves the
 # heights further for more towers and CD. Mode 1 has no returns and is unchanged.
+# sampling.rate_pseudocount 1 and ground_pseudocount 3 (CellEstimate.observed_rates / observed_ground; run time):
+# the returns' density at a cell's distance also corrects its point count (a Gamma-Poisson update, the prior worth
+# rate_pseudocount returns) and their share on the ground its kind (the prior's expected ground share worth
+# ground_pseudocount returns; P(structure) then meets the posterior). The prior gave a cell beside the path the
+# training streets' count and kind (drive 0011, prior_calibration.py: 5.0-6.0 points per cell within 3 m of the
+# path, ground truth 3.3-5.1; P(structure) 0.31-0.42 against 0.18-0.36). Same split and draws, band_pseudocount 1:
+#                 CD [m]  IoU 6/2 [%]   road at path  > 3 m        height W1  lateral W1  towers
+#   neither       1.77    44.0 / 29.0   63.5 (55.5)   39.4 (45.3)  1.34       2.93        1.00 (0.71)
+#   g1            1.77    44.8 / 29.8   61.2          44.3         1.16       2.16        0.92
+#   r1            1.75    44.3 / 29.4   62.4          40.3         1.29       2.72        0.95
+#   g0.3 r1       1.79    45.8 / 30.3   58.8          47.9         1.16       1.82        0.84
+#   g1 r1         1.76    45.4 / 30.3   60.4          45.5         1.14       1.92        0.84
+#   g1 r3         1.76    45.0 / 30.0   60.8          44.9         1.15       2.03        0.88
+#   g3 r1         1.73    44.9 / 30.1   61.5          43.1         1.17       2.26        0.89
+#   g3 r3         1.74    44.7 / 29.8   62.0          42.6         1.19       2.42        0.92
+#   g10 r1        1.73    44.5 / 29.7   62.0          41.4         1.23       2.58        0.94
+# g3 r1 is better than neither in every figure and lowers CD in each held-out style and profile (hillside 1.77 ->
+# 1.76, parkside 1.63 -> 1.57, wide_setback 1.84 -> 1.80, kitti360 1.84 -> 1.80, os1_64 1.74 -> 1.70 m; g1 r1 loses
+# CD on hillside); it moves kitti360's share above 3 m away from its ground truth (34.8 -> 36.9 %, 29.5) and its
+# height W1 1.17 -> 1.20 m. With 4x the returns (--sparse-per-block 200) g3 r1 gives CD 1.42 m, IoU 6/2 50.4 / 34.0 %,
+# height W1 1.00 m, lateral W1 1.30 m: more returns help.
 # Tried and not kept (not in the code): model.return_columns (the field also giving each cell the mean height of the structure returns
 # at its distance and the tallest within 3 m), this recipe retrained with it (make train, 1165 s on this day's
 # machine): Mode 3 CD 1.80 m, IoU 6/2 42.7 / 28.4 %, > 3 m 38.9 %, height W1 1.38 m, towers 1.15 %; Mode 1 CD 2.70 m.
