@@ -132,6 +132,11 @@ train:
 # CD on hillside); it moves kitti360's share above 3 m away from its ground truth (34.8 -> 36.9 %, 29.5) and its
 # height W1 1.17 -> 1.20 m. With 4x the returns (--sparse-per-block 200) g3 r1 gives CD 1.42 m, IoU 6/2 50.4 / 34.0 %,
 # height W1 1.00 m, lateral W1 1.30 m: more returns help.
+# Tried and not kept (not in the code): sampling.clear_lane, the cells within vehicle.half_width of the path given
+# no share above 3 m unless a return stands over the lane (more than vehicle.height up) within 20 stations. Same
+# split and draws, on top of g3 r1: CD 1.72 m (lower in each style), IoU 6/2 45.0 / 30.3 %, but road at path 72.2 %
+# against 61.5 (ground truth 55.5) and > 3 m 41.9 against 43.1 %: the validation streets' crowns over the road are
+# seldom hit by 50 returns per 150 m, so the rule clears true structure too.
 # Tried and not kept (not in the code): model.return_columns (the field also giving each cell the mean height of the structure returns
 # at its distance and the tallest within 3 m), this recipe retrained with it (make train, 1165 s on this day's
 # machine): Mode 3 CD 1.80 m, IoU 6/2 42.7 / 28.4 %, > 3 m 38.9 %, height W1 1.38 m, towers 1.15 %; Mode 1 CD 2.70 m.
