@@ -231,6 +231,12 @@ class CellEstimate:
         return cls(host(torch.softmax(out.band_logits, dim=1)), host(torch.exp(out.log_rate)), structure,
                    rate_structure)
 
+    def expected_points(self) -> np.ndarray:
+        """(G,) expected points of every cell: with a structure latent, both kinds' rates mixed by P(structure)."""
+        if self.structure is None or self.rate_structure is None:
+            return np.asarray(self.rate, dtype=np.float64)
+        return (1.0 - self.structure) * self.rate + self.structure * self.rate_structure
+
     def observed(self, counts: np.ndarray, pseudocount: float) -> 'CellEstimate':
         """The estimate after the sparse returns near each cell have had their say on how a structure cell's
         points are shared among the structure bands (1 .. K-1).
@@ -278,17 +284,11 @@ class CellEstimate:
         seen = np.maximum(np.asarray(counts, dtype=np.float64), 0.0)
         probs = np.asarray(self.band_probs, dtype=np.float64)
         p0 = probs[:, 0]
-        if self.structure is None or self.rate_structure is None:
-            e0 = p0
-        else:
-            a, b, s = self.rate, self.rate_structure, self.structure
-            e0 = ((1.0 - s) * a + s * b * p0) / np.maximum((1.0 - s) * a + s * b, 1e-12)
+        a, b, s = self.rate, self.rate_structure, self.structure
+        e0 = p0 if b is None or s is None else ((1.0 - s) * a + s * b * p0) / np.maximum(self.expected_points(), 1e-12)
         q0 = (pseudocount * e0 + seen[:, 0]) / (pseudocount + seen.sum(axis=1))
-        if self.structure is None or self.rate_structure is None:
-            new_p0 = q0
-            structure = None
-        else:
-            a, b = self.rate, self.rate_structure
+        new_p0, structure = q0, None
+        if b is not None and s is not None:
             lower = q0 < p0
             room = a * (1.0 - q0)
             structure = np.where(lower, 1.0, room / np.maximum(room + b * (q0 - p0), 1e-12))
@@ -316,11 +316,7 @@ class CellEstimate:
             pseudocount: > 0, how many returns the prior's count counts as.
         """
         seen = np.maximum(np.asarray(counts, dtype=np.float64), 0.0).sum(axis=1)
-        if self.structure is None or self.rate_structure is None:
-            expected = np.asarray(self.rate, dtype=np.float64)
-        else:
-            expected = (1.0 - self.structure) * self.rate + self.structure * self.rate_structure
-        expected = np.maximum(expected, 1e-9)
+        expected = np.maximum(self.expected_points(), 1e-9)
         scale = seen.sum() / expected.sum()
         if scale <= 0:
             return self
