@@ -132,6 +132,34 @@ train:
 # CD on hillside); it moves kitti360's share above 3 m away from its ground truth (34.8 -> 36.9 %, 29.5) and its
 # height W1 1.17 -> 1.20 m. With 4x the returns (--sparse-per-block 200) g3 r1 gives CD 1.42 m, IoU 6/2 50.4 / 34.0 %,
 # height W1 1.00 m, lateral W1 1.30 m: more returns help.
+# sampling.ground_margin 0.5 (gdm_ros/stage2/conditioning.py ground_levels; run time): 5-13 % of the held-out styles'
+# points stand more than 0.5 m below the road (hillsides and setbacks, most of them 10 m and more from the path),
+# none of the map's (clip_vertical's floor, -0.25 m). Where the ground returns at a cell's distance stand on average
+# deeper than the floor, its floor goes the margin under their level and its ground points stay within twice the
+# margin over it. Same split and draws, on top of g3 r1 (> 3 m and lateral W1 move by 0.01-0.05 at most):
+#                 CD [m]  IoU 6/2 [%]   road at path  height W1  below -0.5 m (hillside / parkside / wide_setback)
+#   0 (off)       1.73    44.9 / 30.1   61.5 (55.5)   1.17       0 / 0 / 0 % (ground truth 13 / 5 / 7)
+#   0.25          1.69    45.5 / 30.4   56.7          1.04
+#   0.5           1.69    45.4 / 30.4   55.6          1.04       5 / 2 / 3 %
+#   1.0           1.69    45.2 / 30.3   54.6          1.05
+#   floor -3 m    1.75    43.9 / 29.2   45.3          1.17       (clip_vertical -3:40, no margin: the network sends
+#                                                                ground points under the road everywhere)
+# 0.5 lowers CD and height W1 in each held-out style and profile (CD hillside 1.76 -> 1.68, parkside 1.57 -> 1.56,
+# wide_setback 1.80 -> 1.76, kitti360 1.80 -> 1.74, os1_64 1.70 -> 1.66 m). Mode 1 has no returns and is unchanged.
+# sampling.kind_reach 40 (run time): the kind and structure shares of a cell hear the returns within 40 stations
+# instead of the field's 20. Why: on every 4th validation block (draw 0), the share of the map's points within 1 m of
+# the path standing 3 m or more up hardly followed the street's (ground truth 0-61 % per block, the map 14-45 %, a
+# mean error of 14 points): a cell there heard 0.2-0.6 returns in 20 stations. Same split and draws, on top of
+# ground_margin 0.5 (the counts' reach is the field's 20 unless said):
+#                 CD [m]  IoU 6/2 [%]   road at path  > 3 m        height W1  lateral W1  towers
+#   20            1.69    45.4 / 30.4   55.6 (55.5)   43.1 (45.3)  1.04       2.27        0.90 (0.71)
+#   40            1.68    45.7 / 30.7   55.1          43.8         1.01       2.22        0.83
+#   40, counts 40 1.68    45.8 / 30.9   55.4          43.7         1.02       2.31        0.82
+#   60, counts 60 1.69    46.1 / 31.1   55.4          44.1         1.02       2.36        0.78
+# 40 lowers CD, height W1 and towers in each held-out style and profile; lateral W1 falls on wide_setback (3.28 ->
+# 3.13) and kitti360 (3.16 -> 3.01) and rises on hillside (1.57 -> 1.62), parkside (1.28 -> 1.31) and os1_64 (1.82 ->
+# 1.83 m). The counts keep the field's reach: heard over 40 or 60 stations they cost lateral W1 (where the structure
+# stands changes within a block, what kind of street it is holds longer).
 # Tried and not kept (not in the code): sampling.clear_lane, the cells within vehicle.half_width of the path given
 # no share above 3 m unless a return stands over the lane (more than vehicle.height up) within 20 stations. Same
 # split and draws, on top of g3 r1: CD 1.72 m (lower in each style), IoU 6/2 45.0 / 30.3 %, but road at path 72.2 %

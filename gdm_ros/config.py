@@ -102,6 +102,17 @@ class SamplingConfig:
                                      'of a cell counts as against the density of the returns at its distance from '
                                      'the path (CellEstimate.observed_rates); 0: the prior alone; 1 chosen on the '
                                      'validation split (config/train.yaml)')
+    kind_reach: int = _f(40, lo=1, hi=10000,
+                         doc='with a cell prior and sparse returns: stations each way whose returns set each cell\'s '
+                             'kind and structure shares (ground_pseudocount, band_pseudocount; its count hears the '
+                             '20 of the return field); 40 chosen on the validation split (config/train.yaml)')
+    ground_margin: float = _f(0.5, lo=0.0, hi=100.0,
+                              doc='[m] with a cell prior and sparse returns: where the ground returns at a cell\'s '
+                                  'distance from the path stand on average deeper than clip_vertical\'s floor, the '
+                                  'floor of the cell lies this far under their level and its ground-band points stay '
+                                  'within twice this over it (gdm_ros/stage2/conditioning.py ground_levels); 0: the '
+                                  'floor of clip_vertical everywhere; 0.5 chosen on the validation split '
+                                  '(config/train.yaml)')
 
 
 @dataclass(frozen=True)

@@ -380,3 +380,54 @@ def test_the_sampler_lets_the_returns_near_a_cell_set_its_kind_and_its_count():
     after, _ = made(wall, rate_pseudocount=1.0)
     assert len(after) == len(before)                 # a station keeps its points; they move to where the returns are
     assert np.mean(after <= 1.0) < 0.7 * np.mean(before <= 1.0) and np.mean(after >= 2.5) > np.mean(before >= 2.5)
+
+
+def test_the_sampler_puts_the_ground_where_the_returns_say_it_falls_away():
+    cfg = banded_config()
+    oracle = _MidOracle(cfg.schedule)        # every clean estimate at the origin: a ground point at its top bound
+    path = resample_path(np.stack([np.arange(12.0), np.zeros(12), np.zeros(12)], 1), spacing=1.0)
+    corridor = build_corridor(path, dataclasses.replace(cfg.corridor, mode=1, width=3.0, ground_offset=0.0), None,
+                              np.random.default_rng(0))
+    counts = np.full(len(corridor.centroids), 6)
+    slope = np.array([[x, 3.0, -3.0] for x in range(1, 11)])      # the ground 3 m left lies 3 m under the road
+
+    def ground_heights(margin: float) -> tuple[np.ndarray, np.ndarray]:
+        sampling = SamplingConfig(sampler='ddim', free_driven_volume=False, isolated_radius=0.0, ground_margin=margin)
+        points, _, group = denoise_groups(corridor, counts, oracle, sampling, np.random.default_rng(0),
+                                          returns=slope)
+        z = points[:, 2] - (np.asarray(corridor.centroids)[group, 2] - np.asarray(corridor.height)[group])
+        return np.asarray(corridor.lateral)[group], z
+
+    lateral, z = ground_heights(0.0)
+    assert z.min() >= -0.25 - 1e-4                                  # off: nothing under clip_vertical's floor
+    lateral, z = ground_heights(0.5)
+    low = z < 0.4
+    # 3 m left the ground points stand within the margin of the returns' level; right of the path (no returns
+    # there) and at the path (the level 3 m off is a weight of exp(-2) < 0.5 there) they stay on the road
+    out_left = low & (lateral > 2.5)
+    assert out_left.any() and np.all(np.abs(z[out_left] + 3.0) <= 0.5 + 1e-4)
+    assert np.all(z[low & (lateral <= 0.0)] >= -0.25 - 1e-4)
+
+
+def test_a_cells_kind_hears_the_returns_within_the_kind_reach():
+    cfg = banded_config()
+    oracle = _MidOracle(cfg.schedule)        # shares (0.5, 0, 0.5)
+    path = resample_path(np.stack([np.arange(60.0), np.zeros(60), np.zeros(60)], 1), spacing=1.0)
+    corridor = build_corridor(path, dataclasses.replace(cfg.corridor, mode=1, width=3.0, ground_offset=0.0), None,
+                              np.random.default_rng(0))
+    counts = np.full(len(corridor.centroids), 6)
+    road = np.array([[x, side * 0.5, 0.0] for x in range(0, 10) for side in (-1, 1)])   # road returns at the start
+
+    def on_road_at(station: int, reach: int) -> float:
+        sampling = SamplingConfig(sampler='ddim', free_driven_volume=False, isolated_radius=0.0, ground_margin=0.0,
+                                  band_pseudocount=0.0, ground_pseudocount=1.0, rate_pseudocount=0.0,
+                                  kind_reach=reach)
+        points, _, group = denoise_groups(corridor, counts, oracle, sampling, np.random.default_rng(0),
+                                          returns=road)
+        z = points[:, 2] - (np.asarray(corridor.centroids)[group, 2] - np.asarray(corridor.height)[group])
+        near = (corridor.cell[group, 0] >= station - 2) & (corridor.cell[group, 0] <= station + 2)
+        return float(np.isclose(z[near], 0.0, atol=1e-3).mean())
+
+    assert on_road_at(5, 20) > 0.7 and on_road_at(5, 40) > 0.7          # beside the returns: the road
+    assert abs(on_road_at(40, 20) - 0.5) < 0.15                         # 31 stations on: the prior alone
+    assert on_road_at(40, 40) > 0.7                                     # unless the reach takes them in

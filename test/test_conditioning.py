@@ -14,8 +14,8 @@ from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.stage1.corridor import build_corridor
 from gdm_ros.stage1.grouping import NUM_GROUP_FEATURES
 from gdm_ros.stage1.paths import resample_path
-from gdm_ros.stage2.conditioning import (MOST_PER_METRE, band_densities, field_channels, network_features,
-                                         num_features, return_field)
+from gdm_ros.stage2.conditioning import (MOST_PER_METRE, band_densities, field_channels, ground_levels,
+                                         network_features, num_features, return_field)
 from gdm_ros.stage2.network import build_model
 from gdm_ros.training.checkpoints import load_checkpoint
 from gdm_ros.training.crops import TrainingData
@@ -132,3 +132,21 @@ def test_band_densities_count_each_bands_returns_at_a_cells_distance_on_its_side
     np.testing.assert_allclose(counts[_cell(corridor, 51, 12.0)], [0, 0, 0, 1], atol=1e-3)   # only the later one
     assert not counts[_cell(corridor, 53, 12.0)].any()     # out of reach of both
     assert not band_densities(corridor, None, EDGES).any()
+
+
+def test_ground_levels_are_the_ground_returns_mean_height_at_a_cells_distance_on_its_side():
+    corridor = _street()
+    returns = np.array([[30.0, 12.0, ROAD_Z - 2.0],     # ground 2 m under the road, 12 m left
+                        [34.0, 12.0, ROAD_Z - 4.0],     # and 4 m under, 4 stations on
+                        [32.0, 12.0, ROAD_Z + 5.0],     # a wall there: not ground
+                        [30.0, -4.0, ROAD_Z + 0.1]])    # the road, 4 m right
+    level = ground_levels(corridor, returns, EDGES[0], reach=20)
+    assert level.shape == (len(corridor.centroids),)
+    np.testing.assert_allclose(level[_cell(corridor, 32, 12.0)], -3.0, atol=1e-3)       # both, weighted alike
+    np.testing.assert_allclose(level[_cell(corridor, 52, 12.0)], -4.0, atol=1e-3)       # only the later one
+    np.testing.assert_allclose(level[_cell(corridor, 30, -4.0)], 0.1, atol=1e-3)
+    # 2 m off the returns' distance the weight is 2 exp(-8/9) = 0.82, 3 m off 2 exp(-2) = 0.27: no level
+    np.testing.assert_allclose(level[_cell(corridor, 32, 10.0)], -3.0, atol=1e-3)
+    assert np.isnan(level[_cell(corridor, 32, 9.0)]) and np.isnan(level[_cell(corridor, 32, 4.0)])
+    assert np.isnan(level[_cell(corridor, 55, 12.0)])                                  # out of reach of both
+    assert np.isnan(ground_levels(corridor, None, EDGES[0])).all()

@@ -428,8 +428,10 @@ def draw_labels(probabilities: np.ndarray, counts: np.ndarray, rng: np.random.Ge
     return np.minimum(labels, probs.shape[1] - 1).astype(np.int64)
 
 
-def band_bounds(labels: np.ndarray, edges: Sequence[float], low: float, high: float) -> tuple[np.ndarray, np.ndarray]:
-    """(P,) lower and upper height bounds of every point's band, within the sampler's ``[low, high]``."""
+def band_bounds(labels: np.ndarray, edges: Sequence[float], low: float | np.ndarray,
+                high: float) -> tuple[np.ndarray, np.ndarray]:
+    """(P,) lower and upper height bounds of every point's band, within the sampler's ``[low, high]`` (``low``: one
+    floor, or one per point)."""
     lo = np.concatenate([[-np.inf], np.asarray(edges, dtype=np.float64)])[labels]
     hi = np.concatenate([np.asarray(edges, dtype=np.float64), [np.inf]])[labels]
     return np.clip(lo, low, high), np.clip(hi, low, high)

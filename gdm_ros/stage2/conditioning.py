@@ -19,6 +19,10 @@ spirit; here, on a CPU budget, through a few numbers per cell):
 The same function makes the field at training (from the sparse draw of each corridor variant) and at inference
 (from the returns near the chunk, earlier tiles' included), so the network sees the distribution it will meet.
 No returns (Mode 1 and 2) give all zeros, which the network is trained on too.
+
+Two more summaries of the returns at each cell's distance go to the sampler, not the network: how many of each band
+stand there (:func:`band_densities`, heard by the cell prior's estimate) and how high the ground returns stand there
+(:func:`ground_levels`, the floor of the cell's ground points).
 """
 from __future__ import annotations
 
@@ -45,6 +49,9 @@ _BIN = 0.25     # [m] grid of distances from the path the density is summed on
 MOST_PER_METRE = 400.0 / 150.0
 #: Stations each way whose returns :func:`band_densities` counts: the shipped field's reach.
 BAND_REACH = 20
+#: The least summed weight of ground returns (each 1 at a cell's own distance) that gives a cell a ground level in
+#: :func:`ground_levels`: about one return at its distance, or two 1.8 m off it.
+GROUND_WEIGHT = 0.5
 
 
 def field_channels(edges: Sequence[float]) -> int:
@@ -143,6 +150,40 @@ def band_densities(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequ
     return out
 
 
+def ground_levels(corridor: 'Corridor', returns: np.ndarray | None, top: float,
+                  reach: int = BAND_REACH) -> np.ndarray:
+    """(G,) float64: the mean height above the road of the ground returns (lower than ``top``) at each cell's
+    distance from the path on its side within ``reach`` stations (weighted as in :func:`band_densities`); NaN where
+    their weights sum to less than :data:`GROUND_WEIGHT` (about no such return nearby).
+
+    Why: beside the road the ground falls away on hillsides and setbacks (5-13 % of the validation styles' points
+    stand more than 0.5 m below the road, most of them 10 m and more from the path), and nothing under the road
+    exists unless a return says so: the returns near a cell are the only word on where its ground lies.
+
+    Args:
+        corridor: stage 1 of the path.
+        returns: (S, 3) world sparse returns near it, or None.
+        top: [m above the road] a return lower than this is on the ground (``model.height_bands[0]``).
+        reach: stations each way a cell's level covers.
+    """
+    out = np.full(len(corridor.centroids), np.nan)
+    near = _near_returns(corridor, returns, (top,))
+    if near is None:
+        return out
+    station, lateral, height, band, stations = near
+    cell_station, cell_lateral = _cell_places(corridor)
+    for left in (True, False):
+        mine = (cell_lateral > 0) == left
+        sel = ((lateral > 0) == left) & (band == 0)
+        if not (mine.any() and sel.any()):
+            continue
+        rows, dist, where = cell_station[mine], np.abs(cell_lateral[mine]), np.abs(lateral[sel])
+        weight = _density(rows, dist, station[sel], where, reach, stations)
+        total = _density(rows, dist, station[sel], where, reach, stations, height[sel])
+        out[mine] = np.where(weight >= GROUND_WEIGHT, total / np.maximum(weight, 1e-12), np.nan)
+    return out
+
+
 def _near_returns(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequence[float]
                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int] | None:
     """The returns beside the corridor's path (thinned to :data:`MOST_PER_METRE`): their station, signed lateral
@@ -180,16 +221,17 @@ def _window_extreme(station: np.ndarray, values: np.ndarray, stations: int, size
 
 
 def _density(rows: np.ndarray, dist: np.ndarray, station: np.ndarray, lateral: np.ndarray, reach: int,
-             stations: int) -> np.ndarray:
+             stations: int, values: np.ndarray | None = None) -> np.ndarray:
     """(C,) sum over the returns within ``reach`` stations of a cell of a Gaussian (peak 1) in the difference of their
-    distances from the path, on a 0.25 m grid of distances (its cost does not grow with the number of returns: a
-    full-rate LiDAR gives thousands per tile)."""
+    distances from the path (times each return's ``values`` when given), on a 0.25 m grid of distances (its cost
+    does not grow with the number of returns: a full-rate LiDAR gives thousands per tile)."""
     if len(station) == 0:
         return np.zeros(len(rows))
     sigma = _SIGMA / _BIN
     size = int(np.ceil(max(float(dist.max()), float(lateral.max())) / _BIN + 4 * sigma)) + 2
     hist = np.zeros((stations, size))
-    np.add.at(hist, (station, np.minimum(np.round(lateral / _BIN).astype(np.int64), size - 1)), 1.0)
+    np.add.at(hist, (station, np.minimum(np.round(lateral / _BIN).astype(np.int64), size - 1)),
+              1.0 if values is None else values)
     window = 2 * reach + 1
     hist = uniform_filter1d(hist, window, axis=0, mode='constant', cval=0.0) * window
     # the filter's kernel sums to 1; a sum of unit-height Gaussians is sigma * sqrt(2 pi) times that

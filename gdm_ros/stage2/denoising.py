@@ -27,7 +27,7 @@ replacement above is one. They run in :func:`_sample`, in the order :func:`denoi
 
 x0 clipping, like diffusers' ``clip_sample`` but with the bounds of a street: ``clip_heights`` (on by default) has
 the sampler keep the height of every clean-point estimate within ``clip_vertical`` of the road (default -0.25 m to
-40 m: the ground truth of the validation drives has no point more than 0.5 m below the road), and step with
+40 m: the ground truth of the first validation drives had no point more than 0.5 m below the road), and step with
 the noise that the clipped estimate implies. Unclipped, a network unsure of a cell sends some of its points below
 the road, where nothing exists; measured on the validation drive (Mode 3, the eps network shipped before,
 ``benchmarks/model/tune_sampler.py``) clipping at -1 m lowered the share of points more than 1 m below the road
@@ -36,6 +36,15 @@ network trained on the earlier streets hardly needed it. With the network traine
 lower bound -0.25 m instead of -1 m was better on both validation drives (Mode 3, ``tune_sampler.py --variant
 sampling.clip_vertical=-0.25:40``: val CD 1.79 vs 1.82 m, IoU 2 m 29.0 vs 27.8 %; val2 CD 1.74 vs 1.77 m, IoU 2 m
 30.8 vs 29.5 %).
+
+The ground beside the road (``sampling.ground_margin``, with a cell prior and sparse returns): on hillsides and
+setbacks the ground falls away from the road (5-13 % of the points of the held-out validation styles stand more than
+0.5 m below it, most of them 10 m and more from the path), and the network cannot know where: with the floor at
+-3 m instead of -0.25 m it sent ground points under the road everywhere (validation, Mode 3: CD 1.73 -> 1.75 m, road
+at the path 61.5 -> 45.3 % against the ground truth's 55.5 %). So the returns decide: where the ground returns at a
+cell's distance from the path stand on average deeper than the floor
+(:func:`gdm_ros.stage2.conditioning.ground_levels`), the cell's floor lies ``ground_margin`` under their level and its
+ground-band points stay within twice the margin over it.
 
 The driven volume (``vehicle`` with ``sampling.free_driven_volume``, on by default): the sampler also projects
 clean-point estimates that fall inside the volume the vehicle swept onto the road (:mod:`gdm_ros.stage1.free_space`).
@@ -73,7 +82,7 @@ from gdm_ros.stage1.driven_road import road_under
 from gdm_ros.stage1.free_space import DrivenVolume
 from gdm_ros.stage1.grouping import (assign_to_groups, corridor_features, corridor_origins, station_frames,
                                      station_road_heights)
-from gdm_ros.stage2.conditioning import band_densities
+from gdm_ros.stage2.conditioning import band_densities, ground_levels
 from gdm_ros.stage2.network import GroupBatch
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -192,7 +201,10 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
     slots, source, known_local = _known_slots(known, owner, counts, origins, frames)
     labels = None if probs is None else _draw_bands(probs, counts, edges, slots, known_local, rng)
     bands = None if labels is None else torch.from_numpy(labels).to(device)
-    rules = clean_sample_rules(sampling, labels, edges, device)
+    ground = None
+    if labels is not None and sampling.ground_margin > 0 and told is not None and len(told):
+        ground = ground_levels(corridor, told, edges[0])[group]
+    rules = clean_sample_rules(sampling, labels, edges, device, ground)
     if vehicle is not None and sampling.free_driven_volume:
         road = _own_road(corridor, origins) if driven_road is None else driven_road
         rules.append(DrivenVolume(road, origins[group], frames[group], vehicle, device))
@@ -309,9 +321,11 @@ def _cell_prior(model: BandedDenoiser, corridor: 'Corridor', counts: np.ndarray,
         estimate = model.cell_prior(batch)
     heard = (sampling.band_pseudocount, sampling.ground_pseudocount, sampling.rate_pseudocount)
     if returns is not None and len(returns) and max(heard) > 0:
-        seen = band_densities(corridor, returns, edges)
         if sampling.rate_pseudocount > 0:
-            estimate = estimate.observed_rates(seen, sampling.rate_pseudocount)
+            # where a cell's points stand is local (a setback changes within a block); what kind of street it is
+            # holds longer, and 50 returns per 150 m give a cell beside the path well under one return in 20 m
+            estimate = estimate.observed_rates(band_densities(corridor, returns, edges), sampling.rate_pseudocount)
+        seen = band_densities(corridor, returns, edges, sampling.kind_reach)
         if sampling.ground_pseudocount > 0:
             estimate = estimate.observed_ground(seen, sampling.ground_pseudocount)
         if sampling.band_pseudocount > 0:
@@ -331,34 +345,60 @@ def _draw_bands(probs: np.ndarray, counts: np.ndarray, edges: tuple[float, ...],
 
 
 def clean_sample_rules(sampling: SamplingConfig, labels: np.ndarray | None, edges: tuple[float, ...],
-                       device: torch.device) -> list[CleanSampleRule]:
+                       device: torch.device, ground: np.ndarray | None = None) -> list[CleanSampleRule]:
     """What the sampler does to every clean-point estimate before the driven volume: the height clip
-    (``sampling.clip_heights``), then each point's own band (``labels``, with ``sampling.clip_bands``)."""
-    rules: list[CleanSampleRule] = [rule for rule in (height_bounds(sampling, device),) if rule is not None]
+    (``sampling.clip_heights``), then each point's own band (``labels``, with ``sampling.clip_bands``).
+
+    ``ground``: (P,) the ground level of every point's cell as the returns give it
+    (:func:`gdm_ros.stage2.conditioning.ground_levels`), NaN where they do not; None: nowhere. Where it lies deeper
+    than the floor, the floor goes ``sampling.ground_margin`` under it and a ground-band point stays within the
+    margin of it (:func:`ground_floors`)."""
+    floor = None if ground is None else ground_floors(ground, sampling)
+    rules: list[CleanSampleRule] = [rule for rule in (height_bounds(sampling, device, floor),) if rule is not None]
     if labels is not None and edges and sampling.clip_bands:
-        rules.append(band_rule(labels, edges, sampling, device))
+        rules.append(band_rule(labels, edges, sampling, device, floor))
     return rules
 
 
+def ground_floors(ground: np.ndarray, sampling: SamplingConfig) -> np.ndarray:
+    """(P,) the lower height bound of every point: ``clip_vertical``'s, or ``ground_margin`` under its cell's ground
+    level where that lies deeper."""
+    low = sampling.clip_vertical[0]
+    level = np.asarray(ground, dtype=np.float64)
+    deeper = np.isfinite(level) & (level - sampling.ground_margin < low)
+    return np.where(deeper, level - sampling.ground_margin, low)
+
+
 def band_rule(labels: np.ndarray, edges: tuple[float, ...], sampling: SamplingConfig,
-              device: torch.device) -> SampleBounds:
+              device: torch.device, floor: np.ndarray | None = None) -> SampleBounds:
     """Per-point clip of the clean estimate's height into the point's band (within ``clip_vertical`` when the
-    height clip is on)."""
+    height clip is on; from ``floor`` (P,) up when given, a ground-band point above a lowered floor no more than
+    twice ``ground_margin`` over it)."""
     inf = float('inf')
     low, high = sampling.clip_vertical if sampling.clip_heights else (-inf, inf)
-    lo, hi = band_bounds(labels, edges, low, high)
+    floors = np.full(len(labels), low) if floor is None or not sampling.clip_heights else np.asarray(floor)
+    lo, hi = band_bounds(labels, edges, floors, high)
+    ground = (floors < low) & (labels == 0)
+    hi = np.where(ground, np.minimum(hi, floors + 2.0 * sampling.ground_margin), hi)
     lo3 = np.full((len(labels), 3), -inf, dtype=np.float32)
     hi3 = np.full((len(labels), 3), inf, dtype=np.float32)
     lo3[:, 2], hi3[:, 2] = lo, hi
     return SampleBounds(low=torch.from_numpy(lo3).to(device), high=torch.from_numpy(hi3).to(device))
 
 
-def height_bounds(sampling: SamplingConfig, device: torch.device) -> SampleBounds | None:
-    """The sampler's clip range of the clean-point estimate: heights above the road only (group frames)."""
+def height_bounds(sampling: SamplingConfig, device: torch.device,
+                  floor: np.ndarray | None = None) -> SampleBounds | None:
+    """The sampler's clip range of the clean-point estimate: heights above the road only (group frames), from
+    ``floor`` (P,) up when given."""
     if not sampling.clip_heights:
         return None
     inf = float('inf')
     z_lo, z_hi = sampling.clip_vertical
+    if floor is not None:
+        lo3 = np.full((len(floor), 3), -inf, dtype=np.float32)
+        lo3[:, 2] = floor
+        return SampleBounds(low=torch.from_numpy(lo3).to(device),
+                            high=torch.tensor([inf, inf, z_hi], dtype=torch.float32, device=device))
     return SampleBounds(low=torch.tensor([-inf, -inf, z_lo], dtype=torch.float32, device=device),
                         high=torch.tensor([inf, inf, z_hi], dtype=torch.float32, device=device))
 
