@@ -135,8 +135,8 @@ train:
 # sampling.ground_margin 0.5 (gdm_ros/stage2/conditioning.py ground_levels; run time): 5-13 % of the held-out styles'
 # points stand more than 0.5 m below the road (hillsides and setbacks, most of them 10 m and more from the path),
 # none of the map's (clip_vertical's floor, -0.25 m). Where the ground returns at a cell's distance stand on average
-# deeper than the floor, its floor goes the margin under their level and its ground points stay within twice the
-# margin over it. Same split and draws, on top of g3 r1 (> 3 m and lateral W1 move by 0.01-0.05 at most):
+# less than the margin over the floor, its ground points stay within the margin of their level, the floor lowered
+# to allow it. Same split and draws, on top of g3 r1 (> 3 m and lateral W1 move by 0.01-0.05 at most):
 #                 CD [m]  IoU 6/2 [%]   road at path  height W1  below -0.5 m (hillside / parkside / wide_setback)
 #   0 (off)       1.73    44.9 / 30.1   61.5 (55.5)   1.17       0 / 0 / 0 % (ground truth 13 / 5 / 7)
 #   0.25          1.69    45.5 / 30.4   56.7          1.04

@@ -108,11 +108,10 @@ class SamplingConfig:
                              '20 of the return field); 40 chosen on the validation split (config/train.yaml)')
     ground_margin: float = _f(0.5, lo=0.0, hi=100.0,
                               doc='[m] with a cell prior and sparse returns: where the ground returns at a cell\'s '
-                                  'distance from the path stand on average deeper than clip_vertical\'s floor, the '
-                                  'floor of the cell lies this far under their level and its ground-band points stay '
-                                  'within twice this over it (gdm_ros/stage2/conditioning.py ground_levels); 0: the '
-                                  'floor of clip_vertical everywhere; 0.5 chosen on the validation split '
-                                  '(config/train.yaml)')
+                                  'distance from the path give it a level less than this over clip_vertical\'s '
+                                  'floor, its ground-band points stay within this of that level, the floor lowered '
+                                  'to it (gdm_ros/stage2/conditioning.py ground_levels); 0: the floor of '
+                                  'clip_vertical everywhere; 0.5 chosen on the validation split (config/train.yaml)')
 
 
 @dataclass(frozen=True)

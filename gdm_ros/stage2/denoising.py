@@ -42,9 +42,9 @@ setbacks the ground falls away from the road (5-13 % of the points of the held-o
 0.5 m below it, most of them 10 m and more from the path), and the network cannot know where: with the floor at
 -3 m instead of -0.25 m it sent ground points under the road everywhere (validation, Mode 3: CD 1.73 -> 1.75 m, road
 at the path 61.5 -> 45.3 % against the ground truth's 55.5 %). So the returns decide: where the ground returns at a
-cell's distance from the path stand on average deeper than the floor
-(:func:`gdm_ros.stage2.conditioning.ground_levels`), the cell's floor lies ``ground_margin`` under their level and its
-ground-band points stay within twice the margin over it.
+cell's distance from the path give it a level (:func:`gdm_ros.stage2.conditioning.ground_levels`) less than
+``ground_margin`` over the floor, its ground-band points stay within the margin of that level, the floor lowered to
+allow it. That takes in the road cells too (a level near 0 gives them -0.5 to 0.5 m instead of -0.25 to 0.5 m).
 
 The driven volume (``vehicle`` with ``sampling.free_driven_volume``, on by default): the sampler also projects
 clean-point estimates that fall inside the volume the vehicle swept onto the road (:mod:`gdm_ros.stage1.free_space`).
@@ -350,9 +350,9 @@ def clean_sample_rules(sampling: SamplingConfig, labels: np.ndarray | None, edge
     (``sampling.clip_heights``), then each point's own band (``labels``, with ``sampling.clip_bands``).
 
     ``ground``: (P,) the ground level of every point's cell as the returns give it
-    (:func:`gdm_ros.stage2.conditioning.ground_levels`), NaN where they do not; None: nowhere. Where it lies deeper
-    than the floor, the floor goes ``sampling.ground_margin`` under it and a ground-band point stays within the
-    margin of it (:func:`ground_floors`)."""
+    (:func:`gdm_ros.stage2.conditioning.ground_levels`), NaN where they do not; None: nowhere. Where it lies less than
+    ``sampling.ground_margin`` over the floor, the floor goes the margin under it and a ground-band point stays
+    within the margin of it (:func:`ground_floors`)."""
     floor = None if ground is None else ground_floors(ground, sampling)
     rules: list[CleanSampleRule] = [rule for rule in (height_bounds(sampling, device, floor),) if rule is not None]
     if labels is not None and edges and sampling.clip_bands:
@@ -362,7 +362,7 @@ def clean_sample_rules(sampling: SamplingConfig, labels: np.ndarray | None, edge
 
 def ground_floors(ground: np.ndarray, sampling: SamplingConfig) -> np.ndarray:
     """(P,) the lower height bound of every point: ``clip_vertical``'s, or ``ground_margin`` under its cell's ground
-    level where that lies deeper."""
+    level where that lies lower."""
     low = sampling.clip_vertical[0]
     level = np.asarray(ground, dtype=np.float64)
     deeper = np.isfinite(level) & (level - sampling.ground_margin < low)
