@@ -160,6 +160,11 @@ train:
 # 3.13) and kitti360 (3.16 -> 3.01) and rises on hillside (1.57 -> 1.62), parkside (1.28 -> 1.31) and os1_64 (1.82 ->
 # 1.83 m). The counts keep the field's reach: heard over 40 or 60 stations they cost lateral W1 (where the structure
 # stands changes within a block, what kind of street it is holds longer).
+# Tried and not kept (not in the code): the floor lowered only where the level itself lies under clip_vertical's
+# floor (a cell whose ground returns stand at the road's own level keeps -0.25 m). Same split and draws, on top of
+# kind_reach 40: CD 1.68 m as before, IoU 6/2 45.8 / 30.8 (45.7 / 30.7) %, road at path 56.3 against 55.2 (ground truth
+# 55.5): closer to its ground truth on wide_setback (64.9 against 63.4, 71.7) and kitti360 (63.2 against 61.4, 75.1),
+# farther on hillside (46.9 / 46.3, 38.3), parkside (53.2 / 52.0, 49.0) and os1_64 (52.8 / 52.0, 45.7): no better.
 # Tried and not kept (not in the code): sampling.clear_lane, the cells within vehicle.half_width of the path given
 # no share above 3 m unless a return stands over the lane (more than vehicle.height up) within 20 stations. Same
 # split and draws, on top of g3 r1: CD 1.72 m (lower in each style), IoU 6/2 45.0 / 30.3 %, but road at path 72.2 %
