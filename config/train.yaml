@@ -165,6 +165,11 @@ train:
 # kind_reach 40: CD 1.68 m as before, IoU 6/2 45.8 / 30.8 (45.7 / 30.7) %, road at path 56.3 against 55.2 (ground truth
 # 55.5): closer to its ground truth on wide_setback (64.9 against 63.4, 71.7) and kitti360 (63.2 against 61.4, 75.1),
 # farther on hillside (46.9 / 46.3, 38.3), parkside (53.2 / 52.0, 49.0) and os1_64 (52.8 / 52.0, 45.7): no better.
+# Also tried on top of kind_reach 40 and not kept: ground_pseudocount 6 with band_pseudocount 2 (the prior's weight
+# against twice the returns as it was against the 20 stations' returns): CD 1.68 m, IoU 6/2 45.2 / 30.3 %, > 3 m 42.1 %,
+# height W1 1.06 m, lateral W1 2.45 m, worse in all but CD: the reach helps by the evidence it adds. band_pseudocount
+# 0.5: CD 1.68 m, IoU 6/2 45.9 / 30.9 %, > 3 m 44.1 %, but road at path 54.9 %, height W1 1.02 m, towers 0.84 %: within
+# a few hundredths of 1 in every figure, some better, some worse.
 # Tried and not kept (not in the code): sampling.clear_lane, the cells within vehicle.half_width of the path given
 # no share above 3 m unless a return stands over the lane (more than vehicle.height up) within 20 stations. Same
 # split and draws, on top of g3 r1: CD 1.72 m (lower in each style), IoU 6/2 45.0 / 30.3 %, but road at path 72.2 %
