@@ -200,7 +200,9 @@ class ImagineConfig:
     chunk_length: float = _f(150.0, lo=5.0, hi=100000.0,
                              doc='path length generated per pipeline chunk (gdm_ros/pipeline/chunks.py) [m]; the '
                                  'node\'s tiles are node.tile_length')
-    chunk_margin: float = _f(20.0, lo=0.0, hi=1000.0, doc='context generated past each pipeline chunk end [m]')
+    chunk_margin: float = _f(20.0, lo=0.0, hi=1000.0,
+                             doc='context generated past each pipeline chunk end [m], at least; Mode 3 takes as '
+                                 'much as its cells hear (sampling.kind_reach stations: gdm_ros/pipeline/chunks.py)')
     seed: int = _f(0, lo=0)
     sparse_constraint: bool = _f(True, doc='Mode 3: keep groups that hold a sparse return through it')
 

@@ -83,6 +83,27 @@ def test_tiles_pass_each_sparse_return_in_their_cells_exactly_once():
     assert len(known) == inside.sum() == len(np.unique(known, axis=0))
 
 
+def test_a_cell_at_a_chunk_end_hears_the_returns_one_in_the_middle_does():
+    from gdm_ros.stage2.conditioning import band_densities
+    pos = np.stack([np.arange(0.0, 400.0, 0.5), np.zeros(800), np.zeros(800)], axis=1)
+    rng = np.random.default_rng(3)
+    sparse = np.c_[rng.uniform(0, 400, 160), rng.uniform(-20, 20, 160), rng.uniform(0, 15, 160)]
+    edges = ModelConfig().height_bands
+
+    def heard(chunk_length):
+        cfg = _cfg(3, tile=chunk_length)
+        rows = {}
+        for chunk in iter_chunks(pos, sparse, cfg, seed=0):
+            seen = band_densities(chunk.corridor, chunk.near, edges, cfg.sampling.kind_reach)
+            rows.update(zip(chunk.corridor.keys.tolist(), seen))
+        return rows
+
+    chunked, whole = heard(100.0), heard(1000.0)
+    assert len(chunked) == len(whole) > 0
+    gap = max(float(np.abs(chunked[k] - whole[k]).max()) for k in whole)
+    assert gap < 1e-9 and sum(float(v.sum()) for v in whole.values()) > 0
+
+
 @pytest.mark.parametrize('bad, err', [
     (np.zeros((10, 2)), PathError),
     (np.array([[0, 0, 0], [np.inf, 0, 0], [3, 0, 0.0]]), PathError),

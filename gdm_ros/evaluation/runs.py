@@ -42,8 +42,9 @@ from gdm_ros.provenance import file_sha256
 SCORES_VERSION = 3
 #: Bumped when the generation code makes other maps from the same inputs and settings (the fingerprint holds the
 #: settings, not the code): 2 = the driven volume measured against every pass of the drive; 3 = every cell holding a
-#: sparse return has room for it (stage2/denoising.py).
-GENERATION_VERSION = 3
+#: sparse return has room for it (stage2/denoising.py); 4 = Mode 3's ground level from the returns, and a chunk's
+#: margin as long as the stations its cells hear (pipeline/chunks.py).
+GENERATION_VERSION = 4
 
 
 @dataclass(frozen=True)

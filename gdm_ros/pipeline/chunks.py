@@ -94,9 +94,13 @@ def check_points_per_meter(points_per_meter: float, length: float, key: str, pie
 
 
 def chunk_margin(config: GdmConfig) -> float:
-    """Path length built on each side of a chunk for context [m]: enough for Mode 3 width smoothing."""
+    """Path length built on each side of a chunk for context [m]: enough for Mode 3 width smoothing and, in Mode 3,
+    for every station whose returns a cell hears (``sampling.kind_reach``, ``model.return_reach``), so that a cell
+    at a chunk's end hears what one in its middle does."""
     c = config.corridor
-    return max(config.imagine.chunk_margin, 0.5 * c.width_smoothing + 2.0 * c.spacing)
+    # two more stations: a return past the margin's end is put on its end station, which must lie out of reach
+    heard = (max(config.sampling.kind_reach, config.model.return_reach) + 2) * c.spacing if c.mode == 3 else 0.0
+    return max(config.imagine.chunk_margin, 0.5 * c.width_smoothing + 2.0 * c.spacing, heard)
 
 
 def iter_chunks(positions: np.ndarray, sparse: np.ndarray | None, config: GdmConfig, *,
