@@ -169,6 +169,24 @@ def test_sensor_returns_reach_the_job_in_mode_3_only():
     assert job is not None and job.span.start == 30.0 and job.sparse is None and job.config.corridor.mode == 1
 
 
+@pytest.mark.parametrize('mode, behind', [(1, 10.0), (3, 42.0)])
+def test_a_mode_3_tile_reaches_back_as_far_as_its_cells_hear(mode, behind):
+    cfg = config(mode=mode)              # lookahead 10 m; Mode 3 cells hear kind_reach 40 stations, 2 more kept
+    session, _ = session_with(cfg)
+    stamps, positions = straight(221)
+    session.add_poses(stamps[:101], positions[:101], None, 'map', 'path')
+    first = session.next_job()
+    assert first is not None and (first.span.start, first.span.end) == (0.0, 90.0)
+    session.complete(first, session.run(first, None))
+    session.published(first.span)
+    session.add_poses(stamps, positions, None, 'map', 'path')
+    job = session.next_job()
+    assert job is not None and job.span.start == 90.0
+    # the track behind the tile is known: as much of it as a cell of the tile hears; ahead only the lookahead
+    assert job.window_start == 90.0 - behind and job.positions[0, 0] == pytest.approx(90.0 - behind)
+    assert job.positions[-1, 0] == pytest.approx(job.span.end + 10.0)
+
+
 def test_sparse_returns_are_capped_per_tile_by_an_even_thinning():
     cfg = config(mode=3, sensor_frames=('lidar',), sensor_mountings=(0.0, 0.0, 1.0, 0.0, 0.0, 0.0),
                  max_sparse_points=100)

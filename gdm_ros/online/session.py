@@ -31,6 +31,7 @@ from gdm_ros.config import GdmConfig
 from gdm_ros.errors import GdmError
 from gdm_ros.stage1.driven_road import farthest_centroid, narrowest_width
 from gdm_ros.pipeline.results import ImaginedMap
+from gdm_ros.pipeline.chunks import chunk_margin
 from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.online.density import check_density
 from gdm_ros.online.jobs import Correction, FinishStatus, MapUpdate, TileJob
@@ -294,8 +295,11 @@ class OnlineSession:
         if span is None:
             return None
         spacing, lookahead = config.corridor.spacing, config.node.lookahead
+        # behind the tile the track and its returns are known: a Mode 3 tile reaches back as far as its cells hear,
+        # as gdm_imagine's chunks do (ahead, the lookahead is all the track there is)
+        behind = max(lookahead, chunk_margin(config)) if config.corridor.mode == 3 else lookahead
         lo, hi = self._track.segment_bounds(span.start)
-        start = max(lo, math.floor((span.start - lookahead) / spacing) * spacing)
+        start = max(lo, math.floor((span.start - behind) / spacing) * spacing)
         positions = self._track.window(start, min(hi, span.end + lookahead))
         reach = config.corridor.width_max + config.corridor.sparse_window
         # references to the returns near the tile; next_job copies them out after the lock
