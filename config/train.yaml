@@ -170,6 +170,11 @@ train:
 # height W1 1.06 m, lateral W1 2.45 m, worse in all but CD: the reach helps by the evidence it adds. band_pseudocount
 # 0.5: CD 1.68 m, IoU 6/2 45.9 / 30.9 %, > 3 m 44.1 %, but road at path 54.9 %, height W1 1.02 m, towers 0.84 %: within
 # a few hundredths of 1 in every figure, some better, some worse.
+# Tried and not kept (not in the code): the kind and structure shares from one Gamma-Poisson update per band (each
+# band's expected count a prior worth one return, its returns at the cell's distance a Poisson count at one scale per
+# corridor, so that a band the returns should have hit and did not loses its share) in place of ground_pseudocount's
+# and band_pseudocount's updates. Same split and draws, on top of kind_reach 40: CD 1.70 m, IoU 6/2 44.9 / 30.1 %,
+# road at path 54.2 %, > 3 m 42.9 %, height W1 1.05 m, lateral W1 2.41 m: worse in all but towers (0.83 %).
 # Tried and not kept (not in the code): sampling.clear_lane, the cells within vehicle.half_width of the path given
 # no share above 3 m unless a return stands over the lane (more than vehicle.height up) within 20 stations. Same
 # split and draws, on top of g3 r1: CD 1.72 m (lower in each style), IoU 6/2 45.0 / 30.3 %, but road at path 72.2 %
