@@ -94,17 +94,16 @@ def main(argv: list[str] | None = None) -> int:
     t1 = time.perf_counter()
     online = node_map(seq, sparse, config, loaded.model, args.step)
     t2 = time.perf_counter()
-    rows = [('ground truth (its own values)', ground_truth_row(seq, config), None),
-            ('gdm_imagine (whole drive)', scores(seq, offline, config), t1 - t0),
-            ('node core (tile by tile)', scores(seq, online, config), t2 - t1)]
+    rows = [('ground truth (its own values)', ground_truth_row(seq, config), len(seq.gt), None),
+            ('gdm_imagine (whole drive)', scores(seq, offline, config), len(offline), t1 - t0),
+            ('node core (tile by tile)', scores(seq, online, config), len(online), t2 - t1)]
     print(f'{seq.drive}, {seq.length_km:.2f} km, Mode {args.mode}, {len(sparse)} returns '
           f'({args.sparse_per_block} per block, seed {args.sparse_seed}), tiles of {config.node.tile_length:g} m, '
           f'lookahead {config.node.lookahead:g} m\n')
     print('| map | points | ' + ' | '.join(name for _, name, _ in FIGURES) + ' | seconds |')
     print('|---|---|' + '---|' * (len(FIGURES) + 1))
-    for label, got, seconds in rows:
+    for label, got, count, seconds in rows:
         cells = ['n/a' if got.get(key) is None else f'{scale * float(got[key]):.2f}' for key, _, scale in FIGURES]
-        count = len(seq.gt) if seconds is None else len(offline if 'imagine' in label else online)
         print(f'| {label} | {count:,} | ' + ' | '.join(cells) + f" | {'-' if seconds is None else f'{seconds:.0f}'} |")
     return 0
 

@@ -139,14 +139,9 @@ def band_densities(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequ
     if near is None:
         return out
     station, lateral, _, band, stations = near
-    cell_station, cell_lateral = _cell_places(corridor)
-    for left in (True, False):
-        mine = (cell_lateral > 0) == left
-        for k in range(len(edges) + 1):
-            sel = ((lateral > 0) == left) & (band == k)
-            if mine.any() and sel.any():
-                out[mine, k] = _density(cell_station[mine], np.abs(cell_lateral[mine]), station[sel],
-                                        np.abs(lateral[sel]), reach, stations)
+    cells = _cell_places(corridor)
+    for k in range(len(edges) + 1):
+        out[:, k] = _sided_density(cells, station, lateral, band == k, reach, stations)
     return out
 
 
@@ -171,17 +166,10 @@ def ground_levels(corridor: 'Corridor', returns: np.ndarray | None, top: float,
     if near is None:
         return out
     station, lateral, height, band, stations = near
-    cell_station, cell_lateral = _cell_places(corridor)
-    for left in (True, False):
-        mine = (cell_lateral > 0) == left
-        sel = ((lateral > 0) == left) & (band == 0)
-        if not (mine.any() and sel.any()):
-            continue
-        rows, dist, where = cell_station[mine], np.abs(cell_lateral[mine]), np.abs(lateral[sel])
-        weight = _density(rows, dist, station[sel], where, reach, stations)
-        total = _density(rows, dist, station[sel], where, reach, stations, height[sel])
-        out[mine] = np.where(weight >= GROUND_WEIGHT, total / np.maximum(weight, 1e-12), np.nan)
-    return out
+    cells, ground = _cell_places(corridor), band == 0
+    weight = _sided_density(cells, station, lateral, ground, reach, stations)
+    total = _sided_density(cells, station, lateral, ground, reach, stations, height)
+    return np.where(weight >= GROUND_WEIGHT, total / np.maximum(weight, 1e-12), out)
 
 
 def _near_returns(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequence[float]
@@ -208,6 +196,21 @@ def _near_returns(corridor: 'Corridor', returns: np.ndarray | None, edges: Seque
 def _cell_places(corridor: 'Corridor') -> tuple[np.ndarray, np.ndarray]:
     """(G,) station and (G,) signed lateral offset of every corridor cell."""
     return np.asarray(corridor.cell[:, 0], dtype=np.int64), np.asarray(corridor.lateral, dtype=np.float64)
+
+
+def _sided_density(cells: tuple[np.ndarray, np.ndarray], station: np.ndarray, lateral: np.ndarray,
+                   chosen: np.ndarray, reach: int, stations: int, values: np.ndarray | None = None) -> np.ndarray:
+    """(G,) :func:`_density` of the ``chosen`` returns at every cell (``cells``: :func:`_cell_places`), each cell
+    hearing only the returns on its own side of the path (times their ``values`` when given); 0 where none."""
+    cell_station, cell_lateral = cells
+    out = np.zeros(len(cell_station))
+    for left in (True, False):
+        mine = (cell_lateral > 0) == left
+        sel = chosen & ((lateral > 0) == left)
+        if mine.any() and sel.any():
+            out[mine] = _density(cell_station[mine], np.abs(cell_lateral[mine]), station[sel], np.abs(lateral[sel]),
+                                 reach, stations, None if values is None else values[sel])
+    return out
 
 
 def _window_extreme(station: np.ndarray, values: np.ndarray, stations: int, size: int, lowest: bool) -> np.ndarray:
