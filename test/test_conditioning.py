@@ -12,7 +12,7 @@ from gdm_ros.config import CorridorConfig, ModelConfig, config_from_dict
 from gdm_ros.errors import ConfigError
 from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.stage1.corridor import build_corridor
-from gdm_ros.stage1.grouping import NUM_GROUP_FEATURES
+from gdm_ros.stage1.grouping import NUM_GROUP_FEATURES, station_road_heights
 from gdm_ros.stage1.paths import resample_path
 from gdm_ros.stage2.conditioning import (MOST_PER_METRE, band_densities, field_channels, ground_levels,
                                          network_features, num_features, return_field)
@@ -150,3 +150,28 @@ def test_ground_levels_are_the_ground_returns_mean_height_at_a_cells_distance_on
     assert np.isnan(level[_cell(corridor, 32, 9.0)]) and np.isnan(level[_cell(corridor, 32, 4.0)])
     assert np.isnan(level[_cell(corridor, 55, 12.0)])                                  # out of reach of both
     assert np.isnan(ground_levels(corridor, None, EDGES[0])).all()
+
+
+def test_returns_beyond_a_chunks_cells_are_measured_from_the_road_under_their_own_station():
+    # a 5 % grade; the chunk's cells cover stations 40-79 only, its margins (as pipeline.chunks gives them) none
+    k = 121
+    x = np.arange(k, dtype=float)
+    path = resample_path(np.stack([x, np.zeros(k), ROAD_Z + 1.7 + 0.05 * x], 1))
+    corridor = build_corridor(path, CorridorConfig(mode=1, width=20.0, ground_offset=1.7), None,
+                              np.random.default_rng(0), s_range=(40.0, 80.0))
+    assert set(np.unique(corridor.cell[:, 0])) <= set(range(40, 80))
+    road = path.points[:, 2] - 1.7
+    np.testing.assert_allclose(station_road_heights(corridor), road, atol=1e-9)
+
+    def beside(station: int, up: float) -> list[float]:
+        return [path.points[station, 0], 4.0, road[station] + up]
+
+    # road returns 10 and 30 stations before the first cell and 20 past the last, and one on a wall 5 m up
+    returns = np.array([beside(30, 0.05), beside(10, 0.05), beside(99, 0.05), beside(45, 5.0)])
+    counts = band_densities(corridor, returns, EDGES, reach=40)
+    # every road return is heard as road (from a road held at the end cells' height the one 30 stations back
+    # stood 1.5 m under it and the one 20 on 1 m over, in the band of hedges and cars)
+    np.testing.assert_allclose(counts[_cell(corridor, 40, 4.0)], [2, 0, 1, 0], atol=1e-3)
+    np.testing.assert_allclose(counts[_cell(corridor, 79, 4.0)], [1, 0, 1, 0], atol=1e-3)
+    levels = ground_levels(corridor, returns, EDGES[0], reach=40)
+    np.testing.assert_allclose(levels[_cell(corridor, 40, 4.0)], 0.05, atol=1e-3)

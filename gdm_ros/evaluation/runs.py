@@ -43,8 +43,9 @@ SCORES_VERSION = 3
 #: Bumped when the generation code makes other maps from the same inputs and settings (the fingerprint holds the
 #: settings, not the code): 2 = the driven volume measured against every pass of the drive; 3 = every cell holding a
 #: sparse return has room for it (stage2/denoising.py); 4 = Mode 3's ground level from the returns, and a chunk's
-#: margin as long as the stations its cells hear (pipeline/chunks.py).
-GENERATION_VERSION = 4
+#: margin as long as the stations its cells hear (pipeline/chunks.py); 5 = the returns' heights measured from the
+#: path's own road at every station (stage1/grouping.py station_road_heights).
+GENERATION_VERSION = 5
 
 
 @dataclass(frozen=True)

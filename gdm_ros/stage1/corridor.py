@@ -101,6 +101,8 @@ class Corridor:
             ``i`` for fill rays); None means ``cell[:, 0]``.
         emitted: (M,) bool, the stations inside ``s_range``; None means all.
         spacing: the centroid spacing the corridor was built with [m].
+        ground_offset: height of the path above the road [m] (``corridor.ground_offset``): the road under
+            station ``i`` lies this far under ``path.points[i]``.
     """
 
     centroids: np.ndarray
@@ -114,6 +116,7 @@ class Corridor:
     station: np.ndarray | None = None
     emitted: np.ndarray | None = None
     spacing: float = 1.0
+    ground_offset: float = 0.0
 
     def __len__(self) -> int:
         return len(self.centroids)
@@ -212,7 +215,8 @@ def build_corridor(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray 
     cell = _grid_cells(cand['station'][keep], cand['lat'][keep] / cfg.spacing, cand['fill'][keep], m)
     return Corridor(centroids=centroids, cell=cell, lateral=cand['lat'][keep],
                     height=np.zeros(len(keep)), width_left=width_left, width_right=width_right, path=path,
-                    keys=keys[keep], station=cand['station'][keep], emitted=emitted, spacing=cfg.spacing)
+                    keys=keys[keep], station=cand['station'][keep], emitted=emitted, spacing=cfg.spacing,
+                    ground_offset=float(cfg.ground_offset))
 
 
 def station_widths(path: ResampledPath, cfg: CorridorConfig, sparse: np.ndarray | None,

@@ -97,13 +97,16 @@ def corridor_origins(corridor: 'Corridor') -> np.ndarray:
     return origins
 
 
-def station_road_heights(corridor: 'Corridor', origins: np.ndarray | None = None) -> np.ndarray:
-    """(M,) road height under every station of the corridor's path (its cells' anchors, :func:`corridor_origins`,
-    or ``origins`` when given); NaN at a station that holds no cell."""
-    origins = corridor_origins(corridor) if origins is None else origins
-    z = np.full(len(corridor.path.points), np.nan)
-    z[corridor.cell[:, 0]] = origins[:, 2]  # the band is flat along the normal: every cell of a station agrees
-    return z
+def station_road_heights(corridor: 'Corridor') -> np.ndarray:
+    """(M,) road height under every station of the corridor's path: the path's own height less its height above
+    the road, at stations that hold no cell too.
+
+    Why not the cells' anchors: a cell of another pass stands at that road's height (:mod:`gdm_ros.stage1.
+    corridor`), and a station holding no cell (the margin a chunk or a tile is given to hear the returns beyond its
+    ends) has no anchor; interpolated across a 42 m margin on a 4 % slope the road was off by 1.7 m there, and the
+    returns measured from it were put in the wrong height bands.
+    """
+    return np.asarray(corridor.path.points, dtype=np.float64)[:, 2] - float(corridor.ground_offset)
 
 
 def group_features(lateral: np.ndarray, station: np.ndarray, width_left: np.ndarray,

@@ -188,7 +188,7 @@ def _near_returns(corridor: 'Corridor', returns: np.ndarray | None, edges: Seque
     if not keep.any():
         return None
     station, lateral = coords.station[keep], coords.lateral[keep]
-    height = pts[keep, 2] - _road_heights(corridor)[station]
+    height = pts[keep, 2] - station_road_heights(corridor)[station]
     band = np.searchsorted(np.asarray(edges, dtype=np.float64), height, side='right')
     return station, lateral, height, band, stations
 
@@ -240,10 +240,3 @@ def _density(rows: np.ndarray, dist: np.ndarray, station: np.ndarray, lateral: n
     # the filter's kernel sums to 1; a sum of unit-height Gaussians is sigma * sqrt(2 pi) times that
     hist = gaussian_filter1d(hist, sigma, axis=1, mode='constant', cval=0.0, truncate=4.0) * sigma * np.sqrt(2 * np.pi)
     return hist[rows, np.minimum(np.round(dist / _BIN).astype(np.int64), size - 1)]
-
-
-def _road_heights(corridor: 'Corridor') -> np.ndarray:
-    """(M,) road height at every station of the corridor's path, interpolated where a station holds no cell."""
-    z = station_road_heights(corridor)
-    known = np.flatnonzero(np.isfinite(z))
-    return np.interp(np.arange(len(z)), known, z[known])

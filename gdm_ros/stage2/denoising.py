@@ -206,7 +206,7 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
         ground = ground_levels(corridor, told, edges[0])[group]
     rules = clean_sample_rules(sampling, labels, edges, device, ground)
     if vehicle is not None and sampling.free_driven_volume:
-        road = _own_road(corridor, origins) if driven_road is None else driven_road
+        road = _own_road(corridor) if driven_road is None else driven_road
         rules.append(DrivenVolume(road, origins[group], frames[group], vehicle, device))
     sampler = make_sampler(model.schedule, sampling, chained(rules))
     gen = torch.Generator(device=device)
@@ -280,12 +280,13 @@ def _checked_counts(points_per_group: np.ndarray, num_groups: int) -> np.ndarray
     return counts
 
 
-def _own_road(corridor: 'Corridor', origins: np.ndarray) -> np.ndarray:
+def _own_road(corridor: 'Corridor') -> np.ndarray:
     """The road under the corridor's own stations (those holding a group): (D, 3) world, densified."""
-    z = station_road_heights(corridor, origins)
     road = np.array(corridor.path.points, dtype=np.float64)
-    road[:, 2] = z
-    return road_under([road[np.isfinite(z)]], 0.0)
+    road[:, 2] = station_road_heights(corridor)
+    held = np.zeros(len(road), dtype=bool)
+    held[corridor.cell[:, 0]] = True
+    return road_under([road[held]], 0.0)
 
 
 def _group_features(model: Denoiser, corridor: 'Corridor', returns: np.ndarray | None) -> np.ndarray:
