@@ -94,12 +94,27 @@ def test_old_chunks_are_forgotten_unless_they_overlap_the_tile():
     buffer.add('map', T0, np.array([[0.0, 5.0, 0.0]]), 'map', track_length=0.0)  # recorded at s = 0
     prior = np.stack([np.zeros(50), np.arange(0.0, 500.0, 10.0), np.ones(50)], axis=1)
     buffer.add('map', T0, prior, 'map', track_length=0.0)  # one message spanning the route, also at s = 0
+    start = np.stack([np.zeros(11), np.arange(0.0, 11.0), np.zeros(11)], axis=1)
+    assert buffer.select(start, tile_start=0.0, reach=20.0, use=True) is not None  # the first tile passes it
     here = np.stack([np.zeros(11), np.arange(400.0, 411.0), np.zeros(11)], axis=1)
     assert buffer.select(here, tile_start=200.0, reach=20.0, use=False) is None  # not used, nothing forgotten yet
     assert buffer.status() == (0, 51)
     got = buffer.select(here, tile_start=400.0, reach=20.0, use=True)
-    assert buffer.status() == (0, 50)  # the early return, 400 m behind and out of reach, is gone
+    assert buffer.status() == (0, 50)  # the early return, passed 400 m back and out of reach, is gone
     assert got is not None and got[:, 1].tolist() == [380.0, 390.0, 400.0, 410.0, 420.0, 430.0]  # box +- reach
+
+
+def test_a_prior_map_sent_in_pieces_ahead_of_the_vehicle_is_kept_until_the_vehicle_has_passed_it():
+    buffer = SparseBuffer({}, voxel=0.0, memory=300.0)
+    for y in np.arange(0.0, 1000.0, 25.0):  # one small map-frame message per place, all before the drive
+        buffer.add('map', T0, np.array([[3.0, y, 1.0], [-3.0, y + 1.0, 1.0]]), 'map', track_length=0.0)
+    assert len(buffer._chunks) == 40  # a chunk each: none grows to span the route
+    for start in np.arange(0.0, 1000.0, 25.0):  # the tiles, in driving order
+        tile = np.stack([np.zeros(26), start + np.arange(26.0), np.zeros(26)], axis=1)
+        got = buffer.select(tile, tile_start=start, reach=5.0, use=True)
+        assert got is not None and {start, start + 1.0} <= set(got[:, 1].tolist()), start
+    # the pieces the tiles passed more than 300 m back are gone: the last tile (975 m) keeps those from 675 m on
+    assert buffer.status() == (0, 2 * len(np.arange(675.0, 1000.0, 25.0)))
 
 
 @pytest.mark.parametrize('use', [True, False])

@@ -17,8 +17,12 @@ still adds nothing, however long the stop (``voxel`` 0 keeps every return, and a
 mounted frame's message is thinned to one return per voxel of its own before it waits, so a 120,000-point scan
 waits as the few tens of thousands of voxels it occupies. Placed returns are kept in chunks with
 the arc length where they were recorded (the data of about ``CHUNK_SPAN`` metres of driving in one chunk). Chunks
-recorded more than ``memory`` metres behind the tile being made are forgotten, unless they still overlap that tile
-(a prior map of returns published once spans the whole route), so memory stays bounded on a long drive.
+recorded (or last near a tile) more than ``memory`` metres behind the tile being made are forgotten, unless they
+still overlap that tile (a prior map of returns published once spans the whole route), so memory stays bounded on a
+long drive. Map-frame returns no tile has been near yet are kept however long ago they came: a prior map published
+in pieces, each a place the vehicle has not reached, is recorded where the vehicle was when it came, and would
+otherwise be gone by the time the vehicle gets there. A sensor's returns are placed where the vehicle is, so a tile
+is near them at once.
 
 What a tile takes (:meth:`Selection.points`): the returns near its path, at most ``per_cell`` per x-y cell (the
 corridor's cells: a group of the map), spread over the cell's heights with the highest first, so that a dense cloud
@@ -91,6 +95,11 @@ class _Chunk:
     lo: np.ndarray  # x-y bounding box
     hi: np.ndarray
     size: int = 0
+    seen: float | None = None  # tile start of the last tile this chunk was near [m]; None: none yet
+
+    def last(self) -> float:
+        """Arc length this chunk counts as left behind from: where it was recorded or last near a tile."""
+        return self.s if self.seen is None else max(self.s, self.seen)
 
     def add(self, points: np.ndarray) -> None:
         self.parts.append(points)
@@ -346,7 +355,8 @@ class SparseBuffer:
     def near(self, positions: np.ndarray, tile_start: float, reach: float, use: bool) -> Selection:
         """The chunks within ``reach`` of the x-y box of ``positions`` (a tile's path window), as references.
 
-        Forgets the chunks recorded more than ``memory`` behind ``tile_start`` that lie out of reach.
+        Forgets the chunks out of reach recorded (or last near a tile) more than ``memory`` behind ``tile_start``,
+        but for map-frame ones no tile has been near yet (see the module docstring).
 
         Args:
             positions: (M, 3) the path the tile is made from.
@@ -359,11 +369,13 @@ class SparseBuffer:
         """
         lo, hi = positions[:, :2].min(axis=0) - reach, positions[:, :2].max(axis=0) + reach
         near = [c for c in self._chunks if (c.lo <= hi).all() and (c.hi >= lo).all()]
-        near_ids = {id(c) for c in near}
+        for c in near:
+            c.seen = float(tile_start) if c.seen is None else max(c.seen, float(tile_start))
         kept: list[_Chunk] = []
         gone: list[_Chunk] = []
         for c in self._chunks:
-            (kept if c.s >= tile_start - self.memory or id(c) in near_ids else gone).append(c)
+            waiting = c.mapped and c.seen is None
+            (kept if waiting or c.last() >= tile_start - self.memory else gone).append(c)
         if gone:
             self._forget(gone)
             self._chunks = kept
