@@ -106,12 +106,12 @@ class SamplingConfig:
                          doc='with a cell prior and sparse returns: stations each way whose returns set each cell\'s '
                              'kind and structure shares (ground_pseudocount, band_pseudocount; its count hears the '
                              '20 of the return field); 40 chosen on the validation split (config/train.yaml)')
-    ground_margin: float = _f(0.5, lo=0.0, hi=100.0,
+    ground_margin: float = _f(0.25, lo=0.0, hi=100.0,
                               doc='[m] with a cell prior and sparse returns: where the ground returns at a cell\'s '
-                                  'distance from the path give it a level less than this over clip_vertical\'s '
-                                  'floor, its ground-band points stay within this of that level, the floor lowered '
-                                  'to it (gdm_ros/stage2/conditioning.py ground_levels); 0: the floor of '
-                                  'clip_vertical everywhere; 0.5 chosen on the validation split (config/train.yaml)')
+                                  'distance from the path give it a level, its ground-band points stay within this '
+                                  'of that level, the floor lowered under clip_vertical\'s where it must be '
+                                  '(gdm_ros/stage2/conditioning.py ground_levels); 0: the floor of clip_vertical '
+                                  'everywhere; 0.25 chosen on the validation split (config/train.yaml)')
 
 
 @dataclass(frozen=True)

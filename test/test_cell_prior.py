@@ -409,6 +409,23 @@ def test_the_sampler_puts_the_ground_where_the_returns_say_it_falls_away():
     assert np.all(z[low & (lateral <= 0.0)] >= -0.25 - 1e-4)
 
 
+def test_the_ground_stays_within_the_margin_of_the_level_the_returns_give_above_the_road_too():
+    cfg = banded_config()
+    oracle = _MidOracle(cfg.schedule)        # every clean estimate at the origin: the road's own height
+    path = resample_path(np.stack([np.arange(12.0), np.zeros(12), np.zeros(12)], 1), spacing=1.0)
+    corridor = build_corridor(path, dataclasses.replace(cfg.corridor, mode=1, width=3.0, ground_offset=0.0), None,
+                              np.random.default_rng(0))
+    counts = np.full(len(corridor.centroids), 6)
+    kerb = np.array([[x, 3.0, 0.3] for x in range(1, 11)])        # a raised verge 3 m left, 0.3 m over the road
+    sampling = SamplingConfig(sampler='ddim', free_driven_volume=False, isolated_radius=0.0, ground_margin=0.25)
+    points, _, group = denoise_groups(corridor, counts, oracle, sampling, np.random.default_rng(0), returns=kerb)
+    z = points[:, 2] - (np.asarray(corridor.centroids)[group, 2] - np.asarray(corridor.height)[group])
+    lateral = np.asarray(corridor.lateral)[group]
+    verge = (z < 0.4) & (lateral > 2.5)
+    assert verge.any() and np.allclose(z[verge], 0.3 - 0.25, atol=1e-4)    # lifted to the margin under its level
+    assert np.allclose(z[(z < 0.4) & (lateral <= 0.0)], 0.0, atol=1e-4)     # no returns heard: the road's height
+
+
 def test_a_cells_kind_hears_the_returns_within_the_kind_reach():
     cfg = banded_config()
     oracle = _MidOracle(cfg.schedule)        # shares (0.5, 0, 0.5)

@@ -42,9 +42,11 @@ setbacks the ground falls away from the road (5-13 % of the points of the held-o
 0.5 m below it, most of them 10 m and more from the path), and the network cannot know where: with the floor at
 -3 m instead of -0.25 m it sent ground points under the road everywhere (validation, Mode 3: CD 1.73 -> 1.75 m, road
 at the path 61.5 -> 45.3 % against the ground truth's 55.5 %). So the returns decide: where the ground returns at a
-cell's distance from the path give it a level (:func:`gdm_ros.stage2.conditioning.ground_levels`) less than
-``ground_margin`` over the floor, its ground-band points stay within the margin of that level, the floor lowered to
-allow it. That takes in the road cells too (a level near 0 gives them -0.5 to 0.5 m instead of -0.25 to 0.5 m).
+cell's distance from the path give it a level (:func:`gdm_ros.stage2.conditioning.ground_levels`), its ground-band
+points stay within ``ground_margin`` of that level, the floor lowered where it must be. That takes in the road cells
+too: the network spreads ground points down to whatever floor it is given (with the floor at the margin under a road
+level of 0, 4.9 % of the map's points within 3 m of a flat validation street stood more than 0.5 m under the road,
+none of the ground truth's), and the returns say the road is flat.
 
 The driven volume (``vehicle`` with ``sampling.free_driven_volume``, on by default): the sampler also projects
 clean-point estimates that fall inside the volume the vehicle swept onto the road (:mod:`gdm_ros.stage1.free_space`).
@@ -351,13 +353,13 @@ def clean_sample_rules(sampling: SamplingConfig, labels: np.ndarray | None, edge
     (``sampling.clip_heights``), then each point's own band (``labels``, with ``sampling.clip_bands``).
 
     ``ground``: (P,) the ground level of every point's cell as the returns give it
-    (:func:`gdm_ros.stage2.conditioning.ground_levels`), NaN where they do not; None: nowhere. Where it lies less than
-    ``sampling.ground_margin`` over the floor, the floor goes the margin under it and a ground-band point stays
-    within the margin of it (:func:`ground_floors`)."""
+    (:func:`gdm_ros.stage2.conditioning.ground_levels`), NaN where they do not; None: nowhere. A ground-band point
+    with a level stays within ``sampling.ground_margin`` of it, the floor lowered where the level lies that deep
+    (:func:`ground_floors`)."""
     floor = None if ground is None else ground_floors(ground, sampling)
     rules: list[CleanSampleRule] = [rule for rule in (height_bounds(sampling, device, floor),) if rule is not None]
     if labels is not None and edges and sampling.clip_bands:
-        rules.append(band_rule(labels, edges, sampling, device, floor))
+        rules.append(band_rule(labels, edges, sampling, device, ground))
     return rules
 
 
@@ -371,16 +373,20 @@ def ground_floors(ground: np.ndarray, sampling: SamplingConfig) -> np.ndarray:
 
 
 def band_rule(labels: np.ndarray, edges: tuple[float, ...], sampling: SamplingConfig,
-              device: torch.device, floor: np.ndarray | None = None) -> SampleBounds:
+              device: torch.device, ground: np.ndarray | None = None) -> SampleBounds:
     """Per-point clip of the clean estimate's height into the point's band (within ``clip_vertical`` when the
-    height clip is on; from ``floor`` (P,) up when given, a ground-band point above a lowered floor no more than
-    twice ``ground_margin`` over it)."""
+    height clip is on), a ground-band point with a ground level (``ground`` (P,), NaN: none; see
+    :func:`clean_sample_rules`) within ``ground_margin`` of it."""
     inf = float('inf')
     low, high = sampling.clip_vertical if sampling.clip_heights else (-inf, inf)
-    floors = np.full(len(labels), low) if floor is None or not sampling.clip_heights else np.asarray(floor)
+    level = None if ground is None or not sampling.clip_heights else np.asarray(ground, dtype=np.float64)
+    floors = np.full(len(labels), low) if level is None else ground_floors(level, sampling)
     lo, hi = band_bounds(labels, edges, floors, high)
-    ground = (floors < low) & (labels == 0)
-    hi = np.where(ground, np.minimum(hi, floors + 2.0 * sampling.ground_margin), hi)
+    if level is not None:
+        near = np.isfinite(level) & (labels == 0)
+        level = np.where(near, level, 0.0)
+        lo = np.where(near, np.maximum(lo, level - sampling.ground_margin), lo)
+        hi = np.where(near, np.maximum(np.minimum(hi, level + sampling.ground_margin), lo), hi)
     lo3 = np.full((len(labels), 3), -inf, dtype=np.float32)
     hi3 = np.full((len(labels), 3), inf, dtype=np.float32)
     lo3[:, 2], hi3[:, 2] = lo, hi
