@@ -175,6 +175,28 @@ train:
 # corridor, so that a band the returns should have hit and did not loses its share) in place of ground_pseudocount's
 # and band_pseudocount's updates. Same split and draws, on top of kind_reach 40: CD 1.70 m, IoU 6/2 44.9 / 30.1 %,
 # road at path 54.2 %, > 3 m 42.9 %, height W1 1.05 m, lateral W1 2.41 m: worse in all but towers (0.83 %).
+# The road under every station (gdm_ros/stage1/grouping.py station_road_heights): the returns' heights were measured
+# from a road taken from the cells' anchors and interpolated where a station held none, so in the 42 m margin of a
+# Mode 3 chunk (cells only inside it) the road was held flat at the end cells' height, up to 1.8 m off on the grades
+# of validation drive 0013. It is now the path's height less ground_offset at every station. Training prepares its
+# fields with it too (0.8 % of the training groups' features change), so the recipe was trained again (make train:
+# 729 s with a validation on the other core; run again for the shipped file with the margin below, 645 s with a
+# distillation there, the same weights bit for bit, final loss -3.25, noise MSE 0.148). Every 2nd validation block,
+# Mode 3 over draws 0 1 2 (ground truth in brackets):
+#                          CD [m]  IoU 6/2 [%]    road at path  > 3 m   height W1  lateral W1  towers  Mode 1 CD, IoU 6/2
+#   before (1769ab538128)  1.68    45.68 / 30.72  55.15 (55.52) 43.78   1.01       2.22        0.83    2.73, 35.64 / 23.14
+#   the fix, same weights  1.68    45.67 / 30.74  55.41         43.76   1.02       2.22        0.81
+#   the fix, retrained     1.68    45.64 / 30.74  55.35         43.75   1.02       2.21        0.80    2.74, 35.49 / 23.09
+# sampling.ground_margin 0.25 on both sides of every level (run time): with the floor 0.5 m under a road level of 0 the
+# network spread the road's ground points down to it (drive 0013's first 600 m: 4.9 % of the map's points within 3 m
+# of the path more than 0.5 m under a flat road, none of the ground truth's). A ground-band point of a cell with a
+# level now stays within the margin of it on both sides. On the retrained checkpoint, same split and draws:
+#   margin 0.5, floor only     1.68    45.64 / 30.74  55.35         43.75   1.02       2.21        0.80
+#   0.25 about the level       1.68    45.74 / 30.81  56.50         43.75   1.01       2.21        0.80
+# The same or better in every style (CD parkside and kitti360 -0.01 m, IoU 6 m +0.0-0.2); the road share at the path
+# nearer its ground truth on wide_setback (65.2 against 63.6, 71.7) and kitti360 (63.2 / 61.5, 75.1), farther on
+# hillside (46.8 / 46.1, 38.3), parkside (53.6 / 52.7, 49.0) and os1_64 (53.2 / 52.3, 45.7): 7.8 points from it on
+# average against 8.0.
 # Tried and not kept (not in the code): sampling.clear_lane, the cells within vehicle.half_width of the path given
 # no share above 3 m unless a return stands over the lane (more than vehicle.height up) within 20 stations. Same
 # split and draws, on top of g3 r1: CD 1.72 m (lower in each style), IoU 6/2 45.0 / 30.3 %, but road at path 72.2 %
@@ -241,6 +263,11 @@ distill:                    # the few-step students beside the checkpoint (make 
   min_learning_rate: 1.0e-05
   grad_clip: 1.0
   seed: 0
+# Remade for the checkpoint trained again after the road fix (make distill TRAIN_OUT=out/fix.pt, 2980 s on one thread
+# with the other core training and validating). That run read its teacher from a file with the shipped weights bit
+# for bit and sampling.ground_margin 0.5 (the file made before the margin's default became 0.25; distillation never
+# reads the margin: its clips are the bands' alone); the shipped file, the same weights with the margin 0.25, was put
+# in its place before the students were written, so they carry its sha256.
 # Remade for the checkpoint with sparse_margin 8 (make distill, 2483 s with a benchmark sharing the cores). The
 # figures below are of the students of the 3 m checkpoint, scored the old way (see above); the new students against
 # DDPM-1000 are in benchmarks/RESULTS.md (Mode 3 CD +1.7-2.0 %, Mode 1 +2.4-2.6 % at two steps).
