@@ -17,12 +17,11 @@ still adds nothing, however long the stop (``voxel`` 0 keeps every return, and a
 mounted frame's message is thinned to one return per voxel of its own before it waits, so a 120,000-point scan
 waits as the few tens of thousands of voxels it occupies. Placed returns are kept in chunks with
 the arc length where they were recorded (the data of about ``CHUNK_SPAN`` metres of driving in one chunk). Chunks
-recorded (or last near a tile) more than ``memory`` metres behind the tile being made are forgotten, unless they
-still overlap that tile (a prior map of returns published once spans the whole route), so memory stays bounded on a
-long drive. Map-frame returns no tile has been near yet are kept however long ago they came: a prior map published
-in pieces, each a place the vehicle has not reached, is recorded where the vehicle was when it came, and would
-otherwise be gone by the time the vehicle gets there. A sensor's returns are placed where the vehicle is, so a tile
-is near them at once.
+recorded more than ``memory`` metres behind the tile being made are forgotten, unless they still overlap that tile
+(a prior map of returns published once spans the whole route), so memory stays bounded on a long drive. A sensor's
+returns are placed where the vehicle is, so their memory counts from there. Map-frame data may come long before the
+vehicle gets there (a prior map published in pieces, each a place not reached yet, is recorded where the vehicle was
+when it came): its memory counts from the last tile near it, and while no tile has been near it, it is kept.
 
 What a tile takes (:meth:`Selection.points`): the returns near its path, at most ``per_cell`` per x-y cell (the
 corridor's cells: a group of the map), spread over the cell's heights with the highest first, so that a dense cloud
@@ -98,8 +97,9 @@ class _Chunk:
     seen: float | None = None  # tile start of the last tile this chunk was near [m]; None: none yet
 
     def last(self) -> float:
-        """Arc length this chunk counts as left behind from: where it was recorded or last near a tile."""
-        return self.s if self.seen is None else max(self.s, self.seen)
+        """Arc length this chunk counts as left behind from: where it was recorded, or for map-frame data (which
+        may come long before the vehicle gets there) where a tile was last near it."""
+        return self.s if self.seen is None or not self.mapped else max(self.s, self.seen)
 
     def add(self, points: np.ndarray) -> None:
         self.parts.append(points)
