@@ -117,6 +117,18 @@ def test_a_prior_map_sent_in_pieces_ahead_of_the_vehicle_is_kept_until_the_vehic
     assert buffer.status() == (0, 2 * len(np.arange(675.0, 1000.0, 25.0)))
 
 
+def test_a_sensors_returns_are_kept_while_a_tile_overlaps_them_however_long_ago_they_were_recorded():
+    buffer = SparseBuffer({'base_link': np.eye(4)}, voxel=0.0, memory=300.0)
+    track = track_along_y()
+    buffer.add('base_link', T0, np.array([[3.0, 0.0, 0.0]]), 'map', 0.0)   # at y = 0, recorded at s = 0
+    assert buffer.place(track) == 0 and buffer.status() == (0, 1)
+    here = np.stack([np.zeros(11), np.arange(0.0, 11.0), np.zeros(11)], axis=1)
+    got = buffer.select(here, tile_start=500.0, reach=10.0, use=True)     # a loop brings a tile back there
+    assert got is not None and buffer.status() == (0, 1)
+    away = np.stack([np.zeros(11), np.arange(600.0, 611.0), np.zeros(11)], axis=1)
+    assert buffer.select(away, tile_start=500.0, reach=10.0, use=True) is None and buffer.status() == (0, 0)
+
+
 @pytest.mark.parametrize('use', [True, False])
 def test_nothing_near_gives_none(use):
     buffer = SparseBuffer({}, voxel=0.0)

@@ -94,12 +94,15 @@ class _Chunk:
     lo: np.ndarray  # x-y bounding box
     hi: np.ndarray
     size: int = 0
-    seen: float | None = None  # tile start of the last tile this chunk was near [m]; None: none yet
+    seen: float | None = None  # map-frame chunks: tile start of the last tile near it [m]; None: none yet
 
-    def last(self) -> float:
-        """Arc length this chunk counts as left behind from: where it was recorded, or for map-frame data (which
-        may come long before the vehicle gets there) where a tile was last near it."""
-        return self.s if self.seen is None or not self.mapped else max(self.s, self.seen)
+    def behind(self, horizon: float) -> bool:
+        """Whether the chunk was left behind before arc length ``horizon``: a sensor's where it was recorded, a
+        map-frame one (which may come long before the vehicle gets there) where a tile was last near it, and never
+        while no tile has been."""
+        if not self.mapped:
+            return self.s < horizon
+        return self.seen is not None and max(self.s, self.seen) < horizon
 
     def add(self, points: np.ndarray) -> None:
         self.parts.append(points)
@@ -355,8 +358,8 @@ class SparseBuffer:
     def near(self, positions: np.ndarray, tile_start: float, reach: float, use: bool) -> Selection:
         """The chunks within ``reach`` of the x-y box of ``positions`` (a tile's path window), as references.
 
-        Forgets the chunks out of reach recorded (or last near a tile) more than ``memory`` behind ``tile_start``,
-        but for map-frame ones no tile has been near yet (see the module docstring).
+        Forgets the chunks out of reach left more than ``memory`` behind ``tile_start`` (:meth:`_Chunk.behind`; see
+        the module docstring).
 
         Args:
             positions: (M, 3) the path the tile is made from.
@@ -369,13 +372,14 @@ class SparseBuffer:
         """
         lo, hi = positions[:, :2].min(axis=0) - reach, positions[:, :2].max(axis=0) + reach
         near = [c for c in self._chunks if (c.lo <= hi).all() and (c.hi >= lo).all()]
+        near_ids = {id(c) for c in near}
         for c in near:
-            c.seen = float(tile_start) if c.seen is None else max(c.seen, float(tile_start))
+            if c.mapped:
+                c.seen = float(tile_start) if c.seen is None else max(c.seen, float(tile_start))
         kept: list[_Chunk] = []
         gone: list[_Chunk] = []
         for c in self._chunks:
-            waiting = c.mapped and c.seen is None
-            (kept if waiting or c.last() >= tile_start - self.memory else gone).append(c)
+            (kept if id(c) in near_ids or not c.behind(tile_start - self.memory) else gone).append(c)
         if gone:
             self._forget(gone)
             self._chunks = kept
