@@ -197,6 +197,22 @@ train:
 # nearer its ground truth on wide_setback (65.2 against 63.6, 71.7) and kitti360 (63.2 / 61.5, 75.1), farther on
 # hillside (46.8 / 46.1, 38.3), parkside (53.6 / 52.7, 49.0) and os1_64 (53.2 / 52.3, 45.7): 7.8 points from it on
 # average against 8.0.
+# sampling.ground_spread 10 (conditioning.ground_levels; run time): 50 returns per 150 m leave most cells without a
+# ground return within 2 m of their distance from the path, so those kept the floor of clip_vertical (-0.25 m) while
+# the ground beside them fell away. A cell farther than 3 m from the path with no level of its own now takes the mean
+# of the ground returns weighted by a Gaussian of this many metres in the difference of distances. Same split and
+# draws, the shipped checkpoint (ground truth in brackets):
+#                 CD [m]  IoU 6/2 [%]    road at path   > 3 m   height W1  lateral W1  towers
+#   0 (none)      1.68    45.74 / 30.81  56.50 (55.52)  43.75   1.01       2.21        0.80
+#   10            1.67    46.03 / 30.96  56.49          43.73   0.95       2.23        0.80
+#   20            1.67    46.04 / 30.92  56.49          43.73   0.94       2.23        0.80
+# (20 with the fallback's grid at 0.25 m; 10 and the shipped code sum it on a grid of a sixth of the spread.) Points
+# more than 0.5 m under the road, 0 -> 10: hillside 5 -> 7 % (ground truth 13), wide_setback 3 -> 5 (7), kitti360 3 ->
+# 5 (8), os1_64 3 -> 5 (8), parkside 2 -> 2 (5). 10 lowers CD (by 0.00-0.02 m) and height W1 (by 0.02-0.08 m) and
+# raises IoU 6 m (by 0.1-0.4) in each held-out style and profile; lateral W1 rises by 0.00-0.03 m in each, the one
+# figure that moves the other way. A first cut on every 4th block (draws 0 1): CD 1.71 / 1.70 / 1.70 / 1.70 m and
+# height W1 0.98 / 0.95 / 0.94 / 0.94 m for 0 / 5 / 10 / 20. Kept out of the 3 m nearest the path (tried at 1.5 m:
+# road share at the path 56.41 against 56.69 there, the rest the same).
 # Tried and not kept (not in the code): sampling.clear_lane, the cells within vehicle.half_width of the path given
 # no share above 3 m unless a return stands over the lane (more than vehicle.height up) within 20 stations. Same
 # split and draws, on top of g3 r1: CD 1.72 m (lower in each style), IoU 6/2 45.0 / 30.3 %, but road at path 72.2 %

@@ -112,6 +112,11 @@ class SamplingConfig:
                                   'of that level, the floor lowered under clip_vertical\'s where it must be '
                                   '(gdm_ros/stage2/conditioning.py ground_levels); 0: the floor of clip_vertical '
                                   'everywhere; 0.25 chosen on the validation split (config/train.yaml)')
+    ground_spread: float = _f(10.0, lo=0.0, hi=100.0,
+                              doc='[m] with ground_margin: a cell more than 3 m from the path that no ground return '
+                                  'stands near in distance takes the level of those within this (a Gaussian in the '
+                                  'difference of distances) instead of the floor of clip_vertical (ground_levels); '
+                                  '0: no such level; 10 chosen on the validation split (config/train.yaml)')
 
 
 @dataclass(frozen=True)

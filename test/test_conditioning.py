@@ -152,6 +152,25 @@ def test_ground_levels_are_the_ground_returns_mean_height_at_a_cells_distance_on
     assert np.isnan(ground_levels(corridor, None, EDGES[0])).all()
 
 
+def test_a_cell_without_a_ground_return_at_its_distance_takes_the_level_of_those_a_few_metres_off():
+    corridor = _street()
+    returns = np.array([[30.0, 12.0, ROAD_Z - 2.0],     # ground 2 and 4 m under the road, 12 m left
+                        [34.0, 12.0, ROAD_Z - 4.0],
+                        [30.0, -4.0, ROAD_Z + 0.1]])    # the road, 4 m right
+    narrow = ground_levels(corridor, returns, EDGES[0], reach=20)
+    wide = ground_levels(corridor, returns, EDGES[0], reach=20, spread=10.0)
+    # where the 1.5 m Gaussian gives a level the wide one changes nothing
+    np.testing.assert_allclose(wide[np.isfinite(narrow)], narrow[np.isfinite(narrow)])
+    for cell in ((32, 9.0), (32, 4.0)):          # 3 and 8 m inward of the returns: their mean
+        assert np.isnan(narrow[_cell(corridor, *cell)])
+        np.testing.assert_allclose(wide[_cell(corridor, *cell)], -3.0, atol=1e-3)
+    np.testing.assert_allclose(wide[_cell(corridor, 30, -9.0)], 0.1, atol=1e-3)   # the road's, 5 m inward
+    assert np.isnan(wide[_cell(corridor, 32, 2.0)])      # within ROAD_HALF_WIDTH of the path: the road's own
+    assert np.isnan(wide[_cell(corridor, 55, 12.0)])     # out of reach along the path
+    # with a 2 m spread the cell 8 m inward weighs the two returns 2 exp(-8): too little for a level
+    assert np.isnan(ground_levels(corridor, returns, EDGES[0], reach=20, spread=2.0)[_cell(corridor, 32, 4.0)])
+
+
 def test_returns_beyond_a_chunks_cells_are_measured_from_the_road_under_their_own_station():
     # a 5 % grade; the chunk's cells cover stations 40-79 only, its margins (as pipeline.chunks gives them) none
     k = 121

@@ -44,7 +44,7 @@ def test_the_stored_config_of_the_shipped_checkpoint_holds_every_recipe_key():
     # is left out: the file lacks the parameters added after it was trained, as it lacks the run-time sampler
     # settings added after it (training never samples; generation takes them from today's defaults)
     added_after = {'sampling': {'band_pseudocount', 'ground_pseudocount', 'rate_pseudocount', 'ground_margin',
-                                'kind_reach'}}
+                                'kind_reach', 'ground_spread'}}
     for section in ('corridor', 'schedule', 'sampling', 'model', 'train', 'imagine', 'blocks', 'vehicle'):
         missing = added_after.get(section, set()) - set(stored[section])
         assert stored[section] == {k: v for k, v in recipe[section].items() if k not in missing}, section

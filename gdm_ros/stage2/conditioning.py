@@ -41,7 +41,7 @@ _SCALE = 10.0   # [m] lateral and height scale of the field
 _CLIP = 3.0     # field values are clipped to +-3 (30 m)
 _ALONG = 1.5    # a return farther than this along its station's tangent lies beyond the path's ends: left out
 _SIGMA = 1.5    # [m] lateral spread of a return's density
-_BIN = 0.25     # [m] grid of distances from the path the density is summed on
+_BINS_PER_SIGMA = 6  # the grid of distances a density is summed on: 0.25 m for the 1.5 m Gaussian
 #: The most returns per metre of path the field summarises; more (a full-rate LiDAR on the sparse topic) are thinned
 #: evenly to it. Twice the most the shipped recipe trains on (train.sparse_count_max x sparse_per_block = 200 per
 #: 150 m block), so training never thins, and the node's LiDAR keeps the field's counts and densities in the range the
@@ -52,6 +52,10 @@ BAND_REACH = 20
 #: The least summed weight of ground returns (each 1 at a cell's own distance) that gives a cell a ground level in
 #: :func:`ground_levels`: about one return at its distance, or two 1.8 m off it.
 GROUND_WEIGHT = 0.5
+#: [m] Within this of the path lies the road itself: :func:`ground_levels`' wide fallback leaves it to the road
+#: returns at a cell's own distance, or to the floor of ``clip_vertical`` (tried at 1.5 m on the validation split: the
+#: road share at the path fell by 0.3 points, nothing else moved).
+ROAD_HALF_WIDTH = 3.0
 
 
 def field_channels(edges: Sequence[float]) -> int:
@@ -146,7 +150,7 @@ def band_densities(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequ
 
 
 def ground_levels(corridor: 'Corridor', returns: np.ndarray | None, top: float,
-                  reach: int = BAND_REACH) -> np.ndarray:
+                  reach: int = BAND_REACH, spread: float = 0.0) -> np.ndarray:
     """(G,) float64: the mean height above the road of the ground returns (lower than ``top``) at each cell's
     distance from the path on its side within ``reach`` stations (weighted as in :func:`band_densities`); NaN where
     their weights sum to less than :data:`GROUND_WEIGHT` (about no such return nearby).
@@ -155,11 +159,18 @@ def ground_levels(corridor: 'Corridor', returns: np.ndarray | None, top: float,
     stand more than 0.5 m below the road, most of them 10 m and more from the path), and nothing under the road
     exists unless a return says so: the returns near a cell are the only word on where its ground lies.
 
+    With ``spread`` > 0 a cell that no ground return stands near in distance, farther than :data:`ROAD_HALF_WIDTH`
+    from the path, takes the same mean weighted by a Gaussian of ``spread`` metres instead of 1.5 m: the nearest
+    word on its ground there is a return a few metres inward or outward, and it beats the road's own height, which
+    the floor of ``clip_vertical`` would give it (50 returns per 150 m leave most cells without a return within 2 m
+    of their distance).
+
     Args:
         corridor: stage 1 of the path.
         returns: (S, 3) world sparse returns near it, or None.
         top: [m above the road] a return lower than this is on the ground (``model.height_bands[0]``).
         reach: stations each way a cell's level covers.
+        spread: [m] the lateral spread of the fallback for the cells without a level (0: none).
     """
     out = np.full(len(corridor.centroids), np.nan)
     near = _near_returns(corridor, returns, (top,))
@@ -169,7 +180,13 @@ def ground_levels(corridor: 'Corridor', returns: np.ndarray | None, top: float,
     cells, ground = _cell_places(corridor), band == 0
     weight = _sided_density(cells, station, lateral, ground, reach, stations)
     total = _sided_density(cells, station, lateral, ground, reach, stations, height)
-    return np.where(weight >= GROUND_WEIGHT, total / np.maximum(weight, 1e-12), out)
+    out = np.where(weight >= GROUND_WEIGHT, total / np.maximum(weight, 1e-12), out)
+    if spread > 0:
+        wide = _sided_density(cells, station, lateral, ground, reach, stations, sigma=spread)
+        wide_total = _sided_density(cells, station, lateral, ground, reach, stations, height, sigma=spread)
+        fill = np.isnan(out) & (wide >= GROUND_WEIGHT) & (np.abs(cells[1]) > ROAD_HALF_WIDTH)
+        out = np.where(fill, wide_total / np.maximum(wide, 1e-12), out)
+    return out
 
 
 def _near_returns(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequence[float]
@@ -199,7 +216,8 @@ def _cell_places(corridor: 'Corridor') -> tuple[np.ndarray, np.ndarray]:
 
 
 def _sided_density(cells: tuple[np.ndarray, np.ndarray], station: np.ndarray, lateral: np.ndarray,
-                   chosen: np.ndarray, reach: int, stations: int, values: np.ndarray | None = None) -> np.ndarray:
+                   chosen: np.ndarray, reach: int, stations: int, values: np.ndarray | None = None,
+                   sigma: float = _SIGMA) -> np.ndarray:
     """(G,) :func:`_density` of the ``chosen`` returns at every cell (``cells``: :func:`_cell_places`), each cell
     hearing only the returns on its own side of the path (times their ``values`` when given); 0 where none."""
     cell_station, cell_lateral = cells
@@ -209,7 +227,7 @@ def _sided_density(cells: tuple[np.ndarray, np.ndarray], station: np.ndarray, la
         sel = chosen & ((lateral > 0) == left)
         if mine.any() and sel.any():
             out[mine] = _density(cell_station[mine], np.abs(cell_lateral[mine]), station[sel], np.abs(lateral[sel]),
-                                 reach, stations, None if values is None else values[sel])
+                                 reach, stations, None if values is None else values[sel], sigma)
     return out
 
 
@@ -224,19 +242,21 @@ def _window_extreme(station: np.ndarray, values: np.ndarray, stations: int, size
 
 
 def _density(rows: np.ndarray, dist: np.ndarray, station: np.ndarray, lateral: np.ndarray, reach: int,
-             stations: int, values: np.ndarray | None = None) -> np.ndarray:
-    """(C,) sum over the returns within ``reach`` stations of a cell of a Gaussian (peak 1) in the difference of their
-    distances from the path (times each return's ``values`` when given), on a 0.25 m grid of distances (its cost
-    does not grow with the number of returns: a full-rate LiDAR gives thousands per tile)."""
+             stations: int, values: np.ndarray | None = None, sigma: float = _SIGMA) -> np.ndarray:
+    """(C,) sum over the returns within ``reach`` stations of a cell of a Gaussian (peak 1, ``sigma`` metres) in the
+    difference of their distances from the path (times each return's ``values`` when given), on a grid of distances
+    a sixth of ``sigma`` wide (its cost does not grow with the number of returns: a full-rate LiDAR gives thousands
+    per tile)."""
     if len(station) == 0:
         return np.zeros(len(rows))
-    sigma = _SIGMA / _BIN
-    size = int(np.ceil(max(float(dist.max()), float(lateral.max())) / _BIN + 4 * sigma)) + 2
+    bin_m = sigma / _BINS_PER_SIGMA
+    size = int(np.ceil(max(float(dist.max()), float(lateral.max())) / bin_m + 4 * _BINS_PER_SIGMA)) + 2
     hist = np.zeros((stations, size))
-    np.add.at(hist, (station, np.minimum(np.round(lateral / _BIN).astype(np.int64), size - 1)),
+    np.add.at(hist, (station, np.minimum(np.round(lateral / bin_m).astype(np.int64), size - 1)),
               1.0 if values is None else values)
     window = 2 * reach + 1
     hist = uniform_filter1d(hist, window, axis=0, mode='constant', cval=0.0) * window
     # the filter's kernel sums to 1; a sum of unit-height Gaussians is sigma * sqrt(2 pi) times that
-    hist = gaussian_filter1d(hist, sigma, axis=1, mode='constant', cval=0.0, truncate=4.0) * sigma * np.sqrt(2 * np.pi)
-    return hist[rows, np.minimum(np.round(dist / _BIN).astype(np.int64), size - 1)]
+    hist = gaussian_filter1d(hist, float(_BINS_PER_SIGMA), axis=1, mode='constant', cval=0.0,
+                             truncate=4.0) * _BINS_PER_SIGMA * np.sqrt(2 * np.pi)
+    return hist[rows, np.minimum(np.round(dist / bin_m).astype(np.int64), size - 1)]

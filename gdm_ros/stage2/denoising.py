@@ -46,7 +46,8 @@ cell's distance from the path give it a level (:func:`gdm_ros.stage2.conditionin
 points stay within ``ground_margin`` of that level, the floor lowered where it must be. That takes in the road cells
 too: the network spreads ground points down to whatever floor it is given (with the floor at the margin under a road
 level of 0, 4.9 % of the map's points within 3 m of a flat validation street stood more than 0.5 m under the road,
-none of the ground truth's), and the returns say the road is flat.
+none of the ground truth's), and the returns say the road is flat. A cell more than 3 m from the path that no ground
+return stands near in distance hears those a few metres inward or outward (``sampling.ground_spread``).
 
 The driven volume (``vehicle`` with ``sampling.free_driven_volume``, on by default): the sampler also projects
 clean-point estimates that fall inside the volume the vehicle swept onto the road (:mod:`gdm_ros.stage1.free_space`).
@@ -205,7 +206,7 @@ def denoise_groups(corridor: 'Corridor', points_per_group: np.ndarray, model: De
     bands = None if labels is None else torch.from_numpy(labels).to(device)
     ground = None
     if labels is not None and sampling.ground_margin > 0 and told is not None and len(told):
-        ground = ground_levels(corridor, told, edges[0])[group]
+        ground = ground_levels(corridor, told, edges[0], spread=sampling.ground_spread)[group]
     rules = clean_sample_rules(sampling, labels, edges, device, ground)
     if vehicle is not None and sampling.free_driven_volume:
         road = _own_road(corridor) if driven_road is None else driven_road
