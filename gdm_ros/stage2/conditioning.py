@@ -178,14 +178,17 @@ def ground_levels(corridor: 'Corridor', returns: np.ndarray | None, top: float,
         return out
     station, lateral, height, band, stations = near
     cells, ground = _cell_places(corridor), band == 0
-    weight = _sided_density(cells, station, lateral, ground, reach, stations)
-    total = _sided_density(cells, station, lateral, ground, reach, stations, height)
-    out = np.where(weight >= GROUND_WEIGHT, total / np.maximum(weight, 1e-12), out)
+
+    def mean_height(sigma: float) -> np.ndarray:
+        weight = _sided_density(cells, station, lateral, ground, reach, stations, sigma=sigma)
+        total = _sided_density(cells, station, lateral, ground, reach, stations, height, sigma=sigma)
+        return np.where(weight >= GROUND_WEIGHT, total / np.maximum(weight, 1e-12), np.nan)
+
+    out = mean_height(_SIGMA)
     if spread > 0:
-        wide = _sided_density(cells, station, lateral, ground, reach, stations, sigma=spread)
-        wide_total = _sided_density(cells, station, lateral, ground, reach, stations, height, sigma=spread)
-        fill = np.isnan(out) & (wide >= GROUND_WEIGHT) & (np.abs(cells[1]) > ROAD_HALF_WIDTH)
-        out = np.where(fill, wide_total / np.maximum(wide, 1e-12), out)
+        fill = np.isnan(out) & (np.abs(cells[1]) > ROAD_HALF_WIDTH)
+        if fill.any():   # most chunks hold some; a chunk whose every cell has a level skips the wide sums
+            out = np.where(fill, mean_height(spread), out)
     return out
 
 
