@@ -119,7 +119,7 @@ def return_field(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequen
         count = np.bincount(station[on_side], minlength=stations).astype(np.float64)
         out[:, j + 3] = uniform_filter1d(count, size, mode='constant', cval=0.0)[rows] * size / _SCALE
         for c, sel in ((j + 4, on_side & (band > 0)), (j + 5, on_side & (band == 0))):
-            out[:, c] = _density(rows, dist, station[sel], np.abs(lateral[sel]), reach, stations) / 2.0
+            out[:, c] = _density(rows, dist, station[sel], np.abs(lateral[sel]), reach) / 2.0
         field[mine] = np.clip(out, -_CLIP, _CLIP).astype(np.float32)
     return field
 
@@ -142,10 +142,10 @@ def band_densities(corridor: 'Corridor', returns: np.ndarray | None, edges: Sequ
     near = _near_returns(corridor, returns, edges)
     if near is None:
         return out
-    station, lateral, _, band, stations = near
+    station, lateral, _, band, _ = near
     cells = _cell_places(corridor)
     for k in range(len(edges) + 1):
-        out[:, k] = _sided_density(cells, station, lateral, band == k, reach, stations)
+        out[:, k] = _sided_density(cells, station, lateral, band == k, reach)
     return out
 
 
@@ -176,12 +176,12 @@ def ground_levels(corridor: 'Corridor', returns: np.ndarray | None, top: float,
     near = _near_returns(corridor, returns, (top,))
     if near is None:
         return out
-    station, lateral, height, band, stations = near
+    station, lateral, height, band, _ = near
     cells, ground = _cell_places(corridor), band == 0
 
     def mean_height(sigma: float) -> np.ndarray:
-        weight = _sided_density(cells, station, lateral, ground, reach, stations, sigma=sigma)
-        total = _sided_density(cells, station, lateral, ground, reach, stations, height, sigma=sigma)
+        weight = _sided_density(cells, station, lateral, ground, reach, sigma=sigma)
+        total = _sided_density(cells, station, lateral, ground, reach, height, sigma=sigma)
         return np.where(weight >= GROUND_WEIGHT, total / np.maximum(weight, 1e-12), np.nan)
 
     out = mean_height(_SIGMA)
@@ -219,7 +219,7 @@ def _cell_places(corridor: 'Corridor') -> tuple[np.ndarray, np.ndarray]:
 
 
 def _sided_density(cells: tuple[np.ndarray, np.ndarray], station: np.ndarray, lateral: np.ndarray,
-                   chosen: np.ndarray, reach: int, stations: int, values: np.ndarray | None = None,
+                   chosen: np.ndarray, reach: int, values: np.ndarray | None = None,
                    sigma: float = _SIGMA) -> np.ndarray:
     """(G,) :func:`_density` of the ``chosen`` returns at every cell (``cells``: :func:`_cell_places`), each cell
     hearing only the returns on its own side of the path (times their ``values`` when given); 0 where none."""
@@ -230,7 +230,7 @@ def _sided_density(cells: tuple[np.ndarray, np.ndarray], station: np.ndarray, la
         sel = chosen & ((lateral > 0) == left)
         if mine.any() and sel.any():
             out[mine] = _density(cell_station[mine], np.abs(cell_lateral[mine]), station[sel], np.abs(lateral[sel]),
-                                 reach, stations, None if values is None else values[sel], sigma)
+                                 reach, None if values is None else values[sel], sigma)
     return out
 
 
@@ -245,7 +245,7 @@ def _window_extreme(station: np.ndarray, values: np.ndarray, stations: int, size
 
 
 def _density(rows: np.ndarray, dist: np.ndarray, station: np.ndarray, lateral: np.ndarray, reach: int,
-             stations: int, values: np.ndarray | None = None, sigma: float = _SIGMA) -> np.ndarray:
+             values: np.ndarray | None = None, sigma: float = _SIGMA) -> np.ndarray:
     """(C,) sum over the returns within ``reach`` stations of a cell of a Gaussian (peak 1, ``sigma`` metres) in the
     difference of their distances from the path (times each return's ``values`` when given), on a grid of distances
     a sixth of ``sigma`` wide (its cost does not grow with the number of returns: a full-rate LiDAR gives thousands
@@ -254,12 +254,18 @@ def _density(rows: np.ndarray, dist: np.ndarray, station: np.ndarray, lateral: n
         return np.zeros(len(rows))
     bin_m = sigma / _BINS_PER_SIGMA
     size = int(np.ceil(max(float(dist.max()), float(lateral.max())) / bin_m + 4 * _BINS_PER_SIGMA)) + 2
-    hist = np.zeros((stations, size))
-    np.add.at(hist, (station, np.minimum(np.round(lateral / bin_m).astype(np.int64), size - 1)),
+    # both sums are linear, so the lateral one runs first, on the stations that hold a return only, and the one
+    # along the path is read at each cell from running sums over those stations
+    held, row_of = np.unique(station, return_inverse=True)
+    hist = np.zeros((len(held), size))
+    np.add.at(hist, (row_of, np.minimum(np.round(lateral / bin_m).astype(np.int64), size - 1)),
               1.0 if values is None else values)
-    window = 2 * reach + 1
-    hist = uniform_filter1d(hist, window, axis=0, mode='constant', cval=0.0) * window
     # the filter's kernel sums to 1; a sum of unit-height Gaussians is sigma * sqrt(2 pi) times that
     hist = gaussian_filter1d(hist, float(_BINS_PER_SIGMA), axis=1, mode='constant', cval=0.0,
-                             truncate=4.0) * _BINS_PER_SIGMA * np.sqrt(2 * np.pi)
-    return hist[rows, np.minimum(np.round(dist / bin_m).astype(np.int64), size - 1)]
+                             truncate=4.0) * (_BINS_PER_SIGMA * np.sqrt(2 * np.pi))
+    running = np.zeros((len(held) + 1, size))
+    np.cumsum(hist, axis=0, out=running[1:])
+    first = np.searchsorted(held, rows - reach, side='left')
+    last = np.searchsorted(held, rows + reach, side='right')
+    col = np.minimum(np.round(dist / bin_m).astype(np.int64), size - 1)
+    return running[last, col] - running[first, col]
