@@ -224,6 +224,22 @@ train:
 # The network did not use the heights it was told: its band shares stayed the training streets'
 # (benchmarks/model/prior_calibration.py on drive 0011, 2 m and more from the path: 3-10 m 0.24-0.37 of a cell's
 # points predicted, 0.41-0.54 true).
+# Where the heights go wrong (every 2nd validation block, Mode 3, draw 0, the shipped model; share of all points per
+# height band above the road, ground truth in brackets): 1-2 m 11.5 (5.9) against 0.5-1 m 1.9 (3.9) and 2-2.9 m 3.7
+# (4.6); 4-6 m 20.7 (13.8) against 3.1-4 m 3.1 (5.8) and 7-9.9 m 3.9 (10.4); 9.9-10.1 m 2.1 (0.4). Within each band
+# the points gather about its middle (and pile on the edge at 10 m, where the clip holds those the network would
+# send across). DDPM-1000 does the same (every 8th block, Mode 1: 4-6 m 16.0 against 13.6 true, 7-9.9 m 5.3
+# against 10.1), and the training streets have no such peak (3.1-4 / 4-5 / 5-6 / 7-8 m: 5.5 / 5.6 / 4.6 / 2.8 %): it
+# is the network's, not the sampler's or the data's. Tried and not kept (not in the code): finer bands, this recipe
+# retrained with model.height_bands [0.5, 1.5, 3, 6, 10] (586 s) and [0.5, 1.5, 3, 4.5, 6, 8, 10, 14] (579 s); each
+# band then gathers about its own middle, at a smaller scale. Same split and draws 0 1 2:
+#                 CD [m]  IoU 6/2 [%]    road at path   > 3 m   height W1  lateral W1  towers  Mode 1 CD, IoU 6/2
+#   shipped (4)   1.67    46.04 / 30.96  56.49 (55.52)  43.73   0.95       2.23        0.80    2.74, 35.49 / 23.09
+#   6 bands       1.67    45.92 / 30.86  56.40          43.23   0.91       2.16        0.78    2.68, 35.44 / 23.76
+#   9 bands       1.68    44.20 / 30.37  57.28          43.40   0.89       2.16        0.78    2.84, 33.47 / 22.24
+# 6 bands lowers height W1 in each held-out style and profile (by 0.02-0.04 m) at the same CD, but costs IoU 6 m on
+# hillside (-0.5), parkside and os1_64 (-0.2), and the share above 3 m moves away from its ground truth (Mode 1 too:
+# 42.96 against 44.24, 45.29 true): a trade, not a gain. The spread inside a band is what the network has to learn.
 # RESULT (issue 26): 2000 iterations over the training split in 350 s (1 thread, the other core busy), final loss
 # -3.83, noise MSE 0.149. On the whole validation split (71 blocks, 10.7 km, Mode 3 over sparse draws 0 1 2; means over
 # blocks; benchmarks/model/validate.py), against the checkpoint it replaces (1000 iterations on drive 0000 alone, no
@@ -317,3 +333,8 @@ distill:                    # the few-step students beside the checkpoint (make 
 # 1000 more such iterations at 5e-5 (30 min): 2.95 / 1.86, towers 2.28 / 0.93, a third of the gap to DDPM-1000 closed
 # in each mode (+2.8 / +1.6 % against +3.5 / +2.2 %). Longer polishing may close it; a student that keeps the spread
 # (a loss on the distribution of heights in each band rather than on each point) is the other way.
+# Tried and not kept (not in the code): the four rounds again with each student's height targets paired by rank with
+# its own estimates within each group and band (a set loss: the student is taught the teacher's heights, not which
+# point goes where; on the last step of each round, or on every step). The losses of the first two rounds came
+# within 0.3 % of the shipped run's (16 -> 8 at 300 iterations: 0.0842 / 0.0838 against 0.0842): the student already
+# keeps the teacher's order, so the spread it loses is not a pairing problem; stopped there.
