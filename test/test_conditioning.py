@@ -14,7 +14,7 @@ from gdm_ros.pipeline.imagine import imagine
 from gdm_ros.stage1.corridor import build_corridor
 from gdm_ros.stage1.grouping import NUM_GROUP_FEATURES, station_road_heights
 from gdm_ros.stage1.paths import resample_path
-from gdm_ros.stage2.conditioning import (MOST_PER_METRE, band_densities, field_channels, ground_levels,
+from gdm_ros.stage2.conditioning import (MOST_PER_METRE, _density, band_densities, field_channels, ground_levels,
                                          network_features, num_features, return_field)
 from gdm_ros.stage2.network import build_model
 from gdm_ros.training.checkpoints import load_checkpoint
@@ -132,6 +132,23 @@ def test_band_densities_count_each_bands_returns_at_a_cells_distance_on_its_side
     np.testing.assert_allclose(counts[_cell(corridor, 51, 12.0)], [0, 0, 0, 1], atol=1e-3)   # only the later one
     assert not counts[_cell(corridor, 53, 12.0)].any()     # out of reach of both
     assert not band_densities(corridor, None, EDGES).any()
+
+
+@pytest.mark.parametrize('sigma', [1.5, 10.0])
+def test_a_density_is_the_sum_of_each_returns_gaussian_within_reach_even_at_the_paths_ends(sigma):
+    rng = np.random.default_rng(4)
+    stations, reach, bin_m = 120, 20, sigma / 6     # distances on the sums' own grid: no rounding in the test
+    station, lateral = rng.integers(0, stations, 40), rng.integers(0, int(30 / bin_m), 40) * bin_m
+    values = rng.normal(0.0, 2.0, 40)
+    rows, dist = rng.integers(0, stations, 500), rng.integers(0, int(35 / bin_m), 500) * bin_m
+    rows[:4] = [0, 3, stations - 1, stations - 4]    # windows cut by the first and last station
+    within = np.abs(rows[:, None] - station[None, :]) <= reach
+    apart = (dist[:, None] - lateral[None, :]) / sigma
+    gauss = within * np.exp(-0.5 * apart ** 2) * (np.abs(apart) <= 4.0)    # the filter stops at 4 sigma
+    np.testing.assert_allclose(_density(rows, dist, station, lateral, reach, sigma=sigma), gauss.sum(1), atol=1e-3)
+    np.testing.assert_allclose(_density(rows, dist, station, lateral, reach, values, sigma=sigma), gauss @ values,
+                               atol=1e-3)
+    assert not _density(rows, dist, station[:0], lateral[:0], reach).any()
 
 
 def test_ground_levels_are_the_ground_returns_mean_height_at_a_cells_distance_on_its_side():
