@@ -240,6 +240,26 @@ train:
 # 6 bands lowers height W1 in each held-out style and profile (by 0.02-0.04 m) at the same CD, but costs IoU 6 m on
 # hillside (-0.5), parkside and os1_64 (-0.2), and the share above 3 m moves away from its ground truth (Mode 1 too:
 # 42.96 against 44.24, 45.29 true): a trade, not a gain. The spread inside a band is what the network has to learn.
+# train.iterations 4000, chosen and not yet shipped: the same recipe trained twice and three times as long (the
+# cosine decay over the whole run; gdm_train with this file and iterations 4000 / 6000, one thread: 1247 s / 1785 s
+# with the two runs sharing the cores, final loss -3.60 / -3.56), every 2nd validation block, draws 0 1 2 (ground
+# truth in brackets):
+#                 CD [m]  IoU 6/2 [%]    road at path   > 3 m   height W1  lateral W1  towers       Mode 1 CD, IoU 6/2
+#   2000          1.67    46.04 / 30.96  56.49 (55.52)  43.73   0.95       2.23        0.80 (0.71)  2.74, 35.49 / 23.09
+#   4000          1.67    46.59 / 31.32  59.42          43.92   0.88       2.19        0.62         2.72, 36.42 / 23.80
+#   6000          1.68    46.74 / 31.21  59.95          44.06   0.88       2.21        0.65         2.72, 36.90 / 24.09
+# 4000 is as good or better in CD, IoU 6 and 2 m and height W1 in each held-out style and profile (IoU 6 m +0.3 to
+# +1.0, height W1 -0.02 to -0.09 m), in lateral W1 in four of five (parkside +0.01 m), towers nearer or under their
+# ground truth in each. The road share at the path rises by 2-4 points in every style: nearer its ground truth on
+# wide_setback (68.7 against 65.2, 71.7) and kitti360 (66.5 / 63.1, 75.1), farther on hillside (49.1 / 46.8, 38.3),
+# parkside (56.3 / 53.6, 49.0) and os1_64 (55.9 / 53.2, 45.7): 8.0 points from it on average against 7.8. In Mode 1
+# lateral W1 is 0.13 m worse (5.45 against 5.32) and the road share 3.8 points higher (66.61 against 62.81). Longer
+# training spreads each band a little (4-6 m 18.0 % of the points against 20.7, true 13.8; 7-9.9 m 5.4 against 3.9,
+# true 10.4) and takes the hump at 0.25-0.5 m off the road (3.3 % against 5.6, true 3.3). 6000 buys no more.
+# (The recipe of 2026-12-16 got worse past 1000 iterations, RESULT below: it had no return field and one drive.)
+# Not shipped in the session that measured it: a new checkpoint needs its students distilled again (make distill,
+# 30-50 min) and make benchmark after them (40 min), which did not fit. Shipping it is setting iterations: 4000 here
+# and in gdm_ros/config.py (TrainConfig), make train, make distill, make benchmark.
 # RESULT (issue 26): 2000 iterations over the training split in 350 s (1 thread, the other core busy), final loss
 # -3.83, noise MSE 0.149. On the whole validation split (71 blocks, 10.7 km, Mode 3 over sparse draws 0 1 2; means over
 # blocks; benchmarks/model/validate.py), against the checkpoint it replaces (1000 iterations on drive 0000 alone, no
