@@ -259,7 +259,8 @@ train:
 # (The recipe of 2026-12-16 got worse past 1000 iterations, RESULT below: it had no return field and one drive.)
 # Not shipped in the session that measured it: a new checkpoint needs its students distilled again (make distill,
 # 30-50 min) and make benchmark after them (40 min), which did not fit. Shipping it is setting iterations: 4000 here
-# and in gdm_ros/config.py (TrainConfig), make train, make distill, make benchmark.
+# and in gdm_ros/config.py (TrainConfig), make train, make distill, make benchmark. make train's command on this file
+# with iterations 4000 gave the candidate's weights bit for bit (1279 s on one thread, the other core distilling).
 # RESULT (issue 26): 2000 iterations over the training split in 350 s (1 thread, the other core busy), final loss
 # -3.83, noise MSE 0.149. On the whole validation split (71 blocks, 10.7 km, Mode 3 over sparse draws 0 1 2; means over
 # blocks; benchmarks/model/validate.py), against the checkpoint it replaces (1000 iterations on drive 0000 alone, no
