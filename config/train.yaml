@@ -46,7 +46,7 @@ model:
   # serves every mode: without returns the field is zero, as on the Mode 1 crops it is trained on.
   return_reach: 20
 train:
-  iterations: 2000         # over 15.3 km of five drives; see RESULT below
+  iterations: 4000         # over 15.3 km of five drives; see RESULT below and 'train.iterations 4000'
   ema_decay: 0.999         # the file's weights are the moving average (the trained ones are in its resume state)
   batch_blocks: 4          # crops of one block each, each at its own timestep
   crop_length: 40          # stations (m of path) per crop
@@ -240,7 +240,7 @@ train:
 # 6 bands lowers height W1 in each held-out style and profile (by 0.02-0.04 m) at the same CD, but costs IoU 6 m on
 # hillside (-0.5), parkside and os1_64 (-0.2), and the share above 3 m moves away from its ground truth (Mode 1 too:
 # 42.96 against 44.24, 45.29 true): a trade, not a gain. The spread inside a band is what the network has to learn.
-# train.iterations 4000, chosen and not yet shipped: the same recipe trained twice and three times as long (the
+# train.iterations 4000, shipped: the same recipe trained twice and three times as long (the
 # cosine decay over the whole run; gdm_train with this file and iterations 4000 / 6000, one thread: 1247 s / 1785 s
 # with the two runs sharing the cores, final loss -3.60 / -3.56), every 2nd validation block, draws 0 1 2 (ground
 # truth in brackets):
@@ -257,10 +257,8 @@ train:
 # training spreads each band a little (4-6 m 18.0 % of the points against 20.7, true 13.8; 7-9.9 m 5.4 against 3.9,
 # true 10.4) and takes the hump at 0.25-0.5 m off the road (3.3 % against 5.6, true 3.3). 6000 buys no more.
 # (The recipe of 2026-12-16 got worse past 1000 iterations, RESULT below: it had no return field and one drive.)
-# Not shipped in the session that measured it: a new checkpoint needs its students distilled again (make distill,
-# 30-50 min) and make benchmark after them (40 min), which did not fit. Shipping it is setting iterations: 4000 here
-# and in gdm_ros/config.py (TrainConfig), make train, make distill, make benchmark. make train's command on this file
-# with iterations 4000 gave the candidate's weights bit for bit (1279 s on one thread, the other core distilling).
+# make train's command on this file gives the shipped weights bit for bit (1279 s on one thread, the other core
+# busy); make distill on them 3072 s. Every RESULT below is of the 2000-iteration recipe it replaced.
 # RESULT (issue 26): 2000 iterations over the training split in 350 s (1 thread, the other core busy), final loss
 # -3.83, noise MSE 0.149. On the whole validation split (71 blocks, 10.7 km, Mode 3 over sparse draws 0 1 2; means over
 # blocks; benchmarks/model/validate.py), against the checkpoint it replaces (1000 iterations on drive 0000 alone, no

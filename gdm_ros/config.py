@@ -152,7 +152,7 @@ class ModelConfig:
 class TrainConfig:
     """Training of the denoiser."""
 
-    iterations: int = _f(2000, lo=1, hi=10_000_000)
+    iterations: int = _f(4000, lo=1, hi=10_000_000)
     batch_blocks: int = _f(4, lo=1, hi=1024, doc='crops (each at its own timestep) per optimiser step')
     crop_length: int = _f(40, lo=1, hi=100_000, doc='stations (metres of path) per training crop')
     learning_rate: float = _f(2e-3, lo=1e-8, hi=10.0)
