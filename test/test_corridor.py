@@ -371,3 +371,41 @@ def test_cells_nearer_to_another_pass_beyond_the_narrowest_width_take_its_road_h
     inner = (c.centroids[:, 0] > 2.0) & (c.centroids[:, 0] < 98.0)
     assert np.all(np.abs(lateral[inner] - 12.0) > 2.5 - 1e-9)  # within width_min less half a cell of B: B's
     assert theirs.any() and lateral.max() == pytest.approx(20.0)  # past B the band goes on, on B's road
+
+
+def _grid_cells_one_by_one(station, lateral, fill, n_stations):
+    """The fill points' node rule written plainly: in order, each takes the nearest node within two nodes (ties
+    in the order of the 4 x 4 neighbourhood) held by no station ray and no earlier fill point, else the nearest."""
+    cell = np.stack([np.rint(station), np.rint(lateral)], axis=1).astype(np.int64)
+    taken = {tuple(c) for c in cell[~fill].tolist()}
+    for g in np.flatnonzero(fill):
+        nodes = [(int(np.floor(station[g])) + di, int(np.floor(lateral[g])) + dj)
+                 for di in range(-1, 3) for dj in range(-1, 3)]
+        nodes = [n for n in nodes if 0 <= n[0] < n_stations]
+        nodes.sort(key=lambda n: np.hypot(station[g] - n[0], lateral[g] - n[1]))  # stable: ties keep their order
+        choice = next((n for n in nodes if n not in taken), nodes[0])
+        taken.add(choice)
+        cell[g] = choice
+    return cell
+
+
+@pytest.mark.parametrize('crowd', [0.1, 0.5, 2.0, 8.0])
+def test_fill_points_take_the_nodes_the_sequential_rule_gives(crowd):
+    """_grid_cells settles its fill points all at once; crowded fill points (up to eight per node, so that some
+    find no free node and chains of them compete) must get exactly the nodes that taking them one by one gives."""
+    from gdm_ros.stage1.corridor import _grid_cells
+
+    rng = np.random.default_rng(int(crowd * 10))
+    stations, half = 30, 6
+    ray_i, ray_j = np.meshgrid(np.arange(stations), np.arange(-half, half + 1), indexing='ij')
+    rays = rng.random(ray_i.size) < 0.7  # the rest of the nodes lost their world cell: free for fill points
+    n_fill = int(crowd * ray_i.size)
+    station = np.concatenate([ray_i.ravel()[rays], rng.uniform(0.0, stations - 1, n_fill)])
+    lateral = np.concatenate([ray_j.ravel()[rays], np.round(rng.uniform(-half, half, n_fill) * 2) / 2])
+    fill = np.concatenate([np.zeros(rays.sum(), dtype=bool), np.ones(n_fill, dtype=bool)])
+    mix = rng.permutation(len(fill))  # station rays and fill points interleave in path order
+    station, lateral, fill = station[mix], lateral[mix], fill[mix]
+    expected = _grid_cells_one_by_one(station, lateral, fill, stations)
+    np.testing.assert_array_equal(_grid_cells(station, lateral, fill, stations), expected)
+    taken = np.unique(expected[fill], axis=0)
+    assert len(taken) < fill.sum() or crowd < 1  # crowded: some fill points share a node (the rule's last resort)

@@ -68,7 +68,7 @@ from gdm_ros.config import CorridorConfig
 from gdm_ros.stage1.driven_road import other_pass
 from gdm_ros.errors import PathError, PointCloudError
 from gdm_ros.stage1.paths import ResampledPath
-from gdm_ros.voxels import cell_keys
+from gdm_ros.voxels import cell_keys, cells_to_keys, in_sorted
 
 #: Mode 2: number of random Fourier features of the width process
 _MODE2_FEATURES = 64
@@ -302,12 +302,16 @@ def _grid_cells(station: np.ndarray, lateral: np.ndarray, fill: np.ndarray, n_st
     per node wherever possible (a grid model scatters groups onto it; a fill point usually exists because a
     station-ray centroid nearby lost its world cell, leaving its node free); only when none is free does it share
     the nearest node.
+
+    The rule is sequential (a fill point's choice depends on the earlier ones' choices) but its choices are the
+    one fixed point of "each takes its first candidate that no station ray and no earlier choice holds": iterated
+    from nothing taken, the first ``r`` fill points are right after round ``r``, and rounds stop when nothing
+    changes. Fill points compete only with their few neighbours, so a handful of rounds settle a whole chunk.
     """
     cell = np.stack([np.rint(station), np.rint(lateral)], axis=1).astype(np.int64)
     idx = np.flatnonzero(fill)
     if len(idx) == 0:
         return cell
-    taken = set(map(tuple, cell[~fill].tolist()))
     fs, fl = station[idx], lateral[idx]
     steps = np.arange(-1, 3)
     oi = (np.floor(fs)[:, None] + np.repeat(steps, 4)[None, :]).astype(np.int64)
@@ -315,17 +319,28 @@ def _grid_cells(station: np.ndarray, lateral: np.ndarray, fill: np.ndarray, n_st
     dist = np.hypot(fs[:, None] - oi, fl[:, None] - oj)
     dist[(oi < 0) | (oi > n_stations - 1)] = np.inf  # only stations of the path
     rank = np.argsort(dist, axis=1, kind='stable')
-    ok = np.isfinite(np.take_along_axis(dist, rank, 1)).tolist()
-    oi, oj = np.take_along_axis(oi, rank, 1).tolist(), np.take_along_axis(oj, rank, 1).tolist()
-    # Sequential by nature (each choice depends on the earlier ones); only fill points (about one in ten).
-    for k, g in enumerate(idx.tolist()):
-        choice = (oi[k][0], oj[k][0])
-        for c, valid in zip(zip(oi[k], oj[k]), ok[k]):
-            if valid and c not in taken:
-                choice = c
-                break
-        taken.add(choice)
-        cell[g] = choice
+    oi, oj = np.take_along_axis(oi, rank, 1), np.take_along_axis(oj, rank, 1)
+    key = cells_to_keys(np.stack([oi.ravel(), oj.ravel()], axis=1)).reshape(oi.shape)
+    free = np.isfinite(np.take_along_axis(dist, rank, 1)) & ~in_sorted(np.unique(cells_to_keys(cell[~fill])),
+                                                                        key.ravel()).reshape(key.shape)
+    order = np.arange(len(idx))
+    choice = np.full(len(idx), -1)  # column of each fill point's node; -1: none free (it shares column 0)
+    while True:
+        # a node is held by an earlier fill point when the first to choose it comes before this one
+        chosen = choice >= 0
+        held_keys, first = np.unique(key[order[chosen], choice[chosen]], return_index=True)
+        at = np.clip(np.searchsorted(held_keys, key), 0, max(len(held_keys) - 1, 0))
+        earlier = np.zeros(key.shape, dtype=bool)
+        if len(held_keys):
+            earlier = (held_keys[at] == key) & (order[chosen][first][at] < order[:, None])
+        open_ = free & ~earlier
+        new = np.where(open_.any(axis=1), np.argmax(open_, axis=1), -1)
+        if np.array_equal(new, choice):
+            break
+        choice = new
+    pick = np.maximum(choice, 0)
+    cell[idx, 0] = oi[order, pick]
+    cell[idx, 1] = oj[order, pick]
     return cell
 
 
