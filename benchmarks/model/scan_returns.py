@@ -1,12 +1,13 @@
 """Mode 3 given returns drawn from the LiDAR scans instead of the ground-truth map.
 
 The benchmark, validation and training draw a block's sparse returns uniformly from its ground-truth map (the
-paper's sparse mode). A robot's sparse topic carries scan returns: most of them on the ground near the vehicle,
-and none higher than the beams reach. This runs Mode 3 on the first blocks of each given drive with no returns
-(as Mode 1), with 50 returns per 150 m drawn from the map (``Sequence.sparse``) and with as many drawn from the
-drive's scans as ``kitti360_to_bag --scans`` draws them (:func:`gdm_ros.ros.bags.kitti360_to_bag.sample_sparse`),
-and prints the returns' own share 3 m or more above the road beside the map's scores and the ground truth's. A
-diagnosis: nothing is chosen on it.
+paper's sparse mode). A bag made by ``kitti360_to_bag --scans`` draws them from the drive's scans
+(:func:`gdm_ros.ros.bags.kitti360_to_bag.sample_sparse`): by default uniformly over the block's map of returns
+(one per 0.25 m voxel), or with ``--sparse-draw returns`` uniformly over the returns themselves, most of them on
+the ground near the vehicle and none higher than the beams reach. This runs Mode 3 on the first blocks of each
+given drive with no returns (as Mode 1), with 50 returns per 150 m drawn from the ground-truth map
+(``Sequence.sparse``) and with as many drawn by the converter both ways, and prints the returns' own share 3 m or
+more above the road beside the map's scores and the ground truth's. A diagnosis: nothing is chosen on it.
 
 Run (after ``make data``; validation drives by default)::
 
@@ -27,18 +28,20 @@ from gdm_ros.evaluation.sequences import load_sequence
 from gdm_ros.stage1.paths import arc_length
 from gdm_ros.metrics import evaluate, height_above_road
 from gdm_ros.pipeline.imagine import imagine
-from gdm_ros.ros.bags.kitti360_to_bag import ConvertOptions, sample_sparse
+from gdm_ros.ros.bags.kitti360_to_bag import SPARSE_DRAWS, ConvertOptions, sample_sparse
 from gdm_ros.training.checkpoints import load_checkpoint
 
 COLUMNS = ('cd', 'iou_6', 'iou_2', 'road_share', 'above_3m', 'height_w1', 'lateral_w1', 'towers_share')
 
 
-def scan_draw(root: Path, drive: int, length: float, per_block: int, seed: int) -> np.ndarray:
+def scan_draw(root: Path, drive: int, length: float, per_block: int, seed: int, draw: str) -> np.ndarray:
     """``per_block`` scan returns per 150 m of the drive's first ``length`` metres, as the bag converter draws them
-    (over the whole drive: its blocks are cut by arc length from the start, so the first ones are the same)."""
+    with ``--sparse-draw draw`` (over the whole drive: its blocks are cut by arc length from the start, so the
+    first ones are the same)."""
     source = load_pose_source(root, drive=str(drive))
     s = dict(zip(source.frames.tolist(), arc_length(source.poses[:, :3, 3]).tolist()))
-    drawn = sample_sparse(source.drive, source, ConvertOptions(sparse_per_block=per_block), np.random.default_rng(seed))
+    options = ConvertOptions(sparse_per_block=per_block, sparse_draw=draw)
+    drawn = sample_sparse(source.drive, source, options, np.random.default_rng(seed))
     kept = [points for frame, points in drawn if s[frame] < length]  # blocks are cut by arc length from the start
     return np.concatenate(kept) if kept else np.zeros((0, 3))
 
@@ -64,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f'| {seq.drive} | ground truth | | | | | {100 * truth["road_share"]:.1f} | '
               f'{100 * truth["above_3m"]:.1f} | | | {100 * truth["towers_share"]:.1f} |')
         draws = {'none': np.zeros((0, 3)), 'map': seq.sparse(args.sparse_per_block, 0),
-                 'scans': scan_draw(args.root, drive, 150.0 * args.blocks, args.sparse_per_block, 0)}
+                 **{f'scans, over the {draw}': scan_draw(args.root, drive, 150.0 * args.blocks, args.sparse_per_block,
+                                                         0, draw) for draw in SPARSE_DRAWS}}
         for name, sparse in draws.items():
             made = imagine(seq.positions, sparse, cfg, loaded.model)
             points = made.points[seq.scored(made.points)]
