@@ -7,20 +7,20 @@ rosbag2_bagfile_information:
     gdm_ros.frame_id: map
     gdm_ros.ground_offset: '2.2029774176'
     gdm_ros.ground_offset_source: gdm_world.yaml
-    gdm_ros.source: 'KITTI-360 /tmp/gdm_demo_h2190ht8/root drive 2013_05_28_drive_0042_sync,
+    gdm_ros.source: 'KITTI-360 /tmp/gdm_demo_y5in_xrn/root drive 2013_05_28_drive_0042_sync,
       poses.txt (T_world_imu), stamps: timestamps.txt'
-    gdm_ros.sparse: 50 points per 150 m drawn over the map (0.25 m voxels), seed
+    gdm_ros.sparse: 50 points per 150 m drawn over the map (0.5 m voxels), seed 
       0, range 3-80 m, lateral <= 40 m
   duration:
     nanoseconds: 65800000000
   files:
   - duration:
       nanoseconds: 65800000000
-    message_count: 1394
+    message_count: 1389
     path: bag.mcap
     starting_time:
       nanoseconds_since_epoch: 1369728000000000000
-  message_count: 1394
+  message_count: 1389
   relative_file_paths:
   - bag.mcap
   ros_distro: rosbags
@@ -74,7 +74,7 @@ rosbag2_bagfile_information:
       type: nav_msgs/msg/Odometry
       type_description_hash: 
         RIHS01_3cc97dc7fb7502f8714462c526d369e35b603cfc34d946e3f2eda2766dfec6e0
-  - message_count: 111
+  - message_count: 106
     topic_metadata:
       name: /sparse_points
       offered_qos_profiles:

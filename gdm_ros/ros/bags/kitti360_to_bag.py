@@ -72,7 +72,8 @@ class ConvertOptions:
     scans: bool = False
     sparse_per_block: int = 50
     sparse_draw: str = 'map'
-    sparse_voxel: float = 0.25
+    #: chosen on validation drives (benchmarks/model/scan_returns.py): 0.25 m voxels leave the near ground too heavy
+    sparse_voxel: float = 0.5
     block_length: float = 150.0
     min_range: float = 3.0
     max_range: float = 80.0
@@ -379,8 +380,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--sparse-draw', default='map', choices=SPARSE_DRAWS,
                    help="what the sparse points are drawn uniformly over: 'map' (the block's returns, one per "
                         "--sparse-voxel voxel: the paper's draw) or 'returns' (every return: mostly nearby ground)")
-    p.add_argument('--sparse-voxel', type=float, default=0.25,
-                   help="voxel of the block's map for --sparse-draw map [m] (default 0.25; 0: every return)")
+    p.add_argument('--sparse-voxel', type=float, default=0.5,
+                   help="voxel of the block's map for --sparse-draw map [m] (default 0.5; 0: every return)")
     p.add_argument('--block-length', type=float, default=150.0, help='block length [m] (default 150)')
     p.add_argument('--min-range', type=float, default=3.0, help='sparse returns: min sensor range [m] (3)')
     p.add_argument('--max-range', type=float, default=80.0, help='sparse returns: max sensor range [m] (80)')
