@@ -336,9 +336,10 @@ def _hairpin(radius=8.0):
 
 
 @pytest.mark.parametrize('case', ['hairpin', 'loop', 'parallel', 'crossing', 'alone'])
-def test_looking_at_the_outermost_candidate_of_each_half_ray_first_changes_no_centroid(case, monkeypatch):
-    """other_pass skips the half-rays whose outermost candidate belongs to its own station; the corridor must be
-    exactly the one of looking at every candidate, wherever the drive comes back."""
+def test_the_half_ray_shortcuts_change_no_centroid(case, monkeypatch):
+    """other_pass skips the half-rays whose outermost candidate belongs to its own station and bisects the others
+    for their first candidate nearer to another pass; the corridor must be exactly the one of looking at every
+    candidate, wherever the drive comes back."""
     import gdm_ros.stage1.corridor as corridor_module
     from gdm_ros.stage1.driven_road import other_pass
 

@@ -104,8 +104,9 @@ def other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.
     Along one side of a ray (a straight line out of its origin) the test can only turn true once, outwards: the
     distance to the road changes by at most a metre a metre, the own distance grows by exactly one, so
     ``road distance - own distance`` never grows. Where the outermost candidate of a half-ray is not nearer to
-    another pass, no candidate on it is, and only the half-rays whose outermost one is are looked at whole: on a
-    drive that does not come back, one query a half-ray instead of one a candidate (stage 1's largest cost).
+    another pass, no candidate on it is: on a drive that does not come back, one query a half-ray instead of one a
+    candidate (stage 1's largest cost). On the half-rays whose outermost one is, bisection finds the first that is
+    nearer, and only the candidates from there outwards are looked at (they need their road point).
 
     Args:
         xy: (C, 2) candidate positions; ``lateral``: (C,) their distance from their own station [m].
@@ -124,11 +125,13 @@ def other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.
     look = np.arange(len(xy))
     if half_ray is not None:
         half = np.asarray(half_ray, dtype=np.int64)
-        order = np.lexsort((lateral, half))
+        order = np.lexsort((lateral, half))  # each half-ray's candidates together, from its origin outwards
         ends = np.concatenate([np.flatnonzero(np.diff(half[order])), [len(order) - 1]])
-        outer = order[ends]
-        reached, _, _, _ = nearer_road(tree, road, xy[outer], lateral[outer], reach, beyond)
-        look = np.flatnonzero(np.isin(half, half[outer[reached]]))
+        starts = np.concatenate([[0], ends[:-1] + 1])
+        reached = _nearer(tree, xy[order[ends]], lateral[order[ends]])
+        first = _first_nearer(tree, xy, lateral, order, starts[reached], ends[reached])
+        count = ends[reached] - first + 1
+        look = order[np.repeat(first - np.cumsum(count) + count, count) + np.arange(int(count.sum()))]
     heights, leave = np.array(own_z, dtype=np.float64), np.zeros(len(xy), dtype=bool)
     if len(look):
         nearer, left, road_z, index = nearer_road(tree, road, xy[look], lateral[look], reach, beyond)
@@ -137,6 +140,31 @@ def other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.
             left &= np.asarray(takes, dtype=bool)[np.minimum(index, len(road) - 1)]
         leave[look] = left
     return heights, leave
+
+
+def _first_nearer(tree: cKDTree, xy: np.ndarray, lateral: np.ndarray, order: np.ndarray, starts: np.ndarray,
+                  ends: np.ndarray) -> np.ndarray:
+    """Each half-ray's first position in ``order`` that is nearer to another pass, by bisection.
+
+    Half-ray ``i`` holds ``order[starts[i]:ends[i] + 1]``, inwards to outwards, and its outermost candidate is nearer
+    to another pass; the test turns true once along it (:func:`other_pass`), so a round of one query a half-ray
+    halves every half-ray's unknown stretch.
+    """
+    lo, hi = starts - 1, ends.copy()  # lo: the last known not nearer (or before the start); hi: the first known nearer
+    while True:
+        open_ = np.flatnonzero(hi - lo > 1)
+        if not len(open_):
+            return hi
+        mid = (lo[open_] + hi[open_]) // 2
+        nearer = _nearer(tree, xy[order[mid]], lateral[order[mid]])
+        hi[open_[nearer]] = mid[nearer]
+        lo[open_[~nearer]] = mid[~nearer]
+
+
+def _nearer(tree: cKDTree, xy: np.ndarray, own: np.ndarray) -> np.ndarray:
+    """(K,) bool: :func:`nearer_road`'s first answer alone (no road point looked up)."""
+    distance, _ = tree.query(xy[:, :2], k=1, distance_upper_bound=float(np.max(own)))
+    return distance < own - NEARER_BY
 
 
 def nearer_road(tree: cKDTree, road: np.ndarray, xy: np.ndarray, own: np.ndarray, reach: float,
