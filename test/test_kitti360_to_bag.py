@@ -272,48 +272,6 @@ def test_broken_scan_leaves_no_bag(kitti_root, tmp_path, capsys):
     assert sorted(os.listdir(tmp_path)) == ['kitti360']
 
 
-def _ground_and_wall(seed: int):
-    """Two scans: 200 ground voxels (0.25 m) hit 100 times each and a wall seen once per voxel, half of it new in
-    the second scan, which re-observes the first's voxels with other returns."""
-    rng = np.random.default_rng(seed)
-    cells = np.stack(np.meshgrid(np.arange(20), np.arange(10), indexing='ij'), -1).reshape(-1, 2) * 0.25
-    ground = np.repeat(np.column_stack([cells, np.zeros(len(cells))]), 100, axis=0)
-    wall = np.column_stack([np.full(200, 10.0), np.arange(200) * 0.25, np.ones(200)])
-    scans = []
-    for frame, wall_part in ((3, wall[:100]), (4, wall)):
-        pts = np.concatenate([ground, wall_part])
-        scans.append((frame, pts + rng.uniform(0.01, 0.2, pts.shape)))  # inside each voxel
-    return scans
-
-
-def test_map_draw_weighs_space_and_returns_draw_weighs_returns(monkeypatch):
-    from gdm_ros.ros.bags import kitti360_to_bag as k2b
-
-    on_wall = {}
-    for draw in ('map', 'returns'):
-        rng = np.random.default_rng(1)
-        fn = (lambda s, r: k2b.draw_over_voxels(s, 100, 0.25, r)) if draw == 'map' else \
-            (lambda s, r: k2b.draw_over_returns(s, 100, r))
-        pts, frames = fn(iter(_ground_and_wall(0)), rng)
-        assert len(pts) == 100 and set(frames) <= {3, 4}
-        on_wall[draw] = np.mean(pts[:, 0] > 5.0)
-    assert 0.35 < on_wall['map'] < 0.65  # 200 wall voxels of 400
-    assert on_wall['returns'] < 0.05  # 300 wall returns of 40,300
-
-    # More asked than held: every voxel once, with the point and frame of the first scan that saw it, also when
-    # the held voxels are merged scan by scan (a long stop's bound on memory).
-    scans = _ground_and_wall(0)
-    for merge_rows in (k2b._MERGE_ROWS, 50):
-        monkeypatch.setattr(k2b, '_MERGE_ROWS', merge_rows)
-        pts, frames = k2b.draw_over_voxels(iter(scans), 1000, 0.25, np.random.default_rng(2))
-        assert len(pts) == 400
-        first_seen = {tuple(np.floor(p / 0.25).astype(int)): (f, p) for f, s in reversed(scans) for p in s[::-1]}
-        for p, f in zip(pts, frames):
-            want_frame, want_point = first_seen[tuple(np.floor(p / 0.25).astype(int))]
-            assert f == want_frame
-            np.testing.assert_array_equal(p, want_point)
-
-
 def test_bad_sparse_draw_options_are_refused(kitti_root, tmp_path, capsys):
     out = tmp_path / 'bag'
     assert main([str(kitti_root), '--drive', '3', '--scans', '--sparse-voxel', '-1', '-o', str(out)]) == 2

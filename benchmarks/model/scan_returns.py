@@ -2,7 +2,7 @@
 
 The benchmark, validation and training draw a block's sparse returns uniformly from its ground-truth map (the
 paper's sparse mode). A bag made by ``kitti360_to_bag --scans`` draws them from the drive's scans
-(:func:`gdm_ros.ros.bags.kitti360_to_bag.sample_sparse`): by default uniformly over the block's map of returns
+(:func:`gdm_ros.datasets.scan_draws.sample_sparse`): by default uniformly over the block's map of returns
 (one per 0.5 m voxel), or with ``--sparse-draw returns`` uniformly over the returns themselves, most of them on
 the ground near the vehicle and none higher than the beams reach. This runs Mode 3 on the first blocks of each
 given drive with no returns (as Mode 1), with 50 returns per 150 m drawn from the ground-truth map
@@ -22,13 +22,13 @@ from pathlib import Path
 import numpy as np
 
 from gdm_ros.config import SamplingConfig
-from gdm_ros.datasets.pose_files import load_pose_source
+from gdm_ros.datasets.kitti360 import Kitti360Drive
+from gdm_ros.datasets.scan_draws import ScanDraw, sample_sparse
 from gdm_ros.evaluation.runs import RunSpec, run_config, score_plausibility
 from gdm_ros.evaluation.sequences import load_sequence
 from gdm_ros.stage1.paths import arc_length
 from gdm_ros.metrics import evaluate, height_above_road
 from gdm_ros.pipeline.imagine import imagine
-from gdm_ros.ros.bags.kitti360_to_bag import ConvertOptions, sample_sparse
 from gdm_ros.training.checkpoints import load_checkpoint
 
 COLUMNS = ('cd', 'iou_6', 'iou_2', 'road_share', 'above_3m', 'height_w1', 'lateral_w1', 'towers_share')
@@ -39,10 +39,10 @@ def scan_draw(root: Path, drive: int, length: float, per_block: int, seed: int, 
     """``per_block`` scan returns per 150 m of the drive's first ``length`` metres, as the bag converter draws them
     with ``--sparse-draw draw --sparse-voxel voxel`` (over the whole drive: its blocks are cut by arc length from
     the start, so the first ones are the same)."""
-    source = load_pose_source(root, drive=str(drive))
-    s = dict(zip(source.frames.tolist(), arc_length(source.poses[:, :3, 3]).tolist()))
-    options = ConvertOptions(sparse_per_block=per_block, sparse_draw=draw, sparse_voxel=voxel)
-    drawn = sample_sparse(source.drive, source, options, np.random.default_rng(seed))
+    d = Kitti360Drive(root, drive)
+    s = dict(zip(d.poses.frames.tolist(), arc_length(d.poses.positions).tolist()))
+    options = ScanDraw(per_block=per_block, draw=draw, voxel=voxel)
+    drawn = sample_sparse(d, d.poses.frames, d.poses.poses, options, np.random.default_rng(seed))
     kept = [points for frame, points in drawn if s[frame] < length]  # blocks are cut by arc length from the start
     return np.concatenate(kept) if kept else np.zeros((0, 3))
 

@@ -2,11 +2,12 @@
 
 For every ``--checkpoint`` (default: the shipped one) it runs Modes 1 and 3 of GDM block by block on the drives of
 ``SPLITS['validation']`` (:mod:`gdm_ros.evaluation.styles`, as the benchmark's held-out section does), Mode 3 over
-several sparse draws, and prints per checkpoint one table per style and per profile and a last line of means over
-every block, with the ground truth's own values beside them. ``--every N`` keeps every N-th block of each drive
-(quicker, for a first cut); ``--variant`` applies ``[section.]key=value,...`` overrides as in tune_sampler.py.
-Runs are cached per checkpoint under ``--cache`` (default ``out/validate``), so adding a checkpoint reruns
-only that one.
+several sparse draws (from the ground-truth map, or with ``--sparse-from scans`` from the drive's own scans as
+a bag's sparse topic carries them), and prints per checkpoint one table per style and per profile and a last line
+of means over every block, with the ground truth's own values beside them. ``--every N`` keeps every N-th block of
+each drive (quicker, for a first cut); ``--variant`` applies ``[section.]key=value,...`` overrides as in
+tune_sampler.py. Runs are cached per checkpoint under ``--cache`` (default ``out/validate``), so adding a
+checkpoint reruns only that one.
 
 Run (after ``make data``)::
 
@@ -27,7 +28,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from model.tune_sampler import parse_variant  # noqa: E402
 
 from gdm_ros.config import section_from_dict  # noqa: E402
+from gdm_ros.datasets.scan_draws import ScanDraw  # noqa: E402
 from gdm_ros.evaluation import runs, styles  # noqa: E402
+from gdm_ros.evaluation.sequences import SPARSE_SOURCES  # noqa: E402
 from gdm_ros.training.checkpoints import default_checkpoint_path, load_checkpoint  # noqa: E402
 
 #: The figures of the last line: (key, label, scale).
@@ -61,11 +64,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument('--seeds', type=int, nargs='+', default=[0, 1, 2], help='Mode 3 sparse draws')
     ap.add_argument('--every', type=int, default=1, help='keep every N-th block of each drive')
     ap.add_argument('--sparse-per-block', type=int, default=50)
+    ap.add_argument('--sparse-from', default='map', choices=SPARSE_SOURCES,
+                    help="Mode 3's returns drawn from the ground-truth map (the paper's draw) or from the drive's "
+                         'scans as kitti360_to_bag --scans draws them (reads every scan once a run)')
     ap.add_argument('--cache', default='out/validate')
     ap.add_argument('--tables', action='store_true', help='also print the per-style and per-profile tables')
     args = ap.parse_args(argv)
 
-    blocks, missing = styles.load_held_out(args.root, args.blocks, args.split)
+    scans = ScanDraw(per_block=args.sparse_per_block) if args.sparse_from == 'scans' else None
+    blocks, missing = styles.load_held_out(args.root, args.blocks, args.split, scans, progress=True)
     if missing:
         print(f'drives without poses or block maps, left out: {", ".join(missing)}', file=sys.stderr)
     if not blocks:
@@ -93,8 +100,9 @@ def main(argv: list[str] | None = None) -> int:
 
         def run_one(seq, method, mode, seed, tag, config=config, cache=cache, loaded=loaded, digest=digest):
             bar.update(1)
-            spec = runs.RunSpec(seq, method, mode, config, args.sparse_per_block, seed)
-            return runs.run(spec, loaded.model, digest, cache / tag)
+            spec = runs.RunSpec(seq, method, mode, config, args.sparse_per_block, seed, args.sparse_from)
+            folder = tag if mode == 1 or args.sparse_from == 'map' else f'{tag}_{args.sparse_from}'
+            return runs.run(spec, loaded.model, digest, cache / folder)
 
         def truth(seq, config=config):
             bar.update(1)
@@ -102,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
 
         rows = styles.run_blocks(kept, ['gdm'], args.seeds, args.seeds[0], run_one, truth)
         bar.close()
-        name = f'{Path(ckpt).name} {digest[:8]} {label}'
+        name = f'{Path(ckpt).name} {digest[:8]} {label}' + ('' if args.sparse_from == 'map' else ' (scans)')
         if args.tables:
             print(styles.held_out_table(rows, 'style', 'Style'))
             print(styles.held_out_table(rows, 'profile', 'Profile'))

@@ -58,6 +58,7 @@ class RunSpec:
     config: GdmConfig
     sparse_per_block: int = 50
     sparse_seed: int = 0
+    sparse_source: str = 'map'
 
 
 def run_config(spec: RunSpec) -> GdmConfig:
@@ -80,13 +81,23 @@ def fingerprint(spec: RunSpec, checkpoint_digest: str, scores_version: int | Non
         'diffusion': ({**dataclasses.asdict(cfg.schedule), **dataclasses.asdict(cfg.sampling),
                        'vehicle': dataclasses.asdict(cfg.vehicle)} if spec.method.startswith('gdm') else None),
         'checkpoint': checkpoint_digest if spec.method.startswith('gdm') else None,
-        'sparse': [spec.sparse_per_block, spec.sparse_seed] if spec.mode == 3 else None,
+        'sparse': _sparse_identity(spec) if spec.mode == 3 else None,
         'gt': hashlib.sha256(gt.tobytes()).hexdigest(), 'path': hashlib.sha256(seq.positions.tobytes()).hexdigest(),
         'scored': None if seq.scored_path is None else [hashlib.sha256(seq.scored_path.tobytes()).hexdigest(),
                                                         seq.radius],
         'scores': [scores, dataclasses.asdict(cfg.vehicle)], 'generation': GENERATION_VERSION,
     }
     return hashlib.sha256(json.dumps(payload, sort_keys=True, default=list).encode()).hexdigest()[:16]
+
+
+def _sparse_identity(spec: RunSpec) -> list:
+    """The draw's count and seed, and for a draw from the scans a digest of what it draws from."""
+    if spec.sparse_source == 'map':  # the ground truth is in the fingerprint already
+        return [spec.sparse_per_block, spec.sparse_seed]
+    h = hashlib.sha256()
+    for points in spec.sequence.scan_points or []:
+        h.update(np.ascontiguousarray(points[:: max(1, len(points) // 4096)]).tobytes())
+    return [spec.sparse_per_block, spec.sparse_seed, spec.sparse_source, h.hexdigest()]
 
 
 def _with_student(spec: RunSpec, model: Any, checkpoint_digest: str) -> str:
@@ -108,7 +119,7 @@ def generate(spec: RunSpec, model: Any) -> ImaginedMap:
     """Generate the map of one run (no caching, no scoring)."""
     cfg = run_config(spec)
     seq = spec.sequence
-    sparse = seq.sparse(spec.sparse_per_block, spec.sparse_seed) if spec.mode == 3 else None
+    sparse = seq.sparse(spec.sparse_per_block, spec.sparse_seed, spec.sparse_source) if spec.mode == 3 else None
     if spec.method == 'extrusion':
         return extrude(seq.positions, sparse, cfg)
     return imagine(seq.positions, sparse, cfg, model if spec.method.startswith('gdm') else None)

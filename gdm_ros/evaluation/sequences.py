@@ -24,6 +24,8 @@ TEST_SEQUENCES = {'I': 1, 'II': 2, 'III': 3}
 #: The validation drives (``gdm_synth --sequence val val2``): sampler, stage and training settings are chosen on
 #: them, never on a test sequence.
 VALIDATION_SEQUENCES = {'val': 4, 'val2': 5}
+#: where Mode 3's sparse returns are drawn from (:meth:`Sequence.sparse`)
+SPARSE_SOURCES = ('map', 'scans')
 
 
 @dataclass(frozen=True)
@@ -37,6 +39,8 @@ class Sequence:
         ground_offset: height of the pose frame above the road [m].
         gt: (P, 3) float64 world ground-truth map (all block maps together).
         block_points: list of (50000, 3) float64 world ground truth of each block (for the sparse draw).
+        scan_points: None, or per block the map of the drive's own scans along it
+            (:func:`gdm_ros.datasets.scan_draws.stretch_maps`): what ``sparse(..., source='scans')`` draws from.
         radius: [m] how far the ground truth reaches from the path horizontally (the blocks' ``radius``).
         scored_path: (K, 3) world path within ``radius`` of which the map is scored, or None: all of it is. A
             stretch cut out of a drive (:meth:`head`, a held-out block of :mod:`gdm_ros.evaluation.styles`) is
@@ -53,6 +57,7 @@ class Sequence:
     block_points: list[np.ndarray]
     radius: float = 40.0
     scored_path: np.ndarray | None = None
+    scan_points: list[np.ndarray] | None = None
 
     def scored(self, points: np.ndarray) -> np.ndarray:
         """(N,) bool: which of the world ``points`` are scored (all without a ``scored_path``)."""
@@ -76,12 +81,25 @@ class Sequence:
         return Sequence(name=f'{self.name} (first {blocks * block_length:g} m)', drive=self.drive,
                         positions=self.positions[s <= end + self.radius], ground_offset=self.ground_offset,
                         gt=np.concatenate(parts), block_points=parts, radius=self.radius,
-                        scored_path=self.positions[s <= end])
+                        scored_path=self.positions[s <= end],
+                        scan_points=None if self.scan_points is None else self.scan_points[:blocks])
 
-    def sparse(self, per_block: int, seed: int) -> np.ndarray:
-        """``per_block`` ground-truth points of every block, drawn without replacement (seeded)."""
-        rng = np.random.default_rng([seed, 360])
-        picks = [b[rng.choice(len(b), size=min(per_block, len(b)), replace=False)] for b in self.block_points]
+    def sparse(self, per_block: int, seed: int, source: str = 'map') -> np.ndarray:
+        """``per_block`` points of every block, drawn uniformly without replacement (seeded).
+
+        ``source``: ``map``, the block's ground truth (the paper's draw); ``scans``, the map of the drive's own
+        scans along it (:attr:`scan_points`), as ``kitti360_to_bag --scans`` draws a bag's sparse points.
+
+        Raises:
+            GdmError: an unknown source, or ``scans`` for a sequence loaded without its scan maps.
+        """
+        if source not in SPARSE_SOURCES:
+            raise GdmError(f'sparse source must be one of {", ".join(SPARSE_SOURCES)}, got {source!r}')
+        if source == 'scans' and self.scan_points is None:
+            raise GdmError(f'{self.name}: loaded without the maps of its scans, so nothing to draw from them')
+        pools = self.block_points if source == 'map' else self.scan_points
+        rng = np.random.default_rng([seed, 360] if source == 'map' else [seed, 361])
+        picks = [b[rng.choice(len(b), size=min(per_block, len(b)), replace=False)] for b in pools or []]
         return np.concatenate(picks) if picks else np.zeros((0, 3))
 
 

@@ -21,6 +21,7 @@ import numpy as np
 
 from gdm_ros.datasets.blocks import block_radius, list_blocks, load_block
 from gdm_ros.datasets.kitti360 import Kitti360Drive, drive_name
+from gdm_ros.datasets.scan_draws import ScanDraw, stretch_maps
 from gdm_ros.datasets.synth.world import RECIPES, SPLITS
 from gdm_ros.evaluation.report import METHOD_LABELS
 from gdm_ros.evaluation.sequences import Sequence
@@ -89,12 +90,16 @@ def attribute_block(s_range: tuple[float, float], stretches: list[dict],
     return style, shares[style]
 
 
-def load_held_out(root: str | Path, blocks: str | Path, split: str) -> tuple[list[HeldOutBlock], list[str]]:
+def load_held_out(root: str | Path, blocks: str | Path, split: str, scans: ScanDraw | None = None,
+                  progress: bool = False) -> tuple[list[HeldOutBlock], list[str]]:
     """The blocks of the split's drives found in ``root`` and ``blocks``, and the split's drives not found
     (no entry in the root's ``gdm_world.yaml``, no poses or no block maps).
 
+    ``scans``: also give every block the map of the drive's own scans along it (``Sequence.scan_points``), which
+    reads every scan of the drive once.
+
     Raises:
-        DataFormatError: a pose, world or block file is malformed.
+        DataFormatError: a pose, world, block or scan file is malformed.
     """
     out: list[HeldOutBlock] = []
     missing: list[str] = []
@@ -116,20 +121,21 @@ def load_held_out(root: str | Path, blocks: str | Path, split: str) -> tuple[lis
         positions = drive.poses.positions
         s = arc_length(positions)
         radius = block_radius(folder)
-        for k, f in enumerate(files):
-            block = load_block(f)
+        loaded = [load_block(f) for f in files]
+        ranges = [(float(b.s_range[0]), float(b.s_range[1])) if b.s_range is not None else
+                  (float(k * 150.0), float((k + 1) * 150.0)) for k, b in enumerate(loaded)]
+        scan_maps = None if scans is None else \
+            stretch_maps(drive, drive.poses.frames, drive.poses.poses, ranges, scans, progress)
+        for k, (block, (s0, s1)) in enumerate(zip(loaded, ranges)):
             points = block.points_world()
-            if block.s_range is not None:
-                s0, s1 = (float(v) for v in block.s_range)
-            else:
-                s0, s1 = float(k * 150.0), float((k + 1) * 150.0)
             # the drive's path past both ends, so that the map there is made as inside the drive: the ground
             # truth reaches ``radius`` past the block's ends, which the block's own stations alone never map
             keep = (s >= s0 - radius - 1e-9) & (s <= s1 + radius + 1e-9)
             style, share = attribute_block((s0, s1), stretches, recipe.style_names()[0])
             sequence = Sequence(name=f'{seq} b{k:03d}', drive=name, positions=positions[keep],
                                 ground_offset=drive.ground_offset, gt=points, block_points=[points],
-                                radius=radius, scored_path=block.path)
+                                radius=radius, scored_path=block.path,
+                                scan_points=None if scan_maps is None else [scan_maps[k]])
             out.append(HeldOutBlock(split, sequence, seq, profile, style, share, (s0, s1)))
     return out, missing
 

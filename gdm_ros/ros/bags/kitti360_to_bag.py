@@ -35,29 +35,28 @@ import argparse
 import heapq
 import math
 import sys
-from collections.abc import Iterable, Iterator
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from gdm_ros.cli.common import console_main
-from gdm_ros.datasets.kitti360 import Kitti360Drive
-from gdm_ros.errors import BagError, DataFormatError
+from gdm_ros.datasets.scan_draws import SPARSE_DRAWS, ScanDraw, sample_sparse
+from gdm_ros.errors import BagError, ConfigError
 from gdm_ros.stage1.paths import arc_length
 from gdm_ros.ros.bags import bag_messages, bagio
 from gdm_ros.datasets.pose_files import FORMATS, PoseSource, load_pose_source
-from gdm_ros.voxels import point_voxel_keys
 
 PATH_TOPIC = '/path'
 ODOM_TOPIC = '/odom'
 SPARSE_TOPIC = '/sparse_points'
-#: what a block's sparse points are drawn uniformly over (:func:`sample_sparse`)
-SPARSE_DRAWS = ('map', 'returns')
 
+#: the option that sets each ScanDraw field
+_SPARSE_FLAGS = {'per_block': '--sparse-per-block', 'block_length': '--block-length', 'min_range': '--min-range',
+                 'max_lateral': '--max-lateral', 'draw': '--sparse-draw', 'voxel': '--sparse-voxel'}
 #: Estimated size of one PoseStamped inside a Path (CDR), for the bag size warning.
 _POSE_BYTES = 72
 _WARN_BYTES = 2 * 1024 ** 3
@@ -70,14 +69,7 @@ class ConvertOptions:
     rate: float = 10.0
     window: float | None = None
     scans: bool = False
-    sparse_per_block: int = 50
-    sparse_draw: str = 'map'
-    #: chosen on validation drives (benchmarks/model/scan_returns.py): 0.25 m voxels leave the near ground too heavy
-    sparse_voxel: float = 0.5
-    block_length: float = 150.0
-    min_range: float = 3.0
-    max_range: float = 80.0
-    max_lateral: float = 40.0
+    sparse: ScanDraw = ScanDraw()
     seed: int = 0
     frame_id: str = 'map'
     child_frame_id: str = 'base_link'
@@ -95,18 +87,10 @@ class ConvertOptions:
             raise BagError(f'--rate must be > 0 Hz, got {self.rate}')
         if self.window is not None and not (math.isfinite(self.window) and self.window > 0):
             raise BagError(f'--window must be > 0 m, got {self.window}')
-        if self.sparse_per_block < 1:
-            raise BagError(f'--sparse-per-block must be >= 1, got {self.sparse_per_block}')
-        if self.sparse_draw not in SPARSE_DRAWS:
-            raise BagError(f'--sparse-draw must be one of {", ".join(SPARSE_DRAWS)}, got {self.sparse_draw!r}')
-        if not (math.isfinite(self.sparse_voxel) and self.sparse_voxel >= 0):
-            raise BagError(f'--sparse-voxel must be >= 0 m, got {self.sparse_voxel}')
-        if not self.block_length > 0:
-            raise BagError(f'--block-length must be > 0 m, got {self.block_length}')
-        if not 0 <= self.min_range < self.max_range:
-            raise BagError(f'need 0 <= --min-range < --max-range, got {self.min_range}, {self.max_range}')
-        if not self.max_lateral > 0:
-            raise BagError(f'--max-lateral must be > 0 m, got {self.max_lateral}')
+        try:
+            self.sparse.check()
+        except ConfigError as exc:
+            raise BagError(f'{_SPARSE_FLAGS.get(exc.key, exc.key)}: {exc.reason}') from exc
         for name, value in (('--frame-id', self.frame_id), ('--child-frame-id', self.child_frame_id)):
             if not value or value.startswith('/') or ' ' in value:
                 raise BagError(f'{name} must be a non-empty frame name without "/" prefix or spaces, got {value!r}')
@@ -120,133 +104,6 @@ def describe_ground_offset(source: PoseSource) -> dict[str, str]:
     if source.ground_offset is not None:
         data[f'{bagio.CUSTOM_PREFIX}ground_offset'] = repr(float(source.ground_offset))
     return data
-
-
-# ----------------------------------------------------------------------------------------------------------
-# Sparse returns
-# ----------------------------------------------------------------------------------------------------------
-
-def sample_sparse(drive: Kitti360Drive, source: PoseSource, options: ConvertOptions,
-                  rng: np.random.Generator) -> list[tuple[int, np.ndarray]]:
-    """K points per block of path drawn uniformly from the block's map (or its returns), grouped by source frame.
-
-    A block is ``block_length`` metres of arc length along the poses; a scan belongs to the block of its pose.
-    Only returns that pass the range and lateral limits count. ``sparse_draw`` says what "uniformly" is over:
-
-    * ``map``: the block's map, i.e. its returns kept one per ``sparse_voxel`` voxel across the block's scans (the
-      first scan to see a voxel gives its point), so a wall 20 m away weighs what its area does, as the paper
-      samples its sparse points from the accumulated map and as the benchmark and the training draw them.
-    * ``returns``: the returns themselves; a spinning LiDAR's point density falls with range, so most of these
-      lie on the ground near the vehicle.
-
-    The last, partial block gets K scaled by its length (at least one point).
-
-    Returns:
-        (frame, (k, 3) float64 world points) for every frame that contributed, in frame order.
-
-    Raises:
-        DataFormatError: a scan file is missing or malformed.
-    """
-    frames = drive.frames_with_scans
-    if len(frames) == 0:
-        raise DataFormatError(drive.scan_dir, 'no scans (velodyne .bin files with a pose) for --scans')
-    s = arc_length(source.poses[:, :3, 3])
-    block_of_pose = np.floor(s / options.block_length).astype(np.int64)
-    rows = np.searchsorted(source.frames, frames)
-    scan_block = block_of_pose[rows]
-    total = float(s[-1])
-    chosen: list[tuple[int, np.ndarray]] = []
-    bar = tqdm(total=len(frames), desc='sparse points', unit='scan', disable=not options.progress)
-    for b in np.unique(scan_block):
-        length = min(options.block_length, total - b * options.block_length)
-        k = options.sparse_per_block if length >= options.block_length else \
-            max(1, round(options.sparse_per_block * length / options.block_length))
-        returns = _block_returns(drive, frames[scan_block == b], cKDTree(source.poses[block_of_pose == b, :2, 3]),
-                                 options, bar)
-        if options.sparse_draw == 'returns':
-            pts, pts_frames = draw_over_returns(returns, k, rng)
-        else:
-            pts, pts_frames = draw_over_voxels(returns, k, options.sparse_voxel, rng)
-        for frame in np.unique(pts_frames):
-            chosen.append((int(frame), pts[pts_frames == frame]))
-    bar.close()
-    chosen.sort(key=lambda item: item[0])
-    return chosen
-
-
-def _block_returns(drive: Kitti360Drive, frames: np.ndarray, path_tree: cKDTree, options: ConvertOptions,
-                   bar: tqdm) -> Iterator[tuple[int, np.ndarray]]:
-    """(frame, (n, 3) world returns) of each scan, within the range limits and ``max_lateral`` of the path."""
-    for frame in frames:
-        scan = drive.scan(int(frame))[:, :3].astype(np.float64)
-        rng_m = np.linalg.norm(scan, axis=1)
-        scan = scan[(rng_m >= options.min_range) & (rng_m <= options.max_range)]
-        T = drive.velo_to_world(int(frame))
-        world = scan @ T[:3, :3].T + T[:3, 3]
-        if len(world):
-            lateral, _ = path_tree.query(world[:, :2], distance_upper_bound=options.max_lateral)
-            world = world[np.isfinite(lateral)]
-        bar.update(1)
-        yield int(frame), world
-
-
-def draw_over_returns(returns: Iterable[tuple[int, np.ndarray]], k: int,
-                      rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """An exact uniform sample of ``k`` of all the returns (without replacement), one scan in memory at a time.
-
-    Each return gets a random key and the ``k`` smallest keys are kept.
-
-    Returns:
-        (m, 3) points and (m,) their frames, m = min(k, number of returns).
-    """
-    best_keys = np.empty(0)
-    best_pts = np.empty((0, 3))
-    best_frames = np.empty(0, dtype=np.int64)
-    for frame, world in returns:
-        best_keys = np.concatenate([best_keys, rng.random(len(world))])
-        best_pts = np.concatenate([best_pts, world])
-        best_frames = np.concatenate([best_frames, np.full(len(world), frame, dtype=np.int64)])
-        if len(best_keys) > k:
-            keep = np.argpartition(best_keys, k)[:k]
-            best_keys, best_pts, best_frames = best_keys[keep], best_pts[keep], best_frames[keep]
-    return best_pts, best_frames
-
-
-#: rows of pending per-scan voxels beyond which they are merged into the held ones (bounds a long stop's memory)
-_MERGE_ROWS = 2_000_000
-
-
-def draw_over_voxels(returns: Iterable[tuple[int, np.ndarray]], k: int, voxel: float,
-                     rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
-    """A uniform sample of ``k`` of the voxels the returns occupy (without replacement); ``voxel <= 0``: of the returns.
-
-    A voxel's point and frame are those of the first return (in the order given) that fell in it. Memory grows
-    with the voxels occupied, not with the scans: a vehicle standing still re-observes the same voxels.
-
-    Returns:
-        (m, 3) points and (m,) their frames, m = min(k, voxels occupied).
-    """
-    if voxel <= 0:
-        return draw_over_returns(returns, k, rng)
-    held = (np.empty(0, dtype=np.int64), np.empty((0, 3)), np.empty(0, dtype=np.int64))
-    pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-    rows = 0
-    for frame, world in returns:
-        keys, first = np.unique(point_voxel_keys(world, voxel), return_index=True)
-        pending.append((keys, world[first], np.full(len(keys), frame, dtype=np.int64)))
-        rows += len(keys)
-        if rows > _MERGE_ROWS:
-            held, pending, rows = _merge_voxels([held, *pending]), [], 0
-    keys, points, frames = _merge_voxels([held, *pending])
-    pick = np.sort(rng.choice(len(keys), size=min(k, len(keys)), replace=False))
-    return points[pick], frames[pick]
-
-
-def _merge_voxels(parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One (sorted keys, points, frames) of the parts, the earliest part's row kept where a key repeats."""
-    keys = np.concatenate([p[0] for p in parts])
-    unique, first = np.unique(keys, return_index=True)  # np.unique gives a repeated key's first row
-    return unique, np.concatenate([p[1] for p in parts])[first], np.concatenate([p[2] for p in parts])[first]
 
 
 # ----------------------------------------------------------------------------------------------------------
@@ -312,7 +169,8 @@ def convert(source: PoseSource, output: str | Path, options: ConvertOptions = Co
         print(f'warning: /path messages hold about {size / 1024 ** 3:.1f} GiB; consider --window, a lower --rate '
               'or --compress zstd', file=sys.stderr)
     # options.scans without a drive was refused above
-    sparse = sample_sparse(source.drive, source, options, np.random.default_rng(options.seed)) \
+    sparse = sample_sparse(source.drive, source.frames, source.poses, options.sparse,
+                           np.random.default_rng(options.seed), options.progress) \
         if options.scans and source.drive is not None else []
     poses_msgs = bag_messages.pose_stamped_msgs(positions, quats, stamps, options.frame_id)
     lin, ang = _twists(source.poses, stamps)
@@ -337,10 +195,11 @@ def convert(source: PoseSource, output: str | Path, options: ConvertOptions = Co
     custom[f'{bagio.CUSTOM_PREFIX}frame_id'] = options.frame_id
     custom[f'{bagio.CUSTOM_PREFIX}child_frame_id'] = options.child_frame_id
     if options.scans:
-        over = f'the map ({options.sparse_voxel:g} m voxels)' if options.sparse_draw == 'map' else 'the returns'
+        o = options.sparse
+        over = f'the map ({o.voxel:g} m voxels)' if o.draw == 'map' else 'the returns'
         custom[f'{bagio.CUSTOM_PREFIX}sparse'] = (
-            f'{options.sparse_per_block} points per {options.block_length:g} m drawn over {over}, seed {options.seed}, '
-            f'range {options.min_range:g}-{options.max_range:g} m, lateral <= {options.max_lateral:g} m')
+            f'{o.per_block} points per {o.block_length:g} m drawn over {over}, seed {options.seed}, '
+            f'range {o.min_range:g}-{o.max_range:g} m, lateral <= {o.max_lateral:g} m')
     with bagio.BagWriter(output, storage=options.storage, compression=options.compression,
                          custom_data=custom) as bag:
         bag.add_topic(PATH_TOPIC, 'nav_msgs/msg/Path')
@@ -409,10 +268,11 @@ def main(argv: list[str] | None = None) -> int:
     source = load_pose_source(args.input, args.format, args.drive, args.ground_offset, args.pose_hz,
                               args.start_time)
     options = ConvertOptions(
-        rate=args.rate, window=args.window, scans=args.scans, sparse_per_block=args.sparse_per_block,
-        sparse_draw=args.sparse_draw, sparse_voxel=args.sparse_voxel,
-        block_length=args.block_length, min_range=args.min_range, max_range=args.max_range,
-        max_lateral=args.max_lateral, seed=args.seed, frame_id=args.frame_id,
+        rate=args.rate, window=args.window, scans=args.scans,
+        sparse=ScanDraw(per_block=args.sparse_per_block, block_length=args.block_length, min_range=args.min_range,
+                        max_range=args.max_range, max_lateral=args.max_lateral, draw=args.sparse_draw,
+                        voxel=args.sparse_voxel),
+        seed=args.seed, frame_id=args.frame_id,
         child_frame_id=args.child_frame_id, storage=args.storage, compression=args.compress,
         progress=not args.no_progress)
     counts = convert(source, args.output, options)
