@@ -64,7 +64,7 @@ TRAIN_OUT ?= gdm_ros/resources/gdm_default.pt
 
 train: setup  ## reproduce the shipped checkpoint from the training split's blocks (needs `make data`; one thread: bitwise)
 	OMP_WAIT_POLICY=PASSIVE $(VENV)/bin/gdm_train --blocks $(TRAIN_BLOCKS) --config config/train.yaml \
-		--out $(TRAIN_OUT) --threads 1
+		--scans $(DATA)/kitti360_synth --out $(TRAIN_OUT) --threads 1
 
 distill: setup  ## the few-step students of the shipped checkpoint, beside it (needs `make data`; one thread: bitwise)
 	OMP_WAIT_POLICY=PASSIVE $(VENV)/bin/gdm_distill --checkpoint $(TRAIN_OUT) --blocks $(TRAIN_BLOCKS) \

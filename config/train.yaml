@@ -65,6 +65,15 @@ train:
   sparse_per_block: 50     # as the benchmark samples Mode 3 returns (50 per 150 m block)
   sparse_count_max: 4.0    # each draw takes 1 .. 200 returns: fewer or more than at inference degrade or help gracefully
   width_variants: 4
+  # Half the draws from the map of the block's own scans (as kitti360_to_bag draws a bag's returns; gdm_train
+  # --scans data/kitti360_synth), 4000 iterations in 1185 s, one thread, at 62c46cf: on the validation split
+  # (validate.py --every 2, three draws) worse with the ground-truth map's returns (Mode 3 CD 1.73 vs 1.67 m, IoU6
+  # 45.6 vs 46.6 %, height W1 1.00 vs 0.88 m, towers 0.78 vs 0.62 %) and with the converter's (--sparse-from scans:
+  # CD 1.75 vs 1.68 m, IoU6 45.2 vs 46.4 %, towers 0.84 vs 0.59 %; height W1 0.99 vs 1.09 m the one gain). On the
+  # kitti360 profile it raised the share above 3 m to 28.0 % (21.4; ground truth 29.5) in the wrong places: CD 1.85
+  # vs 1.72 m. The network cannot tell a scan's draw from the map's by what it is given, so it hedges; a field of
+  # where the beams could see would let it. Not shipped: 0.
+  scan_draw_fraction: 0.0
   mode1_fraction: 0.2
   max_seconds: 5000.0      # guard for the shared 2-core machine
   seed: 0

@@ -166,6 +166,10 @@ class TrainConfig:
                                  doc='each Mode 3 draw takes k returns, k uniform in 1 .. this x sparse_per_block '
                                      '(fewer or more returns than at inference); 1: always sparse_per_block')
     width_variants: int = _f(4, lo=1, hi=1000, doc='Mode 3 corridors (sparse draws) prepared per block')
+    scan_draw_fraction: float = _f(0.0, lo=0.0, hi=1.0,
+                                   doc="share of the Mode 3 draws taken from the map of the block's own scans (as "
+                                       'kitti360_to_bag draws a bag\'s returns; gdm_train --scans ROOT) instead of '
+                                       'from its ground truth')
     mode1_fraction: float = _f(0.2, lo=0.0, hi=1.0, doc='share of crops on the fixed Mode 1 corridor')
     max_seconds: float = _f(5000.0, lo=0.0, hi=1e9, doc='stop after this wall time [s]; 0: no limit')
     seed: int = _f(0, lo=0)

@@ -42,9 +42,10 @@ def test_the_stored_config_of_the_shipped_checkpoint_holds_every_recipe_key():
     recipe = GdmConfig().to_dict()
     # every key stored, so no default fills in for the recipe; node (ROS parameters, no part of the training run)
     # is left out: the file lacks the parameters added after it was trained, as it lacks the run-time sampler
-    # settings added after it (training never samples; generation takes them from today's defaults)
+    # settings added after it (training never samples; generation takes them from today's defaults), and
+    # train.scan_draw_fraction, whose default (0: no draw from the scans) is what the shipped run did
     added_after = {'sampling': {'band_pseudocount', 'ground_pseudocount', 'rate_pseudocount', 'ground_margin',
-                                'kind_reach', 'ground_spread'}}
+                                'kind_reach', 'ground_spread'}, 'train': {'scan_draw_fraction'}}
     for section in ('corridor', 'schedule', 'sampling', 'model', 'train', 'imagine', 'blocks', 'vehicle'):
         missing = added_after.get(section, set()) - set(stored[section])
         assert stored[section] == {k: v for k, v in recipe[section].items() if k not in missing}, section

@@ -92,3 +92,35 @@ def test_a_sequence_draws_from_its_scan_maps_as_the_converter_draws_from_its_blo
     keys = {fingerprint(RunSpec(seq, 'gdm', 3, config, 50, 0, source), 'ckpt') for source in ('map', 'scans')}
     assert len(keys) == 2
     assert fingerprint(RunSpec(seq, 'gdm', 3, config), 'ckpt') in keys  # the map draw's key as before
+
+
+def test_training_blocks_carry_the_map_of_their_drives_scans(tmp_path):
+    from test_kitti360_to_bag import DRIVE, make_kitti_root
+
+    from gdm_ros.cli.train import load_training_blocks
+    from gdm_ros.datasets.blocks import BlockMap, save_block
+    from gdm_ros.datasets.kitti360 import Kitti360Drive
+    from gdm_ros.errors import GdmError
+
+    root = make_kitti_root(tmp_path / 'kitti360')
+    drive = Kitti360Drive(root, DRIVE)
+    folder = tmp_path / 'blocks' / DRIVE  # a block folder is named after its drive, as gdm_blocks writes it
+    folder.mkdir(parents=True)
+    ranges = [(0.0, 150.0), (150.0, 195.0)]
+    for k, s_range in enumerate(ranges):
+        save_block(folder / f'block_{k:05d}.npz', BlockMap(
+            points=np.zeros((10, 3), np.float32), origin=np.zeros(3), path=drive.poses.positions,
+            frames=np.arange(5, dtype=np.int64), ground_offset=1.0, s_range=np.array(s_range)))
+    draw = scan_draws.ScanDraw()
+    blocks, recipe = load_training_blocks(folder, (root, draw))
+    want = scan_draws.stretch_maps(drive, drive.poses.frames, drive.poses.poses, ranges, draw)
+    for block, points in zip(blocks, want):
+        np.testing.assert_array_equal(block.scan_points, points)
+    assert recipe['scans']['root'] == str(root) and recipe['scans']['voxel'] == draw.voxel
+    assert all(b.scan_points is None for b in load_training_blocks(folder)[0])
+
+    save_block(folder / 'block_00002.npz', BlockMap(points=np.zeros((10, 3), np.float32), origin=np.zeros(3),
+                                                    path=drive.poses.positions, frames=np.arange(5, dtype=np.int64),
+                                                    ground_offset=1.0))
+    with pytest.raises(GdmError, match='without its s_range'):
+        load_training_blocks(folder, (root, draw))

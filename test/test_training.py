@@ -302,3 +302,31 @@ def test_gdm_train_takes_the_blocks_of_several_drives(tmp_path, capsys, one_thre
     capsys.readouterr()
     assert main(['--blocks', str(folders[0]), str(folders[0]), '--out', str(out), '--quiet']) == 2
     assert 'twice' in capsys.readouterr().err
+
+
+def test_a_share_of_the_mode3_draws_comes_from_the_blocks_scan_maps():
+    """train.scan_draw_fraction: 0 keeps the old random streams whatever the block carries; 1 takes every Mode 3
+    draw from the scan map (here a wall 2 m left that narrows the corridor), and a block without one keeps its
+    ground truth."""
+    plain = synth_block(3)
+    wall = np.column_stack([np.linspace(0, 30, 400), np.full(400, 2.0), np.linspace(0.5, 3.0, 400)])
+    scanned = dataclasses.replace(plain, scan_points=wall)
+
+    def widths(block, fraction):
+        data = TrainingData([block], tiny_config(scan_draw_fraction=fraction))
+        return [np.round(v.features, 6) for v in data.mode3[0]]
+
+    base = widths(plain, 0.0)
+    for got in (widths(scanned, 0.0), widths(plain, 1.0)):
+        assert len(got) == len(base) and all(np.array_equal(a, b) for a, b in zip(got, base))
+    moved = widths(scanned, 1.0)
+    assert not any(np.array_equal(a, b) for a, b in zip(moved, base))
+
+
+def test_gdm_train_reads_the_scans_only_for_a_scan_draw_fraction(tmp_path, capsys):
+    from gdm_ros.cli.train import main
+
+    cfg_file = tmp_path / 'train.yaml'
+    cfg_file.write_text('train: {scan_draw_fraction: 0.5}\n')
+    assert main(['--blocks', str(tmp_path), '--config', str(cfg_file), '--out', str(tmp_path / 'm.pt')]) == 2
+    assert 'pass --scans ROOT' in capsys.readouterr().err

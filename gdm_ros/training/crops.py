@@ -2,7 +2,8 @@
 
 Every block is split into the groups of its own stage-1 corridor (:mod:`gdm_ros.stage1.grouping`):
 ``train.width_variants`` Mode 3 corridors, each from a different seeded draw of ``train.sparse_per_block``
-returns of the block (as the benchmark samples them), plus one Mode 1 corridor. A training sample is a *crop* of
+returns of the block (as the benchmark samples them; ``train.scan_draw_fraction`` of them from the map of the
+block's own scans, as a bag's sparse topic carries them), plus one Mode 1 corridor. A training sample is a *crop* of
 ``train.crop_length`` stations of one corridor at one timestep: a batch of ``train.batch_blocks`` crops draws t
 uniformly in [0, T) per crop and standard normal noise per point, and noises the group-frame offsets with eq. 6
 (paper Sec. III-B). With ``model.height_bands`` a batch also carries every point's height band and the cell-prior
@@ -40,12 +41,15 @@ class BlockArrays:
         path: (K, 3) float64 world positions of the block's poses.
         ground_offset: height of the pose frame above the road [m].
         name: for logs and the data recipe.
+        scan_points: (S, 3) float64 world map of the block's own scans
+            (:func:`gdm_ros.datasets.scan_draws.stretch_maps`), or None: Mode 3 draws from ``points`` only.
     """
 
     points: np.ndarray
     path: np.ndarray
     ground_offset: float
     name: str = ''
+    scan_points: np.ndarray | None = None
 
 
 class TrainingData:
@@ -74,8 +78,9 @@ class TrainingData:
             priors = [self._prior(m1, block.points, corridor, None, features)]
             variants = []
             for _ in range(cfg.train.width_variants):
-                k = min(self._sparse_count(rng), len(block.points))
-                sparse = block.points[rng.choice(len(block.points), size=k, replace=False)]
+                count = self._sparse_count(rng)
+                pool = self._pool(block, rng)
+                sparse = pool[rng.choice(len(pool), size=min(count, len(pool)), replace=False)]
                 corridor = build_corridor(path, dataclasses.replace(ccfg, mode=3), sparse, rng)
                 features = network_features(corridor, sparse, cfg.model)
                 variants.append(self.groups(block.points, corridor, ccfg, features))
@@ -96,6 +101,14 @@ class TrainingData:
         if tc.sparse_count_max <= 1.0:
             return tc.sparse_per_block
         return int(rng.integers(1, int(round(tc.sparse_count_max * tc.sparse_per_block)) + 1))
+
+    def _pool(self, block: BlockArrays, rng: np.random.Generator) -> np.ndarray:
+        """What one Mode 3 draw picks its returns from: the block's scan map for ``train.scan_draw_fraction`` of
+        the draws (where the block has one), else its ground truth (no draw from ``rng`` when the fraction is 0)."""
+        fraction = self.cfg.train.scan_draw_fraction
+        if fraction > 0 and block.scan_points is not None and rng.random() < fraction:
+            return block.scan_points
+        return block.points
 
     def _prior(self, groups: TrainingGroups, points: np.ndarray, corridor, sparse: np.ndarray | None,
                features: np.ndarray) -> tuple[int, PriorCells] | None:
