@@ -21,8 +21,8 @@ Topics (frame ids ``--frame-id``/``--child-frame-id``, default ``map``/``base_li
   (``--sparse-per-block``, default 50) per 150 m block of path, drawn uniformly (seeded) from the block's map (its
   scan returns between ``--min-range`` and ``--max-range`` of the sensor and within ``--max-lateral`` of the
   block's path, one per ``--sparse-voxel`` voxel), as the paper's sparse mode samples the map; ``--sparse-draw
-  returns`` draws from the returns themselves instead (most on the ground near the vehicle). Each point is
-  published at the time of the scan it came from.
+  returns`` draws from the returns themselves instead (most on the ground near the vehicle); the draw is
+  :mod:`gdm_ros.datasets.scan_draws`. Each point is published at the time of the scan it came from.
 
 All topics are recorded with a reliable, volatile, keep-last-10 QoS (a best-effort ``sensor data`` subscriber
 matches it too). The pose frame's height above the road is stored in metadata.yaml ``custom_data`` as
