@@ -68,7 +68,7 @@ train: setup  ## reproduce the shipped checkpoint from the training split's bloc
 
 distill: setup  ## the few-step students of the shipped checkpoint, beside it (needs `make data`; one thread: bitwise)
 	OMP_WAIT_POLICY=PASSIVE $(VENV)/bin/gdm_distill --checkpoint $(TRAIN_OUT) --blocks $(TRAIN_BLOCKS) \
-		--config config/train.yaml --threads 1
+		--scans $(DATA)/kitti360_synth --config config/train.yaml --threads 1
 
 # The real KITTI odometry paths of the benchmark's last section: optional, skipped when the folder is absent.
 REAL ?= ../shared/data/real

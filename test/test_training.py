@@ -330,3 +330,11 @@ def test_gdm_train_reads_the_scans_only_for_a_scan_draw_fraction(tmp_path, capsy
     cfg_file.write_text('train: {scan_draw_fraction: 0.5}\n')
     assert main(['--blocks', str(tmp_path), '--config', str(cfg_file), '--out', str(tmp_path / 'm.pt')]) == 2
     assert 'pass --scans ROOT' in capsys.readouterr().err
+
+    # a teacher trained so is distilled on the same draws: gdm_distill asks for the scans too
+    from gdm_ros.cli.distill import main as distill_main
+    cfg = tiny_config(scan_draw_fraction=0.5)
+    teacher = tmp_path / 'teacher.pt'
+    save_checkpoint(teacher, build_model(cfg.model, cfg.schedule), cfg, {'iteration': 0})
+    assert distill_main(['--checkpoint', str(teacher), '--blocks', str(tmp_path), '--quiet']) == 2
+    assert 'pass --scans ROOT' in capsys.readouterr().err

@@ -31,6 +31,8 @@ def _parser() -> argparse.ArgumentParser:
                    help='folder(s) of block_%%05d.npz maps, one per drive (the teacher\'s training split)')
     p.add_argument('--config', type=Path, default=None, help='YAML whose distill section drives the run '
                                                              '(the network and schedule are the teacher\'s)')
+    p.add_argument('--scans', type=Path, default=None,
+                   help="KITTI-360 root of the blocks' drives, for a teacher trained with train.scan_draw_fraction")
     p.add_argument('--threads', type=int, default=0, help='torch CPU threads (0: torch default)')
     p.add_argument('--quiet', action='store_true', help='no progress bar')
     return p
@@ -42,7 +44,7 @@ def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.threads > 0:
         torch.set_num_threads(args.threads)
-    from gdm_ros.cli.train import load_training_drives
+    from gdm_ros.cli.train import load_training_drives, scan_source
     from gdm_ros.provenance import git_commit
     from gdm_ros.training.checkpoints import default_checkpoint_path, load_checkpoint, save_students
     from gdm_ros.training.crops import TrainingData
@@ -52,7 +54,7 @@ def main(argv: list[str] | None = None) -> int:
     loaded = load_checkpoint(checkpoint)
     wanted = validate(load_config(args.config).distill, 'distill')
     cfg = loaded.config.replace(distill=wanted)
-    blocks, recipe = load_training_drives(args.blocks)
+    blocks, recipe = load_training_drives(args.blocks, scan_source(cfg, args.scans))  # the teacher's draws
     data = TrainingData(blocks, cfg, seed=cfg.train.seed)
     def save(result: DistillResult) -> Path:
         meta = {'distill': dataclasses.asdict(wanted), 'history': result.history,

@@ -20,7 +20,7 @@ os.environ.setdefault('OMP_WAIT_POLICY', 'PASSIVE')
 import torch  # noqa: E402
 
 from gdm_ros.cli.common import console_main  # noqa: E402
-from gdm_ros.config import load_config  # noqa: E402
+from gdm_ros.config import GdmConfig, load_config  # noqa: E402
 from gdm_ros.datasets.scan_draws import ScanDraw  # noqa: E402
 from gdm_ros.errors import GdmError  # noqa: E402
 
@@ -76,6 +76,20 @@ def load_training_blocks(folder: Path, scans: tuple[Path, ScanDraw] | None = Non
     return blocks, recipe
 
 
+def scan_source(cfg: GdmConfig, root: Path | None) -> tuple[Path, ScanDraw] | None:
+    """Where the blocks' scan maps come from, when ``train.scan_draw_fraction`` wants them (else None).
+
+    Raises:
+        GdmError: the fraction is above 0 and no ``--scans`` root was given.
+    """
+    if cfg.train.scan_draw_fraction <= 0:
+        return None
+    if root is None:
+        raise GdmError(f'train.scan_draw_fraction {cfg.train.scan_draw_fraction:g} draws returns from the scans: pass '
+                       "--scans ROOT (the KITTI-360 root of the blocks' drives)")
+    return root, ScanDraw(per_block=cfg.train.sparse_per_block)
+
+
 def _scan_maps(folder: Path, loaded: list, root: Path, draw: ScanDraw) -> list:
     """The map of the drive's own scans along each block (:func:`gdm_ros.datasets.scan_draws.stretch_maps`)."""
     from gdm_ros.datasets.kitti360 import Kitti360Drive
@@ -117,13 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     cfg = load_config(args.config)
     from gdm_ros.training.crops import TrainingData
     from gdm_ros.training.loop import train
-    scans = None
-    if cfg.train.scan_draw_fraction > 0:
-        if args.scans is None:
-            raise GdmError('train.scan_draw_fraction > 0 draws returns from the scans: pass --scans ROOT (the '
-                           "KITTI-360 root of the blocks' drives)")
-        scans = (args.scans, ScanDraw(per_block=cfg.train.sparse_per_block))
-    blocks, recipe = load_training_drives(args.blocks, scans)
+    blocks, recipe = load_training_drives(args.blocks, scan_source(cfg, args.scans))
     recipe['config_file'] = str(args.config) if args.config else None
     data = TrainingData(blocks, cfg, seed=cfg.train.seed)
     result = train(cfg, data, args.out, recipe=recipe, resume=args.resume, progress=not args.quiet)
