@@ -73,7 +73,6 @@ def fingerprint(spec: RunSpec, checkpoint_digest: str, scores_version: int | Non
     :data:`SCORES_VERSION` by default; an older one gives the fingerprint a run cached by that version carries)."""
     cfg = run_config(spec)
     seq = spec.sequence
-    gt = np.ascontiguousarray(seq.gt[:: max(1, len(seq.gt) // 4096)])
     scores = SCORES_VERSION if scores_version is None else scores_version
     payload = {
         'sequence': seq.name, 'drive': seq.drive, 'method': spec.method, 'mode': spec.mode,
@@ -82,7 +81,7 @@ def fingerprint(spec: RunSpec, checkpoint_digest: str, scores_version: int | Non
                        'vehicle': dataclasses.asdict(cfg.vehicle)} if spec.method.startswith('gdm') else None),
         'checkpoint': checkpoint_digest if spec.method.startswith('gdm') else None,
         'sparse': _sparse_identity(spec) if spec.mode == 3 else None,
-        'gt': hashlib.sha256(gt.tobytes()).hexdigest(), 'path': hashlib.sha256(seq.positions.tobytes()).hexdigest(),
+        'gt': _points_digest([seq.gt]), 'path': hashlib.sha256(seq.positions.tobytes()).hexdigest(),
         'scored': None if seq.scored_path is None else [hashlib.sha256(seq.scored_path.tobytes()).hexdigest(),
                                                         seq.radius],
         'scores': [scores, dataclasses.asdict(cfg.vehicle)], 'generation': GENERATION_VERSION,
@@ -94,10 +93,16 @@ def _sparse_identity(spec: RunSpec) -> list:
     """The draw's count and seed, and for a draw from the scans a digest of what it draws from."""
     if spec.sparse_source == 'map':  # the ground truth is in the fingerprint already
         return [spec.sparse_per_block, spec.sparse_seed]
+    return [spec.sparse_per_block, spec.sparse_seed, spec.sparse_source,
+            _points_digest(spec.sequence.scan_points or [])]
+
+
+def _points_digest(clouds: list[np.ndarray]) -> str:
+    """A sha256 over about 4096 evenly spaced points of each cloud (enough to tell clouds apart, cheap to take)."""
     h = hashlib.sha256()
-    for points in spec.sequence.scan_points or []:
+    for points in clouds:
         h.update(np.ascontiguousarray(points[:: max(1, len(points) // 4096)]).tobytes())
-    return [spec.sparse_per_block, spec.sparse_seed, spec.sparse_source, h.hexdigest()]
+    return h.hexdigest()
 
 
 def _with_student(spec: RunSpec, model: Any, checkpoint_digest: str) -> str:

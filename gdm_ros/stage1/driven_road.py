@@ -128,7 +128,7 @@ def other_pass(xy: np.ndarray, lateral: np.ndarray, own_z: np.ndarray, road: np.
         order = np.lexsort((lateral, half))  # each half-ray's candidates together, from its origin outwards
         ends = np.concatenate([np.flatnonzero(np.diff(half[order])), [len(order) - 1]])
         starts = np.concatenate([[0], ends[:-1] + 1])
-        reached = _nearer(tree, xy[order[ends]], lateral[order[ends]])
+        reached = _nearer(tree, xy[order[ends]], lateral[order[ends]])[0]
         first = _first_nearer(tree, xy, lateral, order, starts[reached], ends[reached])
         count = ends[reached] - first + 1
         look = order[np.repeat(first - np.cumsum(count) + count, count) + np.arange(int(count.sum()))]
@@ -156,15 +156,16 @@ def _first_nearer(tree: cKDTree, xy: np.ndarray, lateral: np.ndarray, order: np.
         if not len(open_):
             return hi
         mid = (lo[open_] + hi[open_]) // 2
-        nearer = _nearer(tree, xy[order[mid]], lateral[order[mid]])
+        nearer = _nearer(tree, xy[order[mid]], lateral[order[mid]])[0]
         hi[open_[nearer]] = mid[nearer]
         lo[open_[~nearer]] = mid[~nearer]
 
 
-def _nearer(tree: cKDTree, xy: np.ndarray, own: np.ndarray) -> np.ndarray:
-    """(K,) bool: :func:`nearer_road`'s first answer alone (no road point looked up)."""
-    distance, _ = tree.query(xy[:, :2], k=1, distance_upper_bound=float(np.max(own)))
-    return distance < own - NEARER_BY
+def _nearer(tree: cKDTree, xy: np.ndarray, own: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(K,) bool, whether each place's nearest road point is nearer than its own station by more than
+    :data:`NEARER_BY`, with that point's distance and index (inf and ``len(road)`` where none lies within ``own``)."""
+    distance, index = tree.query(xy[:, :2], k=1, distance_upper_bound=float(np.max(own)))
+    return distance < own - NEARER_BY, distance, index  # inf (no road within reach) compares False
 
 
 def nearer_road(tree: cKDTree, road: np.ndarray, xy: np.ndarray, own: np.ndarray, reach: float,
@@ -183,7 +184,6 @@ def nearer_road(tree: cKDTree, road: np.ndarray, xy: np.ndarray, own: np.ndarray
         (``len(road)`` where none lies within ``own``).
     """
     xy = np.asarray(xy, dtype=np.float64)[:, :2]
-    distance, index = tree.query(xy, k=1, distance_upper_bound=float(np.max(own)))
-    nearer = distance < own - NEARER_BY  # inf (no road within reach) compares False
+    nearer, distance, index = _nearer(tree, xy, own)
     leave = nearer & (distance <= reach) & road_beside(road, index, xy, beyond)
     return nearer, leave, road[np.minimum(index, len(road) - 1), 2], index
